@@ -1,0 +1,22 @@
+"""``coin-warp bench body|losses``: Warp kernels against their torch references."""
+from __future__ import annotations
+
+import importlib
+
+BENCHMARKS = {
+    "body": ("coin_warp.bench.body", "body model forward+backward: Warp vs smplx"),
+    "losses": ("coin_warp.bench.losses", "loss kernels forward+backward: Warp vs torch references"),
+}
+
+
+def register(sub) -> None:
+    parser = sub.add_parser("bench", help="benchmark kernels against their torch references")
+    which = parser.add_subparsers(dest="benchmark", metavar="BENCHMARK")
+    which.required = True
+    for name, (module, text) in BENCHMARKS.items():
+        p = which.add_parser(name, help=text)
+        p.add_argument("--device", action="append", help="cpu and/or cuda (default: every device present)")
+        p.add_argument("--frames", type=int, action="append", help="frame counts T to measure")
+        p.add_argument("--out", default=f"bench-results/{name}.json", help="JSON file to write")
+        p.add_argument("--quick", action="store_true", help="small sizes only (a smoke run)")
+        p.set_defaults(run=lambda args, module=module: importlib.import_module(module).run(args))

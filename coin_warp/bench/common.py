@@ -1,0 +1,101 @@
+"""Timing, tables and JSON records shared by every benchmark.
+
+A benchmark measures a callable's median wall time over repeats (after warm-up, with CUDA
+synchronised), prints a table and writes a JSON record naming the device it ran on.
+"""
+from __future__ import annotations
+
+import json
+import os
+import platform
+import statistics
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Callable
+
+import torch
+
+
+def device_name(device: str) -> str:
+    """A human name for the device: the GPU's name, or the CPU model and core count."""
+    if device.startswith("cuda"):
+        return torch.cuda.get_device_name(torch.device(device))
+    model = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    model = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    return f"{model} ({os.cpu_count()} cores, torch threads {torch.get_num_threads()})"
+
+
+def median_time(fn: Callable[[], object], device: str, *, warmup: int = 2, repeats: int = 7, max_seconds: float = 20.0) -> float:
+    """Median seconds of ``fn()`` over ``repeats`` runs (fewer if they exceed ``max_seconds``)."""
+    sync = torch.cuda.synchronize if device.startswith("cuda") else (lambda: None)
+    for _ in range(warmup):
+        fn()
+    sync()
+    times: list[float] = []
+    start_all = time.perf_counter()
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        sync()
+        times.append(time.perf_counter() - t0)
+        if time.perf_counter() - start_all > max_seconds and len(times) >= 3:
+            break
+    return statistics.median(times)
+
+
+@dataclass
+class BenchRow:
+    """One measured case: ``ours`` and ``reference`` are median seconds."""
+
+    case: str
+    device: str
+    size: dict
+    ours_s: float
+    reference_s: float
+    reference_name: str
+
+    @property
+    def speedup(self) -> float:
+        return self.reference_s / self.ours_s if self.ours_s > 0 else float("inf")
+
+
+@dataclass
+class BenchReport:
+    name: str
+    rows: list[BenchRow] = field(default_factory=list)
+    devices: dict = field(default_factory=dict)
+
+    def add(self, row: BenchRow) -> None:
+        self.devices.setdefault(row.device, device_name(row.device))
+        self.rows.append(row)
+        print(self._format(row), flush=True)
+
+    def header(self) -> None:
+        print(f"{'case':<34} {'device':<6} {'size':<22} {'ours ms':>10} {'ref ms':>10} {'speedup':>8}  reference")
+
+    @staticmethod
+    def _format(row: BenchRow) -> str:
+        size = " ".join(f"{k}={v}" for k, v in row.size.items())
+        return (
+            f"{row.case:<34} {row.device:<6} {size:<22} {row.ours_s * 1e3:>10.3f} {row.reference_s * 1e3:>10.3f}"
+            f" {row.speedup:>7.1f}x  {row.reference_name}"
+        )
+
+    def write_json(self, path: str) -> None:
+        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+        record = {
+            "benchmark": self.name,
+            "devices": self.devices,
+            "torch": torch.__version__,
+            "rows": [dict(asdict(r), speedup=r.speedup) for r in self.rows],
+        }
+        with open(path, "w") as f:
+            json.dump(record, f, indent=2)
+        print(f"wrote {path}")

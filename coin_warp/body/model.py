@@ -1,0 +1,178 @@
+"""The stateless body model: SMPL-format buffers and a differentiable forward.
+
+Like smplx's ``SMPLLayer``, it owns no variables: the optimiser owns betas, poses and
+translations and passes them in.  Two backends compute the same math:
+
+* ``"warp"`` (default): Rodrigues, forward kinematics and skinning as Warp kernels with
+  hand-written backward passes (coin_warp.kernels.body);
+* ``"torch"``: the plain-torch reference (coin_warp.body.reference).
+
+Blend shapes stay torch matmuls on both (dense products belong to BLAS/cuBLAS).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from coin_warp.body import reference, skeleton
+from coin_warp.body.data import BodyModelData
+from coin_warp.validate import InputError, check_tensor
+
+
+@dataclass
+class BodyOutput:
+    """What a forward pass returns (all on the model's device and dtype).
+
+    vertices: (N, V, 3) posed mesh [m], or None from the joints-only path
+    joints: (N, 24, 3) posed joints [m]
+    joint_rotations: (N, 24, 3, 3) world rotation of each joint
+    """
+
+    vertices: torch.Tensor | None
+    joints: torch.Tensor
+    joint_rotations: torch.Tensor
+
+
+class BodyModel(torch.nn.Module):
+    """An SMPL-format body with exact SMPL array shapes, forward in Warp or torch."""
+
+    def __init__(
+        self,
+        data: BodyModelData,
+        *,
+        num_betas: int = skeleton.NUM_BETAS,
+        dtype: torch.dtype = torch.float32,
+        device: torch.device | str = "cpu",
+    ) -> None:
+        super().__init__()
+        if not 1 <= num_betas <= data.num_betas:
+            raise InputError(f"num_betas: expected 1..{data.num_betas} for {data.name}, got {num_betas}")
+        self.name = data.name
+        self.num_betas = num_betas
+        as_t = lambda a: torch.as_tensor(np.ascontiguousarray(a), dtype=dtype)  # noqa: E731
+        V = data.num_vertices
+        shapedirs = data.shapedirs[:, :, :num_betas]
+        self.register_buffer("v_template", as_t(data.v_template))  # (V, 3)
+        self.register_buffer("shapedirs", as_t(shapedirs))  # (V, 3, B)
+        # smplx's layout: (207, V * 3), so pose features (N, 207) @ posedirs is one matmul
+        self.register_buffer("posedirs", as_t(data.posedirs.reshape(V * 3, -1).T))
+        self.register_buffer("J_regressor", as_t(data.J_regressor))  # (24, V)
+        self.register_buffer("lbs_weights", as_t(data.weights))  # (V, 24)
+        self.register_buffer("faces", torch.as_tensor(data.faces.astype(np.int64)))  # (F, 3)
+        self.register_buffer("parents", torch.as_tensor(data.parents.astype(np.int64)))  # (24,)
+        # Joints are linear in the shaped vertices, so regress the template and the shape
+        # directions once: the joints-only path then never touches the mesh.
+        self.register_buffer("joint_template", as_t(data.J_regressor @ data.v_template))  # (24, 3)
+        self.register_buffer("joint_shapedirs", as_t(np.einsum("jv,vkb->jkb", data.J_regressor, shapedirs)))
+        self.to(device)
+
+    # ------------------------------------------------------------------ inputs
+    def _check_inputs(self, betas, global_orient, body_pose, transl):
+        go = check_tensor("global_orient", global_orient, (None, 3))
+        N = go.shape[0]
+        if isinstance(body_pose, torch.Tensor) and body_pose.ndim == 3:
+            check_tensor("body_pose", body_pose, (N, skeleton.NUM_BODY_JOINTS, 3))
+            body_pose = body_pose.reshape(N, -1)
+        bp = check_tensor("body_pose", body_pose, (N, 3 * skeleton.NUM_BODY_JOINTS))
+        b = check_tensor("betas", betas, (None, self.num_betas))
+        if b.shape[0] not in (1, N):
+            raise InputError(f"betas: expected shape ({N}, {self.num_betas}) or (1, {self.num_betas}), got {tuple(b.shape)}")
+        if transl is not None:
+            check_tensor("transl", transl, (N, 3))
+        for name, t in (("global_orient", go), ("body_pose", bp), ("betas", b)) + (
+            (("transl", transl),) if transl is not None else ()
+        ):
+            if t.device != self.v_template.device or t.dtype != self.v_template.dtype:
+                raise InputError(
+                    f"{name}: expected {self.v_template.dtype} on {self.v_template.device} (the model's), "
+                    f"got {t.dtype} on {t.device}"
+                )
+        return b.expand(N, -1), torch.cat([go, bp], dim=1).reshape(N, skeleton.NUM_JOINTS, 3)
+
+    # ------------------------------------------------------------------ forward
+    def forward(
+        self,
+        betas: torch.Tensor,
+        global_orient: torch.Tensor,
+        body_pose: torch.Tensor,
+        transl: torch.Tensor | None = None,
+        *,
+        backend: str = "warp",
+        vertices: bool = True,
+        vertex_ids: torch.Tensor | None = None,
+    ) -> BodyOutput:
+        """Pose the body.
+
+        Args:
+            betas: (N, B) or (1, B) shape coefficients.
+            global_orient: (N, 3) root axis-angle [rad].
+            body_pose: (N, 69) or (N, 23, 3) body joints' axis-angle [rad].
+            transl: (N, 3) root translation [m], or None.
+            backend: "warp" (kernels) or "torch" (plain reference).
+            vertices: False for the joints-only path (no skinning at all).
+            vertex_ids: (K,) vertex indices: skin only these (e.g. keypoints on vertices);
+                ``vertices`` of the output is then (N, K, 3).
+        """
+        if backend not in ("warp", "torch"):
+            raise InputError(f"backend: expected 'warp' or 'torch', got {backend!r}")
+        betas, axis_angles = self._check_inputs(betas, global_orient, body_pose, transl)
+        if vertex_ids is not None:
+            vertex_ids = self._check_vertex_ids(vertex_ids)
+        ops = _warp_ops() if backend == "warp" else _TorchOps
+        rotations = ops.axis_angle_to_matrix(axis_angles)
+        joints_rest = self.joint_template + torch.einsum("nb,jkb->njk", betas, self.joint_shapedirs)
+        joints, world_rot = ops.forward_kinematics(rotations, joints_rest, self.parents)
+        verts = None
+        if vertices:
+            if vertex_ids is None:
+                template, shapedirs, posedirs, weights = self.v_template, self.shapedirs, self.posedirs, None
+            else:
+                V = self.v_template.shape[0]
+                template, shapedirs = self.v_template[vertex_ids], self.shapedirs[vertex_ids]
+                posedirs = self.posedirs.reshape(-1, V, 3)[:, vertex_ids].reshape(self.posedirs.shape[0], -1)
+                weights = vertex_ids
+            v_posed = template + reference.shape_blend(betas, shapedirs)
+            v_posed = v_posed + (reference.pose_features(rotations) @ posedirs).reshape(v_posed.shape)
+            transforms = reference.skinning_transforms(world_rot, joints, joints_rest)
+            verts = ops.skin(self, v_posed, transforms, weights)
+        if transl is not None:
+            joints = joints + transl[:, None]
+            verts = verts + transl[:, None] if verts is not None else None
+        return BodyOutput(vertices=verts, joints=joints, joint_rotations=world_rot)
+
+    def joints(self, betas, global_orient, body_pose, transl=None, *, backend: str = "warp") -> torch.Tensor:
+        """(N, 24, 3) posed joints by the joints-only path (the mesh is never skinned)."""
+        return self.forward(betas, global_orient, body_pose, transl, backend=backend, vertices=False).joints
+
+    def _check_vertex_ids(self, vertex_ids) -> torch.Tensor:
+        if not isinstance(vertex_ids, torch.Tensor) or vertex_ids.dtype not in (torch.int32, torch.int64):
+            raise InputError(f"vertex_ids: expected an integer torch.Tensor of vertex indices, got {vertex_ids!r:.60}")
+        V = self.v_template.shape[0]
+        if vertex_ids.ndim != 1 or vertex_ids.numel() == 0:
+            raise InputError(f"vertex_ids: expected shape (K,) with K >= 1, got {tuple(vertex_ids.shape)}")
+        if int(vertex_ids.min()) < 0 or int(vertex_ids.max()) >= V:
+            raise InputError(f"vertex_ids: expected indices in [0, {V}), got [{int(vertex_ids.min())}, {int(vertex_ids.max())}]")
+        return vertex_ids.to(self.v_template.device, torch.int64)
+
+
+class _TorchOps:
+    """The reference backend, same signatures as the Warp bridge."""
+
+    from coin_warp.geometry.rotations import axis_angle_to_matrix as _aa
+
+    axis_angle_to_matrix = staticmethod(_aa)
+    forward_kinematics = staticmethod(reference.forward_kinematics)
+
+    @staticmethod
+    def skin(model: BodyModel, v_posed, transforms, vertex_ids):
+        weights = model.lbs_weights if vertex_ids is None else model.lbs_weights[vertex_ids]
+        return reference.linear_blend_skinning(v_posed, weights, transforms)
+
+
+def _warp_ops():
+    # Imported on first use: importing Warp and its kernels costs time the torch path need not pay.
+    from coin_warp.kernels import body as warp_body
+
+    return warp_body

@@ -1,0 +1,42 @@
+"""One place that starts Warp and maps torch devices to Warp devices.
+
+Warp prints a banner and compiles kernels into a cache on first use; both are set here so
+that every caller (library, tests, benchmarks, CLI) gets the same quiet, cached start.
+The cache folder follows ``WARP_CACHE_PATH`` when set (CI keeps it in a known place).
+"""
+from __future__ import annotations
+
+import functools
+import os
+
+import torch
+import warp as wp
+
+
+@functools.lru_cache(maxsize=None)
+def init_warp() -> None:
+    """Initialise Warp once: quiet log, the kernel cache where WARP_CACHE_PATH says."""
+    wp.config.log_level = wp.LOG_WARNING
+    cache = os.environ.get("WARP_CACHE_PATH")
+    if cache:
+        wp.config.kernel_cache_dir = cache
+    wp.init()
+
+
+def warp_device(device: torch.device | str) -> wp.context.Device:
+    """The Warp device for a torch device (``cpu`` or ``cuda[:i]``)."""
+    init_warp()
+    return wp.device_from_torch(torch.device(device))
+
+
+def cuda_available() -> bool:
+    """True when both torch and Warp can run on CUDA here."""
+    if not torch.cuda.is_available():
+        return False
+    init_warp()
+    return wp.is_cuda_available()
+
+
+def available_devices() -> list[str]:
+    """Devices kernels can run on here: always ``cpu``, plus ``cuda`` when present."""
+    return ["cpu"] + (["cuda"] if cuda_available() else [])
