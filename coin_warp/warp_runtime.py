@@ -40,3 +40,48 @@ def cuda_available() -> bool:
 def available_devices() -> list[str]:
     """Devices kernels can run on here: always ``cpu``, plus ``cuda`` when present."""
     return ["cpu"] + (["cuda"] if cuda_available() else [])
+
+
+# (scalar, vec3, mat33) Warp types for each torch float dtype the kernels are built for.
+WARP_TYPES = {
+    torch.float32: (wp.float32, wp.vec3, wp.mat33),
+    torch.float64: (wp.float64, wp.vec3d, wp.mat33d),
+}
+
+
+def overload_for_floats(kernel, signature: dict[str, tuple[str, int]]):
+    """Register a generic kernel's float32 and float64 overloads.
+
+    Args:
+        kernel: a @wp.kernel whose float arrays are declared ``dtype=Any``.
+        signature: argument name -> (kind, ndim), kind "s" scalar, "v" vec3, "m" mat33.
+    """
+    for scalar, vec, mat in WARP_TYPES.values():
+        types = {"s": scalar, "v": vec, "m": mat}
+        wp.overload(kernel, {name: wp.array(dtype=types[k], ndim=nd) for name, (k, nd) in signature.items()})
+    return kernel
+
+
+def to_warp(t: torch.Tensor, kind: str, ndim: int | None = None) -> wp.array:
+    """View a contiguous torch tensor as a Warp array without copying.
+
+    ``kind`` "s" keeps scalars; "v" and "m" fold the trailing (3,) or (3, 3) into vec3/mat33.
+    The tensor is detached first: wp.from_torch on a tensor that requires grad would allocate
+    its .grad behind our back (WARP-NOTES), and gradients are returned by our bridges.
+    """
+    t = t.detach()
+    if not t.is_contiguous():
+        t = t.contiguous()
+    if t.dtype in (torch.int32, torch.int64):
+        return wp.from_torch(t.int() if t.dtype == torch.int64 else t, dtype=wp.int32)
+    scalar, vec, mat = WARP_TYPES[t.dtype]
+    return wp.from_torch(t, dtype={"s": scalar, "v": vec, "m": mat}[kind])
+
+
+def torch_stream_scope(device: torch.device):
+    """Run Warp launches on torch's current CUDA stream so the two stay ordered."""
+    import contextlib
+
+    if device.type != "cuda":
+        return contextlib.nullcontext()
+    return wp.ScopedStream(wp.stream_from_torch(torch.cuda.current_stream(device)))
