@@ -1,0 +1,73 @@
+"""``coin-warp bench body``: the body model's forward+backward, Warp path vs smplx.
+
+Cases per device and frame count T: smplx's SMPL forward+backward (the reference, full
+mesh), ours full mesh, ours joints-only (smplx has no joints-only path, so that ratio is
+against smplx's full forward+backward, as the targets are stated).  The loss is a fixed
+random projection of the outputs, the same for both.
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from coin_warp.bench.common import BenchReport, BenchRow, median_time
+from coin_warp.body import BodyModel, BodyModelData, load_body_data
+from coin_warp.warp_runtime import available_devices
+
+DEFAULT_FRAMES = (128, 1024, 4096)
+QUICK_FRAMES = (16,)
+
+
+def smplx_layer(data: BodyModelData, device: str) -> torch.nn.Module:
+    """smplx's SMPL on the same arrays (passed in memory, no file)."""
+    import smplx
+    from smplx.utils import Struct
+
+    kintree = np.stack([np.where(data.parents < 0, 4294967295, data.parents), np.arange(len(data.parents))])
+    struct = Struct(
+        v_template=data.v_template, f=data.faces, shapedirs=data.shapedirs, posedirs=data.posedirs,
+        J_regressor=data.J_regressor, weights=data.weights, kintree_table=kintree,
+    )  # fmt: skip
+    return smplx.SMPL(model_path="", data_struct=struct).to(device)
+
+
+def _inputs(T: int, device: str, seed: int = 0) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    make = lambda *shape, scale=1.0: (torch.randn(*shape, generator=g) * scale).to(device).requires_grad_(True)  # noqa: E731
+    return dict(betas=make(T, 10), global_orient=make(T, 3, scale=0.5), body_pose=make(T, 69, scale=0.3), transl=make(T, 3))
+
+
+def run(args) -> None:
+    devices = args.device or available_devices()
+    frames = tuple(args.frames or (QUICK_FRAMES if args.quick else DEFAULT_FRAMES))
+    data = load_body_data(getattr(args, "model", None))
+    report = BenchReport("body")
+    report.header()
+    for device in devices:
+        ours = BodyModel(data, device=device)
+        theirs = smplx_layer(data, device)
+        for T in frames:
+            inputs = _inputs(T, device)
+            g = torch.Generator().manual_seed(1)
+            up_v = torch.randn(T, data.num_vertices, 3, generator=g).to(device)
+            up_j = torch.randn(T, 24, 3, generator=g).to(device)
+
+            def smplx_step():
+                out = theirs(**inputs, return_verts=True)
+                ((out.vertices * up_v).sum() + (out.joints[:, :24] * up_j).sum()).backward()
+
+            def full_step():
+                out = ours(**inputs)
+                ((out.vertices * up_v).sum() + (out.joints * up_j).sum()).backward()
+
+            def joints_step():
+                (ours.joints(**inputs) * up_j).sum().backward()
+
+            reference = median_time(smplx_step, device)
+            size = {"T": T, "V": data.num_vertices}
+            report.add(BenchRow("full mesh fwd+bwd", device, size, median_time(full_step, device), reference, "smplx full fwd+bwd"))
+            report.add(BenchRow("joints only fwd+bwd", device, size, median_time(joints_step, device), reference, "smplx full fwd+bwd"))
+            del inputs, up_v
+            if device.startswith("cuda"):
+                torch.cuda.empty_cache()
+    report.write_json(args.out)
