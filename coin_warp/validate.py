@@ -61,6 +61,16 @@ def check_tensor(
     return x
 
 
+def check_all_finite(tensors: dict[str, torch.Tensor]) -> None:
+    """Check several tensors for NaN/inf with a single device sync (cheap in hot loops on CUDA)."""
+    if not tensors:
+        return
+    flags = torch.stack([torch.isfinite(t.detach()).all() for t in tensors.values()])
+    if not bool(flags.all()):
+        for name, t in tensors.items():
+            check_finite(name, t)
+
+
 def check_range(name: str, x, low: float, high: float) -> None:
     """Raise InputError unless every value of ``x`` lies in [low, high]."""
     arr = x.detach().cpu().numpy() if isinstance(x, torch.Tensor) else np.asarray(x)

@@ -18,7 +18,7 @@ import torch
 
 from coin_warp.body import reference, skeleton
 from coin_warp.body.data import BodyModelData
-from coin_warp.validate import InputError, check_tensor
+from coin_warp.validate import InputError, check_all_finite, check_tensor
 
 
 @dataclass
@@ -70,25 +70,25 @@ class BodyModel(torch.nn.Module):
 
     # ------------------------------------------------------------------ inputs
     def _check_inputs(self, betas, global_orient, body_pose, transl):
-        go = check_tensor("global_orient", global_orient, (None, 3))
+        go = check_tensor("global_orient", global_orient, (None, 3), finite=False)
         N = go.shape[0]
         if isinstance(body_pose, torch.Tensor) and body_pose.ndim == 3:
-            check_tensor("body_pose", body_pose, (N, skeleton.NUM_BODY_JOINTS, 3))
+            check_tensor("body_pose", body_pose, (N, skeleton.NUM_BODY_JOINTS, 3), finite=False)
             body_pose = body_pose.reshape(N, -1)
-        bp = check_tensor("body_pose", body_pose, (N, 3 * skeleton.NUM_BODY_JOINTS))
-        b = check_tensor("betas", betas, (None, self.num_betas))
+        bp = check_tensor("body_pose", body_pose, (N, 3 * skeleton.NUM_BODY_JOINTS), finite=False)
+        b = check_tensor("betas", betas, (None, self.num_betas), finite=False)
         if b.shape[0] not in (1, N):
             raise InputError(f"betas: expected shape ({N}, {self.num_betas}) or (1, {self.num_betas}), got {tuple(b.shape)}")
+        given = {"betas": b, "global_orient": go, "body_pose": bp}
         if transl is not None:
-            check_tensor("transl", transl, (N, 3))
-        for name, t in (("global_orient", go), ("body_pose", bp), ("betas", b)) + (
-            (("transl", transl),) if transl is not None else ()
-        ):
+            given["transl"] = check_tensor("transl", transl, (N, 3), finite=False)
+        for name, t in given.items():
             if t.device != self.v_template.device or t.dtype != self.v_template.dtype:
                 raise InputError(
                     f"{name}: expected {self.v_template.dtype} on {self.v_template.device} (the model's), "
                     f"got {t.dtype} on {t.device}"
                 )
+        check_all_finite(given)  # one device sync for all inputs
         return b.expand(N, -1), torch.cat([go, bp], dim=1).reshape(N, skeleton.NUM_JOINTS, 3)
 
     # ------------------------------------------------------------------ forward
