@@ -49,33 +49,39 @@ WARP_TYPES = {
 }
 
 
-def overload_for_floats(kernel, signature: dict[str, tuple[str, int]]):
-    """Register a generic kernel's float32 and float64 overloads.
+def overload_for_floats(kernel, signature: dict[str, tuple[str, int]]) -> dict[torch.dtype, "wp.Kernel"]:
+    """A generic kernel's float32 and float64 overloads, by torch dtype.
+
+    Launching the concrete overload skips Warp's per-launch argument-type inference, which
+    costs more than the launch itself for small kernels.
 
     Args:
         kernel: a @wp.kernel whose float arrays are declared ``dtype=Any``.
         signature: argument name -> (kind, ndim), kind "s" scalar, "v" vec3, "m" mat33.
     """
-    for scalar, vec, mat in WARP_TYPES.values():
+    overloads = {}
+    for dtype, (scalar, vec, mat) in WARP_TYPES.items():
         types = {"s": scalar, "v": vec, "m": mat}
-        wp.overload(kernel, {name: wp.array(dtype=types[k], ndim=nd) for name, (k, nd) in signature.items()})
-    return kernel
+        overloads[dtype] = wp.overload(kernel, {name: wp.array(dtype=types[k], ndim=nd) for name, (k, nd) in signature.items()})
+    return overloads
 
 
-def to_warp(t: torch.Tensor, kind: str, ndim: int | None = None) -> wp.array:
-    """View a contiguous torch tensor as a Warp array without copying.
+def to_warp(t: torch.Tensor, kind: str = "s"):
+    """View a contiguous torch tensor as a Warp array argument, without copying.
 
     ``kind`` "s" keeps scalars; "v" and "m" fold the trailing (3,) or (3, 3) into vec3/mat33.
-    The tensor is detached first: wp.from_torch on a tensor that requires grad would allocate
-    its .grad behind our back (WARP-NOTES), and gradients are returned by our bridges.
+    Returns the light ctypes form that wp.launch accepts (several times cheaper to make than
+    a wp.array), so the tensor must stay alive until the launch is queued.  The tensor is
+    detached: wp.from_torch on a tensor that requires grad would allocate its .grad behind
+    our back (WARP-NOTES); our bridges return gradients themselves.
     """
     t = t.detach()
     if not t.is_contiguous():
-        t = t.contiguous()
-    if t.dtype in (torch.int32, torch.int64):
-        return wp.from_torch(t.int() if t.dtype == torch.int64 else t, dtype=wp.int32)
+        raise ValueError("to_warp needs a contiguous tensor (call .contiguous() and keep it alive)")
+    if t.dtype == torch.int32:
+        return wp.from_torch(t, dtype=wp.int32, return_ctype=True)
     scalar, vec, mat = WARP_TYPES[t.dtype]
-    return wp.from_torch(t, dtype={"s": scalar, "v": vec, "m": mat}[kind])
+    return wp.from_torch(t, dtype={"s": scalar, "v": vec, "m": mat}[kind], return_ctype=True)
 
 
 def torch_stream_scope(device: torch.device):

@@ -98,8 +98,8 @@ def axis_angle_to_matrix_backward_kernel(
     )
 
 
-overload_for_floats(axis_angle_to_matrix_kernel, {"axis_angle": ("v", 1), "rotation": ("m", 1)})
-overload_for_floats(
+_axis_angle_to_matrix = overload_for_floats(axis_angle_to_matrix_kernel, {"axis_angle": ("v", 1), "rotation": ("m", 1)})
+_axis_angle_to_matrix_backward = overload_for_floats(
     axis_angle_to_matrix_backward_kernel,
     {"axis_angle": ("v", 1), "grad_rotation": ("m", 1), "grad_axis_angle": ("v", 1)},
 )
@@ -157,11 +157,11 @@ def forward_kinematics_backward_kernel(
     grad_joints_rest[n, 0] = grad_joints_rest[n, 0] + grad_joints[n, 0]
 
 
-overload_for_floats(
+_forward_kinematics = overload_for_floats(
     forward_kinematics_kernel,
     {"rotation": ("m", 2), "joints_rest": ("v", 2), "world_rotation": ("m", 2), "joints": ("v", 2)},
 )
-overload_for_floats(
+_forward_kinematics_backward = overload_for_floats(
     forward_kinematics_backward_kernel,
     {
         "rotation": ("m", 2),
@@ -255,11 +255,11 @@ def skin_backward_transforms_kernel(
 
 
 _skin_weights_signature = {"weight": ("s", 2), "transform_rotation": ("m", 2), "transform_translation": ("v", 2)}
-overload_for_floats(skin_kernel, {"points_rest": ("v", 2), "points": ("v", 2), **_skin_weights_signature})
-overload_for_floats(
+_skin = overload_for_floats(skin_kernel, {"points_rest": ("v", 2), "points": ("v", 2), **_skin_weights_signature})
+_skin_backward_points = overload_for_floats(
     skin_backward_points_kernel, {"grad_points": ("v", 2), "grad_points_rest": ("v", 2), **_skin_weights_signature}
 )
-overload_for_floats(
+_skin_backward_transforms = overload_for_floats(
     skin_backward_transforms_kernel,
     {
         "grad_points": ("v", 2),
@@ -331,29 +331,31 @@ class _AxisAngleToMatrix(torch.autograd.Function):
         if flat.shape[0]:
             with torch_stream_scope(flat.device):
                 wp.launch(
-                    axis_angle_to_matrix_kernel,
+                    _axis_angle_to_matrix[flat.dtype],
                     dim=flat.shape[0],
                     inputs=[to_warp(flat, "v")],
                     outputs=[to_warp(rotation, "m")],
                     device=warp_device(flat.device),
                 )
         ctx.save_for_backward(flat)
+        ctx.input_shape = axis_angle.shape
         return rotation.reshape(axis_angle.shape[:-1] + (3, 3))
 
     @staticmethod
     def backward(ctx, grad_rotation):
         (flat,) = ctx.saved_tensors
+        grad_rotation = grad_rotation.reshape(-1, 3, 3).contiguous()
         grad = torch.empty_like(flat)
         if flat.shape[0]:
             with torch_stream_scope(flat.device):
                 wp.launch(
-                    axis_angle_to_matrix_backward_kernel,
+                    _axis_angle_to_matrix_backward[flat.dtype],
                     dim=flat.shape[0],
-                    inputs=[to_warp(flat, "v"), to_warp(grad_rotation.reshape(-1, 3, 3), "m")],
+                    inputs=[to_warp(flat, "v"), to_warp(grad_rotation, "m")],
                     outputs=[to_warp(grad, "v")],
                     device=warp_device(flat.device),
                 )
-        return grad.reshape(grad_rotation.shape[:-1])
+        return grad.reshape(ctx.input_shape)
 
 
 class _ForwardKinematics(torch.autograd.Function):
@@ -366,7 +368,7 @@ class _ForwardKinematics(torch.autograd.Function):
         joints = torch.empty_like(joints_rest)
         with torch_stream_scope(rotation.device):
             wp.launch(
-                forward_kinematics_kernel,
+                _forward_kinematics[rotation.dtype],
                 dim=N,
                 inputs=[to_warp(rotation, "m"), to_warp(joints_rest, "v"), to_warp(parents_i32, "s")],
                 outputs=[to_warp(world_rotation, "m"), to_warp(joints, "v")],
@@ -388,7 +390,7 @@ class _ForwardKinematics(torch.autograd.Function):
         grad_joints_rest = torch.zeros_like(joints_rest)
         with torch_stream_scope(rotation.device):
             wp.launch(
-                forward_kinematics_backward_kernel,
+                _forward_kinematics_backward[rotation.dtype],
                 dim=rotation.shape[0],
                 inputs=[
                     to_warp(rotation, "m"),
@@ -414,7 +416,7 @@ class _Skin(torch.autograd.Function):
         points = torch.empty_like(points_rest)
         with torch_stream_scope(points_rest.device):
             wp.launch(
-                skin_kernel,
+                _skin[points_rest.dtype],
                 dim=(N, K),
                 inputs=[
                     to_warp(points_rest, "v"),
@@ -442,7 +444,7 @@ class _Skin(torch.autograd.Function):
             if ctx.needs_input_grad[0]:
                 grad_points_rest = torch.empty_like(points_rest)
                 wp.launch(
-                    skin_backward_points_kernel,
+                    _skin_backward_points[points_rest.dtype],
                     dim=(N, K),
                     inputs=[
                         to_warp(grad_points, "v"),
@@ -458,7 +460,7 @@ class _Skin(torch.autograd.Function):
                 grad_rotation = torch.zeros_like(transform_rotation)
                 grad_translation = torch.zeros_like(transform_translation)
                 wp.launch(
-                    skin_backward_transforms_kernel,
+                    _skin_backward_transforms[points_rest.dtype],
                     dim=(N, layout.chunk_joint.shape[0]),
                     inputs=[
                         to_warp(grad_points, "v"),
