@@ -98,6 +98,8 @@ def _read_pkl(path: Path) -> dict[str, Any]:
 
 
 def _read_npz(path: Path) -> dict[str, Any]:
+    if not zipfile.is_zipfile(path):  # else np.load would take it for a pickle or .npy
+        raise InputError(f"{path}: not a zip archive as an .npz is, truncated or corrupt")
     try:
         with np.load(path, allow_pickle=False) as npz:
             return {key: npz[key] for key in npz.files}
