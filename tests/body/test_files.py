@@ -9,6 +9,7 @@ import contextlib
 import copyreg
 import dataclasses
 import importlib.util
+import io
 import os
 import pickle
 import subprocess
@@ -110,9 +111,38 @@ def fake_modules(monkeypatch: pytest.MonkeyPatch, classes: dict[str, list[type]]
     assert all(sys.modules.get(name) is not fake for name, fake in fakes.items())
 
 
+class Python2StylePickler(pickle._Pickler):
+    """Writes pickles as Python 2 did: bytes and text as Python-2 ``str`` (STRING / BINSTRING
+    opcodes, which Python 3 reads back as latin-1 text) and numpy's globals under ``numpy.core``."""
+
+    dispatch = dict(pickle._Pickler.dispatch)
+
+    def save_py2_str(self, obj: bytes | str) -> None:
+        data = obj.encode("latin1") if isinstance(obj, str) else obj
+        if self.proto == 0:
+            self.write(pickle.STRING + b"'" + codecs.escape_encode(data)[0] + b"'\n")
+        elif len(data) < 256:
+            self.write(pickle.SHORT_BINSTRING + bytes([len(data)]) + data)
+        else:
+            self.write(pickle.BINSTRING + len(data).to_bytes(4, "little") + data)
+        self.memoize(obj)
+
+    dispatch[bytes] = dispatch[str] = save_py2_str
+
+    def save_global(self, obj, name=None) -> None:
+        module = getattr(obj, "__module__", "")
+        if module.startswith("numpy._core"):
+            name = name or obj.__qualname__
+            self.write(pickle.GLOBAL + f"{module.replace('numpy._core', 'numpy.core')}\n{name}\n".encode())
+            self.memoize(obj)
+        else:
+            super().save_global(obj, name)
+
+
 def chumpy_like_pickle(data: BodyModelData, protocol: int, monkeypatch: pytest.MonkeyPatch) -> bytes:
-    """An official-SMPL-like pickle: shapedirs a chumpy Ch, v_template a chumpy transpose of
-    one, posedirs a chumpy Reshape, J_regressor a scipy csc_matrix as old scipy pickled it."""
+    """An official-SMPL-like Python-2 pickle: shapedirs a chumpy Ch, v_template a chumpy
+    transpose of one, posedirs a chumpy Reshape, J_regressor a scipy csc_matrix as old scipy
+    pickled it (module scipy.sparse.csc, state with '_shape', 'format', ...)."""
 
     class Ch:
         pass
@@ -148,8 +178,11 @@ def chumpy_like_pickle(data: BodyModelData, protocol: int, monkeypatch: pytest.M
         content["posedirs"] = chumpy(Reshape, a=chumpy(Ch, x=data.posedirs.ravel()), newshape=data.posedirs.shape)
         content["J_regressor"] = sparse
         content["J_regressor_prior"] = sparse
-        raw = pickle.dumps(content, protocol=protocol)
-    assert b"chumpy.ch" in raw and b"scipy.sparse.csc" in raw
+        buffer = io.BytesIO()
+        Python2StylePickler(buffer, protocol=protocol).dump(content)
+    raw = buffer.getvalue()
+    assert b"chumpy.ch" in raw and b"scipy.sparse.csc" in raw and b"numpy.core.multiarray" in raw
+    assert b"_codecs" not in raw and b"numpy._core" not in raw
     return raw
 
 
