@@ -90,7 +90,7 @@ def _read_pkl(path: Path) -> dict[str, Any]:
     except InputError as err:
         raise InputError(f"{path}: {err}") from err
     except (pickle.UnpicklingError, EOFError, ValueError, TypeError, AttributeError, IndexError, KeyError,
-            UnicodeDecodeError, MemoryError) as err:  # fmt: skip
+            UnicodeDecodeError, MemoryError, RuntimeError) as err:  # fmt: skip
         raise InputError(f"{path}: not a readable SMPL pickle, truncated or corrupt ({type(err).__name__}: {err})") from err
     if not isinstance(content, dict):
         raise InputError(f"{path}: expected a pickled dict of SMPL arrays, got {type(content).__name__}")

@@ -22,8 +22,8 @@ from coin_warp.validate import InputError
 _PY2_MODULES = {"__builtin__": "builtins", "copy_reg": "copyreg"}
 
 
-def _array(value: Any, what: str) -> np.ndarray:
-    """A stand-in or array-like as a numpy array (``what`` names it in errors)."""
+def to_array(value: Any, what: str) -> np.ndarray:
+    """A value from ``load_restricted`` as a numpy array, stand-ins resolved (``what`` names it in errors)."""
     if isinstance(value, (_ChumpyStandIn, _SparseStandIn)):
         return value.to_array()
     try:
@@ -40,7 +40,7 @@ def _term(state: dict, key: str, cls: str) -> Any:
 
 
 def _operand(state: dict, cls: str) -> np.ndarray:
-    return _array(_term(state, "a", cls), f"chumpy.{cls}.a")
+    return to_array(_term(state, "a", cls), f"chumpy.{cls}.a")
 
 
 def _select(state: dict) -> np.ndarray:
@@ -49,14 +49,15 @@ def _select(state: dict) -> np.ndarray:
 
 
 def _concatenate(state: dict) -> np.ndarray:
-    parts = [_array(_term(state, name, "Concatenate"), f"chumpy.Concatenate.{name}") for name in _term(state, "dterms", "Concatenate")]
+    names = _term(state, "dterms", "Concatenate")
+    parts = [to_array(_term(state, name, "Concatenate"), f"chumpy.Concatenate.{name}") for name in names]
     return np.concatenate(parts, axis=_term(state, "axis", "Concatenate"))
 
 
 # chumpy classes that only hold an array or reorder one, by (module, class), and how each
 # computes its value from its pickled terms (chumpy's own compute_r, in numpy).
 _CHUMPY_VALUES: dict[tuple[str, str], Callable[[dict], np.ndarray]] = {
-    ("chumpy.ch", "Ch"): lambda s: _array(_term(s, "x", "Ch"), "chumpy.Ch.x"),
+    ("chumpy.ch", "Ch"): lambda s: to_array(_term(s, "x", "Ch"), "chumpy.Ch.x"),
     ("chumpy.reordering", "Reshape"): lambda s: _operand(s, "Reshape").reshape(_term(s, "newshape", "Reshape")),
     ("chumpy.reordering", "transpose"): lambda s: np.transpose(_operand(s, "transpose"), s.get("axes")),
     ("chumpy.reordering", "swapaxes"): lambda s: np.swapaxes(
@@ -110,9 +111,9 @@ class _SparseStandIn:
         if missing:
             raise InputError(f"{what}: its pickled state lacks {missing} (keys: {sorted(state)})")
         rows, cols = (int(n) for n in shape)
-        data = _array(state["data"], f"{what} data").astype(np.float64).ravel()
-        indices = _array(state["indices"], f"{what} indices").astype(np.int64).ravel()
-        indptr = _array(state["indptr"], f"{what} indptr").astype(np.int64).ravel()
+        data = to_array(state["data"], f"{what} data").astype(np.float64).ravel()
+        indices = to_array(state["indices"], f"{what} indices").astype(np.int64).ravel()
+        indptr = to_array(state["indptr"], f"{what} indptr").astype(np.int64).ravel()
         # csc: indptr runs over columns and indices are rows; csr the other way round
         outer, inner = (cols, rows) if self.layout == "csc" else (rows, cols)
         if (
@@ -224,8 +225,3 @@ def load_restricted(file: IO[bytes]) -> Any:
         InputError: the pickle names a global outside the table (nothing it names has run).
     """
     return _RestrictedUnpickler(file, encoding="latin1").load()
-
-
-def to_array(value: Any, what: str) -> np.ndarray:
-    """A value from ``load_restricted`` as a numpy array (chumpy/sparse stand-ins resolved)."""
-    return _array(value, what)

@@ -22,6 +22,7 @@ import torch
 
 from coin_warp.body import BodyModel, BodyModelData, skeleton
 from coin_warp.body import cli as body_cli
+from coin_warp.body import safe_pickle
 from coin_warp.body.files import (
     ROOT_PARENT_UINT32,
     read_body_arrays,
@@ -201,6 +202,49 @@ def test_reads_chumpy_pickle_without_chumpy_or_scipy(tmp_path, monkeypatch, prot
     assert read.name == path.name
 
 
+def _chumpy_reorderings():
+    a = np.arange(24.0).reshape(2, 3, 4)
+    return {
+        "Reshape": ({"newshape": (4, 6)}, a.reshape(4, 6)),
+        "transpose": ({"axes": (2, 0, 1)}, a.transpose(2, 0, 1)),
+        "swapaxes": ({"axis1": 0, "axis2": 2}, a.swapaxes(0, 2)),
+        "rollaxis": ({"axis": 2}, np.rollaxis(a, 2)),
+        "Select": ({"idxs": np.array([5, 1, 7, 0]), "preferred_shape": (2, 2)}, a.ravel()[[5, 1, 7, 0]].reshape(2, 2)),
+        "Concatenate": ({"dterms": ["m0", "m1"], "m1": a[:1] * 2, "axis": 0}, np.concatenate([a, a[:1] * 2])),
+    }
+
+
+@pytest.mark.parametrize("kind", list(_chumpy_reorderings()))
+def test_chumpy_reorderings_compute_their_array(tmp_path, monkeypatch, kind):
+    terms, expected = _chumpy_reorderings()[kind]
+
+    class Ch:
+        pass
+
+    reordering = type(kind, (), {})
+    with fake_modules(monkeypatch, {"chumpy.ch": [Ch], "chumpy.reordering": [reordering]}):
+        inner = Ch.__new__(Ch)
+        inner.__dict__.update(x=np.arange(24.0).reshape(2, 3, 4))
+        outer = reordering.__new__(reordering)
+        operand = {"m0": inner} if kind == "Concatenate" else {"a": inner}
+        outer.__dict__.update(operand, **terms)
+        raw = pickle.dumps({"value": outer}, protocol=2)
+    value = safe_pickle.load_restricted(io.BytesIO(raw))["value"]
+    np.testing.assert_array_equal(safe_pickle.to_array(value, "value"), expected)
+
+
+def test_chumpy_object_without_its_array(monkeypatch):
+    class Ch:
+        pass
+
+    with fake_modules(monkeypatch, {"chumpy.ch": [Ch]}):
+        empty = Ch.__new__(Ch)
+        empty.__dict__.update(_itr=None)
+        raw = pickle.dumps(empty, protocol=2)
+    with pytest.raises(InputError, match="chumpy.Ch object: its pickled state lacks 'x'"):
+        safe_pickle.to_array(safe_pickle.load_restricted(io.BytesIO(raw)), "value")
+
+
 @pytest.mark.parametrize("layout", ["csc_matrix", "csr_matrix", "csr_array"])
 @pytest.mark.parametrize("protocol", [2, 4])
 def test_reads_real_scipy_sparse_regressor(tmp_path, monkeypatch, layout, protocol):
@@ -262,13 +306,32 @@ def test_refuses_pickles_that_call_code(tmp_path, payload, protocol):
     assert not marker.exists(), "the pickle's code ran"
 
 
+class _CallThenSet(_Call):
+    """Pickles as ``function(*args).__setstate__(state)``."""
+
+    def __init__(self, function, args, state):
+        super().__init__(function, *args)
+        self.state = state
+
+    def __reduce__(self):
+        return self.function, self.args, self.state
+
+
 def test_refuses_allowed_helpers_used_as_gadgets(tmp_path):
     # copyreg._reconstructor and _codecs.encode are allowed, but only for what pickles of
-    # stand-ins and bytes need.
-    for gadget in (_Call(copyreg._reconstructor, np.ndarray, object, None), _Call(codecs.encode, "x", "rot13")):
+    # stand-ins and bytes need; numpy refuses raw bytes posing as object pointers.
+    reconstruct = np.zeros(1).__reduce__()[0]
+    gadgets = {
+        "reconstructor": _Call(copyreg._reconstructor, np.ndarray, object, None),
+        "codecs": _Call(codecs.encode, "x", "rot13"),
+        "object-array-from-bytes": _CallThenSet(
+            reconstruct, (np.ndarray, (0,), b"b"), (1, (1,), np.dtype("O"), False, b"\x01" * 8)
+        ),
+    }
+    for name, gadget in gadgets.items():
         path = tmp_path / "g.pkl"
         path.write_bytes(pickle.dumps({"v_template": gadget}, protocol=2))
-        with pytest.raises(InputError, match="refused"):
+        with pytest.raises(InputError, match="refused|corrupt"):
             read_body_file(path)
 
 
