@@ -234,14 +234,32 @@ def _write_atomically(path: str | os.PathLike, suffix: str, write: Callable[[IO[
     return path
 
 
+class _PortablePickler(pickle._Pickler):  # the pure-Python Pickler: its save_global can be overridden
+    """Names numpy's pickle helpers by their NumPy-1 home, ``numpy.core``.
+
+    NumPy 2 pickles arrays through ``numpy._core.multiarray._reconstruct``, a module NumPy 1
+    lacks; NumPy 2 still resolves the old ``numpy.core.multiarray`` name for pickles (without a
+    deprecation warning), so a file written this way loads under either.
+    """
+
+    def save_global(self, obj: Any, name: str | None = None) -> None:
+        module = getattr(obj, "__module__", None) or ""
+        if not module.startswith("numpy._core."):
+            super().save_global(obj, name)
+            return
+        name = name or obj.__qualname__
+        self.write(pickle.GLOBAL + f"numpy.core.{module[len('numpy._core.'):]}\n{name}\n".encode("ascii"))
+        self.memoize(obj)
+
+
 def write_body_pkl(data: BodyModelData, path: str | os.PathLike) -> Path:
     """Write ``data`` as an SMPL-format ``.pkl`` (plain numpy arrays: no chumpy, no scipy).
 
-    ``smplx.SMPL(model_path=path)`` loads it (given a file, smplx opens it directly); the root's
-    parent is stored as 4294967295 like SMPL's.  Returns the path written.
+    ``smplx.SMPL(model_path=path)`` loads it (given a file, smplx opens it directly), under
+    NumPy 1 or 2; the root's parent is stored as 4294967295 like SMPL's.  Returns the path written.
     """
     arrays = body_arrays(data)
-    return _write_atomically(path, ".pkl", lambda file: pickle.dump(arrays, file, protocol=PICKLE_PROTOCOL))
+    return _write_atomically(path, ".pkl", lambda file: _PortablePickler(file, protocol=PICKLE_PROTOCOL).dump(arrays))
 
 
 def write_body_npz(data: BodyModelData, path: str | os.PathLike) -> Path:

@@ -514,18 +514,19 @@ def test_written_pkl_is_plain_numpy_smpl_format(tmp_path):
     assert content["kintree_table"][0, 0] == ROOT_PARENT_UINT32
     np.testing.assert_array_equal(content["kintree_table"][0, 1:], skeleton.PARENTS[1:])
     np.testing.assert_allclose(content["J"], data.J_regressor @ data.v_template)
-    assert b"chumpy" not in path.read_bytes() and b"scipy" not in path.read_bytes()
+    raw = path.read_bytes()
+    assert b"chumpy" not in raw and b"scipy" not in raw
+    assert b"numpy.core.multiarray\n_reconstruct" in raw and b"numpy._core" not in raw  # NumPy 1 reads it too
 
 
 def test_failed_write_leaves_the_old_file(tmp_path, monkeypatch):
     old, new = random_body_data(seed=1), random_body_data(seed=2)
     path = write_body_pkl(old, tmp_path / "m.pkl")
 
-    def broken_dump(obj, file, protocol=None):
-        file.write(b"half a pickle")
+    def disk_full(fd):
         raise OSError("disk full")
 
-    monkeypatch.setattr("coin_warp.body.files.pickle.dump", broken_dump)
+    monkeypatch.setattr("coin_warp.body.files.os.fsync", disk_full)  # fails after the bytes are written
     with pytest.raises(OSError, match="disk full"):
         write_body_pkl(new, path)
     assert_same_body(read_body_file(path), old)
