@@ -502,6 +502,7 @@ def test_round_trip(tmp_path, suffix):
     read = read_body_file(path)
     assert_same_body(read, data)
     assert read.name == f"out{suffix}"
+    assert str(read_body_arrays(path)["bs_style"]) == "lbs"  # the extra keys travel too
     assert os.listdir(path.parent) == [path.name], "a temporary file was left behind"
 
 
