@@ -116,8 +116,9 @@ def _numeric(arrays: dict[str, Any], key: str, path: Path, dtype) -> np.ndarray:
         return np.asarray(safe_pickle.to_array(arrays[key], key), dtype=dtype)
     except InputError as err:
         raise InputError(f"{path}: key '{key}': {err}") from err
-    except (TypeError, ValueError) as err:
-        raise InputError(f"{path}: key '{key}' is not a numeric array ({err})") from err
+    except (TypeError, ValueError, IndexError, RecursionError, MemoryError) as err:
+        # a value that numpy cannot take, or a chumpy/sparse state that does not add up
+        raise InputError(f"{path}: key '{key}' is not a numeric array ({type(err).__name__}: {err})") from err
 
 
 def _integers(arrays: dict[str, Any], key: str, path: Path) -> np.ndarray:

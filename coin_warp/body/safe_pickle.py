@@ -111,6 +111,8 @@ class _SparseStandIn:
         if missing:
             raise InputError(f"{what}: its pickled state lacks {missing} (keys: {sorted(state)})")
         rows, cols = (int(n) for n in shape)
+        if rows < 0 or cols < 0:
+            raise InputError(f"{what}: negative shape {(rows, cols)}")
         data = to_array(state["data"], f"{what} data").astype(np.float64).ravel()
         indices = to_array(state["indices"], f"{what} indices").astype(np.int64).ravel()
         indptr = to_array(state["indptr"], f"{what} indptr").astype(np.int64).ravel()

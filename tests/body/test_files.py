@@ -245,6 +245,22 @@ def test_chumpy_object_without_its_array(monkeypatch):
         safe_pickle.to_array(safe_pickle.load_restricted(io.BytesIO(raw)), "value")
 
 
+def test_chumpy_cycle_is_an_input_error(tmp_path, monkeypatch):
+    class Reshape:
+        pass
+
+    with fake_modules(monkeypatch, {"chumpy.reordering": [Reshape]}):
+        loop = Reshape.__new__(Reshape)
+        loop.__dict__.update(a=loop, newshape=(-1, 3))  # its own operand
+        content = smpl_dict(random_body_data())
+        content["v_template"] = loop
+        raw = pickle.dumps(content, protocol=2)
+    path = tmp_path / "loop.pkl"
+    path.write_bytes(raw)
+    with pytest.raises(InputError, match=r"loop\.pkl: key 'v_template' is not a numeric array \(RecursionError"):
+        read_body_file(path)
+
+
 @pytest.mark.parametrize("layout", ["csc_matrix", "csr_matrix", "csr_array"])
 @pytest.mark.parametrize("protocol", [2, 4])
 def test_reads_real_scipy_sparse_regressor(tmp_path, monkeypatch, layout, protocol):
