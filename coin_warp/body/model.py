@@ -51,7 +51,7 @@ class BodyModel(torch.nn.Module):
             raise InputError(f"num_betas: expected 1..{data.num_betas} for {data.name}, got {num_betas}")
         self.name = data.name
         self.num_betas = num_betas
-        as_t = lambda a: torch.as_tensor(np.ascontiguousarray(a), dtype=dtype)  # noqa: E731
+        as_t = lambda a: torch.tensor(np.asarray(a), dtype=dtype)  # noqa: E731  (a copy: data stays untouched)
         V = data.num_vertices
         shapedirs = data.shapedirs[:, :, :num_betas]
         self.register_buffer("v_template", as_t(data.v_template))  # (V, 3)
