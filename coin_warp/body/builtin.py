@@ -62,15 +62,17 @@ def build_body_arrays(*, progress: bool | None = None) -> dict[str, np.ndarray]:
         bar.set_postfix_str("pose correctives")
         posedirs = blendshapes.pose_correctives(verts, surface.vertex_normals(verts, faces), weights)
         bar.update()
-    return {
+    arrays = {
         "v_template": verts,
-        "faces": faces.astype(np.int64),
         "shapedirs": shapedirs,
         "posedirs": posedirs,
         "J_regressor": regressor,
         "weights": weights,
-        "parents": skeleton.PARENTS.copy(),
     }
+    # Round to float32 precision (kept as float64, SMPL's dtype): machines whose maths
+    # libraries differ in the last bit of a float64 then still give the same arrays.
+    arrays = {k: a.astype(np.float32).astype(np.float64) for k, a in arrays.items()}
+    return arrays | {"faces": faces.astype(np.int64), "parents": skeleton.PARENTS.copy()}
 
 
 def _read_cache(path: str) -> dict[str, np.ndarray] | None:

@@ -98,7 +98,7 @@ def test_feet_on_the_ground(builtin_data):
 
 def test_regressor_reproduces_the_rest_joints(builtin_data):
     R = builtin_data.J_regressor
-    np.testing.assert_allclose(R.sum(axis=1), 1.0, atol=1e-12)
+    np.testing.assert_allclose(R.sum(axis=1), 1.0, atol=1e-6)
     assert np.abs(R @ builtin_data.v_template - skeleton.REST_JOINTS).max() < 1e-3
     assert R.min() > -0.05  # close to a convex combination: joints stay inside under shape changes
     # each joint's support is local: within 20 cm of the joint
@@ -110,7 +110,7 @@ def test_regressor_reproduces_the_rest_joints(builtin_data):
 def test_weights_valid_and_smooth_over_the_mesh(builtin_data):
     W = builtin_data.weights
     assert W.min() >= 0.0
-    np.testing.assert_allclose(W.sum(axis=1), 1.0, atol=1e-12)
+    np.testing.assert_allclose(W.sum(axis=1), 1.0, atol=1e-6)
     assert (W > 0).sum(axis=1).max() <= 4
     edges = trimesh.Trimesh(builtin_data.v_template, builtin_data.faces, process=False).edges_unique
     assert np.abs(W[edges[:, 0]] - W[edges[:, 1]]).max() < 0.3

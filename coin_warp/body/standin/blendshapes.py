@@ -45,20 +45,26 @@ def _scaled(axes, amount):
 # name -> (offset changes {joints: per-axis}, part changes {joints: per-axis}, front only)
 # per unit beta, which is about one standard deviation of adults.  Ordered by effect size
 # (the RMS vertex displacement, which tests/body/test_builtin.py checks is non-increasing).
+SPINE = (_J("spine1"), _J("spine2"), _J("spine3"), _J("neck"))
 SHAPE_DIRECTIONS = (
     ("stature", {ALL: _scaled(_ISO, 0.035)}, {ALL: _scaled(_ISO, 0.035)}, False),
-    ("leg length vs torso", {SHINS + _PAIR("ankle"): _scaled(_Y, 0.04), (_J("spine1"), _J("spine2"), _J("spine3"), _J("neck")): _scaled(_Y, -0.03)},
+    ("leg length vs torso",
+     {SHINS + _PAIR("ankle"): _scaled(_Y, 0.04), SPINE: _scaled(_Y, -0.03)},
      {THIGHS + SHINS: _scaled(_Y, 0.04), TORSO: _scaled(_Y, -0.03)}, False),
-    ("shoulder width", {COLLARS + UPPER_ARMS: _scaled(_X, 0.10)},
+    ("shoulder width",
+     {COLLARS + UPPER_ARMS: _scaled(_X, 0.10)},
      {COLLARS: _scaled(_X, 0.10), (_J("spine3"),): _scaled(_X, 0.04)}, False),
-    ("arm length", {FOREARMS + HANDS: _scaled(_X, 0.05)},
+    ("weight",
+     {THIGHS + UPPER_ARMS: _scaled(_X, 0.04)},
+     {TORSO: _scaled(_RAD_V, 0.10), THIGHS: _scaled(_RAD_V, 0.09), SHINS: _scaled(_RAD_V, 0.06),
+      UPPER_ARMS: _scaled(_RAD_H, 0.08), FOREARMS: _scaled(_RAD_H, 0.05), NECK: _scaled(_RAD_V, 0.06)}, False),
+    ("arm length",
+     {FOREARMS + HANDS: _scaled(_X, 0.05)},
      {UPPER_ARMS + FOREARMS: _scaled(_X, 0.05), HANDS: _scaled(_X, 0.04)}, False),
-    ("weight", {THIGHS + UPPER_ARMS: _scaled(_X, 0.04)},
-     {TORSO: _scaled(_RAD_V, 0.07), THIGHS: _scaled(_RAD_V, 0.07), SHINS: _scaled(_RAD_V, 0.05),
-      UPPER_ARMS: _scaled(_RAD_H, 0.06), FOREARMS: _scaled(_RAD_H, 0.04), NECK: _scaled(_RAD_V, 0.05)}, False),
     ("hip width", {THIGHS: _scaled(_X, 0.10)}, {(_J("pelvis"),): _scaled(_X, 0.08)}, False),
     ("belly", {}, {(_J("spine1"),): _scaled(_Z, 0.25), (_J("pelvis"), _J("spine2")): _scaled(_Z, 0.12)}, True),
-    ("limb thickness", {}, {THIGHS + SHINS: _scaled(_RAD_V, 0.06), UPPER_ARMS + FOREARMS: _scaled(_RAD_H, 0.07)}, False),
+    ("limb thickness", {},
+     {THIGHS + SHINS: _scaled(_RAD_V, 0.06), UPPER_ARMS + FOREARMS: _scaled(_RAD_H, 0.07)}, False),
     ("chest depth", {}, {(_J("spine2"), _J("spine3")): _scaled(_Z, 0.08)}, False),
     ("head size", {HEAD: _scaled(_Y, 0.03)}, {HEAD: _scaled(_ISO, 0.05), NECK: _scaled(_RAD_V, 0.03)}, False),
 )  # fmt: skip
