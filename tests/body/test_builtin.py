@@ -53,7 +53,7 @@ def test_one_closed_outward_genus0_surface(builtin_data):
     assert len(np.unique(np.sort(builtin_data.faces, axis=1), axis=0)) == len(builtin_data.faces)
     # no slivers: every triangle has a real area and no tiny angle
     assert mesh.area_faces.min() > 1e-6
-    assert np.degrees(mesh.face_angles.min()) > 5.0
+    assert np.degrees(mesh.face_angles.min()) > 10.0
 
 
 def test_cached_read_only_and_same_as_a_fresh_build(builtin_data, tmp_path, monkeypatch):

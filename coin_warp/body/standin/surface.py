@@ -5,7 +5,8 @@
 2. Split the longest edges (an independent set per pass, new vertices projected onto the
    field) until the count is exact.  Each split of a closed genus-0 mesh adds one vertex and
    two faces, so F = 2 V - 4 holds throughout: 6890 vertices give 13776 triangles.
-3. Tangential Laplacian relaxation with projection back onto the surface evens the triangles.
+3. Tangential Laplacian relaxation with projection back onto the surface, and edge flips
+   towards valence 6, even the triangles.
 
 Vertices and faces are put in a canonical order (sorted) right after extraction and again at
 the end, so nothing depends on the extractor's internal order.
@@ -140,6 +141,63 @@ def split_longest_edges(
     return verts, faces
 
 
+def _min_angle(p: np.ndarray, q: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """Smallest corner angle [rad] of triangles (p, q, r), each (N, 3)."""
+    def corner(o, u, w):
+        a, b = u - o, w - o
+        cos = np.sum(a * b, axis=1) / np.maximum(np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-18)
+        return np.arccos(np.clip(cos, -1.0, 1.0))
+
+    return np.minimum(np.minimum(corner(p, q, r), corner(q, r, p)), corner(r, p, q))
+
+
+def flip_edges_to_even_valence(verts: np.ndarray, faces: np.ndarray, passes: int = 8) -> np.ndarray:
+    """Flip edges where that brings the four vertices' valences closer to 6.
+
+    Splits leave valence-4 vertices; flips even them out (V and F are unchanged).  A flip is
+    taken only where the new edge is not already there, the two new triangles keep facing
+    the same way and their smallest angle is no worse than before.
+    """
+    faces = faces.copy()
+    V = len(verts)
+    for _ in range(passes):
+        edges, halves = edge_faces(faces, V)
+        f1, c1 = halves[:, 0] // 3, halves[:, 0] % 3
+        f2, c2 = halves[:, 1] // 3, halves[:, 1] % 3
+        a, b = faces[f1, c1], faces[f1, (c1 + 1) % 3]
+        c, d = faces[f1, (c1 + 2) % 3], faces[f2, (c2 + 2) % 3]
+        val = np.bincount(faces.reshape(-1), minlength=V)
+        dev = lambda x: (x - 6.0) ** 2  # noqa: E731
+        gain = (dev(val[a]) + dev(val[b]) + dev(val[c]) + dev(val[d])
+                - dev(val[a] - 1) - dev(val[b] - 1) - dev(val[c] + 1) - dev(val[d] + 1))  # fmt: skip
+        existing = np.sort(edges[:, 0] * V + edges[:, 1])
+        new_key = np.minimum(c, d) * V + np.maximum(c, d)
+        pos = np.minimum(np.searchsorted(existing, new_key), len(existing) - 1)
+        P = verts
+        old_normal = np.cross(P[b] - P[a], P[c] - P[a]) + np.cross(P[a] - P[b], P[d] - P[b])
+        n1, n2 = np.cross(P[d] - P[a], P[c] - P[a]), np.cross(P[b] - P[d], P[c] - P[d])
+        unit = lambda x: x / np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-18)  # noqa: E731
+        facing = np.minimum(np.sum(unit(n1) * unit(old_normal), 1), np.sum(unit(n2) * unit(old_normal), 1))
+        old_angle = np.minimum(_min_angle(P[a], P[b], P[c]), _min_angle(P[b], P[a], P[d]))
+        new_angle = np.minimum(_min_angle(P[a], P[d], P[c]), _min_angle(P[d], P[b], P[c]))
+        ok = (gain > 0) & (existing[pos] != new_key) & (facing > 0.8) & (new_angle >= old_angle)
+        candidates = np.flatnonzero(ok)
+        candidates = candidates[np.lexsort((candidates, -gain[candidates]))]  # best first
+        touched = np.zeros(V, dtype=bool)
+        chosen = []
+        for e in candidates:  # vertex-disjoint flips, so the valences above stay true
+            quad = (a[e], b[e], c[e], d[e])
+            if not touched[list(quad)].any():
+                touched[list(quad)] = True
+                chosen.append(e)
+        if not chosen:
+            break
+        e = np.array(chosen)
+        faces[f1[e]] = np.stack([a[e], d[e], c[e]], axis=1)
+        faces[f2[e]] = np.stack([d[e], b[e], c[e]], axis=1)
+    return faces
+
+
 def vertex_normals(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(V, 3) unit area-weighted vertex normals."""
     fn = np.cross(verts[faces[:, 1]] - verts[faces[:, 0]], verts[faces[:, 2]] - verts[faces[:, 0]])
@@ -172,7 +230,7 @@ def relax(sdf: BodySDF, verts: np.ndarray, faces: np.ndarray, iterations: int, s
 
 
 def build_surface(
-    sdf: BodySDF, target_vertices: int, *, relax_iterations: int = 6
+    sdf: BodySDF, target_vertices: int, *, relax_iterations: int = 4
 ) -> tuple[np.ndarray, np.ndarray]:
     """A closed genus-0 mesh of ``sdf``'s zero set with exactly ``target_vertices`` vertices.
 
@@ -198,5 +256,7 @@ def build_surface(
         raise RuntimeError(f"stand-in body surface has Euler number {euler}, not 2 (a tunnel or a hole)")
     verts = sdf.project(verts)
     verts, faces = split_longest_edges(sdf, verts, faces, target_vertices)
+    verts = relax(sdf, verts, faces, relax_iterations)
+    faces = flip_edges_to_even_valence(verts, faces)
     verts = relax(sdf, verts, faces, relax_iterations)
     return canonical_order(verts, faces)
