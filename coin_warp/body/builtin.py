@@ -6,8 +6,9 @@ coin-warp runs and is tested without SMPL's files.  It is a stand-in, not SMPL: 
 have SMPL point ``load_body_model`` at their own files.  See docs/body.md.
 
 Generation (coin_warp.body.standin) is deterministic float64 numpy on the CPU plus Warp's CPU
-marching cubes, and takes seconds; the result is cached in memory and in an ``.npz`` under
-``$COIN_WARP_CACHE`` (default ``~/.cache/coin_warp``), keyed by ``GENERATOR_VERSION``.
+marching cubes, and takes seconds; the result is cached in memory and in a compressed
+``.npz`` (5 MB) under ``$COIN_WARP_CACHE`` (default ``~/.cache/coin_warp``), keyed by
+``GENERATOR_VERSION``.
 """
 from __future__ import annotations
 
@@ -57,7 +58,7 @@ def build_body_arrays(*, progress: bool | None = None) -> dict[str, np.ndarray]:
         regressor = rig.joint_regressor(verts)
         bar.update()
         bar.set_postfix_str("shape directions")
-        shapedirs = blendshapes.shape_directions(verts, weights)
+        shapedirs, _ = blendshapes.shape_directions(verts, weights)
         bar.update()
         bar.set_postfix_str("pose correctives")
         posedirs = blendshapes.pose_correctives(verts, surface.vertex_normals(verts, faces), weights)
@@ -96,7 +97,7 @@ def _write_cache(path: str, arrays: dict[str, np.ndarray]) -> None:
         fd, tmp = tempfile.mkstemp(dir=folder, prefix=".builtin_body_", suffix=".npz")
         try:
             with os.fdopen(fd, "wb") as f:
-                np.savez(f, generator_version=np.int64(GENERATOR_VERSION), **arrays)
+                np.savez_compressed(f, generator_version=np.int64(GENERATOR_VERSION), **arrays)
             os.replace(tmp, path)
         except BaseException:
             os.unlink(tmp)

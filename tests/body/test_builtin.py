@@ -203,3 +203,10 @@ def test_picture_rejects_bad_pose_count(builtin_data, tmp_path):
 
     with pytest.raises(InputError, match="num_random_poses"):
         render_body_sheet(BodyModel(builtin_data), tmp_path / "x.png", num_random_poses=-1)
+
+
+def test_regressed_joints_follow_the_shaped_skeleton(builtin_data):
+    _, skeleton_dirs = blendshapes.shape_directions(builtin_data.v_template, builtin_data.weights)
+    regressed = np.einsum("jv,vkb->jkb", builtin_data.J_regressor, builtin_data.shapedirs)
+    # within 1 cm per unit beta of where the parametric body puts each joint
+    assert np.linalg.norm(regressed - skeleton_dirs, axis=1).max() < 0.01

@@ -82,10 +82,18 @@ def _expand(table: dict) -> np.ndarray:
     return out
 
 
-def shape_directions(verts: np.ndarray, weights: np.ndarray, joints: np.ndarray = skeleton.REST_JOINTS) -> np.ndarray:
-    """(V, 3, 10) shape directions [m per unit beta] of the template ``verts``."""
+def shape_directions(
+    verts: np.ndarray, weights: np.ndarray, joints: np.ndarray = skeleton.REST_JOINTS
+) -> tuple[np.ndarray, np.ndarray]:
+    """Shape directions [m per unit beta] of the template ``verts`` and of its skeleton.
+
+    Returns:
+        (V, 3, 10) vertex directions (SMPL's shapedirs) and (24, 3, 10) the changes of the
+        parametric skeleton itself, which the regressed joints should follow.
+    """
     parents = skeleton.PARENTS
     dirs = np.zeros((len(verts), 3, len(SHAPE_DIRECTIONS)))
+    joint_dirs = np.zeros((skeleton.NUM_JOINTS, 3, len(SHAPE_DIRECTIONS)))
     soles = verts[:, 1] < SOLE_HEIGHT
     for k, (_, offsets, parts, front_only) in enumerate(SHAPE_DIRECTIONS):
         dS, dT = _expand(offsets), _expand(parts)
@@ -97,9 +105,11 @@ def shape_directions(verts: np.ndarray, weights: np.ndarray, joints: np.ndarray 
         if front_only:
             local = local * np.array([1.0, 1.0, 0.0]) + np.maximum(local, 0.0) * np.array([0.0, 0.0, 1.0])
         d = np.einsum("vj,vjk->vk", weights, dJ[None] + dT[None] * local)
-        d[:, 1] -= d[soles, 1].mean()
-        dirs[:, :, k] = d
-    return dirs
+        lift = d[soles, 1].mean()
+        d[:, 1] -= lift
+        dJ[:, 1] -= lift
+        dirs[:, :, k], joint_dirs[:, :, k] = d, dJ
+    return dirs, joint_dirs
 
 
 def _bend_directions() -> np.ndarray:
