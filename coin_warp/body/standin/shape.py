@@ -190,32 +190,30 @@ def body_primitives() -> list:
         Ellipsoid((0.0, 1.585, 0.110), (0.014, 0.024, 0.018), J("head")),
     ]
     for s in (1.0, -1.0):
-        hip, knee, ankle, foot = (_j(_side(n, s)) for n in ("hip", "knee", "ankle", "foot"))
-        collar, shoulder, elbow, wrist, hand = (
-            _j(_side(n, s)) for n in ("collar", "shoulder", "elbow", "wrist", "hand")
+        hip, knee, ankle, shoulder, elbow, wrist = (
+            tuple(_j(_side(n, s))) for n in ("hip", "knee", "ankle", "shoulder", "elbow", "wrist")
         )
         mx = lambda x, y, z: (s * x, y, z)  # noqa: E731  (mirror a left-side point)
         prims += [
             Ellipsoid(mx(0.070, 0.895, -0.060), (0.075, 0.085, 0.065), J("pelvis")),  # buttock
             # leg: thigh, calf (knee -> calf bulge -> ankle)
-            RoundCone(tuple(hip + [0.0, -0.02, 0.0]), tuple(knee), 0.082, 0.054, J(_side("hip", s))),
-            RoundCone(tuple(knee), mx(0.097, 0.350, -0.018), 0.054, 0.056, J(_side("knee", s))),
-            RoundCone(mx(0.097, 0.350, -0.018), tuple(ankle), 0.056, 0.034, J(_side("knee", s))),
+            RoundCone((hip[0], hip[1] - 0.02, hip[2]), knee, 0.082, 0.054, J(_side("hip", s))),
+            RoundCone(knee, mx(0.097, 0.350, -0.018), 0.054, 0.056, J(_side("knee", s))),
+            RoundCone(mx(0.097, 0.350, -0.018), ankle, 0.056, 0.034, J(_side("knee", s))),
             # foot: heel to ball (ankle's bone), ball to toes (foot's bone); soles on y = 0
             RoundCone(mx(0.100, 0.034, -0.062), mx(0.110, 0.030, 0.100), 0.034, 0.030,
                       J(_side("ankle", s)), squash_x=1.35),
             RoundCone(mx(0.110, 0.030, 0.100), mx(0.115, 0.020, 0.165), 0.030, 0.020,
                       J(_side("foot", s)), squash_x=1.55),
             # shoulder girdle (collar bone), upper arm, forearm
-            RoundCone(mx(0.035, 1.395, -0.020), tuple(shoulder), 0.060, 0.055, J(_side("collar", s))),
-            RoundCone(tuple(shoulder), tuple(elbow), 0.050, 0.038, J(_side("shoulder", s))),
-            RoundCone(tuple(elbow), tuple(wrist), 0.039, 0.027, J(_side("elbow", s))),
+            RoundCone(mx(0.035, 1.395, -0.020), shoulder, 0.060, 0.055, J(_side("collar", s))),
+            RoundCone(shoulder, elbow, 0.050, 0.038, J(_side("shoulder", s))),
+            RoundCone(elbow, wrist, 0.039, 0.027, J(_side("elbow", s))),
             # mitten hand, palm down: palm (wrist's bone), fingers (hand's bone), thumb forward
             RoundBox(mx(0.740, 1.405, -0.012), (0.035, 0.004, 0.030), 0.012, J(_side("wrist", s))),
             RoundBox(mx(0.820, 1.403, -0.015), (0.040, 0.001, 0.028), 0.011, J(_side("hand", s))),
             RoundCone(mx(0.725, 1.398, 0.020), mx(0.775, 1.392, 0.055), 0.014, 0.012, J(_side("wrist", s))),
         ]  # fmt: skip
-        del collar, wrist, hand, foot
     return prims
 
 
