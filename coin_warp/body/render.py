@@ -19,7 +19,8 @@ from coin_warp.validate import InputError
 PANEL_SIZE = (360, 420)  # (width, height) [px] of one view
 _SKIN = np.array([150, 175, 225], dtype=np.float64)  # BGR
 _BACKGROUND = (245, 245, 245)
-_LIGHT = np.array([0.35, 0.55, 1.0]) / np.linalg.norm([0.35, 0.55, 1.0])  # towards the light
+_KEY_LIGHT = np.array([0.35, 0.55, 1.0]) / np.linalg.norm([0.35, 0.55, 1.0])  # towards the light
+_FILL_LIGHT = np.array([-0.3, -0.4, 1.0]) / np.linalg.norm([-0.3, -0.4, 1.0])  # lifts the shadows
 
 # Joint-angle ranges [rad] of the random poses: (joint, axis) -> (low, high), on top of a
 # small random jitter everywhere, so the poses bend the joints the way people do.
@@ -65,7 +66,8 @@ def rasterise(vertices: np.ndarray, faces: np.ndarray, size: tuple[int, int], *,
     normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
     visible = normal[:, 2] > 0.0  # facing the camera (which looks along -z from +z)
-    shade = 0.3 + 0.7 * np.clip(normal @ _LIGHT, 0.0, 1.0)
+    shade = 0.3 + 0.55 * np.clip(normal @ _KEY_LIGHT, 0.0, 1.0) + 0.25 * np.clip(normal @ _FILL_LIGHT, 0.0, 1.0)
+    shade = np.minimum(shade, 1.0)
     depth = tri[:, :, 2].mean(axis=1)
     pts = np.round(px[faces] * 16).astype(np.int32)  # 4 fractional bits for cv2
     for f in np.flatnonzero(visible)[np.argsort(depth[visible], kind="stable")]:  # back to front

@@ -43,12 +43,27 @@ def test_smpl_shapes_and_dtypes(builtin_data):
     np.testing.assert_array_equal(d.parents, skeleton.PARENTS)
 
 
+def _vertex_fans(faces: np.ndarray, num_vertices: int) -> int:
+    """How many fans of triangles meet at the vertices (one per vertex on a 2-manifold)."""
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import connected_components
+
+    corners = np.arange(faces.size)
+    v, w = faces.reshape(-1), faces[:, [2, 0, 1]].reshape(-1)  # corner's vertex, previous vertex
+    # the next corner round v is where the half-edge v -> w starts
+    start = {(int(a), int(b)): c for c, (a, b) in enumerate(zip(v, faces[:, [1, 2, 0]].reshape(-1)))}
+    nxt = np.array([start[(int(a), int(b))] for a, b in zip(v, w)])
+    graph = sp.coo_matrix((np.ones(faces.size), (corners, nxt)), shape=(faces.size, faces.size))
+    return connected_components(graph, directed=False)[0]
+
+
 def test_one_closed_outward_genus0_surface(builtin_data):
     mesh = trimesh.Trimesh(builtin_data.v_template, builtin_data.faces, process=False)
     assert mesh.is_watertight
     assert mesh.is_winding_consistent
     assert mesh.euler_number == 2
     assert mesh.body_count == 1
+    assert _vertex_fans(builtin_data.faces, 6890) == 6890  # no pinched vertices
     assert mesh.volume > 0.04  # outward winding, and about 60 litres of body
     assert len(np.unique(np.sort(builtin_data.faces, axis=1), axis=0)) == len(builtin_data.faces)
     # no slivers: every triangle has a real area and no tiny angle
