@@ -225,3 +225,15 @@ def test_regressed_joints_follow_the_shaped_skeleton(builtin_data):
     regressed = np.einsum("jv,vkb->jkb", builtin_data.J_regressor, builtin_data.shapedirs)
     # within 1 cm per unit beta of where the parametric body puts each joint
     assert np.linalg.norm(regressed - skeleton_dirs, axis=1).max() < 0.01
+
+
+def test_rest_joints_lie_inside_the_body(builtin_data):
+    # generalised winding number (Van Oosterom & Strackee solid angles): 1 inside, 0 outside
+    tri = builtin_data.v_template[builtin_data.faces][None] - skeleton.REST_JOINTS[:, None, None]
+    a, b, c = tri[:, :, 0], tri[:, :, 1], tri[:, :, 2]
+    la, lb, lc = (np.linalg.norm(x, axis=-1) for x in (a, b, c))
+    num = np.einsum("jfk,jfk->jf", a, np.cross(b, c))
+    den = la * lb * lc + np.einsum("jfk,jfk->jf", a, b) * lc + np.einsum("jfk,jfk->jf", b, c) * la
+    den += np.einsum("jfk,jfk->jf", c, a) * lb
+    winding = np.arctan2(num, den).sum(axis=1) / (2.0 * np.pi)
+    np.testing.assert_allclose(winding, 1.0, atol=1e-6)
