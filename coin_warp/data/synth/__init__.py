@@ -1,0 +1,1 @@
+"""The synthetic world: procedural motions, cameras, scenes and the observation simulator."""
