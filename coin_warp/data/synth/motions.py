@@ -53,6 +53,7 @@ class MotionClip:
         skeleton.CONTACT_JOINTS (left/right ankle, left/right toe): on the ground and still
     fps: frames per second                             kind: the recipe's name (MOTION_KINDS)
     joints: (T, 24, 3) world joint positions [m] from the body the clip was made with
+    sole_heights: (4,) heights of the contact joints above the ground when standing [m]
     """
 
     global_orient: np.ndarray
@@ -63,6 +64,7 @@ class MotionClip:
     fps: float = 30.0
     kind: str = ""
     joints: np.ndarray | None = field(default=None, repr=False)
+    sole_heights: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def num_frames(self) -> int:
@@ -207,7 +209,7 @@ def _walk_gait(rng) -> _Gait:
     return _Gait(
         duty=rng.uniform(0.56, 0.62), hip_strike=d(22) * stride, hip_toe_off=-d(13) * stride, hip_swing=d(8),
         knee_base=d(rng.uniform(2, 6)), knee_load=d(rng.uniform(3, 7)), knee_swing=d(rng.uniform(45, 58)),
-        foot_strike=-d(rng.uniform(4, 10)), foot_push=d(rng.uniform(20, 32)), heel_off=rng.uniform(0.3, 0.4),
+        foot_strike=-d(rng.uniform(4, 10)), foot_push=d(rng.uniform(10, 18)), heel_off=rng.uniform(0.38, 0.46),
         lean=0.0, elbow=None, arm_gain=1.0,
     )  # fmt: skip
 
@@ -309,7 +311,7 @@ def _plan_side_step(T, fps, rng, style) -> _Plan:
     duty = rng.uniform(0.55, 0.62)
     cadence = rng.uniform(0.7, 1.0) * (1 + 0.06 * curves.slow_noise(rng, T, fps, 4.0))
     phase = rng.uniform(0, 0.5) + np.concatenate([[0.0], np.cumsum(cadence[1:] / fps)])
-    reach = d(rng.uniform(7, 13))  # hip abduction swept in one stance
+    reach = d(rng.uniform(10, 18))  # hip abduction swept in one stance
     lead = int(rng.integers(2))  # 0: moving toward the left (+x of the body), 1: toward the right
     s_lead = _SIDE[lead]
     heading = rng.uniform(-np.pi, np.pi) + np.cumsum(0.05 * curves.slow_noise(rng, T, fps, 6.0)) / fps
@@ -575,7 +577,7 @@ def generate_motion(
     f32 = lambda a: np.ascontiguousarray(a, dtype=np.float32)  # noqa: E731
     return MotionClip(
         global_orient=f32(axis_angles[:T, 0]), body_pose=f32(axis_angles[:T, 1:]), transl=f32(transl),
-        betas=f32(betas), contacts=contacts, fps=float(fps), kind=kind, joints=f32(joints),
+        betas=f32(betas), contacts=contacts, fps=float(fps), kind=kind, joints=f32(joints), sole_heights=f32(soles),
     )  # fmt: skip
 
 
