@@ -33,3 +33,37 @@ def joints_only_body_data() -> BodyModelData:
 @pytest.fixture(scope="session")
 def joint_body() -> BodyModel:
     return BodyModel(joints_only_body_data())
+
+
+def tiny_observation_fields(T: int = 6, K: int = 17, P: int = 50, seed: int = 0) -> dict:
+    """A dict of valid Observations fields with random content (coco17 keypoints, a scene)."""
+    from coin_warp.data.observations import visibility_to_csr
+    from coin_warp.geometry.rotations import axis_angle_to_matrix
+    import torch
+
+    rng = np.random.default_rng(seed)
+    R = axis_angle_to_matrix(torch.as_tensor(rng.normal(scale=0.3, size=(T, 3)))).numpy()
+    cam = np.tile(np.eye(4), (T, 1, 1))
+    cam[:, :3, :3] = R
+    cam[:, :3, 3] = rng.normal(size=(T, 3))
+    indptr, indices = visibility_to_csr(rng.random((T, P)) < 0.3)
+    return dict(
+        fps=30.0,
+        image_size=np.array([640, 480]),
+        intrinsics=np.array([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]]),
+        valid=np.ones(T, dtype=bool),
+        smpl_global_orient=rng.normal(scale=0.2, size=(T, 3)),
+        smpl_body_pose=rng.normal(scale=0.1, size=(T, 23, 3)),
+        smpl_betas=rng.normal(size=(T, 10)),
+        smpl_transl=rng.normal(size=(T, 3)) + [0, 0, 4],
+        keypoints_2d=rng.uniform(0, 480, size=(T, K, 2)),
+        keypoints_2d_conf=rng.random((T, K)),
+        keypoints_2d_format="coco17" if K == 17 else "smpl24",
+        joints_3d=rng.normal(scale=0.3, size=(T, 24, 3)),
+        joints_3d_conf=rng.random((T, 24)),
+        slam_cam_to_world=cam,
+        scene_points=rng.normal(size=(P, 3)),
+        scene_visibility_indptr=indptr,
+        scene_visibility_indices=indices,
+        boxes=np.tile([10.0, 20.0, 200.0, 400.0], (T, 1)),
+    )

@@ -1,0 +1,112 @@
+"""Keypoint formats and how to read each from an SMPL-format body.
+
+Two named formats: ``"smpl24"`` (SMPL's 24 joints, in their order) and ``"coco17"`` (the COCO
+person keypoints ViTPose and mmpose predict). COCO's shoulders, elbows, wrists, hips, knees
+and ankles are taken as the matching SMPL joints; its nose, eyes and ears lie on the surface,
+so they are mesh vertices: SMPL's published vertex ids for official SMPL files, and for the
+built-in stand-in body (or any other topology) the vertex nearest a point just outside the
+head, found from the rest mesh's geometry.
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from coin_warp.body import skeleton
+from coin_warp.body.data import BodyModelData
+from coin_warp.validate import InputError
+
+COCO17_NAMES = (
+    "nose", "left_eye", "right_eye", "left_ear", "right_ear", "left_shoulder", "right_shoulder",
+    "left_elbow", "right_elbow", "left_wrist", "right_wrist", "left_hip", "right_hip",
+    "left_knee", "right_knee", "left_ankle", "right_ankle",
+)  # fmt: skip
+KEYPOINT_FORMATS = {"smpl24": skeleton.JOINT_NAMES, "coco17": COCO17_NAMES}
+
+FACE_KEYPOINTS = COCO17_NAMES[:5]  # on the surface: vertices
+# COCO keypoints 5..16 from SMPL joints
+COCO17_BODY_JOINTS = (16, 17, 18, 19, 20, 21, 1, 2, 4, 5, 7, 8)
+# Official SMPL (6890 vertices) face vertices, as published with smplx (vertex_ids.py).
+SMPL_FACE_VERTEX_IDS = {"nose": 332, "left_eye": 2800, "right_eye": 6260, "left_ear": 583, "right_ear": 4071}
+BUILTIN_BODY_NAME = "builtin stand-in body"
+
+
+def num_keypoints(fmt: str) -> int:
+    """Number of keypoints of a named format."""
+    check_format(fmt)
+    return len(KEYPOINT_FORMATS[fmt])
+
+
+def check_format(fmt: str) -> None:
+    if fmt not in KEYPOINT_FORMATS:
+        raise InputError(f"keypoint format: expected one of {tuple(KEYPOINT_FORMATS)}, got {fmt!r}")
+
+
+def face_vertex_ids(data: BodyModelData) -> np.ndarray:
+    """(5,) int64 vertex ids of nose, left eye, right eye, left ear, right ear on this body.
+
+    Official SMPL topology (6890 vertices, not the built-in body) uses SMPL's published ids;
+    otherwise each is the rest-mesh vertex nearest a point placed just outside the head:
+    in front of the face for the nose and eyes, beside the head for the ears.
+    """
+    if data.num_vertices == 6890 and data.name != BUILTIN_BODY_NAME:
+        return np.array([SMPL_FACE_VERTEX_IDS[k] for k in FACE_KEYPOINTS], dtype=np.int64)
+    verts = data.v_template
+    joints = data.J_regressor @ verts
+    neck_y = joints[skeleton.JOINT_NAMES.index("neck"), 1]
+    head = verts[(verts[:, 1] > neck_y + 0.04) & (np.abs(verts[:, 0]) < 0.15)]
+    if len(head) < 5:
+        raise InputError(f"{data.name}: cannot find a head above the neck joint to place face keypoints on")
+    top = head[:, 1].max()
+    height = top - neck_y
+    x_half = 0.5 * (head[:, 0].max() - head[:, 0].min())
+    z_front, z_mid = head[:, 2].max(), 0.5 * (head[:, 2].max() + head[:, 2].min())
+    eye_y, nose_y = top - 0.48 * height, top - 0.65 * height
+    targets = np.array(
+        [
+            [0.0, nose_y, z_front + 0.05],  # nose: in front of the face
+            [0.35 * x_half, eye_y, z_front + 0.05],  # left eye (the body's left is +x)
+            [-0.35 * x_half, eye_y, z_front + 0.05],
+            [x_half + 0.05, eye_y, z_mid],  # left ear: beside the head
+            [-x_half - 0.05, eye_y, z_mid],
+        ]
+    )
+    return np.argmin(np.linalg.norm(verts[None] - targets[:, None], axis=-1), axis=1).astype(np.int64)
+
+
+class KeypointMap:
+    """Keypoints of one named format from a body's joints (and, for COCO, a few vertices).
+
+    Args:
+        fmt: "smpl24" or "coco17".
+        data: the body's SMPL-format arrays (needed for "coco17": picks the face vertices).
+    """
+
+    def __init__(self, fmt: str, data: BodyModelData | None = None) -> None:
+        check_format(fmt)
+        self.fmt = fmt
+        self.vertex_ids = None
+        if fmt == "coco17":
+            if data is None:
+                raise InputError("data: the coco17 format needs the body's arrays to place the face keypoints")
+            self.vertex_ids = face_vertex_ids(data)
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return KEYPOINT_FORMATS[self.fmt]
+
+    def from_body(self, body, betas, global_orient, body_pose, transl=None, *, backend: str = "warp") -> torch.Tensor:
+        """(N, K, 3) keypoints [m] of the posed body; only the face vertices are skinned."""
+        if self.vertex_ids is None:
+            return body.joints(betas, global_orient, body_pose, transl, backend=backend)
+        ids = torch.as_tensor(self.vertex_ids, device=body.v_template.device)
+        out = body.forward(betas, global_orient, body_pose, transl, backend=backend, vertex_ids=ids)
+        return self.combine(out.joints, out.vertices)
+
+    def combine(self, joints: torch.Tensor, face_vertices: torch.Tensor | None = None) -> torch.Tensor:
+        """(N, K, 3) keypoints from (N, 24, 3) joints and (N, 5, 3) face vertices (COCO only)."""
+        if self.vertex_ids is None:
+            return joints
+        if face_vertices is None or face_vertices.shape[-2] != len(FACE_KEYPOINTS):
+            raise InputError("face_vertices: coco17 needs the (N, 5, 3) nose, eye and ear vertices")
+        return torch.cat([face_vertices, joints[:, list(COCO17_BODY_JOINTS)]], dim=1)
