@@ -47,7 +47,7 @@ def face_vertex_ids(data: BodyModelData) -> np.ndarray:
 
     Official SMPL topology (6890 vertices, not the built-in body) uses SMPL's published ids;
     otherwise each is the rest-mesh vertex nearest a point placed just outside the head:
-    in front of the face for the nose and eyes, beside the head for the ears.
+    in front of the face for the nose, on its front for the eyes, beside the head for the ears.
     """
     if data.num_vertices == 6890 and data.name != BUILTIN_BODY_NAME:
         return np.array([SMPL_FACE_VERTEX_IDS[k] for k in FACE_KEYPOINTS], dtype=np.int64)
@@ -64,9 +64,9 @@ def face_vertex_ids(data: BodyModelData) -> np.ndarray:
     eye_y, nose_y = top - 0.48 * height, top - 0.65 * height
     targets = np.array(
         [
-            [0.0, nose_y, z_front + 0.05],  # nose: in front of the face
-            [0.35 * x_half, eye_y, z_front + 0.05],  # left eye (the body's left is +x)
-            [-0.35 * x_half, eye_y, z_front + 0.05],
+            [0.0, nose_y, z_front + 0.02],  # nose: just in front of the face
+            [0.4 * x_half, eye_y, z_front - 0.015],  # left eye (the body's left is +x), set back from the front
+            [-0.4 * x_half, eye_y, z_front - 0.015],
             [x_half + 0.05, eye_y, z_mid],  # left ear: beside the head
             [-x_half - 0.05, eye_y, z_mid],
         ]
