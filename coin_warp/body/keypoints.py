@@ -13,7 +13,6 @@ import numpy as np
 import torch
 
 from coin_warp.body import skeleton
-from coin_warp.body.data import BodyModelData
 from coin_warp.validate import InputError
 
 COCO17_NAMES = (
@@ -22,6 +21,11 @@ COCO17_NAMES = (
     "left_knee", "right_knee", "left_ankle", "right_ankle",
 )  # fmt: skip
 KEYPOINT_FORMATS = {"smpl24": skeleton.JOINT_NAMES, "coco17": COCO17_NAMES}
+# limb segments for drawing (COCO's own skeleton, 0-based)
+COCO17_EDGES = (
+    (15, 13), (13, 11), (16, 14), (14, 12), (11, 12), (5, 11), (6, 12), (5, 6), (5, 7), (6, 8),
+    (7, 9), (8, 10), (1, 2), (0, 1), (0, 2), (1, 3), (2, 4), (3, 5), (4, 6),
+)  # fmt: skip
 
 FACE_KEYPOINTS = COCO17_NAMES[:5]  # on the surface: vertices
 # COCO keypoints 5..16 from SMPL joints
@@ -37,22 +41,32 @@ def num_keypoints(fmt: str) -> int:
     return len(KEYPOINT_FORMATS[fmt])
 
 
+def edges(fmt: str) -> tuple[tuple[int, int], ...]:
+    """Pairs of keypoint indices to draw as limbs."""
+    check_format(fmt)
+    if fmt == "coco17":
+        return COCO17_EDGES
+    return tuple((j, int(p)) for j, p in enumerate(skeleton.PARENTS) if p >= 0)
+
+
 def check_format(fmt: str) -> None:
     if fmt not in KEYPOINT_FORMATS:
         raise InputError(f"keypoint format: expected one of {tuple(KEYPOINT_FORMATS)}, got {fmt!r}")
 
 
-def face_vertex_ids(data: BodyModelData) -> np.ndarray:
+def face_vertex_ids(data) -> np.ndarray:
     """(5,) int64 vertex ids of nose, left eye, right eye, left ear, right ear on this body.
+
+    ``data`` is a BodyModelData or a BodyModel (its rest template and joint regressor are read).
 
     Official SMPL topology (6890 vertices, not the built-in body) uses SMPL's published ids;
     otherwise each is the rest-mesh vertex nearest a point placed just outside the head:
     in front of the face for the nose, on its front for the eyes, beside the head for the ears.
     """
-    if data.num_vertices == 6890 and data.name != BUILTIN_BODY_NAME:
+    verts, regressor = (np.asarray(_numpy(getattr(data, k)), dtype=np.float64) for k in ("v_template", "J_regressor"))
+    if verts.shape[0] == 6890 and data.name != BUILTIN_BODY_NAME:
         return np.array([SMPL_FACE_VERTEX_IDS[k] for k in FACE_KEYPOINTS], dtype=np.int64)
-    verts = data.v_template
-    joints = data.J_regressor @ verts
+    joints = regressor @ verts
     neck_y = joints[skeleton.JOINT_NAMES.index("neck"), 1]
     head = verts[(verts[:, 1] > neck_y + 0.04) & (np.abs(verts[:, 0]) < 0.15)]
     if len(head) < 5:
@@ -74,15 +88,19 @@ def face_vertex_ids(data: BodyModelData) -> np.ndarray:
     return np.argmin(np.linalg.norm(verts[None] - targets[:, None], axis=-1), axis=1).astype(np.int64)
 
 
+def _numpy(x):
+    return x.detach().cpu().numpy() if isinstance(x, torch.Tensor) else x
+
+
 class KeypointMap:
     """Keypoints of one named format from a body's joints (and, for COCO, a few vertices).
 
     Args:
         fmt: "smpl24" or "coco17".
-        data: the body's SMPL-format arrays (needed for "coco17": picks the face vertices).
+        data: the body, a BodyModelData or BodyModel (needed for "coco17": picks the face vertices).
     """
 
-    def __init__(self, fmt: str, data: BodyModelData | None = None) -> None:
+    def __init__(self, fmt: str, data=None) -> None:
         check_format(fmt)
         self.fmt = fmt
         self.vertex_ids = None

@@ -7,26 +7,38 @@ import pytest
 from coin_warp.body import BodyModel, BodyModelData, skeleton
 
 
-def joints_only_body_data() -> BodyModelData:
-    """SMPL-format arrays whose 24 "vertices" sit on the built-in rest joints.
+def joints_only_body_data(name: str = "joints-only test body", padding: int = 0) -> BodyModelData:
+    """SMPL-format arrays whose first 24 "vertices" sit on the built-in rest joints, plus a head.
 
-    Identity joint regressor, one-hot skinning weights, no pose correctives and shape
-    directions that scale the body about the ground (beta 0: height, beta 1: width): posing
-    it gives exactly the skeleton's joints, which is all the motion generator reads.
+    Identity joint regressor on those 24, one-hot skinning weights, no pose correctives and
+    shape directions that scale the body about the ground (beta 0: height, beta 1: width):
+    posing it gives exactly the skeleton's joints, which is all the motion generator reads.
+    A 0.09 m sphere of vertices skinned to the head gives COCO's face keypoints something to
+    sit on; ``padding`` extra vertices (at the pelvis) reach a wanted vertex count.
     """
     rest = skeleton.REST_JOINTS.copy()
-    shapedirs = np.zeros((24, 3, skeleton.NUM_BETAS))
-    shapedirs[:, :, 0] = 0.04 * rest  # +4 % size per unit of beta 0 (scaled about the ground origin)
-    shapedirs[:, 0, 1] = 0.03 * rest[:, 0]  # +3 % width per unit of beta 1
+    u, v = np.meshgrid(np.linspace(0.1, np.pi - 0.1, 12), np.linspace(0, 2 * np.pi, 24, endpoint=False))
+    sphere = np.stack([np.sin(u) * np.sin(v), np.cos(u), np.sin(u) * np.cos(v)], -1).reshape(-1, 3)
+    head = rest[15] + [0, 0.05, 0.0] + 0.09 * sphere
+    verts = np.concatenate([rest, head, np.zeros((padding, 3)) + rest[0]])
+    V = len(verts)
+    owner = np.concatenate([np.arange(24), np.full(len(head), 15), np.zeros(padding, dtype=int)])
+    weights = np.zeros((V, 24))
+    weights[np.arange(V), owner] = 1
+    regressor = np.zeros((24, V))
+    regressor[np.arange(24), np.arange(24)] = 1
+    shapedirs = np.zeros((V, 3, skeleton.NUM_BETAS))
+    shapedirs[:, :, 0] = 0.04 * verts  # +4 % size per unit of beta 0 (scaled about the ground origin)
+    shapedirs[:, 0, 1] = 0.03 * verts[:, 0]  # +3 % width per unit of beta 1
     return BodyModelData(
-        v_template=rest,
+        v_template=verts,
         faces=np.array([[0, 1, 2]], dtype=np.int64),
         shapedirs=shapedirs,
-        posedirs=np.zeros((24, 3, skeleton.NUM_POSE_FEATURES)),
-        J_regressor=np.eye(24),
-        weights=np.eye(24),
+        posedirs=np.zeros((V, 3, skeleton.NUM_POSE_FEATURES)),
+        J_regressor=regressor,
+        weights=weights,
         parents=skeleton.PARENTS.copy(),
-        name="joints-only test body",
+        name=name,
     )
 
 

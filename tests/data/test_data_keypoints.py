@@ -5,33 +5,15 @@ import numpy as np
 import pytest
 import torch
 
-from coin_warp.body import BodyModel, BodyModelData, skeleton
+from conftest import joints_only_body_data
+
+from coin_warp.body import BodyModel, skeleton
 from coin_warp.body.keypoints import COCO17_NAMES, KeypointMap, face_vertex_ids, num_keypoints
 from coin_warp.validate import InputError
 
 
-def _sphere_head_body(name="head test body", extra=0) -> BodyModelData:
-    """24 joint vertices plus a 0.09 m sphere of vertices around the head, skinned to the head."""
-    rest = skeleton.REST_JOINTS
-    u, v = np.meshgrid(np.linspace(0.1, np.pi - 0.1, 12), np.linspace(0, 2 * np.pi, 24, endpoint=False))
-    sphere = np.stack([np.sin(u) * np.sin(v), np.cos(u), np.sin(u) * np.cos(v)], -1).reshape(-1, 3)
-    head = rest[15] + [0, 0.05, 0.0] + 0.09 * sphere
-    verts = np.concatenate([rest, head, np.zeros((extra, 3)) + rest[0]])
-    V = len(verts)
-    weights = np.zeros((V, 24))
-    weights[np.arange(24), np.arange(24)] = 1
-    weights[24 : 24 + len(head), 15] = 1
-    weights[24 + len(head) :, 0] = 1
-    J = np.zeros((24, V))
-    J[np.arange(24), np.arange(24)] = 1
-    return BodyModelData(
-        v_template=verts, faces=np.array([[0, 1, 2]]), shapedirs=np.zeros((V, 3, 10)),
-        posedirs=np.zeros((V, 3, 207)), J_regressor=J, weights=weights, parents=skeleton.PARENTS, name=name,
-    )  # fmt: skip
-
-
 def test_face_vertices_sit_where_faces_are():
-    data = _sphere_head_body()
+    data = joints_only_body_data()
     ids = face_vertex_ids(data)
     nose, leye, reye, lear, rear = data.v_template[ids]
     centre = skeleton.REST_JOINTS[15] + [0, 0.05, 0]
@@ -42,13 +24,13 @@ def test_face_vertices_sit_where_faces_are():
 
 
 def test_official_smpl_ids_for_smpl_topology():
-    data = _sphere_head_body(name="SMPL_NEUTRAL", extra=6890 - 24 - 288)
+    data = joints_only_body_data(name="SMPL_NEUTRAL", padding=6890 - 24 - 288)
     assert data.num_vertices == 6890
     np.testing.assert_array_equal(face_vertex_ids(data), [332, 2800, 6260, 583, 4071])
 
 
 def test_coco_keypoints_from_body():
-    data = _sphere_head_body()
+    data = joints_only_body_data()
     body = BodyModel(data)
     rng = np.random.default_rng(0)
     go = torch.as_tensor(rng.normal(scale=0.3, size=(3, 3)), dtype=torch.float32)
