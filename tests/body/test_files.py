@@ -587,20 +587,22 @@ def _smplx_model(path, dtype, device):
     return smplx.SMPL(model_path=str(path), num_betas=10, dtype=dtype).to(device)
 
 
-def test_smplx_loads_written_pkl_and_agrees_float32(written_smpl, device):
+@pytest.mark.parametrize("backend", ["warp", "torch"])
+def test_smplx_loads_written_pkl_and_agrees_float32(written_smpl, device, backend):
     data, path = written_smpl
     theirs = _smplx_model(path, torch.float32, device)
     ours = BodyModel(data, dtype=torch.float32, device=device)
     inputs = _random_inputs(3, torch.float32, device)
     with torch.no_grad():
         out_theirs = theirs(**inputs)
-        out_ours = ours(**inputs, backend="torch")
+        out_ours = ours(**inputs, backend=backend)
     assert out_theirs.vertices.shape == out_ours.vertices.shape
     assert (out_theirs.vertices - out_ours.vertices).abs().max().item() <= 1e-5
     assert (out_theirs.joints[:, :24] - out_ours.joints).abs().max().item() <= 1e-5
 
 
-def test_smplx_gradients_agree_float64(written_smpl, device):
+@pytest.mark.parametrize("backend", ["warp", "torch"])
+def test_smplx_gradients_agree_float64(written_smpl, device, backend):
     data, path = written_smpl
     theirs = _smplx_model(path, torch.float64, device)
     # smplx passes every array through float32 (utils.to_np) even for dtype=float64
@@ -621,7 +623,7 @@ def test_smplx_gradients_agree_float64(written_smpl, device):
                       transl=x["transl"], pose2rot=False)  # fmt: skip
 
     grads = []
-    for run in (smplx_on_matrices, lambda x: ours(**x, backend="torch")):
+    for run in (smplx_on_matrices, lambda x: ours(**x, backend=backend)):
         leaves = {k: v.clone().requires_grad_(True) for k, v in inputs.items()}
         out = run(leaves)
         loss = (out.vertices * vertex_weights).sum() + (out.joints[:, :24] * joint_weights).sum()

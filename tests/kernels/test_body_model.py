@@ -1,8 +1,10 @@
-"""BodyModel's Warp path against its torch reference, smplx, and finite differences."""
+"""BodyModel's Warp path against its torch reference and finite differences.
+
+(Agreement with smplx on the same model file, Warp and torch paths: tests/body/test_files.py.)
+"""
 from __future__ import annotations
 
 import math
-import pickle
 
 import numpy as np
 import pytest
@@ -108,44 +110,6 @@ def test_full_forward_gradcheck(device):
 
     args = (inputs["betas"], inputs["global_orient"], inputs["body_pose"], inputs["transl"])
     assert torch.autograd.gradcheck(scalar, args, eps=1e-6, atol=1e-6)
-
-
-@pytest.fixture(scope="module")
-def smplx_model_file(data, tmp_path_factory):
-    # SMPL's .pkl keys as plain numpy arrays: what smplx.SMPL reads from a model file.
-    path = tmp_path_factory.mktemp("smpl") / "SMPL_NEUTRAL.pkl"
-    kintree = np.stack([np.where(PARENTS < 0, 4294967295, PARENTS), np.arange(24)]).astype(np.int64)
-    content = dict(
-        v_template=data.v_template, f=data.faces.astype(np.uint32), shapedirs=data.shapedirs,
-        posedirs=data.posedirs, J_regressor=data.J_regressor, weights=data.weights, kintree_table=kintree,
-    )  # fmt: skip
-    with open(path, "wb") as f:
-        pickle.dump(content, f)
-    return path
-
-
-@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
-def test_matches_smplx(data, smplx_model_file, device, dtype):
-    smplx = pytest.importorskip("smplx")
-    reference = smplx.SMPL(model_path=str(smplx_model_file), dtype=dtype).to(device)
-    model = BodyModel(data, dtype=dtype, device=device)
-    inputs = random_inputs(6, dtype, device, seed=5)
-    a, b = _leaf_inputs(inputs), _leaf_inputs(inputs)
-    ours = model(**a)
-    theirs = reference(**b, return_verts=True)
-    # smplx's Rodrigues takes the angle of (r + 1e-8), which moves its own float64 answer by
-    # ~1e-7 m; float32 agreement is the issue's bar (1e-5 m).
-    tol = 1e-5 if dtype == torch.float32 else 1e-6
-    assert float((ours.vertices - theirs.vertices).detach().abs().max()) <= tol
-    assert float((ours.joints - theirs.joints[:, :24]).detach().abs().max()) <= tol
-    if dtype == torch.float64:
-        g = torch.Generator().manual_seed(1)
-        up_v = torch.randn(ours.vertices.shape, generator=g, dtype=dtype).to(device)
-        up_j = torch.randn(ours.joints.shape, generator=g, dtype=dtype).to(device)
-        ((ours.vertices * up_v).sum() + (ours.joints * up_j).sum()).backward()
-        ((theirs.vertices * up_v).sum() + (theirs.joints[:, :24] * up_j).sum()).backward()
-        for name in inputs:
-            torch.testing.assert_close(a[name].grad, b[name].grad, atol=1e-5, rtol=1e-5)  # smplx eps again
 
 
 @pytest.mark.parametrize(
