@@ -67,7 +67,4 @@ def run(args) -> None:
             size = {"T": T, "V": data.num_vertices}
             report.add(BenchRow("full mesh fwd+bwd", device, size, median_time(full_step, device), reference, "smplx full fwd+bwd"))
             report.add(BenchRow("joints only fwd+bwd", device, size, median_time(joints_step, device), reference, "smplx full fwd+bwd"))
-            del inputs, up_v
-            if device.startswith("cuda"):
-                torch.cuda.empty_cache()
     report.write_json(args.out)
