@@ -5,8 +5,8 @@ Each has a hand-written backward kernel: Warp's automatic adjoint would not repl
 All kernels are generic over float32/float64.  Shapes: N frames, J = 24 joints, K skinned
 vertices, W weights per vertex (the most any vertex has: exact, not truncated).
 
-The bridges at the bottom (``axis_angle_to_matrix``, ``forward_kinematics``, ``skin``) have
-the signatures of the torch reference backend (coin_warp.body.model._TorchOps).
+The bridges at the bottom (``axis_angle_to_matrix``, ``pose_skeleton``, ``skin``) have the
+signatures of the torch reference (coin_warp.body.reference), so BodyModel swaps backends.
 """
 from __future__ import annotations
 
@@ -64,6 +64,24 @@ def vee_antisymmetric(m: Any):
     return type(m[0])(m[2, 1] - m[1, 2], m[0, 2] - m[2, 0], m[1, 0] - m[0, 1])
 
 
+@wp.func
+def rodrigues(r: Any):
+    """Axis-angle r -> R = I + a K + b K^2, K = skew(r)."""
+    a, b, c, d = rodrigues_coefficients(wp.dot(r, r))
+    K = wp.skew(r)
+    return wp.identity(n=3, dtype=type(r[0])) + a * K + b * (K * K)
+
+
+@wp.func
+def rodrigues_backward(r: Any, G: Any):
+    """dL/dr from dL/dR = G: a vee(G) - b (vee(GK) + vee(KG)) + r (c <G,K> + d <G,K^2>)."""
+    a, b, c, d = rodrigues_coefficients(wp.dot(r, r))
+    K = wp.skew(r)
+    return a * vee_antisymmetric(G) - b * (vee_antisymmetric(G * K) + vee_antisymmetric(K * G)) + r * (
+        c * wp.ddot(G, K) + d * wp.ddot(G, K * K)
+    )
+
+
 @wp.kernel
 def axis_angle_to_matrix_kernel(
     axis_angle: wp.array(dtype=Any),  # (M,) vec3 axis-angle [rad]
@@ -71,10 +89,7 @@ def axis_angle_to_matrix_kernel(
     rotation: wp.array(dtype=Any),  # (M,) mat33
 ):
     i = wp.tid()
-    r = axis_angle[i]
-    a, b, c, d = rodrigues_coefficients(wp.dot(r, r))
-    K = wp.skew(r)
-    rotation[i] = wp.identity(n=3, dtype=type(r[0])) + a * K + b * (K * K)
+    rotation[i] = rodrigues(axis_angle[i])
 
 
 @wp.kernel
@@ -84,18 +99,8 @@ def axis_angle_to_matrix_backward_kernel(
     # outputs
     grad_axis_angle: wp.array(dtype=Any),  # (M,) vec3 dL/dr
 ):
-    # R = I + aK + bK^2  =>  dL/dr = a vee(G) - b (vee(GK) + vee(KG)) + r (c <G,K> + d <G,K^2>)
     i = wp.tid()
-    r = axis_angle[i]
-    G = grad_rotation[i]
-    a, b, c, d = rodrigues_coefficients(wp.dot(r, r))
-    K = wp.skew(r)
-    K2 = K * K
-    g_k = wp.ddot(G, K)
-    g_k2 = wp.ddot(G, K2)
-    grad_axis_angle[i] = (
-        a * vee_antisymmetric(G) - b * (vee_antisymmetric(G * K) + vee_antisymmetric(K * G)) + r * (c * g_k + d * g_k2)
-    )
+    grad_axis_angle[i] = rodrigues_backward(axis_angle[i], grad_rotation[i])
 
 
 _axis_angle_to_matrix = overload_for_floats(axis_angle_to_matrix_kernel, {"axis_angle": ("v", 1), "rotation": ("m", 1)})
@@ -106,71 +111,143 @@ _axis_angle_to_matrix_backward = overload_for_floats(
 
 
 # --------------------------------------------------------------------------- kinematics
+@wp.func
+def rest_joint(n: int, j: int, betas: Any, joint_template: Any, joint_shapedirs: Any):
+    """Joint j of frame n at rest: template + sum_b shapedirs[j, :, b] * betas[n, b]."""
+    jr = joint_template[j]
+    for b in range(betas.shape[1]):
+        jr = jr + type(jr)(joint_shapedirs[j, 0, b], joint_shapedirs[j, 1, b], joint_shapedirs[j, 2, b]) * betas[n, b]
+    return jr
+
+
 @wp.kernel
-def forward_kinematics_kernel(
-    rotation: wp.array2d(dtype=Any),  # (N, J) mat33 local rotations
-    joints_rest: wp.array2d(dtype=Any),  # (N, J) vec3 rest joints [m]
+def pose_skeleton_kernel(
+    global_orient: wp.array(dtype=Any),  # (N,) vec3 root axis-angle [rad]
+    body_pose: wp.array2d(dtype=Any),  # (N, J-1) vec3 axis-angle [rad]
+    betas: wp.array2d(dtype=Any),  # (N, B) shape coefficients
+    joint_template: wp.array(dtype=Any),  # (J,) vec3 rest joints at betas = 0 [m]
+    joint_shapedirs: wp.array3d(dtype=Any),  # (J, 3, B) rest-joint shape directions [m]
     parents: wp.array(dtype=wp.int32),  # (J,) parents before children, -1 at the root
     # outputs
+    rotation: wp.array2d(dtype=Any),  # (N, J) mat33 local rotations
     world_rotation: wp.array2d(dtype=Any),  # (N, J) mat33
     joints: wp.array2d(dtype=Any),  # (N, J) vec3 posed joints [m]
+    joints_rest: wp.array2d(dtype=Any),  # (N, J) vec3 shaped rest joints [m]
+    transform_translation: wp.array2d(dtype=Any),  # (N, J) vec3 J - Rw Jr: skinning's translation [m]
 ):
-    # One thread per frame walks the tree root-first; a parent's result is in its output slot.
+    # One thread per frame: shape the rest joints, Rodrigues, then walk the tree root-first
+    # (a parent's result is already in its output slot), all without leaving the thread.
     n = wp.tid()
-    world_rotation[n, 0] = rotation[n, 0]
-    joints[n, 0] = joints_rest[n, 0]
+    jr = rest_joint(n, 0, betas, joint_template, joint_shapedirs)
+    R = rodrigues(global_orient[n])
+    joints_rest[n, 0] = jr
+    rotation[n, 0] = R
+    world_rotation[n, 0] = R
+    joints[n, 0] = jr
+    transform_translation[n, 0] = jr - R * jr
     for j in range(1, parents.shape[0]):
         p = parents[j]
+        jr = rest_joint(n, j, betas, joint_template, joint_shapedirs)
+        R = rodrigues(body_pose[n, j - 1])
         Rp = world_rotation[n, p]
-        joints[n, j] = joints[n, p] + Rp * (joints_rest[n, j] - joints_rest[n, p])
-        world_rotation[n, j] = Rp * rotation[n, j]
+        Rw = Rp * R
+        J = joints[n, p] + Rp * (jr - joints_rest[n, p])
+        joints_rest[n, j] = jr
+        rotation[n, j] = R
+        world_rotation[n, j] = Rw
+        joints[n, j] = J
+        transform_translation[n, j] = J - Rw * jr
 
 
 @wp.kernel
-def forward_kinematics_backward_kernel(
-    rotation: wp.array2d(dtype=Any),  # (N, J) mat33
-    joints_rest: wp.array2d(dtype=Any),  # (N, J) vec3
+def pose_skeleton_backward_kernel(
+    global_orient: wp.array(dtype=Any),  # (N,) vec3
+    body_pose: wp.array2d(dtype=Any),  # (N, J-1) vec3
+    joint_shapedirs: wp.array3d(dtype=Any),  # (J, 3, B)
     parents: wp.array(dtype=wp.int32),  # (J,)
-    world_rotation: wp.array2d(dtype=Any),  # (N, J) mat33 from the forward pass
-    grad_world_rotation: wp.array2d(dtype=Any),  # (N, J) mat33 dL/dRw, overwritten: accumulator
-    grad_joints: wp.array2d(dtype=Any),  # (N, J) vec3 dL/dJ, overwritten: accumulator
-    # outputs
+    rotation: wp.array2d(dtype=Any),  # (N, J) mat33, from the forward pass
+    world_rotation: wp.array2d(dtype=Any),  # (N, J) mat33, from the forward pass
+    joints_rest: wp.array2d(dtype=Any),  # (N, J) vec3, from the forward pass
+    grad_transform_translation: wp.array2d(dtype=Any),  # (N, J) vec3
+    # accumulators: dL/d(output) on entry, overwritten
     grad_rotation: wp.array2d(dtype=Any),  # (N, J) mat33
-    grad_joints_rest: wp.array2d(dtype=Any),  # (N, J) vec3, zero on entry
+    grad_world_rotation: wp.array2d(dtype=Any),  # (N, J) mat33
+    grad_joints: wp.array2d(dtype=Any),  # (N, J) vec3
+    grad_joints_rest: wp.array2d(dtype=Any),  # (N, J) vec3
+    # outputs
+    grad_global_orient: wp.array(dtype=Any),  # (N,) vec3
+    grad_body_pose: wp.array2d(dtype=Any),  # (N, J-1) vec3
+    grad_betas: wp.array2d(dtype=Any),  # (N, B)
 ):
-    # Leaves-first: when joint j is reached, all its children have added into its accumulators.
-    #   J_j = J_p + Rw_p (Jr_j - Jr_p)      Rw_j = Rw_p R_j
     n = wp.tid()
-    for j in range(parents.shape[0] - 1, 0, -1):
+    num_joints = parents.shape[0]
+    # t_j = J_j - Rw_j Jr_j
+    for j in range(num_joints):
+        g = grad_transform_translation[n, j]
+        Rw = world_rotation[n, j]
+        grad_joints[n, j] = grad_joints[n, j] + g
+        grad_world_rotation[n, j] = grad_world_rotation[n, j] - wp.outer(g, joints_rest[n, j])
+        grad_joints_rest[n, j] = grad_joints_rest[n, j] - wp.transpose(Rw) * g
+    # Leaves first: when joint j is reached, all its children have added into its slots.
+    #   J_j = J_p + Rw_p (Jr_j - Jr_p)      Rw_j = Rw_p R_j
+    for j in range(num_joints - 1, 0, -1):
         p = parents[j]
         Rp = world_rotation[n, p]
         gJ = grad_joints[n, j]
         gRw = grad_world_rotation[n, j]
-        offset = joints_rest[n, j] - joints_rest[n, p]
         g_offset = wp.transpose(Rp) * gJ
         grad_joints[n, p] = grad_joints[n, p] + gJ
-        grad_world_rotation[n, p] = grad_world_rotation[n, p] + wp.outer(gJ, offset) + gRw * wp.transpose(rotation[n, j])
-        grad_rotation[n, j] = wp.transpose(Rp) * gRw
+        grad_world_rotation[n, p] = (
+            grad_world_rotation[n, p]
+            + wp.outer(gJ, joints_rest[n, j] - joints_rest[n, p])
+            + gRw * wp.transpose(rotation[n, j])
+        )
         grad_joints_rest[n, j] = grad_joints_rest[n, j] + g_offset
         grad_joints_rest[n, p] = grad_joints_rest[n, p] - g_offset
-    grad_rotation[n, 0] = grad_world_rotation[n, 0]
+        grad_body_pose[n, j - 1] = rodrigues_backward(body_pose[n, j - 1], grad_rotation[n, j] + wp.transpose(Rp) * gRw)
+    grad_global_orient[n] = rodrigues_backward(global_orient[n], grad_rotation[n, 0] + grad_world_rotation[n, 0])
     grad_joints_rest[n, 0] = grad_joints_rest[n, 0] + grad_joints[n, 0]
+    # Jr_j = template_j + sum_b shapedirs[j, :, b] betas_b
+    for b in range(grad_betas.shape[1]):
+        acc = type(joint_shapedirs[0, 0, 0])(0.0)
+        for j in range(num_joints):
+            g = grad_joints_rest[n, j]
+            acc = acc + g[0] * joint_shapedirs[j, 0, b] + g[1] * joint_shapedirs[j, 1, b] + g[2] * joint_shapedirs[j, 2, b]
+        grad_betas[n, b] = acc
 
 
-_forward_kinematics = overload_for_floats(
-    forward_kinematics_kernel,
-    {"rotation": ("m", 2), "joints_rest": ("v", 2), "world_rotation": ("m", 2), "joints": ("v", 2)},
-)
-_forward_kinematics_backward = overload_for_floats(
-    forward_kinematics_backward_kernel,
+_pose_skeleton = overload_for_floats(
+    pose_skeleton_kernel,
     {
+        "global_orient": ("v", 1),
+        "body_pose": ("v", 2),
+        "betas": ("s", 2),
+        "joint_template": ("v", 1),
+        "joint_shapedirs": ("s", 3),
         "rotation": ("m", 2),
-        "joints_rest": ("v", 2),
         "world_rotation": ("m", 2),
+        "joints": ("v", 2),
+        "joints_rest": ("v", 2),
+        "transform_translation": ("v", 2),
+    },
+)
+_pose_skeleton_backward = overload_for_floats(
+    pose_skeleton_backward_kernel,
+    {
+        "global_orient": ("v", 1),
+        "body_pose": ("v", 2),
+        "joint_shapedirs": ("s", 3),
+        "rotation": ("m", 2),
+        "world_rotation": ("m", 2),
+        "joints_rest": ("v", 2),
+        "grad_transform_translation": ("v", 2),
+        "grad_rotation": ("m", 2),
         "grad_world_rotation": ("m", 2),
         "grad_joints": ("v", 2),
-        "grad_rotation": ("m", 2),
         "grad_joints_rest": ("v", 2),
+        "grad_global_orient": ("v", 1),
+        "grad_body_pose": ("v", 2),
+        "grad_betas": ("s", 2),
     },
 )
 
@@ -358,52 +435,77 @@ class _AxisAngleToMatrix(torch.autograd.Function):
         return grad.reshape(ctx.input_shape)
 
 
-class _ForwardKinematics(torch.autograd.Function):
+class _PoseSkeleton(torch.autograd.Function):
     @staticmethod
-    def forward(ctx, rotation, joints_rest, parents_i32):
-        rotation = rotation.detach().contiguous()
-        joints_rest = joints_rest.detach().contiguous()
-        N, J = rotation.shape[:2]
-        world_rotation = torch.empty_like(rotation)
-        joints = torch.empty_like(joints_rest)
-        with torch_stream_scope(rotation.device):
+    def forward(ctx, global_orient, body_pose, betas, joint_template, joint_shapedirs, parents_i32):
+        global_orient = global_orient.detach().contiguous()
+        body_pose = body_pose.detach().contiguous()
+        betas = betas.detach().contiguous()
+        N, J = global_orient.shape[0], parents_i32.shape[0]
+        rotation, world_rotation = (global_orient.new_empty(N, J, 3, 3) for _ in range(2))
+        joints, joints_rest, transform_translation = (global_orient.new_empty(N, J, 3) for _ in range(3))
+        with torch_stream_scope(global_orient.device):
             wp.launch(
-                _forward_kinematics[rotation.dtype],
+                _pose_skeleton[global_orient.dtype],
                 dim=N,
-                inputs=[to_warp(rotation, "m"), to_warp(joints_rest, "v"), to_warp(parents_i32, "s")],
-                outputs=[to_warp(world_rotation, "m"), to_warp(joints, "v")],
-                device=warp_device(rotation.device),
+                inputs=[
+                    to_warp(global_orient, "v"),
+                    to_warp(body_pose, "v"),
+                    to_warp(betas, "s"),
+                    to_warp(joint_template, "v"),
+                    to_warp(joint_shapedirs, "s"),
+                    to_warp(parents_i32),
+                ],
+                outputs=[
+                    to_warp(rotation, "m"),
+                    to_warp(world_rotation, "m"),
+                    to_warp(joints, "v"),
+                    to_warp(joints_rest, "v"),
+                    to_warp(transform_translation, "v"),
+                ],
+                device=warp_device(global_orient.device),
             )
-        ctx.save_for_backward(rotation, joints_rest, parents_i32, world_rotation)
-        ctx.mark_non_differentiable(parents_i32)
-        return joints, world_rotation
+        ctx.save_for_backward(global_orient, body_pose, joint_shapedirs, parents_i32, rotation, world_rotation, joints_rest)
+        ctx.num_betas = betas.shape[1]
+        return rotation, world_rotation, joints, joints_rest, transform_translation
 
     @staticmethod
-    def backward(ctx, grad_joints, grad_world_rotation):
-        rotation, joints_rest, parents_i32, world_rotation = ctx.saved_tensors
-        # The kernel accumulates children's gradients into these in place: give it copies.
-        grad_joints = torch.zeros_like(joints_rest) if grad_joints is None else grad_joints.contiguous().clone()
-        grad_world_rotation = (
-            torch.zeros_like(rotation) if grad_world_rotation is None else grad_world_rotation.contiguous().clone()
-        )
-        grad_rotation = torch.empty_like(rotation)
-        grad_joints_rest = torch.zeros_like(joints_rest)
+    def backward(ctx, grad_rotation, grad_world_rotation, grad_joints, grad_joints_rest, grad_transform_translation):
+        global_orient, body_pose, joint_shapedirs, parents_i32, rotation, world_rotation, joints_rest = ctx.saved_tensors
+        N, J = rotation.shape[:2]
+        # The kernel accumulates into the output gradients: give it fresh contiguous copies
+        # (zeros where an output got no gradient).
+        def writable(grad, like):
+            return torch.zeros_like(like) if grad is None else grad.clone(memory_format=torch.contiguous_format)
+
+        g_rot, g_world = writable(grad_rotation, rotation), writable(grad_world_rotation, rotation)
+        g_joints, g_rest = writable(grad_joints, joints_rest), writable(grad_joints_rest, joints_rest)
+        g_transl = writable(grad_transform_translation, joints_rest)
+        grad_global_orient = torch.empty_like(global_orient)
+        grad_body_pose = torch.empty_like(body_pose)
+        grad_betas = global_orient.new_empty(N, ctx.num_betas)
         with torch_stream_scope(rotation.device):
             wp.launch(
-                _forward_kinematics_backward[rotation.dtype],
-                dim=rotation.shape[0],
+                _pose_skeleton_backward[rotation.dtype],
+                dim=N,
                 inputs=[
+                    to_warp(global_orient, "v"),
+                    to_warp(body_pose, "v"),
+                    to_warp(joint_shapedirs, "s"),
+                    to_warp(parents_i32),
                     to_warp(rotation, "m"),
-                    to_warp(joints_rest, "v"),
-                    to_warp(parents_i32, "s"),
                     to_warp(world_rotation, "m"),
-                    to_warp(grad_world_rotation, "m"),
-                    to_warp(grad_joints, "v"),
+                    to_warp(joints_rest, "v"),
+                    to_warp(g_transl, "v"),
+                    to_warp(g_rot, "m"),
+                    to_warp(g_world, "m"),
+                    to_warp(g_joints, "v"),
+                    to_warp(g_rest, "v"),
                 ],
-                outputs=[to_warp(grad_rotation, "m"), to_warp(grad_joints_rest, "v")],
+                outputs=[to_warp(grad_global_orient, "v"), to_warp(grad_body_pose, "v"), to_warp(grad_betas, "s")],
                 device=warp_device(rotation.device),
             )
-        return grad_rotation, grad_joints_rest, None
+        return grad_global_orient, grad_body_pose, grad_betas, None, None, None
 
 
 class _Skin(torch.autograd.Function):
@@ -482,29 +584,41 @@ def axis_angle_to_matrix(axis_angle: torch.Tensor) -> torch.Tensor:
     return _AxisAngleToMatrix.apply(axis_angle)
 
 
-def forward_kinematics(
-    rotations: torch.Tensor, joints_rest: torch.Tensor, parents: torch.Tensor
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Warp forward kinematics; same contract as coin_warp.body.reference.forward_kinematics.
+def pose_skeleton(
+    global_orient: torch.Tensor,
+    body_pose: torch.Tensor,
+    betas: torch.Tensor,
+    joint_template: torch.Tensor,
+    joint_shapedirs: torch.Tensor,
+    parents: torch.Tensor,
+):
+    """Shape and pose the skeleton in one Warp kernel (same contract as the torch backend's).
 
     Args:
-        rotations: (N, J, 3, 3) local rotations; joints_rest: (N, J, 3) [m];
+        global_orient: (N, 3) root axis-angle [rad]; body_pose: (N, J-1, 3) [rad];
+        betas: (N, B); joint_template: (J, 3) [m]; joint_shapedirs: (J, 3, B) [m];
         parents: (J,) parent indices, -1 at the root, parents before children.
     Returns:
-        joints (N, J, 3) [m] and world_rotations (N, J, 3, 3).
+        rotations (N, J, 3, 3) local, world_rotations (N, J, 3, 3), joints (N, J, 3) [m],
+        joints_rest (N, J, 3) [m], transform_translation (N, J, 3) = joints - Rw joints_rest [m].
+        Differentiable in global_orient, body_pose and betas.
     """
-    parents_i32 = parents.to(device=rotations.device, dtype=torch.int32)
-    return _ForwardKinematics.apply(rotations, joints_rest, parents_i32)
+    parents_i32 = parents.to(device=global_orient.device, dtype=torch.int32)
+    return _PoseSkeleton.apply(
+        global_orient, body_pose, betas, joint_template.contiguous(), joint_shapedirs.contiguous(), parents_i32
+    )
 
 
-def skin_points(points_rest: torch.Tensor, transforms: torch.Tensor, layout: SkinningLayout) -> torch.Tensor:
-    """Linear blend skinning of (N, K, 3) points by (N, J, 3, 4) transforms with ``layout``'s weights."""
-    return _Skin.apply(points_rest, transforms[..., :3], transforms[..., 3], layout)
+def skin_points(
+    points_rest: torch.Tensor, rotations: torch.Tensor, translations: torch.Tensor, layout: SkinningLayout
+) -> torch.Tensor:
+    """Linear blend skinning of (N, K, 3) points by per-joint transforms (N, J, 3, 3), (N, J, 3)."""
+    return _Skin.apply(points_rest, rotations, translations, layout)
 
 
-def skin(model, v_posed: torch.Tensor, transforms: torch.Tensor, vertex_ids: torch.Tensor | None) -> torch.Tensor:
+def skin(model, v_posed, rotations, translations, vertex_ids: torch.Tensor | None) -> torch.Tensor:
     """Skin a body model's mesh (or the vertices ``vertex_ids``): the BodyModel backend hook."""
-    return skin_points(v_posed, transforms, skinning_layout(model, vertex_ids))
+    return skin_points(v_posed, rotations, translations, skinning_layout(model, vertex_ids))
 
 
 def skinning_layout(model, vertex_ids: torch.Tensor | None) -> SkinningLayout:

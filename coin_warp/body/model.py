@@ -89,7 +89,7 @@ class BodyModel(torch.nn.Module):
                     f"got {t.dtype} on {t.device}"
                 )
         check_all_finite(given)  # one device sync for all inputs
-        return b.expand(N, -1), torch.cat([go, bp], dim=1).reshape(N, skeleton.NUM_JOINTS, 3)
+        return b.expand(N, -1), go, bp.reshape(N, skeleton.NUM_BODY_JOINTS, 3)
 
     # ------------------------------------------------------------------ forward
     def forward(
@@ -117,13 +117,13 @@ class BodyModel(torch.nn.Module):
         """
         if backend not in ("warp", "torch"):
             raise InputError(f"backend: expected 'warp' or 'torch', got {backend!r}")
-        betas, axis_angles = self._check_inputs(betas, global_orient, body_pose, transl)
+        betas, global_orient, body_pose = self._check_inputs(betas, global_orient, body_pose, transl)
         if vertex_ids is not None:
             vertex_ids = self._check_vertex_ids(vertex_ids)
         ops = _warp_ops() if backend == "warp" else _TorchOps
-        rotations = ops.axis_angle_to_matrix(axis_angles)
-        joints_rest = self.joint_template + torch.einsum("nb,jkb->njk", betas, self.joint_shapedirs)
-        joints, world_rot = ops.forward_kinematics(rotations, joints_rest, self.parents)
+        rotations, world_rot, joints, _, transform_translation = ops.pose_skeleton(
+            global_orient, body_pose, betas, self.joint_template, self.joint_shapedirs, self.parents
+        )
         verts = None
         if vertices:
             if vertex_ids is None:
@@ -135,8 +135,7 @@ class BodyModel(torch.nn.Module):
                 weights = vertex_ids
             v_posed = template + reference.shape_blend(betas, shapedirs)
             v_posed = v_posed + (reference.pose_features(rotations) @ posedirs).reshape(v_posed.shape)
-            transforms = reference.skinning_transforms(world_rot, joints, joints_rest)
-            verts = ops.skin(self, v_posed, transforms, weights)
+            verts = ops.skin(self, v_posed, world_rot, transform_translation, weights)
         if transl is not None:
             joints = joints + transl[:, None]
             verts = verts + transl[:, None] if verts is not None else None
@@ -160,15 +159,12 @@ class BodyModel(torch.nn.Module):
 class _TorchOps:
     """The reference backend, same signatures as the Warp bridge."""
 
-    from coin_warp.geometry.rotations import axis_angle_to_matrix as _aa
-
-    axis_angle_to_matrix = staticmethod(_aa)
-    forward_kinematics = staticmethod(reference.forward_kinematics)
+    pose_skeleton = staticmethod(reference.pose_skeleton)
 
     @staticmethod
-    def skin(model: BodyModel, v_posed, transforms, vertex_ids):
+    def skin(model: BodyModel, v_posed, rotations, translations, vertex_ids):
         weights = model.lbs_weights if vertex_ids is None else model.lbs_weights[vertex_ids]
-        return reference.linear_blend_skinning(v_posed, weights, transforms)
+        return reference.skin(weights, v_posed, rotations, translations)
 
 
 def _warp_ops():

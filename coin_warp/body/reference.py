@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import torch
 
+from coin_warp.geometry.rotations import axis_angle_to_matrix
+
 
 def shape_blend(betas: torch.Tensor, shapedirs: torch.Tensor) -> torch.Tensor:
     """(N, B) betas, (V, 3, B) directions -> (N, V, 3) offsets [m]."""
@@ -48,6 +50,29 @@ def skinning_transforms(
     """(N, J, 3, 4) transforms taking rest-pose points to posed points, per joint."""
     t = joints - (world_rotations @ joints_rest[..., None])[..., 0]
     return torch.cat([world_rotations, t[..., None]], dim=-1)
+
+
+def pose_skeleton(global_orient, body_pose, betas, joint_template, joint_shapedirs, parents):
+    """Shape and pose the skeleton: the reference of coin_warp.kernels.body.pose_skeleton.
+
+    Args:
+        global_orient: (N, 3) [rad]; body_pose: (N, J-1, 3) [rad]; betas: (N, B);
+        joint_template: (J, 3) rest joints at betas = 0 [m]; joint_shapedirs: (J, 3, B) [m];
+        parents: (J,).
+    Returns:
+        rotations (N, J, 3, 3), world_rotations (N, J, 3, 3), joints (N, J, 3),
+        joints_rest (N, J, 3), transform_translation (N, J, 3) = joints - Rw joints_rest.
+    """
+    rotations = axis_angle_to_matrix(torch.cat([global_orient[:, None], body_pose], dim=1))
+    joints_rest = joint_template + torch.einsum("nb,jkb->njk", betas, joint_shapedirs)
+    joints, world_rotations = forward_kinematics(rotations, joints_rest, parents)
+    transforms = skinning_transforms(world_rotations, joints, joints_rest)
+    return rotations, world_rotations, joints, joints_rest, transforms[..., 3]
+
+
+def skin(weights: torch.Tensor, v_posed, rotations, translations) -> torch.Tensor:
+    """(N, V, 3) rest-pose points skinned by per-joint (N, J, 3, 3) rotations, (N, J, 3) translations."""
+    return linear_blend_skinning(v_posed, weights, torch.cat([rotations, translations[..., None]], dim=-1))
 
 
 def linear_blend_skinning(v_posed: torch.Tensor, weights: torch.Tensor, transforms: torch.Tensor) -> torch.Tensor:

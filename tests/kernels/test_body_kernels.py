@@ -45,35 +45,55 @@ def test_axis_angle_to_matrix_gradcheck(device):
     assert torch.autograd.gradcheck(wb.axis_angle_to_matrix, (r,), eps=1e-6, atol=1e-6)
 
 
-def _skeleton(n: int, dtype, device, seed: int = 0):
+def _skeleton_inputs(n: int, dtype, device, seed: int = 0):
     g = torch.Generator().manual_seed(seed)
-    rot = aa_to_matrix_ref(torch.randn(n, 24, 3, generator=g, dtype=torch.float64))
-    joints_rest = torch.randn(n, 24, 3, generator=g, dtype=torch.float64) * 0.3
-    parents = torch.as_tensor(PARENTS)
-    return rot.to(dtype=dtype, device=device), joints_rest.to(dtype=dtype, device=device), parents.to(device)
+    make = lambda *shape, scale=1.0: (torch.randn(*shape, generator=g, dtype=torch.float64) * scale).to(dtype=dtype, device=device)  # noqa: E731
+    return dict(
+        global_orient=make(n, 3), body_pose=make(n, 23, 3), betas=make(n, 10),
+        joint_template=make(24, 3, scale=0.3), joint_shapedirs=make(24, 3, 10, scale=0.02),
+        parents=torch.as_tensor(PARENTS, device=device),
+    )  # fmt: skip
+
+
+DIFFERENTIABLE = ("global_orient", "body_pose", "betas")
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
-def test_forward_kinematics_matches_reference(device, dtype):
-    rot, jr, parents = _skeleton(9, dtype, device)
-    rot_a, jr_a = rot.clone().requires_grad_(True), jr.clone().requires_grad_(True)
-    rot_b, jr_b = rot.clone().requires_grad_(True), jr.clone().requires_grad_(True)
-    joints, world = wb.forward_kinematics(rot_a, jr_a, parents)
-    joints_ref, world_ref = reference.forward_kinematics(rot_b, jr_b, parents)
-    torch.testing.assert_close(joints, joints_ref, **TOL[dtype])
-    torch.testing.assert_close(world, world_ref, **TOL[dtype])
-    gj, gw = torch.randn_like(joints), torch.randn_like(world)
-    ((joints * gj).sum() + (world * gw).sum()).backward()
-    ((joints_ref * gj).sum() + (world_ref * gw).sum()).backward()
-    torch.testing.assert_close(rot_a.grad, rot_b.grad, **TOL[dtype])
-    torch.testing.assert_close(jr_a.grad, jr_b.grad, **TOL[dtype])
+def test_pose_skeleton_matches_reference(device, dtype):
+    inputs = _skeleton_inputs(9, dtype, device)
+    a = {k: (v.clone().requires_grad_(True) if k in DIFFERENTIABLE else v) for k, v in inputs.items()}
+    b = {k: (v.clone().requires_grad_(True) if k in DIFFERENTIABLE else v) for k, v in inputs.items()}
+    ours = wb.pose_skeleton(**a)
+    theirs = reference.pose_skeleton(**b)
+    names = ("rotations", "world_rotations", "joints", "joints_rest", "transform_translation")
+    for name, x, y in zip(names, ours, theirs):
+        torch.testing.assert_close(x, y, **TOL[dtype], msg=lambda m, n=name: f"{n}: {m}")
+    # a gradient on every output at once, as the full mesh path gives them
+    g = torch.Generator().manual_seed(11)
+    ups = [torch.randn(x.shape, generator=g, dtype=torch.float64).to(dtype=dtype, device=device) for x in ours]
+    sum((x * u).sum() for x, u in zip(ours, ups)).backward()
+    sum((y * u).sum() for y, u in zip(theirs, ups)).backward()
+    for name in DIFFERENTIABLE:
+        torch.testing.assert_close(a[name].grad, b[name].grad, **TOL[dtype], msg=lambda m, n=name: f"{n}: {m}")
 
 
-def test_forward_kinematics_gradcheck(device):
-    rot, jr, parents = _skeleton(2, torch.float64, device, seed=3)
-    rot.requires_grad_(True)
-    jr.requires_grad_(True)
-    assert torch.autograd.gradcheck(lambda R, J: wb.forward_kinematics(R, J, parents), (rot, jr), eps=1e-6, atol=1e-6)
+@pytest.mark.parametrize("used", [(0, 1, 2, 3, 4), (2,), (1, 4)])
+def test_pose_skeleton_gradcheck(device, used):
+    """Finite differences in float64, with gradients reaching all outputs or only some."""
+    inputs = _skeleton_inputs(2, torch.float64, device, seed=3)
+    fixed = {k: v for k, v in inputs.items() if k not in DIFFERENTIABLE}
+    leaves = tuple(inputs[k].clone().requires_grad_(True) for k in DIFFERENTIABLE)
+
+    def outputs(go, bp, betas):
+        out = wb.pose_skeleton(go, bp, betas, **fixed)
+        return tuple(out[i] for i in used)
+
+    assert torch.autograd.gradcheck(outputs, leaves, eps=1e-6, atol=1e-6)
+
+
+def _rotations(n: int, dtype, device, seed: int = 0) -> torch.Tensor:
+    g = torch.Generator().manual_seed(seed)
+    return aa_to_matrix_ref(torch.randn(n, 24, 3, generator=g, dtype=torch.float64)).to(dtype=dtype, device=device)
 
 
 def _random_weights(V: int, J: int, per_vertex: int, seed: int = 0) -> torch.Tensor:
@@ -93,18 +113,18 @@ def test_skinning_matches_reference(device, dtype):
     layout = wb.SkinningLayout.from_dense(weights)
     g = torch.Generator().manual_seed(1)
     pts = torch.randn(N, V, 3, generator=g, dtype=torch.float64).to(dtype=dtype, device=device)
-    rot, _, _ = _skeleton(N, dtype, device, seed=2)
-    trans = torch.cat([rot, torch.randn(N, 24, 3, 1, generator=g, dtype=torch.float64).to(dtype=dtype, device=device)], -1)
-    pa, ta = pts.clone().requires_grad_(True), trans.clone().requires_grad_(True)
-    pb, tb = pts.clone().requires_grad_(True), trans.clone().requires_grad_(True)
-    out = wb.skin_points(pa, ta, layout)
-    out_ref = reference.linear_blend_skinning(pb, weights, tb)
+    rot = _rotations(N, dtype, device, seed=2)
+    transl = torch.randn(N, 24, 3, generator=g, dtype=torch.float64).to(dtype=dtype, device=device)
+    a = [x.clone().requires_grad_(True) for x in (pts, rot, transl)]
+    b = [x.clone().requires_grad_(True) for x in (pts, rot, transl)]
+    out = wb.skin_points(*a, layout)
+    out_ref = reference.skin(weights, *b)
     torch.testing.assert_close(out, out_ref, **TOL[dtype])
     up = torch.randn_like(out)
     (out * up).sum().backward()
     (out_ref * up).sum().backward()
-    torch.testing.assert_close(pa.grad, pb.grad, **TOL[dtype])
-    torch.testing.assert_close(ta.grad, tb.grad, **TOL[dtype])
+    for x, y in zip(a, b):
+        torch.testing.assert_close(x.grad, y.grad, **TOL[dtype])
 
 
 def test_skinning_gradcheck(device):
@@ -112,8 +132,9 @@ def test_skinning_gradcheck(device):
     layout = wb.SkinningLayout.from_dense(weights)
     g = torch.Generator().manual_seed(5)
     pts = torch.randn(2, 40, 3, generator=g, dtype=torch.float64).to(device).requires_grad_(True)
-    trans = torch.randn(2, 24, 3, 4, generator=g, dtype=torch.float64).to(device).requires_grad_(True)
-    assert torch.autograd.gradcheck(lambda p, t: wb.skin_points(p, t, layout), (pts, trans), eps=1e-6, atol=1e-6)
+    rot = torch.randn(2, 24, 3, 3, generator=g, dtype=torch.float64).to(device).requires_grad_(True)
+    transl = torch.randn(2, 24, 3, generator=g, dtype=torch.float64).to(device).requires_grad_(True)
+    assert torch.autograd.gradcheck(lambda p, R, t: wb.skin_points(p, R, t, layout), (pts, rot, transl), eps=1e-6, atol=1e-6)
 
 
 def test_skinning_layout_is_exact():
