@@ -24,6 +24,7 @@ def register(sub) -> None:
     p.add_argument("--body", help="SMPL model file or folder (default: the built-in body)")
     p.add_argument("--no-picture", action="store_true", help="skip preview.png")
     p.set_defaults(run=_run_synth)
+    register_import(sub)
 
 
 def _run_synth(args) -> int:
@@ -46,4 +47,61 @@ def _run_synth(args) -> int:
     for name, path in paths.items():
         if path:
             print(f"{name}: {path}")
+    return 0
+
+
+def register_import(sub) -> None:
+    p = sub.add_parser("import", help="assemble an observations bundle from WHAM/HybrIK, ViTPose/mmpose and SLAM outputs")
+    p.add_argument("--out", required=True, help="bundle to write (.npz)")
+    p.add_argument("--smpl", required=True, help="per-frame SMPL: WHAM wham_output.pkl or HybrIK res.pk")
+    p.add_argument("--smpl-format", choices=("wham", "hybrik"), help="default: hybrik for .pk, wham otherwise")
+    p.add_argument("--subject", help="WHAM subject id (default: the longest track)")
+    p.add_argument("--keypoints", required=True, help="COCO-17 keypoints JSON (COCO results list or mmpose predictions)")
+    p.add_argument("--track-id", help="keep the detections of this track id")
+    p.add_argument("--first-frame", type=int, help="image/frame id of video frame 0 (default: the smallest)")
+    p.add_argument("--trajectory", required=True, help="SLAM cameras: TUM text file or SLAHMR cameras.npz")
+    p.add_argument("--trajectory-format", choices=("tum", "slahmr"), help="default: slahmr for .npz, tum otherwise")
+    p.add_argument("--time-unit", choices=("index", "seconds"), default="index", help="TUM timestamps: frame numbers or seconds")
+    p.add_argument("--points", help="SLAM point cloud (.ply) in the trajectory's frame")
+    p.add_argument("--intrinsics", type=float, nargs=4, metavar=("FX", "FY", "CX", "CY"), help="camera [px] (SLAHMR files carry it)")
+    p.add_argument("--image-size", type=int, nargs=2, metavar=("W", "H"), help="image size [px] (SLAHMR files carry it)")
+    p.add_argument("--fps", type=float, default=30.0)
+    p.add_argument("--frames", type=int, help="number of frames T (default: what the files cover)")
+    p.add_argument("--video", help="the source video's path, stored in the bundle")
+    p.add_argument("--body", help="SMPL model file or folder (default: the built-in body)")
+    p.set_defaults(run=_run_import)
+
+
+def _run_import(args) -> int:
+    import numpy as np
+
+    from coin_warp.body import load_body_model
+    from coin_warp.data import adapters
+    from coin_warp.validate import InputError
+
+    smpl_format = args.smpl_format or ("hybrik" if args.smpl.endswith(".pk") else "wham")
+    traj_format = args.trajectory_format or ("slahmr" if args.trajectory.endswith(".npz") else "tum")
+    poses = adapters.read_slahmr_cameras(args.trajectory) if traj_format == "slahmr" else adapters.read_tum(args.trajectory)
+    if args.intrinsics is not None:
+        fx, fy, cx, cy = args.intrinsics
+        K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
+    elif poses.intrinsics is not None:
+        K = poses.intrinsics
+    else:
+        raise InputError("--intrinsics FX FY CX CY is needed (a TUM trajectory carries no camera matrix)")
+    size = args.image_size if args.image_size is not None else poses.image_size
+    if size is None:
+        raise InputError("--image-size W H is needed (a TUM trajectory carries no image size)")
+    if smpl_format == "wham":
+        smpl = adapters.read_wham(args.smpl, subject=args.subject)
+    else:
+        smpl = adapters.read_hybrik(args.smpl, intrinsics=K)
+    keypoints = adapters.read_coco_keypoints(args.keypoints, num_frames=args.frames, track_id=args.track_id, first_frame=args.first_frame)
+    points = adapters.read_ply_points(args.points) if args.points else None
+    obs = adapters.assemble_observations(
+        smpl, keypoints, poses, body=load_body_model(args.body), intrinsics=K, image_size=size, fps=args.fps,
+        num_frames=args.frames, time_unit=args.time_unit, points=points, video_path=args.video,
+    )  # fmt: skip
+    obs.save(args.out)
+    print(f"observations: {args.out} ({obs.num_frames} frames, {int(obs.valid.sum())} valid)")
     return 0
