@@ -39,7 +39,7 @@ def _run_synth(args) -> int:
 
         motion = load_amass_motion(args.amass, body=body, max_frames=args.frames)
     spec = SequenceSpec(
-        seed=args.seed, motion=args.motion if motion is None else "walk", camera=args.camera,
+        seed=args.seed, motion=args.motion if motion is None else "amass", camera=args.camera,
         num_frames=args.frames if motion is None else motion.num_frames, keypoint_format=args.keypoints,
         num_points=args.points,
     )  # fmt: skip

@@ -25,7 +25,7 @@ class SequenceSpec:
     """Everything that defines a synthetic sequence (with the seed, it is reproducible)."""
 
     seed: int = 0
-    motion: str = "walk"  # MOTION_KINDS
+    motion: str = "walk"  # MOTION_KINDS (any label, e.g. "amass", when a motion is passed in)
     camera: str = "tracking"  # CAMERA_KINDS
     num_frames: int = 300
     keypoint_format: str = "coco17"
@@ -33,8 +33,8 @@ class SequenceSpec:
     image_size: tuple[int, int] = (1280, 720)
     fps: float = 30.0
 
-    def check(self) -> None:
-        if self.motion not in MOTION_KINDS:
+    def check(self, *, motion_given: bool = False) -> None:
+        if not motion_given and self.motion not in MOTION_KINDS:
             raise InputError(f"motion: expected one of {MOTION_KINDS}, got {self.motion!r}")
         if self.camera not in CAMERA_KINDS:
             raise InputError(f"camera: expected one of {CAMERA_KINDS}, got {self.camera!r}")
@@ -54,7 +54,7 @@ def synthesize(
         motion: a world motion to film instead of a generated one (e.g. from AMASS);
             it must have been made with ``body`` (its ``joints`` are used).
     """
-    spec.check()
+    spec.check(motion_given=motion is not None)
     if body is None:
         from coin_warp.body import load_body_model
 
