@@ -192,6 +192,9 @@ class _Gait:
     hip_strike: float  # hip flexion at foot strike [rad]
     hip_toe_off: float  # hip flexion at toe-off [rad] (negative: extended)
     hip_swing: float  # extra hip flexion late in swing [rad]
+    hip_swing_at: float  # where in swing it peaks [fraction of the swing]
+    knee_swing_at: float  # where in swing the knee bends most [fraction of the swing]
+    knee_swing_width: float  # width of that bend [cycles]
     knee_base: float  # knee bend kept all cycle [rad]
     knee_load: float  # knee bend absorbing the landing [rad]
     knee_swing: float  # peak knee bend in swing [rad]
@@ -207,7 +210,7 @@ def _walk_gait(rng) -> _Gait:
     d = np.deg2rad
     stride = rng.uniform(0.75, 1.2)
     return _Gait(
-        duty=rng.uniform(0.56, 0.62), hip_strike=d(22) * stride, hip_toe_off=-d(13) * stride, hip_swing=d(8),
+        duty=rng.uniform(0.56, 0.62), hip_strike=d(22) * stride, hip_toe_off=-d(13) * stride, hip_swing=d(8), hip_swing_at=0.6, knee_swing_at=0.33, knee_swing_width=0.1,
         knee_base=d(rng.uniform(2, 6)), knee_load=d(rng.uniform(3, 7)), knee_swing=d(rng.uniform(45, 58)),
         foot_strike=-d(rng.uniform(4, 10)), foot_push=d(rng.uniform(10, 18)), heel_off=rng.uniform(0.38, 0.46),
         lean=0.0, elbow=None, arm_gain=1.0,
@@ -218,7 +221,8 @@ def _run_gait(rng) -> _Gait:
     d = np.deg2rad
     stride = rng.uniform(0.85, 1.15)
     return _Gait(
-        duty=rng.uniform(0.34, 0.42), hip_strike=d(30) * stride, hip_toe_off=-d(18) * stride, hip_swing=d(10),
+        duty=rng.uniform(0.34, 0.42), hip_strike=d(24) * stride, hip_toe_off=-d(20) * stride, hip_swing=d(16),
+        hip_swing_at=0.65, knee_swing_at=0.52, knee_swing_width=0.14,
         knee_base=d(rng.uniform(6, 12)), knee_load=d(rng.uniform(10, 18)), knee_swing=d(rng.uniform(80, 105)),
         foot_strike=-d(rng.uniform(0, 6)), foot_push=d(rng.uniform(25, 35)), heel_off=rng.uniform(0.15, 0.22),
         lean=d(rng.uniform(5, 12)), elbow=d(rng.uniform(75, 100)), arm_gain=rng.uniform(1.2, 1.8),
@@ -238,9 +242,9 @@ def _gait_plan(T, fps, rng, style, gait, cadence, heading, envelope) -> _Plan:
         ph = phase + 0.5 * side
         hip = curves.stance_swing(ph, d, gait.hip_strike * e, gait.hip_toe_off * e)
         # a hip flexion overshoot late in swing lifts the foot past the standing leg (clearance)
-        hip = hip + e * gait.hip_swing * curves.bump(ph, d + 0.6 * (1 - d), 0.07)
+        hip = hip + e * gait.hip_swing * curves.bump(ph, d + gait.hip_swing_at * (1 - d), 0.07)
         knee = gait.knee_base + e * (
-            gait.knee_load * curves.bump(ph, 0.4 * d, 0.12 * d) + gait.knee_swing * curves.bump(ph, d + 0.33 * (1 - d), 0.1)
+            gait.knee_load * curves.bump(ph, 0.4 * d, 0.12 * d) + gait.knee_swing * curves.bump(ph, d + gait.knee_swing_at * (1 - d), gait.knee_swing_width)
         )
         foot = e * curves.periodic_keys(
             ph,
