@@ -11,6 +11,8 @@ import pytest
 import torch
 import trimesh
 
+from data_fixtures import run_command
+
 from coin_warp.data import adapters
 from coin_warp.data.adapters.safe_pickle import load_numpy_pickle
 from coin_warp.data.adapters.trajectory import matrix_to_quaternion, poses_for_frames, quaternion_to_matrix
@@ -269,8 +271,6 @@ def test_import_from_tool_files_reproduces_the_bundle(tmp_path, joint_body, monk
     import coin_warp.body
 
     monkeypatch.setattr(coin_warp.body, "load_body_model", lambda path=None, **kw: joint_body)
-    from test_data_cli import run_command
-
     K = obs.intrinsics
     argv = ["import", "--out", str(tmp_path / "bundle.npz"), "--smpl", str(tmp_path / "wham_output.pkl"),
             "--keypoints", str(tmp_path / "vitpose.json"), "--trajectory", str(tmp_path / "traj.txt"),

@@ -1,20 +1,11 @@
 """``coin-warp synth`` and ``coin-warp import`` through their argument parsers."""
 from __future__ import annotations
 
-import argparse
-
 import coin_warp.body
 import pytest
+from data_fixtures import run_command
 
-from coin_warp.data import cli
 from coin_warp.data.observations import Observations
-
-
-def run_command(argv: list[str]) -> int:
-    parser = argparse.ArgumentParser(prog="coin-warp")
-    cli.register(parser.add_subparsers(dest="command"))
-    args = parser.parse_args(argv)
-    return args.run(args)
 
 
 @pytest.fixture

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import joints_only_body_data
+from data_fixtures import joints_only_body_data
 
 from coin_warp.body import BodyModel, skeleton
 from coin_warp.body.keypoints import COCO17_NAMES, KeypointMap, face_vertex_ids, num_keypoints

@@ -6,7 +6,6 @@ import pytest
 import torch
 
 from coin_warp.body import skeleton
-from coin_warp.data.synth import motions
 from coin_warp.data.synth.motions import MOTION_KINDS, MotionClip, generate_motion, motion_corpus
 from coin_warp.validate import InputError
 

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import tiny_observation_fields
+from data_fixtures import tiny_observation_fields
 
 from coin_warp.data.observations import SCHEMA, Observations, visibility_to_csr
 from coin_warp.validate import InputError

@@ -32,6 +32,21 @@ def stance_swing(phase: np.ndarray, duty: float, start, end) -> np.ndarray:
     return np.where(p < duty, stance, swing)
 
 
+def swing_return(phase: np.ndarray, duty: float, leave, leave_slope, arrive, arrive_slope) -> np.ndarray:
+    """(T,) cubic Hermite over the swing part of the cycle (phase in [duty, 1)), NaN in stance.
+
+    Goes from ``leave`` (slope ``leave_slope`` per cycle) at toe-off to ``arrive`` (slope
+    ``arrive_slope``) at the next foot strike, so it joins any stance curve C1.
+    """
+    p = np.mod(phase, 1.0)
+    length = 1.0 - duty
+    s = np.clip((p - duty) / length, 0.0, 1.0)
+    h00, h10 = 2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s
+    h01, h11 = -2 * s**3 + 3 * s**2, s**3 - s**2
+    curve = h00 * leave + h01 * arrive + (h10 * leave_slope + h11 * arrive_slope) * length
+    return np.where(p >= duty, curve, np.nan)
+
+
 def bump(phase: np.ndarray, center: float, width: float) -> np.ndarray:
     """(T,) periodic Gaussian bump over the gait cycle, 1 at ``center`` [cycles]."""
     d = np.mod(np.mod(phase, 1.0) - center + 0.5, 1.0) - 0.5

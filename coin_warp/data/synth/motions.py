@@ -148,6 +148,8 @@ class _Style:
     elbow: float  # resting elbow bend [rad]
     pelvis_yaw: float  # pelvis rotation with the stride [rad]
     pelvis_roll: float  # pelvis drop on the swing side [rad]
+    thigh: float = 0.385  # hip-to-knee length of the body being animated [m]
+    shank: float = 0.41  # knee-to-ankle length [m]
 
     @staticmethod
     def draw(rng: np.random.Generator) -> "_Style":
@@ -208,9 +210,9 @@ class _Gait:
 
 def _walk_gait(rng) -> _Gait:
     d = np.deg2rad
-    stride = rng.uniform(0.75, 1.2)
+    stride = rng.uniform(0.8, 1.25)
     return _Gait(
-        duty=rng.uniform(0.56, 0.62), hip_strike=d(22) * stride, hip_toe_off=-d(13) * stride, hip_swing=d(8), hip_swing_at=0.6, knee_swing_at=0.33, knee_swing_width=0.1,
+        duty=rng.uniform(0.56, 0.62), hip_strike=d(25) * stride, hip_toe_off=-d(17) * stride, hip_swing=d(8), hip_swing_at=0.6, knee_swing_at=0.33, knee_swing_width=0.1,
         knee_base=d(rng.uniform(2, 6)), knee_load=d(rng.uniform(3, 7)), knee_swing=d(rng.uniform(45, 58)),
         foot_strike=-d(rng.uniform(4, 10)), foot_push=d(rng.uniform(10, 18)), heel_off=rng.uniform(0.38, 0.46),
         lean=0.0, elbow=None, arm_gain=1.0,
@@ -237,15 +239,33 @@ def _gait_plan(T, fps, rng, style, gait, cadence, heading, envelope) -> _Plan:
     e = envelope
     lean = style.lean + gait.lean * e
     d = gait.duty
+    leg = style.thigh + style.shank
+    # the stance ankle sweeps from reach_strike to reach_toe_off [m] ahead of the hip at a constant
+    # rate, so the body rolls over the planted foot at a steady speed whatever the knee does
+    reach_strike, reach_toe_off = leg * np.sin(gait.hip_strike) * e, leg * np.sin(gait.hip_toe_off) * e
+
+    def knee_at(ph):
+        return gait.knee_base + e * (
+            gait.knee_load * curves.bump(ph, 0.4 * d, 0.12 * d)
+            + gait.knee_swing * curves.bump(ph, d + gait.knee_swing_at * (1 - d), gait.knee_swing_width)
+        )
+
+    def stance_hip(p):  # p: (T,) phase within stance, [0, d]
+        reach = reach_strike + (reach_toe_off - reach_strike) * p / d
+        return _hip_for_reach(knee_at(p), reach, lean, style.thigh, style.shank)
+
+    eps = 1e-3
+    leave, arrive = stance_hip(np.full_like(phase, d)), stance_hip(np.zeros_like(phase))
+    leave_slope = (leave - stance_hip(np.full_like(phase, d - eps))) / eps
+    arrive_slope = (stance_hip(np.full_like(phase, eps)) - arrive) / eps
     hips = []
     for side in (0, 1):
         ph = phase + 0.5 * side
-        hip = curves.stance_swing(ph, d, gait.hip_strike * e, gait.hip_toe_off * e)
+        p = np.mod(ph, 1.0)
+        hip = np.where(p < d, stance_hip(np.minimum(p, d)), curves.swing_return(ph, d, leave, leave_slope, arrive, arrive_slope))
         # a hip flexion overshoot late in swing lifts the foot past the standing leg (clearance)
         hip = hip + e * gait.hip_swing * curves.bump(ph, d + gait.hip_swing_at * (1 - d), 0.07)
-        knee = gait.knee_base + e * (
-            gait.knee_load * curves.bump(ph, 0.4 * d, 0.12 * d) + gait.knee_swing * curves.bump(ph, d + gait.knee_swing_at * (1 - d), gait.knee_swing_width)
-        )
+        knee = knee_at(ph)
         foot = e * curves.periodic_keys(
             ph,
             [0.0, 0.07, gait.heel_off, d, d + 0.3 * (1 - d), 1.0],
@@ -260,6 +280,18 @@ def _gait_plan(T, fps, rng, style, gait, cadence, heading, envelope) -> _Plan:
     swing = tuple(style.arm_swing * gait.arm_gain * (hips[1 - side] - mid) for side in (0, 1))  # opposite leg
     _upper_body(pose, style, heading, lean, roll=roll, swing=swing, elbow=gait.elbow, twist=twist)
     return _Plan(pose=pose, flight=_in_swing(phase, d, 0.0).all(1), support=~_in_swing(phase, d, 0.03))
+
+
+def _hip_for_reach(knee, reach, lean, thigh, shank):
+    """Hip flexion [rad] that puts the ankle ``reach`` [m] ahead of the hip for this knee bend and pelvis lean.
+
+    The ankle's forward offset is thigh sin(a) + shank sin(a - knee) with a the thigh's world
+    angle (hip flexion minus lean) = R sin(a - delta), solved for a.
+    """
+    c = thigh + shank * np.cos(knee)
+    s = shank * np.sin(knee)
+    radius = np.hypot(c, s)
+    return lean + np.arctan2(s, c) + np.arcsin(np.clip(reach / radius, -0.99, 0.99))
 
 
 def _in_swing(phase: np.ndarray, duty: float, margin: float) -> np.ndarray:
@@ -526,6 +558,14 @@ def sole_heights(body, betas: torch.Tensor) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------- public
+def _with_legs(style: _Style, body, betas: np.ndarray) -> _Style:
+    """The style with this body's thigh and shank lengths (rest skeleton at ``betas``)."""
+    t = lambda a: torch.as_tensor(a, dtype=body.v_template.dtype, device=body.v_template.device)  # noqa: E731
+    rest = body.joints(t(betas[None]), t(np.zeros((1, 3))), t(np.zeros((1, 69))), backend="torch")[0].double().cpu().numpy()
+    hip, knee, ankle = rest[_HIP[0]], rest[_KNEE[0]], rest[_ANKLE[0]]
+    return _Style(**{**style.__dict__, "thigh": float(np.linalg.norm(knee - hip)), "shank": float(np.linalg.norm(ankle - knee))})
+
+
 def draw_betas(rng: np.random.Generator, num_betas: int = skeleton.NUM_BETAS) -> np.ndarray:
     """(num_betas,) body shape: standard normal, the leading (height, girth) components widest, clipped to +-2.5."""
     scale = np.linspace(1.0, 0.4, num_betas)
@@ -560,12 +600,13 @@ def generate_motion(
     T = int(num_frames)
     padded = T + int(round(_PAD_SECONDS * fps))
     style = _Style.draw(rng)
-    plan = _RECIPES[kind](padded, fps, rng, style)
     if betas is None:
         betas = draw_betas(rng, body.num_betas)
     betas = np.asarray(betas, dtype=np.float64)
     if betas.shape != (body.num_betas,):
         raise InputError(f"betas: expected shape ({body.num_betas},), got {betas.shape}")
+    style = _with_legs(style, body, betas)
+    plan = _RECIPES[kind](padded, fps, rng, style)
 
     axis_angles = plan.pose.axis_angles()  # (T', 24, 3)
     as_t = lambda a: torch.as_tensor(a, dtype=body.v_template.dtype, device=body.v_template.device)  # noqa: E731
