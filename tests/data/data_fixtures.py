@@ -85,3 +85,24 @@ def run_command(argv: list[str]) -> int:
     cli.register(parser.add_subparsers(dest="command"))
     args = parser.parse_args(argv)
     return args.run(args)
+
+
+def write_amass_file(path, clip, body, fps_key="mocap_framerate"):
+    """Store a Y-up MotionClip as AMASS would: Z-up, SMPL-H's 52 joints, 16 betas."""
+    import torch
+
+    from coin_warp.data.amass import Z_UP_TO_Y_UP
+    from coin_warp.geometry.rotations import axis_angle_to_matrix, matrix_to_axis_angle
+
+    T = clip.num_frames
+    t = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32)  # noqa: E731
+    pelvis_rest = body.joints(t(clip.betas[None]), t(np.zeros((1, 3))), t(np.zeros((1, 69))), backend="torch")[0, 0].double().numpy()
+    R_go = axis_angle_to_matrix(torch.as_tensor(clip.global_orient, dtype=torch.float64)).numpy()
+    go_z = matrix_to_axis_angle(torch.from_numpy(Z_UP_TO_Y_UP.T @ R_go)).numpy()
+    trans_z = (clip.transl.astype(np.float64) + pelvis_rest) @ Z_UP_TO_Y_UP - pelvis_rest
+    poses = np.zeros((T, 156))
+    poses[:, :3] = go_z
+    poses[:, 3:66] = clip.body_pose[:, :21].reshape(T, 63)
+    betas = np.zeros(16)
+    betas[:10] = clip.betas
+    np.savez(path, poses=poses, trans=trans_z, betas=betas, gender="neutral", **{fps_key: np.array(clip.fps)})

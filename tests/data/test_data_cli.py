@@ -21,3 +21,19 @@ def test_synth_command(tmp_path, test_body, capsys):
     assert obs.num_frames == 40 and obs.scene_points.shape == (800, 3)
     assert (out / "preview.png").is_file() and (out / "ground_truth.npz").is_file()
     assert "observations:" in capsys.readouterr().out
+
+
+def test_synth_from_amass(tmp_path, test_body):
+    import numpy as np
+    from data_fixtures import write_amass_file
+
+    from coin_warp.data.synth.motions import generate_motion
+    from coin_warp.data.synth.simulate import GroundTruth
+
+    clip = generate_motion("turn", 50, np.random.default_rng(0), body=test_body, fps=60.0)
+    write_amass_file(tmp_path / "m.npz", clip, test_body)
+    out = tmp_path / "seq"
+    assert run_command(["synth", "--out", str(out), "--amass", str(tmp_path / "m.npz"), "--camera", "orbiting", "--points", "0", "--no-picture", "--clean"]) == 0
+    gt = GroundTruth.load(out / "ground_truth.npz")
+    assert gt.motion_kind == "amass" and gt.joints.shape == (25, 24, 3)
+    assert not Observations.load(out / "observations.npz").has_scene
