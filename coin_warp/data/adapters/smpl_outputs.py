@@ -70,7 +70,12 @@ def read_wham(path, *, subject=None) -> SmplTrack:
     frames = np.asarray(d.get("frame_ids", d.get("frame_id", np.arange(N))), dtype=np.int64).reshape(-1)
     if len(frames) != N:
         raise InputError(f"{path}: frame_ids has {len(frames)} entries for {N} poses")
-    betas = _array(d, "betas", path, (10,)) if np.ndim(d.get("betas")) == 2 else np.tile(np.asarray(d["betas"], dtype=np.float64).reshape(1, -1)[:, :10], (N, 1))
+    if "betas" not in d:
+        raise InputError(f"{path}: missing key 'betas' (has {sorted(map(str, d))})")
+    if np.ndim(d["betas"]) == 2:
+        betas = _array(d, "betas", path, (10,))
+    else:  # one shape for the whole track
+        betas = np.tile(np.asarray(d["betas"], dtype=np.float64).reshape(1, -1)[:, :10], (N, 1))
     return SmplTrack(
         frames=frames, global_orient=pose[:, :3], body_pose=pose[:, 3:].reshape(N, 23, 3), betas=betas,
         transl=_array(d, "trans", path, (3,)),
