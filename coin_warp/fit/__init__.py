@@ -1,0 +1,1 @@
+"""The global optimisation: loss terms (``terms``) and their plain-torch references."""

@@ -1,0 +1,1 @@
+"""Warp kernels and their torch autograd bridges, installed as ``coin_warp.kernels``."""

@@ -1,0 +1,86 @@
+"""Launching generic Warp kernels on torch tensors with little Python overhead.
+
+The loss kernels are written once over ``typing.Any`` scalars and arrays; this module
+picks the float32 or float64 overload for a torch dtype (built once and cached, so a launch
+skips Warp's per-call type inference), hands tensors over as C array descriptors
+(``wp.from_torch(..., return_ctype=True)``, about three times cheaper than full Warp
+arrays) and launches on the stream torch is using, so no synchronisation is needed
+between torch ops and kernels.
+"""
+from __future__ import annotations
+
+import functools
+from typing import Any, Sequence
+
+import torch
+import warp as wp
+
+from coin_warp.validate import InputError
+from coin_warp.warp_runtime import warp_device
+
+SCALARS = {torch.float32: wp.float32, torch.float64: wp.float64}
+
+
+@functools.lru_cache(maxsize=None)
+def specialise(kernel: wp.Kernel, torch_dtype: torch.dtype) -> wp.Kernel:
+    """The overload of a generic ``kernel`` whose ``Any`` scalars and arrays use ``torch_dtype``."""
+    scalar = SCALARS[torch_dtype]
+    types = {}
+    for arg in kernel.adj.args:
+        if wp.types.is_array(arg.type) and arg.type.dtype is Any:
+            types[arg.label] = wp.array(dtype=scalar, ndim=arg.type.ndim)
+        elif arg.type is Any:
+            types[arg.label] = scalar
+    return wp.overload(kernel, types)
+
+
+@functools.lru_cache(maxsize=None)
+def _device(device: torch.device) -> wp.context.Device:
+    return warp_device(device)
+
+
+@functools.lru_cache(maxsize=64)
+def _stream(device: torch.device, handle: int) -> wp.Stream:
+    return wp.stream_from_torch(torch.cuda.current_stream(device))
+
+
+def as_warp(tensor: torch.Tensor):
+    """A tensor as a Warp C array descriptor (no copy; never touches ``tensor.grad``)."""
+    return wp.from_torch(tensor.detach(), return_ctype=True)
+
+
+def launch(kernel: wp.Kernel, dim: int | Sequence[int], args: Sequence[object], like: torch.Tensor) -> None:
+    """Launch the ``like.dtype`` overload of ``kernel`` over ``dim`` threads on ``like``'s device.
+
+    Args:
+        kernel: A generic kernel (``Any`` scalars/arrays) defined at module level.
+        dim: Launch grid.
+        args: Kernel arguments in order: tensors (passed as C descriptors) or Python numbers.
+        like: A tensor whose dtype picks the overload and whose device/stream runs the kernel.
+    """
+    if isinstance(dim, int):
+        if dim == 0:
+            return
+    elif 0 in dim:
+        return
+    device = like.device
+    stream = None
+    if device.type == "cuda":
+        stream = _stream(device, torch.cuda.current_stream(device).cuda_stream)
+    wp.launch(
+        specialise(kernel, like.dtype),
+        dim=dim,
+        inputs=[as_warp(a) if isinstance(a, torch.Tensor) else a for a in args],
+        device=_device(device),
+        stream=stream,
+    )
+
+
+def check_float_like(name: str, x: torch.Tensor, like: torch.Tensor) -> None:
+    """Raise InputError unless ``x`` has ``like``'s floating dtype (float32/float64) and device."""
+    if like.dtype not in SCALARS:
+        raise InputError(f"{name}: expected float32 or float64, got {like.dtype}")
+    if x.dtype != like.dtype:
+        raise InputError(f"{name}: expected dtype {like.dtype} (like the other inputs), got {x.dtype}")
+    if x.device != like.device:
+        raise InputError(f"{name}: expected a tensor on {like.device} (like the other inputs), got {x.device}")

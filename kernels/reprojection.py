@@ -1,0 +1,284 @@
+"""L2D: confidence-weighted, robust reprojection error of 3D points against 2D keypoints.
+
+For frame n and keypoint k (world point X, world-to-camera R, t; pinhole fx, fy, cx, cy):
+
+    Y = R X + t,   z = max(Y_z, near)
+    u = fx Y_x / z + cx,   v = fy Y_y / z + cy
+    e = (u - u_obs)^2 + (v - v_obs)^2                       [px^2]
+    rho(e) = sigma^2 e / (sigma^2 + e)                      (Geman-McClure, as SLAHMR/PACE)
+    w = c   if c >= conf_threshold and Y_z >= near,   else 0
+    L2D = (1 / N) sum_n sum_k w rho(e)                      (N = number of frames)
+
+Points closer than ``near`` (at or behind the camera) contribute neither value nor gradient;
+the depth is also clamped to ``near`` before dividing so no intermediate is ever inf, and the
+gradient of a kept point is bounded (|d rho / d e| <= 1 and 1/z <= 1/near).
+
+Threads: one per frame, looping over its keypoints, so the camera gradient of a frame is
+summed in registers and written once (no atomics, deterministic). The backward kernel is
+written by hand: it recomputes the projection and writes every gradient entry directly.
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+import warp as wp
+
+from coin_warp.kernels.launching import check_float_like, launch
+from coin_warp.validate import InputError, check_range, check_tensor
+
+
+@wp.kernel
+def reprojection_forward(
+    points: wp.array3d(dtype=Any),  # (N, K, 3) world points [m]
+    rot: wp.array3d(dtype=Any),  # (N, 3, 3) world-to-camera rotations
+    trans: wp.array2d(dtype=Any),  # (N, 3) world-to-camera translations [m]
+    intrinsics: wp.array2d(dtype=Any),  # (N, 4) fx, fy, cx, cy [px]
+    keypoints: wp.array3d(dtype=Any),  # (N, K, 2) observed keypoints [px]
+    conf: wp.array2d(dtype=Any),  # (N, K) confidences
+    sigma: Any,  # Geman-McClure scale [px]
+    conf_threshold: Any,
+    near: Any,  # near plane [m]
+    # outputs
+    frame_loss: wp.array(dtype=Any),  # (N,) sum over the frame's keypoints of w rho(e)
+):
+    n = wp.tid()
+    zero = type(sigma)(0.0)
+    sigma2 = sigma * sigma
+    fx = intrinsics[n, 0]
+    fy = intrinsics[n, 1]
+    cx = intrinsics[n, 2]
+    cy = intrinsics[n, 3]
+    total = zero
+    for k in range(points.shape[1]):
+        c = conf[n, k]
+        if c < conf_threshold or c <= zero:
+            continue
+        x0 = points[n, k, 0]
+        x1 = points[n, k, 1]
+        x2 = points[n, k, 2]
+        yx = rot[n, 0, 0] * x0 + rot[n, 0, 1] * x1 + rot[n, 0, 2] * x2 + trans[n, 0]
+        yy = rot[n, 1, 0] * x0 + rot[n, 1, 1] * x1 + rot[n, 1, 2] * x2 + trans[n, 1]
+        yz = rot[n, 2, 0] * x0 + rot[n, 2, 1] * x1 + rot[n, 2, 2] * x2 + trans[n, 2]
+        if yz < near:
+            continue
+        ru = fx * yx / yz + cx - keypoints[n, k, 0]
+        rv = fy * yy / yz + cy - keypoints[n, k, 1]
+        e = ru * ru + rv * rv
+        total += c * sigma2 * e / (sigma2 + e)
+    frame_loss[n] = total
+
+
+@wp.kernel
+def reprojection_backward(
+    points: wp.array3d(dtype=Any),  # (N, K, 3)
+    rot: wp.array3d(dtype=Any),  # (N, 3, 3)
+    trans: wp.array2d(dtype=Any),  # (N, 3)
+    intrinsics: wp.array2d(dtype=Any),  # (N, 4)
+    keypoints: wp.array3d(dtype=Any),  # (N, K, 2)
+    conf: wp.array2d(dtype=Any),  # (N, K)
+    sigma: Any,
+    conf_threshold: Any,
+    near: Any,
+    scale: wp.array(dtype=Any),  # (1,) d loss_out / d loss times 1/N
+    # outputs
+    grad_points: wp.array3d(dtype=Any),  # (N, K, 3)
+    grad_rot: wp.array3d(dtype=Any),  # (N, 3, 3)
+    grad_trans: wp.array2d(dtype=Any),  # (N, 3)
+):
+    n = wp.tid()
+    zero = type(sigma)(0.0)
+    two = type(sigma)(2.0)
+    sigma2 = sigma * sigma
+    g = scale[0]
+    fx = intrinsics[n, 0]
+    fy = intrinsics[n, 1]
+    cx = intrinsics[n, 2]
+    cy = intrinsics[n, 3]
+    r00 = rot[n, 0, 0]
+    r01 = rot[n, 0, 1]
+    r02 = rot[n, 0, 2]
+    r10 = rot[n, 1, 0]
+    r11 = rot[n, 1, 1]
+    r12 = rot[n, 1, 2]
+    r20 = rot[n, 2, 0]
+    r21 = rot[n, 2, 1]
+    r22 = rot[n, 2, 2]
+    # camera gradients, summed over the frame's keypoints in registers
+    gr00 = zero
+    gr01 = zero
+    gr02 = zero
+    gr10 = zero
+    gr11 = zero
+    gr12 = zero
+    gr20 = zero
+    gr21 = zero
+    gr22 = zero
+    gt0 = zero
+    gt1 = zero
+    gt2 = zero
+    for k in range(points.shape[1]):
+        x0 = points[n, k, 0]
+        x1 = points[n, k, 1]
+        x2 = points[n, k, 2]
+        yx = r00 * x0 + r01 * x1 + r02 * x2 + trans[n, 0]
+        yy = r10 * x0 + r11 * x1 + r12 * x2 + trans[n, 1]
+        yz = r20 * x0 + r21 * x1 + r22 * x2 + trans[n, 2]
+        c = conf[n, k]
+        gyx = zero
+        gyy = zero
+        gyz = zero
+        if c >= conf_threshold and c > zero and yz >= near:
+            ru = fx * yx / yz + cx - keypoints[n, k, 0]
+            rv = fy * yy / yz + cy - keypoints[n, k, 1]
+            e = ru * ru + rv * rv
+            d = sigma2 + e
+            # d rho / d e = sigma^4 / (sigma^2 + e)^2, times d e / d r = 2 r
+            ge = g * c * sigma2 * sigma2 / (d * d) * two
+            gu = ge * ru
+            gv = ge * rv
+            gyx = gu * fx / yz
+            gyy = gv * fy / yz
+            gyz = -(gu * fx * yx + gv * fy * yy) / (yz * yz)
+        # X = R^T gY for the point, gY X^T for the rotation, gY for the translation
+        grad_points[n, k, 0] = r00 * gyx + r10 * gyy + r20 * gyz
+        grad_points[n, k, 1] = r01 * gyx + r11 * gyy + r21 * gyz
+        grad_points[n, k, 2] = r02 * gyx + r12 * gyy + r22 * gyz
+        gr00 += gyx * x0
+        gr01 += gyx * x1
+        gr02 += gyx * x2
+        gr10 += gyy * x0
+        gr11 += gyy * x1
+        gr12 += gyy * x2
+        gr20 += gyz * x0
+        gr21 += gyz * x1
+        gr22 += gyz * x2
+        gt0 += gyx
+        gt1 += gyy
+        gt2 += gyz
+    grad_rot[n, 0, 0] = gr00
+    grad_rot[n, 0, 1] = gr01
+    grad_rot[n, 0, 2] = gr02
+    grad_rot[n, 1, 0] = gr10
+    grad_rot[n, 1, 1] = gr11
+    grad_rot[n, 1, 2] = gr12
+    grad_rot[n, 2, 0] = gr20
+    grad_rot[n, 2, 1] = gr21
+    grad_rot[n, 2, 2] = gr22
+    grad_trans[n, 0] = gt0
+    grad_trans[n, 1] = gt1
+    grad_trans[n, 2] = gt2
+
+
+class _Reprojection(torch.autograd.Function):
+    """Bridge: one forward launch (per-frame sums, then torch.sum) and one backward launch."""
+
+    @staticmethod
+    def forward(ctx, points, rot, trans, intrinsics, keypoints, conf, sigma, conf_threshold, near):
+        n = points.shape[0]
+        frame_loss = torch.empty(n, dtype=points.dtype, device=points.device)
+        launch(
+            reprojection_forward,
+            n,
+            [points, rot, trans, intrinsics, keypoints, conf, sigma, conf_threshold, near, frame_loss],
+            points,
+        )
+        ctx.save_for_backward(points, rot, trans, intrinsics, keypoints, conf)
+        ctx.params = (sigma, conf_threshold, near)
+        return frame_loss.sum() / n
+
+    @staticmethod
+    def backward(ctx, grad_out):
+        points, rot, trans, intrinsics, keypoints, conf = ctx.saved_tensors
+        n = points.shape[0]
+        scale = (grad_out / n).reshape(1).to(points.dtype).contiguous()
+        grad_points = torch.empty_like(points)
+        grad_rot = torch.empty_like(rot)
+        grad_trans = torch.empty_like(trans)
+        launch(
+            reprojection_backward,
+            n,
+            [points, rot, trans, intrinsics, keypoints, conf, *ctx.params, scale, grad_points, grad_rot, grad_trans],
+            points,
+        )
+        return grad_points, grad_rot, grad_trans, None, None, None, None, None, None
+
+
+def intrinsics_vector(K: torch.Tensor, frames: tuple[int, ...], *, finite: bool = True) -> torch.Tensor:
+    """(N, 4) ``fx, fy, cx, cy`` from a shared (3, 3) or per-frame (*frames, 3, 3) zero-skew matrix."""
+    n = 1
+    for f in frames:
+        n *= f
+    if K.dim() == 2:
+        check_tensor("K", K, (3, 3), finite=finite)
+        K = K.expand(n, 3, 3)
+    else:
+        check_tensor("K", K, (*frames, 3, 3), finite=finite)
+        K = K.reshape(n, 3, 3)
+    vec = torch.stack([K[:, 0, 0], K[:, 1, 1], K[:, 0, 2], K[:, 1, 2]], dim=-1)
+    return vec.detach().contiguous()
+
+
+def reprojection_loss(
+    points_world: torch.Tensor,
+    R_w2c: torch.Tensor,
+    t_w2c: torch.Tensor,
+    K: torch.Tensor,
+    keypoints2d: torch.Tensor,
+    conf: torch.Tensor,
+    *,
+    sigma: float = 100.0,
+    conf_threshold: float = 0.3,
+    near: float = 0.05,
+    check_values: bool = True,
+) -> torch.Tensor:
+    """L2D, averaged over frames (formula in the module docstring).
+
+    Frame dimensions ``F`` may be ``(T,)`` or ``(B, T)`` (windows); they are flattened.
+
+    Args:
+        points_world: (*F, K, 3) world points [m] (joints and/or vertex keypoints).
+        R_w2c: (*F, 3, 3) world-to-camera rotations (OpenCV camera: x right, y down, z forward).
+        t_w2c: (*F, 3) world-to-camera translations [m].
+        K: (3, 3) shared or (*F, 3, 3) per-frame intrinsics (zero skew); not differentiated.
+        keypoints2d: (*F, K, 2) observed keypoints [px]; a constant.
+        conf: (*F, K) confidences >= 0; below ``conf_threshold`` a keypoint is ignored.
+        sigma: Geman-McClure scale [px]; residuals much larger than sigma cost about sigma^2.
+        conf_threshold: confidences below this give zero weight (the paper's 0.3).
+        near: points with camera depth below this [m] are ignored (at or behind the camera).
+        check_values: also check finiteness and ranges (a device sync on CUDA); shapes,
+            dtypes and devices are always checked.
+
+    Returns:
+        Scalar loss [px^2 per frame], differentiable w.r.t. points, R_w2c and t_w2c.
+    """
+    if points_world.dim() < 3:
+        raise InputError(f"points_world: expected shape (*F, K, 3), got {tuple(points_world.shape)}")
+    frames = tuple(points_world.shape[:-2])
+    nk = points_world.shape[-2]
+    check_tensor("points_world", points_world, (*frames, nk, 3), finite=check_values)
+    check_tensor("R_w2c", R_w2c, (*frames, 3, 3), finite=check_values)
+    check_tensor("t_w2c", t_w2c, (*frames, 3), finite=check_values)
+    check_tensor("keypoints2d", keypoints2d, (*frames, nk, 2), finite=check_values)
+    check_tensor("conf", conf, (*frames, nk), finite=check_values)
+    for name, x in (("R_w2c", R_w2c), ("t_w2c", t_w2c), ("K", K), ("keypoints2d", keypoints2d), ("conf", conf)):
+        check_float_like(name, x, points_world)
+    if sigma <= 0 or near <= 0:
+        raise InputError(f"sigma and near: expected positive values, got sigma={sigma}, near={near}")
+    n = points_world[..., 0, 0].numel()
+    if n == 0:
+        raise InputError(f"points_world: expected at least one frame, got shape {tuple(points_world.shape)}")
+    if check_values:
+        check_range("conf", conf, 0.0, float("inf"))
+    intr = intrinsics_vector(K, frames, finite=check_values)
+    return _Reprojection.apply(
+        points_world.reshape(n, nk, 3).contiguous(),
+        R_w2c.reshape(n, 3, 3).contiguous(),
+        t_w2c.reshape(n, 3).contiguous(),
+        intr,
+        keypoints2d.reshape(n, nk, 2).detach().contiguous(),
+        conf.reshape(n, nk).detach().contiguous(),
+        float(sigma),
+        float(conf_threshold),
+        float(near),
+    )
