@@ -58,3 +58,67 @@ def smoothness_loss(x):
     x = x.reshape(x.shape[0], x.shape[1], -1)
     acc = x[:, 2:] - 2 * x[:, 1:-1] + x[:, :-2]
     return (acc**2).sum() / (x.shape[0] * (x.shape[1] - 2))
+
+
+def hsr_loss(
+    points_slam, R_c2w, t_c2w, scale, joints_cam, K, seen, *,
+    person_box=None, person_mask=None, frame_mask=None, box_margin=0.1, near=0.05, chunk=64,
+):  # fmt: skip
+    """L_HSR by dense (frame, point) tensors, ``chunk`` frames at a time (never T x P x J at once).
+
+    The nearest joint is found by argmin over a (chunk, P, J) distance tensor; everything
+    else is the paper's formula term by term, differentiated by autograd.
+    """
+    frames = joints_cam.shape[:-2]
+    n, nj, npts = int(torch.tensor(frames).prod()) if frames else 1, joints_cam.shape[-2], points_slam.shape[0]
+    R = R_c2w.reshape(n, 3, 3)
+    c = t_c2w.reshape(n, 3)
+    joints = joints_cam.reshape(n, nj, 3)
+    seen = seen.reshape(n, npts).bool()
+    K = K.expand(n, 3, 3) if K.dim() == 2 else K.reshape(n, 3, 3)
+    s = torch.as_tensor(scale, dtype=joints_cam.dtype).reshape(())
+    total = (joints.sum() + s + R.sum() + c.sum()) * 0.0
+    if npts == 0:
+        return total
+    for start in range(0, n, chunk):
+        sl = slice(start, min(n, start + chunk))
+        Kc = K[sl]
+        f = torch.stack([Kc[:, 0, 0], Kc[:, 1, 1]], -1)
+        pp = torch.stack([Kc[:, 0, 2], Kc[:, 1, 2]], -1)
+        # scene points in the metric camera: s R^T (p - c)
+        cam = s * torch.einsum("tji,tpj->tpi", R[sl], points_slam.unsqueeze(0) - c[sl].unsqueeze(1))
+        z = cam[..., 2]
+        in_front = z >= near
+        uv = f.unsqueeze(1) * cam[..., :2] / z.clamp(min=near).unsqueeze(-1) + pp.unsqueeze(1)
+        jz = joints[sl, :, 2]
+        jvalid = jz >= near
+        juv = f.unsqueeze(1) * joints[sl, :, :2] / jz.clamp(min=near).unsqueeze(-1) + pp.unsqueeze(1)
+        with torch.no_grad():
+            if person_mask is not None:
+                m = person_mask.reshape(n, *person_mask.shape[-2:])[sl].bool()
+                h, w = m.shape[-2:]
+                col = torch.floor(uv[..., 0]).long()
+                row = torch.floor(uv[..., 1]).long()
+                inside = (col >= 0) & (row >= 0) & (col < w) & (row < h)
+                t_idx = torch.arange(m.shape[0], device=m.device).unsqueeze(1).expand_as(col)
+                on_person = inside & m[t_idx, row.clamp(0, h - 1), col.clamp(0, w - 1)]
+            else:
+                if person_box is not None:
+                    box = person_box.reshape(n, 4)[sl]
+                    lo, hi = box[:, None, 0:2], box[:, None, 2:4]
+                else:
+                    big = torch.tensor(float("inf"), dtype=juv.dtype)
+                    lo = torch.where(jvalid.unsqueeze(-1), juv, big).amin(1)
+                    hi = torch.where(jvalid.unsqueeze(-1), juv, -big).amax(1)
+                    size = (hi - lo).clamp(min=0)
+                    lo, hi = (lo - box_margin * size).unsqueeze(1), (hi + box_margin * size).unsqueeze(1)
+                on_person = ((uv >= lo) & (uv <= hi)).all(-1)
+            if frame_mask is not None:
+                on_person = on_person & frame_mask.reshape(n)[sl].bool().unsqueeze(1)
+            d2 = ((uv.unsqueeze(2) - juv.unsqueeze(1)) ** 2).sum(-1)  # (chunk, P, J)
+            d2 = torch.where(jvalid.unsqueeze(1), d2, torch.full_like(d2, float("inf")))
+            nearest = d2.argmin(-1)  # (chunk, P)
+            selected = (~seen[sl]) & in_front & on_person & jvalid.any(-1, keepdim=True)
+        z_joint = torch.gather(jz, 1, nearest)
+        total = total - torch.where(selected, torch.clamp(z - z_joint, max=0.0), torch.zeros_like(z)).sum()
+    return total / npts
