@@ -1,0 +1,194 @@
+"""Loss terms of the global optimisation, one interface for all (COIN Sec. 3.3, appendix C).
+
+A term has a ``name``, a default ``weight`` and ``evaluate(inputs)`` returning its unweighted
+scalar value; calling the term returns ``weight * evaluate(inputs)``. A fitting stage is a
+list of terms (with its own weights), so ablations drop terms instead of adding branches:
+
+    stage = [ReprojectionTerm(weight=1e-3), Joints3DTerm(weight=10.0), HSRTerm(weight=1.0)]
+    loss = sum(term(inputs) for term in stage)
+
+Every term reads what it needs from one ``LossInputs`` per step, which the fitter fills
+from its variables (body model output, cameras) and the observations.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from coin_warp.body.skeleton import CONTACT_JOINTS
+from coin_warp.geometry.rigid import invert_rigid, transform_points
+from coin_warp.kernels.contact import contact_loss
+from coin_warp.kernels.joints3d import joints3d_loss
+from coin_warp.kernels.reprojection import reprojection_loss
+from coin_warp.kernels.scene import hsr_loss
+from coin_warp.kernels.smoothness import camera_smoothness_loss, smoothness_loss
+from coin_warp.validate import InputError
+
+
+@dataclass
+class LossInputs:
+    """The current estimate and the observations, frames-first; F = (T,) or (B, T) windows.
+
+    Attributes:
+        joints_world: (*F, J, 3) body joints in the world [m].
+        R_w2c: (*F, 3, 3) metric world-to-camera rotations.
+        t_w2c: (*F, 3) metric world-to-camera translations [m].
+        K: (3, 3) or (*F, 3, 3) intrinsics.
+        keypoints_world: (*F, Kp, 3) points matched to ``keypoints2d`` (default: the joints).
+        keypoints2d: (*F, Kp, 2) detected keypoints [px]; keypoints_conf (*F, Kp).
+        joints3d: (*F, J, 3) detected camera-space 3D joints [m]; joints3d_conf (*F, J).
+        contact: (*F, 4) contact probabilities of ``CONTACT_JOINTS``.
+        betas: (..., 10) shape coefficients.
+        points_slam: (P, 3) SLAM scene points [SLAM units]; seen (*F, P) bool.
+        R_c2w_slam, t_c2w_slam: (*F, 3, 3), (*F, 3) SLAM camera-to-world trajectory.
+        scale: () SLAM-to-metric scale s.
+        world_from_slam: optional (R0 (3, 3), t0 (3,)) taking scaled SLAM coordinates to the
+            world (X_world = R0 s X_slam + t0; PACE's h0 up is t0). Needed by HSR, which works
+            in the SLAM cameras: the joints are moved into them through it.
+        person_box: optional (*F, 4) person boxes for HSR (default: the projected body).
+    """
+
+    joints_world: torch.Tensor
+    R_w2c: torch.Tensor | None = None
+    t_w2c: torch.Tensor | None = None
+    K: torch.Tensor | None = None
+    keypoints_world: torch.Tensor | None = None
+    keypoints2d: torch.Tensor | None = None
+    keypoints_conf: torch.Tensor | None = None
+    joints3d: torch.Tensor | None = None
+    joints3d_conf: torch.Tensor | None = None
+    contact: torch.Tensor | None = None
+    betas: torch.Tensor | None = None
+    points_slam: torch.Tensor | None = None
+    seen: torch.Tensor | None = None
+    R_c2w_slam: torch.Tensor | None = None
+    t_c2w_slam: torch.Tensor | None = None
+    scale: torch.Tensor | None = None
+    world_from_slam: tuple[torch.Tensor, torch.Tensor] | None = None
+    person_box: torch.Tensor | None = None
+
+
+def _need(inputs: LossInputs, term: str, *names: str) -> list[torch.Tensor]:
+    values = [getattr(inputs, n) for n in names]
+    missing = [n for n, v in zip(names, values) if v is None]
+    if missing:
+        raise InputError(f"{term}: needs LossInputs.{', '.join(missing)}, got None")
+    return values
+
+
+@dataclass
+class LossTerm:
+    """A named, weighted loss term; subclasses implement ``evaluate``."""
+
+    name: str = "term"
+    weight: float = 1.0
+    check_values: bool = False  # observations are validated once when loaded, not every step
+
+    def evaluate(self, inputs: LossInputs) -> torch.Tensor:
+        raise NotImplementedError
+
+    def __call__(self, inputs: LossInputs) -> torch.Tensor:
+        return self.weight * self.evaluate(inputs)
+
+
+@dataclass
+class ReprojectionTerm(LossTerm):
+    """L2D: Geman-McClure reprojection of the keypoints (``kernels.reprojection``)."""
+
+    name: str = "2d"
+    sigma: float = 100.0
+    conf_threshold: float = 0.3
+    near: float = 0.05
+
+    def evaluate(self, inputs: LossInputs) -> torch.Tensor:
+        R, t, K, kp, conf = _need(inputs, self.name, "R_w2c", "t_w2c", "K", "keypoints2d", "keypoints_conf")
+        points = inputs.keypoints_world if inputs.keypoints_world is not None else inputs.joints_world
+        return reprojection_loss(
+            points, R, t, K, kp, conf, sigma=self.sigma, conf_threshold=self.conf_threshold, near=self.near,
+            check_values=self.check_values,
+        )  # fmt: skip
+
+
+@dataclass
+class Joints3DTerm(LossTerm):
+    """L3D: root-relative joints, rotated into the camera, against the detected 3D joints."""
+
+    name: str = "3d"
+    root: int = 0
+
+    def evaluate(self, inputs: LossInputs) -> torch.Tensor:
+        R, target, conf = _need(inputs, self.name, "R_w2c", "joints3d", "joints3d_conf")
+        return joints3d_loss(inputs.joints_world, target, conf, rotation=R, root=self.root, check_values=self.check_values)
+
+
+@dataclass
+class ContactTerm(LossTerm):
+    """Lcontact: no velocity of the contact joints while in contact."""
+
+    name: str = "contact"
+
+    def evaluate(self, inputs: LossInputs) -> torch.Tensor:
+        (contact,) = _need(inputs, self.name, "contact")
+        return contact_loss(inputs.joints_world, contact, contact_joints=CONTACT_JOINTS, check_values=self.check_values)
+
+
+@dataclass
+class JointSmoothnessTerm(LossTerm):
+    """Lsmooth of the world joints (squared accelerations)."""
+
+    name: str = "smooth"
+
+    def evaluate(self, inputs: LossInputs) -> torch.Tensor:
+        joints = inputs.joints_world
+        return smoothness_loss(joints, batched=joints.dim() == 4, check_values=self.check_values)
+
+
+@dataclass
+class CameraSmoothnessTerm(LossTerm):
+    """Lsmooth of the camera trajectory: camera centres and orientations (camera-to-world)."""
+
+    name: str = "camera_smooth"
+    rotation_weight: float = 1.0
+
+    def evaluate(self, inputs: LossInputs) -> torch.Tensor:
+        R, t = _need(inputs, self.name, "R_w2c", "t_w2c")
+        R_c2w, centre = invert_rigid(R, t)
+        return camera_smoothness_loss(R_c2w, centre, rotation_weight=self.rotation_weight, check_values=self.check_values)
+
+
+@dataclass
+class BetaTerm(LossTerm):
+    """Lbeta: squared norm of the shape coefficients (mean over the leading dimensions)."""
+
+    name: str = "beta"
+
+    def evaluate(self, inputs: LossInputs) -> torch.Tensor:
+        (betas,) = _need(inputs, self.name, "betas")
+        return (betas**2).sum(-1).mean()
+
+
+@dataclass
+class HSRTerm(LossTerm):
+    """L_HSR: hidden scene points must lie behind the person (``kernels.scene``)."""
+
+    name: str = "hsr"
+    box_margin: float = 0.1
+    near: float = 0.05
+
+    def evaluate(self, inputs: LossInputs) -> torch.Tensor:
+        points, seen, R_slam, t_slam, scale, K = _need(
+            inputs, self.name, "points_slam", "seen", "R_c2w_slam", "t_c2w_slam", "scale", "K"
+        )
+        joints = inputs.joints_world
+        if inputs.world_from_slam is not None:
+            # world -> scaled SLAM frame: X = R0^T (X_world - t0)
+            R0, t0 = inputs.world_from_slam
+            joints = torch.einsum("ji,...kj->...ki", R0, joints - t0)
+        # scaled SLAM frame -> each frame's metric camera
+        R_w2c, t_w2c = invert_rigid(R_slam, scale * t_slam)
+        joints_cam = transform_points(R_w2c, t_w2c, joints)
+        return hsr_loss(
+            points, R_slam, t_slam, scale, joints_cam, K, seen, person_box=inputs.person_box,
+            box_margin=self.box_margin, near=self.near, check_values=self.check_values,
+        )  # fmt: skip
