@@ -51,7 +51,7 @@ def test_zero_confidence_gives_zero(device):
     X, R, t, K, kp, conf = _problem((4,), 6, torch.float32, device)
     loss = reprojection_loss(X, R, t, K, kp, torch.zeros_like(conf))
     loss.backward()
-    assert float(loss) == 0.0
+    assert float(loss.detach()) == 0.0
     assert all(float(g.abs().max()) == 0.0 for g in (X.grad, R.grad, t.grad))
 
 
