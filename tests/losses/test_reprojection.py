@@ -61,9 +61,10 @@ def test_confidence_threshold_drops_keypoints(device):
     low[:, :3] = 0.29
     kept = low.clone()
     kept[:, :3] = 0.0
-    assert float(reprojection_loss(X, R, t, K, kp, low, conf_threshold=0.3)) == pytest.approx(
-        float(reprojection_loss(X, R, t, K, kp, kept, conf_threshold=0.3))
-    )
+    with torch.no_grad():
+        dropped = reprojection_loss(X, R, t, K, kp, low, conf_threshold=0.3)
+        zeroed = reprojection_loss(X, R, t, K, kp, kept, conf_threshold=0.3)
+    assert float(dropped) == pytest.approx(float(zeroed))
 
 
 def test_points_at_and_behind_the_camera_are_safe(device):
