@@ -9,8 +9,9 @@ For window b, frame t, contact joint k (joint index j_k, contact probability c i
 The paper's labels f are SMPL's ankles and toes (``CONTACT_JOINTS`` = 7, 8, 10, 11). The
 product weight means a foot lifting off (contact on t, none on t+1) is not held back.
 
-Threads: one per (window, frame). The backward kernel (by hand) gathers the two
-displacements a joint takes part in, so every gradient entry is written once, no atomics.
+Threads: one per (window, frame), windows flattened into frames. The backward (by hand)
+gathers the two displacements a joint takes part in, so every gradient entry is written
+once, no atomics. The per-frame parts are ``wp.func``s, shared with ``body_losses``.
 """
 from __future__ import annotations
 
@@ -25,66 +26,97 @@ from coin_warp.validate import InputError, check_range, check_tensor
 
 
 @wp.func
-def _step_norm2(joints: wp.array4d(dtype=Any), b: int, t: int, j: int):
-    """|X_{t+1, j} - X_{t, j}|^2."""
-    d0 = joints[b, t + 1, j, 0] - joints[b, t, j, 0]
-    d1 = joints[b, t + 1, j, 1] - joints[b, t, j, 1]
-    d2 = joints[b, t + 1, j, 2] - joints[b, t, j, 2]
+def _step_norm2(joints: wp.array3d(dtype=Any), n: int, j: int):
+    """|X_{n+1, j} - X_{n, j}|^2 (frames flattened: n + 1 is the next frame of the same window)."""
+    d0 = joints[n + 1, j, 0] - joints[n, j, 0]
+    d1 = joints[n + 1, j, 1] - joints[n, j, 1]
+    d2 = joints[n + 1, j, 2] - joints[n, j, 2]
     return d0 * d0 + d1 * d1 + d2 * d2
 
 
-@wp.kernel
-def contact_forward(
-    joints: wp.array4d(dtype=Any),  # (B, T, J, 3) world joints [m]
-    contact: wp.array3d(dtype=Any),  # (B, T, C) contact probabilities
+@wp.func
+def contact_frame(
+    joints: wp.array3d(dtype=Any),  # (B*T, J, 3) world joints [m], windows flattened
+    contact: wp.array2d(dtype=Any),  # (B*T, C) contact probabilities
     contact_joints: wp.array(dtype=wp.int32),  # (C,) joint index of each contact label
-    # outputs
-    frame_loss: wp.array2d(dtype=Any),  # (B, T) the frame's term (zero on the last frame)
+    n: int,  # flattened frame b*T + t
+    t: int,  # frame within its window
+    window: int,  # T
 ):
-    b, t = wp.tid()
-    total = type(frame_loss[b, t])(0.0)
-    if t + 1 < joints.shape[1]:
+    """Frame n's term: the weighted squared step to the next frame (zero on a window's last)."""
+    total = type(contact[n, 0])(0.0)
+    if t + 1 < window:
         for k in range(contact_joints.shape[0]):
-            w = contact[b, t, k] * contact[b, t + 1, k]
-            total += w * _step_norm2(joints, b, t, contact_joints[k])
-    frame_loss[b, t] = total
+            total += contact[n, k] * contact[n + 1, k] * _step_norm2(joints, n, contact_joints[k])
+    return total
 
 
-@wp.kernel
-def contact_backward(
-    joints: wp.array4d(dtype=Any),  # (B, T, J, 3)
-    contact: wp.array3d(dtype=Any),  # (B, T, C)
+@wp.func
+def contact_frame_grad(
+    joints: wp.array3d(dtype=Any),  # (B*T, J, 3)
+    contact: wp.array2d(dtype=Any),  # (B*T, C)
     contact_joints: wp.array(dtype=wp.int32),  # (C,)
-    scale: wp.array(dtype=Any),  # (1,) upstream gradient times 1/(B (T-1))
-    # outputs
-    grad_joints: wp.array4d(dtype=Any),  # (B, T, J, 3), zero-initialised (non-contact joints stay 0)
-    grad_contact: wp.array3d(dtype=Any),  # (B, T, C)
+    n: int,
+    t: int,
+    window: int,
+    g: Any,  # upstream gradient of every frame's term
+    # outputs, added to (frame n's entries belong to the calling thread alone)
+    grad_joints: wp.array3d(dtype=Any),  # (B*T, J, 3)
+    grad_contact: wp.array2d(dtype=Any),  # (B*T, C)
 ):
-    b, t = wp.tid()
-    g = scale[0]
+    """Add frame n's gradient, gathered from the two steps X_n takes part in (no atomics)."""
     zero = type(g)(0.0)
     two_g = type(g)(2.0) * g
-    last = joints.shape[1] - 1
     for k in range(contact_joints.shape[0]):
         j = contact_joints[k]
-        w_prev = zero  # weight of the step t-1 -> t, where X_t is the end point
-        w_next = zero  # weight of the step t -> t+1, where X_t is the start point
+        w_prev = zero  # weight of the step n-1 -> n, where X_n is the end point
+        w_next = zero  # weight of the step n -> n+1, where X_n is the start point
         gc = zero
         if t > 0:
-            w_prev = contact[b, t - 1, k] * contact[b, t, k]
-            gc += contact[b, t - 1, k] * _step_norm2(joints, b, t - 1, j)
-        if t < last:
-            w_next = contact[b, t, k] * contact[b, t + 1, k]
-            gc += contact[b, t + 1, k] * _step_norm2(joints, b, t, j)
-        grad_contact[b, t, k] = g * gc
+            w_prev = contact[n - 1, k] * contact[n, k]
+            gc += contact[n - 1, k] * _step_norm2(joints, n - 1, j)
+        if t + 1 < window:
+            w_next = contact[n, k] * contact[n + 1, k]
+            gc += contact[n + 1, k] * _step_norm2(joints, n, j)
+        grad_contact[n, k] = grad_contact[n, k] + g * gc
         for c in range(3):
             step_prev = zero
             step_next = zero
             if t > 0:
-                step_prev = joints[b, t, j, c] - joints[b, t - 1, j, c]
-            if t < last:
-                step_next = joints[b, t + 1, j, c] - joints[b, t, j, c]
-            grad_joints[b, t, j, c] = two_g * (w_prev * step_prev - w_next * step_next)
+                step_prev = joints[n, j, c] - joints[n - 1, j, c]
+            if t + 1 < window:
+                step_next = joints[n + 1, j, c] - joints[n, j, c]
+            grad_joints[n, j, c] = grad_joints[n, j, c] + two_g * (w_prev * step_prev - w_next * step_next)
+
+
+@wp.kernel
+def contact_forward(
+    joints: wp.array3d(dtype=Any),  # (B*T, J, 3)
+    contact: wp.array2d(dtype=Any),  # (B*T, C)
+    contact_joints: wp.array(dtype=wp.int32),  # (C,)
+    window: int,  # T
+    # outputs
+    frame_loss: wp.array(dtype=Any),  # (B*T,)
+):
+    n = wp.tid()
+    frame_loss[n] = contact_frame(joints, contact, contact_joints, n, n % window, window)
+
+
+@wp.kernel
+def contact_backward(
+    joints: wp.array3d(dtype=Any),  # (B*T, J, 3)
+    contact: wp.array2d(dtype=Any),  # (B*T, C)
+    contact_joints: wp.array(dtype=wp.int32),  # (C,)
+    window: int,
+    grad_out: wp.array(dtype=Any),  # (1,) upstream gradient of the loss
+    inv_pairs: Any,  # 1 / (B (T-1))
+    # outputs, zero-initialised
+    grad_joints: wp.array3d(dtype=Any),  # (B*T, J, 3)
+    grad_contact: wp.array2d(dtype=Any),  # (B*T, C)
+):
+    n = wp.tid()
+    g = grad_out[0] * inv_pairs
+    contact_frame_grad(joints, contact, contact_joints, n, n % window, window, g, grad_joints, grad_contact)
 
 
 class _Contact(torch.autograd.Function):
@@ -92,20 +124,27 @@ class _Contact(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, joints, contact, contact_joints):
-        nb, nt = joints.shape[:2]
-        frame_loss = torch.empty(nb, nt, dtype=joints.dtype, device=joints.device)
-        launch(contact_forward, (nb, nt), [joints, contact, contact_joints, frame_loss], joints)
+        nb, nt, nj = joints.shape[:3]
+        flat_joints = joints.reshape(nb * nt, nj, 3)
+        flat_contact = contact.reshape(nb * nt, -1)
+        frame_loss = torch.empty(nb * nt, dtype=joints.dtype, device=joints.device)
+        launch(contact_forward, nb * nt, [flat_joints, flat_contact, contact_joints, nt, frame_loss], joints)
         ctx.save_for_backward(joints, contact, contact_joints)
         return frame_loss.sum() / (nb * (nt - 1))
 
     @staticmethod
     def backward(ctx, grad_out):
         joints, contact, contact_joints = ctx.saved_tensors
-        nb, nt = joints.shape[:2]
-        scale = (grad_out / (nb * (nt - 1))).reshape(1).to(joints.dtype).contiguous()
+        nb, nt, nj = joints.shape[:3]
         grad_joints = torch.zeros_like(joints)
-        grad_contact = torch.empty_like(contact)
-        launch(contact_backward, (nb, nt), [joints, contact, contact_joints, scale, grad_joints, grad_contact], joints)
+        grad_contact = torch.zeros_like(contact)
+        launch(
+            contact_backward, nb * nt,
+            [joints.reshape(nb * nt, nj, 3), contact.reshape(nb * nt, -1), contact_joints, nt,
+             grad_out.reshape(1).contiguous(), 1.0 / (nb * (nt - 1)),
+             grad_joints.reshape(nb * nt, nj, 3), grad_contact.reshape(nb * nt, -1)],
+            joints,
+        )  # fmt: skip
         return grad_joints, grad_contact, None
 
 

@@ -6,9 +6,9 @@ taking the estimate's root-relative offsets into the detections' frame, e.g. wor
     d_j = A (X_j - X_r) - (Y_j - Y_r)
     L3D = (1 / N) sum_n sum_j w_nj |d_j|^2                  [m^2 per frame]
 
-Threads: one per frame, looping over joints; the backward kernel (by hand) writes each
-joint's gradient, the root's (minus the sum of the others') and the rotation's once per
-frame, with no atomics.
+Threads: one per frame, looping over joints; the backward (by hand) writes each joint's
+gradient, the root's (minus the sum of the others') and the rotation's once per frame, with
+no atomics. The per-frame parts are ``wp.func``s, shared with the fused ``body_losses``.
 """
 from __future__ import annotations
 
@@ -26,18 +26,17 @@ def _offset(a: wp.array3d(dtype=Any), n: int, j: int, r: int, c: int):
     return a[n, j, c] - a[n, r, c]
 
 
-@wp.kernel
-def joints3d_forward(
+@wp.func
+def joints3d_frame(
     joints: wp.array3d(dtype=Any),  # (N, J, 3) estimated joints [m]
     target: wp.array3d(dtype=Any),  # (N, J, 3) detected joints [m]
     conf: wp.array2d(dtype=Any),  # (N, J) weights
     rot: wp.array3d(dtype=Any),  # (N, 3, 3) rotation applied to the estimate's offsets
     root: int,
-    # outputs
-    frame_loss: wp.array(dtype=Any),  # (N,)
+    n: int,  # frame
 ):
-    n = wp.tid()
-    total = type(frame_loss[n])(0.0)
+    """Sum over frame n's joints of w |d_j|^2."""
+    total = type(conf[n, 0])(0.0)
     for j in range(joints.shape[1]):
         o0 = _offset(joints, n, j, root, 0)
         o1 = _offset(joints, n, j, root, 1)
@@ -46,24 +45,25 @@ def joints3d_forward(
         d1 = rot[n, 1, 0] * o0 + rot[n, 1, 1] * o1 + rot[n, 1, 2] * o2 - _offset(target, n, j, root, 1)
         d2 = rot[n, 2, 0] * o0 + rot[n, 2, 1] * o1 + rot[n, 2, 2] * o2 - _offset(target, n, j, root, 2)
         total += conf[n, j] * (d0 * d0 + d1 * d1 + d2 * d2)
-    frame_loss[n] = total
+    return total
 
 
-@wp.kernel
-def joints3d_backward(
+@wp.func
+def joints3d_frame_grad(
     joints: wp.array3d(dtype=Any),  # (N, J, 3)
     target: wp.array3d(dtype=Any),  # (N, J, 3)
     conf: wp.array2d(dtype=Any),  # (N, J)
     rot: wp.array3d(dtype=Any),  # (N, 3, 3)
     root: int,
-    scale: wp.array(dtype=Any),  # (1,) upstream gradient times 1/N
-    # outputs
+    n: int,  # frame
+    g: Any,  # upstream gradient of frame n's sum
+    # outputs, added to (this frame's entries belong to the calling thread alone)
     grad_joints: wp.array3d(dtype=Any),  # (N, J, 3)
     grad_rot: wp.array3d(dtype=Any),  # (N, 3, 3)
 ):
-    n = wp.tid()
-    zero = type(scale[0])(0.0)
-    g2 = scale[0] * type(scale[0])(2.0)
+    """Add the gradient of ``g * joints3d_frame(...)`` to frame n's joints and rotation."""
+    zero = type(g)(0.0)
+    g2 = g * type(g)(2.0)
     root0 = zero
     root1 = zero
     root2 = zero
@@ -92,9 +92,9 @@ def joints3d_backward(
         go0 = rot[n, 0, 0] * gd0 + rot[n, 1, 0] * gd1 + rot[n, 2, 0] * gd2
         go1 = rot[n, 0, 1] * gd0 + rot[n, 1, 1] * gd1 + rot[n, 2, 1] * gd2
         go2 = rot[n, 0, 2] * gd0 + rot[n, 1, 2] * gd1 + rot[n, 2, 2] * gd2
-        grad_joints[n, j, 0] = go0
-        grad_joints[n, j, 1] = go1
-        grad_joints[n, j, 2] = go2
+        grad_joints[n, j, 0] = grad_joints[n, j, 0] + go0
+        grad_joints[n, j, 1] = grad_joints[n, j, 1] + go1
+        grad_joints[n, j, 2] = grad_joints[n, j, 2] + go2
         root0 -= go0
         root1 -= go1
         root2 -= go2
@@ -108,18 +108,49 @@ def joints3d_backward(
         ga21 += gd2 * o1
         ga22 += gd2 * o2
     # the root's own offset is exactly zero, so its term above added nothing to itself
-    grad_joints[n, root, 0] = root0
-    grad_joints[n, root, 1] = root1
-    grad_joints[n, root, 2] = root2
-    grad_rot[n, 0, 0] = ga00
-    grad_rot[n, 0, 1] = ga01
-    grad_rot[n, 0, 2] = ga02
-    grad_rot[n, 1, 0] = ga10
-    grad_rot[n, 1, 1] = ga11
-    grad_rot[n, 1, 2] = ga12
-    grad_rot[n, 2, 0] = ga20
-    grad_rot[n, 2, 1] = ga21
-    grad_rot[n, 2, 2] = ga22
+    grad_joints[n, root, 0] = grad_joints[n, root, 0] + root0
+    grad_joints[n, root, 1] = grad_joints[n, root, 1] + root1
+    grad_joints[n, root, 2] = grad_joints[n, root, 2] + root2
+    grad_rot[n, 0, 0] = grad_rot[n, 0, 0] + ga00
+    grad_rot[n, 0, 1] = grad_rot[n, 0, 1] + ga01
+    grad_rot[n, 0, 2] = grad_rot[n, 0, 2] + ga02
+    grad_rot[n, 1, 0] = grad_rot[n, 1, 0] + ga10
+    grad_rot[n, 1, 1] = grad_rot[n, 1, 1] + ga11
+    grad_rot[n, 1, 2] = grad_rot[n, 1, 2] + ga12
+    grad_rot[n, 2, 0] = grad_rot[n, 2, 0] + ga20
+    grad_rot[n, 2, 1] = grad_rot[n, 2, 1] + ga21
+    grad_rot[n, 2, 2] = grad_rot[n, 2, 2] + ga22
+
+
+@wp.kernel
+def joints3d_forward(
+    joints: wp.array3d(dtype=Any),  # (N, J, 3)
+    target: wp.array3d(dtype=Any),  # (N, J, 3)
+    conf: wp.array2d(dtype=Any),  # (N, J)
+    rot: wp.array3d(dtype=Any),  # (N, 3, 3)
+    root: int,
+    # outputs
+    frame_loss: wp.array(dtype=Any),  # (N,)
+):
+    n = wp.tid()
+    frame_loss[n] = joints3d_frame(joints, target, conf, rot, root, n)
+
+
+@wp.kernel
+def joints3d_backward(
+    joints: wp.array3d(dtype=Any),  # (N, J, 3)
+    target: wp.array3d(dtype=Any),  # (N, J, 3)
+    conf: wp.array2d(dtype=Any),  # (N, J)
+    rot: wp.array3d(dtype=Any),  # (N, 3, 3)
+    root: int,
+    grad_out: wp.array(dtype=Any),  # (1,) upstream gradient of the loss
+    inv_frames: Any,  # 1 / N
+    # outputs, zero-initialised
+    grad_joints: wp.array3d(dtype=Any),  # (N, J, 3)
+    grad_rot: wp.array3d(dtype=Any),  # (N, 3, 3)
+):
+    n = wp.tid()
+    joints3d_frame_grad(joints, target, conf, rot, root, n, grad_out[0] * inv_frames, grad_joints, grad_rot)
 
 
 class _Joints3D(torch.autograd.Function):
@@ -138,10 +169,12 @@ class _Joints3D(torch.autograd.Function):
     def backward(ctx, grad_out):
         joints, target, conf, rot = ctx.saved_tensors
         n = joints.shape[0]
-        scale = (grad_out / n).reshape(1).to(joints.dtype).contiguous()
-        grad_joints = torch.empty_like(joints)
-        grad_rot = torch.empty_like(rot)
-        launch(joints3d_backward, n, [joints, target, conf, rot, ctx.root, scale, grad_joints, grad_rot], joints)
+        grad_joints = torch.zeros_like(joints)
+        grad_rot = torch.zeros_like(rot)
+        launch(
+            joints3d_backward, n,
+            [joints, target, conf, rot, ctx.root, grad_out.reshape(1).contiguous(), 1.0 / n, grad_joints, grad_rot], joints,
+        )  # fmt: skip
         return grad_joints, None, None, grad_rot, None
 
 

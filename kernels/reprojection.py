@@ -14,8 +14,9 @@ the depth is also clamped to ``near`` before dividing so no intermediate is ever
 gradient of a kept point is bounded (|d rho / d e| <= 1 and 1/z <= 1/near).
 
 Threads: one per frame, looping over its keypoints, so the camera gradient of a frame is
-summed in registers and written once (no atomics, deterministic). The backward kernel is
-written by hand: it recomputes the projection and writes every gradient entry directly.
+summed in registers and written once (no atomics, deterministic). The backward is written
+by hand: it recomputes the projection and writes every gradient entry directly. The
+per-frame parts are ``wp.func``s, shared with the fused body-loss kernel (``body_losses``).
 """
 from __future__ import annotations
 
@@ -28,8 +29,8 @@ from coin_warp.kernels.launching import check_float_like, launch
 from coin_warp.validate import InputError, check_range, check_tensor
 
 
-@wp.kernel
-def reprojection_forward(
+@wp.func
+def reprojection_frame(
     points: wp.array3d(dtype=Any),  # (N, K, 3) world points [m]
     rot: wp.array3d(dtype=Any),  # (N, 3, 3) world-to-camera rotations
     trans: wp.array2d(dtype=Any),  # (N, 3) world-to-camera translations [m]
@@ -39,10 +40,9 @@ def reprojection_forward(
     sigma: Any,  # Geman-McClure scale [px]
     conf_threshold: Any,
     near: Any,  # near plane [m]
-    # outputs
-    frame_loss: wp.array(dtype=Any),  # (N,) sum over the frame's keypoints of w rho(e)
+    n: int,  # frame
 ):
-    n = wp.tid()
+    """Sum over frame n's keypoints of w rho(e)."""
     zero = type(sigma)(0.0)
     sigma2 = sigma * sigma
     fx = intrinsics[n, 0]
@@ -66,11 +66,11 @@ def reprojection_forward(
         rv = fy * yy / yz + cy - keypoints[n, k, 1]
         e = ru * ru + rv * rv
         total += c * sigma2 * e / (sigma2 + e)
-    frame_loss[n] = total
+    return total
 
 
-@wp.kernel
-def reprojection_backward(
+@wp.func
+def reprojection_frame_grad(
     points: wp.array3d(dtype=Any),  # (N, K, 3)
     rot: wp.array3d(dtype=Any),  # (N, 3, 3)
     trans: wp.array2d(dtype=Any),  # (N, 3)
@@ -80,17 +80,17 @@ def reprojection_backward(
     sigma: Any,
     conf_threshold: Any,
     near: Any,
-    scale: wp.array(dtype=Any),  # (1,) d loss_out / d loss times 1/N
-    # outputs
+    n: int,  # frame
+    g: Any,  # upstream gradient of frame n's sum
+    # outputs, added to (this frame's entries belong to the calling thread alone)
     grad_points: wp.array3d(dtype=Any),  # (N, K, 3)
     grad_rot: wp.array3d(dtype=Any),  # (N, 3, 3)
     grad_trans: wp.array2d(dtype=Any),  # (N, 3)
 ):
-    n = wp.tid()
+    """Add the gradient of ``g * reprojection_frame(...)`` to frame n's points and camera."""
     zero = type(sigma)(0.0)
     two = type(sigma)(2.0)
     sigma2 = sigma * sigma
-    g = scale[0]
     fx = intrinsics[n, 0]
     fy = intrinsics[n, 1]
     cx = intrinsics[n, 2]
@@ -118,32 +118,32 @@ def reprojection_backward(
     gt1 = zero
     gt2 = zero
     for k in range(points.shape[1]):
+        c = conf[n, k]
+        if c < conf_threshold or c <= zero:
+            continue
         x0 = points[n, k, 0]
         x1 = points[n, k, 1]
         x2 = points[n, k, 2]
         yx = r00 * x0 + r01 * x1 + r02 * x2 + trans[n, 0]
         yy = r10 * x0 + r11 * x1 + r12 * x2 + trans[n, 1]
         yz = r20 * x0 + r21 * x1 + r22 * x2 + trans[n, 2]
-        c = conf[n, k]
-        gyx = zero
-        gyy = zero
-        gyz = zero
-        if c >= conf_threshold and c > zero and yz >= near:
-            ru = fx * yx / yz + cx - keypoints[n, k, 0]
-            rv = fy * yy / yz + cy - keypoints[n, k, 1]
-            e = ru * ru + rv * rv
-            d = sigma2 + e
-            # d rho / d e = sigma^4 / (sigma^2 + e)^2, times d e / d r = 2 r
-            ge = g * c * sigma2 * sigma2 / (d * d) * two
-            gu = ge * ru
-            gv = ge * rv
-            gyx = gu * fx / yz
-            gyy = gv * fy / yz
-            gyz = -(gu * fx * yx + gv * fy * yy) / (yz * yz)
-        # X = R^T gY for the point, gY X^T for the rotation, gY for the translation
-        grad_points[n, k, 0] = r00 * gyx + r10 * gyy + r20 * gyz
-        grad_points[n, k, 1] = r01 * gyx + r11 * gyy + r21 * gyz
-        grad_points[n, k, 2] = r02 * gyx + r12 * gyy + r22 * gyz
+        if yz < near:
+            continue
+        ru = fx * yx / yz + cx - keypoints[n, k, 0]
+        rv = fy * yy / yz + cy - keypoints[n, k, 1]
+        e = ru * ru + rv * rv
+        d = sigma2 + e
+        # d rho / d e = sigma^4 / (sigma^2 + e)^2, times d e / d r = 2 r
+        ge = g * c * sigma2 * sigma2 / (d * d) * two
+        gu = ge * ru
+        gv = ge * rv
+        gyx = gu * fx / yz
+        gyy = gv * fy / yz
+        gyz = -(gu * fx * yx + gv * fy * yy) / (yz * yz)
+        # R^T gY for the point, gY X^T for the rotation, gY for the translation
+        grad_points[n, k, 0] = grad_points[n, k, 0] + r00 * gyx + r10 * gyy + r20 * gyz
+        grad_points[n, k, 1] = grad_points[n, k, 1] + r01 * gyx + r11 * gyy + r21 * gyz
+        grad_points[n, k, 2] = grad_points[n, k, 2] + r02 * gyx + r12 * gyy + r22 * gyz
         gr00 += gyx * x0
         gr01 += gyx * x1
         gr02 += gyx * x2
@@ -156,18 +156,61 @@ def reprojection_backward(
         gt0 += gyx
         gt1 += gyy
         gt2 += gyz
-    grad_rot[n, 0, 0] = gr00
-    grad_rot[n, 0, 1] = gr01
-    grad_rot[n, 0, 2] = gr02
-    grad_rot[n, 1, 0] = gr10
-    grad_rot[n, 1, 1] = gr11
-    grad_rot[n, 1, 2] = gr12
-    grad_rot[n, 2, 0] = gr20
-    grad_rot[n, 2, 1] = gr21
-    grad_rot[n, 2, 2] = gr22
-    grad_trans[n, 0] = gt0
-    grad_trans[n, 1] = gt1
-    grad_trans[n, 2] = gt2
+    grad_rot[n, 0, 0] = grad_rot[n, 0, 0] + gr00
+    grad_rot[n, 0, 1] = grad_rot[n, 0, 1] + gr01
+    grad_rot[n, 0, 2] = grad_rot[n, 0, 2] + gr02
+    grad_rot[n, 1, 0] = grad_rot[n, 1, 0] + gr10
+    grad_rot[n, 1, 1] = grad_rot[n, 1, 1] + gr11
+    grad_rot[n, 1, 2] = grad_rot[n, 1, 2] + gr12
+    grad_rot[n, 2, 0] = grad_rot[n, 2, 0] + gr20
+    grad_rot[n, 2, 1] = grad_rot[n, 2, 1] + gr21
+    grad_rot[n, 2, 2] = grad_rot[n, 2, 2] + gr22
+    grad_trans[n, 0] = grad_trans[n, 0] + gt0
+    grad_trans[n, 1] = grad_trans[n, 1] + gt1
+    grad_trans[n, 2] = grad_trans[n, 2] + gt2
+
+
+@wp.kernel
+def reprojection_forward(
+    points: wp.array3d(dtype=Any),  # (N, K, 3)
+    rot: wp.array3d(dtype=Any),  # (N, 3, 3)
+    trans: wp.array2d(dtype=Any),  # (N, 3)
+    intrinsics: wp.array2d(dtype=Any),  # (N, 4)
+    keypoints: wp.array3d(dtype=Any),  # (N, K, 2)
+    conf: wp.array2d(dtype=Any),  # (N, K)
+    sigma: Any,
+    conf_threshold: Any,
+    near: Any,
+    # outputs
+    frame_loss: wp.array(dtype=Any),  # (N,)
+):
+    n = wp.tid()
+    frame_loss[n] = reprojection_frame(points, rot, trans, intrinsics, keypoints, conf, sigma, conf_threshold, near, n)
+
+
+@wp.kernel
+def reprojection_backward(
+    points: wp.array3d(dtype=Any),  # (N, K, 3)
+    rot: wp.array3d(dtype=Any),  # (N, 3, 3)
+    trans: wp.array2d(dtype=Any),  # (N, 3)
+    intrinsics: wp.array2d(dtype=Any),  # (N, 4)
+    keypoints: wp.array3d(dtype=Any),  # (N, K, 2)
+    conf: wp.array2d(dtype=Any),  # (N, K)
+    sigma: Any,
+    conf_threshold: Any,
+    near: Any,
+    grad_out: wp.array(dtype=Any),  # (1,) upstream gradient of the loss
+    inv_frames: Any,  # 1 / N
+    # outputs, zero-initialised
+    grad_points: wp.array3d(dtype=Any),  # (N, K, 3)
+    grad_rot: wp.array3d(dtype=Any),  # (N, 3, 3)
+    grad_trans: wp.array2d(dtype=Any),  # (N, 3)
+):
+    n = wp.tid()
+    g = grad_out[0] * inv_frames
+    reprojection_frame_grad(
+        points, rot, trans, intrinsics, keypoints, conf, sigma, conf_threshold, near, n, g, grad_points, grad_rot, grad_trans
+    )
 
 
 class _Reprojection(torch.autograd.Function):
@@ -191,16 +234,16 @@ class _Reprojection(torch.autograd.Function):
     def backward(ctx, grad_out):
         points, rot, trans, intrinsics, keypoints, conf = ctx.saved_tensors
         n = points.shape[0]
-        scale = (grad_out / n).reshape(1).to(points.dtype).contiguous()
-        grad_points = torch.empty_like(points)
-        grad_rot = torch.empty_like(rot)
-        grad_trans = torch.empty_like(trans)
+        grad_points = torch.zeros_like(points)
+        grad_rot = torch.zeros_like(rot)
+        grad_trans = torch.zeros_like(trans)
         launch(
             reprojection_backward,
             n,
-            [points, rot, trans, intrinsics, keypoints, conf, *ctx.params, scale, grad_points, grad_rot, grad_trans],
+            [points, rot, trans, intrinsics, keypoints, conf, *ctx.params, grad_out.reshape(1).contiguous(), 1.0 / n,
+             grad_points, grad_rot, grad_trans],
             points,
-        )
+        )  # fmt: skip
         return grad_points, grad_rot, grad_trans, None, None, None, None, None, None
 
 

@@ -6,9 +6,9 @@ rotation entries and centre):
     a_t = x_{t+1} - 2 x_t + x_{t-1}                        (1 <= t <= T-2)
     Lsmooth = 1 / (B (T - 2)) sum_b sum_t |a_t|^2
 
-Threads: one per (window, frame) forward; one per (window, frame, feature) backward, which
-gathers the three accelerations x_t takes part in (d/dx_t = 2 (a_{t-1} - 2 a_t + a_{t+1})),
-so there are no atomics.
+Threads: one per (window, frame), windows flattened into frames; the backward gathers the
+three accelerations x_t takes part in (d/dx_t = 2 (a_{t-1} - 2 a_t + a_{t+1})), so there are
+no atomics. The per-frame parts are ``wp.func``s, shared with ``body_losses``.
 """
 from __future__ import annotations
 
@@ -22,39 +22,76 @@ from coin_warp.validate import InputError, check_tensor
 
 
 @wp.func
-def _accel(x: wp.array3d(dtype=Any), b: int, t: int, d: int):
-    """a_t for feature d, zero outside 1 <= t <= T-2."""
-    a = type(x[b, 0, d])(0.0)
-    if t >= 1 and t + 1 < x.shape[1]:
-        a = x[b, t + 1, d] - type(a)(2.0) * x[b, t, d] + x[b, t - 1, d]
-    return a
+def _accel(x: wp.array3d(dtype=Any), n: int, t: int, window: int, a: int, c: int):
+    """a_t of feature (a, c) at flattened frame n (frame t of its window), zero outside 1..T-2."""
+    acc = type(x[n, a, c])(0.0)
+    if t >= 1 and t + 1 < window:
+        acc = x[n + 1, a, c] - type(acc)(2.0) * x[n, a, c] + x[n - 1, a, c]
+    return acc
+
+
+@wp.func
+def smoothness_frame(
+    x: wp.array3d(dtype=Any),  # (B*T, A, C) features (e.g. joints: A = J, C = 3), windows flattened
+    n: int,  # flattened frame b*T + t
+    t: int,  # frame within its window
+    window: int,  # T
+):
+    """|a_t|^2 over all features of frame n."""
+    total = type(x[n, 0, 0])(0.0)
+    for a in range(x.shape[1]):
+        for c in range(x.shape[2]):
+            acc = _accel(x, n, t, window, a, c)
+            total += acc * acc
+    return total
+
+
+@wp.func
+def smoothness_frame_grad(
+    x: wp.array3d(dtype=Any),  # (B*T, A, C)
+    n: int,
+    t: int,
+    window: int,
+    g: Any,  # upstream gradient of every frame's term
+    # outputs, added to (frame n's entries belong to the calling thread alone)
+    grad_x: wp.array3d(dtype=Any),  # (B*T, A, C)
+):
+    """Add d/dx_t = 2 g (a_{t-1} - 2 a_t + a_{t+1}) for frame n, gathered (no atomics)."""
+    two = type(g)(2.0)
+    for a in range(x.shape[1]):
+        for c in range(x.shape[2]):
+            acc_prev = type(g)(0.0)
+            acc_next = type(g)(0.0)
+            if t >= 1:
+                acc_prev = _accel(x, n - 1, t - 1, window, a, c)
+            if t + 1 < window:
+                acc_next = _accel(x, n + 1, t + 1, window, a, c)
+            grad = two * g * (acc_prev - two * _accel(x, n, t, window, a, c) + acc_next)
+            grad_x[n, a, c] = grad_x[n, a, c] + grad
 
 
 @wp.kernel
 def smoothness_forward(
-    x: wp.array3d(dtype=Any),  # (B, T, D) features
+    x: wp.array3d(dtype=Any),  # (B*T, A, C)
+    window: int,  # T
     # outputs
-    frame_loss: wp.array2d(dtype=Any),  # (B, T) |a_t|^2 (zero on the first and last frame)
+    frame_loss: wp.array(dtype=Any),  # (B*T,)
 ):
-    b, t = wp.tid()
-    total = type(frame_loss[b, t])(0.0)
-    for d in range(x.shape[2]):
-        a = _accel(x, b, t, d)
-        total += a * a
-    frame_loss[b, t] = total
+    n = wp.tid()
+    frame_loss[n] = smoothness_frame(x, n, n % window, window)
 
 
 @wp.kernel
 def smoothness_backward(
-    x: wp.array3d(dtype=Any),  # (B, T, D)
-    scale: wp.array(dtype=Any),  # (1,) upstream gradient times 1/(B (T-2))
-    # outputs
-    grad_x: wp.array3d(dtype=Any),  # (B, T, D)
+    x: wp.array3d(dtype=Any),  # (B*T, A, C)
+    window: int,
+    grad_out: wp.array(dtype=Any),  # (1,) upstream gradient of the loss
+    inv_frames: Any,  # 1 / (B (T-2))
+    # outputs, zero-initialised
+    grad_x: wp.array3d(dtype=Any),  # (B*T, A, C)
 ):
-    b, t, d = wp.tid()
-    g = scale[0]
-    two = type(g)(2.0)
-    grad_x[b, t, d] = two * g * (_accel(x, b, t - 1, d) - two * _accel(x, b, t, d) + _accel(x, b, t + 1, d))
+    n = wp.tid()
+    smoothness_frame_grad(x, n, n % window, window, grad_out[0] * inv_frames, grad_x)
 
 
 class _Smoothness(torch.autograd.Function):
@@ -62,9 +99,9 @@ class _Smoothness(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, x):
-        nb, nt, _ = x.shape
-        frame_loss = torch.empty(nb, nt, dtype=x.dtype, device=x.device)
-        launch(smoothness_forward, (nb, nt), [x, frame_loss], x)
+        nb, nt, nd = x.shape
+        frame_loss = torch.empty(nb * nt, dtype=x.dtype, device=x.device)
+        launch(smoothness_forward, nb * nt, [x.reshape(nb * nt, nd, 1), nt, frame_loss], x)
         ctx.save_for_backward(x)
         return frame_loss.sum() / (nb * (nt - 2))
 
@@ -72,9 +109,13 @@ class _Smoothness(torch.autograd.Function):
     def backward(ctx, grad_out):
         (x,) = ctx.saved_tensors
         nb, nt, nd = x.shape
-        scale = (grad_out / (nb * (nt - 2))).reshape(1).to(x.dtype).contiguous()
-        grad_x = torch.empty_like(x)
-        launch(smoothness_backward, (nb, nt, nd), [x, scale, grad_x], x)
+        grad_x = torch.zeros_like(x)
+        launch(
+            smoothness_backward, nb * nt,
+            [x.reshape(nb * nt, nd, 1), nt, grad_out.reshape(1).contiguous(), 1.0 / (nb * (nt - 2)),
+             grad_x.reshape(nb * nt, nd, 1)],
+            x,
+        )  # fmt: skip
         return grad_x
 
 
