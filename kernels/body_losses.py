@@ -1,0 +1,236 @@
+"""All four body data terms in one fused kernel pair: L2D, L3D, Lcontact and Lsmooth (joints).
+
+Each term's math is the per-frame ``wp.func`` of its own module (``reprojection``,
+``joints3d``, ``contact``, ``smoothness``); this module only runs them together, one thread
+per frame, so a fitting step pays one forward and one backward launch for the whole body
+objective instead of eight (the launches, not the arithmetic, dominate on a GPU at these
+sizes). The terms come back as a (4,) vector, in ``BODY_TERMS`` order, each normalised like
+its standalone function, so
+
+    values = body_losses(...)
+    loss = (weights * values).sum()
+
+gives the weighted objective, and autograd hands the backward kernel each term's own
+upstream gradient. In L3D the estimate's root-relative joints are rotated into the camera
+by ``R_w2c`` (the detector's 3D joints are camera-space).
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+import warp as wp
+
+from coin_warp.body.skeleton import CONTACT_JOINTS
+from coin_warp.kernels.contact import contact_frame, contact_frame_grad
+from coin_warp.kernels.joints3d import joints3d_frame, joints3d_frame_grad
+from coin_warp.kernels.launching import check_float_like, launch
+from coin_warp.kernels.reprojection import intrinsics_vector, reprojection_frame, reprojection_frame_grad
+from coin_warp.kernels.smoothness import smoothness_frame, smoothness_frame_grad
+from coin_warp.validate import InputError, check_range, check_tensor
+
+BODY_TERMS = ("2d", "3d", "contact", "smooth")
+
+
+@wp.kernel
+def body_losses_forward(
+    keypoints_world: wp.array3d(dtype=Any),  # (N, K, 3) points matched to the 2D keypoints [m]
+    rot: wp.array3d(dtype=Any),  # (N, 3, 3) world-to-camera rotations
+    trans: wp.array2d(dtype=Any),  # (N, 3) world-to-camera translations [m]
+    intrinsics: wp.array2d(dtype=Any),  # (N, 4) fx, fy, cx, cy [px]
+    keypoints2d: wp.array3d(dtype=Any),  # (N, K, 2) [px]
+    keypoints_conf: wp.array2d(dtype=Any),  # (N, K)
+    sigma: Any,
+    conf_threshold: Any,
+    near: Any,
+    joints: wp.array3d(dtype=Any),  # (N, J, 3) world joints [m]
+    joints3d: wp.array3d(dtype=Any),  # (N, J, 3) detected camera-space joints [m]
+    joints3d_conf: wp.array2d(dtype=Any),  # (N, J)
+    root: int,
+    contact: wp.array2d(dtype=Any),  # (N, C)
+    contact_joints: wp.array(dtype=wp.int32),  # (C,)
+    window: int,  # T: frames are windows flattened, n = b*T + t
+    inv_frames: Any,  # 1 / (B T)
+    inv_pairs: Any,  # 1 / (B (T-1))
+    inv_accels: Any,  # 1 / (B (T-2))
+    # outputs
+    frame_terms: wp.array2d(dtype=Any),  # (N, 4) each frame's normalised share of each term
+):
+    n = wp.tid()
+    t = n % window
+    frame_terms[n, 0] = inv_frames * reprojection_frame(
+        keypoints_world, rot, trans, intrinsics, keypoints2d, keypoints_conf, sigma, conf_threshold, near, n
+    )
+    frame_terms[n, 1] = inv_frames * joints3d_frame(joints, joints3d, joints3d_conf, rot, root, n)
+    frame_terms[n, 2] = inv_pairs * contact_frame(joints, contact, contact_joints, n, t, window)
+    frame_terms[n, 3] = inv_accels * smoothness_frame(joints, n, t, window)
+
+
+@wp.kernel
+def body_losses_backward(
+    keypoints_world: wp.array3d(dtype=Any),  # (N, K, 3)
+    rot: wp.array3d(dtype=Any),  # (N, 3, 3)
+    trans: wp.array2d(dtype=Any),  # (N, 3)
+    intrinsics: wp.array2d(dtype=Any),  # (N, 4)
+    keypoints2d: wp.array3d(dtype=Any),  # (N, K, 2)
+    keypoints_conf: wp.array2d(dtype=Any),  # (N, K)
+    sigma: Any,
+    conf_threshold: Any,
+    near: Any,
+    joints: wp.array3d(dtype=Any),  # (N, J, 3)
+    joints3d: wp.array3d(dtype=Any),  # (N, J, 3)
+    joints3d_conf: wp.array2d(dtype=Any),  # (N, J)
+    root: int,
+    contact: wp.array2d(dtype=Any),  # (N, C)
+    contact_joints: wp.array(dtype=wp.int32),  # (C,)
+    window: int,
+    inv_frames: Any,
+    inv_pairs: Any,
+    inv_accels: Any,
+    grad_out: wp.array(dtype=Any),  # (4,) upstream gradient of each term
+    # outputs, zero-initialised
+    grad_keypoints_world: wp.array3d(dtype=Any),  # (N, K, 3)
+    grad_rot: wp.array3d(dtype=Any),  # (N, 3, 3)
+    grad_trans: wp.array2d(dtype=Any),  # (N, 3)
+    grad_joints: wp.array3d(dtype=Any),  # (N, J, 3)
+    grad_contact: wp.array2d(dtype=Any),  # (N, C)
+):
+    n = wp.tid()
+    t = n % window
+    reprojection_frame_grad(
+        keypoints_world, rot, trans, intrinsics, keypoints2d, keypoints_conf, sigma, conf_threshold, near, n,
+        grad_out[0] * inv_frames, grad_keypoints_world, grad_rot, grad_trans,
+    )  # fmt: skip
+    joints3d_frame_grad(joints, joints3d, joints3d_conf, rot, root, n, grad_out[1] * inv_frames, grad_joints, grad_rot)
+    contact_frame_grad(joints, contact, contact_joints, n, t, window, grad_out[2] * inv_pairs, grad_joints, grad_contact)
+    smoothness_frame_grad(joints, n, t, window, grad_out[3] * inv_accels, grad_joints)
+
+
+class _BodyLosses(torch.autograd.Function):
+    """Bridge: one forward launch (per-frame terms, then one torch.sum) and one backward launch."""
+
+    @staticmethod
+    def forward(ctx, keypoints_world, rot, trans, joints, contact, constants, params):
+        intrinsics, keypoints2d, keypoints_conf, joints3d, joints3d_conf, contact_joints = constants
+        n = joints.shape[0]
+        frame_terms = torch.empty(n, 4, dtype=joints.dtype, device=joints.device)
+        args = [
+            keypoints_world, rot, trans, intrinsics, keypoints2d, keypoints_conf, params["sigma"],
+            params["conf_threshold"], params["near"], joints, joints3d, joints3d_conf, params["root"], contact,
+            contact_joints, params["window"], params["inv_frames"], params["inv_pairs"], params["inv_accels"],
+        ]  # fmt: skip
+        launch(body_losses_forward, n, [*args, frame_terms], joints)
+        ctx.save_for_backward(keypoints_world, rot, trans, joints, contact, *constants)
+        ctx.params = params
+        return frame_terms.sum(dim=0)
+
+    @staticmethod
+    def backward(ctx, grad_out):
+        keypoints_world, rot, trans, joints, contact, *constants = ctx.saved_tensors
+        intrinsics, keypoints2d, keypoints_conf, joints3d, joints3d_conf, contact_joints = constants
+        p = ctx.params
+        grads = [torch.zeros_like(x) for x in (keypoints_world, rot, trans, joints, contact)]
+        args = [
+            keypoints_world, rot, trans, intrinsics, keypoints2d, keypoints_conf, p["sigma"], p["conf_threshold"],
+            p["near"], joints, joints3d, joints3d_conf, p["root"], contact, contact_joints, p["window"],
+            p["inv_frames"], p["inv_pairs"], p["inv_accels"], grad_out.contiguous(),
+        ]  # fmt: skip
+        launch(body_losses_backward, joints.shape[0], [*args, *grads], joints)
+        return (*grads, None, None)
+
+
+def body_losses(
+    joints_world: torch.Tensor,
+    R_w2c: torch.Tensor,
+    t_w2c: torch.Tensor,
+    K: torch.Tensor,
+    keypoints2d: torch.Tensor,
+    keypoints_conf: torch.Tensor,
+    joints3d: torch.Tensor,
+    joints3d_conf: torch.Tensor,
+    contact: torch.Tensor,
+    *,
+    keypoints_world: torch.Tensor | None = None,
+    sigma: float = 100.0,
+    conf_threshold: float = 0.3,
+    near: float = 0.05,
+    root: int = 0,
+    contact_joints=CONTACT_JOINTS,
+    check_values: bool = True,
+) -> torch.Tensor:
+    """The four body terms at once: a (4,) tensor [L2D, L3D, Lcontact, Lsmooth] (``BODY_TERMS``).
+
+    Each value equals its standalone function (``reprojection_loss``, ``joints3d_loss`` with
+    ``rotation=R_w2c``, ``contact_loss``, ``smoothness_loss`` of the joints).
+
+    Args:
+        joints_world: (T, J, 3) or (B, T, J, 3) world joints [m]; T >= 3.
+        R_w2c, t_w2c: (*F, 3, 3), (*F, 3) world-to-camera cameras; F the frame dimensions above.
+        K: (3, 3) or (*F, 3, 3) intrinsics.
+        keypoints2d, keypoints_conf: (*F, Kp, 2) [px] and (*F, Kp) detections.
+        joints3d, joints3d_conf: (*F, J, 3) camera-space detected joints [m] and (*F, J) weights.
+        contact: (*F, C) contact probabilities of ``contact_joints``.
+        keypoints_world: (*F, Kp, 3) points matched to the 2D keypoints (default: the joints).
+        sigma, conf_threshold, near: as in ``reprojection_loss``.
+        root: root joint of L3D.
+        contact_joints: C distinct joint indices.
+        check_values: also check finiteness and ranges (a device sync on CUDA).
+
+    Returns:
+        (4,) tensor, differentiable w.r.t. joints_world, keypoints_world, R_w2c, t_w2c, contact.
+    """
+    if joints_world.dim() not in (3, 4):
+        raise InputError(f"joints_world: expected shape (T, J, 3) or (B, T, J, 3), got {tuple(joints_world.shape)}")
+    frames = tuple(joints_world.shape[:-2])
+    nb, nt = (1, frames[0]) if len(frames) == 1 else frames
+    nj = joints_world.shape[-2]
+    points = joints_world if keypoints_world is None else keypoints_world
+    if points.dim() != len(frames) + 2:
+        raise InputError(f"keypoints_world: expected shape (*F, Kp, 3), got {tuple(points.shape)}")
+    nk = points.shape[-2]
+    index = torch.as_tensor(contact_joints, dtype=torch.int64).reshape(-1)
+    nc = index.numel()
+    shapes = dict(
+        joints_world=(joints_world, (*frames, nj, 3)), keypoints_world=(points, (*frames, nk, 3)),
+        R_w2c=(R_w2c, (*frames, 3, 3)), t_w2c=(t_w2c, (*frames, 3)), keypoints2d=(keypoints2d, (*frames, nk, 2)),
+        keypoints_conf=(keypoints_conf, (*frames, nk)), joints3d=(joints3d, (*frames, nj, 3)),
+        joints3d_conf=(joints3d_conf, (*frames, nj)), contact=(contact, (*frames, nc)),
+    )  # fmt: skip
+    for name, (x, shape) in shapes.items():
+        check_tensor(name, x, shape, finite=check_values)
+        check_float_like(name, x, joints_world)
+    check_float_like("K", K, joints_world)
+    if nt < 3:
+        raise InputError(f"joints_world: expected at least 3 frames per window (for accelerations), got {nt}")
+    if not 0 <= root < nj:
+        raise InputError(f"root: expected a joint index in [0, {nj}), got {root}")
+    if nc and (int(index.min()) < 0 or int(index.max()) >= nj or index.unique().numel() != nc):
+        raise InputError(f"contact_joints: expected distinct indices in [0, {nj}), got {index.tolist()}")
+    if sigma <= 0 or near <= 0:
+        raise InputError(f"sigma and near: expected positive values, got sigma={sigma}, near={near}")
+    if check_values:
+        check_range("keypoints_conf", keypoints_conf, 0.0, float("inf"))
+        check_range("joints3d_conf", joints3d_conf, 0.0, float("inf"))
+        check_range("contact", contact, 0.0, 1.0)
+    n = nb * nt
+    constants = (
+        intrinsics_vector(K, frames, finite=check_values),
+        keypoints2d.reshape(n, nk, 2).detach().contiguous(),
+        keypoints_conf.reshape(n, nk).detach().contiguous(),
+        joints3d.reshape(n, nj, 3).detach().contiguous(),
+        joints3d_conf.reshape(n, nj).detach().contiguous(),
+        index.to(device=joints_world.device, dtype=torch.int32),
+    )
+    params = dict(
+        sigma=float(sigma), conf_threshold=float(conf_threshold), near=float(near), root=int(root), window=nt,
+        inv_frames=1.0 / n, inv_pairs=1.0 / (nb * (nt - 1)), inv_accels=1.0 / (nb * (nt - 2)),
+    )  # fmt: skip
+    return _BodyLosses.apply(
+        points.reshape(n, nk, 3).contiguous(),
+        R_w2c.reshape(n, 3, 3).contiguous(),
+        t_w2c.reshape(n, 3).contiguous(),
+        joints_world.reshape(n, nj, 3).contiguous(),
+        contact.reshape(n, nc).contiguous(),
+        constants,
+        params,
+    )

@@ -1,0 +1,62 @@
+"""The fused body-loss kernel: each of its four values and their gradients against the references."""
+from __future__ import annotations
+
+import pytest
+import torch
+
+from coin_warp.bench.losses import body_problem
+from coin_warp.fit import reference_losses as ref
+from coin_warp.kernels.body_losses import BODY_TERMS, body_losses
+from coin_warp.validate import InputError
+
+from loss_helpers import matches_reference
+
+
+def _leaves(d):
+    return [d[k].clone().requires_grad_() for k in ("joints", "R", "t", "contact")]
+
+
+def _reference_values(X, R, t, c, d, points=None):
+    points = X if points is None else points
+    return torch.stack([
+        ref.reprojection_loss(points, R, t, d["K"], d["keypoints"], d["kp_conf"]),
+        ref.joints3d_loss(X, d["joints3d"], d["j3d_conf"], rotation=R),
+        ref.contact_loss(X, c),
+        ref.smoothness_loss(X),
+    ])  # fmt: skip
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("frames", [7, 256])
+def test_each_term_matches_reference(device, dtype, frames):
+    d = body_problem(frames, device, dtype=dtype)  # 256 frames: two windows of 128
+    X, R, t, c = _leaves(d)
+    values = lambda: body_losses(X, R, t, d["K"], d["keypoints"], d["kp_conf"], d["joints3d"], d["j3d_conf"], c)  # noqa: E731
+    assert values().shape == (len(BODY_TERMS),)
+    for i in range(len(BODY_TERMS)):
+        matches_reference(lambda: values()[i], lambda: _reference_values(X, R, t, c, d)[i], (X, R, t, c), dtype)
+    # the weighted sum, as a fitting stage uses it
+    w = torch.tensor([1e-3, 10.0, 5.0, 2.0], dtype=dtype, device=device)
+    matches_reference(lambda: (w * values()).sum(), lambda: (w * _reference_values(X, R, t, c, d)).sum(), (X, R, t, c), dtype)
+
+
+def test_separate_keypoint_points_and_finite_differences(device):
+    d = body_problem(5, device, dtype=torch.float64)
+    X, R, t, c = _leaves(d)
+    P = (X.detach()[..., :10, :] + 0.01).requires_grad_()
+    kp, conf = d["keypoints"][..., :10, :], d["kp_conf"][..., :10]
+    fn = lambda X, P, R, t, c: (torch.tensor([1e-4, 1.0, 1.0, 1.0], dtype=X.dtype, device=X.device) * body_losses(  # noqa: E731
+        X, R, t, d["K"], kp, conf, d["joints3d"], d["j3d_conf"], c, keypoints_world=P, check_values=False)).sum()
+    assert torch.autograd.gradcheck(fn, (X, P, R, t, c))
+    expected = _reference_values(X, R, t, c, {**d, "keypoints": kp, "kp_conf": conf}, points=P)
+    values = body_losses(X, R, t, d["K"], kp, conf, d["joints3d"], d["j3d_conf"], c, keypoints_world=P)
+    torch.testing.assert_close(values, expected)
+
+
+def test_bad_input_is_rejected(device):
+    d = body_problem(5, device)
+    args = [d[k] for k in ("joints", "R", "t", "K", "keypoints", "kp_conf", "joints3d", "j3d_conf", "contact")]
+    with pytest.raises(InputError, match="contact"):
+        body_losses(*args[:-1], args[-1][..., :2])
+    with pytest.raises(InputError, match="3 frames"):
+        body_losses(*[a[:, :2] if a.dim() > 2 else a for a in args])
