@@ -22,7 +22,7 @@ import torch
 import warp as wp
 
 from coin_warp.body.skeleton import CONTACT_JOINTS
-from coin_warp.kernels.contact import contact_frame, contact_frame_grad
+from coin_warp.kernels.contact import contact_frame, contact_frame_grad, contact_index
 from coin_warp.kernels.joints3d import joints3d_frame, joints3d_frame_grad
 from coin_warp.kernels.launching import check_float_like, launch
 from coin_warp.kernels.reprojection import intrinsics_vector, reprojection_frame, reprojection_frame_grad
@@ -188,7 +188,7 @@ def body_losses(
     if points.dim() != len(frames) + 2:
         raise InputError(f"keypoints_world: expected shape (*F, Kp, 3), got {tuple(points.shape)}")
     nk = points.shape[-2]
-    index = torch.as_tensor(contact_joints, dtype=torch.int64).reshape(-1)
+    index = contact_index(contact_joints, joints_world.shape[-2], joints_world.device)
     nc = index.numel()
     shapes = dict(
         joints_world=(joints_world, (*frames, nj, 3)), keypoints_world=(points, (*frames, nk, 3)),
@@ -204,8 +204,6 @@ def body_losses(
         raise InputError(f"joints_world: expected at least 3 frames per window (for accelerations), got {nt}")
     if not 0 <= root < nj:
         raise InputError(f"root: expected a joint index in [0, {nj}), got {root}")
-    if nc and (int(index.min()) < 0 or int(index.max()) >= nj or index.unique().numel() != nc):
-        raise InputError(f"contact_joints: expected distinct indices in [0, {nj}), got {index.tolist()}")
     if sigma <= 0 or near <= 0:
         raise InputError(f"sigma and near: expected positive values, got sigma={sigma}, near={near}")
     if check_values:
@@ -219,7 +217,7 @@ def body_losses(
         keypoints_conf.reshape(n, nk).detach().contiguous(),
         joints3d.reshape(n, nj, 3).detach().contiguous(),
         joints3d_conf.reshape(n, nj).detach().contiguous(),
-        index.to(device=joints_world.device, dtype=torch.int32),
+        index,
     )
     params = dict(
         sigma=float(sigma), conf_threshold=float(conf_threshold), near=float(near), root=int(root), window=nt,

@@ -15,6 +15,7 @@ once, no atomics. The per-frame parts are ``wp.func``s, shared with ``body_losse
 """
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import torch
@@ -119,6 +120,19 @@ def contact_backward(
     contact_frame_grad(joints, contact, contact_joints, n, n % window, window, g, grad_joints, grad_contact)
 
 
+def contact_index(contact_joints, num_joints: int, device: torch.device) -> torch.Tensor:
+    """The (C,) int32 index tensor of ``contact_joints`` on ``device``, checked once per (indices, J, device) and cached."""
+    key = tuple(int(j) for j in torch.as_tensor(contact_joints).reshape(-1).tolist())
+    return _contact_index(key, num_joints, torch.device(device))
+
+
+@functools.lru_cache(maxsize=64)
+def _contact_index(joints: tuple[int, ...], num_joints: int, device: torch.device) -> torch.Tensor:
+    if any(not 0 <= j < num_joints for j in joints) or len(set(joints)) != len(joints):
+        raise InputError(f"contact_joints: expected distinct indices in [0, {num_joints}), got {list(joints)}")
+    return torch.tensor(joints, dtype=torch.int32, device=device)
+
+
 class _Contact(torch.autograd.Function):
     """Bridge: one forward launch (per-frame terms, then torch.sum) and one backward launch."""
 
@@ -175,17 +189,14 @@ def contact_loss(
     if joints.dim() != 4:
         raise InputError(f"joints: expected shape (T, J, 3) or (B, T, J, 3), got {tuple(joints.shape)}")
     nb, nt, nj = joints.shape[:3]
-    index = torch.as_tensor(contact_joints, dtype=torch.int64).reshape(-1)
+    index = contact_index(contact_joints, nj, joints.device)
     nc = index.numel()
     check_tensor("joints", joints, (nb, nt, nj, 3), finite=check_values)
     check_tensor("contact", contact, (nb, nt, nc), finite=check_values)
     check_float_like("contact", contact, joints)
     if nt < 2:
         raise InputError(f"joints: expected at least 2 frames for a velocity, got {nt}")
-    if nc and (int(index.min()) < 0 or int(index.max()) >= nj or index.unique().numel() != nc):
-        raise InputError(f"contact_joints: expected distinct indices in [0, {nj}), got {index.tolist()}")
     if check_values:
         check_range("contact", contact, 0.0, 1.0)
     return _Contact.apply(
-        joints.contiguous(), contact.contiguous(), index.to(device=joints.device, dtype=torch.int32)
-    )
+        joints.contiguous(), contact.contiguous(), index)

@@ -20,6 +20,11 @@ from coin_warp.warp_runtime import warp_device
 
 SCALARS = {torch.float32: wp.float32, torch.float64: wp.float64}
 
+try:  # the descriptor type behind wp.from_torch(..., return_ctype=True); not public API
+    from warp._src.types import array_t as _array_t
+except ImportError:  # another Warp layout: fall back to the public (slower) path
+    _array_t = None
+
 
 @functools.lru_cache(maxsize=None)
 def specialise(kernel: wp.Kernel, torch_dtype: torch.dtype) -> wp.Kernel:
@@ -44,9 +49,17 @@ def _stream(device: torch.device, handle: int) -> wp.Stream:
     return wp.stream_from_torch(torch.cuda.current_stream(device))
 
 
-def as_warp(tensor: torch.Tensor):
-    """A tensor as a Warp C array descriptor (no copy; never touches ``tensor.grad``)."""
-    return wp.from_torch(tensor.detach(), return_ctype=True)
+def as_warp(tensor: torch.Tensor) -> wp.types.array_t:
+    """A tensor as a Warp C array descriptor: no copy, no gradient, never touches ``tensor.grad``.
+
+    The same descriptor ``wp.from_torch(t, return_ctype=True)`` builds, without its dtype
+    mapping and gradient handling (the kernels' overload fixes the dtype), which is most of a
+    launch's Python cost for kernels with many arguments.
+    """
+    if _array_t is None:
+        return wp.from_torch(tensor.detach(), return_ctype=True)
+    size = tensor.element_size()
+    return _array_t(tensor.data_ptr(), 0, tensor.dim(), tensor.shape, [st * size for st in tensor.stride()])
 
 
 def launch(kernel: wp.Kernel, dim: int | Sequence[int], args: Sequence[object], like: torch.Tensor) -> None:

@@ -1,7 +1,8 @@
 """``coin-warp bench losses``: each loss kernel, forward + backward, against its torch reference.
 
 Cases, per device and frame count T (windows of 128 frames where T allows, as the fitter
-batches them): L2D, L3D, Lcontact, Lsmooth (joints, camera), all body losses together, and
+batches them): L2D, L3D, Lcontact, Lsmooth (joints, camera), the four body terms together
+(``body_all``: the fused kernel pair; ``body_all_separate``: the four standalone kernels), and
 L_HSR at P = 10k and 50k scene points (plus T = 2000, P = 50k on CUDA). The kernels run with
 ``check_values=False``, as the fitter calls them (observations are validated once on load);
 the references check nothing either.
@@ -13,6 +14,7 @@ import torch
 from coin_warp.bench.common import BenchReport, BenchRow, median_time
 from coin_warp.fit import reference_losses as ref
 from coin_warp.geometry.rotations import axis_angle_to_matrix
+from coin_warp.kernels.body_losses import body_losses
 from coin_warp.kernels.contact import contact_loss
 from coin_warp.kernels.joints3d import joints3d_loss
 from coin_warp.kernels.reprojection import reprojection_loss
@@ -89,7 +91,11 @@ def _body_cases(frames: int, device: str):
         smooth_joints=lambda lib: lib.smoothness_loss(X, **lib.batched, **lib.fast),
         smooth_camera=lambda lib: lib.camera_smoothness_loss(R, t, **lib.fast),
     )
-    ours["body_all"] = lambda lib: sum(fn(lib) for fn in list(ours.values())[:5])
+    # the four body terms (camera smoothness is the camera's): fused kernel vs the references' sum
+    ours["body_all_separate"] = lambda lib: sum(ours[k](lib) for k in ("l2d", "l3d", "contact", "smooth_joints"))
+    ours["body_all"] = lambda lib: lib.body_losses(
+        X, R, t, d["K"], d["keypoints"], d["kp_conf"], d["joints3d"], d["j3d_conf"], c, **lib.fast
+    ).sum()
     for name, fn in ours.items():
         yield name, _fwd_bwd(lambda fn=fn: fn(_Kernels), (X, R, t)), _fwd_bwd(lambda fn=fn: fn(_References), (X, R, t))
 
@@ -104,6 +110,7 @@ class _Kernels:
     contact_loss = staticmethod(contact_loss)
     smoothness_loss = staticmethod(smoothness_loss)
     camera_smoothness_loss = staticmethod(camera_smoothness_loss)
+    body_losses = staticmethod(body_losses)
 
 
 class _References:
@@ -119,6 +126,15 @@ class _References:
     @staticmethod
     def camera_smoothness_loss(R, t):
         return ref.smoothness_loss(torch.cat([R.reshape(*R.shape[:-2], 9), t], dim=-1))
+
+    @staticmethod
+    def body_losses(X, R, t, K, keypoints, kp_conf, joints3d, j3d_conf, contact):
+        return torch.stack([
+            ref.reprojection_loss(X, R, t, K, keypoints, kp_conf),
+            ref.joints3d_loss(X, joints3d, j3d_conf, rotation=R),
+            ref.contact_loss(X, contact),
+            ref.smoothness_loss(X),
+        ])  # fmt: skip
 
 
 def _hsr_case(frames: int, points: int, device: str):
