@@ -121,7 +121,7 @@ def contact_backward(
 
 
 def contact_index(contact_joints, num_joints: int, device: torch.device) -> torch.Tensor:
-    """The (C,) int32 index tensor of ``contact_joints`` on ``device``, checked once per (indices, J, device) and cached."""
+    """The (C,) int32 index of ``contact_joints`` on ``device``; checked once per (indices, J, device), cached."""
     key = tuple(int(j) for j in torch.as_tensor(contact_joints).reshape(-1).tolist())
     return _contact_index(key, num_joints, torch.device(device))
 

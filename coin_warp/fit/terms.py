@@ -7,17 +7,22 @@ list of terms (with its own weights), so ablations drop terms instead of adding 
     stage = [ReprojectionTerm(weight=1e-3), Joints3DTerm(weight=10.0), HSRTerm(weight=1.0)]
     loss = sum(term(inputs) for term in stage)
 
+``BodyTerms`` evaluates L2D, L3D, Lcontact and Lsmooth (joints) together in one fused kernel
+pair, with a weight per term: the same values as the four separate terms, for a fraction of
+the launches (what a GPU step is bound by).
+
 Every term reads what it needs from one ``LossInputs`` per step, which the fitter fills
 from its variables (body model output, cameras) and the observations.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import torch
 
 from coin_warp.body.skeleton import CONTACT_JOINTS
 from coin_warp.geometry.rigid import invert_rigid, transform_points
+from coin_warp.kernels.body_losses import BODY_TERMS, body_losses
 from coin_warp.kernels.contact import contact_loss
 from coin_warp.kernels.joints3d import joints3d_loss
 from coin_warp.kernels.reprojection import reprojection_loss
@@ -192,3 +197,45 @@ class HSRTerm(LossTerm):
             points, R_slam, t_slam, scale, joints_cam, K, seen, person_box=inputs.person_box,
             box_margin=self.box_margin, near=self.near, check_values=self.check_values,
         )  # fmt: skip
+
+
+@dataclass
+class BodyTerms(LossTerm):
+    """L2D + L3D + Lcontact + Lsmooth (joints), fused (``kernels.body_losses``), weighted per term.
+
+    ``weights`` maps the names in ``BODY_TERMS`` ("2d", "3d", "contact", "smooth") to weights;
+    a missing name weighs 0. ``weight`` scales the whole sum.
+    """
+
+    name: str = "body"
+    weights: dict = field(default_factory=lambda: {name: 1.0 for name in BODY_TERMS})
+    sigma: float = 100.0
+    conf_threshold: float = 0.3
+    near: float = 0.05
+    root: int = 0
+
+    def __post_init__(self) -> None:
+        unknown = set(self.weights) - set(BODY_TERMS)
+        if unknown:
+            raise InputError(f"weights: expected names among {BODY_TERMS}, got {sorted(unknown)}")
+        self._weight_vectors: dict = {}
+
+    def values(self, inputs: LossInputs) -> torch.Tensor:
+        """The (4,) unweighted values in ``BODY_TERMS`` order."""
+        R, t, K, kp, kp_conf, j3d, j3d_conf, contact = _need(
+            inputs, self.name, "R_w2c", "t_w2c", "K", "keypoints2d", "keypoints_conf", "joints3d", "joints3d_conf",
+            "contact",
+        )  # fmt: skip
+        return body_losses(
+            inputs.joints_world, R, t, K, kp, kp_conf, j3d, j3d_conf, contact, keypoints_world=inputs.keypoints_world,
+            sigma=self.sigma, conf_threshold=self.conf_threshold, near=self.near, root=self.root,
+            contact_joints=CONTACT_JOINTS, check_values=self.check_values,
+        )  # fmt: skip
+
+    def evaluate(self, inputs: LossInputs) -> torch.Tensor:
+        values = self.values(inputs)
+        key = (values.dtype, values.device)
+        if key not in self._weight_vectors:  # built once: no host-to-device copy per step
+            vector = [float(self.weights.get(name, 0.0)) for name in BODY_TERMS]
+            self._weight_vectors[key] = torch.tensor(vector, dtype=values.dtype, device=values.device)
+        return (self._weight_vectors[key] * values).sum()
