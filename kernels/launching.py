@@ -2,10 +2,11 @@
 
 The loss kernels are written once over ``typing.Any`` scalars and arrays; this module
 picks the float32 or float64 overload for a torch dtype (built once and cached, so a launch
-skips Warp's per-call type inference), hands tensors over as C array descriptors
-(``wp.from_torch(..., return_ctype=True)``, about three times cheaper than full Warp
-arrays) and launches on the stream torch is using, so no synchronisation is needed
-between torch ops and kernels.
+skips Warp's per-call type inference), hands tensors over as C array descriptors (what
+``wp.from_torch(..., return_ctype=True)`` returns, built directly; measured here a launch
+of a generic kernel on full Warp arrays cost ~90 us of Python, this path ~20 us) and
+launches on the stream torch is using, so no synchronisation is needed between torch ops
+and kernels.
 """
 from __future__ import annotations
 
