@@ -129,14 +129,28 @@ class _BodyLosses(torch.autograd.Function):
         keypoints_world, rot, trans, joints, contact, *constants = ctx.saved_tensors
         intrinsics, keypoints2d, keypoints_conf, joints3d, joints3d_conf, contact_joints = constants
         p = ctx.params
-        grads = [torch.zeros_like(x) for x in (keypoints_world, rot, trans, joints, contact)]
+        shared = p["shared_points"]
+        # one zero-filled buffer for every gradient: one memset launch instead of five
+        grad_points, grad_rot, grad_trans, grad_joints, grad_contact = _zeros_like_all(
+            (rot if shared else keypoints_world, rot, trans, joints, contact)
+        )
+        if shared:  # the 2D keypoints are the joints: both terms add into the joints' gradient
+            grad_points = grad_joints
         args = [
             keypoints_world, rot, trans, intrinsics, keypoints2d, keypoints_conf, p["sigma"], p["conf_threshold"],
             p["near"], joints, joints3d, joints3d_conf, p["root"], contact, contact_joints, p["window"],
             p["inv_frames"], p["inv_pairs"], p["inv_accels"], grad_out.contiguous(),
         ]  # fmt: skip
+        grads = (grad_points, grad_rot, grad_trans, grad_joints, grad_contact)
         launch(body_losses_backward, joints.shape[0], [*args, *grads], joints)
-        return (*grads, None, None)
+        return (None if shared else grad_points, grad_rot, grad_trans, grad_joints, grad_contact, None, None)
+
+
+def _zeros_like_all(tensors) -> list[torch.Tensor]:
+    """Zero tensors shaped like ``tensors`` (same dtype and device), views of one buffer."""
+    sizes = [t.numel() for t in tensors]
+    flat = torch.zeros(sum(sizes), dtype=tensors[0].dtype, device=tensors[0].device)
+    return [part.view(t.shape) for part, t in zip(flat.split(sizes), tensors)]
 
 
 def body_losses(
@@ -222,12 +236,14 @@ def body_losses(
     params = dict(
         sigma=float(sigma), conf_threshold=float(conf_threshold), near=float(near), root=int(root), window=nt,
         inv_frames=1.0 / n, inv_pairs=1.0 / (nb * (nt - 1)), inv_accels=1.0 / (nb * (nt - 2)),
+        shared_points=keypoints_world is None,
     )  # fmt: skip
+    flat_joints = joints_world.reshape(n, nj, 3).contiguous()
     return _BodyLosses.apply(
-        points.reshape(n, nk, 3).contiguous(),
+        flat_joints if keypoints_world is None else points.reshape(n, nk, 3).contiguous(),
         R_w2c.reshape(n, 3, 3).contiguous(),
         t_w2c.reshape(n, 3).contiguous(),
-        joints_world.reshape(n, nj, 3).contiguous(),
+        flat_joints,
         contact.reshape(n, nc).contiguous(),
         constants,
         params,

@@ -58,16 +58,21 @@ def smoothness_frame_grad(
 ):
     """Add d/dx_t = 2 g (a_{t-1} - 2 a_t + a_{t+1}) for frame n, gathered (no atomics)."""
     two = type(g)(2.0)
+    # which of the three accelerations touching x_t exist (1 <= index <= T-2): loop-invariant
+    has_prev = t >= 2 and t < window
+    has_cur = t >= 1 and t + 1 < window
+    has_next = t + 2 < window
     for a in range(x.shape[1]):
         for c in range(x.shape[2]):
-            acc_prev = type(g)(0.0)
-            acc_next = type(g)(0.0)
-            if t >= 1:
-                acc_prev = _accel(x, n - 1, t - 1, window, a, c)
-            if t + 1 < window:
-                acc_next = _accel(x, n + 1, t + 1, window, a, c)
-            grad = two * g * (acc_prev - two * _accel(x, n, t, window, a, c) + acc_next)
-            grad_x[n, a, c] = grad_x[n, a, c] + grad
+            here = x[n, a, c]
+            total = type(g)(0.0)
+            if has_prev:
+                total += here - two * x[n - 1, a, c] + x[n - 2, a, c]
+            if has_cur:
+                total -= two * (x[n + 1, a, c] - two * here + x[n - 1, a, c])
+            if has_next:
+                total += x[n + 2, a, c] - two * x[n + 1, a, c] + here
+            grad_x[n, a, c] = grad_x[n, a, c] + two * g * total
 
 
 @wp.kernel
