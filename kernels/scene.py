@@ -149,7 +149,9 @@ def boxes_from_points(uv: torch.Tensor, valid: torch.Tensor, margin: float) -> t
     return torch.cat([lo, hi], dim=-1)
 
 
-def keypoint_boxes(keypoints2d: torch.Tensor, conf: torch.Tensor, *, conf_threshold: float = 0.3, margin: float = 0.1) -> torch.Tensor:
+def keypoint_boxes(
+    keypoints2d: torch.Tensor, conf: torch.Tensor, *, conf_threshold: float = 0.3, margin: float = 0.1
+) -> torch.Tensor:
     """Person boxes from detected 2D keypoints: (T, K, 2) [px], (T, K) confidences -> (T, 4).
 
     Keypoints below ``conf_threshold`` are ignored; a frame without any gets an empty box
@@ -172,7 +174,9 @@ def visibility_from_pairs(frames: torch.Tensor, points: torch.Tensor, num_frames
     frames = torch.as_tensor(frames)
     points = torch.as_tensor(points, device=frames.device)
     if frames.shape != points.shape or frames.dim() != 1:
-        raise InputError(f"frames, points: expected two (M,) index tensors, got {tuple(frames.shape)} and {tuple(points.shape)}")
+        raise InputError(
+            f"frames, points: expected two (M,) index tensors, got {tuple(frames.shape)} and {tuple(points.shape)}"
+        )
     if frames.is_floating_point() or points.is_floating_point():
         raise InputError("frames, points: expected integer indices")
     if frames.numel() and (int(frames.min()) < 0 or int(frames.max()) >= num_frames):

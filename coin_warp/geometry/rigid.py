@@ -29,7 +29,9 @@ def transform_points(R: torch.Tensor, t: torch.Tensor, points: torch.Tensor) -> 
     return torch.einsum("...ij,...kj->...ki", R, points) + t.unsqueeze(-2)
 
 
-def scaled_camera(R_c2w: torch.Tensor, t_c2w: torch.Tensor, scale: torch.Tensor | float) -> tuple[torch.Tensor, torch.Tensor]:
+def scaled_camera(
+    R_c2w: torch.Tensor, t_c2w: torch.Tensor, scale: torch.Tensor | float
+) -> tuple[torch.Tensor, torch.Tensor]:
     """World-to-camera (R_w2c, t_w2c) of a SLAM camera-to-world trajectory scaled by ``scale``.
 
     The scaled camera sits at ``scale * t_c2w``; the result is in the SLAM frame's orientation

@@ -31,7 +31,8 @@ def random_cameras(frames: tuple[int, ...], dtype, device, *, distance: float = 
     """World-to-camera (R, t) looking at the origin from about ``distance`` metres."""
     g = torch.Generator().manual_seed(seed)
     R = axis_angle_to_matrix(0.2 * torch.randn(*frames, 3, generator=g, dtype=torch.float64))
-    t = torch.tensor([0.0, 0.0, distance], dtype=torch.float64) + 0.1 * torch.randn(*frames, 3, generator=g, dtype=torch.float64)
+    t = torch.tensor([0.0, 0.0, distance], dtype=torch.float64)
+    t = t + 0.1 * torch.randn(*frames, 3, generator=g, dtype=torch.float64)
     return R.to(device=device, dtype=dtype), t.to(device=device, dtype=dtype)
 
 

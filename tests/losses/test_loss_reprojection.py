@@ -38,7 +38,8 @@ def test_per_frame_intrinsics(device):
     Ks = K.expand(6, 3, 3).clone()
     Ks[:, 0, 0] += torch.arange(6, device=device, dtype=Ks.dtype) * 10
     matches_reference(
-        lambda: reprojection_loss(X, R, t, Ks, kp, conf), lambda: ref.reprojection_loss(X, R, t, Ks, kp, conf), (X, R, t), torch.float64
+        lambda: reprojection_loss(X, R, t, Ks, kp, conf), lambda: ref.reprojection_loss(X, R, t, Ks, kp, conf),
+        (X, R, t), torch.float64,
     )
 
 

@@ -31,13 +31,18 @@ def _reference_values(X, R, t, c, d, points=None):
 def test_each_term_matches_reference(device, dtype, frames):
     d = body_problem(frames, device, dtype=dtype)  # 256 frames: two windows of 128
     X, R, t, c = _leaves(d)
-    values = lambda: body_losses(X, R, t, d["K"], d["keypoints"], d["kp_conf"], d["joints3d"], d["j3d_conf"], c)  # noqa: E731
+
+    def values():
+        return body_losses(X, R, t, d["K"], d["keypoints"], d["kp_conf"], d["joints3d"], d["j3d_conf"], c)
+
     assert values().shape == (len(BODY_TERMS),)
     for i in range(len(BODY_TERMS)):
         matches_reference(lambda: values()[i], lambda: _reference_values(X, R, t, c, d)[i], (X, R, t, c), dtype)
     # the weighted sum, as a fitting stage uses it
     w = torch.tensor([1e-3, 10.0, 5.0, 2.0], dtype=dtype, device=device)
-    matches_reference(lambda: (w * values()).sum(), lambda: (w * _reference_values(X, R, t, c, d)).sum(), (X, R, t, c), dtype)
+    matches_reference(
+        lambda: (w * values()).sum(), lambda: (w * _reference_values(X, R, t, c, d)).sum(), (X, R, t, c), dtype
+    )
 
 
 def test_separate_keypoint_points_and_finite_differences(device):
@@ -45,8 +50,14 @@ def test_separate_keypoint_points_and_finite_differences(device):
     X, R, t, c = _leaves(d)
     P = (X.detach()[..., :10, :] + 0.01).requires_grad_()
     kp, conf = d["keypoints"][..., :10, :], d["kp_conf"][..., :10]
-    fn = lambda X, P, R, t, c: (torch.tensor([1e-4, 1.0, 1.0, 1.0], dtype=X.dtype, device=X.device) * body_losses(  # noqa: E731
-        X, R, t, d["K"], kp, conf, d["joints3d"], d["j3d_conf"], c, keypoints_world=P, check_values=False)).sum()
+    w = torch.tensor([1e-4, 1.0, 1.0, 1.0], dtype=torch.float64, device=device)
+
+    def fn(X, P, R, t, c):
+        values = body_losses(
+            X, R, t, d["K"], kp, conf, d["joints3d"], d["j3d_conf"], c, keypoints_world=P, check_values=False
+        )
+        return (w * values).sum()
+
     assert torch.autograd.gradcheck(fn, (X, P, R, t, c))
     expected = _reference_values(X, R, t, c, {**d, "keypoints": kp, "kp_conf": conf}, points=P)
     values = body_losses(X, R, t, d["K"], kp, conf, d["joints3d"], d["j3d_conf"], c, keypoints_world=P)

@@ -20,7 +20,8 @@ from coin_warp.validate import InputError
 def _inputs(device, dtype=torch.float64):
     d = body_problem(6, device, dtype=dtype)
     return LossInputs(
-        joints_world=d["joints"], R_w2c=d["R"], t_w2c=d["t"], K=d["K"], keypoints2d=d["keypoints"], keypoints_conf=d["kp_conf"],
+        joints_world=d["joints"], R_w2c=d["R"], t_w2c=d["t"], K=d["K"],
+        keypoints2d=d["keypoints"], keypoints_conf=d["kp_conf"],
         joints3d=d["joints3d"], joints3d_conf=d["j3d_conf"], contact=d["contact"],
         betas=torch.ones(1, 10, dtype=dtype, device=device),
     )  # fmt: skip
@@ -76,7 +77,8 @@ def test_hsr_term_moves_world_joints_into_the_slam_cameras(device):
     t_slam = (0.05 * torch.randn(T, 3, generator=g, dtype=dtype)).to(device)
     s = torch.tensor(1.3, dtype=dtype, device=device)
     points = (torch.randn(P, 3, generator=g, dtype=dtype) * 0.6 + torch.tensor([0.0, 0.0, 1.4], dtype=dtype)).to(device)
-    joints_slam_scaled = (torch.randn(T, 24, 3, generator=g, dtype=dtype) * 0.3 + torch.tensor([0, 0, 2.0], dtype=dtype)).to(device)
+    joints_slam_scaled = torch.randn(T, 24, 3, generator=g, dtype=dtype) * 0.3 + torch.tensor([0, 0, 2.0], dtype=dtype)
+    joints_slam_scaled = joints_slam_scaled.to(device)
     R0 = axis_angle_to_matrix(torch.tensor([0.3, -0.2, 0.1], dtype=dtype)).to(device)
     t0 = torch.tensor([0.0, 1.5, 0.0], dtype=dtype, device=device)
     joints_world = transform_points(R0.expand(T, 3, 3), t0.expand(T, 3), joints_slam_scaled)
