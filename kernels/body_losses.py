@@ -198,6 +198,8 @@ def body_losses(
     frames = tuple(joints_world.shape[:-2])
     nb, nt = (1, frames[0]) if len(frames) == 1 else frames
     nj = joints_world.shape[-2]
+    if nj == 0:
+        raise InputError(f"joints_world: expected at least one joint, got shape {tuple(joints_world.shape)}")
     points = joints_world if keypoints_world is None else keypoints_world
     if points.dim() != len(frames) + 2:
         raise InputError(f"keypoints_world: expected shape (*F, Kp, 3), got {tuple(points.shape)}")

@@ -45,7 +45,7 @@ def contact_frame(
     window: int,  # T
 ):
     """Frame n's term: the weighted squared step to the next frame (zero on a window's last)."""
-    total = type(contact[n, 0])(0.0)
+    total = type(joints[n, 0, 0])(0.0)  # J >= 1 is checked; C may be 0
     if t + 1 < window:
         for k in range(contact_joints.shape[0]):
             total += contact[n, k] * contact[n + 1, k] * _step_norm2(joints, n, contact_joints[k])
@@ -189,6 +189,8 @@ def contact_loss(
     if joints.dim() != 4:
         raise InputError(f"joints: expected shape (T, J, 3) or (B, T, J, 3), got {tuple(joints.shape)}")
     nb, nt, nj = joints.shape[:3]
+    if nj == 0:
+        raise InputError(f"joints: expected at least one joint, got shape {tuple(joints.shape)}")
     index = contact_index(contact_joints, nj, joints.device)
     nc = index.numel()
     check_tensor("joints", joints, (nb, nt, nj, 3), finite=check_values)

@@ -12,6 +12,7 @@ no atomics. The per-frame parts are ``wp.func``s, shared with the fused ``body_l
 """
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import torch
@@ -36,7 +37,7 @@ def joints3d_frame(
     n: int,  # frame
 ):
     """Sum over frame n's joints of w |d_j|^2."""
-    total = type(conf[n, 0])(0.0)
+    total = type(rot[n, 0, 0])(0.0)  # rot is always 3 x 3, J may be 0
     for j in range(joints.shape[1]):
         o0 = _offset(joints, n, j, root, 0)
         o1 = _offset(joints, n, j, root, 1)
@@ -212,7 +213,7 @@ def joints3d_loss(
     check_float_like("conf", conf, joints)
     if not 0 <= root < nj:
         raise InputError(f"root: expected a joint index in [0, {nj}), got {root}")
-    n = joints[..., 0, 0].numel()
+    n = math.prod(frames)
     if n == 0:
         raise InputError(f"joints: expected at least one frame, got shape {tuple(joints.shape)}")
     if check_values:

@@ -20,6 +20,7 @@ per-frame parts are ``wp.func``s, shared with the fused body-loss kernel (``body
 """
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import torch
@@ -249,9 +250,7 @@ class _Reprojection(torch.autograd.Function):
 
 def intrinsics_vector(K: torch.Tensor, frames: tuple[int, ...], *, finite: bool = True) -> torch.Tensor:
     """(N, 4) ``fx, fy, cx, cy`` from a shared (3, 3) or per-frame (*frames, 3, 3) zero-skew matrix."""
-    n = 1
-    for f in frames:
-        n *= f
+    n = math.prod(frames)
     if K.dim() == 2:
         check_tensor("K", K, (3, 3), finite=finite)
         K = K.expand(n, 3, 3)
@@ -308,7 +307,7 @@ def reprojection_loss(
         check_float_like(name, x, points_world)
     if sigma <= 0 or near <= 0:
         raise InputError(f"sigma and near: expected positive values, got sigma={sigma}, near={near}")
-    n = points_world[..., 0, 0].numel()
+    n = math.prod(frames)
     if n == 0:
         raise InputError(f"points_world: expected at least one frame, got shape {tuple(points_world.shape)}")
     if check_values:

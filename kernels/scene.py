@@ -28,6 +28,7 @@ depths z_ij, and no backward kernel over T x P is needed.
 """
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import torch
@@ -254,7 +255,7 @@ def hsr_loss(
         raise InputError(f"joints_cam: expected shape (*F, J, 3), got {tuple(joints_cam.shape)}")
     frames = tuple(joints_cam.shape[:-2])
     nj = joints_cam.shape[-2]
-    n = joints_cam[..., 0, 0].numel()
+    n = math.prod(frames)
     check_tensor("points_slam", points_slam, (None, 3), finite=check_values)
     npts = points_slam.shape[0]
     check_tensor("R_c2w", R_c2w, (*frames, 3, 3), finite=check_values)

@@ -145,6 +145,8 @@ def smoothness_loss(x: torch.Tensor, *, batched: bool = False, check_values: boo
     flat = x.reshape(x.shape[0], x.shape[1], -1) if batched else x.reshape(1, x.shape[0], -1)
     if flat.shape[1] < 3:
         raise InputError(f"x: expected at least 3 frames for an acceleration, got {flat.shape[1]}")
+    if flat.shape[2] == 0:
+        raise InputError(f"x: expected at least one feature per frame, got shape {tuple(x.shape)}")
     return _Smoothness.apply(flat.contiguous())
 
 

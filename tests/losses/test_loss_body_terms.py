@@ -111,6 +111,10 @@ def test_contact_edge_cases(device):
         contact_loss(X, torch.full((5, 4), 1.5, device=device))
     with pytest.raises(InputError, match="contact_joints"):
         contact_loss(X, torch.ones(5, 2, device=device), contact_joints=(7, 7))
+    with pytest.raises(InputError, match="one joint"):
+        contact_loss(X[:, :0], torch.ones(5, 0, device=device), contact_joints=())
+    # no contact labels at all: nothing to hold still
+    assert float(contact_loss(X.detach(), torch.ones(5, 0, device=device), contact_joints=())) == 0.0
 
 
 # ---------------------------------------------------------------- Lsmooth
@@ -133,6 +137,8 @@ def test_smoothness_finite_differences_and_edge_cases(device):
     assert float(smoothness_loss(line)) == pytest.approx(0.0, abs=1e-12)
     with pytest.raises(InputError, match="3 frames"):
         smoothness_loss(line[:2])
+    with pytest.raises(InputError, match="feature"):
+        smoothness_loss(line[:, :0])
 
 
 def test_camera_smoothness(device):
