@@ -199,9 +199,18 @@ def _as_bytes(name: str, x: torch.Tensor, shape: tuple) -> torch.Tensor:
     return x.contiguous()
 
 
-def default_lanes(device: torch.device, num_points: int) -> int:
-    """Threads per frame: 1 on the CPU (Warp runs CPU kernels on one thread), up to 128 on CUDA."""
-    return 1 if device.type == "cpu" else max(1, min(128, num_points))
+# On CUDA, aim for about this many threads in all (roughly one wave on an H100: 132 SMs x
+# 2048 threads), whatever the number of frames; the scratch (T x lanes x J counts) then
+# stays near 25 MB.
+_CUDA_THREADS = 262_144
+
+
+def default_lanes(device: torch.device, num_frames: int, num_points: int) -> int:
+    """Threads per frame: 1 on the CPU (Warp runs CPU kernels on one thread); on CUDA enough
+    for about ``_CUDA_THREADS`` threads, between 32 and 1024 per frame and at most one per point."""
+    if device.type == "cpu":
+        return 1
+    return max(1, min(num_points, 1024, max(32, _CUDA_THREADS // max(1, num_frames))))
 
 
 def hsr_loss(
@@ -245,7 +254,7 @@ def hsr_loss(
         frame_mask: optional (*F,) bool, false on frames without a person (they add nothing).
         box_margin: growth of the default box per side, as a fraction of its size.
         near: scene points and joints with depth below this [m] are not projected.
-        lanes: threads per frame (default: 1 on CPU, up to 128 on CUDA).
+        lanes: threads per frame (default: ``default_lanes``: 1 on CPU, 32-1024 on CUDA).
         check_values: also check finiteness and ranges (a device sync on CUDA).
 
     Returns:
@@ -308,7 +317,7 @@ def hsr_loss(
             box[~present] = torch.tensor([1.0, 1.0, 0.0, 0.0], dtype=box.dtype, device=box.device)
             if person_mask is not None:
                 mask = mask * present.view(n, 1, 1).to(torch.uint8)
-        nl = lanes if lanes is not None else default_lanes(like.device, npts)
+        nl = lanes if lanes is not None else default_lanes(like.device, n, npts)
         if nl < 1:
             raise InputError(f"lanes: expected a positive thread count, got {nl}")
         counts = torch.zeros(n, nl, nj, dtype=torch.int32, device=like.device)

@@ -6,7 +6,7 @@ import torch
 
 from coin_warp.fit import reference_losses as ref
 from coin_warp.geometry.rotations import axis_angle_to_matrix
-from coin_warp.kernels.scene import hsr_loss, keypoint_boxes, visibility_from_pairs
+from coin_warp.kernels.scene import default_lanes, hsr_loss, keypoint_boxes, visibility_from_pairs
 from coin_warp.validate import InputError
 
 from loss_helpers import INTRINSICS, matches_reference
@@ -165,3 +165,12 @@ def test_bad_input_is_rejected(device):
     with pytest.raises(InputError, match="person_box, person_mask"):
         hsr_loss(points, R, c, s, J, K, seen, person_box=torch.zeros(4, 4, device=device),
                  person_mask=torch.zeros(4, 8, 8, dtype=torch.bool, device=device))  # fmt: skip
+
+
+def test_default_lanes():
+    cuda, cpu = torch.device("cuda"), torch.device("cpu")
+    assert default_lanes(cpu, 2000, 50_000) == 1
+    assert default_lanes(cuda, 2000, 50_000) == 131
+    assert default_lanes(cuda, 128, 50_000) == 1024
+    assert default_lanes(cuda, 100_000, 50_000) == 32
+    assert default_lanes(cuda, 128, 10) == 10
