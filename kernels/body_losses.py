@@ -25,7 +25,7 @@ from coin_warp.body.skeleton import CONTACT_JOINTS
 from coin_warp.kernels.contact import contact_frame, contact_frame_grad, contact_index
 from coin_warp.kernels.joints3d import joints3d_frame, joints3d_frame_grad
 from coin_warp.kernels.launching import check_float_like, launch
-from coin_warp.kernels.reprojection import intrinsics_vector, reprojection_frame, reprojection_frame_grad
+from coin_warp.kernels.reprojection import camera_matrices, reprojection_frame, reprojection_frame_grad
 from coin_warp.kernels.smoothness import smoothness_frame, smoothness_frame_grad
 from coin_warp.validate import InputError, check_range, check_tensor
 
@@ -37,7 +37,7 @@ def body_losses_forward(
     keypoints_world: wp.array3d(dtype=Any),  # (N, K, 3) points matched to the 2D keypoints [m]
     rot: wp.array3d(dtype=Any),  # (N, 3, 3) world-to-camera rotations
     trans: wp.array2d(dtype=Any),  # (N, 3) world-to-camera translations [m]
-    intrinsics: wp.array2d(dtype=Any),  # (N, 4) fx, fy, cx, cy [px]
+    intrinsics: wp.array3d(dtype=Any),  # (N, 3, 3) per-frame or (1, 3, 3) shared camera matrices
     keypoints2d: wp.array3d(dtype=Any),  # (N, K, 2) [px]
     keypoints_conf: wp.array2d(dtype=Any),  # (N, K)
     sigma: Any,
@@ -71,7 +71,7 @@ def body_losses_backward(
     keypoints_world: wp.array3d(dtype=Any),  # (N, K, 3)
     rot: wp.array3d(dtype=Any),  # (N, 3, 3)
     trans: wp.array2d(dtype=Any),  # (N, 3)
-    intrinsics: wp.array2d(dtype=Any),  # (N, 4)
+    intrinsics: wp.array3d(dtype=Any),  # (N or 1, 3, 3)
     keypoints2d: wp.array3d(dtype=Any),  # (N, K, 2)
     keypoints_conf: wp.array2d(dtype=Any),  # (N, K)
     sigma: Any,
@@ -228,7 +228,7 @@ def body_losses(
         check_range("contact", contact, 0.0, 1.0)
     n = nb * nt
     constants = (
-        intrinsics_vector(K, frames, finite=check_values),
+        camera_matrices(K, frames, finite=check_values),
         keypoints2d.reshape(n, nk, 2).detach().contiguous(),
         keypoints_conf.reshape(n, nk).detach().contiguous(),
         joints3d.reshape(n, nj, 3).detach().contiguous(),

@@ -122,7 +122,10 @@ def contact_backward(
 
 def contact_index(contact_joints, num_joints: int, device: torch.device) -> torch.Tensor:
     """The (C,) int32 index of ``contact_joints`` on ``device``; checked once per (indices, J, device), cached."""
-    key = tuple(int(j) for j in torch.as_tensor(contact_joints).reshape(-1).tolist())
+    if isinstance(contact_joints, tuple) and all(type(j) is int for j in contact_joints):
+        key = contact_joints  # the common case (CONTACT_JOINTS): no tensor round trip
+    else:
+        key = tuple(int(j) for j in torch.as_tensor(contact_joints).reshape(-1).tolist())
     return _contact_index(key, num_joints, torch.device(device))
 
 

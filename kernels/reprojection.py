@@ -35,7 +35,7 @@ def reprojection_frame(
     points: wp.array3d(dtype=Any),  # (N, K, 3) world points [m]
     rot: wp.array3d(dtype=Any),  # (N, 3, 3) world-to-camera rotations
     trans: wp.array2d(dtype=Any),  # (N, 3) world-to-camera translations [m]
-    intrinsics: wp.array2d(dtype=Any),  # (N, 4) fx, fy, cx, cy [px]
+    intrinsics: wp.array3d(dtype=Any),  # (N, 3, 3) per-frame or (1, 3, 3) shared camera matrices
     keypoints: wp.array3d(dtype=Any),  # (N, K, 2) observed keypoints [px]
     conf: wp.array2d(dtype=Any),  # (N, K) confidences
     sigma: Any,  # Geman-McClure scale [px]
@@ -46,10 +46,11 @@ def reprojection_frame(
     """Sum over frame n's keypoints of w rho(e)."""
     zero = type(sigma)(0.0)
     sigma2 = sigma * sigma
-    fx = intrinsics[n, 0]
-    fy = intrinsics[n, 1]
-    cx = intrinsics[n, 2]
-    cy = intrinsics[n, 3]
+    m = wp.min(n, intrinsics.shape[0] - 1)  # frame n's matrix, or the shared one
+    fx = intrinsics[m, 0, 0]
+    fy = intrinsics[m, 1, 1]
+    cx = intrinsics[m, 0, 2]
+    cy = intrinsics[m, 1, 2]
     total = zero
     for k in range(points.shape[1]):
         c = conf[n, k]
@@ -75,7 +76,7 @@ def reprojection_frame_grad(
     points: wp.array3d(dtype=Any),  # (N, K, 3)
     rot: wp.array3d(dtype=Any),  # (N, 3, 3)
     trans: wp.array2d(dtype=Any),  # (N, 3)
-    intrinsics: wp.array2d(dtype=Any),  # (N, 4)
+    intrinsics: wp.array3d(dtype=Any),  # (N or 1, 3, 3)
     keypoints: wp.array3d(dtype=Any),  # (N, K, 2)
     conf: wp.array2d(dtype=Any),  # (N, K)
     sigma: Any,
@@ -92,10 +93,11 @@ def reprojection_frame_grad(
     zero = type(sigma)(0.0)
     two = type(sigma)(2.0)
     sigma2 = sigma * sigma
-    fx = intrinsics[n, 0]
-    fy = intrinsics[n, 1]
-    cx = intrinsics[n, 2]
-    cy = intrinsics[n, 3]
+    m = wp.min(n, intrinsics.shape[0] - 1)  # frame n's matrix, or the shared one
+    fx = intrinsics[m, 0, 0]
+    fy = intrinsics[m, 1, 1]
+    cx = intrinsics[m, 0, 2]
+    cy = intrinsics[m, 1, 2]
     r00 = rot[n, 0, 0]
     r01 = rot[n, 0, 1]
     r02 = rot[n, 0, 2]
@@ -176,7 +178,7 @@ def reprojection_forward(
     points: wp.array3d(dtype=Any),  # (N, K, 3)
     rot: wp.array3d(dtype=Any),  # (N, 3, 3)
     trans: wp.array2d(dtype=Any),  # (N, 3)
-    intrinsics: wp.array2d(dtype=Any),  # (N, 4)
+    intrinsics: wp.array3d(dtype=Any),  # (N or 1, 3, 3)
     keypoints: wp.array3d(dtype=Any),  # (N, K, 2)
     conf: wp.array2d(dtype=Any),  # (N, K)
     sigma: Any,
@@ -194,7 +196,7 @@ def reprojection_backward(
     points: wp.array3d(dtype=Any),  # (N, K, 3)
     rot: wp.array3d(dtype=Any),  # (N, 3, 3)
     trans: wp.array2d(dtype=Any),  # (N, 3)
-    intrinsics: wp.array2d(dtype=Any),  # (N, 4)
+    intrinsics: wp.array3d(dtype=Any),  # (N or 1, 3, 3)
     keypoints: wp.array3d(dtype=Any),  # (N, K, 2)
     conf: wp.array2d(dtype=Any),  # (N, K)
     sigma: Any,
@@ -248,17 +250,13 @@ class _Reprojection(torch.autograd.Function):
         return grad_points, grad_rot, grad_trans, None, None, None, None, None, None
 
 
-def intrinsics_vector(K: torch.Tensor, frames: tuple[int, ...], *, finite: bool = True) -> torch.Tensor:
-    """(N, 4) ``fx, fy, cx, cy`` from a shared (3, 3) or per-frame (*frames, 3, 3) zero-skew matrix."""
-    n = math.prod(frames)
+def camera_matrices(K: torch.Tensor, frames: tuple[int, ...], *, finite: bool = True) -> torch.Tensor:
+    """K as the kernels read it: (1, 3, 3) when shared, (N, 3, 3) per frame (a view, no copy)."""
     if K.dim() == 2:
         check_tensor("K", K, (3, 3), finite=finite)
-        K = K.expand(n, 3, 3)
-    else:
-        check_tensor("K", K, (*frames, 3, 3), finite=finite)
-        K = K.reshape(n, 3, 3)
-    vec = torch.stack([K[:, 0, 0], K[:, 1, 1], K[:, 0, 2], K[:, 1, 2]], dim=-1)
-    return vec.detach().contiguous()
+        return K.detach().unsqueeze(0).contiguous()
+    check_tensor("K", K, (*frames, 3, 3), finite=finite)
+    return K.detach().reshape(math.prod(frames), 3, 3).contiguous()
 
 
 def reprojection_loss(
@@ -282,7 +280,8 @@ def reprojection_loss(
         points_world: (*F, K, 3) world points [m] (joints and/or vertex keypoints).
         R_w2c: (*F, 3, 3) world-to-camera rotations (OpenCV camera: x right, y down, z forward).
         t_w2c: (*F, 3) world-to-camera translations [m].
-        K: (3, 3) shared or (*F, 3, 3) per-frame intrinsics (zero skew); not differentiated.
+        K: (3, 3) shared or (*F, 3, 3) per-frame intrinsics (zero skew: fx, fy, cx, cy are
+            read); not differentiated.
         keypoints2d: (*F, K, 2) observed keypoints [px]; a constant.
         conf: (*F, K) confidences >= 0; below ``conf_threshold`` a keypoint is ignored.
         sigma: Geman-McClure scale [px]; residuals much larger than sigma cost about sigma^2.
@@ -312,7 +311,7 @@ def reprojection_loss(
         raise InputError(f"points_world: expected at least one frame, got shape {tuple(points_world.shape)}")
     if check_values:
         check_range("conf", conf, 0.0, float("inf"))
-    intr = intrinsics_vector(K, frames, finite=check_values)
+    intr = camera_matrices(K, frames, finite=check_values)
     return _Reprojection.apply(
         points_world.reshape(n, nk, 3).contiguous(),
         R_w2c.reshape(n, 3, 3).contiguous(),

@@ -35,7 +35,6 @@ import torch
 import warp as wp
 
 from coin_warp.kernels.launching import check_float_like, launch
-from coin_warp.kernels.reprojection import intrinsics_vector
 from coin_warp.validate import InputError, check_range, check_tensor
 
 # A joint that cannot be projected (at or behind the camera) is moved this far away in the
@@ -119,6 +118,19 @@ def hsr_statistics(
     offsets[i, lane, 2] = sum2
 
 
+def intrinsics_vector(K: torch.Tensor, frames: tuple[int, ...], *, finite: bool = True) -> torch.Tensor:
+    """(N, 4) ``fx, fy, cx, cy`` from a shared (3, 3) or per-frame (*frames, 3, 3) zero-skew matrix."""
+    n = math.prod(frames)
+    if K.dim() == 2:
+        check_tensor("K", K, (3, 3), finite=finite)
+        K = K.expand(n, 3, 3)
+    else:
+        check_tensor("K", K, (*frames, 3, 3), finite=finite)
+        K = K.reshape(n, 3, 3)
+    vec = torch.stack([K[:, 0, 0], K[:, 1, 1], K[:, 0, 2], K[:, 1, 2]], dim=-1)
+    return vec.detach().contiguous()
+
+
 def project_joints(joints_cam: torch.Tensor, intrinsics: torch.Tensor, near: float) -> tuple[torch.Tensor, torch.Tensor]:
     """(T, J, 2) pixel projections of camera-space joints (far away where z < near) and (T, J) validity."""
     z = joints_cam[..., 2]
@@ -140,7 +152,7 @@ def boxes_from_points(uv: torch.Tensor, valid: torch.Tensor, margin: float) -> t
         valid: (T, K) which points count.
         margin: growth of each side as a fraction of the box's width (x) or height (y).
     """
-    inf = torch.tensor(float("inf"), dtype=uv.dtype, device=uv.device)
+    inf = torch.full((), float("inf"), dtype=uv.dtype, device=uv.device)  # a device fill, no host copy
     lo = torch.where(valid.unsqueeze(-1), uv, inf).amin(dim=1)
     hi = torch.where(valid.unsqueeze(-1), uv, -inf).amax(dim=1)
     any_valid = valid.any(dim=1, keepdim=True)
@@ -314,7 +326,9 @@ def hsr_loss(
         if frame_mask is not None:
             present = _as_bytes("frame_mask", frame_mask, frames).reshape(n).bool()
             # an empty box hides the frame in box mode; a cleared mask does it in mask mode
-            box[~present] = torch.tensor([1.0, 1.0, 0.0, 0.0], dtype=box.dtype, device=box.device)
+            empty = torch.ones_like(box)
+            empty[:, 2:] = 0.0  # x0 = y0 = 1 > x1 = y1 = 0, built on the device (no host copy)
+            box = torch.where(present.unsqueeze(1), box, empty)
             if person_mask is not None:
                 mask = mask * present.view(n, 1, 1).to(torch.uint8)
         nl = lanes if lanes is not None else default_lanes(like.device, n, npts)
