@@ -201,9 +201,11 @@ def visibility_from_pairs(frames: torch.Tensor, points: torch.Tensor, num_frames
     return seen
 
 
-def _as_bytes(name: str, x: torch.Tensor, shape: tuple) -> torch.Tensor:
-    """A bool/uint8 tensor as contiguous uint8 (a bool tensor is reinterpreted, not copied)."""
+def _as_bytes(name: str, x: torch.Tensor, shape: tuple, device: torch.device) -> torch.Tensor:
+    """A bool/uint8 tensor on ``device`` as contiguous uint8 (bool is reinterpreted, not copied)."""
     check_tensor(name, x, shape, finite=False, floating=False)
+    if x.device != device:
+        raise InputError(f"{name}: expected a tensor on {device} (like the other inputs), got {x.device}")
     if x.dtype == torch.bool:
         return x.contiguous().view(torch.uint8)
     if x.dtype != torch.uint8:
@@ -292,7 +294,7 @@ def hsr_loss(
     check_float_like("scale", scale, like)
     if check_values and float(scale.detach().reshape(())) <= 0:
         raise InputError(f"scale: expected a positive value, got {float(scale.detach().reshape(()))}")
-    seen8 = _as_bytes("seen", seen, (*frames, npts)).reshape(n, npts)
+    seen8 = _as_bytes("seen", seen, (*frames, npts), like.device).reshape(n, npts)
     if n == 0:
         raise InputError(f"joints_cam: expected at least one frame, got shape {tuple(joints_cam.shape)}")
     if person_box is not None and person_mask is not None:
@@ -320,11 +322,12 @@ def hsr_loss(
         if person_mask is not None:
             if person_mask.dim() != len(frames) + 2:
                 raise InputError(f"person_mask: expected shape (*F, H, W), got {tuple(person_mask.shape)}")
-            mask = _as_bytes("person_mask", person_mask, (*frames, None, None)).reshape(n, *person_mask.shape[-2:])
+            mask = _as_bytes("person_mask", person_mask, (*frames, None, None), like.device)
+            mask = mask.reshape(n, *person_mask.shape[-2:])
         else:
             mask = torch.zeros(1, 1, 1, dtype=torch.uint8, device=like.device)
         if frame_mask is not None:
-            present = _as_bytes("frame_mask", frame_mask, frames).reshape(n).bool()
+            present = _as_bytes("frame_mask", frame_mask, frames, like.device).reshape(n).bool()
             # an empty box hides the frame in box mode; a cleared mask does it in mask mode
             empty = torch.ones_like(box)
             empty[:, 2:] = 0.0  # x0 = y0 = 1 > x1 = y1 = 0, built on the device (no host copy)

@@ -160,6 +160,9 @@ def test_bad_input_is_rejected(device):
         hsr_loss(points, R, c, s, J, K, seen.float())
     with pytest.raises(InputError, match="scale"):
         hsr_loss(points, R, c, -s, J, K, seen)
+    if device != "cpu":
+        with pytest.raises(InputError, match="seen"):
+            hsr_loss(points, R, c, s, J, K, seen.cpu())
     with pytest.raises(InputError, match="points_slam"):
         hsr_loss(points.double(), R, c, s, J, K, seen)
     with pytest.raises(InputError, match="person_box, person_mask"):
