@@ -2,16 +2,16 @@
 
 For frame n and keypoint k (world point X, world-to-camera R, t; pinhole fx, fy, cx, cy):
 
-    Y = R X + t,   z = max(Y_z, near)
-    u = fx Y_x / z + cx,   v = fy Y_y / z + cy
+    Y = R X + t
+    u = fx Y_x / Y_z + cx,   v = fy Y_y / Y_z + cy
     e = (u - u_obs)^2 + (v - v_obs)^2                       [px^2]
     rho(e) = sigma^2 e / (sigma^2 + e)                      (Geman-McClure, as SLAHMR/PACE)
     w = c   if c >= conf_threshold and Y_z >= near,   else 0
     L2D = (1 / N) sum_n sum_k w rho(e)                      (N = number of frames)
 
-Points closer than ``near`` (at or behind the camera) contribute neither value nor gradient;
-the depth is also clamped to ``near`` before dividing so no intermediate is ever inf, and the
-gradient of a kept point is bounded (|d rho / d e| <= 1 and 1/z <= 1/near).
+Points closer than ``near`` (at or behind the camera) contribute neither value nor gradient:
+they are dropped before any division, so nothing is ever inf or NaN, and the gradient of a
+kept point is bounded (|d rho / d e| <= 1 and 1/z <= 1/near).
 
 Threads: one per frame, looping over its keypoints, so the camera gradient of a frame is
 summed in registers and written once (no atomics, deterministic). The backward is written
