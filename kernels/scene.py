@@ -162,6 +162,20 @@ def boxes_from_points(uv: torch.Tensor, valid: torch.Tensor, margin: float) -> t
     return torch.cat([lo, hi], dim=-1)
 
 
+def clip_boxes(box: torch.Tensor, intrinsics: torch.Tensor, image_size: tuple[float, float] | None) -> torch.Tensor:
+    """(T, 4) boxes clipped to [0, W] x [0, H]; W, H from ``image_size`` or 2 (cx, cy) per frame."""
+    if image_size is not None:
+        if len(image_size) != 2 or min(image_size) <= 0:
+            raise InputError(f"image_size: expected (W, H) > 0, got {image_size}")
+        high = torch.tensor([float(image_size[0]), float(image_size[1])], dtype=box.dtype).to(box.device)
+        high = high.expand(box.shape[0], 2)
+    else:
+        high = 2.0 * intrinsics[:, 2:4]
+    lo = torch.maximum(box[:, 0:2], torch.zeros_like(high))
+    hi = torch.minimum(box[:, 2:4], high)
+    return torch.cat([lo, hi], dim=-1)
+
+
 def keypoint_boxes(
     keypoints2d: torch.Tensor, conf: torch.Tensor, *, conf_threshold: float = 0.3, margin: float = 0.1
 ) -> torch.Tensor:
@@ -240,6 +254,7 @@ def hsr_loss(
     person_mask: torch.Tensor | None = None,
     frame_mask: torch.Tensor | None = None,
     box_margin: float = 0.1,
+    image_size: tuple[float, float] | None = None,
     near: float = 0.05,
     lanes: int | None = None,
     check_values: bool = True,
@@ -267,6 +282,9 @@ def hsr_loss(
         person_mask: optional (*F, H, W) bool/uint8 person masks (pixel row v, column u).
         frame_mask: optional (*F,) bool, false on frames without a person (they add nothing).
         box_margin: growth of the default box per side, as a fraction of its size.
+        image_size: (W, H) [px]; boxes are clipped to the image, since a point projecting
+            outside it is unseen for want of a view, not for the person (default: twice the
+            principal point, i.e. a centred principal point).
         near: scene points and joints with depth below this [m] are not projected.
         lanes: threads per frame (default: ``default_lanes``: 1 on CPU, 32-1024 on CUDA).
         check_values: also check finiteness and ranges (a device sync on CUDA).
@@ -319,6 +337,7 @@ def hsr_loss(
             box = person_box.reshape(n, 4).detach().clone()
         else:
             box = boxes_from_points(uv, valid, box_margin)
+        box = clip_boxes(box, intr, image_size)
         if person_mask is not None:
             if person_mask.dim() != len(frames) + 2:
                 raise InputError(f"person_mask: expected shape (*F, H, W), got {tuple(person_mask.shape)}")

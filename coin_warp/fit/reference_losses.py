@@ -62,7 +62,7 @@ def smoothness_loss(x):
 
 def hsr_loss(
     points_slam, R_c2w, t_c2w, scale, joints_cam, K, seen, *,
-    person_box=None, person_mask=None, frame_mask=None, box_margin=0.1, near=0.05, chunk=64,
+    person_box=None, person_mask=None, frame_mask=None, box_margin=0.1, image_size=None, near=0.05, chunk=64,
 ):  # fmt: skip
     """L_HSR by dense (frame, point) tensors, ``chunk`` frames at a time (never T x P x J at once).
 
@@ -112,6 +112,9 @@ def hsr_loss(
                     hi = torch.where(jvalid.unsqueeze(-1), juv, -big).amax(1)
                     size = (hi - lo).clamp(min=0)
                     lo, hi = (lo - box_margin * size).unsqueeze(1), (hi + box_margin * size).unsqueeze(1)
+                # clipped to the image [0, W] x [0, H] (default W, H = 2 cx, 2 cy)
+                size_wh = 2 * pp if image_size is None else torch.tensor(image_size, dtype=pp.dtype).to(pp.device).expand_as(pp)
+                lo, hi = lo.clamp(min=0), torch.minimum(hi, size_wh.unsqueeze(1))
                 on_person = ((uv >= lo) & (uv <= hi)).all(-1)
             if frame_mask is not None:
                 on_person = on_person & frame_mask.reshape(n)[sl].bool().unsqueeze(1)

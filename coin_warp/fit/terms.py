@@ -179,6 +179,7 @@ class HSRTerm(LossTerm):
 
     name: str = "hsr"
     box_margin: float = 0.1
+    image_size: tuple[float, float] | None = None
     near: float = 0.05
 
     def evaluate(self, inputs: LossInputs) -> torch.Tensor:
@@ -195,7 +196,7 @@ class HSRTerm(LossTerm):
         joints_cam = transform_points(R_w2c, t_w2c, joints)
         return hsr_loss(
             points, R_slam, t_slam, scale, joints_cam, K, seen, person_box=inputs.person_box,
-            box_margin=self.box_margin, near=self.near, check_values=self.check_values,
+            box_margin=self.box_margin, image_size=self.image_size, near=self.near, check_values=self.check_values,
         )  # fmt: skip
 
 

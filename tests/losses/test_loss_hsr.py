@@ -94,6 +94,25 @@ def test_hand_computed_case(device):
     assert float(hsr_loss(points, R, c, s, J, K, torch.ones_like(seen), person_box=box).detach()) == 0.0
 
 
+def test_boxes_are_clipped_to_the_image(device):
+    """A hidden point projecting outside the image is unseen for want of a view: no constraint."""
+    dtype = torch.float64
+    R = torch.eye(3, dtype=dtype, device=device).unsqueeze(0)
+    c = torch.zeros(1, 3, dtype=dtype, device=device)
+    J = torch.tensor([[[0.0, 0.0, 2.0]]], dtype=dtype, device=device)
+    K = torch.tensor(INTRINSICS, dtype=dtype, device=device)  # a 640 x 480 image
+    points = torch.tensor([[0.0, 0.0, 1.0], [0.9, 0.0, 1.0]], dtype=dtype, device=device)  # u = 320 and 770
+    seen = torch.zeros(1, 2, dtype=torch.bool, device=device)
+    box = torch.tensor([[0.0, 0.0, 900.0, 480.0]], dtype=dtype, device=device)
+    kw = dict(person_box=box)
+    assert float(hsr_loss(points, R, c, 1.0, J, K, seen, **kw)) == pytest.approx(0.5)  # (2 - 1) / |P|
+    assert float(hsr_loss(points, R, c, 1.0, J, K, seen, image_size=(1000, 480), **kw)) == pytest.approx(1.0)
+    assert float(ref.hsr_loss(points, R, c, 1.0, J, K, seen, **kw)) == pytest.approx(0.5)
+    assert float(ref.hsr_loss(points, R, c, 1.0, J, K, seen, image_size=(1000, 480), **kw)) == pytest.approx(1.0)
+    with pytest.raises(InputError, match="image_size"):
+        hsr_loss(points, R, c, 1.0, J, K, seen, image_size=(0, 480))
+
+
 def test_finite_differences(device):
     points, R, c, J, s, K, seen = _scene((3,), 60, torch.float64, device, seed=2)
     R, c, J, s = _with_grad(R, c, J, s)
