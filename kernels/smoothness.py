@@ -1,0 +1,174 @@
+"""Lsmooth: temporal smoothness as squared second differences (accelerations) of any trajectory.
+
+For window b, frame t and features x (joints flattened to J*3 values, or a camera's
+rotation entries and centre):
+
+    a_t = x_{t+1} - 2 x_t + x_{t-1}                        (1 <= t <= T-2)
+    Lsmooth = 1 / (B (T - 2)) sum_b sum_t |a_t|^2
+
+Threads: one per (window, frame), windows flattened into frames; the backward gathers the
+three accelerations x_t takes part in (d/dx_t = 2 (a_{t-1} - 2 a_t + a_{t+1})), so there are
+no atomics. The per-frame parts are ``wp.func``s, shared with ``body_losses``.
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+import warp as wp
+
+from coin_warp.kernels.launching import check_float_like, launch
+from coin_warp.validate import InputError, check_tensor
+
+
+@wp.func
+def _accel(x: wp.array3d(dtype=Any), n: int, t: int, window: int, a: int, c: int):
+    """a_t of feature (a, c) at flattened frame n (frame t of its window), zero outside 1..T-2."""
+    acc = type(x[n, a, c])(0.0)
+    if t >= 1 and t + 1 < window:
+        acc = x[n + 1, a, c] - type(acc)(2.0) * x[n, a, c] + x[n - 1, a, c]
+    return acc
+
+
+@wp.func
+def smoothness_frame(
+    x: wp.array3d(dtype=Any),  # (B*T, A, C) features (e.g. joints: A = J, C = 3), windows flattened
+    n: int,  # flattened frame b*T + t
+    t: int,  # frame within its window
+    window: int,  # T
+):
+    """|a_t|^2 over all features of frame n."""
+    total = type(x[n, 0, 0])(0.0)
+    for a in range(x.shape[1]):
+        for c in range(x.shape[2]):
+            acc = _accel(x, n, t, window, a, c)
+            total += acc * acc
+    return total
+
+
+@wp.func
+def smoothness_frame_grad(
+    x: wp.array3d(dtype=Any),  # (B*T, A, C)
+    n: int,
+    t: int,
+    window: int,
+    g: Any,  # upstream gradient of every frame's term
+    # outputs, added to (frame n's entries belong to the calling thread alone)
+    grad_x: wp.array3d(dtype=Any),  # (B*T, A, C)
+):
+    """Add d/dx_t = 2 g (a_{t-1} - 2 a_t + a_{t+1}) for frame n, gathered (no atomics)."""
+    two = type(g)(2.0)
+    # which of the three accelerations touching x_t exist (1 <= index <= T-2): loop-invariant
+    has_prev = t >= 2 and t < window
+    has_cur = t >= 1 and t + 1 < window
+    has_next = t + 2 < window
+    for a in range(x.shape[1]):
+        for c in range(x.shape[2]):
+            here = x[n, a, c]
+            total = type(g)(0.0)
+            if has_prev:
+                total += here - two * x[n - 1, a, c] + x[n - 2, a, c]
+            if has_cur:
+                total -= two * (x[n + 1, a, c] - two * here + x[n - 1, a, c])
+            if has_next:
+                total += x[n + 2, a, c] - two * x[n + 1, a, c] + here
+            grad_x[n, a, c] = grad_x[n, a, c] + two * g * total
+
+
+@wp.kernel
+def smoothness_forward(
+    x: wp.array3d(dtype=Any),  # (B*T, A, C)
+    window: int,  # T
+    # outputs
+    frame_loss: wp.array(dtype=Any),  # (B*T,)
+):
+    n = wp.tid()
+    frame_loss[n] = smoothness_frame(x, n, n % window, window)
+
+
+@wp.kernel
+def smoothness_backward(
+    x: wp.array3d(dtype=Any),  # (B*T, A, C)
+    window: int,
+    grad_out: wp.array(dtype=Any),  # (1,) upstream gradient of the loss
+    inv_frames: Any,  # 1 / (B (T-2))
+    # outputs, zero-initialised
+    grad_x: wp.array3d(dtype=Any),  # (B*T, A, C)
+):
+    n = wp.tid()
+    smoothness_frame_grad(x, n, n % window, window, grad_out[0] * inv_frames, grad_x)
+
+
+class _Smoothness(torch.autograd.Function):
+    """Bridge: one forward launch (per-frame terms, then torch.sum) and one backward launch."""
+
+    @staticmethod
+    def forward(ctx, x):
+        nb, nt, nd = x.shape
+        frame_loss = torch.empty(nb * nt, dtype=x.dtype, device=x.device)
+        launch(smoothness_forward, nb * nt, [x.reshape(nb * nt, nd, 1), nt, frame_loss], x)
+        ctx.save_for_backward(x)
+        return frame_loss.sum() / (nb * (nt - 2))
+
+    @staticmethod
+    def backward(ctx, grad_out):
+        (x,) = ctx.saved_tensors
+        nb, nt, nd = x.shape
+        grad_x = torch.zeros_like(x)
+        launch(
+            smoothness_backward, nb * nt,
+            [x.reshape(nb * nt, nd, 1), nt, grad_out.reshape(1).contiguous(), 1.0 / (nb * (nt - 2)),
+             grad_x.reshape(nb * nt, nd, 1)],
+            x,
+        )  # fmt: skip
+        return grad_x
+
+
+def smoothness_loss(x: torch.Tensor, *, batched: bool = False, check_values: bool = True) -> torch.Tensor:
+    """Lsmooth of a trajectory, averaged over the frames that have an acceleration.
+
+    Args:
+        x: (T, ...) one trajectory, or (B, T, ...) windows when ``batched``: e.g. (B, T, 24, 3)
+            joints [m]; the trailing dimensions are flattened into features. T >= 3.
+        batched: whether the first dimension indexes windows.
+        check_values: also check finiteness (a device sync on CUDA).
+
+    Returns:
+        Scalar loss [units of x squared per frame].
+    """
+    if not isinstance(x, torch.Tensor):
+        raise InputError(f"x: expected a torch.Tensor, got {type(x).__name__}")
+    if x.dim() < (2 if batched else 1):
+        raise InputError(f"x: expected shape {'(B, T, ...)' if batched else '(T, ...)'}, got {tuple(x.shape)}")
+    check_tensor("x", x, tuple(x.shape), finite=check_values)
+    check_float_like("x", x, x)
+    flat = x.reshape(x.shape[0], x.shape[1], -1) if batched else x.reshape(1, x.shape[0], -1)
+    if flat.shape[1] < 3:
+        raise InputError(f"x: expected at least 3 frames for an acceleration, got {flat.shape[1]}")
+    if flat.shape[2] == 0:
+        raise InputError(f"x: expected at least one feature per frame, got shape {tuple(x.shape)}")
+    return _Smoothness.apply(flat.contiguous())
+
+
+def camera_smoothness_loss(
+    R_c2w: torch.Tensor, t_c2w: torch.Tensor, *, rotation_weight: float = 1.0, check_values: bool = True
+) -> torch.Tensor:
+    """Lsmooth of a camera trajectory: accelerations of the camera centre and rotation entries.
+
+    Args:
+        R_c2w: (T, 3, 3) or (B, T, 3, 3) camera-to-world rotations.
+        t_c2w: (T, 3) or (B, T, 3) camera centres in the world [m].
+        rotation_weight: weight of the 9 rotation entries against the centre [m] (unitless).
+        check_values: also check finiteness (a device sync on CUDA).
+
+    Returns:
+        Scalar loss: sum over frames of |a_centre|^2 + rotation_weight^2 |a_R|_F^2, per frame.
+    """
+    if R_c2w.dim() not in (3, 4):
+        raise InputError(f"R_c2w: expected shape (T, 3, 3) or (B, T, 3, 3), got {tuple(R_c2w.shape)}")
+    batched = R_c2w.dim() == 4
+    lead = tuple(R_c2w.shape[:-2])
+    check_tensor("R_c2w", R_c2w, (*lead, 3, 3), finite=False)
+    check_tensor("t_c2w", t_c2w, (*lead, 3), finite=False)
+    features = torch.cat([rotation_weight * R_c2w.reshape(*lead, 9), t_c2w], dim=-1)
+    return smoothness_loss(features, batched=batched, check_values=check_values)
