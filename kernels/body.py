@@ -16,7 +16,8 @@ from typing import Any
 import torch
 import warp as wp
 
-from coin_warp.warp_runtime import init_warp, overload_for_floats, to_warp, torch_stream_scope, warp_device
+from coin_warp.kernels.launching import element_kinds, launch
+from coin_warp.warp_runtime import init_warp
 
 init_warp()
 # Every backward here is hand-written: don't compile Warp's adjoints (halves compile time).
@@ -103,11 +104,8 @@ def axis_angle_to_matrix_backward_kernel(
     grad_axis_angle[i] = rodrigues_backward(axis_angle[i], grad_rotation[i])
 
 
-_axis_angle_to_matrix = overload_for_floats(axis_angle_to_matrix_kernel, {"axis_angle": ("v", 1), "rotation": ("m", 1)})
-_axis_angle_to_matrix_backward = overload_for_floats(
-    axis_angle_to_matrix_backward_kernel,
-    {"axis_angle": ("v", 1), "grad_rotation": ("m", 1), "grad_axis_angle": ("v", 1)},
-)
+element_kinds(axis_angle_to_matrix_kernel, axis_angle="v", rotation="m")
+element_kinds(axis_angle_to_matrix_backward_kernel, axis_angle="v", grad_rotation="m", grad_axis_angle="v")
 
 
 # --------------------------------------------------------------------------- kinematics
@@ -216,40 +214,15 @@ def pose_skeleton_backward_kernel(
         grad_betas[n, b] = acc
 
 
-_pose_skeleton = overload_for_floats(
-    pose_skeleton_kernel,
-    {
-        "global_orient": ("v", 1),
-        "body_pose": ("v", 2),
-        "betas": ("s", 2),
-        "joint_template": ("v", 1),
-        "joint_shapedirs": ("s", 3),
-        "rotation": ("m", 2),
-        "world_rotation": ("m", 2),
-        "joints": ("v", 2),
-        "joints_rest": ("v", 2),
-        "transform_translation": ("v", 2),
-    },
-)
-_pose_skeleton_backward = overload_for_floats(
-    pose_skeleton_backward_kernel,
-    {
-        "global_orient": ("v", 1),
-        "body_pose": ("v", 2),
-        "joint_shapedirs": ("s", 3),
-        "rotation": ("m", 2),
-        "world_rotation": ("m", 2),
-        "joints_rest": ("v", 2),
-        "grad_transform_translation": ("v", 2),
-        "grad_rotation": ("m", 2),
-        "grad_world_rotation": ("m", 2),
-        "grad_joints": ("v", 2),
-        "grad_joints_rest": ("v", 2),
-        "grad_global_orient": ("v", 1),
-        "grad_body_pose": ("v", 2),
-        "grad_betas": ("s", 2),
-    },
-)
+element_kinds(
+    pose_skeleton_kernel, global_orient="v", body_pose="v", joint_template="v", rotation="m", world_rotation="m",
+    joints="v", joints_rest="v", transform_translation="v",
+)  # fmt: skip
+element_kinds(
+    pose_skeleton_backward_kernel, global_orient="v", body_pose="v", rotation="m", world_rotation="m", joints_rest="v",
+    grad_transform_translation="v", grad_rotation="m", grad_world_rotation="m", grad_joints="v", grad_joints_rest="v",
+    grad_global_orient="v", grad_body_pose="v",
+)  # fmt: skip
 
 
 # --------------------------------------------------------------------------- skinning
@@ -331,21 +304,10 @@ def skin_backward_transforms_kernel(
     wp.atomic_add(grad_translation, n, j, gt)
 
 
-_skin_weights_signature = {"weight": ("s", 2), "transform_rotation": ("m", 2), "transform_translation": ("v", 2)}
-_skin = overload_for_floats(skin_kernel, {"points_rest": ("v", 2), "points": ("v", 2), **_skin_weights_signature})
-_skin_backward_points = overload_for_floats(
-    skin_backward_points_kernel, {"grad_points": ("v", 2), "grad_points_rest": ("v", 2), **_skin_weights_signature}
-)
-_skin_backward_transforms = overload_for_floats(
-    skin_backward_transforms_kernel,
-    {
-        "grad_points": ("v", 2),
-        "points_rest": ("v", 2),
-        "entry_weight": ("s", 1),
-        "grad_rotation": ("m", 2),
-        "grad_translation": ("v", 2),
-    },
-)
+_transforms = dict(transform_rotation="m", transform_translation="v")
+element_kinds(skin_kernel, points_rest="v", points="v", **_transforms)
+element_kinds(skin_backward_points_kernel, grad_points="v", grad_points_rest="v", **_transforms)
+element_kinds(skin_backward_transforms_kernel, grad_points="v", points_rest="v", grad_rotation="m", grad_translation="v")
 
 
 @dataclass(frozen=True)
@@ -404,16 +366,8 @@ class _AxisAngleToMatrix(torch.autograd.Function):
     @staticmethod
     def forward(ctx, axis_angle):
         flat = axis_angle.detach().reshape(-1, 3).contiguous()
-        rotation = torch.empty(flat.shape[0], 3, 3, dtype=flat.dtype, device=flat.device)
-        if flat.shape[0]:
-            with torch_stream_scope(flat.device):
-                wp.launch(
-                    _axis_angle_to_matrix[flat.dtype],
-                    dim=flat.shape[0],
-                    inputs=[to_warp(flat, "v")],
-                    outputs=[to_warp(rotation, "m")],
-                    device=warp_device(flat.device),
-                )
+        rotation = flat.new_empty(flat.shape[0], 3, 3)
+        launch(axis_angle_to_matrix_kernel, flat.shape[0], [flat, rotation], like=flat)
         ctx.save_for_backward(flat)
         ctx.input_shape = axis_angle.shape
         return rotation.reshape(axis_angle.shape[:-1] + (3, 3))
@@ -423,15 +377,7 @@ class _AxisAngleToMatrix(torch.autograd.Function):
         (flat,) = ctx.saved_tensors
         grad_rotation = grad_rotation.reshape(-1, 3, 3).contiguous()
         grad = torch.empty_like(flat)
-        if flat.shape[0]:
-            with torch_stream_scope(flat.device):
-                wp.launch(
-                    _axis_angle_to_matrix_backward[flat.dtype],
-                    dim=flat.shape[0],
-                    inputs=[to_warp(flat, "v"), to_warp(grad_rotation, "m")],
-                    outputs=[to_warp(grad, "v")],
-                    device=warp_device(flat.device),
-                )
+        launch(axis_angle_to_matrix_backward_kernel, flat.shape[0], [flat, grad_rotation, grad], like=flat)
         return grad.reshape(ctx.input_shape)
 
 
@@ -444,27 +390,13 @@ class _PoseSkeleton(torch.autograd.Function):
         N, J = global_orient.shape[0], parents_i32.shape[0]
         rotation, world_rotation = (global_orient.new_empty(N, J, 3, 3) for _ in range(2))
         joints, joints_rest, transform_translation = (global_orient.new_empty(N, J, 3) for _ in range(3))
-        with torch_stream_scope(global_orient.device):
-            wp.launch(
-                _pose_skeleton[global_orient.dtype],
-                dim=N,
-                inputs=[
-                    to_warp(global_orient, "v"),
-                    to_warp(body_pose, "v"),
-                    to_warp(betas, "s"),
-                    to_warp(joint_template, "v"),
-                    to_warp(joint_shapedirs, "s"),
-                    to_warp(parents_i32),
-                ],
-                outputs=[
-                    to_warp(rotation, "m"),
-                    to_warp(world_rotation, "m"),
-                    to_warp(joints, "v"),
-                    to_warp(joints_rest, "v"),
-                    to_warp(transform_translation, "v"),
-                ],
-                device=warp_device(global_orient.device),
-            )
+        launch(
+            pose_skeleton_kernel,
+            N,
+            [global_orient, body_pose, betas, joint_template, joint_shapedirs, parents_i32,
+             rotation, world_rotation, joints, joints_rest, transform_translation],
+            like=global_orient,
+        )  # fmt: skip
         ctx.save_for_backward(global_orient, body_pose, joint_shapedirs, parents_i32, rotation, world_rotation, joints_rest)
         ctx.num_betas = betas.shape[1]
         return rotation, world_rotation, joints, joints_rest, transform_translation
@@ -472,39 +404,24 @@ class _PoseSkeleton(torch.autograd.Function):
     @staticmethod
     def backward(ctx, grad_rotation, grad_world_rotation, grad_joints, grad_joints_rest, grad_transform_translation):
         global_orient, body_pose, joint_shapedirs, parents_i32, rotation, world_rotation, joints_rest = ctx.saved_tensors
-        N, J = rotation.shape[:2]
+
         # The kernel accumulates into the output gradients: give it fresh contiguous copies
         # (zeros where an output got no gradient).
         def writable(grad, like):
             return torch.zeros_like(like) if grad is None else grad.clone(memory_format=torch.contiguous_format)
 
-        g_rot, g_world = writable(grad_rotation, rotation), writable(grad_world_rotation, rotation)
-        g_joints, g_rest = writable(grad_joints, joints_rest), writable(grad_joints_rest, joints_rest)
-        g_transl = writable(grad_transform_translation, joints_rest)
         grad_global_orient = torch.empty_like(global_orient)
         grad_body_pose = torch.empty_like(body_pose)
-        grad_betas = global_orient.new_empty(N, ctx.num_betas)
-        with torch_stream_scope(rotation.device):
-            wp.launch(
-                _pose_skeleton_backward[rotation.dtype],
-                dim=N,
-                inputs=[
-                    to_warp(global_orient, "v"),
-                    to_warp(body_pose, "v"),
-                    to_warp(joint_shapedirs, "s"),
-                    to_warp(parents_i32),
-                    to_warp(rotation, "m"),
-                    to_warp(world_rotation, "m"),
-                    to_warp(joints_rest, "v"),
-                    to_warp(g_transl, "v"),
-                    to_warp(g_rot, "m"),
-                    to_warp(g_world, "m"),
-                    to_warp(g_joints, "v"),
-                    to_warp(g_rest, "v"),
-                ],
-                outputs=[to_warp(grad_global_orient, "v"), to_warp(grad_body_pose, "v"), to_warp(grad_betas, "s")],
-                device=warp_device(rotation.device),
-            )
+        grad_betas = global_orient.new_empty(global_orient.shape[0], ctx.num_betas)
+        launch(
+            pose_skeleton_backward_kernel,
+            global_orient.shape[0],
+            [global_orient, body_pose, joint_shapedirs, parents_i32, rotation, world_rotation, joints_rest,
+             writable(grad_transform_translation, joints_rest), writable(grad_rotation, rotation),
+             writable(grad_world_rotation, rotation), writable(grad_joints, joints_rest),
+             writable(grad_joints_rest, joints_rest), grad_global_orient, grad_body_pose, grad_betas],
+            like=global_orient,
+        )  # fmt: skip
         return grad_global_orient, grad_body_pose, grad_betas, None, None, None
 
 
@@ -514,22 +431,13 @@ class _Skin(torch.autograd.Function):
         points_rest = points_rest.detach().contiguous()
         transform_rotation = transform_rotation.detach().contiguous()
         transform_translation = transform_translation.detach().contiguous()
-        N, K = points_rest.shape[:2]
         points = torch.empty_like(points_rest)
-        with torch_stream_scope(points_rest.device):
-            wp.launch(
-                _skin[points_rest.dtype],
-                dim=(N, K),
-                inputs=[
-                    to_warp(points_rest, "v"),
-                    to_warp(layout.weight_joint, "s"),
-                    to_warp(layout.weight, "s"),
-                    to_warp(transform_rotation, "m"),
-                    to_warp(transform_translation, "v"),
-                ],
-                outputs=[to_warp(points, "v")],
-                device=warp_device(points_rest.device),
-            )
+        launch(
+            skin_kernel,
+            points_rest.shape[:2],
+            [points_rest, layout.weight_joint, layout.weight, transform_rotation, transform_translation, points],
+            like=points_rest,
+        )
         ctx.layout = layout
         ctx.save_for_backward(points_rest, transform_rotation, transform_translation)
         return points
@@ -539,43 +447,25 @@ class _Skin(torch.autograd.Function):
         points_rest, transform_rotation, transform_translation = ctx.saved_tensors
         layout: SkinningLayout = ctx.layout
         grad_points = grad_points.contiguous()
-        N, K = points_rest.shape[:2]
-        device = warp_device(points_rest.device)
         grad_points_rest = grad_rotation = grad_translation = None
-        with torch_stream_scope(points_rest.device):
-            if ctx.needs_input_grad[0]:
-                grad_points_rest = torch.empty_like(points_rest)
-                wp.launch(
-                    _skin_backward_points[points_rest.dtype],
-                    dim=(N, K),
-                    inputs=[
-                        to_warp(grad_points, "v"),
-                        to_warp(layout.weight_joint, "s"),
-                        to_warp(layout.weight, "s"),
-                        to_warp(transform_rotation, "m"),
-                        to_warp(transform_translation, "v"),
-                    ],
-                    outputs=[to_warp(grad_points_rest, "v")],
-                    device=device,
-                )
-            if ctx.needs_input_grad[1] or ctx.needs_input_grad[2]:
-                grad_rotation = torch.zeros_like(transform_rotation)
-                grad_translation = torch.zeros_like(transform_translation)
-                wp.launch(
-                    _skin_backward_transforms[points_rest.dtype],
-                    dim=(N, layout.chunk_joint.shape[0]),
-                    inputs=[
-                        to_warp(grad_points, "v"),
-                        to_warp(points_rest, "v"),
-                        to_warp(layout.entry_vertex, "s"),
-                        to_warp(layout.entry_weight, "s"),
-                        to_warp(layout.chunk_joint, "s"),
-                        to_warp(layout.chunk_start, "s"),
-                        to_warp(layout.chunk_end, "s"),
-                    ],
-                    outputs=[to_warp(grad_rotation, "m"), to_warp(grad_translation, "v")],
-                    device=device,
-                )
+        if ctx.needs_input_grad[0]:
+            grad_points_rest = torch.empty_like(points_rest)
+            launch(
+                skin_backward_points_kernel,
+                points_rest.shape[:2],
+                [grad_points, layout.weight_joint, layout.weight, transform_rotation, transform_translation, grad_points_rest],
+                like=points_rest,
+            )
+        if ctx.needs_input_grad[1] or ctx.needs_input_grad[2]:
+            grad_rotation = torch.zeros_like(transform_rotation)
+            grad_translation = torch.zeros_like(transform_translation)
+            launch(
+                skin_backward_transforms_kernel,
+                (points_rest.shape[0], layout.chunk_joint.shape[0]),
+                [grad_points, points_rest, layout.entry_vertex, layout.entry_weight, layout.chunk_joint,
+                 layout.chunk_start, layout.chunk_end, grad_rotation, grad_translation],
+                like=points_rest,
+            )  # fmt: skip
         return grad_points_rest, grad_rotation, grad_translation, None
 
 

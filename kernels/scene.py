@@ -35,7 +35,7 @@ import torch
 import warp as wp
 
 from coin_warp.kernels.launching import check_float_like, launch
-from coin_warp.validate import InputError, check_range, check_tensor
+from coin_warp.validate import InputError, check_tensor
 
 # A joint that cannot be projected (at or behind the camera) is moved this far away in the
 # image so that it is never the nearest joint and never widens the person's box.
