@@ -1,0 +1,15 @@
+#!/usr/bin/env bash
+# The CUDA half of coin-warp's checks, for a machine with a GPU: every CUDA test case (they
+# skip on CPU-only machines) and the body and loss benchmarks on the GPU, with logs and JSON
+# written into the folder given (default: bench-results).  Usage: bash scripts/cuda_check.sh [OUT]
+set -uo pipefail
+out=${1:-bench-results}
+mkdir -p "$out"
+export PYTHONUNBUFFERED=1
+export WARP_CACHE_PATH=${WARP_CACHE_PATH:-/tmp/coin-warp-warp-cache}
+nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv | tee "$out/gpu.txt"
+python3 -m pytest -q -k cuda -p no:cacheprovider 2>&1 | tee "$out/cuda-tests.log"
+tests=${PIPESTATUS[0]}
+python3 -m coin_warp.cli bench body --device cuda --out "$out/body-cuda.json" 2>&1 | tee "$out/bench-body.log"
+python3 -m coin_warp.cli bench losses --device cuda --out "$out/losses-cuda.json" 2>&1 | tee "$out/bench-losses.log"
+exit "$tests"
