@@ -36,7 +36,10 @@ def _done(start: float, what: str = "") -> None:
 def run(args) -> int:
     from coin_warp.body import load_body_model
     from coin_warp.body.render import render_body_sheet
+    from coin_warp.data.observations import Observations
     from coin_warp.data.synth.motions import generate_motion
+    from coin_warp.data.synth.simulate import GroundTruth
+    from coin_warp.data.synth.world import SequenceSpec, write_sequence
 
     device = args.device or ("cuda" if cuda_available() else "cpu")
     if device == "cuda" and not cuda_available():
@@ -94,8 +97,67 @@ def run(args) -> int:
         contacts=clip.contacts,
     )
 
+    t = _step("5. A synthetic video's observations (HybrIK/ViTPose/DROID-SLAM-like errors) with ground truth")
+    spec = SequenceSpec(seed=args.seed, motion="walk", camera="tracking", num_frames=args.frames, num_points=20000)
+    paths = write_sequence(os.path.join(args.out, "synthetic"), spec, body=body)
+    obs = Observations.load(paths["observations"])
+    truth = GroundTruth.load(paths["ground_truth"])
+    _done(t, f"SLAM scale unknown to the fitter (truly {truth.slam_scale:.3f}); {paths['preview']}")
+
+    t = _step("6. The human-scene relation loss pins the SLAM scale (Warp HSR kernel, scale swept)")
+    picture = os.path.join(args.out, "hsr_scale.png")
+    sweep = hsr_scale_sweep(body, obs, truth.slam_scale, device, picture)
+    low = sweep["ratio"][int(np.argmax(sweep["loss"] <= 1e-9))] if (sweep["loss"] <= 1e-9).any() else float("nan")
+    _done(t, f"L_HSR is large for small scales and vanishes from {low:.2f} x the true scale up; {picture}")
+
     print(
         "\nNot in this demo yet: the COIN fitter (the three-stage optimisation with COIN-SDS and the\n"
         "human-scene relation loss) is still to be built; see the README's status table."
     )
     return 0
+
+
+def hsr_scale_sweep(body, obs, true_scale: float, device: str, picture: str) -> dict:
+    """L_HSR over SLAM scales s (camera-space joints from the observations' SMPL init), plotted.
+
+    With the scene too small (s below the truth), points SLAM could not see move in front of
+    the person and are penalised; at and above the true scale they lie behind and L_HSR is 0.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from coin_warp.kernels.scene import hsr_loss
+
+    as_t = lambda a: torch.as_tensor(np.asarray(a, dtype=np.float32), device=device)  # noqa: E731
+    T = obs.num_frames
+    with torch.no_grad():
+        joints_cam = body.joints(
+            as_t(obs.smpl_betas), as_t(obs.smpl_global_orient), as_t(obs.smpl_body_pose).reshape(T, 69), as_t(obs.smpl_transl)
+        )
+    cam = as_t(obs.slam_cam_to_world)
+    points, seen, K = as_t(obs.scene_points), torch.as_tensor(obs.visibility_dense(), device=device), as_t(obs.intrinsics)
+    ratios = np.geomspace(0.25, 4.0, 41)
+    losses, grads = [], []
+    for ratio in ratios:
+        scale = torch.tensor(float(ratio * true_scale), device=device, requires_grad=True)
+        loss = hsr_loss(points, cam[:, :3, :3], cam[:, :3, 3], scale, joints_cam, K, seen, image_size=tuple(obs.image_size))
+        loss.backward()
+        losses.append(float(loss.detach()))
+        grads.append(float(scale.grad))
+    losses, grads = np.array(losses), np.array(grads)
+    fig, ax = plt.subplots(figsize=(7, 4), dpi=120)
+    ax.plot(ratios, losses, "o-", ms=3, label="L_HSR")
+    ax.axvline(1.0, color="k", ls="--", lw=1, label="true SLAM scale")
+    ax.set_xscale("log")
+    ax.set_xticks([0.25, 0.5, 1.0, 2.0, 4.0], ["1/4", "1/2", "1", "2", "4"])
+    ax.minorticks_off()
+    ax.set_xlabel("scale s / true scale")
+    ax.set_ylabel("L_HSR [m per point]")
+    ax.set_title("Hidden scene points must lie behind the person")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(picture)
+    plt.close(fig)
+    return {"ratio": ratios, "loss": losses, "grad": grads}
