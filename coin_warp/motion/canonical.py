@@ -1,0 +1,82 @@
+"""The canonical frame of a motion window: first frame at the origin, on the ground, facing +z.
+
+World frame Y-up with the ground at y = 0 (ARCHITECTURE.md).  Canonicalising is a rotation
+about the vertical axis through the first frame's root plus a horizontal shift, so heights
+above the ground are unchanged and the whole window moves rigidly.  Rotating the translation
+``transl`` instead of SMPL's pelvis joint (transl + J_0(beta)) changes the result only by a
+constant horizontal shift of the whole window, R J_0 - J_0, so it is still a rigid motion of
+the body and needs no body shape.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from coin_warp.geometry.rotations import axis_angle_to_matrix, matrix_to_axis_angle
+from coin_warp.validate import check_tensor
+
+# Below this horizontal length the body's forward axis points (almost) straight up or down
+# and its heading is read from the left axis instead.
+_MIN_HORIZONTAL = 0.2
+
+
+@dataclass
+class CanonicalFrame:
+    """World -> canonical: x_c = R_y(-yaw) (x - origin).
+
+    yaw: (...,) heading of the first frame [rad] about +y (0: facing +z)
+    origin: (..., 3) the first frame's translation, dropped to the ground (y = 0) [m]
+    """
+
+    yaw: torch.Tensor
+    origin: torch.Tensor
+
+
+def yaw_matrix(yaw: torch.Tensor) -> torch.Tensor:
+    """(...,) angles [rad] -> (..., 3, 3) rotations about +y."""
+    c, s = torch.cos(yaw), torch.sin(yaw)
+    o, i = torch.zeros_like(yaw), torch.ones_like(yaw)
+    return torch.stack([c, o, s, o, i, o, -s, o, c], dim=-1).unflatten(-1, (3, 3))
+
+
+def heading(root_rotation: torch.Tensor) -> torch.Tensor:
+    """(..., 3, 3) root rotations -> (...,) yaw [rad] of the body's forward (+z) axis about +y."""
+    forward = root_rotation[..., :, 2]
+    left = root_rotation[..., :, 0]
+    # A pure yaw a maps +x to (cos a, 0, -sin a): the forward direction is (-left_z, left_x).
+    from_forward = torch.stack([forward[..., 0], forward[..., 2]], -1)
+    from_left = torch.stack([-left[..., 2], left[..., 0]], -1)
+    use_forward = torch.linalg.norm(from_forward, dim=-1, keepdim=True) > _MIN_HORIZONTAL
+    direction = torch.where(use_forward, from_forward, from_left)
+    return torch.atan2(direction[..., 0], direction[..., 1])
+
+
+def canonicalise(global_orient: torch.Tensor, transl: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, CanonicalFrame]:
+    """Move a window into its canonical frame.
+
+    Args:
+        global_orient: (..., T, 3) root axis-angle in the world [rad].
+        transl: (..., T, 3) root translation in the world [m] (ground at y = 0).
+    Returns:
+        global_orient_c: (..., T, 3), transl_c: (..., T, 3) in the canonical frame, and the
+        CanonicalFrame that ``uncanonicalise`` undoes.
+    """
+    check_tensor("global_orient", global_orient, (None,) * (global_orient.ndim - 1) + (3,))
+    check_tensor("transl", transl, tuple(global_orient.shape))
+    root_R = axis_angle_to_matrix(global_orient)
+    yaw = heading(root_R[..., 0, :, :])
+    origin = transl[..., 0, :] * torch.tensor([1.0, 0.0, 1.0], dtype=transl.dtype, device=transl.device)
+    frame = CanonicalFrame(yaw=yaw, origin=origin)
+    to_canonical = yaw_matrix(-yaw)[..., None, :, :]  # (..., 1, 3, 3)
+    transl_c = (to_canonical @ (transl - origin[..., None, :])[..., None])[..., 0]
+    return matrix_to_axis_angle(to_canonical @ root_R), transl_c, frame
+
+
+def uncanonicalise(
+    global_orient_c: torch.Tensor, transl_c: torch.Tensor, frame: CanonicalFrame
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The inverse of ``canonicalise``: (..., T, 3) canonical root pose -> world root pose."""
+    to_world = yaw_matrix(frame.yaw)[..., None, :, :]
+    transl = (to_world @ transl_c[..., None])[..., 0] + frame.origin[..., None, :]
+    return matrix_to_axis_angle(to_world @ axis_angle_to_matrix(global_orient_c)), transl
