@@ -30,7 +30,6 @@ class DenoiserConfig:
     heads: int = 4
     ff_width: int = 1024
     dropout: float = 0.1
-    num_diffusion_steps: int = 1000
 
     def to_dict(self) -> dict:
         return asdict(self)

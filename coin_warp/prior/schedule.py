@@ -43,17 +43,26 @@ class NoiseSchedule:
             betas = torch.linspace(scale * 1e-4, scale * 0.02, num_steps, dtype=torch.float64)
         self.betas = betas  # (N,)
         self.alpha_bar = torch.cumprod(1 - betas, 0)  # (N,)
+        self._tables: dict = {}
 
     # ------------------------------------------------------------------ lookup
     def alpha_bar_at(self, n: torch.Tensor | int, like: torch.Tensor) -> torch.Tensor:
         """alpha_bar at indices ``n`` ((B,) or scalar; -1 gives 1.0), shaped to broadcast
         against ``like`` (B, ...) and in its dtype and device."""
-        n = torch.as_tensor(n, dtype=torch.int64)
-        if bool((n < -1).any()) or bool((n >= self.num_steps).any()):
+        n = torch.as_tensor(n, dtype=torch.int64, device=like.device)
+        # (Checked on the CPU only: on an accelerator the check would stall the stream.)
+        if n.device.type == "cpu" and (bool((n < -1).any()) or bool((n >= self.num_steps).any())):
             raise InputError(f"timestep: expected indices in [-1, {self.num_steps}), got {n.tolist()}")
-        table = torch.cat([self.alpha_bar, torch.ones(1, dtype=torch.float64)])  # index -1 -> last entry
-        a = table[n].to(device=like.device, dtype=like.dtype)
+        a = self._table(like)[n]
         return a.reshape(a.shape + (1,) * (like.ndim - a.ndim))
+
+    def _table(self, like: torch.Tensor) -> torch.Tensor:
+        """[alpha_bar_0 .. alpha_bar_{N-1}, 1] in ``like``'s dtype and device (index -1 -> 1)."""
+        key = (like.device, like.dtype)
+        if key not in self._tables:
+            full = torch.cat([self.alpha_bar, torch.ones(1, dtype=torch.float64)])
+            self._tables[key] = full.to(device=like.device, dtype=like.dtype)
+        return self._tables[key]
 
     def index_at(self, t: float) -> int:
         """The paper's continuous t in (0, 1] -> step index in [0, N)."""

@@ -1,0 +1,341 @@
+"""Training the prior: the backbone on motion windows, then the control branch.
+
+Phase "backbone": the MDM-style denoiser learns x0 from x_n on random canonical windows
+(loss: MSE on normalised features, plus the same on frame-to-frame differences).
+Phase "control": the backbone is frozen (eval mode, no gradients) and only the
+ControlNet-style branch trains, fed the clean window with the appendix's noise and masks
+as the control signal.  Each phase stops at its step count or wall-time budget.
+
+Everything lands in one folder: prior.safetensors + prior.json (the model, loadable by
+``load_prior``), train_config.json, train_log.json, loss_curves.png, and
+train_state.safetensors/.json for ``resume``.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import time
+from contextlib import nullcontext
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Iterable
+
+import numpy as np
+import torch
+from safetensors.torch import load_file, save_file
+from tqdm.auto import tqdm
+
+from coin_warp.motion.normalize import FeatureNormalizer
+from coin_warp.motion.windows import FrameBank, MotionClipLike
+from coin_warp.prior.augment import noisy_condition, random_feature_mask
+from coin_warp.prior.control import ControlBranch, ControlledDenoiser
+from coin_warp.prior.denoiser import MotionDenoiser
+from coin_warp.prior.model import MotionPrior, load_prior, save_prior
+from coin_warp.prior.schedule import NoiseSchedule
+from coin_warp.prior.train_config import TrainConfig
+from coin_warp.prior.train_state import ExponentialMovingAverage, load_train_state, restore, save_train_state
+from coin_warp.validate import InputError
+
+log = logging.getLogger(__name__)
+
+CONFIG_JSON = "train_config.json"
+LOG_JSON = "train_log.json"
+LOSS_PNG = "loss_curves.png"
+CORPUS_CACHE = "corpus_cache.safetensors"
+PHASES = ("backbone", "control")
+_VAL_WINDOWS = 256
+
+
+# ---------------------------------------------------------------------- data
+def procedural_corpus(config: TrainConfig, cache_dir: Path | None = None) -> list[MotionClipLike]:
+    """The synthetic world's motion corpus (coin_warp.data.synth.motions), cached in
+    ``cache_dir`` so a resumed or repeated run does not regenerate it."""
+    key = f"{config.corpus_clips}-{config.corpus_frames}-{config.corpus_seed}"
+    cache = None if cache_dir is None else cache_dir / CORPUS_CACHE
+    if cache is not None and cache.is_file():
+        tensors = load_file(str(cache))
+        if "key" in tensors and bytes(tensors["key"].numpy()).decode() == key:
+            return _clips_from_tensors(tensors)
+    from coin_warp.data.synth.motions import motion_corpus
+
+    start = time.perf_counter()
+    clips = motion_corpus(config.corpus_clips, config.corpus_frames, config.corpus_seed)
+    log.info("procedural corpus: %d clips x %d frames in %.1f s", len(clips), config.corpus_frames, time.perf_counter() - start)
+    if cache is not None:
+        save_file({**_clips_to_tensors(clips), "key": torch.tensor(list(key.encode()), dtype=torch.uint8)}, str(cache))
+    return clips
+
+
+def _clips_to_tensors(clips) -> dict[str, torch.Tensor]:
+    cat = lambda name: torch.as_tensor(np.concatenate([np.asarray(getattr(c, name), np.float32) for c in clips]))  # noqa: E731
+    return {
+        "global_orient": cat("global_orient"), "body_pose": cat("body_pose"), "transl": cat("transl"),
+        "contacts": cat("contacts"), "lengths": torch.tensor([len(c.transl) for c in clips]),
+        "fps": torch.tensor([float(c.fps) for c in clips], dtype=torch.float64),
+    }  # fmt: skip
+
+
+def _clips_from_tensors(t: dict[str, torch.Tensor]) -> list[SimpleNamespace]:
+    ends = np.cumsum(t["lengths"].numpy())
+    out = []
+    for end, length, fps in zip(ends, t["lengths"].numpy(), t["fps"].numpy()):
+        part = slice(int(end - length), int(end))
+        arrays = {k: t[k][part].numpy() for k in ("global_orient", "body_pose", "transl", "contacts")}
+        out.append(SimpleNamespace(**arrays, fps=float(fps)))
+    return out
+
+
+def split_clips(clips: list, val_fraction: float) -> tuple[list, list]:
+    """Every k-th clip to validation (k = 1 / val_fraction), the rest to training."""
+    if not 0.0 <= val_fraction < 1.0:
+        raise InputError(f"val_fraction: expected [0, 1), got {val_fraction}")
+    if val_fraction == 0.0 or len(clips) < 2:
+        return clips, []
+    every = max(2, round(1.0 / val_fraction))
+    return [c for i, c in enumerate(clips) if i % every], [c for i, c in enumerate(clips) if not i % every]
+
+
+def fit_normalizer(bank: FrameBank, config: TrainConfig) -> FeatureNormalizer:
+    stride = max(1, bank.length // 4)
+    starts = bank.strided_starts(stride)
+    if len(starts) > 20000:  # statistics of a subset are as good and much cheaper
+        starts = starts[torch.randperm(len(starts), generator=torch.Generator().manual_seed(config.seed))[:20000].to(starts.device)]
+    return FeatureNormalizer.fit(bank.windows(starts), min_std=config.min_std)
+
+
+# ---------------------------------------------------------------------- losses
+def diffusion_loss(pred: torch.Tensor, target: torch.Tensor, velocity_weight: float) -> torch.Tensor:
+    """MSE on x0, plus ``velocity_weight`` x MSE on frame-to-frame differences (B, T, F)."""
+    loss = torch.mean((pred.float() - target) ** 2)
+    if velocity_weight:
+        loss = loss + velocity_weight * torch.mean((pred.float().diff(dim=1) - target.diff(dim=1)) ** 2)
+    return loss
+
+
+class _Batches:
+    """Training and validation batches of one phase: windows, steps, noise and (control) conditions."""
+
+    def __init__(self, phase, bank, val_bank, normalizer, schedule, config, device, seed):
+        self.phase, self.bank, self.normalizer, self.schedule, self.config = phase, bank, normalizer, schedule, config
+        self.device = device
+        self.generator = torch.Generator(device=device).manual_seed(seed)
+        val_source = val_bank if val_bank is not None else bank
+        starts = val_source.strided_starts(max(1, bank.length // 2))[:_VAL_WINDOWS]
+        cpu = torch.Generator().manual_seed(12345)
+        self.val = self._make(normalizer.normalize(val_source.windows(starts)), cpu)
+
+    def _make(self, x0: torch.Tensor, generator: torch.Generator) -> dict[str, torch.Tensor]:
+        B, T, _ = x0.shape
+        on_cpu = generator.device.type == "cpu"
+        dev = lambda t: t.to(self.device)  # noqa: E731
+        n = dev(torch.randint(self.schedule.num_steps, (B,), generator=generator, device=generator.device))
+        noise = dev(torch.randn(x0.shape, generator=generator, device=generator.device))
+        batch = {"x0": x0, "n": n, "x_t": self.schedule.q_sample(x0, n, noise)}
+        if self.phase == "control":
+            x0_g = x0.cpu() if on_cpu else x0
+            batch["control"] = dev(noisy_condition(x0_g, self.normalizer, self.config.augmentation, generator))
+            batch["mask"] = dev(random_feature_mask(B, T, self.config.augmentation, generator, generator.device))
+        return batch
+
+    def next(self) -> dict[str, torch.Tensor]:
+        x0 = self.normalizer.normalize(self.bank.random_windows(self.config.batch_size, self.generator))
+        return self._make(x0, self.generator)
+
+
+def _predict(denoiser: ControlledDenoiser, batch: dict, phase: str) -> torch.Tensor:
+    if phase == "backbone":
+        return denoiser.backbone(batch["x_t"], batch["n"])
+    return denoiser(batch["x_t"], batch["n"], batch["control"], batch["mask"])
+
+
+# ---------------------------------------------------------------------- the loop
+def _run_phase(
+    phase: str,
+    prior: MotionPrior,
+    batches: _Batches,
+    config: TrainConfig,
+    out: Path,
+    history: list[dict],
+    resume_state: tuple[dict, dict] | None,
+    progress: bool,
+) -> None:
+    denoiser = prior.denoiser
+    if phase == "backbone":
+        module, lr, steps, budget = denoiser.backbone, config.lr, config.backbone_steps, config.backbone_budget_s
+    else:
+        module, lr, steps, budget = denoiser.control, config.control_lr, config.control_steps, config.control_budget_s
+        denoiser.backbone.requires_grad_(False)
+        denoiser.backbone.eval()
+    module.train()
+    params = [p for p in module.parameters() if p.requires_grad]
+    optimizer = torch.optim.AdamW(params, lr=lr, weight_decay=config.weight_decay)
+    warmup = max(1, config.warmup_steps)
+    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: min(1.0, (s + 1) / warmup))
+    ema = ExponentialMovingAverage(module, config.ema_decay) if config.ema_decay > 0 else None
+    step = 0
+    if resume_state is not None:
+        meta, tensors = resume_state
+        restore(tensors, meta, module=module, optimizer=optimizer, ema=ema)
+        step = int(meta["step"])
+        scheduler.last_epoch = step
+    use_amp = config.amp and batches.device.type == "cuda"
+    autocast = (lambda: torch.autocast("cuda", dtype=torch.bfloat16)) if use_amp else nullcontext
+
+    def averaged():
+        return ema.swapped() if ema is not None else nullcontext()
+
+    def checkpoint(phase_done: bool) -> None:
+        with averaged():
+            save_prior(prior, out)
+        save_train_state(
+            out, phase=phase, step=step, module=module, optimizer=optimizer, ema=ema,
+            extra={"log": history, "phase_done": phase_done},
+        )  # fmt: skip
+
+    def validate() -> float:
+        module.eval()
+        with torch.no_grad(), averaged(), autocast():
+            loss = diffusion_loss(_predict(denoiser, batches.val, phase), batches.val["x0"], config.velocity_weight)
+        module.train()
+        return float(loss)
+
+    start = time.perf_counter()
+    bar = tqdm(total=steps, initial=step, desc=f"train {phase}", unit="step", disable=not progress)
+    while step < steps and (budget is None or time.perf_counter() - start < budget):
+        batch = batches.next()
+        with autocast():
+            loss = diffusion_loss(_predict(denoiser, batch, phase), batch["x0"], config.velocity_weight)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(params, config.grad_clip)
+        optimizer.step()
+        scheduler.step()
+        if ema is not None:
+            ema.update()
+        step += 1
+        bar.update(1)
+        if step % config.log_every == 0 or step == 1:
+            entry = {"phase": phase, "step": step, "loss": float(loss.detach()), "lr": scheduler.get_last_lr()[0],
+                     "elapsed_s": round(time.perf_counter() - start, 2)}  # fmt: skip
+            history.append(entry)
+            bar.set_postfix(loss=f"{entry['loss']:.4f}")
+        if step % config.eval_every == 0:
+            history.append({"phase": phase, "step": step, "val_loss": validate()})
+        if step % config.checkpoint_every == 0:
+            checkpoint(phase_done=False)
+    bar.close()
+    elapsed = time.perf_counter() - start
+    history.append({"phase": phase, "step": step, "val_loss": validate(), "phase_seconds": round(elapsed, 2)})
+    log.info("%s phase: %d steps in %.1f s (%.1f steps/s), val loss %.4f", phase, step, elapsed, step / max(elapsed, 1e-9), history[-1]["val_loss"])
+    if ema is not None:
+        ema.copy_to_module()  # the averaged weights are the phase's result
+    checkpoint(phase_done=True)
+
+
+def train_prior(
+    config: TrainConfig,
+    out_dir: str | Path,
+    *,
+    clips: Iterable[MotionClipLike] | None = None,
+    resume: bool = False,
+    device: str | torch.device | None = None,
+    progress: bool = True,
+) -> MotionPrior:
+    """Train (or resume training) the prior and its control branch; returns the trained prior.
+
+    Args:
+        config: the run's configuration (on resume, the one saved in ``out_dir`` is used).
+        out_dir: folder for the model, logs, loss curves and resumable state.
+        clips: training clips (e.g. an AMASS loader's); default: the procedural corpus.
+        resume: continue the run saved in ``out_dir`` where it stopped.
+        device: default CUDA when present, else the CPU.
+    """
+    wall = time.perf_counter()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    device = torch.device(device if device is not None else ("cuda" if torch.cuda.is_available() else "cpu"))
+    state = load_train_state(out) if resume else None
+    if state is not None:
+        config = TrainConfig.from_dict(json.loads((out / CONFIG_JSON).read_text()))
+    (out / CONFIG_JSON).write_text(json.dumps(config.to_dict(), indent=2))
+    if device.type == "cuda":
+        torch.backends.cuda.matmul.allow_tf32 = True
+        torch.backends.cudnn.allow_tf32 = True
+
+    data_start = time.perf_counter()
+    clips = procedural_corpus(config, out) if clips is None else list(clips)
+    train_clips, val_clips = split_clips(list(clips), config.val_fraction)
+    bank = FrameBank(train_clips, config.window, device=device)
+    val_bank = FrameBank(val_clips, config.window, device=device) if val_clips else None
+    data_seconds = time.perf_counter() - data_start
+    log.info("data: %d training clips (%d frames), %d validation clips, %.1f s", bank.num_clips, bank.num_frames, len(val_clips), data_seconds)
+
+    schedule = NoiseSchedule(config.diffusion_steps, config.schedule_kind)
+    phase, history = "backbone", []
+    if state is not None:
+        meta, _ = state
+        history = meta.get("log", [])
+        prior = load_prior(out, device=device)
+        phase = meta["phase"]
+        if meta.get("phase_done"):
+            phase = PHASES[PHASES.index(phase) + 1] if phase != PHASES[-1] else "done"
+            state = None
+        if phase == "control" and prior.denoiser.control is None:
+            prior.denoiser.control = ControlBranch(prior.denoiser.backbone, config.copied_blocks).to(device)
+    else:
+        torch.manual_seed(config.seed)
+        normalizer = fit_normalizer(bank, config)
+        backbone = MotionDenoiser(config.denoiser).to(device)
+        prior = MotionPrior(ControlledDenoiser(backbone), normalizer, schedule, window=config.window)
+
+    info = {"preset": config.preset, "device": str(device), "training_clips": bank.num_clips, "training_frames": bank.num_frames}
+    prior.info.update(info)
+    for name in [] if phase == "done" else PHASES[PHASES.index(phase):]:
+        index = PHASES.index(name)
+        if name == "control" and prior.denoiser.control is None:
+            prior.denoiser.control = ControlBranch(prior.denoiser.backbone, config.copied_blocks).to(device)
+        seed = config.seed + 1000 * (index + 1) + (int(state[0]["step"]) if state is not None else 0)
+        batches = _Batches(name, bank, val_bank, prior.normalizer, schedule, config, device, seed)
+        _run_phase(name, prior, batches, config, out, history, state if name == phase else None, progress)
+        state = None
+    prior.denoiser.eval()
+    prior.info["phase_seconds"] = {e["phase"]: e["phase_seconds"] for e in history if "phase_seconds" in e}
+    prior.info["data_seconds"] = round(data_seconds, 2)
+    save_prior(prior, out)
+    total = time.perf_counter() - wall
+    summary = {"config": config.to_dict(), **prior.info, "total_seconds": round(total, 2), "log": history}
+    (out / LOG_JSON).write_text(json.dumps(summary, indent=1))
+    plot_loss_curves(history, out / LOSS_PNG)
+    save_train_state(out, phase="control", step=_last_step(history, "control"), module=None, optimizer=None, ema=None,
+                     extra={"log": history, "phase_done": True})  # fmt: skip
+    log.info("prior trained in %.1f s (data %.1f s); artefacts in %s", total, data_seconds, out)
+    return prior
+
+
+def _last_step(history: list[dict], phase: str) -> int:
+    return max((e["step"] for e in history if e["phase"] == phase), default=0)
+
+
+def plot_loss_curves(history: list[dict], path: Path) -> None:
+    """Training (thin) and validation (dots) loss of both phases, log scale."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    for ax, phase in zip(axes, PHASES):
+        train = [(e["step"], e["loss"]) for e in history if e["phase"] == phase and "loss" in e]
+        val = [(e["step"], e["val_loss"]) for e in history if e["phase"] == phase and "val_loss" in e]
+        if train:
+            ax.plot(*zip(*train), lw=0.8, label="train")
+        if val:
+            ax.plot(*zip(*val), "o-", ms=3, label="validation")
+        ax.set_yscale("log")
+        ax.set_xlabel("step")
+        ax.set_title(f"{phase} phase: x0 loss")
+        ax.grid(alpha=0.3)
+        ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

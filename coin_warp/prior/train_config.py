@@ -1,0 +1,95 @@
+"""Training configuration of the prior, and its presets (tiny for tests, cpu, gpu)."""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import asdict, dataclass, field
+
+from coin_warp.prior.augment import AugmentationConfig
+from coin_warp.prior.denoiser import DenoiserConfig
+from coin_warp.validate import InputError
+
+
+@dataclass
+class TrainConfig:
+    """Everything that decides a training run (saved as train_config.json beside the weights).
+
+    Each phase stops at its step count or its wall-time budget, whichever comes first, so a
+    run fits a fixed slot on a machine of unknown speed.
+    """
+
+    preset: str = "custom"
+    denoiser: DenoiserConfig = field(default_factory=DenoiserConfig)
+    copied_blocks: int = 4  # the control branch's copy of the first blocks (paper: 4)
+    diffusion_steps: int = 1000
+    schedule_kind: str = "cosine"
+    window: int = 128  # frames per training window (paper: 128)
+    corpus_clips: int = 2000  # procedural corpus size when no clips are given
+    corpus_frames: int = 300
+    corpus_seed: int = 0
+    val_fraction: float = 0.05  # clips held out for the validation loss
+    batch_size: int = 256
+    backbone_steps: int = 20000
+    control_steps: int = 10000
+    backbone_budget_s: float | None = None
+    control_budget_s: float | None = None
+    lr: float = 2e-4
+    control_lr: float = 1e-4
+    warmup_steps: int = 200
+    weight_decay: float = 0.0
+    grad_clip: float = 1.0
+    velocity_weight: float = 1.0  # weight of the x0 loss on frame-to-frame differences
+    ema_decay: float = 0.999  # 0: no moving average
+    amp: bool = True  # bf16 autocast on CUDA (ignored on the CPU)
+    log_every: int = 50
+    eval_every: int = 500
+    checkpoint_every: int = 2000
+    seed: int = 0
+    min_std: float = 0.02
+    augmentation: AugmentationConfig = field(default_factory=AugmentationConfig)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, values: dict) -> "TrainConfig":
+        values = dict(values)
+        values["denoiser"] = DenoiserConfig(**values.get("denoiser", {}))
+        values["augmentation"] = AugmentationConfig(**values.get("augmentation", {}))
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(values) - known
+        if unknown:
+            raise InputError(f"train config: unknown keys {sorted(unknown)}")
+        return cls(**values)
+
+
+PRESETS = {
+    # Seconds on a laptop CPU: for tests of the whole pipeline, not for use.
+    "tiny": dict(
+        denoiser=DenoiserConfig(width=32, layers=5, heads=2, ff_width=64, dropout=0.0),
+        diffusion_steps=100, window=32, corpus_clips=8, corpus_frames=64, val_fraction=0.25,
+        batch_size=8, backbone_steps=40, control_steps=20, lr=1e-3, control_lr=1e-3, warmup_steps=5,
+        ema_decay=0.0, log_every=5, eval_every=20, checkpoint_every=20,
+    ),
+    # A few minutes on 2 CPU cores: an end-to-end check (sampling, quality script), not shipped.
+    "cpu": dict(
+        denoiser=DenoiserConfig(width=128, layers=6, heads=4, ff_width=256, dropout=0.0),
+        corpus_clips=200, corpus_frames=240, batch_size=32, backbone_steps=3000, control_steps=1500,
+        backbone_budget_s=150.0, control_budget_s=90.0, lr=5e-4, control_lr=3e-4, warmup_steps=100,
+        ema_decay=0.99, log_every=20, eval_every=200, checkpoint_every=500,
+    ),
+    # The shipped prior: one H100, about 7 minutes in all (corpus included).
+    "gpu": dict(
+        denoiser=DenoiserConfig(width=256, layers=8, heads=4, ff_width=1024, dropout=0.1),
+        corpus_clips=3000, corpus_frames=300, batch_size=256, backbone_steps=40000, control_steps=30000,
+        backbone_budget_s=240.0, control_budget_s=130.0, lr=3e-4, control_lr=2e-4, warmup_steps=500,
+        ema_decay=0.999, log_every=50, eval_every=500, checkpoint_every=2000,
+    ),
+}  # fmt: skip
+
+
+def preset(name: str, **overrides) -> TrainConfig:
+    """The named preset, with keyword overrides (e.g. ``backbone_steps=10``)."""
+    if name not in PRESETS:
+        raise InputError(f"preset: expected one of {tuple(PRESETS)}, got {name!r}")
+    values = {**PRESETS[name], **overrides, "preset": name}
+    return TrainConfig(**values)
