@@ -175,9 +175,14 @@ def _run_phase(
     step = 0
     if resume_state is not None:
         meta, tensors = resume_state
-        restore(tensors, meta, module=module, optimizer=optimizer, ema=ema)
         step = int(meta["step"])
+        if "train.rng" in tensors:  # the same batches as an uninterrupted run
+            batches.generator.set_state(tensors.pop("train.rng"))
+        if any(k.startswith("train.") for k in tensors):
+            restore(tensors, meta, module=module, optimizer=optimizer, ema=ema)
         scheduler.last_epoch = step
+        if meta.get("phase_done") and step >= steps:
+            return  # finished before, and no more steps asked for
     use_amp = config.amp and batches.device.type == "cuda"
     autocast = (lambda: torch.autocast("cuda", dtype=torch.bfloat16)) if use_amp else nullcontext
 
@@ -189,7 +194,7 @@ def _run_phase(
             save_prior(prior, out)
         save_train_state(
             out, phase=phase, step=step, module=module, optimizer=optimizer, ema=ema,
-            extra={"log": history, "phase_done": phase_done},
+            extra={"log": history, "phase_done": phase_done}, rng=batches.generator.get_state(),
         )  # fmt: skip
 
     def validate() -> float:
@@ -244,10 +249,12 @@ def train_prior(
     """Train (or resume training) the prior and its control branch; returns the trained prior.
 
     Args:
-        config: the run's configuration (on resume, the one saved in ``out_dir`` is used).
+        config: the run's configuration.  On resume it must describe the same model as the
+            saved run; its step counts and budgets may extend it.
         out_dir: folder for the model, logs, loss curves and resumable state.
         clips: training clips (e.g. an AMASS loader's); default: the procedural corpus.
-        resume: continue the run saved in ``out_dir`` where it stopped.
+        resume: continue the run saved in ``out_dir`` where it stopped (same batches as an
+            uninterrupted run: the batch generator's state is saved with the weights).
         device: default CUDA when present, else the CPU.
     """
     wall = time.perf_counter()
@@ -256,7 +263,7 @@ def train_prior(
     device = torch.device(device if device is not None else ("cuda" if torch.cuda.is_available() else "cpu"))
     state = load_train_state(out) if resume else None
     if state is not None:
-        config = TrainConfig.from_dict(json.loads((out / CONFIG_JSON).read_text()))
+        _check_same_model(TrainConfig.from_dict(json.loads((out / CONFIG_JSON).read_text())), config)
     (out / CONFIG_JSON).write_text(json.dumps(config.to_dict(), indent=2))
     if device.type == "cuda":
         torch.backends.cuda.matmul.allow_tf32 = True
@@ -271,45 +278,47 @@ def train_prior(
     log.info("data: %d training clips (%d frames), %d validation clips, %.1f s", bank.num_clips, bank.num_frames, len(val_clips), data_seconds)
 
     schedule = NoiseSchedule(config.diffusion_steps, config.schedule_kind)
-    phase, history = "backbone", []
     if state is not None:
-        meta, _ = state
+        # Phases before the saved one are final (the control branch was copied from the
+        # backbone); the saved phase continues from its step; later phases start afresh.
+        meta = state[0]
         history = meta.get("log", [])
         prior = load_prior(out, device=device)
-        phase = meta["phase"]
-        if meta.get("phase_done"):
-            phase = PHASES[PHASES.index(phase) + 1] if phase != PHASES[-1] else "done"
-            state = None
-        if phase == "control" and prior.denoiser.control is None:
-            prior.denoiser.control = ControlBranch(prior.denoiser.backbone, config.copied_blocks).to(device)
+        todo = PHASES[PHASES.index(meta["phase"]):]
     else:
+        history, todo = [], PHASES
         torch.manual_seed(config.seed)
         normalizer = fit_normalizer(bank, config)
         backbone = MotionDenoiser(config.denoiser).to(device)
         prior = MotionPrior(ControlledDenoiser(backbone), normalizer, schedule, window=config.window)
 
-    info = {"preset": config.preset, "device": str(device), "training_clips": bank.num_clips, "training_frames": bank.num_frames}
-    prior.info.update(info)
-    for name in [] if phase == "done" else PHASES[PHASES.index(phase):]:
-        index = PHASES.index(name)
+    prior.info.update(preset=config.preset, device=str(device), training_clips=bank.num_clips, training_frames=bank.num_frames)
+    for name in todo:
         if name == "control" and prior.denoiser.control is None:
             prior.denoiser.control = ControlBranch(prior.denoiser.backbone, config.copied_blocks).to(device)
-        seed = config.seed + 1000 * (index + 1) + (int(state[0]["step"]) if state is not None else 0)
+        phase_state = state if state is not None and state[0]["phase"] == name else None
+        seed = config.seed + 1000 * (PHASES.index(name) + 1)
         batches = _Batches(name, bank, val_bank, prior.normalizer, schedule, config, device, seed)
-        _run_phase(name, prior, batches, config, out, history, state if name == phase else None, progress)
-        state = None
+        _run_phase(name, prior, batches, config, out, history, phase_state, progress)
     prior.denoiser.eval()
     prior.info["phase_seconds"] = {e["phase"]: e["phase_seconds"] for e in history if "phase_seconds" in e}
+    prior.info["phase_steps"] = {p: _last_step(history, p) for p in PHASES}
     prior.info["data_seconds"] = round(data_seconds, 2)
     save_prior(prior, out)
     total = time.perf_counter() - wall
     summary = {"config": config.to_dict(), **prior.info, "total_seconds": round(total, 2), "log": history}
     (out / LOG_JSON).write_text(json.dumps(summary, indent=1))
     plot_loss_curves(history, out / LOSS_PNG)
-    save_train_state(out, phase="control", step=_last_step(history, "control"), module=None, optimizer=None, ema=None,
-                     extra={"log": history, "phase_done": True})  # fmt: skip
     log.info("prior trained in %.1f s (data %.1f s); artefacts in %s", total, data_seconds, out)
     return prior
+
+
+def _check_same_model(saved: TrainConfig, new: TrainConfig) -> None:
+    """Resuming may change step counts, budgets and rates, not what the model is."""
+    fixed = ("denoiser", "copied_blocks", "diffusion_steps", "schedule_kind", "window", "min_std")
+    changed = [k for k in fixed if getattr(saved, k) != getattr(new, k)]
+    if changed:
+        raise InputError(f"resume: the saved run has different {', '.join(changed)}; use the same configuration or a new --out")
 
 
 def _last_step(history: list[dict], phase: str) -> int:

@@ -64,9 +64,11 @@ def save_train_state(
     optimizer: torch.optim.Optimizer | None,
     ema: ExponentialMovingAverage | None,
     extra: dict,
+    rng: torch.Tensor | None = None,
 ) -> None:
-    """Write the state of the phase in progress (module: the part being trained)."""
-    tensors: dict[str, torch.Tensor] = {}
+    """Write the state of the phase in progress (module: the part being trained; rng: the
+    batch generator's state)."""
+    tensors: dict[str, torch.Tensor] = {} if rng is None else {"train.rng": rng}
     meta = {"phase": phase, "step": step, **extra}
     if module is not None:
         tensors.update({f"train.{k}": v for k, v in module.state_dict().items()})

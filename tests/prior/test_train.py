@@ -1,0 +1,97 @@
+import json
+
+import pytest
+import torch
+from safetensors.torch import load_file
+
+from coin_warp.prior import load_prior, sample
+from coin_warp.prior import train as train_module
+from coin_warp.prior.train import LOG_JSON, LOSS_PNG, split_clips, train_prior
+from coin_warp.prior.train_config import preset
+from coin_warp.validate import InputError
+
+
+@pytest.fixture(scope="module")
+def trained(clips, tmp_path_factory):
+    out = tmp_path_factory.mktemp("tiny")
+    return out, train_prior(preset("tiny"), out, clips=clips, device="cpu", progress=False)
+
+
+def test_training_loss_falls_and_artefacts_are_written(trained):
+    out, prior = trained
+    for name in ("prior.safetensors", "prior.json", "train_config.json", LOG_JSON, LOSS_PNG):
+        assert (out / name).is_file(), name
+    log = json.loads((out / LOG_JSON).read_text())["log"]
+    losses = [e["loss"] for e in log if e["phase"] == "backbone" and "loss" in e]
+    assert len(losses) == 9  # step 1 and every 5 of 40
+    assert sum(losses[-3:]) / 3 < 0.75 * sum(losses[:2]) / 2
+    assert prior.info["phase_steps"] == {"backbone": 40, "control": 20}
+
+
+def test_backbone_is_frozen_while_the_control_branch_trains(clips, tmp_path):
+    cfg = preset("tiny", control_steps=0)
+    before = train_prior(cfg, tmp_path, clips=clips, device="cpu", progress=False)
+    backbone = {k: v.clone() for k, v in before.denoiser.backbone.state_dict().items()}
+    control = {k: v.clone() for k, v in before.denoiser.control.state_dict().items()}
+    after = train_prior(preset("tiny", control_steps=15), tmp_path, clips=clips, device="cpu", progress=False, resume=True)
+    for k, v in after.denoiser.backbone.state_dict().items():
+        assert torch.equal(v, backbone[k]), k
+    moved = [k for k, v in after.denoiser.control.state_dict().items() if not torch.equal(v, control[k])]
+    assert any("zero_outputs" in k for k in moved) and any("blocks" in k for k in moved)
+
+
+def test_save_load_round_trip(trained):
+    out, prior = trained
+    loaded = load_prior(out)
+    assert loaded.has_control and loaded.window == 32 and loaded.schedule.num_steps == 100
+    assert torch.equal(loaded.normalizer.mean, prior.normalizer.mean)
+    x = torch.randn(2, 32, 151)
+    c, m = torch.randn_like(x), (torch.rand_like(x) > 0.5).float()
+    with torch.no_grad():
+        assert torch.equal(loaded.denoiser(x, 10, c, m), prior.denoiser(x, 10, c, m))
+    tensors = load_file(str(out / "prior.safetensors"))
+    assert all(v.dtype == torch.float32 for v in tensors.values())
+
+
+def test_resume_continues_the_step_count_and_matches_an_uninterrupted_run(clips, tmp_path, monkeypatch):
+    straight = train_prior(preset("tiny", control_steps=0), tmp_path / "a", clips=clips, device="cpu", progress=False)
+    # a run that dies at step 26, after its checkpoint at step 20
+    calls, real_next = [], train_module._Batches.next
+    def dying_next(self):
+        calls.append(1)
+        if len(calls) > 25:
+            raise KeyboardInterrupt
+        return real_next(self)
+    monkeypatch.setattr(train_module._Batches, "next", dying_next)
+    with pytest.raises(KeyboardInterrupt):
+        train_prior(preset("tiny", control_steps=0), tmp_path / "b", clips=clips, device="cpu", progress=False)
+    monkeypatch.setattr(train_module._Batches, "next", real_next)
+    assert json.loads((tmp_path / "b" / "train_state.json").read_text())["step"] == 20
+    resumed = train_prior(preset("tiny", control_steps=0), tmp_path / "b", clips=clips, device="cpu", progress=False, resume=True)
+    log = json.loads((tmp_path / "b" / LOG_JSON).read_text())["log"]
+    steps = [e["step"] for e in log if "loss" in e]
+    assert steps == sorted(steps) and steps[-1] == 40 and 30 in steps and steps.count(25) == 1
+    for (k, v), w in zip(straight.denoiser.backbone.state_dict().items(), resumed.denoiser.backbone.state_dict().values()):
+        assert torch.allclose(v, w, atol=1e-6), k
+
+
+def test_resume_refuses_a_different_model(trained, clips):
+    out, _ = trained
+    with pytest.raises(InputError, match="denoiser"):
+        train_prior(preset("tiny", denoiser=preset("cpu").denoiser), out, clips=clips, device="cpu", resume=True)
+
+
+def test_samples_have_the_right_shape_and_are_reproducible(trained):
+    _, prior = trained
+    draw = lambda: sample(prior.denoiser, prior.schedule, (2, 32, 151), steps=5, generator=torch.Generator().manual_seed(3))  # noqa: E731
+    a, b = draw(), draw()
+    assert a.shape == (2, 32, 151) and torch.equal(a, b) and torch.isfinite(a).all()
+    ddpm = sample(prior.denoiser, prior.schedule, (1, 32, 151), method="ddpm", generator=torch.Generator().manual_seed(3))
+    assert torch.isfinite(ddpm).all()
+    motion = prior.decode(a)
+    assert motion.body_pose.shape == (2, 32, 23, 3)
+
+
+def test_split_clips_holds_out_every_kth():
+    train, val = split_clips(list(range(20)), 0.25)
+    assert val == [0, 4, 8, 12, 16] and len(train) == 15
