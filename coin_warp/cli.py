@@ -16,6 +16,7 @@ COMMAND_MODULES = (
     "coin_warp.demo",
     "coin_warp.body.cli",
     "coin_warp.bench.cli",
+    "coin_warp.prior.cli",
 )
 
 

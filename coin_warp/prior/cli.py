@@ -1,0 +1,105 @@
+"""``coin-warp train-prior`` and ``coin-warp prior sample``."""
+from __future__ import annotations
+
+import dataclasses
+import logging
+from pathlib import Path
+
+import yaml
+
+from coin_warp.validate import InputError
+
+log = logging.getLogger(__name__)
+
+
+def register(sub) -> None:
+    train = sub.add_parser("train-prior", help="train the motion diffusion prior and its control branch")
+    train.add_argument("--preset", default="gpu", help="tiny (tests), cpu (a few minutes) or gpu (the shipped prior)")
+    train.add_argument("--out", required=True, help="folder for the weights, config, log and loss curves")
+    train.add_argument("--resume", action="store_true", help="continue the run saved in --out")
+    train.add_argument("--device", help="cpu or cuda (default: cuda when present)")
+    train.add_argument("--amass", help="train on an AMASS folder instead of the procedural corpus")
+    train.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                       help="override a training setting, e.g. --set backbone_steps=2000 (repeatable)")  # fmt: skip
+    train.add_argument("--threads", type=int, help="torch CPU threads")
+    train.set_defaults(run=_train)
+
+    prior = sub.add_parser("prior", help="use the motion prior")
+    which = prior.add_subparsers(dest="prior_command", metavar="ACTION")
+    which.required = True
+    smp = which.add_parser("sample", help="sample motions and write npz, an image strip and a video")
+    smp.add_argument("--out", required=True, help="folder to write samples.npz, samples.png, samples.mp4")
+    smp.add_argument("--weights", help="a trained prior's folder (default: the shipped prior)")
+    smp.add_argument("--num", type=int, default=4, help="number of motions")
+    smp.add_argument("--frames", type=int, help="frames per motion (default: the prior's window, 128)")
+    smp.add_argument("--steps", type=int, default=50, help="DDIM steps (ddpm uses every step)")
+    smp.add_argument("--method", default="ddim", choices=("ddim", "ddpm"))
+    smp.add_argument("--seed", type=int, default=0)
+    smp.add_argument("--device", default="cpu")
+    smp.add_argument("--no-video", action="store_true", help="skip the mp4")
+    smp.set_defaults(run=_sample)
+
+
+def _overrides(pairs: list[str]) -> dict:
+    from coin_warp.prior.train_config import TrainConfig
+
+    known = {f.name for f in dataclasses.fields(TrainConfig)} - {"denoiser", "augmentation", "preset"}
+    values = {}
+    for pair in pairs:
+        key, sep, text = pair.partition("=")
+        if not sep or key not in known:
+            raise InputError(f"--set: expected KEY=VALUE with KEY one of {sorted(known)}, got {pair!r}")
+        values[key] = yaml.safe_load(text)
+    return values
+
+
+def _train(args) -> int:
+    import torch
+
+    from coin_warp.prior.train import train_prior
+    from coin_warp.prior.train_config import preset
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    config = preset(args.preset, **_overrides(args.set))
+    clips = None
+    if args.amass:
+        try:
+            from coin_warp.data.amass import load_amass_folder
+        except ImportError as err:
+            raise InputError(f"--amass: the AMASS loader (coin_warp.data.amass.load_amass_folder) is not available: {err}")
+        clips = load_amass_folder(args.amass)
+    train_prior(config, args.out, clips=clips, resume=args.resume, device=args.device)
+    return 0
+
+
+def _sample(args) -> int:
+    import numpy as np
+    import torch
+
+    from coin_warp.motion.kinematics import joint_positions
+    from coin_warp.prior.model import load_default_prior, load_prior
+    from coin_warp.prior.render import image_strip, video
+    from coin_warp.prior.sampling import sample
+
+    if args.num < 1:
+        raise InputError(f"--num: expected at least 1, got {args.num}")
+    prior = load_prior(args.weights, device=args.device) if args.weights else load_default_prior(device=args.device)
+    frames = args.frames or prior.window
+    features = sample(
+        prior.denoiser, prior.schedule, (args.num, frames, prior.normalizer.mean.numel()), method=args.method,
+        steps=args.steps, generator=torch.Generator().manual_seed(args.seed), device=args.device, progress=True,
+    )  # fmt: skip
+    with torch.no_grad():
+        motion = prior.decode(features)
+        joints = joint_positions(motion)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    arrays = {k: getattr(motion, k).cpu().numpy().astype(np.float32) for k in ("global_orient", "body_pose", "transl", "contacts")}
+    np.savez(out / "samples.npz", **arrays, betas=np.zeros((args.num, 10), np.float32), joints=joints.cpu().numpy(), fps=30.0)
+    image_strip(joints.cpu().numpy(), arrays["contacts"], out / "samples.png")
+    if not args.no_video:
+        video(joints.cpu().numpy(), arrays["contacts"], out / "samples.mp4")
+    print(f"wrote {args.num} motions of {frames} frames to {out}")
+    return 0
