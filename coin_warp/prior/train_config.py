@@ -73,15 +73,15 @@ PRESETS = {
     # A few minutes on 2 CPU cores: an end-to-end check (sampling, quality script), not shipped.
     "cpu": dict(
         denoiser=DenoiserConfig(width=128, layers=6, heads=4, ff_width=256, dropout=0.0),
-        corpus_clips=200, corpus_frames=240, batch_size=32, backbone_steps=3000, control_steps=1500,
-        backbone_budget_s=150.0, control_budget_s=90.0, lr=5e-4, control_lr=3e-4, warmup_steps=100,
+        corpus_clips=200, corpus_frames=240, batch_size=16, backbone_steps=3000, control_steps=1500,
+        backbone_budget_s=180.0, control_budget_s=100.0, lr=5e-4, control_lr=3e-4, warmup_steps=100,
         ema_decay=0.99, log_every=20, eval_every=200, checkpoint_every=500,
     ),
-    # The shipped prior: one H100, about 7 minutes in all (corpus included).
+    # The shipped prior: one H100, about 7 minutes in all (corpus and quality report included).
     "gpu": dict(
         denoiser=DenoiserConfig(width=256, layers=8, heads=4, ff_width=1024, dropout=0.1),
-        corpus_clips=3000, corpus_frames=300, batch_size=256, backbone_steps=40000, control_steps=30000,
-        backbone_budget_s=240.0, control_budget_s=130.0, lr=3e-4, control_lr=2e-4, warmup_steps=500,
+        corpus_clips=1500, corpus_frames=300, batch_size=256, backbone_steps=40000, control_steps=30000,
+        backbone_budget_s=210.0, control_budget_s=110.0, lr=3e-4, control_lr=2e-4, warmup_steps=500,
         ema_decay=0.999, log_every=50, eval_every=500, checkpoint_every=2000,
     ),
 }  # fmt: skip

@@ -1,0 +1,75 @@
+import argparse
+
+import numpy as np
+import pytest
+import torch
+
+from coin_warp.motion import MotionParams
+from coin_warp.motion.kinematics import joint_positions
+from coin_warp.prior import cli, model
+from coin_warp.prior import train as train_module
+from coin_warp.prior.train_config import preset
+from coin_warp.prior.quality import QualityConfig, evaluate_prior, foot_floor, motion_statistics
+
+
+def run_cli(argv):
+    parser = argparse.ArgumentParser()
+    cli.register(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(argv)
+    return args.run(args)
+
+
+def test_train_prior_and_prior_sample_commands(clips, tmp_path, monkeypatch):
+    # The default corpus is the synthetic world's; here the fixture's clips stand in for it.
+    monkeypatch.setattr(train_module, "procedural_corpus", lambda config, cache_dir=None: clips)
+    weights = tmp_path / "weights"
+    assert run_cli(["train-prior", "--preset", "tiny", "--out", str(weights), "--set", "control_steps=5"]) == 0
+    assert (weights / "prior.safetensors").is_file() and (weights / "loss_curves.png").is_file()
+    out = tmp_path / "samples"
+    assert run_cli(["prior", "sample", "--weights", str(weights), "--out", str(out), "--num", "2", "--steps", "3"]) == 0
+    data = np.load(out / "samples.npz")
+    assert data["body_pose"].shape == (2, 32, 23, 3) and data["joints"].shape == (2, 32, 24, 3)
+    assert (out / "samples.png").stat().st_size > 0 and (out / "samples.mp4").stat().st_size > 0
+    with pytest.raises(Exception, match="--set"):
+        run_cli(["train-prior", "--preset", "tiny", "--out", str(weights), "--set", "no_such_key=1"])
+
+
+def test_missing_shipped_weights_give_a_clear_error(tmp_path, monkeypatch):
+    monkeypatch.setattr(model, "DEFAULT_WEIGHTS_DIR", tmp_path)
+    with pytest.raises(FileNotFoundError, match="train-prior --preset gpu"):
+        model.load_default_prior()
+
+
+def test_shipped_prior_loads_when_present():
+    if not (model.DEFAULT_WEIGHTS_DIR / model.WEIGHTS_FILE).is_file():
+        pytest.skip("no shipped weights in this checkout")
+    prior = model.load_default_prior()
+    assert prior.has_control and prior.window == 128
+
+
+def test_motion_statistics_see_planted_and_skating_feet():
+    T = 30
+    still = MotionParams(torch.zeros(1, T, 3), torch.zeros(1, T, 23, 3), torch.zeros(1, T, 3), torch.ones(1, T, 4))
+    joints = joint_positions(still)
+    floor = foot_floor(joints)
+    stats = motion_statistics(joints, still.contacts, floor)
+    assert np.allclose(stats["joint_speed"], 0) and np.allclose(stats["contact_foot_speed"], 0)
+    assert stats["contact_foot_speed"].size == (T - 1) * 4
+    sliding = MotionParams(still.global_orient, still.body_pose, torch.zeros(1, T, 3), still.contacts)
+    sliding.transl[..., 2] = torch.arange(T) / 30.0  # 1 m/s forward with feet "in contact"
+    stats = motion_statistics(joint_positions(sliding), sliding.contacts, floor)
+    assert np.allclose(stats["contact_foot_speed"], 1.0, atol=1e-5)
+
+
+def test_quality_report_on_a_tiny_prior(clips, tmp_path):
+    prior = train_module.train_prior(
+        preset("tiny", control_steps=5), tmp_path / "w", clips=clips, device="cpu", progress=False
+    )
+    config = QualityConfig(num_samples=2, sample_steps=3, control_steps=2, control_windows=4, data_windows=8)
+    report = evaluate_prior(prior, clips, clips[:3], tmp_path / "q", config)
+    for name in ("quality.json", "quality_distributions.png", "quality_control.png", "quality_samples.png"):
+        assert (tmp_path / "q" / name).is_file(), name
+    assert set(report["control"]) >= {"all visible", "trajectory hidden", "random (appendix)"}
+    assert {"w1_joint_speed", "w1_root_height", "w1_contact_foot_speed"} <= set(report["samples_vs_data"])
+    visible = report["control"]["all visible"]["controlled"]
+    assert np.isfinite(visible["visible_rmse_normalised"]) and np.isnan(visible["hidden_rmse_normalised"])
