@@ -117,7 +117,9 @@ def load_prior(directory: str | os.PathLike, *, device="cpu") -> MotionPrior:
     normalizer = FeatureNormalizer(tensors["normalizer.mean"], tensors["normalizer.std"])
     schedule = NoiseSchedule(**config["schedule"])
     prior = MotionPrior(denoiser, normalizer, schedule, window=config["window"], info=config.get("info"))
-    return prior.to(device).eval()
+    # A loaded prior is used, not trained: no parameter needs gradients (COIN-SDS's
+    # gradients flow to the motion, never into the network).
+    return prior.to(device).eval().requires_grad_(False)
 
 
 def load_default_prior(*, device="cpu") -> MotionPrior:

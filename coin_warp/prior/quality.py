@@ -22,7 +22,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from scipy.stats import wasserstein_distance
 
 from coin_warp.body import skeleton
 from coin_warp.geometry.rotations import axis_angle_to_matrix
@@ -105,10 +104,19 @@ def summarise(stats: dict[str, np.ndarray]) -> dict[str, float]:
     }
 
 
+def wasserstein_1d(a: np.ndarray, b: np.ndarray) -> float:
+    """1-Wasserstein distance of two 1-D samples: the area between their empirical CDFs."""
+    a, b = np.sort(a), np.sort(b)
+    grid = np.sort(np.concatenate([a, b]))
+    cdf_a = np.searchsorted(a, grid[:-1], side="right") / a.size
+    cdf_b = np.searchsorted(b, grid[:-1], side="right") / b.size
+    return float(np.sum(np.abs(cdf_a - cdf_b) * np.diff(grid)))
+
+
 def distances(reference: dict[str, np.ndarray], other: dict[str, np.ndarray]) -> dict[str, float]:
     """1-Wasserstein distances between the per-frame distributions [m/s, m/s^2, m]."""
     keys = ("joint_speed", "joint_accel", "root_height", "ground_foot_speed", "contact_foot_speed")
-    return {f"w1_{k}": float(wasserstein_distance(reference[k], other[k])) if other[k].size and reference[k].size else float("nan") for k in keys}
+    return {f"w1_{k}": wasserstein_1d(reference[k], other[k]) if other[k].size and reference[k].size else float("nan") for k in keys}
 
 
 # ---------------------------------------------------------------------- control

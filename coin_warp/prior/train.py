@@ -166,8 +166,8 @@ def _run_phase(
         module, lr, steps, budget = denoiser.control, config.control_lr, config.control_steps, config.control_budget_s
         denoiser.backbone.requires_grad_(False)
         denoiser.backbone.eval()
-    module.train()
-    params = [p for p in module.parameters() if p.requires_grad]
+    module.requires_grad_(True).train()  # a loaded prior comes frozen
+    params = list(module.parameters())
     optimizer = torch.optim.AdamW(params, lr=lr, weight_decay=config.weight_decay)
     warmup = max(1, config.warmup_steps)
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: min(1.0, (s + 1) / warmup))

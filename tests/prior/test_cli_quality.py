@@ -9,7 +9,7 @@ from coin_warp.motion.kinematics import joint_positions
 from coin_warp.prior import cli, model
 from coin_warp.prior import train as train_module
 from coin_warp.prior.train_config import preset
-from coin_warp.prior.quality import QualityConfig, evaluate_prior, foot_floor, motion_statistics
+from coin_warp.prior.quality import QualityConfig, evaluate_prior, foot_floor, motion_statistics, wasserstein_1d
 
 
 def run_cli(argv):
@@ -73,3 +73,11 @@ def test_quality_report_on_a_tiny_prior(clips, tmp_path):
     assert {"w1_joint_speed", "w1_root_height", "w1_contact_foot_speed"} <= set(report["samples_vs_data"])
     visible = report["control"]["all visible"]["controlled"]
     assert np.isfinite(visible["visible_rmse_normalised"]) and np.isnan(visible["hidden_rmse_normalised"])
+
+
+def test_wasserstein_distance_matches_scipy():
+    stats = pytest.importorskip("scipy.stats")
+    rng = np.random.default_rng(0)
+    a, b = rng.normal(size=300), rng.normal(0.5, 2.0, size=170)
+    assert wasserstein_1d(a, b) == pytest.approx(stats.wasserstein_distance(a, b), rel=1e-12)
+    assert wasserstein_1d(a, a + 1.0) == pytest.approx(1.0)
