@@ -69,6 +69,7 @@ def motion_statistics(
     floor: (4,) planted height of each contact joint (``foot_floor`` of the training data).
     """
     j = joints.detach().double().cpu()
+    contacts = contacts.detach().cpu()
     vel = j.diff(dim=1) * fps  # (N, T-1, 24, 3)
     accel = vel.diff(dim=1) * fps
     feet = list(skeleton.CONTACT_JOINTS)
@@ -81,7 +82,7 @@ def motion_statistics(
         "joint_accel": accel.norm(dim=-1).flatten().numpy(),
         "root_height": j[:, :, 0, 1].flatten().numpy(),
         "ground_foot_speed": foot_speed[grounded].numpy(),
-        "contact_foot_speed": foot_speed[(contacts[:, 1:] > 0.5) & (contacts[:, :-1] > 0.5)].detach().cpu().double().numpy(),
+        "contact_foot_speed": foot_speed[(contacts[:, 1:] > 0.5) & (contacts[:, :-1] > 0.5)].numpy(),
         "ground_fraction": np.array([float(grounded.double().mean())]),
         "contact_fraction": np.array([float((contacts > 0.5).double().mean())]),
     }

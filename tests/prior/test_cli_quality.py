@@ -61,10 +61,12 @@ def test_motion_statistics_see_planted_and_skating_feet():
     assert np.allclose(stats["contact_foot_speed"], 1.0, atol=1e-5)
 
 
-def test_quality_report_on_a_tiny_prior(clips, tmp_path):
+def test_training_and_quality_report_on_each_device(clips, tmp_path, device):
+    # The whole pipeline on the device (on CUDA: bf16 autocast, device-side batch generator).
     prior = train_module.train_prior(
-        preset("tiny", control_steps=5), tmp_path / "w", clips=clips, device="cpu", progress=False
+        preset("tiny", control_steps=5), tmp_path / "w", clips=clips, device=device, progress=False
     )
+    assert prior.device.type == device
     config = QualityConfig(num_samples=2, sample_steps=3, control_steps=2, control_windows=4, data_windows=8)
     report = evaluate_prior(prior, clips, clips[:3], tmp_path / "q", config)
     for name in ("quality.json", "quality_distributions.png", "quality_control.png", "quality_samples.png"):
