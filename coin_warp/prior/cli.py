@@ -56,20 +56,14 @@ def _overrides(pairs: list[str]) -> dict:
 def _train(args) -> int:
     import torch
 
-    from coin_warp.prior.train import train_prior
+    from coin_warp.prior.train import amass_corpus, train_prior
     from coin_warp.prior.train_config import preset
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     if args.threads:
         torch.set_num_threads(args.threads)
     config = preset(args.preset, **_overrides(args.set))
-    clips = None
-    if args.amass:
-        try:
-            from coin_warp.data.amass import load_amass_folder
-        except ImportError as err:
-            raise InputError(f"--amass: the AMASS loader (coin_warp.data.amass.load_amass_folder) is not available: {err}")
-        clips = load_amass_folder(args.amass)
+    clips = amass_corpus(args.amass) if args.amass else None
     train_prior(config, args.out, clips=clips, resume=args.resume, device=args.device)
     return 0
 

@@ -66,6 +66,25 @@ def procedural_corpus(config: TrainConfig, cache_dir: Path | None = None) -> lis
     return clips
 
 
+def amass_corpus(folder: str | Path, *, progress: bool = True) -> list[MotionClipLike]:
+    """Every AMASS sequence under ``folder`` (recursively) as a 30 fps MotionClip, by the data
+    area's loader (coin_warp.data.amass: Z-up to Y-up, feet on the ground, contacts)."""
+    from coin_warp.body import load_body_model
+    from coin_warp.data.amass import load_amass_motion
+
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise FileNotFoundError(f"--amass: no folder {folder}")
+    # AMASS keeps each subject's shape in a pose-less shape.npz beside the sequences.
+    paths = sorted(p for p in folder.rglob("*.npz") if p.name != "shape.npz")
+    if not paths:
+        raise InputError(f"--amass: no AMASS .npz sequences under {folder}")
+    body = load_body_model()
+    clips = [load_amass_motion(str(p), body=body) for p in tqdm(paths, desc="AMASS", unit="file", disable=not progress)]
+    log.info("AMASS: %d sequences, %d frames at 30 fps from %s", len(clips), sum(len(c.transl) for c in clips), folder)
+    return clips
+
+
 def _clips_to_tensors(clips) -> dict[str, torch.Tensor]:
     cat = lambda name: torch.as_tensor(np.concatenate([np.asarray(getattr(c, name), np.float32) for c in clips]))  # noqa: E731
     return {

@@ -9,6 +9,7 @@ from coin_warp.motion.kinematics import joint_positions
 from coin_warp.prior import cli, model
 from coin_warp.prior import train as train_module
 from coin_warp.prior.train_config import preset
+from coin_warp.validate import InputError
 from coin_warp.prior.quality import QualityConfig, evaluate_prior, foot_floor, motion_statistics, wasserstein_1d
 
 
@@ -83,3 +84,28 @@ def test_wasserstein_distance_matches_scipy():
     a, b = rng.normal(size=300), rng.normal(0.5, 2.0, size=170)
     assert wasserstein_1d(a, b) == pytest.approx(stats.wasserstein_distance(a, b), rel=1e-12)
     assert wasserstein_1d(a, a + 1.0) == pytest.approx(1.0)
+
+
+def test_amass_folder_becomes_clips(tmp_path, monkeypatch):
+    from coin_warp import body as body_package
+    from coin_warp.body import BodyModel, BodyModelData, skeleton
+
+    rest = skeleton.REST_JOINTS.copy()
+    joints_only = BodyModelData(
+        v_template=rest, faces=np.array([[0, 1, 2]]), shapedirs=np.zeros((24, 3, 10)),
+        posedirs=np.zeros((24, 3, skeleton.NUM_POSE_FEATURES)), J_regressor=np.eye(24), weights=np.eye(24),
+        parents=skeleton.PARENTS.copy(),
+    )  # fmt: skip
+    monkeypatch.setattr(body_package, "load_body_model", lambda: BodyModel(joints_only))
+    rng = np.random.default_rng(0)
+    (tmp_path / "subject").mkdir()
+    for name, frames in (("walk.npz", 90), ("jog.npz", 60)):
+        np.savez(tmp_path / "subject" / name, poses=rng.normal(size=(frames, 156)) * 0.1, trans=rng.normal(size=(frames, 3)),
+                 betas=np.zeros(16), mocap_framerate=60.0)  # fmt: skip
+    np.savez(tmp_path / "subject" / "shape.npz", betas=np.zeros(16))
+    clips = train_module.amass_corpus(tmp_path, progress=False)
+    assert [len(c.transl) for c in clips] == [30, 45]  # jog, walk: sorted, resampled to 30 fps
+    assert all(c.fps == 30.0 and c.body_pose.shape[1:] == (23, 3) for c in clips)
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(InputError, match="no AMASS"):
+        train_module.amass_corpus(tmp_path / "empty")
