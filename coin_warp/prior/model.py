@@ -14,6 +14,7 @@ from pathlib import Path
 import torch
 from safetensors.torch import load_file, save_file
 
+from coin_warp.motion.canonical import CanonicalFrame, canonicalise, uncanonicalise
 from coin_warp.motion.layout import FEATURE_DIM
 from coin_warp.motion.normalize import FeatureNormalizer
 from coin_warp.motion.representation import MotionParams, pack_motion, unpack_motion
@@ -69,6 +70,18 @@ class MotionPrior(torch.nn.Module):
     def decode(self, features: torch.Tensor) -> MotionParams:
         """(..., T, F) normalised features -> SMPL motion (canonical frame)."""
         return unpack_motion(self.normalizer.denormalize(features))
+
+    def encode_world(self, motion: MotionParams) -> tuple[torch.Tensor, CanonicalFrame]:
+        """World-frame windows (..., T, ...) -> their normalised canonical features and the
+        canonical frames to come back with (differentiable in the motion)."""
+        go_c, transl_c, frame = canonicalise(motion.global_orient, motion.transl)
+        return self.encode(MotionParams(go_c, motion.body_pose, transl_c, motion.contacts)), frame
+
+    def decode_world(self, features: torch.Tensor, frame: CanonicalFrame) -> MotionParams:
+        """The inverse of ``encode_world``."""
+        motion = self.decode(features)
+        go, transl = uncanonicalise(motion.global_orient, motion.transl, frame)
+        return MotionParams(go, motion.body_pose, transl, motion.contacts)
 
 
 def save_prior(prior: MotionPrior, directory: str | os.PathLike) -> Path:

@@ -4,6 +4,8 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
+from coin_warp.geometry.rotations import axis_angle_to_matrix
+from coin_warp.motion import MotionParams
 from coin_warp.prior import load_prior, sample
 from coin_warp.prior import train as train_module
 from coin_warp.prior.train import LOG_JSON, LOSS_PNG, split_clips, train_prior
@@ -95,3 +97,17 @@ def test_samples_have_the_right_shape_and_are_reproducible(trained):
 def test_split_clips_holds_out_every_kth():
     train, val = split_clips(list(range(20)), 0.25)
     assert val == [0, 4, 8, 12, 16] and len(train) == 15
+
+
+def test_world_motion_round_trips_through_the_prior_features(trained):
+    _, prior = trained
+    g = torch.Generator().manual_seed(5)
+    motion = MotionParams(torch.randn(2, 32, 3, generator=g), torch.randn(2, 32, 23, 3, generator=g) * 0.3,
+                          torch.randn(2, 32, 3, generator=g), (torch.rand(2, 32, 4, generator=g) > 0.5).float())  # fmt: skip
+    features, frame = prior.encode_world(motion)
+    assert features.shape == (2, 32, 151)
+    back = prior.decode_world(features, frame)
+    assert torch.allclose(back.transl, motion.transl, atol=1e-5)
+    R = lambda aa: axis_angle_to_matrix(aa)  # noqa: E731
+    assert torch.allclose(R(back.global_orient), R(motion.global_orient), atol=1e-5)
+    assert torch.allclose(R(back.body_pose), R(motion.body_pose), atol=1e-5)
