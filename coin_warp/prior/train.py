@@ -25,6 +25,7 @@ import torch
 from safetensors.torch import load_file, save_file
 from tqdm.auto import tqdm
 
+from coin_warp.motion import layout
 from coin_warp.motion.normalize import FeatureNormalizer
 from coin_warp.motion.windows import FrameBank, MotionClipLike
 from coin_warp.prior.augment import noisy_condition, random_feature_mask
@@ -123,11 +124,23 @@ def fit_normalizer(bank: FrameBank, config: TrainConfig) -> FeatureNormalizer:
 
 
 # ---------------------------------------------------------------------- losses
-def diffusion_loss(pred: torch.Tensor, target: torch.Tensor, velocity_weight: float) -> torch.Tensor:
-    """MSE on x0, plus ``velocity_weight`` x MSE on frame-to-frame differences (B, T, F)."""
-    loss = torch.mean((pred.float() - target) ** 2)
+def loss_weights(config: TrainConfig) -> torch.Tensor:
+    """(F,) per-dim loss weights, mean 1: the root's translation and orientation move every
+    joint, so they weigh ``root_weight`` times a body joint's dims."""
+    weights = torch.ones(layout.FEATURE_DIM)
+    weights[: layout.ROOT_ORIENT.stop] = config.root_weight
+    return weights / weights.mean()
+
+
+def diffusion_loss(pred: torch.Tensor, target: torch.Tensor, weights: torch.Tensor, velocity_weight: float) -> torch.Tensor:
+    """Weighted MSE on x0, plus ``velocity_weight`` x the same on frame-to-frame differences.
+
+    pred, target: (B, T, F) normalised features; weights: (F,) per-dim weights.
+    """
+    pred = pred.float()
+    loss = torch.mean((pred - target) ** 2 * weights)
     if velocity_weight:
-        loss = loss + velocity_weight * torch.mean((pred.float().diff(dim=1) - target.diff(dim=1)) ** 2)
+        loss = loss + velocity_weight * torch.mean((pred.diff(dim=1) - target.diff(dim=1)) ** 2 * weights)
     return loss
 
 
@@ -190,7 +203,8 @@ def _run_phase(
     optimizer = torch.optim.AdamW(params, lr=lr, weight_decay=config.weight_decay)
     warmup = max(1, config.warmup_steps)
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda s: min(1.0, (s + 1) / warmup))
-    ema = ExponentialMovingAverage(module, config.ema_decay) if config.ema_decay > 0 else None
+    decay = config.ema_decay if phase == "backbone" else config.control_ema_decay
+    ema = ExponentialMovingAverage(module, decay) if decay > 0 else None
     step = 0
     if resume_state is not None:
         meta, tensors = resume_state
@@ -202,6 +216,7 @@ def _run_phase(
         scheduler.last_epoch = step
         if meta.get("phase_done") and step >= steps:
             return  # finished before, and no more steps asked for
+    weights = loss_weights(config).to(batches.device)
     use_amp = config.amp and batches.device.type == "cuda"
     autocast = (lambda: torch.autocast("cuda", dtype=torch.bfloat16)) if use_amp else nullcontext
 
@@ -219,7 +234,7 @@ def _run_phase(
     def validate() -> float:
         module.eval()
         with torch.no_grad(), averaged(), autocast():
-            loss = diffusion_loss(_predict(denoiser, batches.val, phase), batches.val["x0"], config.velocity_weight)
+            loss = diffusion_loss(_predict(denoiser, batches.val, phase), batches.val["x0"], weights, config.velocity_weight)
         module.train()
         return float(loss)
 
@@ -228,7 +243,7 @@ def _run_phase(
     while step < steps and (budget is None or time.perf_counter() - start < budget):
         batch = batches.next()
         with autocast():
-            loss = diffusion_loss(_predict(denoiser, batch, phase), batch["x0"], config.velocity_weight)
+            loss = diffusion_loss(_predict(denoiser, batch, phase), batch["x0"], weights, config.velocity_weight)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(params, config.grad_clip)

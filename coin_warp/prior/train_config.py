@@ -38,7 +38,9 @@ class TrainConfig:
     weight_decay: float = 0.0
     grad_clip: float = 1.0
     velocity_weight: float = 1.0  # weight of the x0 loss on frame-to-frame differences
-    ema_decay: float = 0.999  # 0: no moving average
+    root_weight: float = 5.0  # loss weight of the 9 root dims (translation, orientation): they move every joint
+    ema_decay: float = 0.999  # backbone weights' moving average (0: none)
+    control_ema_decay: float = 0.99  # the control branch's: short, as the branch learns fast late
     amp: bool = True  # bf16 autocast on CUDA (ignored on the CPU)
     log_every: int = 50
     eval_every: int = 500
@@ -68,7 +70,7 @@ PRESETS = {
         denoiser=DenoiserConfig(width=32, layers=5, heads=2, ff_width=64, dropout=0.0),
         diffusion_steps=100, window=32, corpus_clips=8, corpus_frames=64, val_fraction=0.25,
         batch_size=8, backbone_steps=40, control_steps=20, lr=1e-3, control_lr=1e-3, warmup_steps=5,
-        ema_decay=0.0, log_every=5, eval_every=20, checkpoint_every=20,
+        ema_decay=0.0, control_ema_decay=0.0, log_every=5, eval_every=20, checkpoint_every=20,
     ),
     # A few minutes on 2 CPU cores: an end-to-end check (sampling, quality script), not shipped.
     "cpu": dict(
