@@ -111,3 +111,15 @@ def test_world_motion_round_trips_through_the_prior_features(trained):
     R = lambda aa: axis_angle_to_matrix(aa)  # noqa: E731
     assert torch.allclose(R(back.global_orient), R(motion.global_orient), atol=1e-5)
     assert torch.allclose(R(back.body_pose), R(motion.body_pose), atol=1e-5)
+
+
+def test_the_gpu_preset_fits_the_shipping_limit():
+    from coin_warp.prior.control import ControlBranch
+    from coin_warp.prior.denoiser import MotionDenoiser
+
+    cfg = preset("gpu")
+    backbone = MotionDenoiser(cfg.denoiser)
+    branch = ControlBranch(backbone, cfg.copied_blocks)
+    size = 4 * sum(p.numel() for m in (backbone, branch) for p in m.parameters())
+    assert size <= 50e6  # float32 safetensors of the shipped prior
+    assert cfg.window == 128 and cfg.denoiser.layers >= cfg.copied_blocks + 1 == 5
