@@ -37,7 +37,7 @@ class TrainConfig:
     warmup_steps: int = 200
     weight_decay: float = 0.0
     grad_clip: float = 1.0
-    velocity_weight: float = 1.0  # weight of the x0 loss on frame-to-frame differences
+    velocity_weight: float = 4.0  # weight of the x0 loss on frame-to-frame differences (against jitter)
     root_weight: float = 5.0  # loss weight of the 9 root dims (translation, orientation): they move every joint
     ema_decay: float = 0.999  # backbone weights' moving average (0: none)
     control_ema_decay: float = 0.99  # the control branch's: short, as the branch learns fast late
@@ -74,10 +74,10 @@ PRESETS = {
     ),
     # A few minutes on 2 CPU cores: an end-to-end check (sampling, quality script), not shipped.
     "cpu": dict(
-        denoiser=DenoiserConfig(width=128, layers=6, heads=4, ff_width=256, dropout=0.0),
-        corpus_clips=200, corpus_frames=240, batch_size=16, backbone_steps=3000, control_steps=1500,
-        backbone_budget_s=180.0, control_budget_s=100.0, lr=5e-4, control_lr=3e-4, warmup_steps=100,
-        ema_decay=0.99, log_every=20, eval_every=200, checkpoint_every=500,
+        denoiser=DenoiserConfig(width=64, layers=5, heads=4, ff_width=128, dropout=0.0),
+        corpus_clips=200, corpus_frames=240, batch_size=16, backbone_steps=3000, control_steps=4000,
+        backbone_budget_s=120.0, control_budget_s=200.0, lr=1e-3, control_lr=5e-4, warmup_steps=100,
+        ema_decay=0.99, log_every=20, eval_every=100, checkpoint_every=500,
     ),
     # The shipped prior: one H100, about 7 minutes in all (corpus and quality report included).
     "gpu": dict(
