@@ -22,6 +22,7 @@ from typing import Iterable
 
 import numpy as np
 import torch
+from safetensors import safe_open
 from safetensors.torch import load_file, save_file
 from tqdm.auto import tqdm
 
@@ -54,16 +55,17 @@ def procedural_corpus(config: TrainConfig, cache_dir: Path | None = None) -> lis
     key = f"{config.corpus_clips}-{config.corpus_frames}-{config.corpus_seed}"
     cache = None if cache_dir is None else cache_dir / CORPUS_CACHE
     if cache is not None and cache.is_file():
-        tensors = load_file(str(cache))
-        if "key" in tensors and bytes(tensors["key"].numpy()).decode() == key:
-            return _clips_from_tensors(tensors)
+        with safe_open(str(cache), framework="pt") as f:
+            cached_key = (f.metadata() or {}).get("key")
+        if cached_key == key:
+            return _clips_from_tensors(load_file(str(cache)))
     from coin_warp.data.synth.motions import motion_corpus
 
     start = time.perf_counter()
     clips = motion_corpus(config.corpus_clips, config.corpus_frames, config.corpus_seed)
     log.info("procedural corpus: %d clips x %d frames in %.1f s", len(clips), config.corpus_frames, time.perf_counter() - start)
     if cache is not None:
-        save_file({**_clips_to_tensors(clips), "key": torch.tensor(list(key.encode()), dtype=torch.uint8)}, str(cache))
+        save_file(_clips_to_tensors(clips), str(cache), metadata={"key": key})
     return clips
 
 
@@ -87,7 +89,7 @@ def amass_corpus(folder: str | Path, *, progress: bool = True) -> list[MotionCli
 
 
 def _clips_to_tensors(clips) -> dict[str, torch.Tensor]:
-    cat = lambda name: torch.as_tensor(np.concatenate([np.asarray(getattr(c, name), np.float32) for c in clips]))  # noqa: E731
+    cat = lambda name: torch.as_tensor(np.ascontiguousarray(np.concatenate([np.asarray(getattr(c, name), np.float32) for c in clips])))  # noqa: E731
     return {
         "global_orient": cat("global_orient"), "body_pose": cat("body_pose"), "transl": cat("transl"),
         "contacts": cat("contacts"), "lengths": torch.tensor([len(c.transl) for c in clips]),

@@ -1,5 +1,7 @@
 import json
 
+import numpy as np
+
 import pytest
 import torch
 from safetensors.torch import load_file
@@ -123,3 +125,20 @@ def test_the_gpu_preset_fits_the_shipping_limit():
     size = 4 * sum(p.numel() for m in (backbone, branch) for p in m.parameters())
     assert size <= 50e6  # float32 safetensors of the shipped prior
     assert cfg.window == 128 and cfg.denoiser.layers >= cfg.copied_blocks + 1 == 5
+
+
+def test_procedural_corpus_is_generated_once_then_read_from_the_cache(clips, tmp_path, monkeypatch):
+    from coin_warp.data.synth import motions
+
+    calls = []
+    monkeypatch.setattr(motions, "motion_corpus", lambda n, frames, seed: calls.append((n, frames, seed)) or clips)
+    cfg = preset("tiny")
+    first = train_module.procedural_corpus(cfg, tmp_path)
+    again = train_module.procedural_corpus(cfg, tmp_path)
+    assert calls == [(8, 64, 0)]
+    for a, b in zip(first, again):
+        for name in ("global_orient", "body_pose", "transl", "contacts"):
+            assert np.array_equal(np.asarray(getattr(a, name), np.float32), getattr(b, name)), name
+        assert a.fps == b.fps
+    train_module.procedural_corpus(preset("tiny", corpus_seed=1), tmp_path)  # another corpus: regenerated
+    assert len(calls) == 2
