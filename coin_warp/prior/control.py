@@ -89,22 +89,25 @@ class ControlledDenoiser(nn.Module):
         n: torch.Tensor | int,
         control: torch.Tensor | None = None,
         mask: torch.Tensor | None = None,
+        *,
+        check_finite: bool = True,
     ) -> torch.Tensor:
         """Args:
             x_t: (B, T, F) noisy normalised features.
             n: (B,) or scalar step index.
             control: (B, T, F) normalised control signal c (only c * M is used), or None.
             mask: (B, T, F) 1 where c is observed; required with ``control``.
+            check_finite: False skips the NaN/inf scans (device syncs) in the training loop.
         Returns: (B, T, F) predicted x0.
         """
-        n = self.backbone.check_inputs(x_t, n)
+        n = self.backbone.check_inputs(x_t, n, check_finite)
         if control is None:
-            return self.backbone(x_t, n)
+            return self.backbone(x_t, n, check_finite=check_finite)
         if self.control is None:
             raise InputError("control: this denoiser has no control branch; pass control=None")
         if mask is None:
             raise InputError("mask: expected a (B, T, F) visibility mask with the control signal")
-        check_tensor("control", control, tuple(x_t.shape))
-        check_tensor("mask", mask, tuple(x_t.shape))
+        check_tensor("control", control, tuple(x_t.shape), finite=check_finite)
+        check_tensor("mask", mask, tuple(x_t.shape), finite=check_finite)
         mask = mask.to(x_t.dtype)
-        return self.backbone(x_t, n, self.control(x_t, n, control, mask))
+        return self.backbone(x_t, n, self.control(x_t, n, control, mask), check_finite=False)

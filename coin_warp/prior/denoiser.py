@@ -89,9 +89,12 @@ class MotionDenoiser(nn.Module):
         self.final_norm = nn.LayerNorm(config.width)
         self.output_proj = nn.Linear(config.width, config.feature_dim)
 
-    def check_inputs(self, x_t: torch.Tensor, n: torch.Tensor | int) -> torch.Tensor:
-        """Validate (B, T, F) features and broadcast the step index to (B,) int64."""
-        check_tensor("x_t", x_t, (None, None, self.config.feature_dim))
+    def check_inputs(self, x_t: torch.Tensor, n: torch.Tensor | int, finite: bool = True) -> torch.Tensor:
+        """Validate (B, T, F) features and broadcast the step index to (B,) int64.
+
+        ``finite=False`` skips the NaN/inf scan (a device sync): for the training loop,
+        whose inputs are its own."""
+        check_tensor("x_t", x_t, (None, None, self.config.feature_dim), finite=finite)
         n = torch.as_tensor(n, device=x_t.device).long()
         if n.ndim == 0:
             n = n.expand(x_t.shape[0])
@@ -104,10 +107,12 @@ class MotionDenoiser(nn.Module):
         x_t: torch.Tensor,
         n: torch.Tensor | int,
         block_residuals: list[torch.Tensor] | None = None,
+        *,
+        check_finite: bool = True,
     ) -> torch.Tensor:
         """Args: x_t (B, T, F) noisy normalised features; n (B,) or scalar step index.
         Returns: (B, T, F) predicted clean features x0."""
-        n = self.check_inputs(x_t, n)
+        n = self.check_inputs(x_t, n, check_finite)
         h = step_and_frame_tokens(self.input_proj(x_t), self.time_embed(n))
         residuals = block_residuals or []
         if len(residuals) > len(self.blocks):

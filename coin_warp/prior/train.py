@@ -177,9 +177,10 @@ class _Batches:
 
 
 def _predict(denoiser: ControlledDenoiser, batch: dict, phase: str) -> torch.Tensor:
+    # Batches are the loop's own: skip the NaN scans, each a device sync.
     if phase == "backbone":
-        return denoiser.backbone(batch["x_t"], batch["n"])
-    return denoiser(batch["x_t"], batch["n"], batch["control"], batch["mask"])
+        return denoiser.backbone(batch["x_t"], batch["n"], check_finite=False)
+    return denoiser(batch["x_t"], batch["n"], batch["control"], batch["mask"], check_finite=False)
 
 
 # ---------------------------------------------------------------------- the loop

@@ -78,6 +78,10 @@ def test_bad_inputs_are_named():
         denoiser(x, n, c[:, :5], m)
     with pytest.raises(InputError, match="x_t"):
         denoiser(x[..., :150], n)
+    with pytest.raises(InputError, match="x_t: expected finite"):
+        denoiser(torch.full_like(x, float("nan")), n)
+    with pytest.raises(InputError, match="control: expected finite"):
+        denoiser(x, n, torch.full_like(c, float("inf")), m)
     with pytest.raises(InputError, match="copied_blocks"):
         ControlBranch(denoiser.backbone, copied_blocks=6)
     with pytest.raises(InputError, match="control branch"):
