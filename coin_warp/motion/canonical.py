@@ -64,6 +64,12 @@ def canonicalise(global_orient: torch.Tensor, transl: torch.Tensor) -> tuple[tor
     """
     check_tensor("global_orient", global_orient, (None,) * (global_orient.ndim - 1) + (3,))
     check_tensor("transl", transl, tuple(global_orient.shape))
+    return canonicalise_unchecked(global_orient, transl)
+
+
+def canonicalise_unchecked(global_orient: torch.Tensor, transl: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, CanonicalFrame]:
+    """``canonicalise`` without the input checks (each a device sync on CUDA), for data
+    validated once up front (coin_warp.motion.windows.FrameBank)."""
     root_R = axis_angle_to_matrix(global_orient)
     yaw = heading(root_R[..., 0, :, :])
     origin = transl[..., 0, :] * torch.tensor([1.0, 0.0, 1.0], dtype=transl.dtype, device=transl.device)

@@ -41,9 +41,15 @@ def pack_motion(motion: MotionParams) -> torch.Tensor:
     check_tensor("body_pose", motion.body_pose, lead + (NUM_BODY_JOINTS, 3))
     check_tensor("transl", motion.transl, lead + (3,))
     check_tensor("contacts", motion.contacts, lead + (len(CONTACT_JOINTS),))
-    root6d = matrix_to_rot6d(axis_angle_to_matrix(go))
+    return pack_motion_unchecked(motion)
+
+
+def pack_motion_unchecked(motion: MotionParams) -> torch.Tensor:
+    """``pack_motion`` without the input checks (each a device sync on CUDA), for data
+    validated once up front (coin_warp.motion.windows.FrameBank)."""
+    root6d = matrix_to_rot6d(axis_angle_to_matrix(motion.global_orient))
     body6d = matrix_to_rot6d(axis_angle_to_matrix(motion.body_pose)).flatten(-2)
-    return torch.cat([motion.transl, root6d, body6d, motion.contacts.to(go.dtype)], dim=-1)
+    return torch.cat([motion.transl, root6d, body6d, motion.contacts.to(root6d.dtype)], dim=-1)
 
 
 def unpack_motion(features: torch.Tensor) -> MotionParams:

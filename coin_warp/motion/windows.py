@@ -14,8 +14,8 @@ import torch
 from tqdm.auto import tqdm
 
 from coin_warp.body.skeleton import CONTACT_JOINTS, NUM_BODY_JOINTS
-from coin_warp.motion.canonical import canonicalise
-from coin_warp.motion.representation import MotionParams, pack_motion
+from coin_warp.motion.canonical import canonicalise_unchecked
+from coin_warp.motion.representation import MotionParams, pack_motion_unchecked
 from coin_warp.validate import InputError
 
 PRIOR_FPS = 30.0
@@ -86,9 +86,10 @@ class FrameBank:
     def windows(self, starts: torch.Tensor) -> torch.Tensor:
         """(W,) first-frame indices into the bank -> (W, length, FEATURE_DIM) canonical features."""
         frames = starts.to(self.starts.device)[:, None] + torch.arange(self.length, device=self.starts.device)
-        go_c, transl_c, _ = canonicalise(self.frames["global_orient"][frames], self.frames["transl"][frames])
+        # The frames were checked when the bank was built: no per-window checks (device syncs).
+        go_c, transl_c, _ = canonicalise_unchecked(self.frames["global_orient"][frames], self.frames["transl"][frames])
         motion = MotionParams(go_c, self.frames["body_pose"][frames], transl_c, self.frames["contacts"][frames])
-        return pack_motion(motion)
+        return pack_motion_unchecked(motion)
 
     def random_windows(self, batch: int, generator: torch.Generator | None = None) -> torch.Tensor:
         """(batch, length, FEATURE_DIM) windows at uniformly drawn valid starts."""
