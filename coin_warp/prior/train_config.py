@@ -83,7 +83,7 @@ PRESETS = {
     "gpu": dict(
         denoiser=DenoiserConfig(width=256, layers=8, heads=4, ff_width=1024, dropout=0.1),
         corpus_clips=1500, corpus_frames=300, batch_size=256, backbone_steps=40000, control_steps=30000,
-        backbone_budget_s=190.0, control_budget_s=140.0, lr=3e-4, control_lr=4e-4, warmup_steps=500,
+        backbone_budget_s=180.0, control_budget_s=150.0, lr=3e-4, control_lr=4e-4, warmup_steps=500,
         ema_decay=0.999, log_every=50, eval_every=500, checkpoint_every=2000,
     ),
 }  # fmt: skip
