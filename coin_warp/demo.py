@@ -40,6 +40,8 @@ def run(args) -> int:
     from coin_warp.data.synth.motions import generate_motion
     from coin_warp.data.synth.simulate import GroundTruth
     from coin_warp.data.synth.world import SequenceSpec, write_sequence
+    from coin_warp.prior.model import load_default_prior
+    from coin_warp.prior.samples import write_prior_samples
 
     device = args.device or ("cuda" if cuda_available() else "cpu")
     if device == "cuda" and not cuda_available():
@@ -109,6 +111,12 @@ def run(args) -> int:
     sweep = hsr_scale_sweep(body, obs, truth.slam_scale, device, picture)
     low = sweep["ratio"][int(np.argmax(sweep["loss"] <= 1e-9))] if (sweep["loss"] <= 1e-9).any() else float("nan")
     _done(t, f"L_HSR is large for small scales and vanishes from {low:.2f} x the true scale up; {picture}")
+
+    t = _step("7. Motions sampled from the shipped diffusion prior (DDIM, 50 steps)")
+    prior = load_default_prior(device=device)
+    trained = prior.info.get("preset", "unknown")
+    paths = write_prior_samples(prior, os.path.join(args.out, "prior_samples"), num=4, seed=args.seed, device=device, with_video=False)
+    _done(t, f"prior trained with the '{trained}' preset; {paths['strip']}")
 
     print(
         "\nNot in this demo yet: the COIN fitter (the three-stage optimisation with COIN-SDS and the\n"

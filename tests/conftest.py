@@ -18,6 +18,17 @@ def device(request) -> str:
     return request.param
 
 
+@pytest.fixture
+def one_torch_thread():
+    """Small tensors run fastest on one torch thread, and the test machines have two cores."""
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
 @pytest.fixture(scope="session")
 def builtin_data():
     from coin_warp.body import load_body_data

@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-from pathlib import Path
 
 import yaml
 
@@ -69,31 +68,15 @@ def _train(args) -> int:
 
 
 def _sample(args) -> int:
-    import numpy as np
-    import torch
-
-    from coin_warp.motion.kinematics import joint_positions
     from coin_warp.prior.model import load_default_prior, load_prior
-    from coin_warp.prior.render import image_strip, video
-    from coin_warp.prior.sampling import sample
+    from coin_warp.prior.samples import write_prior_samples
 
     if args.num < 1:
         raise InputError(f"--num: expected at least 1, got {args.num}")
     prior = load_prior(args.weights, device=args.device) if args.weights else load_default_prior(device=args.device)
-    frames = args.frames or prior.window
-    features = sample(
-        prior.denoiser, prior.schedule, (args.num, frames, prior.normalizer.mean.numel()), method=args.method,
-        steps=args.steps, generator=torch.Generator().manual_seed(args.seed), device=args.device, progress=True,
+    write_prior_samples(
+        prior, args.out, num=args.num, frames=args.frames, steps=args.steps, method=args.method, seed=args.seed,
+        device=args.device, with_video=not args.no_video,
     )  # fmt: skip
-    with torch.no_grad():
-        motion = prior.decode(features)
-        joints = joint_positions(motion)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    arrays = {k: getattr(motion, k).cpu().numpy().astype(np.float32) for k in ("global_orient", "body_pose", "transl", "contacts")}
-    np.savez(out / "samples.npz", **arrays, betas=np.zeros((args.num, 10), np.float32), joints=joints.cpu().numpy(), fps=30.0)
-    image_strip(joints.cpu().numpy(), arrays["contacts"], out / "samples.png")
-    if not args.no_video:
-        video(joints.cpu().numpy(), arrays["contacts"], out / "samples.mp4")
-    print(f"wrote {args.num} motions of {frames} frames to {out}")
+    print(f"wrote {args.num} motions of {args.frames or prior.window} frames to {args.out}")
     return 0

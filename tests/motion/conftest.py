@@ -1,11 +1,7 @@
-"""Small tensors run fastest on one thread, and the shared test machine has two cores."""
+"""The motion tests use small tensors: one torch thread each (tests/conftest.py)."""
 import pytest
-import torch
 
 
 @pytest.fixture(autouse=True)
-def one_torch_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
+def _single_thread(one_torch_thread):
     yield
-    torch.set_num_threads(threads)

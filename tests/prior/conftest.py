@@ -5,16 +5,11 @@ import types
 
 import numpy as np
 import pytest
-import torch
 
 
 @pytest.fixture(autouse=True)
-def one_torch_thread():
-    # Small tensors run fastest on one thread, and the shared test machine has two cores.
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
+def _single_thread(one_torch_thread):
     yield
-    torch.set_num_threads(threads)
 
 
 def smooth_clip(rng: np.random.Generator, frames: int) -> types.SimpleNamespace:
