@@ -506,18 +506,17 @@ def skin_points(
     return _Skin.apply(points_rest, rotations, translations, layout)
 
 
-def skin(model, v_posed, rotations, translations, vertex_ids: torch.Tensor | None) -> torch.Tensor:
-    """Skin a body model's mesh (or the vertices ``vertex_ids``): the BodyModel backend hook."""
-    return skin_points(v_posed, rotations, translations, skinning_layout(model, vertex_ids))
+def skin(source, v_posed, rotations, translations) -> torch.Tensor:
+    """Skin the vertices of ``source`` (a BodyModel's mesh or a VertexSubset): the backend hook."""
+    return skin_points(v_posed, rotations, translations, skinning_layout(source))
 
 
-def skinning_layout(model, vertex_ids: torch.Tensor | None) -> SkinningLayout:
-    """The model's skinning layout for its whole mesh (built once) or for a vertex subset."""
-    if vertex_ids is not None:
-        return SkinningLayout.from_dense(model.lbs_weights[vertex_ids])
-    key = (model.lbs_weights.device, model.lbs_weights.dtype, model.lbs_weights.data_ptr())
-    cached = getattr(model, "_warp_skinning_layout", None)
+def skinning_layout(source) -> SkinningLayout:
+    """The skinning layout of ``source.lbs_weights``, built once per source and device."""
+    weights = source.lbs_weights
+    key = (weights.device, weights.dtype, weights.data_ptr())
+    cached = getattr(source, "_warp_skinning_layout", None)
     if cached is None or cached[0] != key:
-        cached = (key, SkinningLayout.from_dense(model.lbs_weights))
-        model._warp_skinning_layout = cached
+        cached = (key, SkinningLayout.from_dense(weights))
+        source._warp_skinning_layout = cached
     return cached[1]

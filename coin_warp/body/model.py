@@ -35,6 +35,24 @@ class BodyOutput:
     joint_rotations: torch.Tensor
 
 
+class VertexSubset:
+    """Some vertices of a body, prepared once for skinning them alone (``BodyModel.vertex_subset``).
+
+    Holds the vertices' slices of the template, blend shapes and weights (and, once used, the
+    Warp skinning layout), so a fitting loop that skins the same keypoint vertices every step
+    pays for slicing and validation once.  Make it after moving the model to its device.
+    """
+
+    def __init__(self, model: "BodyModel", ids: torch.Tensor) -> None:
+        V = model.v_template.shape[0]
+        self.owner = id(model)
+        self.ids = ids  # (K,) int64
+        self.v_template = model.v_template[ids]  # (K, 3)
+        self.shapedirs = model.shapedirs[ids]  # (K, 3, B)
+        self.posedirs = model.posedirs.reshape(-1, V, 3)[:, ids].reshape(model.posedirs.shape[0], -1)  # (207, K*3)
+        self.lbs_weights = model.lbs_weights[ids]  # (K, 24)
+
+
 class BodyModel(torch.nn.Module):
     """An SMPL-format body with exact SMPL array shapes, forward in Warp or torch."""
 
@@ -69,7 +87,7 @@ class BodyModel(torch.nn.Module):
         self.to(device)
 
     # ------------------------------------------------------------------ inputs
-    def _check_inputs(self, betas, global_orient, body_pose, transl):
+    def _check_inputs(self, betas, global_orient, body_pose, transl, check_values: bool):
         go = check_tensor("global_orient", global_orient, (None, 3), finite=False)
         N = go.shape[0]
         if isinstance(body_pose, torch.Tensor) and body_pose.ndim == 3:
@@ -88,7 +106,8 @@ class BodyModel(torch.nn.Module):
                     f"{name}: expected {self.v_template.dtype} on {self.v_template.device} (the model's), "
                     f"got {t.dtype} on {t.device}"
                 )
-        check_all_finite(given)  # one device sync for all inputs
+        if check_values:
+            check_all_finite(given)  # one device sync for all inputs
         return b.expand(N, -1), go, bp.reshape(N, skeleton.NUM_BODY_JOINTS, 3)
 
     # ------------------------------------------------------------------ forward
@@ -101,7 +120,8 @@ class BodyModel(torch.nn.Module):
         *,
         backend: str = "warp",
         vertices: bool = True,
-        vertex_ids: torch.Tensor | None = None,
+        vertex_ids: "torch.Tensor | VertexSubset | None" = None,
+        check_values: bool = True,
     ) -> BodyOutput:
         """Pose the body.
 
@@ -112,38 +132,46 @@ class BodyModel(torch.nn.Module):
             transl: (N, 3) root translation [m], or None.
             backend: "warp" (kernels) or "torch" (plain reference).
             vertices: False for the joints-only path (no skinning at all).
-            vertex_ids: (K,) vertex indices: skin only these (e.g. keypoints on vertices);
-                ``vertices`` of the output is then (N, K, 3).
+            vertex_ids: (K,) vertex indices, or a VertexSubset made by ``vertex_subset`` (cheaper
+                in a loop): skin only these (e.g. keypoints on vertices); ``vertices`` of the
+                output is then (N, K, 3).
+            check_values: check the inputs for NaN/inf (one device sync); shapes, dtypes and
+                devices are always checked.  Hot loops whose inputs are known finite pass False.
         """
         if backend not in ("warp", "torch"):
             raise InputError(f"backend: expected 'warp' or 'torch', got {backend!r}")
-        betas, global_orient, body_pose = self._check_inputs(betas, global_orient, body_pose, transl)
-        if vertex_ids is not None:
-            vertex_ids = self._check_vertex_ids(vertex_ids)
+        betas, global_orient, body_pose = self._check_inputs(betas, global_orient, body_pose, transl, check_values)
+        subset = None
+        if vertices and vertex_ids is not None:
+            subset = vertex_ids if isinstance(vertex_ids, VertexSubset) else self.vertex_subset(vertex_ids)
+            if subset.owner != id(self) or subset.v_template.device != self.v_template.device:
+                raise InputError("vertex_ids: this VertexSubset was made by another body model or before .to(device)")
         ops = _warp_ops() if backend == "warp" else _TorchOps
         rotations, world_rot, joints, _, transform_translation = ops.pose_skeleton(
             global_orient, body_pose, betas, self.joint_template, self.joint_shapedirs, self.parents
         )
         verts = None
         if vertices:
-            if vertex_ids is None:
-                template, shapedirs, posedirs, weights = self.v_template, self.shapedirs, self.posedirs, None
-            else:
-                V = self.v_template.shape[0]
-                template, shapedirs = self.v_template[vertex_ids], self.shapedirs[vertex_ids]
-                posedirs = self.posedirs.reshape(-1, V, 3)[:, vertex_ids].reshape(self.posedirs.shape[0], -1)
-                weights = vertex_ids
-            v_posed = template + reference.shape_blend(betas, shapedirs)
-            v_posed = v_posed + (reference.pose_features(rotations) @ posedirs).reshape(v_posed.shape)
-            verts = ops.skin(self, v_posed, world_rot, transform_translation, weights)
+            source = self if subset is None else subset  # whose template, blend shapes and weights
+            v_posed = source.v_template + reference.shape_blend(betas, source.shapedirs)
+            v_posed = v_posed + (reference.pose_features(rotations) @ source.posedirs).reshape(v_posed.shape)
+            verts = ops.skin(source, v_posed, world_rot, transform_translation)
         if transl is not None:
             joints = joints + transl[:, None]
             verts = verts + transl[:, None] if verts is not None else None
         return BodyOutput(vertices=verts, joints=joints, joint_rotations=world_rot)
 
-    def joints(self, betas, global_orient, body_pose, transl=None, *, backend: str = "warp") -> torch.Tensor:
+    def joints(
+        self, betas, global_orient, body_pose, transl=None, *, backend: str = "warp", check_values: bool = True
+    ) -> torch.Tensor:
         """(N, 24, 3) posed joints by the joints-only path (the mesh is never skinned)."""
-        return self.forward(betas, global_orient, body_pose, transl, backend=backend, vertices=False).joints
+        return self.forward(
+            betas, global_orient, body_pose, transl, backend=backend, vertices=False, check_values=check_values
+        ).joints
+
+    def vertex_subset(self, vertex_ids: torch.Tensor) -> VertexSubset:
+        """Validate (K,) vertex indices once and prepare them for ``forward(vertex_ids=...)``."""
+        return VertexSubset(self, self._check_vertex_ids(vertex_ids))
 
     def _check_vertex_ids(self, vertex_ids) -> torch.Tensor:
         if not isinstance(vertex_ids, torch.Tensor) or vertex_ids.dtype not in (torch.int32, torch.int64):
@@ -162,9 +190,8 @@ class _TorchOps:
     pose_skeleton = staticmethod(reference.pose_skeleton)
 
     @staticmethod
-    def skin(model: BodyModel, v_posed, rotations, translations, vertex_ids):
-        weights = model.lbs_weights if vertex_ids is None else model.lbs_weights[vertex_ids]
-        return reference.skin(weights, v_posed, rotations, translations)
+    def skin(source, v_posed, rotations, translations):
+        return reference.skin(source.lbs_weights, v_posed, rotations, translations)
 
 
 def _warp_ops():

@@ -92,8 +92,25 @@ def test_joints_only_and_subset_paths_agree_with_full_mesh(data, device):
     joints = model.joints(**inputs)
     torch.testing.assert_close(joints, full.joints, atol=1e-12, rtol=0)
     ids = torch.tensor([0, 17, 331, 4000, V - 1], device=device)
-    subset = model(**inputs, vertex_ids=ids)
-    torch.testing.assert_close(subset.vertices, full.vertices[:, ids], atol=1e-12, rtol=0)
+    for backend in ("warp", "torch"):
+        for given in (ids, model.vertex_subset(ids)):  # raw indices, or prepared once for a loop
+            subset = model(**inputs, vertex_ids=given, backend=backend)
+            torch.testing.assert_close(subset.vertices, full.vertices[:, ids], atol=1e-12, rtol=0)
+
+
+def test_vertex_subset_belongs_to_its_model(data):
+    model, other = BodyModel(data), BodyModel(data)
+    inputs = dict(betas=torch.zeros(1, 10), global_orient=torch.zeros(1, 3), body_pose=torch.zeros(1, 69))
+    with pytest.raises(InputError, match="another body model"):
+        model(**inputs, vertex_ids=other.vertex_subset(torch.tensor([1, 2])))
+
+
+def test_check_values_false_skips_only_the_finiteness_check(data):
+    model = BodyModel(data)
+    inputs = dict(betas=torch.zeros(1, 10), global_orient=torch.full((1, 3), float("nan")), body_pose=torch.zeros(1, 69))
+    assert torch.isnan(model.joints(**inputs, check_values=False)).any()  # no sync, no check: the caller's promise
+    with pytest.raises(InputError, match="body_pose: expected shape"):
+        model.joints(**dict(inputs, body_pose=torch.zeros(1, 68)), check_values=False)
 
 
 def test_full_forward_gradcheck(device):
