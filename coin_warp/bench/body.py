@@ -40,7 +40,7 @@ def _inputs(T: int, device: str, seed: int = 0) -> dict[str, torch.Tensor]:
 def run(args) -> None:
     devices = args.device or available_devices()
     frames = tuple(args.frames or (QUICK_FRAMES if args.quick else DEFAULT_FRAMES))
-    data = load_body_data(getattr(args, "model", None))
+    data = load_body_data(args.model)
     report = BenchReport("body")
     report.header()
     for device in devices:

@@ -19,4 +19,6 @@ def register(sub) -> None:
         p.add_argument("--frames", type=int, action="append", help="frame counts T to measure")
         p.add_argument("--out", default=f"bench-results/{name}.json", help="JSON file to write")
         p.add_argument("--quick", action="store_true", help="small sizes only (a smoke run)")
+        if name == "body":
+            p.add_argument("--model", help="an SMPL model file or folder (default: the built-in body)")
         p.set_defaults(run=lambda args, module=module: importlib.import_module(module).run(args))
