@@ -75,13 +75,14 @@ def run(args) -> int:
     )
     results = {}
     for backend in ("warp", "torch"):
-        leaves = {k: v.clone().requires_grad_(True) for k, v in inputs.items()}
-        start = time.perf_counter()
-        out = body(**leaves, backend=backend)
-        (out.vertices.square().sum() + out.joints.square().sum()).backward()
-        if device == "cuda":
-            torch.cuda.synchronize()
-        results[backend] = (out, leaves, time.perf_counter() - start)
+        for _ in range(2):  # the second run is timed: the first compiles and warms caches
+            leaves = {k: v.clone().requires_grad_(True) for k, v in inputs.items()}
+            start = time.perf_counter()
+            out = body(**leaves, backend=backend)
+            (out.vertices.square().sum() + out.joints.square().sum()).backward()
+            if device == "cuda":
+                torch.cuda.synchronize()
+            results[backend] = (out, leaves, time.perf_counter() - start)
     (ow, lw, tw), (ot, lt, tt) = results["warp"], results["torch"]
     vertex_gap = float((ow.vertices - ot.vertices).detach().abs().max())
     grad_gap = max(float((lw[k].grad - lt[k].grad).abs().max() / (lt[k].grad.abs().max() + 1e-12)) for k in inputs)
@@ -89,7 +90,7 @@ def run(args) -> int:
     _done(
         t,
         f"vertices agree to {vertex_gap:.1e} m, gradients to {grad_gap:.1e} (relative); "
-        f"joints match the clip's to {joint_gap:.1e} m; first-call times warp {tw * 1e3:.0f} ms, torch {tt * 1e3:.0f} ms",
+        f"joints match the clip's to {joint_gap:.1e} m; forward+backward warp {tw * 1e3:.1f} ms, torch {tt * 1e3:.1f} ms",
     )
     np.savez(
         os.path.join(args.out, "walk.npz"),
