@@ -168,28 +168,29 @@ def _latin1_bytes(text: str, encoding: str) -> bytes:
     return text.encode("latin1")
 
 
-def _numpy_globals() -> dict[str, Any]:
-    # Taken from what numpy's own pickles call, so their home (numpy.core in numpy 1,
-    # numpy._core in numpy 2) never has to be imported by name.
+def numpy_globals() -> dict[tuple[str, str], Any]:
+    """The globals numpy's own array pickles name, under numpy 1's and numpy 2's module names.
+
+    Taken from what numpy's pickles call, so their home (numpy.core in numpy 1, numpy._core
+    in numpy 2) never has to be imported by name.  Shared by every restricted unpickler here.
+    """
     sample = np.zeros(1)
-    return {
-        "_reconstruct": sample.__reduce__()[0],
-        "scalar": np.float64(0).__reduce__()[0],
-        "_frombuffer": sample.__reduce_ex__(5)[0],
+    helpers = {
+        "multiarray": {"_reconstruct": sample.__reduce__()[0], "scalar": np.float64(0).__reduce__()[0]},
+        "numeric": {"_frombuffer": sample.__reduce_ex__(5)[0]},
     }
+    table: dict[tuple[str, str], Any] = {("numpy", "ndarray"): np.ndarray, ("numpy", "dtype"): np.dtype}
+    for core in ("numpy.core", "numpy._core"):
+        for submodule, names in helpers.items():
+            table.update({(f"{core}.{submodule}", name): value for name, value in names.items()})
+    return table
 
 
 def _allowed_globals() -> dict[tuple[str, str], Any]:
     allowed: dict[tuple[str, str], Any] = {key: cls for key, cls in _CHUMPY_STANDINS.items()}
     for module in _SPARSE_MODULES:
         allowed.update({(module, name): cls for name, cls in _SPARSE_CLASSES.items()})
-    numpy_helpers = _numpy_globals()
-    for core in ("numpy.core", "numpy._core"):
-        allowed[(f"{core}.multiarray", "_reconstruct")] = numpy_helpers["_reconstruct"]
-        allowed[(f"{core}.multiarray", "scalar")] = numpy_helpers["scalar"]
-        allowed[(f"{core}.numeric", "_frombuffer")] = numpy_helpers["_frombuffer"]
-    allowed[("numpy", "ndarray")] = np.ndarray
-    allowed[("numpy", "dtype")] = np.dtype
+    allowed.update(numpy_globals())
     allowed[("builtins", "set")] = set  # chumpy keeps its dirty-variable names in a set
     allowed[("builtins", "frozenset")] = frozenset
     allowed[("builtins", "object")] = object  # the base argument of copyreg._reconstructor

@@ -8,18 +8,15 @@ joblib itself is not needed.
 """
 from __future__ import annotations
 
+import collections
 import pickle
 
 import numpy as np
 
+from coin_warp.body.safe_pickle import numpy_globals
 from coin_warp.validate import InputError
 
-_ALLOWED = {
-    ("numpy.core.multiarray", "_reconstruct"), ("numpy._core.multiarray", "_reconstruct"),
-    ("numpy.core.multiarray", "scalar"), ("numpy._core.multiarray", "scalar"),
-    ("numpy", "ndarray"), ("numpy", "dtype"), ("collections", "OrderedDict"),
-    ("numpy.core.numeric", "_frombuffer"), ("numpy._core.numeric", "_frombuffer"),
-}  # fmt: skip
+_ALLOWED = {**numpy_globals(), ("collections", "OrderedDict"): collections.OrderedDict}
 _JOBLIB_WRAPPER = ("joblib.numpy_pickle", "NumpyArrayWrapper")
 
 
@@ -50,7 +47,9 @@ class _RestrictedUnpickler(pickle._Unpickler):  # the pure-Python unpickler: its
     def find_class(self, module, name):
         if (module, name) == _JOBLIB_WRAPPER:
             return _ArrayWrapper
-        if (module, name) in _ALLOWED or (module == "numpy.dtypes" and name.endswith("DType")):
+        if (module, name) in _ALLOWED:
+            return _ALLOWED[(module, name)]
+        if module == "numpy.dtypes" and name.endswith("DType"):
             return super().find_class(module, name)
         raise InputError(f"refusing to unpickle {module}.{name}: only numpy data is read from pickles")
 
