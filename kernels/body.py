@@ -399,6 +399,9 @@ class _PoseSkeleton(torch.autograd.Function):
         )  # fmt: skip
         ctx.save_for_backward(global_orient, body_pose, joint_shapedirs, parents_i32, rotation, world_rotation, joints_rest)
         ctx.num_betas = betas.shape[1]
+        # Outputs nobody used get None, not autograd's materialised zeros: the backward makes the
+        # zero accumulators it needs itself, without a copy.
+        ctx.set_materialize_grads(False)
         return rotation, world_rotation, joints, joints_rest, transform_translation
 
     @staticmethod
