@@ -7,7 +7,7 @@ import pytest
 
 os.environ.setdefault("WARP_CACHE_PATH", os.path.join(os.path.dirname(__file__), "..", ".warp-cache"))
 
-from coin_warp.warp_runtime import available_devices, cuda_available  # noqa: E402
+from coin_warp.warp_runtime import cuda_available  # noqa: E402
 
 DEVICES = ["cpu", pytest.param("cuda", marks=pytest.mark.skipif(not cuda_available(), reason="no CUDA device"))]
 
@@ -35,5 +35,3 @@ def builtin_data():
 
     return load_body_data()
 
-
-__all__ = ["available_devices"]

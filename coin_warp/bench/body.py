@@ -7,7 +7,6 @@ random projection of the outputs, the same for both.
 """
 from __future__ import annotations
 
-import numpy as np
 import torch
 
 from coin_warp.bench.common import BenchReport, BenchRow, median_time
@@ -23,12 +22,9 @@ def smplx_layer(data: BodyModelData, device: str) -> torch.nn.Module:
     import smplx
     from smplx.utils import Struct
 
-    kintree = np.stack([np.where(data.parents < 0, 4294967295, data.parents), np.arange(len(data.parents))])
-    struct = Struct(
-        v_template=data.v_template, f=data.faces, shapedirs=data.shapedirs, posedirs=data.posedirs,
-        J_regressor=data.J_regressor, weights=data.weights, kintree_table=kintree,
-    )  # fmt: skip
-    return smplx.SMPL(model_path="", data_struct=struct).to(device)
+    from coin_warp.body.files import body_arrays
+
+    return smplx.SMPL(model_path="", data_struct=Struct(**body_arrays(data))).to(device)
 
 
 def _inputs(T: int, device: str, seed: int = 0) -> dict[str, torch.Tensor]:

@@ -179,8 +179,9 @@ class BodyModel(torch.nn.Module):
         V = self.v_template.shape[0]
         if vertex_ids.ndim != 1 or vertex_ids.numel() == 0:
             raise InputError(f"vertex_ids: expected shape (K,) with K >= 1, got {tuple(vertex_ids.shape)}")
-        if int(vertex_ids.min()) < 0 or int(vertex_ids.max()) >= V:
-            raise InputError(f"vertex_ids: expected indices in [0, {V}), got [{int(vertex_ids.min())}, {int(vertex_ids.max())}]")
+        low, high = (int(x) for x in torch.aminmax(vertex_ids))  # one device sync
+        if low < 0 or high >= V:
+            raise InputError(f"vertex_ids: expected indices in [0, {V}), got [{low}, {high}]")
         return vertex_ids.to(self.v_template.device, torch.int64)
 
 

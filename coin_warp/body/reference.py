@@ -44,14 +44,6 @@ def forward_kinematics(
     return torch.stack(joints, 1), torch.stack(world_rot, 1)
 
 
-def skinning_transforms(
-    world_rotations: torch.Tensor, joints: torch.Tensor, joints_rest: torch.Tensor
-) -> torch.Tensor:
-    """(N, J, 3, 4) transforms taking rest-pose points to posed points, per joint."""
-    t = joints - (world_rotations @ joints_rest[..., None])[..., 0]
-    return torch.cat([world_rotations, t[..., None]], dim=-1)
-
-
 def pose_skeleton(global_orient, body_pose, betas, joint_template, joint_shapedirs, parents):
     """Shape and pose the skeleton: the reference of coin_warp.kernels.body.pose_skeleton.
 
@@ -66,8 +58,9 @@ def pose_skeleton(global_orient, body_pose, betas, joint_template, joint_shapedi
     rotations = axis_angle_to_matrix(torch.cat([global_orient[:, None], body_pose], dim=1))
     joints_rest = joint_template + torch.einsum("nb,jkb->njk", betas, joint_shapedirs)
     joints, world_rotations = forward_kinematics(rotations, joints_rest, parents)
-    transforms = skinning_transforms(world_rotations, joints, joints_rest)
-    return rotations, world_rotations, joints, joints_rest, transforms[..., 3]
+    # skinning's per-joint translation: the transform (Rw, t) takes a rest point to its posed place
+    transform_translation = joints - (world_rotations @ joints_rest[..., None])[..., 0]
+    return rotations, world_rotations, joints, joints_rest, transform_translation
 
 
 def skin(weights: torch.Tensor, v_posed, rotations, translations) -> torch.Tensor:
