@@ -10,6 +10,7 @@ signatures of the torch reference (coin_warp.body.reference), so BodyModel swaps
 """
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 from typing import Any
 
@@ -214,6 +215,127 @@ def pose_skeleton_backward_kernel(
         grad_betas[n, b] = acc
 
 
+@wp.kernel
+def pose_skeleton_parallel_kernel(
+    global_orient: wp.array(dtype=Any),  # (N,) vec3 root axis-angle [rad]
+    body_pose: wp.array2d(dtype=Any),  # (N, J-1) vec3 axis-angle [rad]
+    betas: wp.array2d(dtype=Any),  # (N, B) shape coefficients
+    joint_template: wp.array(dtype=Any),  # (J,) vec3 rest joints at betas = 0 [m]
+    joint_shapedirs: wp.array3d(dtype=Any),  # (J, 3, B) rest-joint shape directions [m]
+    ancestors: wp.array2d(dtype=wp.int32),  # (J, J) row j: the path root..j, then padding
+    depth: wp.array(dtype=wp.int32),  # (J,) joints on that path (the root's is 1)
+    # outputs: as pose_skeleton_kernel's
+    rotation: wp.array2d(dtype=Any),  # (N, J) mat33
+    world_rotation: wp.array2d(dtype=Any),  # (N, J) mat33
+    joints: wp.array2d(dtype=Any),  # (N, J) vec3 [m]
+    joints_rest: wp.array2d(dtype=Any),  # (N, J) vec3 [m]
+    transform_translation: wp.array2d(dtype=Any),  # (N, J) vec3 [m]
+):
+    # One thread per (frame, joint), for GPUs: each thread walks its own path from the root
+    # (SMPL's is at most 9 joints long), redoing its ancestors' Rodrigues in registers.  The
+    # per-frame kernel's one thread chains 24 joints through global memory: latency-bound,
+    # with only N threads in flight.  The repeated work is ~5x the arithmetic, which a GPU
+    # hides and a CPU (Warp runs CPU kernels on one thread) does not.
+    n, j = wp.tid()
+    jr = rest_joint(n, 0, betas, joint_template, joint_shapedirs)
+    R = rodrigues(global_orient[n])
+    Rw = R
+    J = jr
+    for k in range(1, depth[j]):
+        i = ancestors[j, k]
+        jr_i = rest_joint(n, i, betas, joint_template, joint_shapedirs)
+        R = rodrigues(body_pose[n, i - 1])
+        J = J + Rw * (jr_i - jr)
+        Rw = Rw * R
+        jr = jr_i
+    rotation[n, j] = R
+    world_rotation[n, j] = Rw
+    joints[n, j] = J
+    joints_rest[n, j] = jr
+    transform_translation[n, j] = J - Rw * jr
+
+
+@wp.kernel
+def pose_skeleton_parallel_backward_kernel(
+    global_orient: wp.array(dtype=Any),  # (N,) vec3
+    body_pose: wp.array2d(dtype=Any),  # (N, J-1) vec3
+    parents: wp.array(dtype=wp.int32),  # (J,)
+    descendants: wp.array2d(dtype=wp.int32),  # (J, J) row j: j and its subtree, then padding
+    num_descendants: wp.array(dtype=wp.int32),  # (J,)
+    world_rotation: wp.array2d(dtype=Any),  # (N, J) mat33, from the forward pass
+    joints: wp.array2d(dtype=Any),  # (N, J) vec3, from the forward pass
+    joints_rest: wp.array2d(dtype=Any),  # (N, J) vec3, from the forward pass
+    # dL/d(output); an output's flag is 0 when it got no gradient (its array is then not read)
+    grad_rotation: wp.array2d(dtype=Any),  # (N, J) mat33
+    grad_world_rotation: wp.array2d(dtype=Any),  # (N, J) mat33
+    grad_joints: wp.array2d(dtype=Any),  # (N, J) vec3
+    grad_joints_rest: wp.array2d(dtype=Any),  # (N, J) vec3
+    grad_transform_translation: wp.array2d(dtype=Any),  # (N, J) vec3
+    has_rotation: int,
+    has_world_rotation: int,
+    has_joints: int,
+    has_joints_rest: int,
+    has_transform_translation: int,
+    # outputs
+    grad_global_orient: wp.array(dtype=Any),  # (N,) vec3
+    grad_body_pose: wp.array2d(dtype=Any),  # (N, J-1) vec3
+    grad_joints_rest_total: wp.array2d(dtype=Any),  # (N, J) vec3 dL/dJr, all paths: betas' gradient follows in torch
+):
+    # Thread (n, j) gathers what joint j's subtree asks of it, without the per-frame kernel's
+    # leaves-first chain.  With g_k, G_k the direct gradients of joint k's position and world
+    # rotation (t_k = J_k - Rw_k Jr_k folded in) and the sums over k in subtree(j)
+    #   b_j = sum g_k,   A_j = sum (G_k Rw_k^T + g_k J_k^T),
+    # Rw_k = Rw_p R_j (Rw_j^T Rw_k) and J_k = J_j + Rw_p R_j Rw_j^T (J_k - J_j) give
+    #   dL/dR_j  = Rw_p^T (A_j - b_j J_j^T) Rw_j
+    #   dL/dJr_j = Rw_p^T b_j - Rw_j^T (b_j - g_j) - Rw_j^T gt_j  (+ the direct dL/dJr_j)
+    # with Rw_p = I at the root (J_j = J_p + Rw_p (Jr_j - Jr_p); the children's b sum to b_j - g_j).
+    n, j = wp.tid()
+    Rw = world_rotation[n, j]
+    Jj = joints[n, j]
+    zero = Jj - Jj
+    A = wp.outer(zero, zero)
+    b = zero
+    g_self = zero
+    gt_self = zero
+    for k in range(num_descendants[j]):
+        d = descendants[j, k]
+        g = zero
+        G = wp.outer(zero, zero)
+        if has_joints != 0:
+            g = grad_joints[n, d]
+        if has_transform_translation != 0:
+            gt = grad_transform_translation[n, d]
+            g = g + gt
+            G = G - wp.outer(gt, joints_rest[n, d])
+            if k == 0:
+                gt_self = gt
+        if has_world_rotation != 0:
+            G = G + grad_world_rotation[n, d]
+        A = A + G * wp.transpose(world_rotation[n, d]) + wp.outer(g, joints[n, d])
+        b = b + g
+        if k == 0:
+            g_self = g
+    RwT = wp.transpose(Rw)
+    M = (A - wp.outer(b, Jj)) * Rw
+    gJr = -(RwT * (b - g_self)) - RwT * gt_self
+    p = parents[j]
+    if p >= 0:
+        RpT = wp.transpose(world_rotation[n, p])
+        M = RpT * M
+        gJr = gJr + RpT * b
+    else:
+        gJr = gJr + b
+    if has_rotation != 0:
+        M = M + grad_rotation[n, j]
+    if has_joints_rest != 0:
+        gJr = gJr + grad_joints_rest[n, j]
+    grad_joints_rest_total[n, j] = gJr
+    if j == 0:
+        grad_global_orient[n] = rodrigues_backward(global_orient[n], M)
+    else:
+        grad_body_pose[n, j - 1] = rodrigues_backward(body_pose[n, j - 1], M)
+
+
 element_kinds(
     pose_skeleton_kernel, global_orient="v", body_pose="v", joint_template="v", rotation="m", world_rotation="m",
     joints="v", joints_rest="v", transform_translation="v",
@@ -222,6 +344,16 @@ element_kinds(
     pose_skeleton_backward_kernel, global_orient="v", body_pose="v", rotation="m", world_rotation="m", joints_rest="v",
     grad_transform_translation="v", grad_rotation="m", grad_world_rotation="m", grad_joints="v", grad_joints_rest="v",
     grad_global_orient="v", grad_body_pose="v",
+)  # fmt: skip
+
+element_kinds(
+    pose_skeleton_parallel_kernel, global_orient="v", body_pose="v", joint_template="v", rotation="m",
+    world_rotation="m", joints="v", joints_rest="v", transform_translation="v",
+)  # fmt: skip
+element_kinds(
+    pose_skeleton_parallel_backward_kernel, global_orient="v", body_pose="v", world_rotation="m", joints="v",
+    joints_rest="v", grad_rotation="m", grad_world_rotation="m", grad_joints="v", grad_joints_rest="v",
+    grad_transform_translation="v", grad_global_orient="v", grad_body_pose="v", grad_joints_rest_total="v",
 )  # fmt: skip
 
 
@@ -381,51 +513,132 @@ class _AxisAngleToMatrix(torch.autograd.Function):
         return grad.reshape(ctx.input_shape)
 
 
+@dataclass(frozen=True)
+class KinematicTree:
+    """A kinematic tree's tables for the skeleton kernels (int32, on one device).
+
+    ``ancestors`` row j holds the path root..j and ``descendants`` row j holds j and then its
+    subtree, each padded with -1; ``depth`` and ``num_descendants`` give the lengths.
+    """
+
+    parents: torch.Tensor  # (J,)
+    ancestors: torch.Tensor  # (J, J)
+    depth: torch.Tensor  # (J,)
+    descendants: torch.Tensor  # (J, J)
+    num_descendants: torch.Tensor  # (J,)
+
+    @staticmethod
+    def from_parents(parents: "list[int]", device: torch.device) -> "KinematicTree":
+        J = len(parents)
+        paths: list[list[int]] = []
+        for j, p in enumerate(parents):
+            if p >= j or (p < 0 and j != 0) or (j == 0 and p >= 0):
+                raise ValueError(f"parents: expected the root at 0 and parents before children, got {parents}")
+            paths.append([j] if p < 0 else paths[p] + [j])
+        subtrees = [[k for k in range(J) if j in paths[k]] for j in range(J)]  # j first: paths end at k
+
+        def padded(rows: "list[list[int]]") -> torch.Tensor:
+            table = torch.full((J, J), -1, dtype=torch.int32)
+            for r, row in enumerate(rows):
+                table[r, : len(row)] = torch.tensor(row, dtype=torch.int32)
+            return table.to(device)
+
+        lengths = lambda rows: torch.tensor([len(r) for r in rows], dtype=torch.int32, device=device)  # noqa: E731
+        return KinematicTree(
+            torch.tensor(parents, dtype=torch.int32, device=device), padded(paths), lengths(paths),
+            padded(subtrees), lengths(subtrees),
+        )  # fmt: skip
+
+
+# parents tensor -> (the tensor, its tables): a body's parents buffer is read back once, not per call.
+_TREES: dict[tuple, tuple] = {}
+
+
+def kinematic_tree(parents: torch.Tensor, device: torch.device) -> KinematicTree:
+    """The tables of ``parents`` on ``device``, cached while that tensor lives unchanged."""
+    key = (parents.data_ptr(), parents.device, parents._version, device)
+    hit = _TREES.get(key)
+    if hit is not None and hit[0]() is parents:
+        return hit[1]
+    tree = KinematicTree.from_parents([int(p) for p in parents.tolist()], device)
+    if len(_TREES) > 64:
+        _TREES.clear()
+    _TREES[key] = (weakref.ref(parents), tree)
+    return tree
+
+
+# "per_frame": one thread walks a frame's whole tree (least arithmetic: best on the CPU, where
+# Warp runs kernels on one thread); "per_joint": a thread per (frame, joint) (best on GPUs).
+STRATEGIES = ("per_frame", "per_joint")
+
+
+def default_strategy(device: torch.device) -> str:
+    return "per_joint" if device.type == "cuda" else "per_frame"
+
+
 class _PoseSkeleton(torch.autograd.Function):
     @staticmethod
-    def forward(ctx, global_orient, body_pose, betas, joint_template, joint_shapedirs, parents_i32):
+    def forward(ctx, global_orient, body_pose, betas, joint_template, joint_shapedirs, tree: KinematicTree, strategy):
         global_orient = global_orient.detach().contiguous()
         body_pose = body_pose.detach().contiguous()
         betas = betas.detach().contiguous()
-        N, J = global_orient.shape[0], parents_i32.shape[0]
+        N, J = global_orient.shape[0], tree.parents.shape[0]
         rotation, world_rotation = (global_orient.new_empty(N, J, 3, 3) for _ in range(2))
         joints, joints_rest, transform_translation = (global_orient.new_empty(N, J, 3) for _ in range(3))
-        launch(
-            pose_skeleton_kernel,
-            N,
-            [global_orient, body_pose, betas, joint_template, joint_shapedirs, parents_i32,
-             rotation, world_rotation, joints, joints_rest, transform_translation],
-            like=global_orient,
-        )  # fmt: skip
-        ctx.save_for_backward(global_orient, body_pose, joint_shapedirs, parents_i32, rotation, world_rotation, joints_rest)
-        ctx.num_betas = betas.shape[1]
-        # Outputs nobody used get None, not autograd's materialised zeros: the backward makes the
-        # zero accumulators it needs itself, without a copy.
+        outputs = [rotation, world_rotation, joints, joints_rest, transform_translation]
+        if strategy == "per_joint":
+            args = [global_orient, body_pose, betas, joint_template, joint_shapedirs, tree.ancestors, tree.depth]
+            launch(pose_skeleton_parallel_kernel, (N, J), args + outputs, like=global_orient)
+        else:
+            args = [global_orient, body_pose, betas, joint_template, joint_shapedirs, tree.parents]
+            launch(pose_skeleton_kernel, N, args + outputs, like=global_orient)
+        ctx.save_for_backward(global_orient, body_pose, joint_shapedirs, rotation, world_rotation, joints, joints_rest)
+        ctx.tree, ctx.strategy = tree, strategy
+        # Outputs nobody used get None, not autograd's materialised zeros: the backward makes
+        # what it needs itself, without a copy.
         ctx.set_materialize_grads(False)
         return rotation, world_rotation, joints, joints_rest, transform_translation
 
     @staticmethod
-    def backward(ctx, grad_rotation, grad_world_rotation, grad_joints, grad_joints_rest, grad_transform_translation):
-        global_orient, body_pose, joint_shapedirs, parents_i32, rotation, world_rotation, joints_rest = ctx.saved_tensors
+    def backward(ctx, *grads):
+        global_orient, body_pose, joint_shapedirs, rotation, world_rotation, joints, joints_rest = ctx.saved_tensors
+        tree: KinematicTree = ctx.tree
+        grad_global_orient = torch.empty_like(global_orient)
+        grad_body_pose = torch.empty_like(body_pose)
+        likes = (rotation, world_rotation, joints, joints_rest, joints_rest)
+        if ctx.strategy == "per_joint":
+            # Reads the gradients as they are; an absent one is flagged, never read.
+            given = [g.contiguous() if g is not None else like.new_empty((1, 1) + like.shape[2:])
+                     for g, like in zip(grads, likes)]  # fmt: skip
+            flags = [int(g is not None) for g in grads]
+            grad_joints_rest = torch.empty_like(joints_rest)
+            N, J = joints.shape[:2]
+            launch(
+                pose_skeleton_parallel_backward_kernel,
+                (N, J),
+                [global_orient, body_pose, tree.parents, tree.descendants, tree.num_descendants, world_rotation,
+                 joints, joints_rest, *given, *flags, grad_global_orient, grad_body_pose, grad_joints_rest],
+                like=global_orient,
+            )  # fmt: skip
+            # Jr = template + shapedirs betas: the betas' gradient is one small matmul.
+            grad_betas = grad_joints_rest.reshape(N, -1) @ joint_shapedirs.reshape(J * 3, -1)
+            return grad_global_orient, grad_body_pose, grad_betas, None, None, None, None
 
-        # The kernel accumulates into the output gradients: give it fresh contiguous copies
-        # (zeros where an output got no gradient).
+        # The per-frame kernel accumulates into the output gradients: give it fresh contiguous
+        # copies (zeros where an output got no gradient).
         def writable(grad, like):
             return torch.zeros_like(like) if grad is None else grad.clone(memory_format=torch.contiguous_format)
 
-        grad_global_orient = torch.empty_like(global_orient)
-        grad_body_pose = torch.empty_like(body_pose)
-        grad_betas = global_orient.new_empty(global_orient.shape[0], ctx.num_betas)
+        g_rot, g_world, g_joints, g_rest, g_trans = (writable(g, like) for g, like in zip(grads, likes))
+        grad_betas = global_orient.new_empty(global_orient.shape[0], joint_shapedirs.shape[2])
         launch(
             pose_skeleton_backward_kernel,
             global_orient.shape[0],
-            [global_orient, body_pose, joint_shapedirs, parents_i32, rotation, world_rotation, joints_rest,
-             writable(grad_transform_translation, joints_rest), writable(grad_rotation, rotation),
-             writable(grad_world_rotation, rotation), writable(grad_joints, joints_rest),
-             writable(grad_joints_rest, joints_rest), grad_global_orient, grad_body_pose, grad_betas],
+            [global_orient, body_pose, joint_shapedirs, tree.parents, rotation, world_rotation, joints_rest,
+             g_trans, g_rot, g_world, g_joints, g_rest, grad_global_orient, grad_body_pose, grad_betas],
             like=global_orient,
         )  # fmt: skip
-        return grad_global_orient, grad_body_pose, grad_betas, None, None, None
+        return grad_global_orient, grad_body_pose, grad_betas, None, None, None, None
 
 
 class _Skin(torch.autograd.Function):
@@ -484,21 +697,28 @@ def pose_skeleton(
     joint_template: torch.Tensor,
     joint_shapedirs: torch.Tensor,
     parents: torch.Tensor,
+    *,
+    strategy: str | None = None,
 ):
     """Shape and pose the skeleton in one Warp kernel (same contract as the torch backend's).
 
     Args:
         global_orient: (N, 3) root axis-angle [rad]; body_pose: (N, J-1, 3) [rad];
         betas: (N, B); joint_template: (J, 3) [m]; joint_shapedirs: (J, 3, B) [m];
-        parents: (J,) parent indices, -1 at the root, parents before children.
+        parents: (J,) parent indices, -1 at the root (joint 0), parents before children.
+        strategy: "per_frame" or "per_joint" threads (see STRATEGIES); default by device.
     Returns:
         rotations (N, J, 3, 3) local, world_rotations (N, J, 3, 3), joints (N, J, 3) [m],
         joints_rest (N, J, 3) [m], transform_translation (N, J, 3) = joints - Rw joints_rest [m].
         Differentiable in global_orient, body_pose and betas.
     """
-    parents_i32 = parents.to(device=global_orient.device, dtype=torch.int32)
+    device = global_orient.device
+    strategy = strategy or default_strategy(device)
+    if strategy not in STRATEGIES:
+        raise ValueError(f"strategy: expected one of {STRATEGIES}, got {strategy!r}")
+    tree = kinematic_tree(parents, device)
     return _PoseSkeleton.apply(
-        global_orient, body_pose, betas, joint_template.contiguous(), joint_shapedirs.contiguous(), parents_i32
+        global_orient, body_pose, betas, joint_template.contiguous(), joint_shapedirs.contiguous(), tree, strategy
     )
 
 

@@ -2,7 +2,8 @@
 
 Cases per device and frame count T: smplx's SMPL forward+backward (the reference, full
 mesh), ours full mesh, ours joints-only (smplx has no joints-only path, so that ratio is
-against smplx's full forward+backward, as the targets are stated).  The loss is a fixed
+against smplx's full forward+backward, as the targets are stated), and joints-only as a
+fitter's loop calls it (``check_values=False``: no NaN check, so no device sync).  The loss is a fixed
 random projection of the outputs, the same for both.
 """
 from __future__ import annotations
@@ -59,8 +60,13 @@ def run(args) -> None:
             def joints_step():
                 (ours.joints(**inputs) * up_j).sum().backward()
 
+            def joints_hot_step():  # as a fitter's loop runs it: inputs known finite, no NaN-check sync
+                (ours.joints(**inputs, check_values=False) * up_j).sum().backward()
+
             reference = median_time(smplx_step, device)
             size = {"T": T, "V": data.num_vertices}
             report.add(BenchRow("full mesh fwd+bwd", device, size, median_time(full_step, device), reference, "smplx full fwd+bwd"))
             report.add(BenchRow("joints only fwd+bwd", device, size, median_time(joints_step, device), reference, "smplx full fwd+bwd"))
+            hot = median_time(joints_hot_step, device)
+            report.add(BenchRow("joints only, no NaN check", device, size, hot, reference, "smplx full fwd+bwd"))
     report.write_json(args.out)

@@ -58,12 +58,13 @@ def _skeleton_inputs(n: int, dtype, device, seed: int = 0):
 DIFFERENTIABLE = ("global_orient", "body_pose", "betas")
 
 
+@pytest.mark.parametrize("strategy", wb.STRATEGIES)
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
-def test_pose_skeleton_matches_reference(device, dtype):
+def test_pose_skeleton_matches_reference(device, dtype, strategy):
     inputs = _skeleton_inputs(9, dtype, device)
     a = {k: (v.clone().requires_grad_(True) if k in DIFFERENTIABLE else v) for k, v in inputs.items()}
     b = {k: (v.clone().requires_grad_(True) if k in DIFFERENTIABLE else v) for k, v in inputs.items()}
-    ours = wb.pose_skeleton(**a)
+    ours = wb.pose_skeleton(**a, strategy=strategy)
     theirs = reference.pose_skeleton(**b)
     names = ("rotations", "world_rotations", "joints", "joints_rest", "transform_translation")
     for name, x, y in zip(names, ours, theirs):
@@ -77,18 +78,44 @@ def test_pose_skeleton_matches_reference(device, dtype):
         torch.testing.assert_close(a[name].grad, b[name].grad, **TOL[dtype], msg=lambda m, n=name: f"{n}: {m}")
 
 
-@pytest.mark.parametrize("used", [(0, 1, 2, 3, 4), (2,), (1, 4)])
-def test_pose_skeleton_gradcheck(device, used):
+@pytest.mark.parametrize("strategy", wb.STRATEGIES)
+@pytest.mark.parametrize("used", [(0, 1, 2, 3, 4), (2,), (1, 4), (0, 3)])
+def test_pose_skeleton_gradcheck(device, used, strategy):
     """Finite differences in float64, with gradients reaching all outputs or only some."""
     inputs = _skeleton_inputs(2, torch.float64, device, seed=3)
     fixed = {k: v for k, v in inputs.items() if k not in DIFFERENTIABLE}
     leaves = tuple(inputs[k].clone().requires_grad_(True) for k in DIFFERENTIABLE)
 
     def outputs(go, bp, betas):
-        out = wb.pose_skeleton(go, bp, betas, **fixed)
+        out = wb.pose_skeleton(go, bp, betas, **fixed, strategy=strategy)
         return tuple(out[i] for i in used)
 
     assert torch.autograd.gradcheck(outputs, leaves, eps=1e-6, atol=1e-6)
+
+
+def test_kinematic_tree_tables():
+    tree = wb.KinematicTree.from_parents([int(p) for p in PARENTS], torch.device("cpu"))
+    # SMPL: left wrist (20) <- elbow 18 <- shoulder 16 <- collar 13 <- spine3 9 <- 6 <- 3 <- pelvis 0
+    assert tree.ancestors[20, : tree.depth[20]].tolist() == [0, 3, 6, 9, 13, 16, 18, 20]
+    assert tree.num_descendants[0] == 24 and tree.descendants[0, 0] == 0
+    assert sorted(tree.descendants[4, : tree.num_descendants[4]].tolist()) == [4, 7, 10]
+    assert tree.num_descendants[15] == 1  # the head is a leaf
+    with pytest.raises(ValueError, match="parents before children"):
+        wb.KinematicTree.from_parents([-1, 2, 0], torch.device("cpu"))
+
+
+def test_kinematic_tree_cached_per_tensor():
+    parents = torch.as_tensor(PARENTS)
+    assert wb.kinematic_tree(parents, parents.device) is wb.kinematic_tree(parents, parents.device)
+    other = parents.clone()
+    other[23] = 0  # a different tree in another tensor gets its own tables
+    assert wb.kinematic_tree(other, other.device).ancestors[23, :3].tolist() == [0, 23, -1]
+    assert wb.kinematic_tree(parents, parents.device).ancestors[23, :3].tolist() == [0, 3, 6]
+
+
+def test_pose_skeleton_rejects_unknown_strategy():
+    with pytest.raises(ValueError, match="strategy"):
+        wb.pose_skeleton(**_skeleton_inputs(1, torch.float32, "cpu"), strategy="per_bone")
 
 
 def _rotations(n: int, dtype, device, seed: int = 0) -> torch.Tensor:
