@@ -10,7 +10,7 @@ def test_bench_body_quick_writes_json(tmp_path):
     record = json.loads(out.read_text())
     assert record["benchmark"] == "body" and "cpu" in record["devices"]
     cases = {row["case"] for row in record["rows"]}
-    assert cases == {"full mesh fwd+bwd", "joints only fwd+bwd"}
+    assert cases == {"full mesh fwd+bwd", "joints only fwd+bwd", "joints only, no NaN check"}
     for row in record["rows"]:
         assert row["size"]["V"] == 6890 and row["ours_s"] > 0 and row["reference_s"] > 0
         assert row["speedup"] == row["reference_s"] / row["ours_s"]
