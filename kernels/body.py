@@ -119,6 +119,20 @@ def rest_joint(n: int, j: int, betas: Any, joint_template: Any, joint_shapedirs:
     return jr
 
 
+@wp.func
+def store_joint(
+    n: int, j: int, R: Any, Rw: Any, J: Any, jr: Any,
+    rotation: Any, world_rotation: Any, joints: Any, joints_rest: Any, transform_translation: Any,
+):  # fmt: skip
+    """Write joint j of frame n: local and world rotation, posed and rest position, and
+    skinning's translation J - Rw Jr (the transform taking a rest point to its posed place)."""
+    rotation[n, j] = R
+    world_rotation[n, j] = Rw
+    joints[n, j] = J
+    joints_rest[n, j] = jr
+    transform_translation[n, j] = J - Rw * jr
+
+
 @wp.kernel
 def pose_skeleton_kernel(
     global_orient: wp.array(dtype=Any),  # (N,) vec3 root axis-angle [rad]
@@ -139,23 +153,14 @@ def pose_skeleton_kernel(
     n = wp.tid()
     jr = rest_joint(n, 0, betas, joint_template, joint_shapedirs)
     R = rodrigues(global_orient[n])
-    joints_rest[n, 0] = jr
-    rotation[n, 0] = R
-    world_rotation[n, 0] = R
-    joints[n, 0] = jr
-    transform_translation[n, 0] = jr - R * jr
+    store_joint(n, 0, R, R, jr, jr, rotation, world_rotation, joints, joints_rest, transform_translation)
     for j in range(1, parents.shape[0]):
         p = parents[j]
         jr = rest_joint(n, j, betas, joint_template, joint_shapedirs)
         R = rodrigues(body_pose[n, j - 1])
         Rp = world_rotation[n, p]
-        Rw = Rp * R
         J = joints[n, p] + Rp * (jr - joints_rest[n, p])
-        joints_rest[n, j] = jr
-        rotation[n, j] = R
-        world_rotation[n, j] = Rw
-        joints[n, j] = J
-        transform_translation[n, j] = J - Rw * jr
+        store_joint(n, j, R, Rp * R, J, jr, rotation, world_rotation, joints, joints_rest, transform_translation)
 
 
 @wp.kernel
@@ -248,11 +253,7 @@ def pose_skeleton_parallel_kernel(
         J = J + Rw * (jr_i - jr)
         Rw = Rw * R
         jr = jr_i
-    rotation[n, j] = R
-    world_rotation[n, j] = Rw
-    joints[n, j] = J
-    joints_rest[n, j] = jr
-    transform_translation[n, j] = J - Rw * jr
+    store_joint(n, j, R, Rw, J, jr, rotation, world_rotation, joints, joints_rest, transform_translation)
 
 
 @wp.kernel
