@@ -24,27 +24,30 @@ import warp as wp
 from coin_warp.body.skeleton import CONTACT_JOINTS
 from coin_warp.kernels.contact import contact_frame, contact_frame_grad, contact_index
 from coin_warp.kernels.joints3d import joints3d_frame, joints3d_frame_grad
-from coin_warp.kernels.launching import check_float_like, launch
+from coin_warp.kernels.launching import check_float_like, element_kinds, launch
 from coin_warp.kernels.reprojection import camera_matrices, reprojection_frame, reprojection_frame_grad
 from coin_warp.kernels.smoothness import smoothness_frame, smoothness_frame_grad
 from coin_warp.validate import InputError, check_range, check_tensor
+
+# Every backward here is hand-written: don't compile Warp's adjoints.
+wp.set_module_options({"enable_backward": False})
 
 BODY_TERMS = ("2d", "3d", "contact", "smooth")
 
 
 @wp.kernel
 def body_losses_forward(
-    keypoints_world: wp.array3d(dtype=Any),  # (N, K, 3) points matched to the 2D keypoints [m]
-    rot: wp.array3d(dtype=Any),  # (N, 3, 3) world-to-camera rotations
-    trans: wp.array2d(dtype=Any),  # (N, 3) world-to-camera translations [m]
-    intrinsics: wp.array3d(dtype=Any),  # (N, 3, 3) per-frame or (1, 3, 3) shared camera matrices
+    keypoints_world: wp.array2d(dtype=Any),  # (N, K) vec3 points matched to the 2D keypoints [m]
+    rot: wp.array(dtype=Any),  # (N,) mat33 world-to-camera rotations
+    trans: wp.array(dtype=Any),  # (N,) vec3 world-to-camera translations [m]
+    intrinsics: wp.array(dtype=Any),  # (N,) per-frame or (1,) shared mat33 camera matrices
     keypoints2d: wp.array3d(dtype=Any),  # (N, K, 2) [px]
     keypoints_conf: wp.array2d(dtype=Any),  # (N, K)
     sigma: Any,
     conf_threshold: Any,
     near: Any,
-    joints: wp.array3d(dtype=Any),  # (N, J, 3) world joints [m]
-    joints3d: wp.array3d(dtype=Any),  # (N, J, 3) detected camera-space joints [m]
+    joints: wp.array2d(dtype=Any),  # (N, J) vec3 world joints [m]
+    joints3d: wp.array2d(dtype=Any),  # (N, J) vec3 detected camera-space joints [m]
     joints3d_conf: wp.array2d(dtype=Any),  # (N, J)
     root: int,
     contact: wp.array2d(dtype=Any),  # (N, C)
@@ -68,17 +71,17 @@ def body_losses_forward(
 
 @wp.kernel
 def body_losses_backward(
-    keypoints_world: wp.array3d(dtype=Any),  # (N, K, 3)
-    rot: wp.array3d(dtype=Any),  # (N, 3, 3)
-    trans: wp.array2d(dtype=Any),  # (N, 3)
-    intrinsics: wp.array3d(dtype=Any),  # (N or 1, 3, 3)
+    keypoints_world: wp.array2d(dtype=Any),  # (N, K) vec3
+    rot: wp.array(dtype=Any),  # (N,) mat33
+    trans: wp.array(dtype=Any),  # (N,) vec3
+    intrinsics: wp.array(dtype=Any),  # (N or 1,) mat33
     keypoints2d: wp.array3d(dtype=Any),  # (N, K, 2)
     keypoints_conf: wp.array2d(dtype=Any),  # (N, K)
     sigma: Any,
     conf_threshold: Any,
     near: Any,
-    joints: wp.array3d(dtype=Any),  # (N, J, 3)
-    joints3d: wp.array3d(dtype=Any),  # (N, J, 3)
+    joints: wp.array2d(dtype=Any),  # (N, J) vec3
+    joints3d: wp.array2d(dtype=Any),  # (N, J) vec3
     joints3d_conf: wp.array2d(dtype=Any),  # (N, J)
     root: int,
     contact: wp.array2d(dtype=Any),  # (N, C)
@@ -89,10 +92,10 @@ def body_losses_backward(
     inv_accels: Any,
     grad_out: wp.array(dtype=Any),  # (4,) upstream gradient of each term
     # outputs, zero-initialised
-    grad_keypoints_world: wp.array3d(dtype=Any),  # (N, K, 3)
-    grad_rot: wp.array3d(dtype=Any),  # (N, 3, 3)
-    grad_trans: wp.array2d(dtype=Any),  # (N, 3)
-    grad_joints: wp.array3d(dtype=Any),  # (N, J, 3)
+    grad_keypoints_world: wp.array2d(dtype=Any),  # (N, K) vec3
+    grad_rot: wp.array(dtype=Any),  # (N,) mat33
+    grad_trans: wp.array(dtype=Any),  # (N,) vec3
+    grad_joints: wp.array2d(dtype=Any),  # (N, J) vec3
     grad_contact: wp.array2d(dtype=Any),  # (N, C)
 ):
     n = wp.tid()
@@ -104,6 +107,13 @@ def body_losses_backward(
     joints3d_frame_grad(joints, joints3d, joints3d_conf, rot, root, n, grad_out[1] * inv_frames, grad_joints, grad_rot)
     contact_frame_grad(joints, contact, contact_joints, n, t, window, grad_out[2] * inv_pairs, grad_joints, grad_contact)
     smoothness_frame_grad(joints, n, t, window, grad_out[3] * inv_accels, grad_joints)
+
+
+_KINDS = dict(keypoints_world="v", rot="m", trans="v", intrinsics="m", joints="v", joints3d="v")
+element_kinds(body_losses_forward, **_KINDS)
+element_kinds(
+    body_losses_backward, grad_keypoints_world="v", grad_rot="m", grad_trans="v", grad_joints="v", **_KINDS
+)
 
 
 class _BodyLosses(torch.autograd.Function):

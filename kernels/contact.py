@@ -22,22 +22,22 @@ import torch
 import warp as wp
 
 from coin_warp.body.skeleton import CONTACT_JOINTS
-from coin_warp.kernels.launching import check_float_like, launch
+from coin_warp.kernels.launching import check_float_like, element_kinds, launch
 from coin_warp.validate import InputError, check_range, check_tensor
+
+# Every backward here is hand-written: don't compile Warp's adjoints.
+wp.set_module_options({"enable_backward": False})
 
 
 @wp.func
-def _step_norm2(joints: wp.array3d(dtype=Any), n: int, j: int):
-    """|X_{n+1, j} - X_{n, j}|^2 (frames flattened: n + 1 is the next frame of the same window)."""
-    d0 = joints[n + 1, j, 0] - joints[n, j, 0]
-    d1 = joints[n + 1, j, 1] - joints[n, j, 1]
-    d2 = joints[n + 1, j, 2] - joints[n, j, 2]
-    return d0 * d0 + d1 * d1 + d2 * d2
+def _step(joints: wp.array2d(dtype=Any), n: int, j: int):
+    """X_{n+1, j} - X_{n, j} (frames flattened: n + 1 is the next frame of the same window)."""
+    return joints[n + 1, j] - joints[n, j]
 
 
 @wp.func
 def contact_frame(
-    joints: wp.array3d(dtype=Any),  # (B*T, J, 3) world joints [m], windows flattened
+    joints: wp.array2d(dtype=Any),  # (B*T, J) vec3 world joints [m], windows flattened
     contact: wp.array2d(dtype=Any),  # (B*T, C) contact probabilities
     contact_joints: wp.array(dtype=wp.int32),  # (C,) joint index of each contact label
     n: int,  # flattened frame b*T + t
@@ -45,16 +45,17 @@ def contact_frame(
     window: int,  # T
 ):
     """Frame n's term: the weighted squared step to the next frame (zero on a window's last)."""
-    total = type(joints[n, 0, 0])(0.0)  # J >= 1 is checked; C may be 0
+    total = type(joints[n, 0][0])(0.0)  # J >= 1 is checked; C may be 0
     if t + 1 < window:
         for k in range(contact_joints.shape[0]):
-            total += contact[n, k] * contact[n + 1, k] * _step_norm2(joints, n, contact_joints[k])
+            d = _step(joints, n, contact_joints[k])
+            total += contact[n, k] * contact[n + 1, k] * wp.dot(d, d)
     return total
 
 
 @wp.func
 def contact_frame_grad(
-    joints: wp.array3d(dtype=Any),  # (B*T, J, 3)
+    joints: wp.array2d(dtype=Any),  # (B*T, J) vec3
     contact: wp.array2d(dtype=Any),  # (B*T, C)
     contact_joints: wp.array(dtype=wp.int32),  # (C,)
     n: int,
@@ -62,7 +63,7 @@ def contact_frame_grad(
     window: int,
     g: Any,  # upstream gradient of every frame's term
     # outputs, added to (frame n's entries belong to the calling thread alone)
-    grad_joints: wp.array3d(dtype=Any),  # (B*T, J, 3)
+    grad_joints: wp.array2d(dtype=Any),  # (B*T, J) vec3
     grad_contact: wp.array2d(dtype=Any),  # (B*T, C)
 ):
     """Add frame n's gradient, gathered from the two steps X_n takes part in (no atomics)."""
@@ -70,29 +71,23 @@ def contact_frame_grad(
     two_g = type(g)(2.0) * g
     for k in range(contact_joints.shape[0]):
         j = contact_joints[k]
-        w_prev = zero  # weight of the step n-1 -> n, where X_n is the end point
-        w_next = zero  # weight of the step n -> n+1, where X_n is the start point
         gc = zero
-        if t > 0:
-            w_prev = contact[n - 1, k] * contact[n, k]
-            gc += contact[n - 1, k] * _step_norm2(joints, n - 1, j)
-        if t + 1 < window:
-            w_next = contact[n, k] * contact[n + 1, k]
-            gc += contact[n + 1, k] * _step_norm2(joints, n, j)
+        gx = type(joints[n, j])()  # sum of w d over the two steps: + where X_n ends one, - where it starts one
+        if t > 0:  # the step n-1 -> n, where X_n is the end point
+            d = _step(joints, n - 1, j)
+            gc += contact[n - 1, k] * wp.dot(d, d)
+            gx = gx + (contact[n - 1, k] * contact[n, k]) * d
+        if t + 1 < window:  # the step n -> n+1, where X_n is the start point
+            d = _step(joints, n, j)
+            gc += contact[n + 1, k] * wp.dot(d, d)
+            gx = gx - (contact[n, k] * contact[n + 1, k]) * d
         grad_contact[n, k] = grad_contact[n, k] + g * gc
-        for c in range(3):
-            step_prev = zero
-            step_next = zero
-            if t > 0:
-                step_prev = joints[n, j, c] - joints[n - 1, j, c]
-            if t + 1 < window:
-                step_next = joints[n + 1, j, c] - joints[n, j, c]
-            grad_joints[n, j, c] = grad_joints[n, j, c] + two_g * (w_prev * step_prev - w_next * step_next)
+        grad_joints[n, j] = grad_joints[n, j] + two_g * gx
 
 
 @wp.kernel
 def contact_forward(
-    joints: wp.array3d(dtype=Any),  # (B*T, J, 3)
+    joints: wp.array2d(dtype=Any),  # (B*T, J) vec3
     contact: wp.array2d(dtype=Any),  # (B*T, C)
     contact_joints: wp.array(dtype=wp.int32),  # (C,)
     window: int,  # T
@@ -105,19 +100,23 @@ def contact_forward(
 
 @wp.kernel
 def contact_backward(
-    joints: wp.array3d(dtype=Any),  # (B*T, J, 3)
+    joints: wp.array2d(dtype=Any),  # (B*T, J) vec3
     contact: wp.array2d(dtype=Any),  # (B*T, C)
     contact_joints: wp.array(dtype=wp.int32),  # (C,)
     window: int,
     grad_out: wp.array(dtype=Any),  # (1,) upstream gradient of the loss
     inv_pairs: Any,  # 1 / (B (T-1))
     # outputs, zero-initialised
-    grad_joints: wp.array3d(dtype=Any),  # (B*T, J, 3)
+    grad_joints: wp.array2d(dtype=Any),  # (B*T, J) vec3
     grad_contact: wp.array2d(dtype=Any),  # (B*T, C)
 ):
     n = wp.tid()
     g = grad_out[0] * inv_pairs
     contact_frame_grad(joints, contact, contact_joints, n, n % window, window, g, grad_joints, grad_contact)
+
+
+element_kinds(contact_forward, joints="v")
+element_kinds(contact_backward, joints="v", grad_joints="v")
 
 
 def contact_index(contact_joints, num_joints: int, device: torch.device) -> torch.Tensor:

@@ -18,117 +18,83 @@ from typing import Any
 import torch
 import warp as wp
 
-from coin_warp.kernels.launching import check_float_like, launch
+from coin_warp.kernels.launching import check_float_like, element_kinds, launch
 from coin_warp.validate import InputError, check_range, check_tensor
+
+# Every backward here is hand-written: don't compile Warp's adjoints.
+wp.set_module_options({"enable_backward": False})
 
 
 @wp.func
-def _offset(a: wp.array3d(dtype=Any), n: int, j: int, r: int, c: int):
-    return a[n, j, c] - a[n, r, c]
+def joint_residual(
+    joints: wp.array2d(dtype=Any),  # (N, J) vec3 estimated joints [m]
+    target: wp.array2d(dtype=Any),  # (N, J) vec3 detected joints [m]
+    A: Any,  # mat33 frame n's rotation of the estimate's offsets
+    root: int,
+    n: int,  # frame
+    j: int,  # joint
+):
+    """Joint j's root-relative offset o = X_j - X_r and its residual d_j = A o - (Y_j - Y_r)."""
+    o = joints[n, j] - joints[n, root]
+    return o, A * o - (target[n, j] - target[n, root])
 
 
 @wp.func
 def joints3d_frame(
-    joints: wp.array3d(dtype=Any),  # (N, J, 3) estimated joints [m]
-    target: wp.array3d(dtype=Any),  # (N, J, 3) detected joints [m]
+    joints: wp.array2d(dtype=Any),  # (N, J) vec3 estimated joints [m]
+    target: wp.array2d(dtype=Any),  # (N, J) vec3 detected joints [m]
     conf: wp.array2d(dtype=Any),  # (N, J) weights
-    rot: wp.array3d(dtype=Any),  # (N, 3, 3) rotation applied to the estimate's offsets
+    rot: wp.array(dtype=Any),  # (N,) mat33 rotation applied to the estimate's offsets
     root: int,
     n: int,  # frame
 ):
     """Sum over frame n's joints of w |d_j|^2."""
-    total = type(rot[n, 0, 0])(0.0)  # rot is always 3 x 3, J may be 0
+    A = rot[n]
+    total = type(A[0, 0])(0.0)  # rot is always there, J may be 0
     for j in range(joints.shape[1]):
-        o0 = _offset(joints, n, j, root, 0)
-        o1 = _offset(joints, n, j, root, 1)
-        o2 = _offset(joints, n, j, root, 2)
-        d0 = rot[n, 0, 0] * o0 + rot[n, 0, 1] * o1 + rot[n, 0, 2] * o2 - _offset(target, n, j, root, 0)
-        d1 = rot[n, 1, 0] * o0 + rot[n, 1, 1] * o1 + rot[n, 1, 2] * o2 - _offset(target, n, j, root, 1)
-        d2 = rot[n, 2, 0] * o0 + rot[n, 2, 1] * o1 + rot[n, 2, 2] * o2 - _offset(target, n, j, root, 2)
-        total += conf[n, j] * (d0 * d0 + d1 * d1 + d2 * d2)
+        o, d = joint_residual(joints, target, A, root, n, j)
+        total += conf[n, j] * wp.dot(d, d)
     return total
 
 
 @wp.func
 def joints3d_frame_grad(
-    joints: wp.array3d(dtype=Any),  # (N, J, 3)
-    target: wp.array3d(dtype=Any),  # (N, J, 3)
+    joints: wp.array2d(dtype=Any),  # (N, J) vec3
+    target: wp.array2d(dtype=Any),  # (N, J) vec3
     conf: wp.array2d(dtype=Any),  # (N, J)
-    rot: wp.array3d(dtype=Any),  # (N, 3, 3)
+    rot: wp.array(dtype=Any),  # (N,) mat33
     root: int,
     n: int,  # frame
     g: Any,  # upstream gradient of frame n's sum
     # outputs, added to (this frame's entries belong to the calling thread alone)
-    grad_joints: wp.array3d(dtype=Any),  # (N, J, 3)
-    grad_rot: wp.array3d(dtype=Any),  # (N, 3, 3)
+    grad_joints: wp.array2d(dtype=Any),  # (N, J) vec3
+    grad_rot: wp.array(dtype=Any),  # (N,) mat33
 ):
     """Add the gradient of ``g * joints3d_frame(...)`` to frame n's joints and rotation."""
-    zero = type(g)(0.0)
     g2 = g * type(g)(2.0)
-    root0 = zero
-    root1 = zero
-    root2 = zero
-    # the rotation's gradient, summed over joints in registers
-    ga00 = zero
-    ga01 = zero
-    ga02 = zero
-    ga10 = zero
-    ga11 = zero
-    ga12 = zero
-    ga20 = zero
-    ga21 = zero
-    ga22 = zero
+    A = rot[n]
+    At = wp.transpose(A)
+    grad_root = type(A[0])()
+    grad_A = type(A)()  # the rotation's gradient, summed over joints in registers
     for j in range(joints.shape[1]):
-        o0 = _offset(joints, n, j, root, 0)
-        o1 = _offset(joints, n, j, root, 1)
-        o2 = _offset(joints, n, j, root, 2)
-        d0 = rot[n, 0, 0] * o0 + rot[n, 0, 1] * o1 + rot[n, 0, 2] * o2 - _offset(target, n, j, root, 0)
-        d1 = rot[n, 1, 0] * o0 + rot[n, 1, 1] * o1 + rot[n, 1, 2] * o2 - _offset(target, n, j, root, 1)
-        d2 = rot[n, 2, 0] * o0 + rot[n, 2, 1] * o1 + rot[n, 2, 2] * o2 - _offset(target, n, j, root, 2)
-        w = g2 * conf[n, j]
-        gd0 = w * d0
-        gd1 = w * d1
-        gd2 = w * d2
+        o, d = joint_residual(joints, target, A, root, n, j)
+        gd = (g2 * conf[n, j]) * d
         # gradient of the offset: A^T gd; the root gets minus the sum of them
-        go0 = rot[n, 0, 0] * gd0 + rot[n, 1, 0] * gd1 + rot[n, 2, 0] * gd2
-        go1 = rot[n, 0, 1] * gd0 + rot[n, 1, 1] * gd1 + rot[n, 2, 1] * gd2
-        go2 = rot[n, 0, 2] * gd0 + rot[n, 1, 2] * gd1 + rot[n, 2, 2] * gd2
-        grad_joints[n, j, 0] = grad_joints[n, j, 0] + go0
-        grad_joints[n, j, 1] = grad_joints[n, j, 1] + go1
-        grad_joints[n, j, 2] = grad_joints[n, j, 2] + go2
-        root0 -= go0
-        root1 -= go1
-        root2 -= go2
-        ga00 += gd0 * o0
-        ga01 += gd0 * o1
-        ga02 += gd0 * o2
-        ga10 += gd1 * o0
-        ga11 += gd1 * o1
-        ga12 += gd1 * o2
-        ga20 += gd2 * o0
-        ga21 += gd2 * o1
-        ga22 += gd2 * o2
+        go = At * gd
+        grad_joints[n, j] = grad_joints[n, j] + go
+        grad_root = grad_root - go
+        grad_A = grad_A + wp.outer(gd, o)
     # the root's own offset is exactly zero, so its term above added nothing to itself
-    grad_joints[n, root, 0] = grad_joints[n, root, 0] + root0
-    grad_joints[n, root, 1] = grad_joints[n, root, 1] + root1
-    grad_joints[n, root, 2] = grad_joints[n, root, 2] + root2
-    grad_rot[n, 0, 0] = grad_rot[n, 0, 0] + ga00
-    grad_rot[n, 0, 1] = grad_rot[n, 0, 1] + ga01
-    grad_rot[n, 0, 2] = grad_rot[n, 0, 2] + ga02
-    grad_rot[n, 1, 0] = grad_rot[n, 1, 0] + ga10
-    grad_rot[n, 1, 1] = grad_rot[n, 1, 1] + ga11
-    grad_rot[n, 1, 2] = grad_rot[n, 1, 2] + ga12
-    grad_rot[n, 2, 0] = grad_rot[n, 2, 0] + ga20
-    grad_rot[n, 2, 1] = grad_rot[n, 2, 1] + ga21
-    grad_rot[n, 2, 2] = grad_rot[n, 2, 2] + ga22
+    grad_joints[n, root] = grad_joints[n, root] + grad_root
+    grad_rot[n] = grad_rot[n] + grad_A
 
 
 @wp.kernel
 def joints3d_forward(
-    joints: wp.array3d(dtype=Any),  # (N, J, 3)
-    target: wp.array3d(dtype=Any),  # (N, J, 3)
+    joints: wp.array2d(dtype=Any),  # (N, J) vec3
+    target: wp.array2d(dtype=Any),  # (N, J) vec3
     conf: wp.array2d(dtype=Any),  # (N, J)
-    rot: wp.array3d(dtype=Any),  # (N, 3, 3)
+    rot: wp.array(dtype=Any),  # (N,) mat33
     root: int,
     # outputs
     frame_loss: wp.array(dtype=Any),  # (N,)
@@ -139,19 +105,23 @@ def joints3d_forward(
 
 @wp.kernel
 def joints3d_backward(
-    joints: wp.array3d(dtype=Any),  # (N, J, 3)
-    target: wp.array3d(dtype=Any),  # (N, J, 3)
+    joints: wp.array2d(dtype=Any),  # (N, J) vec3
+    target: wp.array2d(dtype=Any),  # (N, J) vec3
     conf: wp.array2d(dtype=Any),  # (N, J)
-    rot: wp.array3d(dtype=Any),  # (N, 3, 3)
+    rot: wp.array(dtype=Any),  # (N,) mat33
     root: int,
     grad_out: wp.array(dtype=Any),  # (1,) upstream gradient of the loss
     inv_frames: Any,  # 1 / N
     # outputs, zero-initialised
-    grad_joints: wp.array3d(dtype=Any),  # (N, J, 3)
-    grad_rot: wp.array3d(dtype=Any),  # (N, 3, 3)
+    grad_joints: wp.array2d(dtype=Any),  # (N, J) vec3
+    grad_rot: wp.array(dtype=Any),  # (N,) mat33
 ):
     n = wp.tid()
     joints3d_frame_grad(joints, target, conf, rot, root, n, grad_out[0] * inv_frames, grad_joints, grad_rot)
+
+
+element_kinds(joints3d_forward, joints="v", target="v", rot="m")
+element_kinds(joints3d_backward, joints="v", target="v", rot="m", grad_joints="v", grad_rot="m")
 
 
 class _Joints3D(torch.autograd.Function):

@@ -15,8 +15,9 @@ kept point is bounded (|d rho / d e| <= 1 and 1/z <= 1/near).
 
 Threads: one per frame, looping over its keypoints, so the camera gradient of a frame is
 summed in registers and written once (no atomics, deterministic). The backward is written
-by hand: it recomputes the projection and writes every gradient entry directly. The
-per-frame parts are ``wp.func``s, shared with the fused body-loss kernel (``body_losses``).
+by hand: it recomputes the projection (``keypoint_residual``, shared with the forward) and
+writes every gradient entry directly. The per-frame parts are ``wp.func``s, shared with the
+fused body-loss kernel (``body_losses``).
 """
 from __future__ import annotations
 
@@ -26,16 +27,54 @@ from typing import Any
 import torch
 import warp as wp
 
-from coin_warp.kernels.launching import check_float_like, launch
+from coin_warp.kernels.launching import check_float_like, element_kinds, launch
 from coin_warp.validate import InputError, check_range, check_tensor
+
+# Every backward here is hand-written: don't compile Warp's adjoints.
+wp.set_module_options({"enable_backward": False})
+
+
+@wp.func
+def keypoint_residual(
+    points: wp.array2d(dtype=Any),  # (N, K) vec3 world points [m]
+    keypoints: wp.array3d(dtype=Any),  # (N, K, 2) observed keypoints [px]
+    conf: wp.array2d(dtype=Any),  # (N, K) confidences
+    R: Any,  # mat33 frame n's world-to-camera rotation
+    t: Any,  # vec3 frame n's world-to-camera translation [m]
+    intr: Any,  # mat33 frame n's camera matrix
+    sigma: Any,  # Geman-McClure scale [px]
+    conf_threshold: Any,
+    near: Any,  # near plane [m]
+    n: int,  # frame
+    k: int,  # keypoint
+):
+    """Keypoint k of frame n: weight w, camera point Y, pixel residual (ru, rv), rho(e), d rho / d e.
+
+    A dropped keypoint (low confidence, or nearer than ``near``) has w = rho = 0 and is
+    never divided by its depth; its other values are placeholders.
+    """
+    zero = type(sigma)(0.0)
+    c = conf[n, k]
+    if c < conf_threshold or c <= zero:
+        return zero, t, zero, zero, zero, zero
+    Y = R * points[n, k] + t
+    if Y[2] < near:
+        return zero, Y, zero, zero, zero, zero
+    ru = intr[0, 0] * Y[0] / Y[2] + intr[0, 2] - keypoints[n, k, 0]
+    rv = intr[1, 1] * Y[1] / Y[2] + intr[1, 2] - keypoints[n, k, 1]
+    e = ru * ru + rv * rv
+    sigma2 = sigma * sigma
+    d = sigma2 + e
+    # rho(e), and its slope d rho / d e = sigma^4 / (sigma^2 + e)^2
+    return c, Y, ru, rv, sigma2 * e / d, sigma2 * sigma2 / (d * d)
 
 
 @wp.func
 def reprojection_frame(
-    points: wp.array3d(dtype=Any),  # (N, K, 3) world points [m]
-    rot: wp.array3d(dtype=Any),  # (N, 3, 3) world-to-camera rotations
-    trans: wp.array2d(dtype=Any),  # (N, 3) world-to-camera translations [m]
-    intrinsics: wp.array3d(dtype=Any),  # (N, 3, 3) per-frame or (1, 3, 3) shared camera matrices
+    points: wp.array2d(dtype=Any),  # (N, K) vec3 world points [m]
+    rot: wp.array(dtype=Any),  # (N,) mat33 world-to-camera rotations
+    trans: wp.array(dtype=Any),  # (N,) vec3 world-to-camera translations [m]
+    intrinsics: wp.array(dtype=Any),  # (N,) per-frame or (1,) shared mat33 camera matrices
     keypoints: wp.array3d(dtype=Any),  # (N, K, 2) observed keypoints [px]
     conf: wp.array2d(dtype=Any),  # (N, K) confidences
     sigma: Any,  # Geman-McClure scale [px]
@@ -44,39 +83,24 @@ def reprojection_frame(
     n: int,  # frame
 ):
     """Sum over frame n's keypoints of w rho(e)."""
-    zero = type(sigma)(0.0)
-    sigma2 = sigma * sigma
-    m = wp.min(n, intrinsics.shape[0] - 1)  # frame n's matrix, or the shared one
-    fx = intrinsics[m, 0, 0]
-    fy = intrinsics[m, 1, 1]
-    cx = intrinsics[m, 0, 2]
-    cy = intrinsics[m, 1, 2]
-    total = zero
+    R = rot[n]
+    t = trans[n]
+    intr = intrinsics[wp.min(n, intrinsics.shape[0] - 1)]  # frame n's matrix, or the shared one
+    total = type(sigma)(0.0)
     for k in range(points.shape[1]):
-        c = conf[n, k]
-        if c < conf_threshold or c <= zero:
-            continue
-        x0 = points[n, k, 0]
-        x1 = points[n, k, 1]
-        x2 = points[n, k, 2]
-        yx = rot[n, 0, 0] * x0 + rot[n, 0, 1] * x1 + rot[n, 0, 2] * x2 + trans[n, 0]
-        yy = rot[n, 1, 0] * x0 + rot[n, 1, 1] * x1 + rot[n, 1, 2] * x2 + trans[n, 1]
-        yz = rot[n, 2, 0] * x0 + rot[n, 2, 1] * x1 + rot[n, 2, 2] * x2 + trans[n, 2]
-        if yz < near:
-            continue
-        ru = fx * yx / yz + cx - keypoints[n, k, 0]
-        rv = fy * yy / yz + cy - keypoints[n, k, 1]
-        e = ru * ru + rv * rv
-        total += c * sigma2 * e / (sigma2 + e)
+        w, Y, ru, rv, rho, slope = keypoint_residual(
+            points, keypoints, conf, R, t, intr, sigma, conf_threshold, near, n, k
+        )
+        total += w * rho
     return total
 
 
 @wp.func
 def reprojection_frame_grad(
-    points: wp.array3d(dtype=Any),  # (N, K, 3)
-    rot: wp.array3d(dtype=Any),  # (N, 3, 3)
-    trans: wp.array2d(dtype=Any),  # (N, 3)
-    intrinsics: wp.array3d(dtype=Any),  # (N or 1, 3, 3)
+    points: wp.array2d(dtype=Any),  # (N, K) vec3
+    rot: wp.array(dtype=Any),  # (N,) mat33
+    trans: wp.array(dtype=Any),  # (N,) vec3
+    intrinsics: wp.array(dtype=Any),  # (N or 1,) mat33
     keypoints: wp.array3d(dtype=Any),  # (N, K, 2)
     conf: wp.array2d(dtype=Any),  # (N, K)
     sigma: Any,
@@ -85,100 +109,47 @@ def reprojection_frame_grad(
     n: int,  # frame
     g: Any,  # upstream gradient of frame n's sum
     # outputs, added to (this frame's entries belong to the calling thread alone)
-    grad_points: wp.array3d(dtype=Any),  # (N, K, 3)
-    grad_rot: wp.array3d(dtype=Any),  # (N, 3, 3)
-    grad_trans: wp.array2d(dtype=Any),  # (N, 3)
+    grad_points: wp.array2d(dtype=Any),  # (N, K) vec3
+    grad_rot: wp.array(dtype=Any),  # (N,) mat33
+    grad_trans: wp.array(dtype=Any),  # (N,) vec3
 ):
     """Add the gradient of ``g * reprojection_frame(...)`` to frame n's points and camera."""
     zero = type(sigma)(0.0)
     two = type(sigma)(2.0)
-    sigma2 = sigma * sigma
-    m = wp.min(n, intrinsics.shape[0] - 1)  # frame n's matrix, or the shared one
-    fx = intrinsics[m, 0, 0]
-    fy = intrinsics[m, 1, 1]
-    cx = intrinsics[m, 0, 2]
-    cy = intrinsics[m, 1, 2]
-    r00 = rot[n, 0, 0]
-    r01 = rot[n, 0, 1]
-    r02 = rot[n, 0, 2]
-    r10 = rot[n, 1, 0]
-    r11 = rot[n, 1, 1]
-    r12 = rot[n, 1, 2]
-    r20 = rot[n, 2, 0]
-    r21 = rot[n, 2, 1]
-    r22 = rot[n, 2, 2]
+    R = rot[n]
+    t = trans[n]
+    intr = intrinsics[wp.min(n, intrinsics.shape[0] - 1)]
+    fx = intr[0, 0]
+    fy = intr[1, 1]
+    Rt = wp.transpose(R)
     # camera gradients, summed over the frame's keypoints in registers
-    gr00 = zero
-    gr01 = zero
-    gr02 = zero
-    gr10 = zero
-    gr11 = zero
-    gr12 = zero
-    gr20 = zero
-    gr21 = zero
-    gr22 = zero
-    gt0 = zero
-    gt1 = zero
-    gt2 = zero
+    gR = type(R)()
+    gt = type(t)()
     for k in range(points.shape[1]):
-        c = conf[n, k]
-        if c < conf_threshold or c <= zero:
+        w, Y, ru, rv, rho, slope = keypoint_residual(
+            points, keypoints, conf, R, t, intr, sigma, conf_threshold, near, n, k
+        )
+        if w == zero:
             continue
-        x0 = points[n, k, 0]
-        x1 = points[n, k, 1]
-        x2 = points[n, k, 2]
-        yx = r00 * x0 + r01 * x1 + r02 * x2 + trans[n, 0]
-        yy = r10 * x0 + r11 * x1 + r12 * x2 + trans[n, 1]
-        yz = r20 * x0 + r21 * x1 + r22 * x2 + trans[n, 2]
-        if yz < near:
-            continue
-        ru = fx * yx / yz + cx - keypoints[n, k, 0]
-        rv = fy * yy / yz + cy - keypoints[n, k, 1]
-        e = ru * ru + rv * rv
-        d = sigma2 + e
-        # d rho / d e = sigma^4 / (sigma^2 + e)^2, times d e / d r = 2 r
-        ge = g * c * sigma2 * sigma2 / (d * d) * two
+        # d rho / d e times d e / d r = 2 r
+        ge = g * w * slope * two
         gu = ge * ru
         gv = ge * rv
-        gyx = gu * fx / yz
-        gyy = gv * fy / yz
-        gyz = -(gu * fx * yx + gv * fy * yy) / (yz * yz)
+        gY = type(t)(gu * fx / Y[2], gv * fy / Y[2], -(gu * fx * Y[0] + gv * fy * Y[1]) / (Y[2] * Y[2]))
         # R^T gY for the point, gY X^T for the rotation, gY for the translation
-        grad_points[n, k, 0] = grad_points[n, k, 0] + r00 * gyx + r10 * gyy + r20 * gyz
-        grad_points[n, k, 1] = grad_points[n, k, 1] + r01 * gyx + r11 * gyy + r21 * gyz
-        grad_points[n, k, 2] = grad_points[n, k, 2] + r02 * gyx + r12 * gyy + r22 * gyz
-        gr00 += gyx * x0
-        gr01 += gyx * x1
-        gr02 += gyx * x2
-        gr10 += gyy * x0
-        gr11 += gyy * x1
-        gr12 += gyy * x2
-        gr20 += gyz * x0
-        gr21 += gyz * x1
-        gr22 += gyz * x2
-        gt0 += gyx
-        gt1 += gyy
-        gt2 += gyz
-    grad_rot[n, 0, 0] = grad_rot[n, 0, 0] + gr00
-    grad_rot[n, 0, 1] = grad_rot[n, 0, 1] + gr01
-    grad_rot[n, 0, 2] = grad_rot[n, 0, 2] + gr02
-    grad_rot[n, 1, 0] = grad_rot[n, 1, 0] + gr10
-    grad_rot[n, 1, 1] = grad_rot[n, 1, 1] + gr11
-    grad_rot[n, 1, 2] = grad_rot[n, 1, 2] + gr12
-    grad_rot[n, 2, 0] = grad_rot[n, 2, 0] + gr20
-    grad_rot[n, 2, 1] = grad_rot[n, 2, 1] + gr21
-    grad_rot[n, 2, 2] = grad_rot[n, 2, 2] + gr22
-    grad_trans[n, 0] = grad_trans[n, 0] + gt0
-    grad_trans[n, 1] = grad_trans[n, 1] + gt1
-    grad_trans[n, 2] = grad_trans[n, 2] + gt2
+        grad_points[n, k] = grad_points[n, k] + Rt * gY
+        gR = gR + wp.outer(gY, points[n, k])
+        gt = gt + gY
+    grad_rot[n] = grad_rot[n] + gR
+    grad_trans[n] = grad_trans[n] + gt
 
 
 @wp.kernel
 def reprojection_forward(
-    points: wp.array3d(dtype=Any),  # (N, K, 3)
-    rot: wp.array3d(dtype=Any),  # (N, 3, 3)
-    trans: wp.array2d(dtype=Any),  # (N, 3)
-    intrinsics: wp.array3d(dtype=Any),  # (N or 1, 3, 3)
+    points: wp.array2d(dtype=Any),  # (N, K) vec3
+    rot: wp.array(dtype=Any),  # (N,) mat33
+    trans: wp.array(dtype=Any),  # (N,) vec3
+    intrinsics: wp.array(dtype=Any),  # (N or 1,) mat33
     keypoints: wp.array3d(dtype=Any),  # (N, K, 2)
     conf: wp.array2d(dtype=Any),  # (N, K)
     sigma: Any,
@@ -193,10 +164,10 @@ def reprojection_forward(
 
 @wp.kernel
 def reprojection_backward(
-    points: wp.array3d(dtype=Any),  # (N, K, 3)
-    rot: wp.array3d(dtype=Any),  # (N, 3, 3)
-    trans: wp.array2d(dtype=Any),  # (N, 3)
-    intrinsics: wp.array3d(dtype=Any),  # (N or 1, 3, 3)
+    points: wp.array2d(dtype=Any),  # (N, K) vec3
+    rot: wp.array(dtype=Any),  # (N,) mat33
+    trans: wp.array(dtype=Any),  # (N,) vec3
+    intrinsics: wp.array(dtype=Any),  # (N or 1,) mat33
     keypoints: wp.array3d(dtype=Any),  # (N, K, 2)
     conf: wp.array2d(dtype=Any),  # (N, K)
     sigma: Any,
@@ -205,15 +176,20 @@ def reprojection_backward(
     grad_out: wp.array(dtype=Any),  # (1,) upstream gradient of the loss
     inv_frames: Any,  # 1 / N
     # outputs, zero-initialised
-    grad_points: wp.array3d(dtype=Any),  # (N, K, 3)
-    grad_rot: wp.array3d(dtype=Any),  # (N, 3, 3)
-    grad_trans: wp.array2d(dtype=Any),  # (N, 3)
+    grad_points: wp.array2d(dtype=Any),  # (N, K) vec3
+    grad_rot: wp.array(dtype=Any),  # (N,) mat33
+    grad_trans: wp.array(dtype=Any),  # (N,) vec3
 ):
     n = wp.tid()
     g = grad_out[0] * inv_frames
     reprojection_frame_grad(
         points, rot, trans, intrinsics, keypoints, conf, sigma, conf_threshold, near, n, g, grad_points, grad_rot, grad_trans
     )
+
+
+_CAMERA_KINDS = dict(rot="m", trans="v", intrinsics="m")
+element_kinds(reprojection_forward, points="v", **_CAMERA_KINDS)
+element_kinds(reprojection_backward, points="v", grad_points="v", grad_rot="m", grad_trans="v", **_CAMERA_KINDS)
 
 
 class _Reprojection(torch.autograd.Function):

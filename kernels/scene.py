@@ -34,8 +34,11 @@ from typing import Any
 import torch
 import warp as wp
 
-from coin_warp.kernels.launching import check_float_like, launch
+from coin_warp.kernels.launching import check_float_like, element_kinds, launch
 from coin_warp.validate import InputError, check_tensor
+
+# No gradient flows through the kernel (see above): don't compile Warp's adjoints.
+wp.set_module_options({"enable_backward": False})
 
 # A joint that cannot be projected (at or behind the camera) is moved this far away in the
 # image so that it is never the nearest joint and never widens the person's box.
@@ -44,9 +47,9 @@ _FAR_PX = wp.constant(1.0e30)
 
 @wp.kernel
 def hsr_statistics(
-    points: wp.array2d(dtype=Any),  # (P, 3) scene points [SLAM units]
-    rot_c2w: wp.array3d(dtype=Any),  # (T, 3, 3) SLAM camera-to-world rotations
-    centre: wp.array2d(dtype=Any),  # (T, 3) SLAM camera centres [SLAM units]
+    points: wp.array(dtype=Any),  # (P,) vec3 scene points [SLAM units]
+    rot_c2w: wp.array(dtype=Any),  # (T,) mat33 SLAM camera-to-world rotations
+    centre: wp.array(dtype=Any),  # (T,) vec3 SLAM camera centres [SLAM units]
     scale: wp.array(dtype=Any),  # (1,) s [m per SLAM unit]
     intrinsics: wp.array2d(dtype=Any),  # (T, 4) fx, fy, cx, cy [px]
     joints_uv: wp.array3d(dtype=Any),  # (T, J, 2) projected joints [px] (far away if unprojectable)
@@ -58,12 +61,14 @@ def hsr_statistics(
     near: Any,  # [m]
     # outputs
     counts: wp.array3d(dtype=wp.int32),  # (T, L, J) zero-initialised: active points per nearest joint
-    offsets: wp.array3d(dtype=Any),  # (T, L, 3) sum of (p - c_i) over active points
+    offsets: wp.array2d(dtype=Any),  # (T, L) vec3 sum of (p - c_i) over active points
 ):
     i, lane = wp.tid()
     lanes = counts.shape[1]
     s = scale[0]
-    zero = type(s)(0.0)
+    # its rows are the camera's axes in the world: T_i(p) = s R_i^T q, depth first (most points stop there)
+    world_to_camera = wp.transpose(rot_c2w[i])
+    c = centre[i]
     fx = intrinsics[i, 0]
     fy = intrinsics[i, 1]
     cx = intrinsics[i, 2]
@@ -72,22 +77,16 @@ def hsr_statistics(
     y0 = box[i, 1]
     x1 = box[i, 2]
     y1 = box[i, 3]
-    sum0 = zero
-    sum1 = zero
-    sum2 = zero
+    total = type(c)()
     for p in range(lane, points.shape[0], lanes):
         if seen[i, p] != wp.uint8(0):
             continue
-        q0 = points[p, 0] - centre[i, 0]
-        q1 = points[p, 1] - centre[i, 1]
-        q2 = points[p, 2] - centre[i, 2]
-        z = s * (rot_c2w[i, 0, 2] * q0 + rot_c2w[i, 1, 2] * q1 + rot_c2w[i, 2, 2] * q2)
+        q = points[p] - c
+        z = s * wp.dot(world_to_camera[2], q)
         if z < near:
             continue
-        x = s * (rot_c2w[i, 0, 0] * q0 + rot_c2w[i, 1, 0] * q1 + rot_c2w[i, 2, 0] * q2)
-        y = s * (rot_c2w[i, 0, 1] * q0 + rot_c2w[i, 1, 1] * q1 + rot_c2w[i, 2, 1] * q2)
-        u = fx * x / z + cx
-        v = fy * y / z + cy
+        u = fx * (s * wp.dot(world_to_camera[0], q)) / z + cx
+        v = fy * (s * wp.dot(world_to_camera[1], q)) / z + cy
         if use_mask != 0:
             col = int(wp.floor(u))
             row = int(wp.floor(v))
@@ -110,12 +109,11 @@ def hsr_statistics(
         if z < joints_z[i, best]:
             # this thread owns counts[i, lane, :]: a plain read-modify-write, not an atomic
             counts[i, lane, best] = counts[i, lane, best] + 1
-            sum0 += q0
-            sum1 += q1
-            sum2 += q2
-    offsets[i, lane, 0] = sum0
-    offsets[i, lane, 1] = sum1
-    offsets[i, lane, 2] = sum2
+            total = total + q
+    offsets[i, lane] = total
+
+
+element_kinds(hsr_statistics, points="v", rot_c2w="m", centre="v", offsets="v")
 
 
 def intrinsics_vector(K: torch.Tensor, frames: tuple[int, ...], *, finite: bool = True) -> torch.Tensor:

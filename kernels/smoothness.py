@@ -1,7 +1,8 @@
 """Lsmooth: temporal smoothness as squared second differences (accelerations) of any trajectory.
 
 For window b, frame t and features x (joints flattened to J*3 values, or a camera's
-rotation entries and centre):
+rotation entries and centre; the fused ``body_losses`` reads the joints as J vec3s, the same
+sum):
 
     a_t = x_{t+1} - 2 x_t + x_{t-1}                        (1 <= t <= T-2)
     Lsmooth = 1 / (B (T - 2)) sum_b sum_t |a_t|^2
@@ -20,64 +21,66 @@ import warp as wp
 from coin_warp.kernels.launching import check_float_like, launch
 from coin_warp.validate import InputError, check_tensor
 
+# Every backward here is hand-written: don't compile Warp's adjoints.
+wp.set_module_options({"enable_backward": False})
+
 
 @wp.func
-def _accel(x: wp.array3d(dtype=Any), n: int, t: int, window: int, a: int, c: int):
-    """a_t of feature (a, c) at flattened frame n (frame t of its window), zero outside 1..T-2."""
-    acc = type(x[n, a, c])(0.0)
+def _accel(x: wp.array2d(dtype=Any), n: int, t: int, window: int, a: int):
+    """a_t of feature a at flattened frame n (frame t of its window), zero outside 1..T-2."""
     if t >= 1 and t + 1 < window:
-        acc = x[n + 1, a, c] - type(acc)(2.0) * x[n, a, c] + x[n - 1, a, c]
-    return acc
+        here = x[n, a]
+        return x[n + 1, a] - (here + here) + x[n - 1, a]  # here + here = 2 x_t, exactly
+    return type(x[0, 0])(0.0)  # frame 0 is always there; only its type is used
+
+
+# |a|^2 of one feature: a scalar, or a vec3 (the body's joints)
+@wp.func
+def _norm2(a: wp.Float):
+    return a * a
+
+
+@wp.func
+def _norm2(a: wp.types.vector(length=3, dtype=wp.Float)):  # noqa: F811  (a Warp overload of the above)
+    return wp.dot(a, a)
 
 
 @wp.func
 def smoothness_frame(
-    x: wp.array3d(dtype=Any),  # (B*T, A, C) features (e.g. joints: A = J, C = 3), windows flattened
+    x: wp.array2d(dtype=Any),  # (B*T, A) features (scalars, or vec3 joints), windows flattened; A >= 1
     n: int,  # flattened frame b*T + t
     t: int,  # frame within its window
     window: int,  # T
 ):
     """|a_t|^2 over all features of frame n."""
-    total = type(x[n, 0, 0])(0.0)
-    for a in range(x.shape[1]):
-        for c in range(x.shape[2]):
-            acc = _accel(x, n, t, window, a, c)
-            total += acc * acc
+    total = _norm2(_accel(x, n, t, window, 0))
+    for a in range(1, x.shape[1]):
+        total += _norm2(_accel(x, n, t, window, a))
     return total
 
 
 @wp.func
 def smoothness_frame_grad(
-    x: wp.array3d(dtype=Any),  # (B*T, A, C)
+    x: wp.array2d(dtype=Any),  # (B*T, A) scalars or vec3
     n: int,
     t: int,
     window: int,
     g: Any,  # upstream gradient of every frame's term
     # outputs, added to (frame n's entries belong to the calling thread alone)
-    grad_x: wp.array3d(dtype=Any),  # (B*T, A, C)
+    grad_x: wp.array2d(dtype=Any),  # (B*T, A), like x
 ):
     """Add d/dx_t = 2 g (a_{t-1} - 2 a_t + a_{t+1}) for frame n, gathered (no atomics)."""
-    two = type(g)(2.0)
-    # which of the three accelerations touching x_t exist (1 <= index <= T-2): loop-invariant
-    has_prev = t >= 2 and t < window
-    has_cur = t >= 1 and t + 1 < window
-    has_next = t + 2 < window
+    two_g = type(g)(2.0) * g
     for a in range(x.shape[1]):
-        for c in range(x.shape[2]):
-            here = x[n, a, c]
-            total = type(g)(0.0)
-            if has_prev:
-                total += here - two * x[n - 1, a, c] + x[n - 2, a, c]
-            if has_cur:
-                total -= two * (x[n + 1, a, c] - two * here + x[n - 1, a, c])
-            if has_next:
-                total += x[n + 2, a, c] - two * x[n + 1, a, c] + here
-            grad_x[n, a, c] = grad_x[n, a, c] + two * g * total
+        # the three accelerations touching x_t; _accel is zero where one does not exist
+        cur = _accel(x, n, t, window, a)
+        total = _accel(x, n - 1, t - 1, window, a) - (cur + cur) + _accel(x, n + 1, t + 1, window, a)
+        grad_x[n, a] = grad_x[n, a] + two_g * total
 
 
 @wp.kernel
 def smoothness_forward(
-    x: wp.array3d(dtype=Any),  # (B*T, A, C)
+    x: wp.array2d(dtype=Any),  # (B*T, A) scalar features
     window: int,  # T
     # outputs
     frame_loss: wp.array(dtype=Any),  # (B*T,)
@@ -88,12 +91,12 @@ def smoothness_forward(
 
 @wp.kernel
 def smoothness_backward(
-    x: wp.array3d(dtype=Any),  # (B*T, A, C)
+    x: wp.array2d(dtype=Any),  # (B*T, A)
     window: int,
     grad_out: wp.array(dtype=Any),  # (1,) upstream gradient of the loss
     inv_frames: Any,  # 1 / (B (T-2))
     # outputs, zero-initialised
-    grad_x: wp.array3d(dtype=Any),  # (B*T, A, C)
+    grad_x: wp.array2d(dtype=Any),  # (B*T, A)
 ):
     n = wp.tid()
     smoothness_frame_grad(x, n, n % window, window, grad_out[0] * inv_frames, grad_x)
@@ -106,7 +109,7 @@ class _Smoothness(torch.autograd.Function):
     def forward(ctx, x):
         nb, nt, nd = x.shape
         frame_loss = torch.empty(nb * nt, dtype=x.dtype, device=x.device)
-        launch(smoothness_forward, nb * nt, [x.reshape(nb * nt, nd, 1), nt, frame_loss], x)
+        launch(smoothness_forward, nb * nt, [x.reshape(nb * nt, nd), nt, frame_loss], x)
         ctx.save_for_backward(x)
         return frame_loss.sum() / (nb * (nt - 2))
 
@@ -117,8 +120,8 @@ class _Smoothness(torch.autograd.Function):
         grad_x = torch.zeros_like(x)
         launch(
             smoothness_backward, nb * nt,
-            [x.reshape(nb * nt, nd, 1), nt, grad_out.reshape(1).contiguous(), 1.0 / (nb * (nt - 2)),
-             grad_x.reshape(nb * nt, nd, 1)],
+            [x.reshape(nb * nt, nd), nt, grad_out.reshape(1).contiguous(), 1.0 / (nb * (nt - 2)),
+             grad_x.reshape(nb * nt, nd)],
             x,
         )  # fmt: skip
         return grad_x

@@ -64,6 +64,30 @@ def test_separate_keypoint_points_and_finite_differences(device):
     torch.testing.assert_close(values, expected)
 
 
+def test_shared_points_windows_and_per_frame_cameras_finite_differences(device):
+    # the 2D keypoints are the joints (one gradient buffer for both terms), two windows of 4
+    # frames (contact and smoothness stop at the window's edge), a camera matrix per frame
+    d = body_problem(8, device, dtype=torch.float64)
+    X, R, t, c = (v.reshape(2, 4, *v.shape[2:]).detach().requires_grad_() for v in _leaves(d))
+    names = ("keypoints", "kp_conf", "joints3d", "j3d_conf")
+    kp, conf, j3d, j3d_conf = (d[k].reshape(2, 4, *d[k].shape[2:]) for k in names)
+    K = d["K"].expand(2, 4, 3, 3).clone()
+    K[1, :, 0, 0] = 900.0
+    w = torch.tensor([1e-4, 1.0, 1.0, 1.0], dtype=torch.float64, device=device)
+
+    def fn(X, R, t, c):
+        return (w * body_losses(X, R, t, K, kp, conf, j3d, j3d_conf, c, check_values=False)).sum()
+
+    assert torch.autograd.gradcheck(fn, (X, R, t, c))
+    expected = torch.stack([
+        ref.reprojection_loss(X, R, t, K, kp, conf),
+        ref.joints3d_loss(X, j3d, j3d_conf, rotation=R),
+        ref.contact_loss(X, c),
+        ref.smoothness_loss(X),
+    ])  # fmt: skip
+    torch.testing.assert_close(body_losses(X, R, t, K, kp, conf, j3d, j3d_conf, c), expected)
+
+
 def test_bad_input_is_rejected(device):
     d = body_problem(5, device)
     args = [d[k] for k in ("joints", "R", "t", "K", "keypoints", "kp_conf", "joints3d", "j3d_conf", "contact")]
