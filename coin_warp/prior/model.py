@@ -84,11 +84,25 @@ class MotionPrior(torch.nn.Module):
         return MotionParams(go, motion.body_pose, transl, motion.contacts)
 
 
-def save_prior(prior: MotionPrior, directory: str | os.PathLike) -> Path:
-    """Write prior.safetensors + prior.json into ``directory``; returns the directory."""
+WEIGHT_DTYPES = {"float32": torch.float32, "float16": torch.float16}
+
+
+def save_prior(prior: MotionPrior, directory: str | os.PathLike, *, weights_dtype: str = "float32") -> Path:
+    """Write prior.safetensors + prior.json into ``directory``; returns the directory.
+
+    ``weights_dtype="float16"`` stores the network's weights at half size (the shipped prior:
+    its predictions move by ~1e-3 relative, far below its own error); they load as float32.
+    The normalisation statistics always stay float32.
+    """
+    if weights_dtype not in WEIGHT_DTYPES:
+        raise InputError(f"weights_dtype: expected one of {tuple(WEIGHT_DTYPES)}, got {weights_dtype!r}")
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
-    tensors = {f"denoiser.{k}": v.detach().float().cpu().contiguous() for k, v in prior.denoiser.state_dict().items()}
+    dtype = WEIGHT_DTYPES[weights_dtype]
+    tensors = {
+        f"denoiser.{k}": (v.detach().to(dtype) if v.is_floating_point() else v.detach()).cpu().contiguous()
+        for k, v in prior.denoiser.state_dict().items()
+    }
     tensors.update({f"normalizer.{k}": v.cpu().contiguous() for k, v in prior.normalizer.tensors().items()})
     save_file(tensors, str(directory / WEIGHTS_FILE))
     config = {
@@ -98,6 +112,7 @@ def save_prior(prior: MotionPrior, directory: str | os.PathLike) -> Path:
         "denoiser": prior.denoiser.config.to_dict(),
         "control": None if prior.denoiser.control is None else {"copied_blocks": prior.denoiser.control.copied_blocks},
         "schedule": {"num_steps": prior.schedule.num_steps, "kind": prior.schedule.kind},
+        "weights_dtype": weights_dtype,
         "info": prior.info,
     }
     (directory / CONFIG_FILE).write_text(json.dumps(config, indent=2))

@@ -46,6 +46,9 @@ def test_shipped_prior_loads_when_present():
         pytest.skip("no shipped weights in this checkout")
     prior = model.load_default_prior()
     assert prior.has_control and prior.window == 128
+    # the shipped weights: the GPU preset, stored at half size (package <= 50 MB)
+    assert prior.info["preset"] == "gpu" and prior.info["device"] == "cuda"
+    assert (model.DEFAULT_WEIGHTS_DIR / model.WEIGHTS_FILE).stat().st_size < 50e6
 
 
 def test_motion_statistics_see_planted_and_skating_feet():

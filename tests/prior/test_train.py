@@ -8,7 +8,7 @@ from safetensors.torch import load_file
 
 from coin_warp.geometry.rotations import axis_angle_to_matrix
 from coin_warp.motion import MotionParams
-from coin_warp.prior import load_prior, sample
+from coin_warp.prior import load_prior, sample, save_prior
 from coin_warp.prior import train as train_module
 from coin_warp.prior.train import LOG_JSON, LOSS_PNG, split_clips, train_prior
 from coin_warp.prior.train_config import preset
@@ -55,6 +55,24 @@ def test_save_load_round_trip(trained):
         assert torch.equal(loaded.denoiser(x, 10, c, m), prior.denoiser(x, 10, c, m))
     tensors = load_file(str(out / "prior.safetensors"))
     assert all(v.dtype == torch.float32 for v in tensors.values())
+
+
+def test_half_size_weights_load_as_float32_and_predict_alike(trained, tmp_path):
+    out, prior = trained
+    save_prior(load_prior(out), tmp_path, weights_dtype="float16")
+    tensors = load_file(str(tmp_path / "prior.safetensors"))
+    assert all(v.dtype == torch.float16 for k, v in tensors.items() if k.startswith("denoiser.") and v.is_floating_point())
+    assert tensors["normalizer.mean"].dtype == torch.float32
+    assert json.loads((tmp_path / "prior.json").read_text())["weights_dtype"] == "float16"
+    half = load_prior(tmp_path)
+    assert all(p.dtype == torch.float32 for p in half.denoiser.parameters())
+    x = torch.randn(2, 32, 151)
+    c, m = torch.randn_like(x), (torch.rand_like(x) > 0.5).float()
+    with torch.no_grad():
+        a, b = prior.denoiser(x, 10, c, m), half.denoiser(x, 10, c, m)
+    assert not torch.equal(a, b) and ((a - b).norm() / a.norm()) < 1e-2
+    with pytest.raises(InputError, match="weights_dtype"):
+        save_prior(prior, tmp_path, weights_dtype="int8")
 
 
 def test_resume_continues_the_step_count_and_matches_an_uninterrupted_run(clips, tmp_path, monkeypatch):
