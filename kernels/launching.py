@@ -11,6 +11,7 @@ and kernels.
 from __future__ import annotations
 
 import functools
+import threading
 from typing import Any, Sequence
 
 import torch
@@ -107,22 +108,79 @@ def launch(kernel: wp.Kernel, dim: int | Sequence[int], args: Sequence[object], 
             they hold vec3/mat33 elements) or Python numbers.
         like: A tensor whose dtype picks the overload and whose device/stream runs the kernel.
     """
-    if isinstance(dim, int):
-        if dim == 0:
-            return
-    elif 0 in dim:
+    dims = (dim,) if isinstance(dim, int) else tuple(dim)
+    if 0 in dims:
         return
     device = like.device
     stream = None
     if device.type == "cuda":
         stream = _stream(device, torch.cuda.current_stream(device).cuda_stream)
-    wp.launch(
-        specialise(kernel, like.dtype),
-        dim=dim,
-        inputs=[as_warp(a, f) if isinstance(a, torch.Tensor) else a for a, f in zip(args, _folded_dims(kernel))],
-        device=_device(device),
-        stream=stream,
-    )
+    overload = specialise(kernel, like.dtype)
+    cache = _LAUNCHES.__dict__.setdefault("by_key", {})
+    key = (overload, device, dims)
+    recorded = cache.get(key)
+    if recorded is None:
+        if len(cache) >= _MAX_RECORDED:
+            cache.clear()
+        recorded = cache[key] = _RecordedLaunch(overload, dims, args, _folded_dims(kernel), _device(device))
+    else:
+        recorded.update(args)
+    recorded.command.launch(stream)
+
+
+# A launch through wp.launch re-packs every argument (~5 us each here; the loss kernels take
+# ~20).  So each (overload, device, grid) is recorded once as a wp.Launch and later calls
+# only rewrite the pointers, shapes and numbers that changed in its parameter block; CUDA
+# copies the block when the kernel is enqueued and a CPU launch runs synchronously, so
+# rewriting it after ``launch`` returns is safe.  One cache per thread: torch runs CUDA
+# backward passes on a worker thread of its own.
+_LAUNCHES = threading.local()
+_MAX_RECORDED = 512
+# the element strides of an element kind's trailing dimensions when they are packed
+_PACKED_STRIDES = {0: (), 1: (1,), 2: (3, 1)}
+
+
+class _RecordedLaunch:
+    def __init__(self, overload: wp.Kernel, dims: tuple, args: Sequence[object], folded: tuple, device) -> None:
+        if len(args) != len(overload.adj.args):
+            raise RuntimeError(f"{overload.key}: expected {len(overload.adj.args)} arguments, got {len(args)}")
+        self.folded = folded
+        self.ndims = tuple(a.type.ndim if wp.types.is_array(a.type) else None for a in overload.adj.args)
+        inputs = [as_warp(a, f) if isinstance(a, torch.Tensor) else a for a, f in zip(args, folded)]
+        self.command = wp.launch(overload, dim=dims, inputs=inputs, device=device, record_cmd=True)
+        self.seen = [self._layout(a, i) if isinstance(a, torch.Tensor) else a for i, a in enumerate(args)]
+
+    def _layout(self, tensor: torch.Tensor, index: int) -> tuple:
+        """(pointer, shape, strides) of ``tensor``, checked against the kernel's argument."""
+        ndim = tensor.dim() - self.folded[index]
+        label = self.command.kernel.adj.args[index].label
+        if ndim != self.ndims[index]:
+            raise RuntimeError(f"{self.command.kernel.key}: argument {label!r} expects {self.ndims[index]} dimension(s), got {ndim}")
+        if tensor.stride()[ndim:] != _PACKED_STRIDES[self.folded[index]]:
+            raise RuntimeError(f"{self.command.kernel.key}: argument {label!r} needs its vec3/mat33 elements packed (contiguous)")
+        return tensor.data_ptr(), tensor.shape, tensor.stride()
+
+    def update(self, args: Sequence[object]) -> None:
+        params = self.command.params
+        seen = self.seen
+        for i, a in enumerate(args):
+            if isinstance(a, torch.Tensor):
+                old = seen[i]
+                ptr, shape, strides = a.data_ptr(), a.shape, a.stride()
+                if ptr == old[0] and shape == old[1] and strides == old[2]:
+                    continue  # the common case in a loop: same buffers as last time
+                layout = self._layout(a, i)
+                slot = params[i + 1]
+                slot.data = ptr
+                if shape != old[1] or strides != old[2]:
+                    size = a.element_size()
+                    for d in range(self.ndims[i]):
+                        slot.shape[d] = shape[d]
+                        slot.strides[d] = strides[d] * size
+                seen[i] = layout
+            elif a != seen[i] or type(a) is not type(seen[i]):
+                self.command.set_param_at_index(i, a)
+                seen[i] = a
 
 
 def check_float_like(name: str, x: torch.Tensor, like: torch.Tensor) -> None:

@@ -1,0 +1,83 @@
+"""The recorded-launch fast path: later launches see new pointers, shapes, strides and numbers."""
+from __future__ import annotations
+
+import threading
+from typing import Any
+
+import pytest
+import torch
+import warp as wp
+
+from coin_warp.kernels.launching import element_kinds, launch
+
+
+@wp.kernel
+def _axpy_rows(x: wp.array2d(dtype=Any), a: Any, offset: int, out: wp.array2d(dtype=Any)):
+    i, j = wp.tid()
+    out[i, j] = a * x[i, j] + type(a)(offset)
+
+
+@wp.kernel
+def _rotate(R: wp.array(dtype=Any), v: wp.array(dtype=Any), out: wp.array(dtype=Any)):
+    i = wp.tid()
+    out[i] = R[i] * v[i]
+
+
+element_kinds(_rotate, R="m", v="v", out="v")
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_repeated_launches_follow_their_arguments(device, dtype):
+    g = torch.Generator().manual_seed(0)
+    for step in range(4):
+        x = torch.randn(5, 7, generator=g, dtype=dtype).to(device)
+        if step == 2:  # a strided view (a transposed copy's transpose) with the same shape
+            x = torch.randn(7, 5, generator=g, dtype=dtype).to(device).t()
+        out = torch.empty(5, 7, dtype=dtype, device=device)
+        a, offset = 0.5 + step, step - 1
+        launch(_axpy_rows, (5, 7), [x, a, offset, out], like=x)
+        torch.testing.assert_close(out, a * x + offset)
+
+
+def test_new_grid_and_vector_kinds(device):
+    g = torch.Generator().manual_seed(1)
+    for n in (3, 8, 3):
+        R = torch.linalg.qr(torch.randn(n, 3, 3, generator=g))[0].contiguous().to(device)
+        v = torch.randn(n, 3, generator=g).to(device)
+        out = torch.empty(n, 3, device=device)
+        launch(_rotate, n, [R, v, out], like=v)
+        torch.testing.assert_close(out, (R @ v[..., None])[..., 0])
+
+
+def test_wrong_dimensions_are_refused(device):
+    x = torch.zeros(4, device=device)
+    with pytest.raises(RuntimeError, match="expects 2 dimension"):
+        launch(_axpy_rows, (4, 1), [x, 1.0, 0, torch.zeros(4, 1, device=device)], like=x)
+    R = torch.zeros(2, 3, 3, device=device)
+    v = torch.zeros(2, 3, device=device)
+    launch(_rotate, 2, [R, v, torch.zeros(2, 3, device=device)], like=v)
+    with pytest.raises(RuntimeError, match="packed"):  # a column-major mat33 would be read transposed
+        launch(_rotate, 2, [R.transpose(1, 2), v, torch.zeros(2, 3, device=device)], like=v)
+
+
+def test_threads_launch_independently(device):
+    # Each thread has its own recorded launches: concurrent callers never share a parameter block.
+    errors: list[BaseException] = []
+
+    def work(seed: int) -> None:
+        try:
+            g = torch.Generator().manual_seed(seed)
+            for _ in range(20):
+                x = torch.randn(16, 4, generator=g).to(device)
+                out = torch.empty_like(x)
+                launch(_axpy_rows, (16, 4), [x, float(seed), seed, out], like=x)
+                torch.testing.assert_close(out, seed * x + seed)
+        except BaseException as e:  # noqa: BLE001 - reported below
+            errors.append(e)
+
+    threads = [threading.Thread(target=work, args=(s,)) for s in (1, 2, 3)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not errors, errors
