@@ -11,6 +11,7 @@ and kernels.
 from __future__ import annotations
 
 import functools
+import math
 import threading
 from typing import Any, Sequence
 
@@ -18,7 +19,11 @@ import torch
 import warp as wp
 
 from coin_warp.validate import InputError
-from coin_warp.warp_runtime import warp_device
+from coin_warp.warp_runtime import init_warp, warp_device
+
+# Every kernel module launches through here: initialise Warp (log level, kernel cache) before
+# the first stream lookup, which needs Warp's runtime.
+init_warp()
 
 SCALARS = {torch.float32: wp.float32, torch.float64: wp.float64}
 # (scalar, vec3, mat33) for each torch float dtype the kernels are built for.
@@ -122,7 +127,8 @@ def launch(kernel: wp.Kernel, dim: int | Sequence[int], args: Sequence[object], 
     if recorded is None:
         if len(cache) >= _MAX_RECORDED:
             cache.clear()
-        recorded = cache[key] = _RecordedLaunch(overload, dims, args, _folded_dims(kernel), _device(device))
+        block = _block_dim(math.prod(dims), device) if device.type == "cuda" else None
+        recorded = cache[key] = _RecordedLaunch(overload, dims, args, _folded_dims(kernel), _device(device), block)
     else:
         recorded.update(args)
     recorded.command.launch(stream)
@@ -140,14 +146,36 @@ _MAX_RECORDED = 512
 _PACKED_STRIDES = {0: (), 1: (1,), 2: (3, 1)}
 
 
+@functools.lru_cache(maxsize=None)
+def _multiprocessors(device: torch.device) -> int:
+    return torch.cuda.get_device_properties(device).multi_processor_count
+
+
+def _block_dim(threads: int, device: torch.device) -> int:
+    """Threads per CUDA block: Warp's 256, unless that leaves multiprocessors idle.
+
+    Many kernels here run a thread per frame: 1024 threads are 4 blocks of 256, i.e. 4 of an
+    H100's 132 multiprocessors, and such latency-bound threads then queue on those few.  The
+    largest of 256/128/64/32 that still gives every multiprocessor a block spreads them out
+    (only these four sizes: Warp builds a module per block size).
+    """
+    sms = _multiprocessors(device)
+    for block in (256, 128, 64):
+        if -(-threads // block) >= sms:
+            return block
+    return 32
+
+
 class _RecordedLaunch:
-    def __init__(self, overload: wp.Kernel, dims: tuple, args: Sequence[object], folded: tuple, device) -> None:
+    def __init__(
+        self, overload: wp.Kernel, dims: tuple, args: Sequence[object], folded: tuple, device, block_dim: int | None
+    ) -> None:
         if len(args) != len(overload.adj.args):
             raise RuntimeError(f"{overload.key}: expected {len(overload.adj.args)} arguments, got {len(args)}")
         self.folded = folded
         self.ndims = tuple(a.type.ndim if wp.types.is_array(a.type) else None for a in overload.adj.args)
         inputs = [as_warp(a, f) if isinstance(a, torch.Tensor) else a for a, f in zip(args, folded)]
-        self.command = wp.launch(overload, dim=dims, inputs=inputs, device=device, record_cmd=True)
+        self.command = wp.launch(overload, dim=dims, inputs=inputs, device=device, record_cmd=True, block_dim=block_dim)
         self.seen = [self._layout(a, i) if isinstance(a, torch.Tensor) else a for i, a in enumerate(args)]
 
     def _layout(self, tensor: torch.Tensor, index: int) -> tuple:

@@ -81,3 +81,30 @@ def test_threads_launch_independently(device):
     for t in threads:
         t.join()
     assert not errors, errors
+
+
+def test_a_loss_kernel_runs_first_in_a_fresh_process(device):
+    # The loss modules must initialise Warp themselves (the body kernels used to do it for them).
+    import subprocess
+    import sys
+
+    code = (
+        "import torch\n"
+        "from coin_warp.kernels.contact import contact_loss\n"
+        f"j = torch.randn(4, 24, 3, device='{device}', requires_grad=True)\n"
+        f"contact_loss(j, torch.ones(4, 4, device='{device}')).backward()\n"
+        "print('ok', bool(torch.isfinite(j.grad).all()))\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0 and "ok True" in done.stdout, done.stderr[-2000:]
+
+
+def test_block_size_spreads_small_grids_over_the_multiprocessors(monkeypatch):
+    from coin_warp.kernels import launching
+
+    monkeypatch.setattr(launching, "_multiprocessors", lambda device: 132)
+    cuda = torch.device("cuda")
+    assert launching._block_dim(1024, cuda) == 32  # a thread per frame: 32 blocks, not 4
+    assert launching._block_dim(24 * 1024, cuda) == 128  # (frame, joint): 192 blocks
+    assert launching._block_dim(1024 * 6890, cuda) == 256  # per vertex: Warp's default
+    assert launching._block_dim(1, cuda) == 32
