@@ -1,9 +1,9 @@
 """The shipped prior: prior.safetensors + prior.json (+ its training log).
 
-What is here now is an interim prior trained with the ``cpu`` preset with longer budgets (23 minutes
-on two CPU cores; prior.json's ``info`` says so): real weights, but small and undertrained.  Made by
-``python scripts/train_prior.py --preset cpu --out DIR --threads 2 --set backbone_budget_s=840
---set control_budget_s=540 --set backbone_steps=30000 --set control_steps=30000 --set corpus_clips=600``.  The
-``gpu`` preset (`python scripts/train_prior.py --preset gpu --out DIR`, about 7 minutes on
-an H100) is meant to replace it; copy DIR's prior.safetensors, prior.json and train_log.json here.
+Trained on an H100 with the ``gpu`` preset (width 256, 8 blocks, ControlNet-style branch over
+the first 4): ``bash scripts/gpu_train_prior.sh OUT --set backbone_budget_s=170 --set
+control_budget_s=140`` (170 s backbone + 140 s control branch on 1425 procedural clips;
+prior.json's ``info`` says so), weights stored as float16 and loaded as float32.  Its quality
+report is in docs/prior/ (docs/prior.md has the tables).  To replace it, unpack OUT as that
+script says and copy prior.safetensors, prior.json and train_log.json here.
 """
