@@ -2,6 +2,7 @@
 # The CUDA half of coin-warp's checks, for a machine with a GPU: every CUDA test case (they
 # skip on CPU-only machines) and the body and loss benchmarks on the GPU, with logs and JSON
 # written into the folder given (default: bench-results).  Usage: bash scripts/cuda_check.sh [OUT]
+# Through the device tool: stage Warp with scripts/gpu_stage_pieces.sh (its header has the calls).
 set -uo pipefail
 out=${1:-bench-results}
 mkdir -p "$out"
