@@ -14,5 +14,5 @@ tests=${PIPESTATUS[0]}
 python3 -m coin_warp.cli bench body --device cuda --out "$out/body-cuda.json" 2>&1 | tee "$out/bench-body.log"
 python3 scripts/profile_body.py --device cuda --out "$out/profile-body.txt" > /dev/null 2>&1
 python3 scripts/profile_body.py --case losses --device cuda --out "$out/profile-losses.txt" > /dev/null 2>&1
-python3 -m coin_warp.cli bench losses --device cuda --out "$out/losses-cuda.json" 2>&1 | tee "$out/bench-losses.log"
+python3 -m coin_warp.cli bench losses --device cuda --graphs --out "$out/losses-cuda.json" 2>&1 | tee "$out/bench-losses.log"
 exit "$tests"

@@ -21,4 +21,7 @@ def register(sub) -> None:
         p.add_argument("--quick", action="store_true", help="small sizes only (a smoke run)")
         if name == "body":
             p.add_argument("--model", help="an SMPL model file or folder (default: the built-in body)")
+        if name == "losses":
+            p.add_argument("--graphs", action="store_true",
+                           help="on CUDA also time the fused body terms (both sides) replayed as CUDA graphs")
         p.set_defaults(run=lambda args, module=module: importlib.import_module(module).run(args))

@@ -5,7 +5,9 @@ batches them): L2D, L3D, Lcontact, Lsmooth (joints, camera), the four body terms
 (``body_all``: the fused kernel pair; ``body_all_separate``: the four standalone kernels), and
 L_HSR at P = 10k and 50k scene points (plus T = 2000, P = 50k on CUDA). The kernels run with
 ``check_values=False``, as the fitter calls them (observations are validated once on load);
-the references check nothing either.
+the references check nothing either.  ``--graphs`` adds, on CUDA, the fused body terms and
+their reference each captured once as a CUDA graph and replayed (what a fitting loop with
+static buffers could do): the GPU work alone, without Python, autograd or launch costs.
 """
 from __future__ import annotations
 
@@ -151,6 +153,29 @@ def _hsr_case(frames: int, points: int, device: str):
     return _fwd_bwd(ours, leaves), _fwd_bwd(reference, leaves)
 
 
+def graph_replay(step) -> "callable":
+    """``step`` captured as a CUDA graph (after warm-up on a side stream); returns its replay."""
+    side = torch.cuda.Stream()
+    side.wait_stream(torch.cuda.current_stream())
+    with torch.cuda.stream(side):
+        for _ in range(3):  # loads every module and records every launch before capture
+            step()
+    torch.cuda.current_stream().wait_stream(side)
+    graph = torch.cuda.CUDAGraph()
+    with torch.cuda.graph(graph):
+        step()
+    return graph.replay
+
+
+def _graph_rows(frames: int, device: str, timing: dict):
+    """(name, ours, reference) median seconds of the fused body terms replayed as CUDA graphs."""
+    for name, ours, reference in _body_cases(frames, device):
+        if name == "body_all":
+            yield "body_all, CUDA graph", median_time(graph_replay(ours), device, **timing), median_time(
+                graph_replay(reference), device, **timing
+            )
+
+
 def _devices(args) -> list[str]:
     present = available_devices()
     wanted = args.device or present
@@ -176,6 +201,12 @@ def run(args) -> int:
                     name, device, dict(T=frames, windows=nb),
                     median_time(ours, device, **timing), median_time(reference, device, **timing), REFERENCE,
                 ))  # fmt: skip
+            if device.startswith("cuda") and getattr(args, "graphs", False):
+                try:
+                    for name, ours_s, reference_s in _graph_rows(frames, device, timing):
+                        report.add(BenchRow(name, device, dict(T=frames, windows=nb), ours_s, reference_s, REFERENCE))
+                except RuntimeError as error:  # capture is best effort: say why and go on
+                    print(f"CUDA graph capture failed: {error}")
             sizes = [(frames, p) for p in scene_points]
             if device.startswith("cuda") and not quick:
                 sizes.append((2000, 50_000))
