@@ -22,17 +22,22 @@ import torch
 import warp as wp
 
 from coin_warp.body.skeleton import CONTACT_JOINTS
-from coin_warp.kernels.contact import contact_frame, contact_frame_grad, contact_index
-from coin_warp.kernels.joints3d import joints3d_frame, joints3d_frame_grad
+from coin_warp.kernels.contact import contact_frame, contact_frame_grad, contact_index, contact_label_grad, joint_step
+from coin_warp.kernels.joints3d import joint_residual, joints3d_frame, joints3d_frame_grad
 from coin_warp.kernels.launching import check_float_like, element_kinds, launch
-from coin_warp.kernels.reprojection import camera_matrices, reprojection_frame, reprojection_frame_grad
-from coin_warp.kernels.smoothness import smoothness_frame, smoothness_frame_grad
+from coin_warp.kernels.reprojection import (
+    camera_matrices, keypoint_camera_grad, keypoint_residual, reprojection_frame, reprojection_frame_grad,
+)  # fmt: skip
+from coin_warp.kernels.smoothness import acceleration, accel_grad, norm2, smoothness_frame, smoothness_frame_grad
 from coin_warp.validate import InputError, check_range, check_tensor
 
 # Every backward here is hand-written: don't compile Warp's adjoints.
 wp.set_module_options({"enable_backward": False})
 
 BODY_TERMS = ("2d", "3d", "contact", "smooth")
+# Thread layouts of the fused pair; "per_frame" stays the default until the GPU benchmark has
+# compared them (bench losses reports both).
+STRATEGIES = ("per_frame", "per_lane")
 
 
 @wp.kernel
@@ -109,29 +114,180 @@ def body_losses_backward(
     smoothness_frame_grad(joints, n, t, window, grad_out[3] * inv_accels, grad_joints)
 
 
+# ---------------------------------------------------------------- a thread per (frame, lane)
+# Lane l of frame n is keypoint l (L2D) and joint l (L3D, contact, smoothness).  The per-frame
+# kernels above run N threads that each loop over the frame: on a GPU at T = 1024 that is a
+# few thousand latency-bound threads; these run N x max(K, J).
+
+
+@wp.func
+def contact_label_of(contact_joints: wp.array(dtype=wp.int32), j: int):
+    """The contact label on joint j, or -1."""
+    label = int(-1)
+    for k in range(contact_joints.shape[0]):
+        if contact_joints[k] == j:
+            label = k
+    return label
+
+
+@wp.kernel
+def body_losses_lane_forward(
+    keypoints_world: wp.array2d(dtype=Any),  # (N, K) vec3
+    rot: wp.array(dtype=Any),  # (N,) mat33
+    trans: wp.array(dtype=Any),  # (N,) vec3
+    intrinsics: wp.array(dtype=Any),  # (N or 1,) mat33
+    keypoints2d: wp.array3d(dtype=Any),  # (N, K, 2)
+    keypoints_conf: wp.array2d(dtype=Any),  # (N, K)
+    sigma: Any,
+    conf_threshold: Any,
+    near: Any,
+    joints: wp.array2d(dtype=Any),  # (N, J) vec3
+    joints3d: wp.array2d(dtype=Any),  # (N, J) vec3
+    joints3d_conf: wp.array2d(dtype=Any),  # (N, J)
+    root: int,
+    contact: wp.array2d(dtype=Any),  # (N, C)
+    contact_joints: wp.array(dtype=wp.int32),  # (C,)
+    window: int,
+    inv_frames: Any,
+    inv_pairs: Any,
+    inv_accels: Any,
+    # outputs
+    lane_terms: wp.array3d(dtype=Any),  # (N, max(K, J), 4) each lane's normalised share of each term
+):
+    n, l = wp.tid()
+    t = n % window
+    zero = type(sigma)(0.0)
+    v2d = zero
+    if l < keypoints_world.shape[1]:
+        intr = intrinsics[wp.min(n, intrinsics.shape[0] - 1)]
+        w, Y, ru, rv, rho, slope = keypoint_residual(
+            keypoints_world, keypoints2d, keypoints_conf, rot[n], trans[n], intr, sigma, conf_threshold, near, n, l
+        )
+        v2d = w * rho
+    v3d = zero
+    vc = zero
+    vs = zero
+    if l < joints.shape[1]:
+        o, d = joint_residual(joints, joints3d, rot[n], root, n, l)
+        v3d = joints3d_conf[n, l] * wp.dot(d, d)
+        vs = norm2(acceleration(joints, n, t, window, l))
+        k = contact_label_of(contact_joints, l)
+        if k >= 0 and t + 1 < window:
+            step = joint_step(joints, n, l)
+            vc = contact[n, k] * contact[n + 1, k] * wp.dot(step, step)
+    lane_terms[n, l, 0] = inv_frames * v2d
+    lane_terms[n, l, 1] = inv_frames * v3d
+    lane_terms[n, l, 2] = inv_pairs * vc
+    lane_terms[n, l, 3] = inv_accels * vs
+
+
+@wp.kernel
+def body_losses_lane_backward(
+    keypoints_world: wp.array2d(dtype=Any),  # (N, K) vec3
+    rot: wp.array(dtype=Any),  # (N,) mat33
+    trans: wp.array(dtype=Any),  # (N,) vec3
+    intrinsics: wp.array(dtype=Any),  # (N or 1,) mat33
+    keypoints2d: wp.array3d(dtype=Any),  # (N, K, 2)
+    keypoints_conf: wp.array2d(dtype=Any),  # (N, K)
+    sigma: Any,
+    conf_threshold: Any,
+    near: Any,
+    joints: wp.array2d(dtype=Any),  # (N, J) vec3
+    joints3d: wp.array2d(dtype=Any),  # (N, J) vec3
+    joints3d_conf: wp.array2d(dtype=Any),  # (N, J)
+    root: int,
+    contact: wp.array2d(dtype=Any),  # (N, C)
+    contact_joints: wp.array(dtype=wp.int32),  # (C,)
+    window: int,
+    inv_frames: Any,
+    inv_pairs: Any,
+    inv_accels: Any,
+    grad_out: wp.array(dtype=Any),  # (4,)
+    shared_points: int,  # 1: the keypoints are the joints (K = J; one gradient buffer)
+    # outputs, zero-initialised
+    grad_keypoints_world: wp.array2d(dtype=Any),  # (N, K) vec3
+    grad_rot: wp.array(dtype=Any),  # (N,) mat33, summed over lanes by atomics
+    grad_trans: wp.array(dtype=Any),  # (N,) vec3, summed over lanes by atomics
+    grad_joints: wp.array2d(dtype=Any),  # (N, J) vec3
+    grad_contact: wp.array2d(dtype=Any),  # (N, C)
+):
+    # Each lane writes only its own keypoint, joint and contact label (gathering what its
+    # neighbours in time ask of it), except the camera, whose gradient sums over the frame.
+    n, l = wp.tid()
+    t = n % window
+    two = type(sigma)(2.0)
+    R = rot[n]
+    Rt = wp.transpose(R)
+    gR = type(R)()
+    gt = type(trans[n])()
+    g_point = type(trans[n])()
+    if l < keypoints_world.shape[1]:
+        intr = intrinsics[wp.min(n, intrinsics.shape[0] - 1)]
+        w, Y, ru, rv, rho, slope = keypoint_residual(
+            keypoints_world, keypoints2d, keypoints_conf, R, trans[n], intr, sigma, conf_threshold, near, n, l
+        )
+        if w != type(sigma)(0.0):
+            gY = keypoint_camera_grad((grad_out[0] * inv_frames) * w * slope * two, Y, ru, rv, intr[0, 0], intr[1, 1])
+            g_point = Rt * gY
+            gR = gR + wp.outer(gY, keypoints_world[n, l])
+            gt = gt + gY
+        if shared_points == 0:
+            grad_keypoints_world[n, l] = g_point
+    if l < joints.shape[1]:
+        g_joint = type(trans[n])()
+        if shared_points != 0:
+            g_joint = g_point
+        # L3D: this joint's offset; the root also takes minus every joint's
+        g3 = two * grad_out[1] * inv_frames
+        o, d = joint_residual(joints, joints3d, R, root, n, l)
+        gd = (g3 * joints3d_conf[n, l]) * d
+        g_joint = g_joint + Rt * gd
+        gR = gR + wp.outer(gd, o)
+        if l == root:
+            for j in range(joints.shape[1]):
+                oj, dj = joint_residual(joints, joints3d, R, root, n, j)
+                g_joint = g_joint - Rt * ((g3 * joints3d_conf[n, j]) * dj)
+        k = contact_label_of(contact_joints, l)
+        if k >= 0:
+            gc = grad_out[2] * inv_pairs
+            dc, dx = contact_label_grad(joints, contact, n, t, window, k, l)
+            grad_contact[n, k] = gc * dc
+            g_joint = g_joint + (two * gc) * dx
+        g_joint = g_joint + (two * grad_out[3] * inv_accels) * accel_grad(joints, n, t, window, l)
+        grad_joints[n, l] = g_joint
+    wp.atomic_add(grad_rot, n, gR)
+    wp.atomic_add(grad_trans, n, gt)
+
+
 _KINDS = dict(keypoints_world="v", rot="m", trans="v", intrinsics="m", joints="v", joints3d="v")
-element_kinds(body_losses_forward, **_KINDS)
-element_kinds(
-    body_losses_backward, grad_keypoints_world="v", grad_rot="m", grad_trans="v", grad_joints="v", **_KINDS
-)
+_GRAD_KINDS = dict(grad_keypoints_world="v", grad_rot="m", grad_trans="v", grad_joints="v")
+for _kernel in (body_losses_forward, body_losses_lane_forward):
+    element_kinds(_kernel, **_KINDS)
+for _kernel in (body_losses_backward, body_losses_lane_backward):
+    element_kinds(_kernel, **_GRAD_KINDS, **_KINDS)
 
 
 class _BodyLosses(torch.autograd.Function):
-    """Bridge: one forward launch (per-frame terms, then one torch.sum) and one backward launch."""
+    """Bridge: one forward launch (per-frame or per-lane terms, then one torch.sum) and one backward launch."""
 
     @staticmethod
     def forward(ctx, keypoints_world, rot, trans, joints, contact, constants, params):
         intrinsics, keypoints2d, keypoints_conf, joints3d, joints3d_conf, contact_joints = constants
         n = joints.shape[0]
-        frame_terms = torch.empty(n, 4, dtype=joints.dtype, device=joints.device)
         args = [
             keypoints_world, rot, trans, intrinsics, keypoints2d, keypoints_conf, params["sigma"],
             params["conf_threshold"], params["near"], joints, joints3d, joints3d_conf, params["root"], contact,
             contact_joints, params["window"], params["inv_frames"], params["inv_pairs"], params["inv_accels"],
         ]  # fmt: skip
-        launch(body_losses_forward, n, [*args, frame_terms], joints)
         ctx.save_for_backward(keypoints_world, rot, trans, joints, contact, *constants)
         ctx.params = params
+        if params["strategy"] == "per_lane":
+            lanes = max(keypoints_world.shape[1], joints.shape[1])
+            lane_terms = torch.empty(n, lanes, 4, dtype=joints.dtype, device=joints.device)
+            launch(body_losses_lane_forward, (n, lanes), [*args, lane_terms], joints)
+            return lane_terms.sum(dim=(0, 1))
+        frame_terms = torch.empty(n, 4, dtype=joints.dtype, device=joints.device)
+        launch(body_losses_forward, n, [*args, frame_terms], joints)
         return frame_terms.sum(dim=0)
 
     @staticmethod
@@ -152,7 +308,11 @@ class _BodyLosses(torch.autograd.Function):
             p["inv_frames"], p["inv_pairs"], p["inv_accels"], grad_out.contiguous(),
         ]  # fmt: skip
         grads = (grad_points, grad_rot, grad_trans, grad_joints, grad_contact)
-        launch(body_losses_backward, joints.shape[0], [*args, *grads], joints)
+        if p["strategy"] == "per_lane":
+            lanes = (joints.shape[0], max(keypoints_world.shape[1], joints.shape[1]))
+            launch(body_losses_lane_backward, lanes, [*args, int(shared), *grads], joints)
+        else:
+            launch(body_losses_backward, joints.shape[0], [*args, *grads], joints)
         return (None if shared else grad_points, grad_rot, grad_trans, grad_joints, grad_contact, None, None)
 
 
@@ -181,6 +341,7 @@ def body_losses(
     root: int = 0,
     contact_joints=CONTACT_JOINTS,
     check_values: bool = True,
+    strategy: str = "per_frame",
 ) -> torch.Tensor:
     """The four body terms at once: a (4,) tensor [L2D, L3D, Lcontact, Lsmooth] (``BODY_TERMS``).
 
@@ -199,6 +360,8 @@ def body_losses(
         root: root joint of L3D.
         contact_joints: C distinct joint indices.
         check_values: also check finiteness and ranges (a device sync on CUDA).
+        strategy: "per_frame" (a thread per frame) or "per_lane" (a thread per (frame,
+            keypoint/joint), for GPUs; same values and gradients up to rounding). STRATEGIES.
 
     Returns:
         (4,) tensor, differentiable w.r.t. joints_world, keypoints_world, R_w2c, t_w2c, contact.
@@ -230,6 +393,8 @@ def body_losses(
         raise InputError(f"joints_world: expected at least 3 frames per window (for accelerations), got {nt}")
     if not 0 <= root < nj:
         raise InputError(f"root: expected a joint index in [0, {nj}), got {root}")
+    if strategy not in STRATEGIES:
+        raise InputError(f"strategy: expected one of {STRATEGIES}, got {strategy!r}")
     if sigma <= 0 or near <= 0:
         raise InputError(f"sigma and near: expected positive values, got sigma={sigma}, near={near}")
     if check_values:
@@ -248,7 +413,7 @@ def body_losses(
     params = dict(
         sigma=float(sigma), conf_threshold=float(conf_threshold), near=float(near), root=int(root), window=nt,
         inv_frames=1.0 / n, inv_pairs=1.0 / (nb * (nt - 1)), inv_accels=1.0 / (nb * (nt - 2)),
-        shared_points=keypoints_world is None,
+        shared_points=keypoints_world is None, strategy=strategy,
     )  # fmt: skip
     flat_joints = joints_world.reshape(n, nj, 3).contiguous()
     return _BodyLosses.apply(

@@ -30,7 +30,7 @@ wp.set_module_options({"enable_backward": False})
 
 
 @wp.func
-def _step(joints: wp.array2d(dtype=Any), n: int, j: int):
+def joint_step(joints: wp.array2d(dtype=Any), n: int, j: int):
     """X_{n+1, j} - X_{n, j} (frames flattened: n + 1 is the next frame of the same window)."""
     return joints[n + 1, j] - joints[n, j]
 
@@ -48,9 +48,34 @@ def contact_frame(
     total = type(joints[n, 0][0])(0.0)  # J >= 1 is checked; C may be 0
     if t + 1 < window:
         for k in range(contact_joints.shape[0]):
-            d = _step(joints, n, contact_joints[k])
+            d = joint_step(joints, n, contact_joints[k])
             total += contact[n, k] * contact[n + 1, k] * wp.dot(d, d)
     return total
+
+
+@wp.func
+def contact_label_grad(
+    joints: wp.array2d(dtype=Any),  # (B*T, J) vec3
+    contact: wp.array2d(dtype=Any),  # (B*T, C)
+    n: int,
+    t: int,
+    window: int,
+    k: int,  # contact label
+    j: int,  # its joint
+):
+    """Label k at frame n, from the two steps X_n takes part in: d(term)/dc_n and
+    sum of w d (+ where X_n ends a step, - where it starts one; d(term)/dX_n = 2 of it)."""
+    gc = type(contact[n, k])(0.0)
+    gx = type(joints[n, j])()
+    if t > 0:  # the step n-1 -> n, where X_n is the end point
+        d = joint_step(joints, n - 1, j)
+        gc += contact[n - 1, k] * wp.dot(d, d)
+        gx = gx + (contact[n - 1, k] * contact[n, k]) * d
+    if t + 1 < window:  # the step n -> n+1, where X_n is the start point
+        d = joint_step(joints, n, j)
+        gc += contact[n + 1, k] * wp.dot(d, d)
+        gx = gx - (contact[n, k] * contact[n + 1, k]) * d
+    return gc, gx
 
 
 @wp.func
@@ -67,20 +92,10 @@ def contact_frame_grad(
     grad_contact: wp.array2d(dtype=Any),  # (B*T, C)
 ):
     """Add frame n's gradient, gathered from the two steps X_n takes part in (no atomics)."""
-    zero = type(g)(0.0)
     two_g = type(g)(2.0) * g
     for k in range(contact_joints.shape[0]):
         j = contact_joints[k]
-        gc = zero
-        gx = type(joints[n, j])()  # sum of w d over the two steps: + where X_n ends one, - where it starts one
-        if t > 0:  # the step n-1 -> n, where X_n is the end point
-            d = _step(joints, n - 1, j)
-            gc += contact[n - 1, k] * wp.dot(d, d)
-            gx = gx + (contact[n - 1, k] * contact[n, k]) * d
-        if t + 1 < window:  # the step n -> n+1, where X_n is the start point
-            d = _step(joints, n, j)
-            gc += contact[n + 1, k] * wp.dot(d, d)
-            gx = gx - (contact[n, k] * contact[n + 1, k]) * d
+        gc, gx = contact_label_grad(joints, contact, n, t, window, k, j)
         grad_contact[n, k] = grad_contact[n, k] + g * gc
         grad_joints[n, j] = grad_joints[n, j] + two_g * gx
 

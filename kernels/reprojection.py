@@ -70,6 +70,14 @@ def keypoint_residual(
 
 
 @wp.func
+def keypoint_camera_grad(ge: Any, Y: Any, ru: Any, rv: Any, fx: Any, fy: Any):
+    """dL/dY of a kept keypoint, given ge = dL/de (e = ru^2 + rv^2) and its camera point Y."""
+    gu = ge * ru
+    gv = ge * rv
+    return type(Y)(gu * fx / Y[2], gv * fy / Y[2], -(gu * fx * Y[0] + gv * fy * Y[1]) / (Y[2] * Y[2]))
+
+
+@wp.func
 def reprojection_frame(
     points: wp.array2d(dtype=Any),  # (N, K) vec3 world points [m]
     rot: wp.array(dtype=Any),  # (N,) mat33 world-to-camera rotations
@@ -131,11 +139,7 @@ def reprojection_frame_grad(
         )
         if w == zero:
             continue
-        # d rho / d e times d e / d r = 2 r
-        ge = g * w * slope * two
-        gu = ge * ru
-        gv = ge * rv
-        gY = type(t)(gu * fx / Y[2], gv * fy / Y[2], -(gu * fx * Y[0] + gv * fy * Y[1]) / (Y[2] * Y[2]))
+        gY = keypoint_camera_grad(g * w * slope * two, Y, ru, rv, fx, fy)
         # R^T gY for the point, gY X^T for the rotation, gY for the translation
         grad_points[n, k] = grad_points[n, k] + Rt * gY
         gR = gR + wp.outer(gY, points[n, k])

@@ -26,7 +26,7 @@ wp.set_module_options({"enable_backward": False})
 
 
 @wp.func
-def _accel(x: wp.array2d(dtype=Any), n: int, t: int, window: int, a: int):
+def acceleration(x: wp.array2d(dtype=Any), n: int, t: int, window: int, a: int):
     """a_t of feature a at flattened frame n (frame t of its window), zero outside 1..T-2."""
     if t >= 1 and t + 1 < window:
         here = x[n, a]
@@ -36,12 +36,12 @@ def _accel(x: wp.array2d(dtype=Any), n: int, t: int, window: int, a: int):
 
 # |a|^2 of one feature: a scalar, or a vec3 (the body's joints)
 @wp.func
-def _norm2(a: wp.Float):
+def norm2(a: wp.Float):
     return a * a
 
 
 @wp.func
-def _norm2(a: wp.types.vector(length=3, dtype=wp.Float)):  # noqa: F811  (a Warp overload of the above)
+def norm2(a: wp.types.vector(length=3, dtype=wp.Float)):  # noqa: F811  (a Warp overload of the above)
     return wp.dot(a, a)
 
 
@@ -53,10 +53,18 @@ def smoothness_frame(
     window: int,  # T
 ):
     """|a_t|^2 over all features of frame n."""
-    total = _norm2(_accel(x, n, t, window, 0))
+    total = norm2(acceleration(x, n, t, window, 0))
     for a in range(1, x.shape[1]):
-        total += _norm2(_accel(x, n, t, window, a))
+        total += norm2(acceleration(x, n, t, window, a))
     return total
+
+
+@wp.func
+def accel_grad(x: wp.array2d(dtype=Any), n: int, t: int, window: int, a: int):
+    """a_{t-1} - 2 a_t + a_{t+1} of feature a: d(sum |a|^2)/dx_t is twice it."""
+    # the three accelerations touching x_t; acceleration is zero where one does not exist
+    cur = acceleration(x, n, t, window, a)
+    return acceleration(x, n - 1, t - 1, window, a) - (cur + cur) + acceleration(x, n + 1, t + 1, window, a)
 
 
 @wp.func
@@ -72,10 +80,7 @@ def smoothness_frame_grad(
     """Add d/dx_t = 2 g (a_{t-1} - 2 a_t + a_{t+1}) for frame n, gathered (no atomics)."""
     two_g = type(g)(2.0) * g
     for a in range(x.shape[1]):
-        # the three accelerations touching x_t; _accel is zero where one does not exist
-        cur = _accel(x, n, t, window, a)
-        total = _accel(x, n - 1, t - 1, window, a) - (cur + cur) + _accel(x, n + 1, t + 1, window, a)
-        grad_x[n, a] = grad_x[n, a] + two_g * total
+        grad_x[n, a] = grad_x[n, a] + two_g * accel_grad(x, n, t, window, a)
 
 
 @wp.kernel

@@ -2,7 +2,8 @@
 
 Cases, per device and frame count T (windows of 128 frames where T allows, as the fitter
 batches them): L2D, L3D, Lcontact, Lsmooth (joints, camera), the four body terms together
-(``body_all``: the fused kernel pair; ``body_all_separate``: the four standalone kernels), and
+(``body_all``: the fused kernel pair; ``body_all_per_lane``: the same with a thread per
+(frame, keypoint/joint); ``body_all_separate``: the four standalone kernels), and
 L_HSR at P = 10k and 50k scene points (plus T = 2000, P = 50k on CUDA). The kernels run with
 ``check_values=False``, as the fitter calls them (observations are validated once on load);
 the references check nothing either.  ``--graphs`` adds, on CUDA, the fused body terms and
@@ -98,6 +99,10 @@ def _body_cases(frames: int, device: str):
     ours["body_all"] = lambda lib: lib.body_losses(
         X, R, t, d["K"], d["keypoints"], d["kp_conf"], d["joints3d"], d["j3d_conf"], c, **lib.fast
     ).sum()
+    # the same pair with a thread per (frame, keypoint/joint): for GPUs (the default stays per frame until measured)
+    ours["body_all_per_lane"] = lambda lib: lib.body_losses(
+        X, R, t, d["K"], d["keypoints"], d["kp_conf"], d["joints3d"], d["j3d_conf"], c, **lib.fast, **lib.per_lane
+    ).sum()
     for name, fn in ours.items():
         yield name, _fwd_bwd(lambda fn=fn: fn(_Kernels), (X, R, t)), _fwd_bwd(lambda fn=fn: fn(_References), (X, R, t))
 
@@ -107,6 +112,7 @@ class _Kernels:
 
     fast = dict(check_values=False)
     batched = dict(batched=True)
+    per_lane = dict(strategy="per_lane")
     reprojection_loss = staticmethod(reprojection_loss)
     joints3d_loss = staticmethod(joints3d_loss)
     contact_loss = staticmethod(contact_loss)
@@ -120,6 +126,7 @@ class _References:
 
     fast: dict = {}
     batched: dict = {}
+    per_lane: dict = {}
     reprojection_loss = staticmethod(ref.reprojection_loss)
     joints3d_loss = staticmethod(ref.joints3d_loss)
     contact_loss = staticmethod(ref.contact_loss)
@@ -170,8 +177,8 @@ def graph_replay(step) -> "callable":
 def _graph_rows(frames: int, device: str, timing: dict):
     """(name, ours, reference) median seconds of the fused body terms replayed as CUDA graphs."""
     for name, ours, reference in _body_cases(frames, device):
-        if name == "body_all":
-            yield "body_all, CUDA graph", median_time(graph_replay(ours), device, **timing), median_time(
+        if name in ("body_all", "body_all_per_lane"):
+            yield f"{name}, CUDA graph", median_time(graph_replay(ours), device, **timing), median_time(
                 graph_replay(reference), device, **timing
             )
 

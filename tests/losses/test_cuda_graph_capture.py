@@ -3,10 +3,11 @@ import pytest
 import torch
 
 from coin_warp.bench.losses import body_problem, graph_replay
-from coin_warp.kernels.body_losses import body_losses
+from coin_warp.kernels.body_losses import STRATEGIES, body_losses
 
 
-def test_fused_body_terms_replay_as_a_cuda_graph(device):
+@pytest.mark.parametrize("strategy", STRATEGIES)
+def test_fused_body_terms_replay_as_a_cuda_graph(device, strategy):
     if device == "cpu":
         pytest.skip("CUDA graphs need a GPU")
     d = body_problem(256, device)
@@ -15,7 +16,7 @@ def test_fused_body_terms_replay_as_a_cuda_graph(device):
     out = {}
 
     def step():
-        values = body_losses(X, R, t, *observed, check_values=False)
+        values = body_losses(X, R, t, *observed, check_values=False, strategy=strategy)
         out["values"] = values
         out["grads"] = torch.autograd.grad(values.sum(), (X, R, t))
 
@@ -24,7 +25,7 @@ def test_fused_body_terms_replay_as_a_cuda_graph(device):
         X.add_(0.01 * torch.randn_like(X))  # new inputs in the same buffers
     replay()
     torch.cuda.synchronize()
-    values = body_losses(X, R, t, *observed, check_values=False)
+    values = body_losses(X, R, t, *observed, check_values=False, strategy=strategy)
     grads = torch.autograd.grad(values.sum(), (X, R, t))
     torch.testing.assert_close(out["values"], values)
     for got, want in zip(out["grads"], grads):

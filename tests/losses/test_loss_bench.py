@@ -9,7 +9,9 @@ import pytest
 from coin_warp.bench.losses import run
 from coin_warp.validate import InputError
 
-CASES = {"l2d", "l3d", "contact", "smooth_joints", "smooth_camera", "body_all_separate", "body_all", "hsr"}
+CASES = {
+    "l2d", "l3d", "contact", "smooth_joints", "smooth_camera", "body_all_separate", "body_all", "body_all_per_lane", "hsr",
+}
 
 
 def test_quick_benchmark_writes_every_case(device, tmp_path, capsys):

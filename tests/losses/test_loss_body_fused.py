@@ -6,7 +6,7 @@ import torch
 
 from coin_warp.bench.losses import body_problem
 from coin_warp.fit import reference_losses as ref
-from coin_warp.kernels.body_losses import BODY_TERMS, body_losses
+from coin_warp.kernels.body_losses import BODY_TERMS, STRATEGIES, body_losses
 from coin_warp.validate import InputError
 
 from loss_helpers import matches_reference
@@ -26,14 +26,17 @@ def _reference_values(X, R, t, c, d, points=None):
     ])  # fmt: skip
 
 
+@pytest.mark.parametrize("strategy", STRATEGIES)
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 @pytest.mark.parametrize("frames", [7, 256])
-def test_each_term_matches_reference(device, dtype, frames):
+def test_each_term_matches_reference(device, dtype, frames, strategy):
     d = body_problem(frames, device, dtype=dtype)  # 256 frames: two windows of 128
     X, R, t, c = _leaves(d)
 
     def values():
-        return body_losses(X, R, t, d["K"], d["keypoints"], d["kp_conf"], d["joints3d"], d["j3d_conf"], c)
+        return body_losses(
+            X, R, t, d["K"], d["keypoints"], d["kp_conf"], d["joints3d"], d["j3d_conf"], c, strategy=strategy
+        )
 
     assert values().shape == (len(BODY_TERMS),)
     for i in range(len(BODY_TERMS)):
@@ -45,26 +48,33 @@ def test_each_term_matches_reference(device, dtype, frames):
     )
 
 
-def test_separate_keypoint_points_and_finite_differences(device):
+@pytest.mark.parametrize("strategy", STRATEGIES)
+@pytest.mark.parametrize("num_points", [10, 30])  # fewer and more keypoints than joints
+def test_separate_keypoint_points_and_finite_differences(device, strategy, num_points):
     d = body_problem(5, device, dtype=torch.float64)
     X, R, t, c = _leaves(d)
-    P = (X.detach()[..., :10, :] + 0.01).requires_grad_()
-    kp, conf = d["keypoints"][..., :10, :], d["kp_conf"][..., :10]
+    take = torch.arange(num_points, device=device) % X.shape[-2]
+    P = (X.detach()[..., take, :] + 0.01 * (1 + take[:, None] // X.shape[-2])).requires_grad_()
+    kp, conf = d["keypoints"][..., take, :], d["kp_conf"][..., take]
     w = torch.tensor([1e-4, 1.0, 1.0, 1.0], dtype=torch.float64, device=device)
 
     def fn(X, P, R, t, c):
         values = body_losses(
-            X, R, t, d["K"], kp, conf, d["joints3d"], d["j3d_conf"], c, keypoints_world=P, check_values=False
-        )
+            X, R, t, d["K"], kp, conf, d["joints3d"], d["j3d_conf"], c, keypoints_world=P, check_values=False,
+            strategy=strategy,
+        )  # fmt: skip
         return (w * values).sum()
 
     assert torch.autograd.gradcheck(fn, (X, P, R, t, c))
     expected = _reference_values(X, R, t, c, {**d, "keypoints": kp, "kp_conf": conf}, points=P)
-    values = body_losses(X, R, t, d["K"], kp, conf, d["joints3d"], d["j3d_conf"], c, keypoints_world=P)
+    values = body_losses(
+        X, R, t, d["K"], kp, conf, d["joints3d"], d["j3d_conf"], c, keypoints_world=P, strategy=strategy
+    )
     torch.testing.assert_close(values, expected)
 
 
-def test_shared_points_windows_and_per_frame_cameras_finite_differences(device):
+@pytest.mark.parametrize("strategy", STRATEGIES)
+def test_shared_points_windows_and_per_frame_cameras_finite_differences(device, strategy):
     # the 2D keypoints are the joints (one gradient buffer for both terms), two windows of 4
     # frames (contact and smoothness stop at the window's edge), a camera matrix per frame
     d = body_problem(8, device, dtype=torch.float64)
@@ -76,7 +86,7 @@ def test_shared_points_windows_and_per_frame_cameras_finite_differences(device):
     w = torch.tensor([1e-4, 1.0, 1.0, 1.0], dtype=torch.float64, device=device)
 
     def fn(X, R, t, c):
-        return (w * body_losses(X, R, t, K, kp, conf, j3d, j3d_conf, c, check_values=False)).sum()
+        return (w * body_losses(X, R, t, K, kp, conf, j3d, j3d_conf, c, check_values=False, strategy=strategy)).sum()
 
     assert torch.autograd.gradcheck(fn, (X, R, t, c))
     expected = torch.stack([
@@ -85,7 +95,7 @@ def test_shared_points_windows_and_per_frame_cameras_finite_differences(device):
         ref.contact_loss(X, c),
         ref.smoothness_loss(X),
     ])  # fmt: skip
-    torch.testing.assert_close(body_losses(X, R, t, K, kp, conf, j3d, j3d_conf, c), expected)
+    torch.testing.assert_close(body_losses(X, R, t, K, kp, conf, j3d, j3d_conf, c, strategy=strategy), expected)
 
 
 def test_bad_input_is_rejected(device):
@@ -95,3 +105,5 @@ def test_bad_input_is_rejected(device):
         body_losses(*args[:-1], args[-1][..., :2])
     with pytest.raises(InputError, match="3 frames"):
         body_losses(*[a[:, :2] if a.dim() > 2 else a for a in args])
+    with pytest.raises(InputError, match="strategy"):
+        body_losses(*args, strategy="per_joint")
