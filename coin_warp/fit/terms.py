@@ -214,6 +214,7 @@ class BodyTerms(LossTerm):
     conf_threshold: float = 0.3
     near: float = 0.05
     root: int = 0
+    strategy: str = "per_frame"  # the kernels' thread layout (kernels.body_losses.STRATEGIES)
 
     def __post_init__(self) -> None:
         unknown = set(self.weights) - set(BODY_TERMS)
@@ -230,7 +231,7 @@ class BodyTerms(LossTerm):
         return body_losses(
             inputs.joints_world, R, t, K, kp, kp_conf, j3d, j3d_conf, contact, keypoints_world=inputs.keypoints_world,
             sigma=self.sigma, conf_threshold=self.conf_threshold, near=self.near, root=self.root,
-            contact_joints=CONTACT_JOINTS, check_values=self.check_values,
+            contact_joints=CONTACT_JOINTS, check_values=self.check_values, strategy=self.strategy,
         )  # fmt: skip
 
     def evaluate(self, inputs: LossInputs) -> torch.Tensor:

@@ -41,11 +41,12 @@ def test_terms_are_their_kernels_times_weight(device):
     assert [t.name for t in (ReprojectionTerm(), Joints3DTerm(), HSRTerm(), BodyTerms())] == ["2d", "3d", "hsr", "body"]
 
 
-def test_fused_body_terms_equal_the_separate_terms(device):
+@pytest.mark.parametrize("strategy", ["per_frame", "per_lane"])
+def test_fused_body_terms_equal_the_separate_terms(device, strategy):
     x = _inputs(device)
     x.joints_world.requires_grad_()
     weights = {"2d": 1e-3, "3d": 10.0, "contact": 3.0, "smooth": 0.5}
-    fused = BodyTerms(weights=weights)(x)
+    fused = BodyTerms(weights=weights, strategy=strategy)(x)
     separate = sum(t(x) for t in (
         ReprojectionTerm(weight=1e-3), Joints3DTerm(weight=10.0), ContactTerm(weight=3.0), JointSmoothnessTerm(weight=0.5),
     ))  # fmt: skip
