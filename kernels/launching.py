@@ -194,6 +194,8 @@ class _RecordedLaunch:
         for i, a in enumerate(args):
             if isinstance(a, torch.Tensor):
                 old = seen[i]
+                if not isinstance(old, tuple):
+                    raise RuntimeError(f"{self.command.kernel.key}: argument {i} was a number, now a tensor")
                 ptr, shape, strides = a.data_ptr(), a.shape, a.stride()
                 if ptr == old[0] and shape == old[1] and strides == old[2]:
                     continue  # the common case in a loop: same buffers as last time
