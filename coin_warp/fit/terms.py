@@ -28,6 +28,7 @@ from coin_warp.kernels.joints3d import joints3d_loss
 from coin_warp.kernels.reprojection import reprojection_loss
 from coin_warp.kernels.scene import hsr_loss
 from coin_warp.kernels.smoothness import camera_smoothness_loss, smoothness_loss
+from coin_warp.motion.representation import MotionParams
 from coin_warp.validate import InputError
 
 
@@ -52,6 +53,8 @@ class LossInputs:
             world (X_world = R0 s X_slam + t0; PACE's h0 up is t0). Needed by HSR, which works
             in the SLAM cameras: the joints are moved into them through it.
         person_box: optional (*F, 4) person boxes for HSR (default: the projected body).
+        motion: optional world-frame SMPL motion windows (B, T, ...) being optimised, for
+            COIN-SDS (``coin_warp.fit.coin_sds.CoinSDSTerm``).
     """
 
     joints_world: torch.Tensor
@@ -72,6 +75,7 @@ class LossInputs:
     scale: torch.Tensor | None = None
     world_from_slam: tuple[torch.Tensor, torch.Tensor] | None = None
     person_box: torch.Tensor | None = None
+    motion: MotionParams | None = None
 
 
 def _need(inputs: LossInputs, term: str, *names: str) -> list[torch.Tensor]:

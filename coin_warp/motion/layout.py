@@ -50,6 +50,24 @@ def joint_of_dim() -> torch.Tensor:
     return owner
 
 
+def feature_values(trajectory: torch.Tensor, joints: torch.Tensor) -> torch.Tensor:
+    """Spread per-frame trajectory values and per-joint values over the feature dims.
+
+    Args:
+        trajectory: (..., T) one value per frame for the root translation tau.
+        joints: (..., T, 24) one value per joint rotation (j = 0: the root orientation Phi);
+            contact labels take their foot joint's value.
+    Returns:
+        (..., T, FEATURE_DIM) float32: each dim holds the value of the part it belongs to.
+    """
+    check_shape("joints", joints, tuple(trajectory.shape) + (NUM_JOINTS,))
+    joints = joints.to(torch.float32)
+    owner = joint_of_dim().to(joints.device)
+    per_dim = joints[..., owner.clamp_min(0)]  # (..., T, D)
+    traj = trajectory.to(torch.float32)[..., None].expand(per_dim.shape)
+    return torch.where(owner >= 0, per_dim, traj)
+
+
 def feature_mask(trajectory_visible: torch.Tensor, joints_visible: torch.Tensor) -> torch.Tensor:
     """Per-dim visibility mask from per-frame trajectory and per-joint visibility.
 
@@ -61,9 +79,4 @@ def feature_mask(trajectory_visible: torch.Tensor, joints_visible: torch.Tensor)
         (..., T, FEATURE_DIM) float mask, 1 where observed.
     """
     check_shape("joints_visible", joints_visible, tuple(trajectory_visible.shape) + (NUM_JOINTS,))
-    joints = joints_visible.to(torch.float32)
-    owner = joint_of_dim().to(joints.device)
-    per_dim = joints[..., owner.clamp_min(0)]  # (..., T, D)
-    traj = trajectory_visible.to(torch.float32)[..., None].expand(per_dim.shape)
-    return torch.where(owner >= 0, per_dim, traj)
-
+    return feature_values(trajectory_visible, joints_visible)

@@ -1,0 +1,289 @@
+"""COIN-SDS: the control-inpainting score distillation loss (paper Sec. 3.2, Alg. 1).
+
+Each evaluation noises the current motion H to a random time t, denoises it back to t = 0 in
+a few DDIM steps with the controlled denoiser, and pulls H towards the result H~0:
+
+    H_t  = sqrt(a_t) H + sqrt(1 - a_t) eps,                t ~ U(t_min, t_max)
+    for t' = t, t - dt, ..., dt:                            (``ddim_steps`` denoiser calls)
+        unknown = D(H_t', t', c = H * M)                    dynamic control: c is the current H
+        M~      = w(t') S * M,  w(t') = max(0, (t' - 0.5) / 0.5)
+        x0      = M~ * H + (1 - M~) * unknown               soft inpainting
+        H_t'-dt = sqrt(a_t'-dt) x0 + sqrt(1 - a_t'-dt) eps(H_t', x0)
+    L = mean over windows, frames, dims of  omega(t) sqrt(a_t) / sqrt(1 - a_t) (H - H~0)^2
+
+H~0 is a constant (computed without gradients), so dL/dH = 2 weight (H - H~0) / numel: the
+network is never differentiated. Where the paper is silent (omega, the t range, the
+reduction) the choices are documented in docs/coin-sds.md and on the fields below.
+
+Times: the paper's continuous t in (0, 1] maps to the schedule's step index n = round(t N) - 1
+(``NoiseSchedule.index_at``); the soft-inpainting weight reads the normalised time
+t' = (n + 1) / N of each step. Each window draws its own t.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+
+from coin_warp.fit.sds_evidence import check_evidence
+from coin_warp.fit.terms import LossInputs, LossTerm
+from coin_warp.motion.canonical import CanonicalFrame
+from coin_warp.motion.layout import FEATURE_DIM
+from coin_warp.motion.representation import MotionParams
+from coin_warp.prior.model import MotionPrior
+from coin_warp.validate import InputError, check_finite, check_shape
+
+# omega(t) of the loss weight omega(t) sqrt(a_t) / sqrt(1 - a_t):
+#   "1-alpha_bar": omega = 1 - a_t (DreamFusion's): weight sqrt(a_t (1 - a_t)), at most 1/2,
+#       vanishing at both ends of the schedule, where H~0 carries least information
+#       (t -> 0: H~0 -> H; t -> 1: H~0 forgets H except through control and inpainting).
+#   "constant": omega = 1, the formula read literally: weight sqrt(a_t / (1 - a_t)), which
+#       grows without bound as t -> 0 and is capped at ``max_weight``.
+WEIGHTINGS = ("1-alpha_bar", "constant")
+
+
+def observation_weight(t: torch.Tensor) -> torch.Tensor:
+    """w(t) = max(0, (t - 0.5) / 0.5): the observations' share of x0, falling from 1 at t = 1
+    to 0 at t = 0.5 and below (Sec. 3.2, Soft Inpainting). t: normalised times in [0, 1]."""
+    return ((t - 0.5) / 0.5).clamp_min(0.0)
+
+
+def soft_mask(confidence: torch.Tensor, mask: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+    """M~ = w(t) S * M for (B, T, F) confidence S and mask M at (B,) normalised times t."""
+    return observation_weight(t).reshape(-1, 1, 1).to(confidence.dtype) * confidence * mask
+
+
+def soft_inpaint(known: torch.Tensor, unknown: torch.Tensor, soft: torch.Tensor) -> torch.Tensor:
+    """x0 = M~ * known + (1 - M~) * unknown (Alg. 1): the observed motion where M~ = 1, the
+    denoiser's prediction where M~ = 0, blended in between."""
+    return soft * known + (1 - soft) * unknown
+
+
+def sds_weight(alpha_bar: torch.Tensor, weighting: str = "1-alpha_bar", max_weight: float = 10.0) -> torch.Tensor:
+    """omega(t) sqrt(a_t) / sqrt(1 - a_t) for alpha_bar a_t in (0, 1), capped at ``max_weight``."""
+    if weighting == "1-alpha_bar":
+        weight = (alpha_bar * (1 - alpha_bar)).sqrt()
+    elif weighting == "constant":
+        weight = (alpha_bar / (1 - alpha_bar)).sqrt()
+    else:
+        raise InputError(f"weighting: expected one of {WEIGHTINGS}, got {weighting!r}")
+    return weight.clamp(max=max_weight)
+
+
+@dataclass
+class SDSResult:
+    """One evaluation of an SDS loss.
+
+    Attributes:
+        loss: () scalar, differentiable in the motion.
+        pseudo_gt: (B, T, F) H~0, normalised features (no gradient).
+        t: (B,) the sampled continuous diffusion times; step: (B,) their step indices n.
+        weight: (B,) omega(t) sqrt(a_t) / sqrt(1 - a_t) after the cap.
+        frame: the windows' canonical frames when the loss came from world-frame motion
+            (``prior.decode_world(pseudo_gt, frame)`` gives H~0 as world SMPL motion), else None.
+    """
+
+    loss: torch.Tensor
+    pseudo_gt: torch.Tensor
+    t: torch.Tensor
+    step: torch.Tensor
+    weight: torch.Tensor
+    frame: CanonicalFrame | None = None
+
+
+@dataclass
+class CoinSDS:
+    """The COIN-SDS loss around a trained prior (Alg. 1).
+
+    Attributes:
+        prior: the motion prior; needs its control branch when ``use_control``.
+        ddim_steps: denoiser calls from t down to 0 (paper: 10).
+        t_min, t_max: t ~ U(t_min, t_max) (paper: U(0, 1)). The defaults leave out the ends:
+            near 0 the pseudo ground truth is H itself and teaches nothing; near 1 the latent
+            is pure noise. t_min must leave room for ``ddim_steps`` distinct steps.
+        use_control: dynamic controlled sampling, c = H (False: the backbone alone, the
+            paper's "w/o dynamic control" ablation).
+        soft_inpainting: blend the observations into x0 (False: "w/o soft inpainting").
+        weighting, max_weight: omega(t) and the cap on the loss weight (see WEIGHTINGS).
+    """
+
+    prior: MotionPrior
+    ddim_steps: int = 10
+    t_min: float = 0.02
+    t_max: float = 0.98
+    use_control: bool = True
+    soft_inpainting: bool = True
+    weighting: str = "1-alpha_bar"
+    max_weight: float = 10.0
+
+    def __post_init__(self) -> None:
+        schedule = self.prior.schedule
+        if self.use_control and not self.prior.has_control:
+            raise InputError("prior: COIN-SDS with use_control=True needs a prior with a control branch; this one has none")
+        if not 0.0 < self.t_min <= self.t_max <= 1.0:
+            raise InputError(f"t_min, t_max: expected 0 < t_min <= t_max <= 1, got {self.t_min}, {self.t_max}")
+        if self.ddim_steps < 1:
+            raise InputError(f"ddim_steps: expected at least 1, got {self.ddim_steps}")
+        if schedule.index_at(self.t_min) + 1 < self.ddim_steps:
+            raise InputError(
+                f"t_min: {self.t_min} is step {schedule.index_at(self.t_min)} of {schedule.num_steps}, too few for "
+                f"{self.ddim_steps} DDIM steps; raise t_min to at least {self.ddim_steps / schedule.num_steps}"
+            )
+        if self.weighting not in WEIGHTINGS:
+            raise InputError(f"weighting: expected one of {WEIGHTINGS}, got {self.weighting!r}")
+        if not self.max_weight > 0:
+            raise InputError(f"max_weight: expected a positive cap, got {self.max_weight}")
+
+    def __call__(
+        self,
+        features: torch.Tensor,
+        confidence: torch.Tensor,
+        mask: torch.Tensor,
+        *,
+        generator: torch.Generator | None = None,
+        check_values: bool = True,
+    ) -> SDSResult:
+        """L_COIN-SDS of normalised motion features.
+
+        Args:
+            features: (B, T, F) the current motion H in the prior's normalised features,
+                T = prior.window (differentiable).
+            confidence: S in [0, 1], mask: M in {0, 1}; each (B, T, F) or broadcastable to it
+                (``sds_evidence.evidence_from_confidences`` builds them from observations).
+            generator: CPU generator for t and the noise (same draws on every device);
+                None uses torch's global generator.
+            check_values: False skips the value scans (finite H, S's range, M's 0/1), each
+                a device sync; shapes are always checked.
+        """
+        shape = self._check_features(features, check_values)
+        confidence, mask = check_evidence(confidence, mask, shape, values=check_values)
+        t, steps = self.sample_times(shape[0], generator)
+        noise = torch.randn(shape, generator=generator, dtype=torch.float32).to(features.device)
+        pseudo_gt = self.pseudo_ground_truth(features, confidence, mask, steps, noise).to(features.dtype)
+        alpha_bar = self.prior.schedule.alpha_bar_at(steps, features).reshape(-1)
+        weight = sds_weight(alpha_bar, self.weighting, self.max_weight)
+        loss = (weight.reshape(-1, 1, 1) * (features - pseudo_gt).square()).mean()
+        return SDSResult(loss=loss, pseudo_gt=pseudo_gt, t=t, step=steps, weight=weight)
+
+    def world_motion(
+        self,
+        motion: MotionParams,
+        confidence: torch.Tensor,
+        mask: torch.Tensor,
+        *,
+        generator: torch.Generator | None = None,
+        check_values: bool = True,
+    ) -> SDSResult:
+        """L_COIN-SDS of world-frame SMPL windows (B, T, ...): through ``prior.encode_world``,
+        so the gradient reaches translation, root orientation, body pose and contacts."""
+        features, frame = self.prior.encode_world(motion)
+        result = self(features, confidence, mask, generator=generator, check_values=check_values)
+        result.frame = frame
+        return result
+
+    def sample_times(self, windows: int, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B,) float64 times t ~ U(t_min, t_max) and (B,) int64 step indices, on the CPU."""
+        u = torch.rand(windows, generator=generator, dtype=torch.float64)
+        t = self.t_min + (self.t_max - self.t_min) * u
+        steps = torch.tensor([self.prior.schedule.index_at(float(x)) for x in t], dtype=torch.int64)
+        return t, steps
+
+    @torch.no_grad()
+    def pseudo_ground_truth(
+        self,
+        features: torch.Tensor,
+        confidence: torch.Tensor,
+        mask: torch.Tensor,
+        steps: torch.Tensor,
+        noise: torch.Tensor,
+    ) -> torch.Tensor:
+        """H~0 (Alg. 1's loop): noise H to each window's step, then ``ddim_steps`` DDIM steps to 0.
+
+        Args:
+            features: (B, T, F) H (read, not differentiated: H~0 is a stop-gradient target).
+            confidence, mask: (B, T, F) S and M.
+            steps: (B,) starting step index per window; noise: (B, T, F) eps.
+        Returns: (B, T, F) in the denoiser's dtype.
+        """
+        denoiser, schedule = self.prior.denoiser, self.prior.schedule
+        dtype = next(denoiser.parameters()).dtype
+        h = features.detach().to(dtype)
+        confidence, mask = confidence.to(h), mask.to(h)
+        n_table, prev_table = self._step_tables(steps, h.device)
+        x = schedule.q_sample(h, n_table[0], noise.to(h))
+        was_training = denoiser.training
+        denoiser.eval()
+        try:
+            for n, n_prev in zip(n_table, prev_table):
+                # Inputs were checked once above; the denoiser's own NaN scans would sync every call.
+                if self.use_control:
+                    unknown = denoiser(x, n, h, mask, check_finite=False)  # c = H: dynamic control
+                else:
+                    unknown = denoiser(x, n, check_finite=False)
+                if self.soft_inpainting:
+                    x0 = soft_inpaint(h, unknown, soft_mask(confidence, mask, (n + 1).to(h.dtype) / schedule.num_steps))
+                else:
+                    x0 = unknown
+                x = schedule.ddim_step(x, x0, n, n_prev)
+        finally:
+            denoiser.train(was_training)
+        return x  # the last step goes to index -1 (alpha_bar = 1): x is that step's x0
+
+    def _step_tables(self, steps: torch.Tensor, device) -> tuple[torch.Tensor, torch.Tensor]:
+        """(K, B) step indices n and n_prev of each window's DDIM steps, K = ddim_steps."""
+        pairs = [self.prior.schedule.ddim_timesteps(self.ddim_steps, int(n)) for n in steps]
+        table = torch.tensor(pairs, dtype=torch.int64).permute(1, 2, 0)  # (K, 2, B)
+        return table[:, 0].to(device), table[:, 1].to(device)
+
+    def _check_features(self, features: torch.Tensor, check_values: bool) -> tuple[int, int, int]:
+        if not isinstance(features, torch.Tensor) or not features.is_floating_point():
+            raise InputError(f"features: expected a floating-point torch.Tensor (B, T, {FEATURE_DIM}), got {features!r:.80}")
+        check_shape("features", features, (None, None, FEATURE_DIM))
+        if features.shape[1] != self.prior.window:
+            # The denoiser was trained on windows of exactly this length; shorter ones are
+            # out of its distribution (pad or overlap windows instead).
+            raise InputError(
+                f"features: expected windows of the prior's {self.prior.window} frames, got {features.shape[1]} "
+                f"(shape {tuple(features.shape)})"
+            )
+        if check_values:
+            check_finite("features", features)
+        return tuple(features.shape)
+
+
+@dataclass
+class CoinSDSTerm(LossTerm):
+    """L_COIN-SDS as a loss term: reads ``LossInputs.motion`` (world-frame windows (B, T, ...)).
+
+    S and M come from the observations, so they are fixed for a fit and checked once here;
+    each call draws a fresh t and noise (from ``generator`` when given). ``last`` keeps the
+    latest SDSResult: the fitter reads the pseudo ground truth's contact labels from it
+    (Lcontact's labels come from COIN-SDS's H~0, paper Sec. 3.3).
+    """
+
+    name: str = "coin_sds"
+    sds: CoinSDS | None = None
+    confidence: torch.Tensor | None = None
+    mask: torch.Tensor | None = None
+    generator: torch.Generator | None = None
+    last: SDSResult | None = field(default=None, init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.sds, CoinSDS):
+            raise InputError(f"sds: expected a CoinSDS, got {type(self.sds).__name__}")
+        if not isinstance(self.confidence, torch.Tensor) or not isinstance(self.mask, torch.Tensor):
+            raise InputError("confidence, mask: expected the (B, T, F) S and M tensors (sds_evidence.evidence_from_confidences)")
+        try:
+            shape = tuple(torch.broadcast_shapes(self.confidence.shape, self.mask.shape))
+        except RuntimeError as error:
+            shapes = f"{tuple(self.confidence.shape)} and {tuple(self.mask.shape)}"
+            raise InputError(f"confidence, mask: shapes {shapes} do not broadcast") from error
+        check_evidence(self.confidence, self.mask, shape)
+
+    def evaluate(self, inputs: LossInputs) -> torch.Tensor:
+        if inputs.motion is None:
+            raise InputError(f"{self.name}: needs LossInputs.motion, got None")
+        self.last = self.sds.world_motion(
+            inputs.motion, self.confidence, self.mask, generator=self.generator, check_values=self.check_values
+        )
+        return self.last.loss

@@ -1,0 +1,293 @@
+"""COIN-SDS (Alg. 1): soft inpainting, the DDIM loop against plain controlled DDIM, the
+stop-gradient, the step count, determinism, bad input, and the shipped prior smoothing a
+noisy motion."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from coin_warp.data.synth.motions import generate_motion
+from coin_warp.fit.coin_sds import CoinSDS, CoinSDSTerm, observation_weight, sds_weight, soft_inpaint, soft_mask
+from coin_warp.fit.sds_evidence import evidence_from_confidences
+from coin_warp.fit.terms import LossInputs
+from coin_warp.motion import MotionParams, feature_mask
+from coin_warp.motion.kinematics import joint_positions
+from coin_warp.motion.layout import CONTACTS, TRANSL, joint_slice
+from coin_warp.prior import MotionPrior, ddim_control_step
+from coin_warp.prior.control import ControlledDenoiser
+from coin_warp.validate import InputError
+
+F = 151
+PARAMS = ("global_orient", "body_pose", "transl", "contacts")
+
+
+def features(prior, B=2, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return torch.randn(B, prior.window, F, generator=g).to(prior.device)
+
+
+def random_evidence(shape, device, seed=1):
+    g = torch.Generator().manual_seed(seed)
+    S = torch.rand(shape, generator=g)
+    return S.to(device), (torch.rand(shape, generator=g) > 0.5).float().to(device)
+
+
+class CountingDenoiser(nn.Module):
+    """The denoiser, recording each call's step indices and output."""
+
+    def __init__(self, inner: ControlledDenoiser) -> None:
+        super().__init__()
+        self.inner = inner
+        self.steps: list[list[int]] = []
+        self.inputs: list[torch.Tensor] = []
+        self.outputs: list[torch.Tensor] = []
+
+    @property
+    def control(self):
+        return self.inner.control
+
+    def forward(self, x_t, n, *args, **kwargs):
+        self.steps.append(torch.as_tensor(n).expand(x_t.shape[0]).tolist())
+        self.inputs.append(x_t.clone())
+        self.outputs.append(self.inner(x_t, n, *args, **kwargs))
+        return self.outputs[-1]
+
+
+def counting(prior: MotionPrior) -> tuple[MotionPrior, CountingDenoiser]:
+    wrapper = CountingDenoiser(prior.denoiser)
+    return MotionPrior(wrapper, prior.normalizer, prior.schedule, window=prior.window), wrapper
+
+
+# ---------------------------------------------------------------------------- (a) soft inpainting
+def test_observation_weight_falls_linearly_to_zero_at_half_time():
+    t = torch.tensor([0.0, 0.3, 0.5, 0.75, 1.0])
+    assert torch.equal(observation_weight(t), torch.tensor([0.0, 0.0, 0.0, 0.5, 1.0]))
+
+
+def test_soft_inpainting_keeps_fully_trusted_dims_exactly_and_blends_the_rest():
+    g = torch.Generator().manual_seed(0)
+    known, unknown = torch.randn(2, 8, F, generator=g), torch.randn(2, 8, F, generator=g)
+    ones = torch.ones(2, 8, F)
+    assert torch.equal(soft_inpaint(known, unknown, soft_mask(ones, ones, torch.ones(2))), known)
+    assert torch.equal(soft_inpaint(known, unknown, soft_mask(ones, torch.zeros_like(ones), torch.ones(2))), unknown)
+    assert torch.equal(soft_inpaint(known, unknown, soft_mask(ones, ones, torch.full((2,), 0.5))), unknown)
+    # t = 0.75 (w = 0.5), S = 0.8: M~ = 0.4 on visible dims; each window reads its own t
+    S, M = torch.full_like(ones, 0.8), (torch.rand(2, 8, F, generator=g) > 0.5).float()
+    soft = soft_mask(S, M, torch.tensor([0.75, 1.0]))
+    assert torch.allclose(soft[0], 0.4 * M[0]) and torch.allclose(soft[1], 0.8 * M[1])
+    assert torch.allclose(soft_inpaint(known, unknown, soft), soft * known + (1 - soft) * unknown)
+
+
+def test_at_t_1_with_full_trust_the_first_step_keeps_H_exactly(tiny_prior):
+    prior, wrapper = counting(tiny_prior)
+    sds = CoinSDS(prior, ddim_steps=4, t_min=1.0, t_max=1.0)
+    H = features(prior, B=1)
+    ones = torch.ones_like(H)
+    result = sds(H, ones, ones, generator=torch.Generator().manual_seed(3))
+    # x0 = H at the first step, so its eps is the drawn noise and the next latent is H noised
+    # to the next step with that same noise.
+    g = torch.Generator().manual_seed(3)
+    _, steps = sds.sample_times(1, g)
+    noise = torch.randn(H.shape, generator=g).to(H.device)
+    n_next = wrapper.steps[1][0]
+    expected = prior.schedule.q_sample(H, n_next, noise)
+    assert wrapper.steps[0] == [prior.schedule.num_steps - 1] and result.step.tolist() == [prior.schedule.num_steps - 1]
+    assert torch.allclose(wrapper.inputs[1], expected, atol=1e-5)
+
+
+# ---------------------------------------------------------------------------- (b) M = 0: plain controlled DDIM
+def test_with_nothing_visible_it_is_plain_controlled_ddim_from_the_same_latent(tiny_prior):
+    prior = tiny_prior
+    sds = CoinSDS(prior, ddim_steps=10, t_min=0.6, t_max=0.6)
+    H = features(prior, B=2)
+    S, _ = random_evidence(H.shape, H.device)  # S does not matter where M = 0
+    zeros = torch.zeros_like(H)
+    result = sds(H, S, zeros, generator=torch.Generator().manual_seed(5))
+
+    g = torch.Generator().manual_seed(5)
+    _, steps = sds.sample_times(2, g)
+    noise = torch.randn(H.shape, generator=g).to(H.device)
+    n0 = int(steps[0])
+    x = prior.schedule.q_sample(H, n0, noise)
+    with torch.no_grad():
+        for n, n_prev in prior.schedule.ddim_timesteps(10, n0):
+            x, _ = ddim_control_step(prior.denoiser, prior.schedule, x, n, n_prev, control=H, mask=zeros)
+    assert torch.allclose(result.pseudo_gt, x, atol=1e-5)
+
+
+# ---------------------------------------------------------------------------- (c) stop-gradient
+def test_gradient_is_twice_weight_times_the_residual_over_numel(tiny_prior):
+    prior = tiny_prior
+    sds = CoinSDS(prior, ddim_steps=3, t_min=0.1)
+    H = features(prior, B=3).double().requires_grad_()
+    S, M = random_evidence(H.shape, H.device)
+    result = sds(H, S, M, generator=torch.Generator().manual_seed(2))
+    (grad,) = torch.autograd.grad(result.loss, H)
+    expected = 2 * result.weight.reshape(-1, 1, 1) * (H.detach() - result.pseudo_gt) / H.numel()
+    assert not result.pseudo_gt.requires_grad and result.pseudo_gt.dtype == torch.float64
+    assert torch.allclose(grad, expected, rtol=1e-12, atol=1e-15)
+    loss = (result.weight.reshape(-1, 1, 1) * (H.detach() - result.pseudo_gt) ** 2).mean()
+    assert torch.allclose(result.loss.detach(), loss)
+
+
+def test_world_motion_gradient_reaches_every_smpl_parameter(tiny_prior):
+    prior = tiny_prior
+    rng = np.random.default_rng(0)
+    clip = generate_motion("walk", prior.window, rng)
+    motion = MotionParams(*(torch.tensor(getattr(clip, k))[None].to(prior.device).requires_grad_() for k in PARAMS))
+    S, M = evidence_from_confidences(torch.ones(1, prior.window), torch.full((1, prior.window, 24), 0.9))
+    term = CoinSDSTerm(weight=2.0, sds=CoinSDS(prior, ddim_steps=2), confidence=S.to(prior.device), mask=M.to(prior.device))
+    loss = term(LossInputs(joints_world=joint_positions(motion), motion=motion))
+    loss.backward()
+    assert torch.allclose(loss.detach(), 2.0 * term.last.loss.detach())
+    for name in PARAMS:
+        grad = getattr(motion, name).grad
+        assert grad is not None and torch.isfinite(grad).all() and grad.abs().sum() > 0, name
+    world = prior.decode_world(term.last.pseudo_gt, term.last.frame)  # H~0 back as world motion
+    assert world.transl.shape == motion.transl.shape
+
+
+# ---------------------------------------------------------------------------- (d) the DDIM loop
+@pytest.mark.parametrize("ddim_steps", [1, 3, 10])
+def test_the_loop_calls_the_denoiser_once_per_step_and_ends_on_clean_data(tiny_prior, ddim_steps):
+    prior, wrapper = counting(tiny_prior)
+    sds = CoinSDS(prior, ddim_steps=ddim_steps, t_min=0.1, t_max=0.9)
+    H = features(prior, B=3)
+    zeros = torch.zeros_like(H)
+    result = sds(H, zeros, zeros, generator=torch.Generator().manual_seed(4))
+    assert len(wrapper.steps) == ddim_steps
+    for b, start in enumerate(result.step.tolist()):  # each window runs its own schedule from its own t
+        pairs = prior.schedule.ddim_timesteps(ddim_steps, start)
+        assert [call[b] for call in wrapper.steps] == [n for n, _ in pairs] and pairs[-1][1] == -1
+    # the last step goes to clean data: with M = 0, H~0 is the last call's x0 prediction
+    assert torch.equal(result.pseudo_gt, wrapper.outputs[-1])
+
+
+def test_from_step_k_minus_1_the_steps_are_every_index_down_to_0(tiny_prior):
+    prior, wrapper = counting(tiny_prior)
+    sds = CoinSDS(prior, ddim_steps=10, t_min=0.1, t_max=0.1)  # t = 0.1 of 100 steps: index 9
+    H = features(prior, B=1)
+    sds(H, torch.ones_like(H), torch.ones_like(H))
+    assert [call[0] for call in wrapper.steps] == list(range(9, -1, -1))
+
+
+def test_loss_weight_is_bounded_over_the_whole_schedule(shipped_prior):
+    alpha_bar = shipped_prior.schedule.alpha_bar.float()
+    weight = sds_weight(alpha_bar)
+    assert torch.isfinite(weight).all() and float(weight.max()) <= 0.5 + 1e-6
+    assert torch.allclose(weight, (alpha_bar * (1 - alpha_bar)).sqrt())
+    literal = sds_weight(alpha_bar, "constant", max_weight=10.0)
+    assert float(literal[0]) == pytest.approx(10.0) and float(literal.max()) <= 10.0
+    with pytest.raises(InputError, match="weighting"):
+        sds_weight(alpha_bar, "snr")
+
+
+# ---------------------------------------------------------------------------- (g) determinism
+def test_same_seed_same_loss_other_seed_other_draw(tiny_prior):
+    sds = CoinSDS(tiny_prior, ddim_steps=3, t_min=0.1)
+    H = features(tiny_prior)
+    S, M = random_evidence(H.shape, H.device)
+    a, b, c = (sds(H, S, M, generator=torch.Generator().manual_seed(s)) for s in (7, 7, 8))
+    assert torch.equal(a.loss, b.loss) and torch.equal(a.pseudo_gt, b.pseudo_gt) and torch.equal(a.t, b.t)
+    assert not torch.equal(a.t, c.t) and not torch.equal(a.pseudo_gt, c.pseudo_gt)
+    assert ((a.t >= sds.t_min) & (a.t <= sds.t_max)).all()
+
+
+# ---------------------------------------------------------------------------- evidence
+def test_evidence_spreads_confidences_over_the_layout_and_thresholds_at_0_3():
+    T = 4
+    traj = torch.tensor([1.0, 0.0, 0.5, 0.29])
+    joints = torch.full((T, 24), 0.9)
+    joints[:, 0] = 0.3  # root orientation exactly at the threshold: visible
+    joints[:, 7] = 0.1  # left ankle: hidden, and so is its contact label
+    S, M = evidence_from_confidences(traj, joints)
+    assert S.shape == M.shape == (T, F)
+    assert torch.equal(S[:, TRANSL], traj[:, None].expand(T, 3))
+    assert torch.equal(M[:, TRANSL][:, 0], torch.tensor([1.0, 0.0, 1.0, 0.0]))
+    assert (M[:, joint_slice(0)] == 1).all() and (M[:, joint_slice(7)] == 0).all()
+    assert (M[:, CONTACTS][:, 0] == 0).all() and (M[:, CONTACTS][:, 1:] == 1).all()  # contact 0 is joint 7's
+    visible = torch.rand(T) > 0.5, torch.rand(T, 24) > 0.5  # bool visibility works as 0/1 confidence
+    assert torch.equal(evidence_from_confidences(*visible)[1], feature_mask(*visible))
+    with pytest.raises(InputError, match="joints_conf"):
+        evidence_from_confidences(traj, joints + 1)
+
+
+# ---------------------------------------------------------------------------- (f) bad input
+def test_bad_input_is_named(tiny_prior):
+    prior = tiny_prior
+    sds = CoinSDS(prior, ddim_steps=2)
+    H = features(prior)
+    ones = torch.ones_like(H)
+    with pytest.raises(InputError, match="features: expected shape"):
+        sds(H[..., :150], ones[..., :150], ones[..., :150])
+    with pytest.raises(InputError, match="features: expected shape"):
+        sds(H[0], ones, ones)
+    with pytest.raises(InputError, match="prior's 32 frames"):
+        sds(H[:, :16], ones[:, :16], ones[:, :16])
+    with pytest.raises(InputError, match="features: expected finite"):
+        sds(torch.full_like(H, float("nan")), ones, ones)
+    with pytest.raises(InputError, match="confidence: expected values in"):
+        sds(H, 1.5 * ones, ones)
+    with pytest.raises(InputError, match="mask: expected values 0 or 1"):
+        sds(H, ones, 0.5 * ones)
+    with pytest.raises(InputError, match="mask: expected a shape broadcastable"):
+        sds(H, ones, ones[:, :5])
+    with pytest.raises(InputError, match="features: expected a floating"):
+        sds(H.long(), ones, ones)
+    # broadcastable evidence is fine
+    sds(H, torch.ones(1, 1, F, device=H.device), torch.ones(F, device=H.device))
+
+    backbone = ControlledDenoiser(prior.denoiser.backbone)
+    backbone_only = MotionPrior(backbone, prior.normalizer, prior.schedule, window=prior.window)
+    with pytest.raises(InputError, match="control branch"):
+        CoinSDS(backbone_only)
+    CoinSDS(backbone_only, use_control=False, ddim_steps=2)(H, ones, ones)  # inpainting alone needs no branch
+    for kwargs, match in [
+        (dict(t_min=0.0), "t_min, t_max"), (dict(t_min=0.8, t_max=0.5), "t_min, t_max"), (dict(t_max=1.5), "t_min, t_max"),
+        (dict(ddim_steps=0), "ddim_steps"), (dict(ddim_steps=10, t_min=0.05), "too few for 10 DDIM steps"),
+        (dict(ddim_steps=2, weighting="snr"), "weighting"), (dict(ddim_steps=2, max_weight=0.0), "max_weight"),
+    ]:  # fmt: skip
+        with pytest.raises(InputError, match=match):
+            CoinSDS(prior, **kwargs)
+
+    with pytest.raises(InputError, match="sds"):
+        CoinSDSTerm(confidence=ones, mask=ones)
+    with pytest.raises(InputError, match="mask: expected values 0 or 1"):
+        CoinSDSTerm(sds=sds, confidence=ones, mask=0.5 * ones)
+    with pytest.raises(InputError, match="LossInputs.motion"):
+        CoinSDSTerm(sds=sds, confidence=ones, mask=ones)(LossInputs(joints_world=torch.zeros(2, 32, 24, 3)))
+
+
+# ---------------------------------------------------------------------------- (e) it smooths a noisy motion
+@torch.no_grad()
+def mean_joint_acceleration(motion: MotionParams) -> float:
+    joints = joint_positions(motion)  # (B, T, 24, 3)
+    return float((joints[:, 2:] - 2 * joints[:, 1:-1] + joints[:, :-2]).norm(dim=-1).mean())
+
+
+@pytest.mark.slow
+def test_minimising_coin_sds_with_the_shipped_prior_removes_jitter(shipped_prior):
+    prior = shipped_prior
+    rng = np.random.default_rng(0)
+    clips = [generate_motion(kind, prior.window, rng) for kind in ("walk", "run")]
+    clean = {k: torch.tensor(np.stack([getattr(c, k) for c in clips])) for k in PARAMS}
+    g = torch.Generator().manual_seed(0)
+    noise_level = {"global_orient": 0.03, "body_pose": 0.05, "transl": 0.02, "contacts": 0.0}  # rad, rad, m
+    variables = {k: (v + noise_level[k] * torch.randn(v.shape, generator=g)).requires_grad_() for k, v in clean.items()}
+    before = mean_joint_acceleration(MotionParams(**variables))
+    assert before > 3 * mean_joint_acceleration(MotionParams(**clean))
+
+    # Everything observed with full confidence, the whole t range: the paper's setting for a
+    # well-observed person. 5 DDIM steps instead of 10 keep the test short.
+    S = M = torch.ones(1, 1, F)
+    term = CoinSDSTerm(sds=CoinSDS(prior, ddim_steps=5), confidence=S, mask=M, generator=torch.Generator().manual_seed(1))
+    optimiser = torch.optim.Adam(variables.values(), lr=0.02)
+    for _ in range(20):
+        optimiser.zero_grad()
+        motion = MotionParams(**variables)
+        term(LossInputs(joints_world=torch.empty(0), motion=motion)).backward()
+        optimiser.step()
+    after = mean_joint_acceleration(MotionParams(**variables))
+    assert after < 0.6 * before, (before, after)
