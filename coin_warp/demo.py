@@ -1,8 +1,8 @@
 """``coin-warp demo``: a tour of what coin-warp does today, on its built-in body and data.
 
-The COIN fitter itself (three-stage optimisation with COIN-SDS and HSR) is not built yet;
-until it is, the demo runs the parts that exist end to end and writes what a person would
-want to look at into ``--out``.
+The COIN fitter itself (the three-stage optimisation over a video's windows) is not built
+yet; until it is, the demo runs the parts that exist end to end (COIN-SDS and HSR among
+them, each on its own) and writes what a person would want to look at into ``--out``.
 """
 from __future__ import annotations
 
@@ -119,11 +119,81 @@ def run(args) -> int:
     paths = write_prior_samples(prior, os.path.join(args.out, "prior_samples"), num=4, seed=args.seed, device=device, with_video=False)
     _done(t, f"prior trained with the '{trained}' preset; {paths['strip']}")
 
+    t = _step("8. COIN-SDS (Alg. 1: 10 controlled DDIM steps, soft inpainting) pulls a jittery walk toward the prior")
+    picture = os.path.join(args.out, "coin_sds.png")
+    result = coin_sds_smoothing(prior, args.seed, picture)
+    _done(
+        t,
+        f"mean joint acceleration {result['noisy']:.3f} -> {result['after']:.3f} m/frame^2 in {result['steps']} "
+        f"Adam steps (clean walk: {result['clean']:.3f}); with no data term to anchor it the root also moved "
+        f"{result['root_shift']:.2f} m on average; {picture}",
+    )
+
     print(
-        "\nNot in this demo yet: the COIN fitter (the three-stage optimisation with COIN-SDS and the\n"
-        "human-scene relation loss) is still to be built; see the README's status table."
+        "\nNot in this demo yet: the COIN fitter (the three-stage optimisation that combines these\n"
+        "terms over windows of a whole video) is still to be built; see the README's status table."
     )
     return 0
+
+
+def coin_sds_smoothing(prior, seed: int, picture: str, steps: int = 30) -> dict:
+    """Adam on a noisy copy of a procedural walk with COIN-SDS as the only loss (everything
+    observed, full confidence); the joints' acceleration before and after, and a plot."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from coin_warp.data.synth.motions import generate_motion
+    from coin_warp.fit.coin_sds import CoinSDS, CoinSDSTerm
+    from coin_warp.fit.terms import LossInputs
+    from coin_warp.motion.kinematics import joint_positions
+    from coin_warp.motion.layout import FEATURE_DIM
+    from coin_warp.motion.representation import MotionParams
+
+    names = ("global_orient", "body_pose", "transl", "contacts")
+    clip = generate_motion("walk", prior.window, np.random.default_rng(seed))
+    device = prior.device
+    clean = {k: torch.tensor(np.asarray(getattr(clip, k), dtype=np.float32), device=device)[None] for k in names}
+    g = torch.Generator().manual_seed(seed)
+    jitter = {"global_orient": 0.03, "body_pose": 0.05, "transl": 0.02, "contacts": 0.0}  # rad, rad, m: HybrIK-like
+    variables = {k: (v + jitter[k] * torch.randn(v.shape, generator=g).to(device)).requires_grad_() for k, v in clean.items()}
+    noisy = {k: v.detach().clone() for k, v in variables.items()}
+    ones = torch.ones(1, 1, FEATURE_DIM, device=device)
+    term = CoinSDSTerm(sds=CoinSDS(prior), confidence=ones, mask=ones, generator=torch.Generator().manual_seed(seed + 1))
+    optimiser = torch.optim.Adam(variables.values(), lr=0.02)
+    for _ in range(steps):
+        optimiser.zero_grad()
+        term(LossInputs(joints_world=torch.empty(0), motion=MotionParams(**variables))).backward()
+        optimiser.step()
+
+    def joints(values):
+        with torch.no_grad():
+            return joint_positions(MotionParams(**values))[0].cpu().numpy()  # (T, 24, 3)
+
+    def acceleration(j):
+        return float(np.linalg.norm(j[2:] - 2 * j[1:-1] + j[:-2], axis=-1).mean())
+
+    curves = {"clean": joints(clean), "noisy (input)": joints(noisy), "after COIN-SDS": joints(variables)}
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.6))
+    for (label, j), style in zip(curves.items(), ("k-", "r-", "b-")):
+        axes[0].plot(j[:, 7, 1], style, lw=1.2, label=label)  # left ankle height
+        axes[1].plot(j[:, 20, 0], style, lw=1.2, label=label)  # left wrist, sideways
+    axes[0].set(title="left ankle height [m]", xlabel="frame")
+    axes[1].set(title="left wrist x [m]", xlabel="frame")
+    axes[0].legend(fontsize=8)
+    fig.suptitle(f"COIN-SDS alone, {steps} Adam steps on a jittered walk (prior: '{prior.info.get('preset', '?')}' preset)")
+    fig.tight_layout()
+    fig.savefig(picture, dpi=110)
+    plt.close(fig)
+    values = {k: acceleration(j) for k, j in curves.items()}
+    # Alone (no data term anchors it) COIN-SDS also moves the root toward what the prior makes
+    # of it; the prior's root follows its control least well (docs/prior.md), so say how far.
+    root_shift = float(np.linalg.norm(curves["after COIN-SDS"][:, 0] - curves["clean"][:, 0], axis=-1).mean())
+    return {
+        "clean": values["clean"], "noisy": values["noisy (input)"], "after": values["after COIN-SDS"], "steps": steps,
+        "root_shift": root_shift,
+    }  # fmt: skip
 
 
 def hsr_scale_sweep(body, obs, true_scale: float, device: str, picture: str) -> dict:
