@@ -153,9 +153,18 @@ def _rotation_angle_deg(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 def _errors(prior: MotionPrior, out: torch.Tensor, x0: torch.Tensor, mask: torch.Tensor) -> dict[str, float]:
     """Errors of denoised (B, T, F) features against the clean window, on visible and hidden dims."""
     res = {}
+    trajectory = torch.zeros(x0.shape[-1], dtype=mask.dtype, device=mask.device)
+    trajectory[layout.TRANSL] = 1
     for name, m in (("visible", mask), ("hidden", 1 - mask)):
         count = float(m.sum())
         res[f"{name}_rmse_normalised"] = float((((out - x0) * m) ** 2).sum() / count) ** 0.5 if count else float("nan")
+        # the trajectory dims alone: their normalised error is metres over the corpus's
+        # ~2 m spread, so they can lag the rest and deserve their own number
+        mt = m * trajectory
+        count = float(mt.sum())
+        res[f"{name}_trajectory_rmse_normalised"] = (
+            float((((out - x0) * mt) ** 2).sum() / count) ** 0.5 if count else float("nan")
+        )
     a, b = prior.decode(out), prior.decode(x0)
     angles = _rotation_angle_deg(torch.cat([a.global_orient[..., None, :], a.body_pose], -2),
                                  torch.cat([b.global_orient[..., None, :], b.body_pose], -2))  # fmt: skip

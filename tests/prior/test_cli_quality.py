@@ -79,6 +79,7 @@ def test_training_and_quality_report_on_each_device(clips, tmp_path, device):
     assert {"w1_joint_speed", "w1_root_height", "w1_contact_foot_speed"} <= set(report["samples_vs_data"])
     visible = report["control"]["all visible"]["controlled"]
     assert np.isfinite(visible["visible_rmse_normalised"]) and np.isnan(visible["hidden_rmse_normalised"])
+    assert np.isfinite(visible["visible_trajectory_rmse_normalised"]) and np.isnan(visible["hidden_trajectory_rmse_normalised"])
 
 
 def test_wasserstein_distance_matches_scipy():
