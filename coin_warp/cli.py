@@ -18,6 +18,7 @@ COMMAND_MODULES = (
     "coin_warp.bench.cli",
     "coin_warp.data.cli",
     "coin_warp.prior.cli",
+    "coin_warp.fit.cli",
 )
 
 

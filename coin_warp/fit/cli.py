@@ -1,0 +1,82 @@
+"""``coin-warp fit OBS.npz --out DIR``: run the three-stage fitter on one observations bundle."""
+from __future__ import annotations
+
+import json
+import os
+
+from coin_warp.validate import InputError
+
+
+def register(sub) -> None:
+    parser = sub.add_parser("fit", help="fit world motion and cameras to an observations bundle (COIN's 3 stages)")
+    parser.add_argument("observations", help="an observations .npz (coin_warp.data.observations)")
+    parser.add_argument("--out", required=True, help="folder for result.npz, losses.png, checkpoints, metrics.json")
+    parser.add_argument("--steps", type=int, help="Adam steps of every stage (default 500 each)")
+    parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
+    parser.add_argument("--resume", action="store_true", help="continue from the checkpoint in --out")
+    parser.add_argument("--truth", help="a synthetic sequence's ground_truth.npz: writes metrics.json")
+    parser.add_argument("--init-denoise", action="store_true", help="initialise with the controlled denoiser (the paper's init)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.set_defaults(run=run)
+
+
+def run(args) -> int:
+    from coin_warp.data.observations import Observations
+    from coin_warp.fit.fitter import FitConfig, fit
+
+    if args.steps is not None and args.steps < 0:
+        raise InputError(f"--steps: expected >= 0, got {args.steps}")
+    truth = None
+    if args.truth:
+        from coin_warp.data.synth.simulate import GroundTruth
+
+        if not os.path.isfile(args.truth):
+            raise FileNotFoundError(f"ground truth file not found: {args.truth}")
+        truth = GroundTruth.load(args.truth)
+    obs = Observations.load(args.observations)
+    config = FitConfig(device=args.device, seed=args.seed, init_denoise=args.init_denoise)
+    if args.steps is not None:
+        config.steps = (args.steps,) * 3
+    result = fit(obs, config, out_dir=args.out, resume=args.resume)
+    result.save(os.path.join(args.out, "result.npz"))
+    plot_losses(result.history, os.path.join(args.out, "losses.png"))
+    print(f"wrote {os.path.join(args.out, 'result.npz')} and losses.png; scale s = {result.scale:.4f}")
+    if truth is not None:
+        from coin_warp.fit.metrics import fit_metrics
+
+        if truth.joints.shape[0] != obs.num_frames:
+            raise InputError(f"--truth: {truth.joints.shape[0]} frames, the observations have {obs.num_frames}")
+        metrics = {
+            "init": fit_metrics(result.init["joints"], result.init["cam_to_world"], result.init["scale"], truth),
+            "result": fit_metrics(result.joints, result.cam_to_world, result.scale, truth),
+        }
+        with open(os.path.join(args.out, "metrics.json"), "w") as f:
+            json.dump(metrics, f, indent=1)
+        print(f"{'metric':<14}{'init':>10}{'result':>10}")
+        for name in metrics["init"]:
+            print(f"{name:<14}{metrics['init'][name]:>10.4f}{metrics['result'][name]:>10.4f}")
+    return 0
+
+
+def plot_losses(history: dict, path: str) -> None:
+    """Total and per-term weighted losses over the steps of all stages (log scale)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    records = [r for stage in history.values() for r in stage]
+    fig, ax = plt.subplots(figsize=(8, 4.5), dpi=110)
+    names = sorted({k for r in records for k in r})
+    for name in names:
+        steps = [i for i, r in enumerate(records) if name in r]
+        ax.plot(steps, [max(records[i][name], 1e-12) for i in steps], lw=2.0 if name == "total" else 1.0, label=name)
+    edge = 0
+    for stage in list(history.values())[:-1]:
+        edge += len(stage)
+        ax.axvline(edge, color="k", ls="--", lw=0.8)
+    ax.set(yscale="log", xlabel="step (all stages)", ylabel="weighted loss", title="fit losses (dashed: stage boundaries)")
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)

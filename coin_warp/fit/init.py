@@ -1,0 +1,126 @@
+"""The fitter's starting point (paper Sec. 3.3 and appendix C).
+
+1. Lift the camera-space SMPL estimate to the world with the SLAM cameras at an initial
+   gauge: s from the stillest-stance-foot sweep (``variables.initial_scale``), R0 from the
+   person's mean up axis, h0 putting the feet on the ground (y = 0).
+2. Denoise the lifted motion once with the controlled denoiser: sample from Gaussian noise
+   with control c = the lifted motion and mask M from the 2D keypoint confidences (> 0.3).
+   The paper runs DDPM; we default to DDIM with 50 steps (``FitConfig.init_sampling``), which
+   is ~20x cheaper on a 1000-step schedule and deterministic given the noise.
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from coin_warp.body.skeleton import CONTACT_JOINTS
+from coin_warp.fit.variables import (
+    UP, FitVariables, SlamTrack, initial_scale, initial_up_rotation, joint_confidences, nearest_valid,
+)  # fmt: skip
+from coin_warp.fit.windows import WindowPlan, batch, blend
+from coin_warp.fit.sds_evidence import evidence_from_confidences
+from coin_warp.geometry.rotations import axis_angle_to_matrix, matrix_to_axis_angle, matrix_to_rot6d, rot6d_to_matrix
+from coin_warp.motion.representation import MotionParams
+from coin_warp.validate import InputError
+
+CONTACT_SPEED = 0.02  # [m/frame] (0.6 m/s at 30 fps): slower than this, a foot near the ground is planted
+CONTACT_HEIGHT = 0.1  # [m] above its standing height
+
+
+def lift(obs, body, *, device="cpu") -> FitVariables:
+    """FitVariables of ``obs`` lifted to the world (cameras uncorrected, no denoising)."""
+    valid = np.asarray(obs.valid, dtype=bool)
+    if not valid.any():
+        raise InputError("valid: expected at least one valid frame to initialise from, got none")
+    as_t = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32, device=device)  # noqa: E731
+    T = obs.num_frames
+    slam = SlamTrack(R=as_t(obs.slam_cam_to_world[:, :3, :3]), c=as_t(obs.slam_cam_to_world[:, :3, 3]))
+    betas = as_t(np.median(obs.smpl_betas[valid], axis=0))
+    with torch.no_grad():
+        joints_cam = body.joints(
+            betas[None].expand(T, -1), as_t(obs.smpl_global_orient), as_t(obs.smpl_body_pose).reshape(T, 69),
+            as_t(obs.smpl_transl),
+        ).double().cpu().numpy()  # fmt: skip
+        zeros = torch.zeros(1, 3, device=device)
+        rest = body.forward(betas[None], zeros, zeros.new_zeros(1, 69), vertices=True)
+    pelvis_rest = rest.joints[0, 0].double().cpu().numpy()
+    # height of each contact joint above the sole when standing: the gap to keep from the ground
+    clearance = (rest.joints[0, list(CONTACT_JOINTS), 1] - rest.vertices[0, :, 1].min()).double().cpu().numpy()
+
+    scale = initial_scale(joints_cam, slam, valid)
+    R0 = initial_up_rotation(obs.smpl_global_orient, slam, valid)
+    R_w = R0 @ slam.R.double().cpu().numpy()  # (T, 3, 3) world camera-to-world
+    c_w = scale * slam.c.double().cpu().numpy() @ R0.T
+    joints_w = np.einsum("tij,tkj->tki", R_w, joints_cam) + c_w[:, None]
+    ground = (joints_w[:, list(CONTACT_JOINTS), 1] - clearance).min(1)
+    h0 = -float(np.median(ground[valid]))  # the median: robust to jumps and bad frames
+    up = np.array(UP)
+
+    R_go = axis_angle_to_matrix(torch.as_tensor(obs.smpl_global_orient, dtype=torch.float64)).numpy()
+    global_orient = matrix_to_axis_angle(torch.as_tensor(R_w @ R_go)).numpy()
+    transl = np.einsum("tij,tj->ti", R_w, obs.smpl_transl + pelvis_rest) + c_w - pelvis_rest + h0 * up
+    joints_w = joints_w + h0 * up
+    fill = nearest_valid(valid)  # invalid frames hold their nearest valid frame (M = 0 there)
+    global_orient, transl, joints_w = global_orient[fill], transl[fill], joints_w[fill]
+    body_pose = obs.smpl_body_pose[fill]
+
+    feet = joints_w[:, list(CONTACT_JOINTS)]
+    speed = np.linalg.norm(np.diff(feet, axis=0), axis=-1)
+    speed = np.concatenate([speed[:1], speed], 0)  # frame t's speed: from t - 1 (t = 0: from 1)
+    planted = (speed < CONTACT_SPEED) & (feet[..., 1] - clearance < CONTACT_HEIGHT)
+    contacts = np.where(planted, 0.9, 0.1)
+
+    values = {
+        "global_orient": as_t(global_orient), "body_pose": as_t(body_pose), "transl": as_t(transl),
+        "contact_logits": torch.logit(as_t(contacts)), "betas": betas, "log_scale": as_t(np.log(scale)),
+        "h0": as_t(h0), "r0": as_t(matrix_to_axis_angle(torch.as_tensor(R0)).numpy()),
+        "cam_rotation": torch.zeros(T, 3, device=device), "cam_translation": torch.zeros(T, 3, device=device),
+    }  # fmt: skip
+    return FitVariables(slam, values)
+
+
+def evidence(obs, plan: WindowPlan, *, device="cpu") -> tuple[torch.Tensor, torch.Tensor]:
+    """COIN-SDS's S and M (B, window, F) for the windows of ``plan`` (from 2D keypoint confidences)."""
+    trajectory, joints = joint_confidences(obs)
+    trajectory = batch(plan, torch.as_tensor(trajectory, device=device))
+    joints = batch(plan, torch.as_tensor(joints, device=device))
+    return evidence_from_confidences(trajectory, joints)
+
+
+def window_motion(plan: WindowPlan, motion: MotionParams) -> MotionParams:
+    """(T, ...) motion -> (B, window, ...) windows (differentiable)."""
+    return MotionParams(*(batch(plan, x) for x in (motion.global_orient, motion.body_pose, motion.transl, motion.contacts)))
+
+
+def blend_motion(plan: WindowPlan, windows: MotionParams) -> MotionParams:
+    """(B, window, ...) windows -> (T, ...): positions and contacts blended linearly, rotations
+    blended as matrices and projected back onto rotations (Gram-Schmidt of the 6D part)."""
+
+    def rotations(aa: torch.Tensor) -> torch.Tensor:
+        return matrix_to_axis_angle(rot6d_to_matrix(matrix_to_rot6d(blend(plan, axis_angle_to_matrix(aa)))))
+
+    return MotionParams(
+        rotations(windows.global_orient), rotations(windows.body_pose), blend(plan, windows.transl),
+        blend(plan, windows.contacts).clamp(0.0, 1.0),
+    )  # fmt: skip
+
+
+@torch.no_grad()
+def denoise(
+    prior, plan: WindowPlan, motion: MotionParams, mask: torch.Tensor, *, method: str = "ddim", steps: int = 50,
+    generator: torch.Generator | None = None,
+) -> MotionParams:  # fmt: skip
+    """The controlled denoiser's motion for control = ``motion`` (T, ...), sampled from noise.
+
+    Args:
+        mask: (B, window, F) M of the windows (``evidence``).
+    Returns: the (T, ...) world motion, windows cross-faded.
+    """
+    from coin_warp.prior.sampling import sample
+
+    features, frame = prior.encode_world(window_motion(plan, motion))
+    x = sample(
+        prior.denoiser, prior.schedule, tuple(features.shape), method=method, steps=steps, control=features,
+        mask=mask.to(features), generator=generator, device=features.device,
+    )  # fmt: skip
+    return blend_motion(plan, prior.decode_world(x, frame))

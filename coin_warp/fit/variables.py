@@ -1,0 +1,217 @@
+"""The fitter's variables: world motion H, shape beta, the SLAM-to-world gauge (s, h0, R0) and
+per-frame camera corrections, as torch parameters, with the cameras they imply.
+
+World from SLAM (ARCHITECTURE.md): X_world = R0 (s X_slam) + h0 up. A SLAM camera-to-world
+pose (R_slam, c_slam) therefore becomes the world camera (R0 R_slam, R0 s c_slam + h0 up).
+Stage 3 refines each SLAM camera by a small rotation and translation applied in the SLAM
+frame (R_slam <- exp(dr) R_slam, c_slam <- c_slam + dc), so every term, HSR included, sees
+the same corrected trajectory.
+
+The motion is one per-frame sequence (T, ...), not one copy per window: the windows the
+prior sees are gathered from it (``windows.batch``), so overlapping windows agree by
+construction and their COIN-SDS gradients add up on the shared frames.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from coin_warp.body import keypoints as kp
+from coin_warp.body.skeleton import CONTACT_JOINTS
+from coin_warp.geometry.rigid import invert_rigid
+from coin_warp.geometry.rotations import axis_angle_to_matrix, matrix_to_axis_angle
+from coin_warp.motion.representation import MotionParams
+
+UP = (0.0, 1.0, 0.0)
+# Parameter names of each group, in the order stages add them (paper appendix C).
+GROUPS = {
+    "gauge": ("log_scale", "h0", "r0"),  # stage 1 on
+    "shape": ("betas",),  # stage 1 on
+    "motion": ("global_orient", "body_pose", "transl", "contact_logits"),  # stage 2 on
+    "cameras": ("cam_rotation", "cam_translation"),  # stage 3
+}
+
+
+@dataclass
+class SlamTrack:
+    """The fixed SLAM trajectory (camera-to-SLAM): R (T, 3, 3), c (T, 3) [SLAM units]."""
+
+    R: torch.Tensor
+    c: torch.Tensor
+
+
+class FitVariables:
+    """All optimised variables of one fit (T frames), each a leaf tensor with requires_grad.
+
+    Attributes (parameters):
+        global_orient (T, 3), body_pose (T, 23, 3), transl (T, 3): world SMPL motion [rad, m].
+        contact_logits (T, 4): foot contacts of CONTACT_JOINTS, as logits (sigmoid -> [0, 1]).
+        betas (10,): one shape for the whole sequence.
+        log_scale (): log s, so s stays positive.
+        h0 (): height of the first SLAM camera's origin above the ground [m].
+        r0 (3,): R0 as axis-angle.
+        cam_rotation (T, 3), cam_translation (T, 3): stage 3's SLAM-frame corrections
+            [rad, SLAM units], zero at the start.
+    """
+
+    def __init__(self, slam: SlamTrack, values: dict[str, torch.Tensor]) -> None:
+        self.slam = slam
+        self.params: dict[str, torch.Tensor] = {}
+        for group in GROUPS.values():
+            for name in group:
+                self.params[name] = values[name].detach().clone().to(slam.R).requires_grad_(True)
+
+    def __getattr__(self, name: str) -> torch.Tensor:
+        params = self.__dict__.get("params", {})
+        if name in params:
+            return params[name]
+        raise AttributeError(name)
+
+    @property
+    def num_frames(self) -> int:
+        return int(self.slam.R.shape[0])
+
+    def group(self, name: str) -> list[torch.Tensor]:
+        return [self.params[n] for n in GROUPS[name]]
+
+    # ------------------------------------------------------------------ the gauge
+    def scale(self) -> torch.Tensor:
+        return self.log_scale.exp()
+
+    def R0(self) -> torch.Tensor:
+        return axis_angle_to_matrix(self.r0)
+
+    def t0(self) -> torch.Tensor:
+        """(3,) h0 up: where the SLAM origin sits in the world [m]."""
+        return self.h0 * torch.tensor(UP, dtype=self.h0.dtype, device=self.h0.device)
+
+    # ------------------------------------------------------------------ cameras
+    def slam_cameras(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Corrected SLAM camera-to-world (T, 3, 3), (T, 3) [SLAM units]."""
+        R = axis_angle_to_matrix(self.cam_rotation) @ self.slam.R
+        return R, self.slam.c + self.cam_translation
+
+    def world_cameras(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """World camera-to-world R_c2w (T, 3, 3) and centres (T, 3) [m]."""
+        R_slam, c_slam = self.slam_cameras()
+        R0 = self.R0()
+        return R0 @ R_slam, self.scale() * c_slam @ R0.T + self.t0()
+
+    def world_to_camera(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """World-to-camera R_w2c (T, 3, 3), t_w2c (T, 3), for projection u = K (R X + t)."""
+        return invert_rigid(*self.world_cameras())
+
+    def cam_to_world_matrices(self) -> torch.Tensor:
+        """(T, 4, 4) world camera-to-world transforms."""
+        R, c = self.world_cameras()
+        out = torch.zeros(R.shape[0], 4, 4, dtype=R.dtype, device=R.device)
+        out[:, :3, :3], out[:, :3, 3], out[:, 3, 3] = R, c, 1.0
+        return out
+
+    # ------------------------------------------------------------------ motion
+    def motion(self) -> MotionParams:
+        """(T, ...) world motion with contact probabilities."""
+        return MotionParams(self.global_orient, self.body_pose, self.transl, torch.sigmoid(self.contact_logits))
+
+    def set_motion(self, motion: MotionParams) -> None:
+        """Overwrite the motion in place (keeps the same leaf tensors, so optimisers stay valid)."""
+        with torch.no_grad():
+            self.global_orient.copy_(motion.global_orient)
+            self.body_pose.copy_(motion.body_pose)
+            self.transl.copy_(motion.transl)
+            self.contact_logits.copy_(torch.logit(motion.contacts.clamp(0.02, 0.98)))
+
+    def state(self) -> dict[str, torch.Tensor]:
+        return {name: p.detach().clone() for name, p in self.params.items()}
+
+    def load_state(self, values: dict[str, torch.Tensor]) -> None:
+        with torch.no_grad():
+            for name, p in self.params.items():
+                p.copy_(values[name])
+
+
+# ---------------------------------------------------------------------------- init
+def joint_confidences(obs) -> tuple[np.ndarray, np.ndarray]:
+    """Per-frame (T,) trajectory and per-joint (T, 24) rotation confidences from the 2D keypoints.
+
+    COCO-17 has no keypoint for 12 of SMPL's joints (spine, neck, collars, head, hands, feet):
+    they take the frame's mean keypoint confidence. The pelvis (root orientation and the
+    trajectory) takes the mean of the two hips. Invalid frames get 0 everywhere.
+    """
+    conf = obs.keypoints_2d_conf.astype(np.float32)
+    valid = obs.valid.astype(np.float32)
+    T = conf.shape[0]
+    if obs.keypoints_2d_format == "smpl24":
+        joints = conf.copy()
+    else:
+        joints = np.repeat(conf.mean(1, keepdims=True), 24, axis=1)
+        body_start = len(kp.FACE_KEYPOINTS)
+        for k, joint in enumerate(kp.COCO17_BODY_JOINTS):
+            joints[:, joint] = conf[:, body_start + k]
+        joints[:, 0] = 0.5 * (joints[:, 1] + joints[:, 2])
+    joints = joints * valid[:, None]
+    return joints[:, 0].reshape(T).copy(), joints
+
+
+def foot_speeds(joints_cam: np.ndarray, slam: SlamTrack, scale: float) -> np.ndarray:
+    """(T - 1, 4) speeds [m/frame] of the contact joints when lifted with SLAM scale ``scale``.
+
+    R0 and h0 move every frame alike, so they do not change speeds: only s matters here.
+    """
+    R, c = slam.R.double().cpu().numpy(), slam.c.double().cpu().numpy()
+    feet = np.einsum("tij,tkj->tki", R, joints_cam[:, list(CONTACT_JOINTS)]) + scale * c[:, None]
+    return np.linalg.norm(np.diff(feet, axis=0), axis=-1)
+
+
+def initial_scale(joints_cam: np.ndarray, slam: SlamTrack, valid: np.ndarray, grid=None) -> float:
+    """The SLAM scale at which the lifted stance foot is stillest (the paper is silent).
+
+    A person on the ground has a planted foot most of the time; with the wrong s, the
+    camera's motion (scaled wrongly) leaks into the lifted feet. We sweep s over a log grid
+    and take the s minimising the median over frames of the slowest contact joint's speed.
+    With a static camera every s scores the same and the sweep returns the grid's middle, 1.
+    """
+    grid = np.geomspace(1e-2, 1e2, 161) if grid is None else np.asarray(grid)
+    pair_valid = valid[1:] & valid[:-1]
+    if pair_valid.sum() < 2:
+        return 1.0
+    scores = np.array([np.median(foot_speeds(joints_cam, slam, s).min(1)[pair_valid]) for s in grid])
+    best = np.flatnonzero(scores <= scores.min() * (1 + 1e-6))
+    return float(grid[best[len(best) // 2]])
+
+
+def initial_up_rotation(global_orient_cam: np.ndarray, slam: SlamTrack, valid: np.ndarray) -> np.ndarray:
+    """R0 (3, 3): the smallest rotation taking the person's mean up axis (in SLAM axes) to +Y.
+
+    The body's up axis (its root rotation applied to +Y) averaged over the valid frames is
+    the gravity direction for people who mostly stand upright; R0's yaw is a free gauge
+    (world heading), fixed here by the minimal rotation.
+    """
+    R_go = axis_angle_to_matrix(torch.as_tensor(global_orient_cam, dtype=torch.float64)).numpy()
+    up_slam = (slam.R.double().cpu().numpy() @ R_go @ np.array(UP))[valid]
+    u = up_slam.mean(0)
+    u = u / max(np.linalg.norm(u), 1e-9)
+    return rotation_between(u, np.array(UP))
+
+
+def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The smallest rotation taking unit vector a to unit vector b (3, 3)."""
+    axis = np.cross(a, b)
+    sin, cos = np.linalg.norm(axis), float(np.dot(a, b))
+    if sin < 1e-9:
+        if cos > 0:
+            return np.eye(3)
+        perp = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 0.0, 1.0])  # a half turn about any normal
+        return axis_angle_to_matrix(torch.as_tensor(np.pi * perp / np.linalg.norm(perp))).numpy()
+    return axis_angle_to_matrix(torch.as_tensor(axis / sin * np.arctan2(sin, cos))).numpy()
+
+
+def nearest_valid(valid: np.ndarray) -> np.ndarray:
+    """(T,) index of the nearest valid frame for every frame (itself where valid)."""
+    frames = np.flatnonzero(valid)
+    t = np.arange(len(valid))
+    pos = np.clip(np.searchsorted(frames, t), 1, max(len(frames) - 1, 1))
+    left, right = frames[pos - 1], frames[np.minimum(pos, len(frames) - 1)]
+    return np.where(np.abs(t - left) <= np.abs(right - t), left, right)

@@ -1,0 +1,170 @@
+"""The fitter: variables and cameras, init, a short three-stage fit, resume, metrics, bad input."""
+import numpy as np
+import pytest
+import torch
+
+from coin_warp.data.synth.world import SequenceSpec, synthesize
+from coin_warp.fit import init as fit_init
+from coin_warp.fit.fitter import FitConfig, FitResult, fit
+from coin_warp.fit.metrics import camera_ate, umeyama, w_mpjpe, wa_mpjpe
+from coin_warp.fit.windows import plan_windows
+from coin_warp.geometry.rotations import axis_angle_to_matrix
+from coin_warp.validate import InputError
+
+
+@pytest.fixture(scope="module")
+def body():
+    from coin_warp.body import load_body_model
+
+    return load_body_model()
+
+
+@pytest.fixture(scope="module")
+def sequence(body):
+    return synthesize(SequenceSpec(seed=3, num_frames=48, num_points=300), body=body)
+
+
+@pytest.fixture
+def prior(tiny_prior_dir):
+    from coin_warp.prior import load_prior
+
+    return load_prior(tiny_prior_dir, device="cpu")  # 32-frame windows: a 48-frame video has 2
+
+
+def small_config(**kw):
+    values = dict(steps=(4, 4, 4), ddim_steps=2, init_steps=4, checkpoint_every=3)
+    values.update(kw)
+    return FitConfig(**values)
+
+
+def test_world_cameras_round_trip_a_point(sequence, body):
+    obs, truth = sequence
+    v = fit_init.lift(obs, body)
+    with torch.no_grad():
+        v.r0.copy_(torch.tensor([0.1, -0.4, 0.2]))
+        v.cam_rotation.normal_(0, 0.01)
+        v.cam_translation.normal_(0, 0.01)
+        R_c2w, centre = v.world_cameras()
+        R_w2c, t_w2c = v.world_to_camera()
+        X = torch.tensor([0.3, 1.2, 4.0])
+        cam = R_w2c @ X + t_w2c  # (T, 3): the point in every camera
+        torch.testing.assert_close(torch.einsum("tij,tj->ti", R_c2w, cam) + centre, X.expand(obs.num_frames, 3))
+        # the world camera is the SLAM camera mapped by X_world = R0 s X_slam + h0 up
+        R_slam, c_slam = v.slam_cameras()
+        torch.testing.assert_close(centre, v.scale() * c_slam @ v.R0().T + torch.tensor([0.0, 1.0, 0.0]) * v.h0)
+        torch.testing.assert_close(R_c2w, v.R0() @ R_slam)
+
+
+def test_lift_reproduces_the_camera_space_init_and_a_plausible_gauge(sequence, body):
+    obs, truth = sequence
+    v = fit_init.lift(obs, body)
+    T = obs.num_frames
+    with torch.no_grad():
+        joints = body.joints(v.betas[None].expand(T, -1), v.global_orient, v.body_pose.reshape(T, 69), v.transl)
+        R_w2c, t_w2c = v.world_to_camera()
+        cam = torch.einsum("tij,tkj->tki", R_w2c, joints) + t_w2c[:, None]
+        expected = body.joints(v.betas[None].expand(T, -1), torch.as_tensor(obs.smpl_global_orient),
+                               torch.as_tensor(obs.smpl_body_pose).reshape(T, 69), torch.as_tensor(obs.smpl_transl))
+    valid = torch.as_tensor(obs.valid)
+    torch.testing.assert_close(cam[valid], expected[valid], atol=1e-4, rtol=1e-4)
+    up = v.R0().detach().numpy() @ obs.slam_cam_to_world[0, :3, :3] @ [0, -1, 0]  # first camera's up in the world
+    assert up[1] > 0.8  # a roughly level first camera (the synthetic cameras are)
+    assert 0.3 < float(v.scale().detach()) / truth.slam_scale < 3.0
+    foot = joints[:, [10, 11], 1].min(1).values.median()
+    assert -0.05 < float(foot) < 0.15  # feet on the ground
+
+
+def test_denoised_init_is_finite(sequence, body, prior):
+    obs, _ = sequence
+    plan = plan_windows(obs.num_frames, prior.window, 16)
+    v = fit_init.lift(obs, body)
+    _, mask = fit_init.evidence(obs, plan)
+    motion = fit_init.denoise(prior, plan, v.motion(), mask, steps=4, generator=torch.Generator().manual_seed(0))
+    assert motion.transl.shape == (48, 3) and motion.body_pose.shape == (48, 23, 3)
+    for x in (motion.global_orient, motion.body_pose, motion.transl, motion.contacts):
+        assert torch.isfinite(x).all()
+    assert not torch.allclose(motion.transl, v.transl)  # the denoiser did something
+
+
+@pytest.mark.slow
+def test_short_fit_runs_three_stages_and_lowers_the_2d_loss(sequence, body, prior, tmp_path):
+    obs, _ = sequence
+    result = fit(obs, small_config(steps=(8, 8, 4), init_denoise=True), out_dir=tmp_path, prior=prior, body=body, progress=False)
+    assert [len(result.history[f"stage{i}"]) for i in (1, 2, 3)] == [8, 8, 4]
+    for stage in result.history.values():
+        assert all(np.isfinite(r["total"]) for r in stage)
+    assert "coin_sds" not in result.history["stage1"][0] and "coin_sds" in result.history["stage2"][0]
+    assert "camera_smooth" in result.history["stage3"][0] and "hsr" in result.history["stage1"][0]
+    first, last = result.history["stage1"][0]["2d"], result.history["stage3"][-1]["2d"]
+    assert last < first
+    T = obs.num_frames
+    assert result.joints.shape == (T, 24, 3) and result.cam_to_world.shape == (T, 4, 4)
+    assert result.global_orient.shape == (T, 3) and result.betas.shape == (10,) and result.scale > 0
+    result.save(tmp_path / "result.npz")
+    again = FitResult.load(tmp_path / "result.npz")
+    np.testing.assert_array_equal(again.joints, result.joints)
+    assert again.history == result.history
+
+
+@pytest.mark.slow
+def test_resume_after_an_interruption_matches_an_uninterrupted_fit(sequence, body, prior, tmp_path):
+    obs, _ = sequence
+    config = small_config()
+    full = fit(obs, config, prior=prior, body=body, progress=False)
+
+    class Stop(Exception):
+        pass
+
+    def interrupt(progress):
+        if progress.stage == 1 and progress.step == 3:  # after stage 2's checkpoint at step 3
+            raise Stop
+
+    with pytest.raises(Stop):
+        fit(obs, config, out_dir=tmp_path, prior=prior, body=body, progress=False, callback=interrupt)
+    seen = []
+    resumed = fit(obs, config, out_dir=tmp_path, resume=True, prior=prior, body=body, progress=False,
+                  callback=lambda p: seen.append((p.stage, p.step)))
+    assert seen[0] == (1, 3) and seen[-1] == (2, 3)  # continued at stage 2, step 3, and finished
+    assert [len(resumed.history[f"stage{i}"]) for i in (1, 2, 3)] == [4, 4, 4]
+    np.testing.assert_allclose(resumed.joints, full.joints, atol=1e-5)
+    np.testing.assert_allclose(resumed.cam_to_world, full.cam_to_world, atol=1e-5)
+
+
+def test_bad_inputs_name_the_field(sequence, body, prior):
+    obs, _ = sequence
+    with pytest.raises(InputError, match="observations"):
+        fit({"valid": 1}, small_config(), prior=prior, body=body)
+    with pytest.raises(InputError, match="steps"):
+        fit(obs, small_config(steps=(1, 2)), prior=prior, body=body)
+    with pytest.raises(InputError, match="lrs"):
+        fit(obs, small_config(lrs=(0.01, -1.0, 0.1)), prior=prior, body=body)
+    with pytest.raises(InputError, match="weights"):
+        fit(obs, small_config(weights={"2D": 1.0}), prior=prior, body=body)
+    with pytest.raises(InputError, match="overlap"):
+        fit(obs, small_config(overlap=32), prior=prior, body=body)
+    with pytest.raises(InputError, match="resume"):
+        fit(obs, small_config(), resume=True, prior=prior, body=body)
+    from dataclasses import replace
+
+    with pytest.raises(InputError, match="valid"):
+        fit(replace(obs, valid=np.zeros(obs.num_frames, bool)), small_config(), prior=prior, body=body)
+
+
+def test_umeyama_recovers_a_similarity_and_metrics_vanish_on_the_truth():
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(50, 3))
+    R = axis_angle_to_matrix(torch.tensor([0.3, -1.0, 0.5], dtype=torch.float64)).numpy()
+    y = 2.5 * x @ R.T + [1.0, -2.0, 0.5]
+    c, R_est, t = umeyama(x, y)
+    assert abs(c - 2.5) < 1e-9 and np.allclose(R_est, R) and np.allclose(t, [1.0, -2.0, 0.5])
+    joints = rng.normal(size=(20, 24, 3))
+    moved = joints @ R.T + [3.0, 0.0, 1.0]
+    assert w_mpjpe(moved, joints) < 1e-9 and wa_mpjpe(2 * moved, joints) < 1e-9
+    drifted = moved.copy()
+    drifted[1:] += [0.0, 0.1, 0.0]  # frame 0 aligns exactly; the other 19 are 0.1 m off
+    assert w_mpjpe(drifted, moved) == pytest.approx(0.1 * 19 / 20)
+    cams = np.tile(np.eye(4), (20, 1, 1))
+    cams[:, :3, 3] = rng.normal(size=(20, 3))
+    scaled = cams.copy()
+    scaled[:, :3, 3] *= 0.3
+    assert camera_ate(scaled, cams) < 1e-9 and camera_ate(scaled + 0.0, cams[::-1].copy()) > 0.1
