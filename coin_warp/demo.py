@@ -1,8 +1,8 @@
 """``coin-warp demo``: a tour of what coin-warp does today, on its built-in body and data.
 
-The COIN fitter itself (the three-stage optimisation over a video's windows) is not built
-yet; until it is, the demo runs the parts that exist end to end (COIN-SDS and HSR among
-them, each on its own) and writes what a person would want to look at into ``--out``.
+The demo runs coin-warp's parts end to end on its own body, data and prior (COIN-SDS and HSR
+among them, each on its own) and writes what a person would want to look at into ``--out``;
+the whole fitter (``coin-warp fit``) takes minutes on a CPU and is left to its own command.
 """
 from __future__ import annotations
 
@@ -104,6 +104,7 @@ def run(args) -> int:
     spec = SequenceSpec(seed=args.seed, motion="walk", camera="tracking", num_frames=args.frames, num_points=20000)
     paths = write_sequence(os.path.join(args.out, "synthetic"), spec, body=body)
     obs = Observations.load(paths["observations"])
+    paths_obs, paths_truth = paths["observations"], paths["ground_truth"]
     truth = GroundTruth.load(paths["ground_truth"])
     _done(t, f"SLAM scale unknown to the fitter (truly {truth.slam_scale:.3f}); {paths['preview']}")
 
@@ -130,8 +131,9 @@ def run(args) -> int:
     )
 
     print(
-        "\nNot in this demo yet: the COIN fitter (the three-stage optimisation that combines these\n"
-        "terms over windows of a whole video) is still to be built; see the README's status table."
+        "\nThe whole COIN fitter (three stages combining these terms over a video's windows) is its own\n"
+        f"command, minutes on a CPU: coin-warp fit {paths_obs} --out fit-run --truth {paths_truth}\n"
+        "(a first version; docs/fit.md says what it measured and what is left)."
     )
     return 0
 

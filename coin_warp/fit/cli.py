@@ -12,7 +12,7 @@ def register(sub) -> None:
     parser.add_argument("observations", help="an observations .npz (coin_warp.data.observations)")
     parser.add_argument("--out", required=True, help="folder for result.npz, losses.png, checkpoints, metrics.json")
     parser.add_argument("--steps", type=int, help="Adam steps of every stage (default 500 each)")
-    parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
+    parser.add_argument("--device", choices=("cpu", "cuda"), help="default: cuda when present, else cpu")
     parser.add_argument("--resume", action="store_true", help="continue from the checkpoint in --out")
     parser.add_argument("--truth", help="a synthetic sequence's ground_truth.npz: writes metrics.json")
     parser.add_argument("--init-denoise", action="store_true", help="initialise with the controlled denoiser (the paper's init)")
@@ -34,7 +34,10 @@ def run(args) -> int:
             raise FileNotFoundError(f"ground truth file not found: {args.truth}")
         truth = GroundTruth.load(args.truth)
     obs = Observations.load(args.observations)
-    config = FitConfig(device=args.device, seed=args.seed, init_denoise=args.init_denoise)
+    from coin_warp.warp_runtime import cuda_available
+
+    device = args.device or ("cuda" if cuda_available() else "cpu")
+    config = FitConfig(device=device, seed=args.seed, init_denoise=args.init_denoise)
     if args.steps is not None:
         config.steps = (args.steps,) * 3
     result = fit(obs, config, out_dir=args.out, resume=args.resume)
