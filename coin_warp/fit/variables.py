@@ -21,7 +21,7 @@ import torch
 from coin_warp.body import keypoints as kp
 from coin_warp.body.skeleton import CONTACT_JOINTS
 from coin_warp.geometry.rigid import invert_rigid
-from coin_warp.geometry.rotations import axis_angle_to_matrix, matrix_to_axis_angle
+from coin_warp.geometry.rotations import axis_angle_to_matrix
 from coin_warp.motion.representation import MotionParams
 
 UP = (0.0, 1.0, 0.0)
