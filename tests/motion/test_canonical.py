@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from coin_warp.geometry.rotations import axis_angle_to_matrix, matrix_to_axis_angle
+from coin_warp.geometry.rotations import axis_angle_to_matrix
 from coin_warp.motion import FEATURE_DIM, FrameBank, canonicalise, corpus_windows, uncanonicalise
 from coin_warp.motion.canonical import heading, yaw_matrix
 from coin_warp.motion import layout
