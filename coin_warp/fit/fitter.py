@@ -45,7 +45,7 @@ STAGE_GROUPS = (("gauge", "shape"), ("gauge", "shape", "motion"), ("gauge", "sha
 # accelerations [m/frame^2]^2; COIN-SDS is a mean over normalised features.
 DEFAULT_WEIGHTS = {
     "2d": 1e-3, "3d": 10.0, "contact": 100.0, "smooth": 10.0, "beta": 1e-2, "coin_sds": 1.0, "hsr": 1.0,
-    "camera_smooth": 100.0,
+    "camera_smooth": 100.0, "camera_anchor": 100.0,
 }  # fmt: skip
 
 
@@ -245,6 +245,12 @@ class Objective:
             R_c2w, centre = v.R0() @ R_cam, v.scale().detach() * c_cam @ v.R0().T.detach()
             R_cw, t_cw = invert_rigid(R_c2w, centre)
             losses["camera_smooth"] = self.camera_term(LossInputs(joints_world=joints, R_w2c=R_cw, t_w2c=t_cw))
+        if stage == 2 and self.config.weight("camera_anchor") > 0:
+            # SLAM is good frame to frame; its corrections should need evidence. Smoothness alone
+            # lets them drift together (a measured 60-step fit lost camera accuracy that way).
+            # Rotation [rad^2] and the metric translation [m^2] of the corrections, per frame.
+            anchor = v.cam_rotation.square().sum(-1) + (v.scale().detach() * v.cam_translation).square().sum(-1)
+            losses["camera_anchor"] = self.config.weight("camera_anchor") * anchor.mean()
         return losses
 
 

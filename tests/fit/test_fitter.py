@@ -95,6 +95,7 @@ def test_short_fit_runs_three_stages_and_lowers_the_2d_loss(sequence, body, prio
         assert all(np.isfinite(r["total"]) for r in stage)
     assert "coin_sds" not in result.history["stage1"][0] and "coin_sds" in result.history["stage2"][0]
     assert "camera_smooth" in result.history["stage3"][0] and "hsr" in result.history["stage1"][0]
+    assert "camera_anchor" in result.history["stage3"][0] and "camera_anchor" not in result.history["stage2"][0]
     first, last = result.history["stage1"][0]["2d"], result.history["stage3"][-1]["2d"]
     assert last < first
     T = obs.num_frames
@@ -104,6 +105,26 @@ def test_short_fit_runs_three_stages_and_lowers_the_2d_loss(sequence, body, prio
     again = FitResult.load(tmp_path / "result.npz")
     np.testing.assert_array_equal(again.joints, result.joints)
     assert again.history == result.history
+
+
+def _relative_rotation_gap(cam_to_world: np.ndarray, slam_cam_to_world: np.ndarray) -> float:
+    """Mean angle [rad] between consecutive cameras' relative rotations and SLAM's (gauge-free)."""
+    def relative(m):
+        R = m[:, :3, :3]
+        return np.einsum("tji,tjk->tik", R[:-1], R[1:])
+    gap = np.einsum("tji,tjk->tik", relative(cam_to_world), relative(slam_cam_to_world))
+    return float(np.arccos(np.clip((np.trace(gap, axis1=1, axis2=2) - 1) / 2, -1, 1)).mean())
+
+
+@pytest.mark.slow
+def test_camera_anchor_keeps_stage_3_near_slam(sequence, body, prior):
+    obs, _ = sequence
+    gaps = {}
+    for anchor in (0.0, 1e4):
+        config = small_config(steps=(2, 2, 10), lrs=(0.01, 0.01, 0.05), weights={"camera_anchor": anchor})
+        result = fit(obs, config, prior=prior, body=body, progress=False)
+        gaps[anchor] = _relative_rotation_gap(result.cam_to_world, obs.slam_cam_to_world)
+    assert gaps[1e4] < 0.5 * gaps[0.0], gaps
 
 
 @pytest.mark.slow
