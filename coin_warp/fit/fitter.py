@@ -221,8 +221,8 @@ class Objective:
             pseudo = self.prior.decode_world(last.pseudo_gt, last.frame)
             contact = fit_init.blend(self.plan, pseudo.contacts.detach()).clamp(0.0, 1.0)
         joints, keypoints = self.joints_and_keypoints()
-        R_w2c, t_w2c = v.world_to_camera()
-        R_slam, c_slam = v.slam_cameras()
+        R_slam, c_slam = v.slam_cameras()  # once per step: projection, HSR and smoothness share them
+        R_w2c, t_w2c = v.world_to_camera((R_slam, c_slam))
         inputs = LossInputs(
             joints_world=joints, R_w2c=R_w2c, t_w2c=t_w2c, K=self.K, keypoints_world=keypoints,
             keypoints2d=self.keypoints2d, keypoints_conf=self.keypoints_conf, joints3d=self.joints3d,
@@ -241,8 +241,8 @@ class Objective:
         if stage == 2 and self.camera_term.weight > 0:
             # Smoothness of the cameras, not of the scale: with s detached, shrinking the whole
             # trajectory (which would shrink every acceleration) is not a way to lower it.
-            R_cam, c_cam = v.slam_cameras()
-            R_c2w, centre = v.R0() @ R_cam, v.scale().detach() * c_cam @ v.R0().T.detach()
+            R0 = v.R0()
+            R_c2w, centre = R0 @ R_slam, v.scale().detach() * c_slam @ R0.T.detach()
             R_cw, t_cw = invert_rigid(R_c2w, centre)
             losses["camera_smooth"] = self.camera_term(LossInputs(joints_world=joints, R_w2c=R_cw, t_w2c=t_cw))
         if stage == 2 and self.config.weight("camera_anchor") > 0:

@@ -93,15 +93,18 @@ class FitVariables:
         R = axis_angle_to_matrix(self.cam_rotation) @ self.slam.R
         return R, self.slam.c + self.cam_translation
 
-    def world_cameras(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """World camera-to-world R_c2w (T, 3, 3) and centres (T, 3) [m]."""
-        R_slam, c_slam = self.slam_cameras()
+    def world_cameras(self, slam: tuple[torch.Tensor, torch.Tensor] | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """World camera-to-world R_c2w (T, 3, 3) and centres (T, 3) [m].
+
+        ``slam``: this step's ``slam_cameras()`` when the caller already has them.
+        """
+        R_slam, c_slam = self.slam_cameras() if slam is None else slam
         R0 = self.R0()
         return R0 @ R_slam, self.scale() * c_slam @ R0.T + self.t0()
 
-    def world_to_camera(self) -> tuple[torch.Tensor, torch.Tensor]:
+    def world_to_camera(self, slam: tuple[torch.Tensor, torch.Tensor] | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """World-to-camera R_w2c (T, 3, 3), t_w2c (T, 3), for projection u = K (R X + t)."""
-        return invert_rigid(*self.world_cameras())
+        return invert_rigid(*self.world_cameras(slam))
 
     def cam_to_world_matrices(self) -> torch.Tensor:
         """(T, 4, 4) world camera-to-world transforms."""
