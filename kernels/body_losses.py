@@ -26,7 +26,8 @@ from coin_warp.kernels.contact import contact_frame, contact_frame_grad, contact
 from coin_warp.kernels.joints3d import joint_residual, joints3d_frame, joints3d_frame_grad
 from coin_warp.kernels.launching import check_float_like, element_kinds, launch
 from coin_warp.kernels.reprojection import (
-    camera_matrices, keypoint_camera_grad, keypoint_residual, reprojection_frame, reprojection_frame_grad,
+    camera_matrices, frame_intrinsics, keypoint_camera_grad, keypoint_residual, reprojection_frame,
+    reprojection_frame_grad,
 )  # fmt: skip
 from coin_warp.kernels.smoothness import acceleration, accel_grad, norm2, smoothness_frame, smoothness_frame_grad
 from coin_warp.validate import InputError, check_range, check_tensor
@@ -159,7 +160,7 @@ def body_losses_lane_forward(
     zero = type(sigma)(0.0)
     v2d = zero
     if l < keypoints_world.shape[1]:
-        intr = intrinsics[wp.min(n, intrinsics.shape[0] - 1)]
+        intr = frame_intrinsics(intrinsics, n)
         w, Y, ru, rv, rho, slope = keypoint_residual(
             keypoints_world, keypoints2d, keypoints_conf, rot[n], trans[n], intr, sigma, conf_threshold, near, n, l
         )
@@ -222,7 +223,7 @@ def body_losses_lane_backward(
     gt = type(trans[n])()
     g_point = type(trans[n])()
     if l < keypoints_world.shape[1]:
-        intr = intrinsics[wp.min(n, intrinsics.shape[0] - 1)]
+        intr = frame_intrinsics(intrinsics, n)
         w, Y, ru, rv, rho, slope = keypoint_residual(
             keypoints_world, keypoints2d, keypoints_conf, R, trans[n], intr, sigma, conf_threshold, near, n, l
         )

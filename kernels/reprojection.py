@@ -70,6 +70,12 @@ def keypoint_residual(
 
 
 @wp.func
+def frame_intrinsics(intrinsics: wp.array(dtype=Any), n: int):
+    """Frame n's camera matrix: its own from (N,) per-frame matrices, or the (1,) shared one."""
+    return intrinsics[wp.min(n, intrinsics.shape[0] - 1)]
+
+
+@wp.func
 def keypoint_camera_grad(ge: Any, Y: Any, ru: Any, rv: Any, fx: Any, fy: Any):
     """dL/dY of a kept keypoint, given ge = dL/de (e = ru^2 + rv^2) and its camera point Y."""
     gu = ge * ru
@@ -93,7 +99,7 @@ def reprojection_frame(
     """Sum over frame n's keypoints of w rho(e)."""
     R = rot[n]
     t = trans[n]
-    intr = intrinsics[wp.min(n, intrinsics.shape[0] - 1)]  # frame n's matrix, or the shared one
+    intr = frame_intrinsics(intrinsics, n)
     total = type(sigma)(0.0)
     for k in range(points.shape[1]):
         w, Y, ru, rv, rho, slope = keypoint_residual(
@@ -126,7 +132,7 @@ def reprojection_frame_grad(
     two = type(sigma)(2.0)
     R = rot[n]
     t = trans[n]
-    intr = intrinsics[wp.min(n, intrinsics.shape[0] - 1)]
+    intr = frame_intrinsics(intrinsics, n)
     fx = intr[0, 0]
     fy = intr[1, 1]
     Rt = wp.transpose(R)
