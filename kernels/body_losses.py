@@ -306,7 +306,8 @@ class _BodyLosses(torch.autograd.Function):
         args = [
             keypoints_world, rot, trans, intrinsics, keypoints2d, keypoints_conf, p["sigma"], p["conf_threshold"],
             p["near"], joints, joints3d, joints3d_conf, p["root"], contact, contact_joints, p["window"],
-            p["inv_frames"], p["inv_pairs"], p["inv_accels"], grad_out.contiguous(),
+            # strided as it comes (loss.sum() hands back a stride-0 expand): no copy kernel
+            p["inv_frames"], p["inv_pairs"], p["inv_accels"], grad_out,
         ]  # fmt: skip
         grads = (grad_points, grad_rot, grad_trans, grad_joints, grad_contact)
         if p["strategy"] == "per_lane":

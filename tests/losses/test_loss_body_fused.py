@@ -49,6 +49,25 @@ def test_each_term_matches_reference(device, dtype, frames, strategy):
 
 
 @pytest.mark.parametrize("strategy", STRATEGIES)
+def test_strided_upstream_gradients(device, strategy):
+    # the backward reads the (4,) upstream gradient as it comes: stride 0 from loss.sum(),
+    # stride 2 from a stack's backward (one column of a (4, 2) gradient), values distinct
+    d = body_problem(6, device, dtype=torch.float64)
+    X, R, t, c = _leaves(d)
+    W = torch.tensor([[1e-3, 7.0], [3.0, 5.0], [2.0, 1.0], [0.5, 9.0]], dtype=torch.float64, device=device)
+
+    upstreams = (
+        lambda values: values.sum(),
+        lambda values: (torch.stack([values, values.detach() ** 2], dim=1) * W).sum(),
+    )
+    for upstream in upstreams:
+        ours = lambda: upstream(body_losses(  # noqa: E731
+            X, R, t, d["K"], d["keypoints"], d["kp_conf"], d["joints3d"], d["j3d_conf"], c, strategy=strategy
+        ))  # fmt: skip
+        matches_reference(ours, lambda: upstream(_reference_values(X, R, t, c, d)), (X, R, t, c), torch.float64)
+
+
+@pytest.mark.parametrize("strategy", STRATEGIES)
 @pytest.mark.parametrize("num_points", [10, 30])  # fewer and more keypoints than joints
 def test_separate_keypoint_points_and_finite_differences(device, strategy, num_points):
     d = body_problem(5, device, dtype=torch.float64)
