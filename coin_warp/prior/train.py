@@ -122,15 +122,24 @@ def fit_normalizer(bank: FrameBank, config: TrainConfig) -> FeatureNormalizer:
     starts = bank.strided_starts(stride)
     if len(starts) > 20000:  # statistics of a subset are as good and much cheaper
         starts = starts[torch.randperm(len(starts), generator=torch.Generator().manual_seed(config.seed))[:20000].to(starts.device)]
-    return FeatureNormalizer.fit(bank.windows(starts), min_std=config.min_std)
+    fitted = FeatureNormalizer.fit(bank.windows(starts), min_std=config.min_std)
+    if config.max_transl_std is None:
+        return fitted
+    if config.max_transl_std <= 0:
+        raise InputError(f"max_transl_std: expected a positive length in metres or None, got {config.max_transl_std}")
+    std = fitted.std.clone()
+    std[layout.TRANSL] = std[layout.TRANSL].clamp_max(config.max_transl_std)
+    return FeatureNormalizer(fitted.mean, std)
 
 
 # ---------------------------------------------------------------------- losses
 def loss_weights(config: TrainConfig) -> torch.Tensor:
     """(F,) per-dim loss weights, mean 1: the root's translation and orientation move every
-    joint, so they weigh ``root_weight`` times a body joint's dims."""
+    joint, so they weigh ``root_weight`` times a body joint's dims, and the translation
+    ``trajectory_weight`` times more again."""
     weights = torch.ones(layout.FEATURE_DIM)
     weights[: layout.ROOT_ORIENT.stop] = config.root_weight
+    weights[layout.TRANSL] *= config.trajectory_weight
     return weights / weights.mean()
 
 
@@ -352,7 +361,7 @@ def train_prior(
 
 def _check_same_model(saved: TrainConfig, new: TrainConfig) -> None:
     """Resuming may change step counts, budgets and rates, not what the model is."""
-    fixed = ("denoiser", "copied_blocks", "diffusion_steps", "schedule_kind", "window", "min_std")
+    fixed = ("denoiser", "copied_blocks", "diffusion_steps", "schedule_kind", "window", "min_std", "max_transl_std")
     changed = [k for k in fixed if getattr(saved, k) != getattr(new, k)]
     if changed:
         raise InputError(f"resume: the saved run has different {', '.join(changed)}; use the same configuration or a new --out")

@@ -39,6 +39,11 @@ class TrainConfig:
     grad_clip: float = 1.0
     velocity_weight: float = 4.0  # weight of the x0 loss on frame-to-frame differences (against jitter)
     root_weight: float = 5.0  # loss weight of the 9 root dims (translation, orientation): they move every joint
+    # The trajectory's horizontal dims spread ~2 m over a window, so a normalised error the
+    # network makes on every dim (~0.05) is ~0.1 m there.  Two levers (issue 5): cap their
+    # normaliser std (the same normalised precision then means fewer metres) and weigh them more.
+    max_transl_std: float | None = None  # [m] cap on the translation dims' normaliser std (None: as fitted)
+    trajectory_weight: float = 1.0  # extra factor on the translation dims' loss weight (on top of root_weight)
     ema_decay: float = 0.999  # backbone weights' moving average (0: none)
     control_ema_decay: float = 0.99  # the control branch's: short, as the branch learns fast late
     amp: bool = True  # bf16 autocast on CUDA (ignored on the CPU)
@@ -79,11 +84,11 @@ PRESETS = {
         backbone_budget_s=120.0, control_budget_s=200.0, lr=1e-3, control_lr=5e-4, warmup_steps=100,
         ema_decay=0.99, log_every=20, eval_every=100, checkpoint_every=500,
     ),
-    # The shipped prior: one H100, about 7 minutes in all (corpus and quality report included).
+    # The shipped prior: one H100, about 8 minutes in all (corpus and quality report included).
     "gpu": dict(
         denoiser=DenoiserConfig(width=256, layers=8, heads=4, ff_width=1024, dropout=0.1),
         corpus_clips=1500, corpus_frames=300, batch_size=256, backbone_steps=40000, control_steps=30000,
-        backbone_budget_s=180.0, control_budget_s=150.0, lr=3e-4, control_lr=4e-4, warmup_steps=500,
+        backbone_budget_s=200.0, control_budget_s=220.0, lr=3e-4, control_lr=4e-4, warmup_steps=500, max_transl_std=0.5,
         ema_decay=0.999, log_every=50, eval_every=500, checkpoint_every=2000,
     ),
 }  # fmt: skip

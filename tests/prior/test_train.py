@@ -160,3 +160,27 @@ def test_procedural_corpus_is_generated_once_then_read_from_the_cache(clips, tmp
         assert a.fps == b.fps
     train_module.procedural_corpus(preset("tiny", corpus_seed=1), tmp_path)  # another corpus: regenerated
     assert len(calls) == 2
+
+
+def test_translation_std_cap_and_trajectory_weight(clips):
+    from coin_warp.motion import layout
+    from coin_warp.motion.windows import FrameBank
+
+    bank = FrameBank(clips, 32)
+    fitted = train_module.fit_normalizer(bank, preset("tiny", max_transl_std=None))
+    capped = train_module.fit_normalizer(bank, preset("tiny", max_transl_std=0.05))
+    # the clips travel metres horizontally: x and z are capped, the height (std ~0.01) is not
+    assert bool((fitted.std[layout.TRANSL][[0, 2]] > 0.05).all())
+    assert torch.allclose(capped.std[layout.TRANSL], fitted.std[layout.TRANSL].clamp_max(0.05))
+    assert torch.equal(capped.std[layout.TRANSL.stop:], fitted.std[layout.TRANSL.stop:])
+    assert torch.equal(capped.mean, fitted.mean)
+    with pytest.raises(InputError, match="max_transl_std"):
+        train_module.fit_normalizer(bank, preset("tiny", max_transl_std=0.0))
+
+    base, heavy = train_module.loss_weights(preset("tiny")), train_module.loss_weights(preset("tiny", trajectory_weight=4.0))
+    assert base.mean().item() == pytest.approx(1.0) and heavy.mean().item() == pytest.approx(1.0)
+    ratio = lambda w: (w[layout.TRANSL] / w[layout.ROOT_ORIENT][0]).tolist()  # noqa: E731
+    assert ratio(base) == pytest.approx([1.0] * 3) and ratio(heavy) == pytest.approx([4.0] * 3)
+    # a capped run resumed with another cap is another model
+    with pytest.raises(InputError, match="max_transl_std"):
+        train_module._check_same_model(preset("tiny", max_transl_std=0.5), preset("tiny"))
