@@ -1,7 +1,8 @@
 """Timing, tables and JSON records shared by every benchmark.
 
-A benchmark measures a callable's median wall time over repeats (after warm-up, with CUDA
-synchronised), prints a table and writes a JSON record naming the device it ran on.
+A benchmark measures a callable's median wall time per call over repeats (after warm-up,
+with CUDA synchronised; see TIMING_METHOD), prints a table and writes a JSON record naming
+the device it ran on.
 """
 from __future__ import annotations
 
@@ -32,19 +33,47 @@ def device_name(device: str) -> str:
     return f"{model} ({os.cpu_count()} cores, torch threads {torch.get_num_threads()})"
 
 
-def median_time(fn: Callable[[], object], device: str, *, warmup: int = 2, repeats: int = 7, max_seconds: float = 20.0) -> float:
-    """Median seconds of ``fn()`` over ``repeats`` runs (fewer if they exceed ``max_seconds``)."""
+# How every benchmark times a case (written into each JSON record).
+TIMING_METHOD = (
+    "median over repeats; a repeat runs the case k times back to back and then synchronises "
+    "CUDA (k chosen once so that a repeat lasts >= batch_s, 2 ms by default), and counts a "
+    "call as the repeat's time / k: the steady cost of a fitting loop, not one call's latency"
+)
+
+
+def median_time(
+    fn: Callable[[], object],
+    device: str,
+    *,
+    warmup: int = 2,
+    repeats: int = 7,
+    max_seconds: float = 20.0,
+    batch_s: float = 2e-3,
+    max_batch: int = 100,
+) -> float:
+    """Median seconds per call of ``fn()`` (see TIMING_METHOD; fewer repeats past ``max_seconds``).
+
+    Sub-millisecond GPU cases timed one call at a time measure launch latency and the
+    synchronisation, not what a loop of them costs; ``batch_s`` and ``max_batch`` bound the
+    back-to-back calls per repeat (``batch_s=0``: one call per repeat).
+    """
     sync = torch.cuda.synchronize if device.startswith("cuda") else (lambda: None)
     for _ in range(warmup):
         fn()
     sync()
+    t0 = time.perf_counter()
+    fn()
+    sync()
+    single = time.perf_counter() - t0
+    calls = max(1, min(max_batch, int(batch_s / max(single, 1e-9)) + 1)) if batch_s > 0 else 1
     times: list[float] = []
     start_all = time.perf_counter()
     for _ in range(repeats):
         t0 = time.perf_counter()
-        fn()
+        for _ in range(calls):
+            fn()
         sync()
-        times.append(time.perf_counter() - t0)
+        times.append((time.perf_counter() - t0) / calls)
         if time.perf_counter() - start_all > max_seconds and len(times) >= 3:
             break
     return statistics.median(times)
@@ -94,6 +123,7 @@ class BenchReport:
             "benchmark": self.name,
             "devices": self.devices,
             "torch": torch.__version__,
+            "timing": TIMING_METHOD,
             "rows": [dict(asdict(r), speedup=r.speedup) for r in self.rows],
         }
         with open(path, "w") as f:
