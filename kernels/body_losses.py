@@ -36,9 +36,14 @@ from coin_warp.validate import InputError, check_range, check_tensor
 wp.set_module_options({"enable_backward": False})
 
 BODY_TERMS = ("2d", "3d", "contact", "smooth")
-# Thread layouts of the fused pair; "per_frame" stays the default until the GPU benchmark has
-# compared them (bench losses reports both).
+# Thread layouts of the fused pair: "per_frame" (a thread walks a frame's keypoints and joints)
+# and "per_lane" (a thread per (frame, keypoint/joint)); bench losses reports both.
 STRATEGIES = ("per_frame", "per_lane")
+
+
+def default_strategy(device: torch.device) -> str:
+    """The layout ``body_losses`` uses when none is named, by device (see STRATEGIES)."""
+    return "per_frame"
 
 
 @wp.kernel
@@ -343,7 +348,7 @@ def body_losses(
     root: int = 0,
     contact_joints=CONTACT_JOINTS,
     check_values: bool = True,
-    strategy: str = "per_frame",
+    strategy: str | None = None,
 ) -> torch.Tensor:
     """The four body terms at once: a (4,) tensor [L2D, L3D, Lcontact, Lsmooth] (``BODY_TERMS``).
 
@@ -363,7 +368,8 @@ def body_losses(
         contact_joints: C distinct joint indices.
         check_values: also check finiteness and ranges (a device sync on CUDA).
         strategy: "per_frame" (a thread per frame) or "per_lane" (a thread per (frame,
-            keypoint/joint), for GPUs; same values and gradients up to rounding). STRATEGIES.
+            keypoint/joint)); same values and gradients up to rounding (STRATEGIES).
+            Default: ``default_strategy`` of the joints' device.
 
     Returns:
         (4,) tensor, differentiable w.r.t. joints_world, keypoints_world, R_w2c, t_w2c, contact.
@@ -395,6 +401,7 @@ def body_losses(
         raise InputError(f"joints_world: expected at least 3 frames per window (for accelerations), got {nt}")
     if not 0 <= root < nj:
         raise InputError(f"root: expected a joint index in [0, {nj}), got {root}")
+    strategy = default_strategy(joints_world.device) if strategy is None else strategy
     if strategy not in STRATEGIES:
         raise InputError(f"strategy: expected one of {STRATEGIES}, got {strategy!r}")
     if sigma <= 0 or near <= 0:

@@ -218,7 +218,7 @@ class BodyTerms(LossTerm):
     conf_threshold: float = 0.3
     near: float = 0.05
     root: int = 0
-    strategy: str = "per_frame"  # the kernels' thread layout (kernels.body_losses.STRATEGIES)
+    strategy: str | None = None  # the kernels' thread layout (kernels.body_losses.STRATEGIES; None: by device)
 
     def __post_init__(self) -> None:
         unknown = set(self.weights) - set(BODY_TERMS)
