@@ -29,6 +29,7 @@ depths z_ij, and no backward kernel over T x P is needed.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Any
 
 import torch
@@ -290,6 +291,56 @@ def hsr_loss(
     Returns:
         Scalar loss [m], differentiable w.r.t. scale, R_c2w, t_c2w and joints_cam.
     """
+    stats = _statistics(
+        points_slam, R_c2w, t_c2w, scale, joints_cam, K, seen, person_box=person_box, person_mask=person_mask,
+        frame_mask=frame_mask, box_margin=box_margin, image_size=image_size, near=near, lanes=lanes,
+        check_values=check_values,
+    )  # fmt: skip
+    if stats.active is None:
+        # no scene point (or no joint): nothing can be hidden; a zero that keeps the graph
+        return (stats.zj.sum() + stats.s.sum() + stats.rot.sum() + stats.centre.sum()) * 0.0
+    # S_i depends on c_i: d S_i / d c_i = -n_i; this zero-valued term carries that gradient
+    summed = stats.summed - stats.active.sum(dim=1, keepdim=True) * (stats.centre - stats.centre.detach())
+    r3 = stats.rot[:, :, 2]
+    return ((stats.active * stats.zj).sum() - stats.s.reshape(()) * (r3 * summed).sum()) / stats.num_points
+
+
+def hsr_violations(
+    points_slam: torch.Tensor,
+    R_c2w: torch.Tensor,
+    t_c2w: torch.Tensor,
+    scale: torch.Tensor | float,
+    joints_cam: torch.Tensor,
+    K: torch.Tensor,
+    seen: torch.Tensor,
+    **options,
+) -> int:
+    """How many (frame, point) pairs L_HSR penalises at ``scale``: hidden, on the person, in
+    front of the camera and in front of their nearest joint.  Same arguments as ``hsr_loss``
+    (its keyword options included); no gradient.  The fitter's initial scale reads it."""
+    with torch.no_grad():
+        stats = _statistics(points_slam, R_c2w, t_c2w, scale, joints_cam, K, seen, **options)
+    return 0 if stats.active is None else int(stats.active.sum())
+
+
+@dataclass
+class _Statistics:
+    """What ``hsr_statistics`` gathers, with the flattened inputs the loss expression needs."""
+
+    num_points: int
+    rot: torch.Tensor  # (n, 3, 3)
+    centre: torch.Tensor  # (n, 3)
+    s: torch.Tensor  # (1,)
+    zj: torch.Tensor  # (n, J) joint depths
+    active: torch.Tensor | None  # (n, J) active points per nearest joint; None: no point or joint
+    summed: torch.Tensor | None  # (n, 3) sum of (p - c_i) over active points
+
+
+def _statistics(
+    points_slam, R_c2w, t_c2w, scale, joints_cam, K, seen, *, person_box=None, person_mask=None, frame_mask=None,
+    box_margin=0.1, image_size=None, near=0.05, lanes=None, check_values=True,
+) -> _Statistics:  # fmt: skip
+    """Check ``hsr_loss``'s inputs and run the statistics kernel (see the module docstring)."""
     if joints_cam.dim() < 3:
         raise InputError(f"joints_cam: expected shape (*F, J, 3), got {tuple(joints_cam.shape)}")
     frames = tuple(joints_cam.shape[:-2])
@@ -323,8 +374,7 @@ def hsr_loss(
     s = scale.reshape(1)
     zj = joints_cam.reshape(n, nj, 3)[..., 2]
     if npts == 0 or nj == 0:
-        # no scene point (or no joint): nothing can be hidden; a zero that keeps the graph
-        return (zj.sum() + s.sum() + rot.sum() + centre.sum()) * 0.0
+        return _Statistics(npts, rot, centre, s, zj, None, None)
 
     intr = intrinsics_vector(K, frames, finite=check_values)
     with torch.no_grad():
@@ -368,7 +418,4 @@ def hsr_loss(
         )
         active = counts.sum(dim=1).to(like.dtype)  # (n, J)
         summed = offsets.sum(dim=1)  # (n, 3)
-    # S_i depends on c_i: d S_i / d c_i = -n_i; this zero-valued term carries that gradient
-    summed = summed - active.sum(dim=1, keepdim=True) * (centre - centre.detach())
-    r3 = rot[:, :, 2]
-    return ((active * zj).sum() - s.reshape(()) * (r3 * summed).sum()) / npts
+    return _Statistics(npts, rot, centre, s, zj, active, summed)

@@ -1,8 +1,10 @@
 """The fitter's starting point (paper Sec. 3.3 and appendix C).
 
 1. Lift the camera-space SMPL estimate to the world with the SLAM cameras at an initial
-   gauge: s from the stillest-stance-foot sweep (``variables.initial_scale``), R0 from the
-   person's mean up axis, h0 putting the feet on the ground (y = 0).
+   gauge: s from the scene points' bound (``variables.scene_scale``: hidden points on the
+   person lie behind it) or, without a scene, the stillest-stance-foot sweep
+   (``variables.initial_scale``); R0 from the person's mean up axis, h0 putting the feet on
+   the ground (y = 0).
 2. Denoise the lifted motion once with the controlled denoiser: sample from Gaussian noise
    with control c = the lifted motion and mask M from the 2D keypoint confidences (> 0.3).
    The paper runs DDPM; we default to DDIM with 50 steps (``FitConfig.init_sampling``), which
@@ -15,7 +17,7 @@ import torch
 
 from coin_warp.body.skeleton import CONTACT_JOINTS
 from coin_warp.fit.variables import (
-    UP, FitVariables, SlamTrack, initial_scale, initial_up_rotation, joint_confidences, nearest_valid,
+    UP, FitVariables, SlamTrack, initial_scale, initial_up_rotation, joint_confidences, nearest_valid, scene_scale,
 )  # fmt: skip
 from coin_warp.fit.windows import WindowPlan, batch, blend
 from coin_warp.fit.sds_evidence import evidence_from_confidences
@@ -27,8 +29,11 @@ CONTACT_SPEED = 0.02  # [m/frame] (0.6 m/s at 30 fps): slower than this, a foot 
 CONTACT_HEIGHT = 0.1  # [m] above its standing height
 
 
-def lift(obs, body, *, device="cpu") -> FitVariables:
-    """FitVariables of ``obs`` lifted to the world (cameras uncorrected, no denoising)."""
+def lift(obs, body, *, device="cpu", use_scene: bool = True) -> FitVariables:
+    """FitVariables of ``obs`` lifted to the world (cameras uncorrected, no denoising).
+
+    ``use_scene``: the initial s from the scene points (``scene_scale``) when there are any;
+    False (or no scene): from the stillest stance foot (``initial_scale``)."""
     valid = np.asarray(obs.valid, dtype=bool)
     if not valid.any():
         raise InputError("valid: expected at least one valid frame to initialise from, got none")
@@ -47,7 +52,9 @@ def lift(obs, body, *, device="cpu") -> FitVariables:
     # height of each contact joint above the sole when standing: the gap to keep from the ground
     clearance = (rest.joints[0, list(CONTACT_JOINTS), 1] - rest.vertices[0, :, 1].min()).double().cpu().numpy()
 
-    scale = initial_scale(joints_cam, slam, valid)
+    # the scene's bound where the scene hides points behind the person, else the feet
+    scale = scene_scale(joints_cam, slam, valid, obs, device=device) if use_scene else None
+    scale = initial_scale(joints_cam, slam, valid) if scale is None else scale
     R0 = initial_up_rotation(obs.smpl_global_orient, slam, valid)
     R_w = R0 @ slam.R.double().cpu().numpy()  # (T, 3, 3) world camera-to-world
     c_w = scale * slam.c.double().cpu().numpy() @ R0.T

@@ -185,6 +185,62 @@ def initial_scale(joints_cam: np.ndarray, slam: SlamTrack, valid: np.ndarray, gr
     return float(grid[best[len(best) // 2]])
 
 
+# The scene's scale bound: the count of penalised pairs must fall to this fraction of its peak
+# (depth noise and stray unseen points leave violators at any s).  Picked on 25 synthetic
+# sequences (seeds 0-9 tracking, 0-2 x five other cameras): 0.01 / 0.05 / 0.1 / 0.2 gave
+# median |error| 14 / 5 / 5 / 13 %, worst 149 / 42 / 27 / 38 %; 0.1 errs low, and L_HSR
+# itself pushes a too-small s up (it never pulls a too-large one down).
+SCENE_SCALE_TOLERANCE = 0.1
+_SCENE_SCALE_FRAMES = 256  # frames sampled for the sweep: the scale needs no more
+
+
+def scene_scale(
+    joints_cam: np.ndarray, slam: SlamTrack, valid: np.ndarray, obs, *, tolerance: float = SCENE_SCALE_TOLERANCE,
+    device="cpu",
+) -> float | None:  # fmt: skip
+    """The smallest s at which the scene agrees with the person: L_HSR's own cue (Sec. 3.3).
+
+    Hidden scene points that project onto the person must lie behind their nearest joint;
+    their SLAM depths scale with s, the person's camera-space depths do not, so the number
+    of violating (frame, point) pairs falls to ~0 as s grows past the true scale (the
+    background just behind the person - the ground around the feet, a wall - makes the
+    bound tight). Returns the s where that count first drops to ``tolerance`` x its peak
+    (a log sweep, then bisection), or None when the scene hides nothing behind the person.
+    """
+    from coin_warp.kernels.scene import hsr_violations, visibility_from_pairs
+
+    if not getattr(obs, "has_scene", False) or len(obs.scene_points) == 0:
+        return None
+    frames = np.flatnonzero(valid)
+    if len(frames) > _SCENE_SCALE_FRAMES:
+        frames = frames[np.linspace(0, len(frames) - 1, _SCENE_SCALE_FRAMES).round().astype(int)]
+    as_t = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32, device=device)  # noqa: E731
+    indptr, indices = obs.scene_visibility_indptr, obs.scene_visibility_indices
+    rows = np.concatenate([np.full(indptr[f + 1] - indptr[f], i) for i, f in enumerate(frames)])
+    cols = np.concatenate([indices[indptr[f]:indptr[f + 1]] for f in frames])
+    points = as_t(obs.scene_points)
+    seen = visibility_from_pairs(torch.as_tensor(rows), torch.as_tensor(cols), len(frames), points.shape[0]).to(device)
+    args = (points, as_t(slam.R.cpu().numpy()[frames]), as_t(slam.c.cpu().numpy()[frames]))
+    rest = (as_t(joints_cam[frames]), as_t(obs.intrinsics), seen)
+    image_size = tuple(float(v) for v in obs.image_size)
+    count = lambda s: hsr_violations(*args, float(s), *rest, image_size=image_size, check_values=False)  # noqa: E731
+    grid = np.geomspace(1e-2, 1e2, 41)
+    counts = np.array([count(g) for g in grid])
+    peak = int(counts.argmax())
+    if counts[peak] == 0:
+        return None
+    limit = tolerance * counts[peak]
+    after = np.flatnonzero(counts[peak:] <= limit)
+    if len(after) == 0:
+        return float(grid[-1])
+    hi = peak + int(after[0])
+    lo_s, hi_s = grid[hi - 1], grid[hi]
+    for _ in range(12):  # bisect in log s between the last grid point above the limit and the first below
+        mid = float(np.sqrt(lo_s * hi_s))
+        lo_s, hi_s = (mid, hi_s) if count(mid) > limit else (lo_s, mid)
+    return float(hi_s)
+
+
 def initial_up_rotation(global_orient_cam: np.ndarray, slam: SlamTrack, valid: np.ndarray) -> np.ndarray:
     """R0 (3, 3): the smallest rotation taking the person's mean up axis (in SLAM axes) to +Y.
 

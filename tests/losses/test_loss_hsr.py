@@ -196,3 +196,25 @@ def test_default_lanes():
     assert default_lanes(cuda, 128, 50_000) == 1024
     assert default_lanes(cuda, 100_000, 50_000) == 32
     assert default_lanes(cuda, 128, 10) == 10
+
+
+def test_violations_count_the_penalised_pairs(device):
+    # one frame, camera at the SLAM origin looking down +z; joints 2 m away around the optical
+    # axis; three points on the axis 1, 1.5 and 4 SLAM units away, all hidden
+    from coin_warp.kernels.scene import hsr_violations
+
+    dtype = torch.float64
+    R = torch.eye(3, dtype=dtype, device=device)[None]
+    c = torch.zeros(1, 3, dtype=dtype, device=device)
+    J = torch.tensor([[[-0.3, -0.5, 2.0], [0.3, 0.5, 2.0], [0.0, 0.0, 2.0]]], dtype=dtype, device=device)
+    points = torch.tensor([[0.0, 0.0, 1.0], [0.01, 0.0, 1.5], [0.0, 0.01, 4.0]], dtype=dtype, device=device)
+    K = torch.tensor(INTRINSICS, dtype=dtype, device=device)
+    hidden = torch.zeros(1, 3, dtype=torch.bool, device=device)
+    count = lambda s, seen=hidden: hsr_violations(points, R, c, s, J, K, seen)  # noqa: E731
+    # a point at depth s * d is penalised while s * d < 2 m (its nearest joint's depth)
+    assert [count(s) for s in (0.4, 1.0, 1.6, 2.5)] == [3, 2, 1, 0]
+    assert count(1.0, torch.ones_like(hidden)) == 0  # seen points are never penalised
+    # the count is what the loss sums over: at s = 1.0 the two penalised points give 1 + 0.5 m
+    assert float(hsr_loss(points, R, c, 1.0, J, K, hidden)) == pytest.approx(1.5 / 3)
+    empty = points[:0]
+    assert hsr_violations(empty, R, c, 1.0, J, K, hidden[:, :0]) == 0
