@@ -42,8 +42,13 @@ STRATEGIES = ("per_frame", "per_lane")
 
 
 def default_strategy(device: torch.device) -> str:
-    """The layout ``body_losses`` uses when none is named, by device (see STRATEGIES)."""
-    return "per_frame"
+    """The layout ``body_losses`` uses when none is named, by device (see STRATEGIES).
+
+    Measured on an H100 (docs/bench/losses-cuda-h100.json), T = 1024 in 8 windows, forward +
+    backward replayed as a CUDA graph: per-lane 0.041 ms, per-frame 0.092 ms (eager, both are
+    host-bound at ~0.93 ms).  On the CPU, where Warp runs a kernel on one thread, per-frame
+    does the least work."""
+    return "per_lane" if device.type == "cuda" else "per_frame"
 
 
 @wp.kernel

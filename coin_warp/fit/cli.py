@@ -16,6 +16,7 @@ def register(sub) -> None:
     parser.add_argument("--resume", action="store_true", help="continue from the checkpoint in --out")
     parser.add_argument("--truth", help="a synthetic sequence's ground_truth.npz: writes metrics.json")
     parser.add_argument("--init-denoise", action="store_true", help="initialise with the controlled denoiser (the paper's init)")
+    parser.add_argument("--prior", help="a trained prior's folder (coin-warp train-prior --out); default: the shipped prior")
     parser.add_argument("--seed", type=int, default=0)
     parser.set_defaults(run=run)
 
@@ -40,7 +41,14 @@ def run(args) -> int:
     config = FitConfig(device=device, seed=args.seed, init_denoise=args.init_denoise)
     if args.steps is not None:
         config.steps = (args.steps,) * 3
-    result = fit(obs, config, out_dir=args.out, resume=args.resume)
+    prior = None
+    if args.prior:
+        from coin_warp.prior import load_prior
+
+        if not os.path.isdir(args.prior):
+            raise FileNotFoundError(f"--prior: no folder {args.prior}")
+        prior = load_prior(args.prior, device=device)
+    result = fit(obs, config, out_dir=args.out, resume=args.resume, prior=prior)
     result.save(os.path.join(args.out, "result.npz"))
     plot_losses(result.history, os.path.join(args.out, "losses.png"))
     print(f"wrote {os.path.join(args.out, 'result.npz')} and losses.png; scale s = {result.scale:.4f}")

@@ -6,6 +6,8 @@ times them as the baseline. They take the same arguments as the kernels' public 
 """
 from __future__ import annotations
 
+import functools
+
 import torch
 
 from coin_warp.body.skeleton import CONTACT_JOINTS
@@ -41,11 +43,17 @@ def joints3d_loss(joints, target, conf, *, rotation=None, root=0):
     return (conf * (diff**2).sum(-1)).sum() / frames
 
 
+@functools.lru_cache(maxsize=None)
+def _index(joints: tuple, device: torch.device) -> torch.Tensor:
+    # made once per device, so a CUDA graph capture (bench losses --graphs) copies nothing from the host
+    return torch.tensor(joints, dtype=torch.int64, device=device)
+
+
 def contact_loss(joints, contact, *, contact_joints=CONTACT_JOINTS):
     """Lcontact: (1/(B (T-1))) sum c_t c_{t+1} |X_{t+1} - X_t|^2 over the contact joints."""
     if joints.dim() == 3:
         joints, contact = joints.unsqueeze(0), contact.unsqueeze(0)
-    feet = joints[:, :, list(contact_joints), :]
+    feet = joints.index_select(2, _index(tuple(contact_joints), joints.device))
     step = feet[:, 1:] - feet[:, :-1]
     w = contact[:, 1:] * contact[:, :-1]
     return (w * (step**2).sum(-1)).sum() / (joints.shape[0] * (joints.shape[1] - 1))
