@@ -22,3 +22,17 @@ def test_fit_command_writes_result_and_metrics(tmp_path, capsys):
     assert "scale" in capsys.readouterr().out
     assert main(args[:-4] + ["--steps", "-1"]) != 0  # the CLI reports the InputError and fails
     assert "--steps: expected >= 0" in capsys.readouterr().err
+
+
+def test_fit_command_takes_a_trained_prior_folder(tmp_path, tiny_prior_dir, capsys):
+    from coin_warp.body import load_body_model
+    from coin_warp.data.synth.world import SequenceSpec, write_sequence
+
+    paths = write_sequence(tmp_path / "seq", SequenceSpec(seed=2, num_frames=40, num_points=300), body=load_body_model(), picture=False)
+    args = ["fit", str(paths["observations"]), "--out", str(tmp_path / "run"), "--steps", "1", "--device", "cpu"]
+    # the tiny prior's 100-step schedule is too short for the default 10 DDIM steps from
+    # t_min = 0.02: the clear error shows the given prior (not the shipped one) was loaded
+    assert main(args + ["--prior", str(tiny_prior_dir)]) != 0
+    assert "step 1 of 100" in capsys.readouterr().err
+    assert main(args + ["--prior", str(tmp_path / "nowhere")]) != 0
+    assert "--prior: no folder" in capsys.readouterr().err
