@@ -209,7 +209,7 @@ def scene_scale(
     """
     from coin_warp.kernels.scene import hsr_violations, visibility_from_pairs
 
-    if not getattr(obs, "has_scene", False) or len(obs.scene_points) == 0:
+    if not obs.has_scene or len(obs.scene_points) == 0:
         return None
     frames = np.flatnonzero(valid)
     if len(frames) > _SCENE_SCALE_FRAMES:
