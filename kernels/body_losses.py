@@ -1,10 +1,11 @@
 """All four body data terms in one fused kernel pair: L2D, L3D, Lcontact and Lsmooth (joints).
 
-Each term's math is the per-frame ``wp.func`` of its own module (``reprojection``,
-``joints3d``, ``contact``, ``smoothness``); this module only runs them together, one thread
-per frame, so a fitting step pays one forward and one backward launch for the whole body
-objective instead of eight (the launches, not the arithmetic, dominate on a GPU at these
-sizes). The terms come back as a (4,) vector, in ``BODY_TERMS`` order, each normalised like
+Each term's math is the ``wp.func`` of its own module (``reprojection``, ``joints3d``,
+``contact``, ``smoothness``); this module only runs them together, so a fitting step pays
+one forward and one backward launch for the whole body objective instead of eight (the
+launches, not the arithmetic, dominate on a GPU at these sizes).  Two thread layouts
+(``STRATEGIES``): a thread per frame (the CPU's), and a block of threads per frame whose
+sums are block reductions (CUDA's). The terms come back as a (4,) vector, in ``BODY_TERMS`` order, each normalised like
 its standalone function, so
 
     values = body_losses(...)
@@ -36,19 +37,25 @@ from coin_warp.validate import InputError, check_range, check_tensor
 wp.set_module_options({"enable_backward": False})
 
 BODY_TERMS = ("2d", "3d", "contact", "smooth")
-# Thread layouts of the fused pair: "per_frame" (a thread walks a frame's keypoints and joints)
-# and "per_lane" (a thread per (frame, keypoint/joint)); bench losses reports both.
-STRATEGIES = ("per_frame", "per_lane")
+# Thread layouts of the fused pair: "per_frame" (a thread walks a frame's keypoints and
+# joints) and "tiled" (a block of threads per frame, a thread per keypoint/joint, their sums
+# reduced in shared memory; see the tiled kernels); bench losses reports both.
+STRATEGIES = ("per_frame", "tiled")
+# Threads per block of the tiled pair on CUDA: the forward strides over (frame, lane) items;
+# the backward gives each frame one warp of 32 lanes (SMPL's 24 joints; more lanes loop).
+TILED_FORWARD_BLOCK = 256
+TILED_BACKWARD_BLOCK = 32
 
 
 def default_strategy(device: torch.device) -> str:
     """The layout ``body_losses`` uses when none is named, by device (see STRATEGIES).
 
     Measured on an H100 (docs/bench/losses-cuda-h100.json), T = 1024 in 8 windows, forward +
-    backward replayed as a CUDA graph: per-lane 0.041 ms, per-frame 0.092 ms (eager, both are
-    host-bound at ~0.93 ms).  On the CPU, where Warp runs a kernel on one thread, per-frame
-    does the least work."""
-    return "per_lane" if device.type == "cuda" else "per_frame"
+    backward replayed as a CUDA graph: tiled 0.019 ms, per-frame 0.093 ms (and an earlier
+    thread-per-lane layout with atomics, since removed, 0.042 ms); eager, all are host-bound
+    at ~0.7 ms.  On the CPU, where Warp runs a kernel on one thread, per-frame does the
+    least work (1.0 against 1.35 ms for tiled's one-thread blocks, 2-core machine)."""
+    return "tiled" if device.type == "cuda" else "per_frame"
 
 
 @wp.kernel
@@ -125,10 +132,10 @@ def body_losses_backward(
     smoothness_frame_grad(joints, n, t, window, grad_out[3] * inv_accels, grad_joints)
 
 
-# ---------------------------------------------------------------- a thread per (frame, lane)
+# ---------------------------------------------------------------- one (frame, lane) at a time
 # Lane l of frame n is keypoint l (L2D) and joint l (L3D, contact, smoothness).  The per-frame
 # kernels above run N threads that each loop over the frame: on a GPU at T = 1024 that is a
-# few thousand latency-bound threads; these run N x max(K, J).
+# few thousand latency-bound threads; the tiled kernels below run N x max(K, J).
 
 
 @wp.func
@@ -141,31 +148,28 @@ def contact_label_of(contact_joints: wp.array(dtype=wp.int32), j: int):
     return label
 
 
-@wp.kernel
-def body_losses_lane_forward(
-    keypoints_world: wp.array2d(dtype=Any),  # (N, K) vec3
-    rot: wp.array(dtype=Any),  # (N,) mat33
-    trans: wp.array(dtype=Any),  # (N,) vec3
-    intrinsics: wp.array(dtype=Any),  # (N or 1,) mat33
-    keypoints2d: wp.array3d(dtype=Any),  # (N, K, 2)
-    keypoints_conf: wp.array2d(dtype=Any),  # (N, K)
+@wp.func
+def lane_terms(
+    keypoints_world: wp.array2d(dtype=Any),
+    rot: wp.array(dtype=Any),
+    trans: wp.array(dtype=Any),
+    intrinsics: wp.array(dtype=Any),
+    keypoints2d: wp.array3d(dtype=Any),
+    keypoints_conf: wp.array2d(dtype=Any),
     sigma: Any,
     conf_threshold: Any,
     near: Any,
-    joints: wp.array2d(dtype=Any),  # (N, J) vec3
-    joints3d: wp.array2d(dtype=Any),  # (N, J) vec3
-    joints3d_conf: wp.array2d(dtype=Any),  # (N, J)
+    joints: wp.array2d(dtype=Any),
+    joints3d: wp.array2d(dtype=Any),
+    joints3d_conf: wp.array2d(dtype=Any),
     root: int,
-    contact: wp.array2d(dtype=Any),  # (N, C)
-    contact_joints: wp.array(dtype=wp.int32),  # (C,)
+    contact: wp.array2d(dtype=Any),
+    contact_joints: wp.array(dtype=wp.int32),
     window: int,
-    inv_frames: Any,
-    inv_pairs: Any,
-    inv_accels: Any,
-    # outputs
-    lane_terms: wp.array3d(dtype=Any),  # (N, max(K, J), 4) each lane's normalised share of each term
+    n: int,
+    l: int,
 ):
-    n, l = wp.tid()
+    """Lane l of frame n's unnormalised share of (L2D, L3D, Lcontact, Lsmooth)."""
     t = n % window
     zero = type(sigma)(0.0)
     v2d = zero
@@ -186,14 +190,141 @@ def body_losses_lane_forward(
         if k >= 0 and t + 1 < window:
             step = joint_step(joints, n, l)
             vc = contact[n, k] * contact[n + 1, k] * wp.dot(step, step)
-    lane_terms[n, l, 0] = inv_frames * v2d
-    lane_terms[n, l, 1] = inv_frames * v3d
-    lane_terms[n, l, 2] = inv_pairs * vc
-    lane_terms[n, l, 3] = inv_accels * vs
+    return v2d, v3d, vc, vs
+
+
+@wp.func
+def lane_grad(
+    keypoints_world: wp.array2d(dtype=Any),
+    rot: wp.array(dtype=Any),
+    trans: wp.array(dtype=Any),
+    intrinsics: wp.array(dtype=Any),
+    keypoints2d: wp.array3d(dtype=Any),
+    keypoints_conf: wp.array2d(dtype=Any),
+    sigma: Any,
+    conf_threshold: Any,
+    near: Any,
+    joints: wp.array2d(dtype=Any),
+    joints3d: wp.array2d(dtype=Any),
+    joints3d_conf: wp.array2d(dtype=Any),
+    root: int,
+    contact: wp.array2d(dtype=Any),
+    contact_joints: wp.array(dtype=wp.int32),
+    window: int,
+    inv_frames: Any,
+    inv_pairs: Any,
+    inv_accels: Any,
+    grad_out: wp.array(dtype=Any),
+    shared_points: int,
+    n: int,
+    l: int,
+    grad_keypoints_world: wp.array2d(dtype=Any),
+    grad_contact: wp.array2d(dtype=Any),
+):
+    """Lane l of frame n's gradients.  Writes its own keypoint's and contact label's
+    gradients; returns (its joint's gradient, save the root's share of L3D; that share
+    R^T dL3D/d(offset) of this joint, which the root joint takes with a minus; its parts of
+    the frame's camera gradients dR and dt)."""
+    t = n % window
+    two = type(sigma)(2.0)
+    R = rot[n]
+    Rt = wp.transpose(R)
+    gR = type(R)()
+    gt = type(trans[n])()
+    g_point = type(trans[n])()
+    g_joint = type(trans[n])()
+    g_offset = type(trans[n])()
+    if l < keypoints_world.shape[1]:
+        intr = frame_intrinsics(intrinsics, n)
+        w, Y, ru, rv, rho, slope = keypoint_residual(
+            keypoints_world, keypoints2d, keypoints_conf, R, trans[n], intr, sigma, conf_threshold, near, n, l
+        )
+        if w != type(sigma)(0.0):
+            gY = keypoint_camera_grad((grad_out[0] * inv_frames) * w * slope * two, Y, ru, rv, intr[0, 0], intr[1, 1])
+            g_point = Rt * gY
+            gR = gR + wp.outer(gY, keypoints_world[n, l])
+            gt = gt + gY
+        if shared_points == 0:
+            grad_keypoints_world[n, l] = g_point
+    if l < joints.shape[1]:
+        if shared_points != 0:
+            g_joint = g_point
+        o, d = joint_residual(joints, joints3d, R, root, n, l)
+        gd = (two * grad_out[1] * inv_frames * joints3d_conf[n, l]) * d
+        g_offset = Rt * gd
+        g_joint = g_joint + g_offset
+        gR = gR + wp.outer(gd, o)
+        k = contact_label_of(contact_joints, l)
+        if k >= 0:
+            gc = grad_out[2] * inv_pairs
+            dc, dx = contact_label_grad(joints, contact, n, t, window, k, l)
+            grad_contact[n, k] = gc * dc
+            g_joint = g_joint + (two * gc) * dx
+        g_joint = g_joint + (two * grad_out[3] * inv_accels) * accel_grad(joints, n, t, window, l)
+    return g_joint, g_offset, gR, gt
+
+
+# ---------------------------------------------------------------- a thread block per frame
+# Launched tiled (Warp's block-cooperative kernels).  On CUDA a frame's lanes are the
+# threads of one block, and the sums over them (the camera's gradients, the root's L3D
+# share, the terms) are block reductions in shared memory: no atomics on a frame's camera,
+# no zero-filled gradient buffers (every gradient element is written exactly once), and the
+# terms come out already summed.  On the CPU a block is one thread, which loops over its
+# frame's lanes: the per-frame layout, from the same code.
 
 
 @wp.kernel
-def body_losses_lane_backward(
+def body_losses_tiled_forward(
+    keypoints_world: wp.array2d(dtype=Any),  # (N, K) vec3
+    rot: wp.array(dtype=Any),  # (N,) mat33
+    trans: wp.array(dtype=Any),  # (N,) vec3
+    intrinsics: wp.array(dtype=Any),  # (N or 1,) mat33
+    keypoints2d: wp.array3d(dtype=Any),  # (N, K, 2)
+    keypoints_conf: wp.array2d(dtype=Any),  # (N, K)
+    sigma: Any,
+    conf_threshold: Any,
+    near: Any,
+    joints: wp.array2d(dtype=Any),  # (N, J) vec3
+    joints3d: wp.array2d(dtype=Any),  # (N, J) vec3
+    joints3d_conf: wp.array2d(dtype=Any),  # (N, J)
+    root: int,
+    contact: wp.array2d(dtype=Any),  # (N, C)
+    contact_joints: wp.array(dtype=wp.int32),  # (C,)
+    window: int,
+    inv_frames: Any,
+    inv_pairs: Any,
+    inv_accels: Any,
+    lanes: int,  # max(K, J)
+    blocks: int,  # the launch's block count (a grid-stride loop covers N x lanes)
+    # outputs, zero-initialised
+    terms: wp.array(dtype=Any),  # (4,) the normalised terms
+):
+    b, i = wp.tid()
+    threads = blocks * wp.block_dim()
+    zero = type(sigma)(0.0)
+    s2d = zero
+    s3d = zero
+    sc = zero
+    ss = zero
+    for item in range(b * wp.block_dim() + i, keypoints_world.shape[0] * lanes, threads):
+        n = item // lanes
+        v2d, v3d, vc, vs = lane_terms(
+            keypoints_world, rot, trans, intrinsics, keypoints2d, keypoints_conf, sigma, conf_threshold, near, joints,
+            joints3d, joints3d_conf, root, contact, contact_joints, window, n, item - n * lanes,
+        )  # fmt: skip
+        s2d = s2d + v2d
+        s3d = s3d + v3d
+        sc = sc + vc
+        ss = ss + vs
+    total = wp.tile_sum(wp.tile(wp.vector(inv_frames * s2d, inv_frames * s3d, inv_pairs * sc, inv_accels * ss), preserve_type=True))
+    if i == 0:
+        block_sum = total[0]
+        for k in range(4):
+            wp.atomic_add(terms, k, block_sum[k])
+
+
+@wp.kernel
+def body_losses_tiled_backward(
     keypoints_world: wp.array2d(dtype=Any),  # (N, K) vec3
     rot: wp.array(dtype=Any),  # (N,) mat33
     trans: wp.array(dtype=Any),  # (N,) vec3
@@ -215,71 +346,53 @@ def body_losses_lane_backward(
     inv_accels: Any,
     grad_out: wp.array(dtype=Any),  # (4,)
     shared_points: int,  # 1: the keypoints are the joints (K = J; one gradient buffer)
-    # outputs, zero-initialised
+    lanes: int,  # max(K, J)
+    # outputs: every element written once (no zero fill needed)
     grad_keypoints_world: wp.array2d(dtype=Any),  # (N, K) vec3
-    grad_rot: wp.array(dtype=Any),  # (N,) mat33, summed over lanes by atomics
-    grad_trans: wp.array(dtype=Any),  # (N,) vec3, summed over lanes by atomics
+    grad_rot: wp.array(dtype=Any),  # (N,) mat33
+    grad_trans: wp.array(dtype=Any),  # (N,) vec3
     grad_joints: wp.array2d(dtype=Any),  # (N, J) vec3
     grad_contact: wp.array2d(dtype=Any),  # (N, C)
 ):
-    # Each lane writes only its own keypoint, joint and contact label (gathering what its
-    # neighbours in time ask of it), except the camera, whose gradient sums over the frame.
-    n, l = wp.tid()
-    t = n % window
-    two = type(sigma)(2.0)
-    R = rot[n]
-    Rt = wp.transpose(R)
-    gR = type(R)()
+    n, i = wp.tid()
+    gR = type(rot[n])()
     gt = type(trans[n])()
-    g_point = type(trans[n])()
-    if l < keypoints_world.shape[1]:
-        intr = frame_intrinsics(intrinsics, n)
-        w, Y, ru, rv, rho, slope = keypoint_residual(
-            keypoints_world, keypoints2d, keypoints_conf, R, trans[n], intr, sigma, conf_threshold, near, n, l
-        )
-        if w != type(sigma)(0.0):
-            gY = keypoint_camera_grad((grad_out[0] * inv_frames) * w * slope * two, Y, ru, rv, intr[0, 0], intr[1, 1])
-            g_point = Rt * gY
-            gR = gR + wp.outer(gY, keypoints_world[n, l])
-            gt = gt + gY
-        if shared_points == 0:
-            grad_keypoints_world[n, l] = g_point
-    if l < joints.shape[1]:
-        g_joint = type(trans[n])()
-        if shared_points != 0:
-            g_joint = g_point
-        # L3D: this joint's offset; the root also takes minus every joint's
-        g3 = two * grad_out[1] * inv_frames
-        o, d = joint_residual(joints, joints3d, R, root, n, l)
-        gd = (g3 * joints3d_conf[n, l]) * d
-        g_joint = g_joint + Rt * gd
-        gR = gR + wp.outer(gd, o)
+    g_offsets = type(trans[n])()
+    g_root = type(trans[n])()
+    for l in range(i, lanes, wp.block_dim()):
+        g_joint, g_offset, g_rot, g_trans = lane_grad(
+            keypoints_world, rot, trans, intrinsics, keypoints2d, keypoints_conf, sigma, conf_threshold, near, joints,
+            joints3d, joints3d_conf, root, contact, contact_joints, window, inv_frames, inv_pairs, inv_accels,
+            grad_out, shared_points, n, l, grad_keypoints_world, grad_contact,
+        )  # fmt: skip
+        gR = gR + g_rot
+        gt = gt + g_trans
+        g_offsets = g_offsets + g_offset
         if l == root:
-            for j in range(joints.shape[1]):
-                oj, dj = joint_residual(joints, joints3d, R, root, n, j)
-                g_joint = g_joint - Rt * ((g3 * joints3d_conf[n, j]) * dj)
-        k = contact_label_of(contact_joints, l)
-        if k >= 0:
-            gc = grad_out[2] * inv_pairs
-            dc, dx = contact_label_grad(joints, contact, n, t, window, k, l)
-            grad_contact[n, k] = gc * dc
-            g_joint = g_joint + (two * gc) * dx
-        g_joint = g_joint + (two * grad_out[3] * inv_accels) * accel_grad(joints, n, t, window, l)
-        grad_joints[n, l] = g_joint
-    wp.atomic_add(grad_rot, n, gR)
-    wp.atomic_add(grad_trans, n, gt)
+            g_root = g_joint  # written below, once the frame's offsets are summed
+        elif l < joints.shape[1]:
+            grad_joints[n, l] = g_joint
+    sum_rot = wp.tile_sum(wp.tile(gR, preserve_type=True))
+    sum_trans = wp.tile_sum(wp.tile(gt, preserve_type=True))
+    sum_offsets = wp.tile_sum(wp.tile(g_offsets, preserve_type=True))
+    if i == 0:
+        grad_rot[n] = sum_rot[0]
+        grad_trans[n] = sum_trans[0]
+    if i == root % wp.block_dim():
+        grad_joints[n, root] = g_root - sum_offsets[0]
 
 
 _KINDS = dict(keypoints_world="v", rot="m", trans="v", intrinsics="m", joints="v", joints3d="v")
 _GRAD_KINDS = dict(grad_keypoints_world="v", grad_rot="m", grad_trans="v", grad_joints="v")
-for _kernel in (body_losses_forward, body_losses_lane_forward):
+for _kernel in (body_losses_forward, body_losses_tiled_forward):
     element_kinds(_kernel, **_KINDS)
-for _kernel in (body_losses_backward, body_losses_lane_backward):
+for _kernel in (body_losses_backward, body_losses_tiled_backward):
     element_kinds(_kernel, **_GRAD_KINDS, **_KINDS)
 
 
 class _BodyLosses(torch.autograd.Function):
-    """Bridge: one forward launch (per-frame or per-lane terms, then one torch.sum) and one backward launch."""
+    """Bridge: one forward launch (per-frame terms then one torch.sum, or tiled: the summed
+    terms) and one backward launch."""
 
     @staticmethod
     def forward(ctx, keypoints_world, rot, trans, joints, contact, constants, params):
@@ -292,11 +405,12 @@ class _BodyLosses(torch.autograd.Function):
         ]  # fmt: skip
         ctx.save_for_backward(keypoints_world, rot, trans, joints, contact, *constants)
         ctx.params = params
-        if params["strategy"] == "per_lane":
-            lanes = max(keypoints_world.shape[1], joints.shape[1])
-            lane_terms = torch.empty(n, lanes, 4, dtype=joints.dtype, device=joints.device)
-            launch(body_losses_lane_forward, (n, lanes), [*args, lane_terms], joints)
-            return lane_terms.sum(dim=(0, 1))
+        lanes = max(keypoints_world.shape[1], joints.shape[1])
+        if params["strategy"] == "tiled":
+            terms = torch.zeros(4, dtype=joints.dtype, device=joints.device)
+            blocks = -(-n * lanes // TILED_FORWARD_BLOCK) if joints.is_cuda else n
+            launch(body_losses_tiled_forward, blocks, [*args, lanes, blocks, terms], joints, tile_block=TILED_FORWARD_BLOCK)
+            return terms
         frame_terms = torch.empty(n, 4, dtype=joints.dtype, device=joints.device)
         launch(body_losses_forward, n, [*args, frame_terms], joints)
         return frame_terms.sum(dim=0)
@@ -307,9 +421,10 @@ class _BodyLosses(torch.autograd.Function):
         intrinsics, keypoints2d, keypoints_conf, joints3d, joints3d_conf, contact_joints = constants
         p = ctx.params
         shared = p["shared_points"]
-        # one zero-filled buffer for every gradient: one memset launch instead of five
-        grad_points, grad_rot, grad_trans, grad_joints, grad_contact = _zeros_like_all(
-            (rot if shared else keypoints_world, rot, trans, joints, contact)
+        # one buffer for every gradient: one allocation, and one memset launch (where the
+        # kernel accumulates) instead of five
+        grad_points, grad_rot, grad_trans, grad_joints, grad_contact = _buffers_like_all(
+            (rot if shared else keypoints_world, rot, trans, joints, contact), zero=p["strategy"] != "tiled"
         )
         if shared:  # the 2D keypoints are the joints: both terms add into the joints' gradient
             grad_points = grad_joints
@@ -320,18 +435,20 @@ class _BodyLosses(torch.autograd.Function):
             p["inv_frames"], p["inv_pairs"], p["inv_accels"], grad_out,
         ]  # fmt: skip
         grads = (grad_points, grad_rot, grad_trans, grad_joints, grad_contact)
-        if p["strategy"] == "per_lane":
-            lanes = (joints.shape[0], max(keypoints_world.shape[1], joints.shape[1]))
-            launch(body_losses_lane_backward, lanes, [*args, int(shared), *grads], joints)
+        lanes = max(keypoints_world.shape[1], joints.shape[1])
+        if p["strategy"] == "tiled":
+            launch(body_losses_tiled_backward, joints.shape[0], [*args, int(shared), lanes, *grads], joints, tile_block=TILED_BACKWARD_BLOCK)
         else:
             launch(body_losses_backward, joints.shape[0], [*args, *grads], joints)
         return (None if shared else grad_points, grad_rot, grad_trans, grad_joints, grad_contact, None, None)
 
 
-def _zeros_like_all(tensors) -> list[torch.Tensor]:
-    """Zero tensors shaped like ``tensors`` (same dtype and device), views of one buffer."""
+def _buffers_like_all(tensors, zero: bool) -> list[torch.Tensor]:
+    """Tensors shaped like ``tensors`` (same dtype and device), views of one buffer, zeroed
+    or not (a kernel that writes every element needs no memset)."""
     sizes = [t.numel() for t in tensors]
-    flat = torch.zeros(sum(sizes), dtype=tensors[0].dtype, device=tensors[0].device)
+    make = torch.zeros if zero else torch.empty
+    flat = make(sum(sizes), dtype=tensors[0].dtype, device=tensors[0].device)
     return [part.view(t.shape) for part, t in zip(flat.split(sizes), tensors)]
 
 
@@ -372,8 +489,8 @@ def body_losses(
         root: root joint of L3D.
         contact_joints: C distinct joint indices.
         check_values: also check finiteness and ranges (a device sync on CUDA).
-        strategy: "per_frame" (a thread per frame) or "per_lane" (a thread per (frame,
-            keypoint/joint)); same values and gradients up to rounding (STRATEGIES).
+        strategy: "per_frame" (a thread per frame) or "tiled" (a block per frame, a thread
+            per keypoint/joint on CUDA); same values and gradients up to rounding (STRATEGIES).
             Default: ``default_strategy`` of the joints' device.
 
     Returns:

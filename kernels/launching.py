@@ -103,7 +103,9 @@ def as_warp(tensor: torch.Tensor, folded: int = 0) -> wp.types.array_t:
     return _array_t(tensor.data_ptr(), 0, ndim, tensor.shape[:ndim], [st * size for st in tensor.stride()[:ndim]])
 
 
-def launch(kernel: wp.Kernel, dim: int | Sequence[int], args: Sequence[object], like: torch.Tensor) -> None:
+def launch(
+    kernel: wp.Kernel, dim: int | Sequence[int], args: Sequence[object], like: torch.Tensor, *, tile_block: int | None = None
+) -> None:
     """Launch the ``like.dtype`` overload of ``kernel`` over ``dim`` threads on ``like``'s device.
 
     Args:
@@ -112,11 +114,17 @@ def launch(kernel: wp.Kernel, dim: int | Sequence[int], args: Sequence[object], 
         args: Kernel arguments in order: tensors (passed as C descriptors; contiguous where
             they hold vec3/mat33 elements) or Python numbers.
         like: A tensor whose dtype picks the overload and whose device/stream runs the kernel.
+        tile_block: For a block-cooperative (tile) kernel: threads per block, appended to
+            ``dim`` as ``wp.launch_tiled`` does.  On the CPU a block is one thread (Warp's
+            default there), so such kernels must loop over ``wp.block_dim()``.
     """
     dims = (dim,) if isinstance(dim, int) else tuple(dim)
     if 0 in dims:
         return
     device = like.device
+    if tile_block is not None:
+        tile_block = tile_block if device.type == "cuda" else 1
+        dims = (*dims, tile_block)
     stream = None
     if device.type == "cuda":
         stream = _stream(device, torch.cuda.current_stream(device).cuda_stream)
@@ -127,7 +135,10 @@ def launch(kernel: wp.Kernel, dim: int | Sequence[int], args: Sequence[object], 
     if recorded is None:
         if len(cache) >= _MAX_RECORDED:
             cache.clear()
-        block = _block_dim(math.prod(dims), device) if device.type == "cuda" else None
+        if tile_block is not None:
+            block = tile_block
+        else:
+            block = _block_dim(math.prod(dims), device) if device.type == "cuda" else None
         recorded = cache[key] = _RecordedLaunch(overload, dims, args, _folded_dims(kernel), _device(device), block)
     else:
         recorded.update(args)

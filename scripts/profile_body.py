@@ -1,10 +1,16 @@
 """Where a hot-loop step spends its time: torch.profiler's table.
 
-    python scripts/profile_body.py [--case joints|losses] [--device cuda] [--frames 1024] [--out FILE.txt]
+    python scripts/profile_body.py [--case joints|losses] [--strategy S] [--device cuda] [--frames 1024] [--out FILE.txt]
 
-joints: the body's joints-only forward+backward; losses: the four fused body loss terms.
+joints: the body's joints-only forward+backward; losses: the four fused body loss terms (in
+the thread layout --strategy names; default: the device's).  The table's GPU times are the
+kernels'; below it, cProfile's view of the same steps' host (Python) time, the cost that
+bounds an eager step on a GPU.
 """
 import argparse
+import cProfile
+import io
+import pstats
 
 import torch
 
@@ -20,6 +26,7 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=1024)
     parser.add_argument("--out", help="also write the table here")
     parser.add_argument("--case", default="joints", choices=("joints", "losses"))
+    parser.add_argument("--strategy", help="the fused losses' thread layout (kernels.body_losses.STRATEGIES)")
     args = parser.parse_args()
     if args.case == "joints":
         body = BodyModel(load_body_data(None), device=args.device)
@@ -34,7 +41,7 @@ def main() -> None:
         observed = [d[k] for k in ("K", "keypoints", "kp_conf", "joints3d", "j3d_conf", "contact")]
 
         def step():
-            body_losses(X, R, t, *observed, check_values=False).sum().backward()
+            body_losses(X, R, t, *observed, check_values=False, strategy=args.strategy).sum().backward()
 
     for _ in range(5):
         step()
@@ -49,7 +56,17 @@ def main() -> None:
             torch.cuda.synchronize()
     key = "self_cuda_time_total" if args.device.startswith("cuda") else "self_cpu_time_total"
     table = prof.key_averages().table(sort_by=key, row_limit=20)
-    header = f"{args.case} fwd+bwd, T={args.frames}, {args.device}, 20 steps\n"
+    header = f"{args.case} fwd+bwd, T={args.frames}, {args.device}, strategy {args.strategy or 'default'}, 20 steps\n"
+    host = cProfile.Profile()
+    host.enable()
+    for _ in range(200):
+        step()
+    host.disable()
+    if args.device.startswith("cuda"):
+        torch.cuda.synchronize()
+    text = io.StringIO()
+    pstats.Stats(host, stream=text).sort_stats("tottime").print_stats(25)
+    table = table + "\nhost time of 200 steps (cProfile, sorted by own time):\n" + text.getvalue()
     print(header + table)
     if args.out:
         with open(args.out, "w") as f:

@@ -2,8 +2,9 @@
 
 Cases, per device and frame count T (windows of 128 frames where T allows, as the fitter
 batches them): L2D, L3D, Lcontact, Lsmooth (joints, camera), the four body terms together
-(``body_all``: the fused kernel pair; ``body_all_per_lane``: the same with a thread per
-(frame, keypoint/joint); ``body_all_separate``: the four standalone kernels), and
+(``body_all``: the fused kernel pair in the device's default layout; ``body_all_per_frame``,
+``body_all_tiled``: each layout of ``kernels.body_losses.STRATEGIES``;
+``body_all_separate``: the four standalone kernels), and
 L_HSR at P = 10k and 50k scene points (plus T = 2000, P = 50k on CUDA). The kernels run with
 ``check_values=False``, as the fitter calls them (observations are validated once on load);
 the references check nothing either.  ``--graphs`` adds, on CUDA, the fused body terms and
@@ -17,7 +18,7 @@ import torch
 from coin_warp.bench.common import BenchReport, BenchRow, median_time
 from coin_warp.fit import reference_losses as ref
 from coin_warp.geometry.rotations import axis_angle_to_matrix
-from coin_warp.kernels.body_losses import body_losses
+from coin_warp.kernels.body_losses import STRATEGIES, body_losses
 from coin_warp.kernels.contact import contact_loss
 from coin_warp.kernels.joints3d import joints3d_loss
 from coin_warp.kernels.reprojection import reprojection_loss
@@ -99,10 +100,12 @@ def _body_cases(frames: int, device: str):
     ours["body_all"] = lambda lib: lib.body_losses(
         X, R, t, d["K"], d["keypoints"], d["kp_conf"], d["joints3d"], d["j3d_conf"], c, **lib.fast
     ).sum()
-    # the same pair with a thread per (frame, keypoint/joint): for GPUs (the default stays per frame until measured)
-    ours["body_all_per_lane"] = lambda lib: lib.body_losses(
-        X, R, t, d["K"], d["keypoints"], d["kp_conf"], d["joints3d"], d["j3d_conf"], c, **lib.fast, **lib.per_lane
-    ).sum()
+    # the same pair in each thread layout (body_all is the device's default among them)
+    for strategy in STRATEGIES:
+        ours[f"body_all_{strategy}"] = lambda lib, strategy=strategy: lib.body_losses(
+            X, R, t, d["K"], d["keypoints"], d["kp_conf"], d["joints3d"], d["j3d_conf"], c, **lib.fast,
+            **lib.layout(strategy),
+        ).sum()  # fmt: skip
     for name, fn in ours.items():
         yield name, _fwd_bwd(lambda fn=fn: fn(_Kernels), (X, R, t)), _fwd_bwd(lambda fn=fn: fn(_References), (X, R, t))
 
@@ -112,7 +115,11 @@ class _Kernels:
 
     fast = dict(check_values=False)
     batched = dict(batched=True)
-    per_lane = dict(strategy="per_lane")
+
+    @staticmethod
+    def layout(strategy: str) -> dict:
+        return dict(strategy=strategy)
+
     reprojection_loss = staticmethod(reprojection_loss)
     joints3d_loss = staticmethod(joints3d_loss)
     contact_loss = staticmethod(contact_loss)
@@ -126,7 +133,11 @@ class _References:
 
     fast: dict = {}
     batched: dict = {}
-    per_lane: dict = {}
+
+    @staticmethod
+    def layout(strategy: str) -> dict:
+        return {}
+
     reprojection_loss = staticmethod(ref.reprojection_loss)
     joints3d_loss = staticmethod(ref.joints3d_loss)
     contact_loss = staticmethod(ref.contact_loss)
@@ -177,7 +188,7 @@ def graph_replay(step) -> "callable":
 def _graph_rows(frames: int, device: str, timing: dict):
     """(name, ours, reference) median seconds of the fused body terms replayed as CUDA graphs."""
     for name, ours, reference in _body_cases(frames, device):
-        if name in ("body_all", "body_all_per_lane"):
+        if name.startswith("body_all") and name != "body_all_separate":
             yield f"{name}, CUDA graph", median_time(graph_replay(ours), device, **timing), median_time(
                 graph_replay(reference), device, **timing
             )

@@ -10,7 +10,8 @@ from coin_warp.bench.losses import run
 from coin_warp.validate import InputError
 
 CASES = {
-    "l2d", "l3d", "contact", "smooth_joints", "smooth_camera", "body_all_separate", "body_all", "body_all_per_lane", "hsr",
+    "l2d", "l3d", "contact", "smooth_joints", "smooth_camera", "body_all_separate", "body_all", "body_all_per_frame",
+    "body_all_tiled", "hsr",
 }
 
 

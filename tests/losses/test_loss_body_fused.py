@@ -68,7 +68,7 @@ def test_strided_upstream_gradients(device, strategy):
 
 
 @pytest.mark.parametrize("strategy", STRATEGIES)
-@pytest.mark.parametrize("num_points", [10, 30])  # fewer and more keypoints than joints
+@pytest.mark.parametrize("num_points", [10, 30, 40])  # fewer and more keypoints than joints (40: more than a CUDA block of lanes)
 def test_separate_keypoint_points_and_finite_differences(device, strategy, num_points):
     d = body_problem(5, device, dtype=torch.float64)
     X, R, t, c = _leaves(d)

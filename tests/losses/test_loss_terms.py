@@ -11,6 +11,7 @@ from coin_warp.fit.terms import (
 )  # fmt: skip
 from coin_warp.geometry.rigid import invert_rigid, scaled_camera, transform_points
 from coin_warp.geometry.rotations import axis_angle_to_matrix
+from coin_warp.kernels.body_losses import STRATEGIES
 from coin_warp.kernels.joints3d import joints3d_loss
 from coin_warp.kernels.reprojection import reprojection_loss
 from coin_warp.kernels.scene import hsr_loss
@@ -41,7 +42,7 @@ def test_terms_are_their_kernels_times_weight(device):
     assert [t.name for t in (ReprojectionTerm(), Joints3DTerm(), HSRTerm(), BodyTerms())] == ["2d", "3d", "hsr", "body"]
 
 
-@pytest.mark.parametrize("strategy", ["per_frame", "per_lane"])
+@pytest.mark.parametrize("strategy", STRATEGIES)
 def test_fused_body_terms_equal_the_separate_terms(device, strategy):
     x = _inputs(device)
     x.joints_world.requires_grad_()
