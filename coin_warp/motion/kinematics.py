@@ -22,3 +22,41 @@ def joint_positions(motion: MotionParams) -> torch.Tensor:
     rest = torch.as_tensor(skeleton.REST_JOINTS, dtype=rotations.dtype, device=rotations.device)
     joints, _ = reference.forward_kinematics(rotations, rest.expand(rotations.shape[0], -1, -1), torch.as_tensor(skeleton.PARENTS))
     return joints.reshape(lead + (skeleton.NUM_JOINTS, 3)) + motion.transl[..., None, :]
+
+
+def feature_joint_positions(features: torch.Tensor, joints=skeleton.CONTACT_JOINTS) -> torch.Tensor:
+    """Positions of a few ``joints`` straight from (denormalised) prior features, as
+    ``joint_positions`` would give them, posing only those joints' ancestors.
+
+    The prior's training loss on foot contacts needs the feet of every predicted window at
+    every step: the chain pelvis-hip-knee-ankle-foot is 5 of the 24 joints, and the 6D
+    rotations are turned into matrices directly (no axis-angle round trip).
+
+    Args:
+        features: (..., T, FEATURE_DIM) denormalised features (coin_warp.motion.layout);
+            unconstrained 6D values (a network's output) are projected onto rotations.
+        joints: SMPL joint indices wanted.
+    Returns:
+        (..., T, len(joints), 3) positions [m], differentiable in ``features``.
+    """
+    from coin_warp.geometry.rotations import rot6d_to_matrix
+    from coin_warp.motion import layout
+
+    parents = skeleton.PARENTS
+    needed: set[int] = set()
+    for j in joints:
+        while j >= 0 and j not in needed:
+            needed.add(int(j))
+            j = int(parents[j])
+    rest = torch.as_tensor(skeleton.REST_JOINTS, dtype=features.dtype, device=features.device)
+    world_rot: dict[int, torch.Tensor] = {}
+    position: dict[int, torch.Tensor] = {}
+    for j in sorted(needed):  # parents have smaller indices than their children
+        R = rot6d_to_matrix(features[..., layout.joint_slice(j)])
+        if j == 0:
+            world_rot[0], position[0] = R, rest[0] + features[..., layout.TRANSL]
+            continue
+        p = int(parents[j])
+        position[j] = position[p] + (world_rot[p] @ (rest[j] - rest[p]))
+        world_rot[j] = world_rot[p] @ R
+    return torch.stack([position[int(j)] for j in joints], dim=-2)

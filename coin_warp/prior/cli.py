@@ -42,13 +42,20 @@ def register(sub) -> None:
 def _overrides(pairs: list[str]) -> dict:
     from coin_warp.prior.train_config import TrainConfig
 
-    known = {f.name for f in dataclasses.fields(TrainConfig)} - {"denoiser", "augmentation", "preset"}
+    types = {f.name: str(f.type) for f in dataclasses.fields(TrainConfig)}
+    known = set(types) - {"denoiser", "augmentation", "preset"}
     values = {}
     for pair in pairs:
         key, sep, text = pair.partition("=")
         if not sep or key not in known:
             raise InputError(f"--set: expected KEY=VALUE with KEY one of {sorted(known)}, got {pair!r}")
-        values[key] = yaml.safe_load(text)
+        value = yaml.safe_load(text)
+        if isinstance(value, str) and "float" in types[key]:
+            try:  # YAML 1.1 reads "5e-4" (no dot) as a string
+                value = float(text)
+            except ValueError:
+                raise InputError(f"--set {key}: expected a number, got {text!r}") from None
+        values[key] = value
     return values
 
 

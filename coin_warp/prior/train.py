@@ -27,6 +27,7 @@ from safetensors.torch import load_file, save_file
 from tqdm.auto import tqdm
 
 from coin_warp.motion import layout
+from coin_warp.motion.kinematics import feature_joint_positions
 from coin_warp.motion.normalize import FeatureNormalizer
 from coin_warp.motion.windows import FrameBank, MotionClipLike
 from coin_warp.prior.augment import noisy_condition, random_feature_mask
@@ -155,6 +156,22 @@ def diffusion_loss(pred: torch.Tensor, target: torch.Tensor, weights: torch.Tens
     return loss
 
 
+FOOT_STEP = 0.01  # [m] per frame (0.3 m/s at 30 fps): the foot-contact loss's unit of displacement
+
+
+def foot_contact_loss(pred: torch.Tensor, target: torch.Tensor, normalizer: FeatureNormalizer) -> torch.Tensor:
+    """Mean squared displacement of the predicted contact joints between two consecutive
+    frames that the data labels in contact, in units of FOOT_STEP (MDM's foot-contact loss).
+
+    pred, target: (B, T, F) normalised features (the network's x0 and the clean window).
+    """
+    feet = feature_joint_positions(normalizer.denormalize(pred.float()))  # (B, T, 4, 3) canonical [m]
+    step = feet.diff(dim=1) / FOOT_STEP
+    labels = normalizer.denormalize(target.float())[..., layout.CONTACTS] > 0.5
+    both = (labels[:, 1:] & labels[:, :-1]).to(step.dtype)
+    return (both * step.square().sum(-1)).sum() / both.sum().clamp_min(1.0)
+
+
 class _Batches:
     """Training and validation batches of one phase: windows, steps, noise and (control) conditions."""
 
@@ -229,6 +246,15 @@ def _run_phase(
         if meta.get("phase_done") and step >= steps:
             return  # finished before, and no more steps asked for
     weights = loss_weights(config).to(batches.device)
+
+    def objective(pred: torch.Tensor, x0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """(total loss, its foot-contact part or None)."""
+        loss = diffusion_loss(pred, x0, weights, config.velocity_weight)
+        if not config.foot_contact_weight:
+            return loss, None
+        foot = foot_contact_loss(pred, x0, batches.normalizer)
+        return loss + config.foot_contact_weight * foot, foot
+
     use_amp = config.amp and batches.device.type == "cuda"
     autocast = (lambda: torch.autocast("cuda", dtype=torch.bfloat16)) if use_amp else nullcontext
 
@@ -246,7 +272,7 @@ def _run_phase(
     def validate() -> float:
         module.eval()
         with torch.no_grad(), averaged(), autocast():
-            loss = diffusion_loss(_predict(denoiser, batches.val, phase), batches.val["x0"], weights, config.velocity_weight)
+            loss, _ = objective(_predict(denoiser, batches.val, phase), batches.val["x0"])
         module.train()
         return float(loss)
 
@@ -255,7 +281,7 @@ def _run_phase(
     while step < steps and (budget is None or time.perf_counter() - start < budget):
         batch = batches.next()
         with autocast():
-            loss = diffusion_loss(_predict(denoiser, batch, phase), batch["x0"], weights, config.velocity_weight)
+            loss, foot = objective(_predict(denoiser, batch, phase), batch["x0"])
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(params, config.grad_clip)
@@ -268,6 +294,8 @@ def _run_phase(
         if step % config.log_every == 0 or step == 1:
             entry = {"phase": phase, "step": step, "loss": float(loss.detach()), "lr": scheduler.get_last_lr()[0],
                      "elapsed_s": round(time.perf_counter() - start, 2)}  # fmt: skip
+            if foot is not None:
+                entry["foot_loss"] = float(foot.detach())
             history.append(entry)
             bar.set_postfix(loss=f"{entry['loss']:.4f}")
         if step % config.eval_every == 0:
@@ -331,6 +359,10 @@ def train_prior(
         history = meta.get("log", [])
         prior = load_prior(out, device=device)
         todo = PHASES[PHASES.index(meta["phase"]):]
+    elif config.init_from is not None:
+        history, todo = [], PHASES
+        torch.manual_seed(config.seed)
+        prior = initial_prior(config, device)
     else:
         history, todo = [], PHASES
         torch.manual_seed(config.seed)
@@ -356,6 +388,30 @@ def train_prior(
     (out / LOG_JSON).write_text(json.dumps(summary, indent=1))
     plot_loss_curves(history, out / LOSS_PNG)
     log.info("prior trained in %.1f s (data %.1f s); artefacts in %s", total, data_seconds, out)
+    return prior
+
+
+def initial_prior(config: TrainConfig, device: torch.device) -> MotionPrior:
+    """The trained prior ``config.init_from`` names, checked to be the model ``config``
+    describes; its normaliser comes with it (the network was trained against it)."""
+    from coin_warp.prior.model import DEFAULT_WEIGHTS_DIR
+
+    source = DEFAULT_WEIGHTS_DIR if config.init_from == "shipped" else Path(config.init_from)
+    if not source.is_dir():
+        raise InputError(f"init_from: expected 'shipped' or a trained prior's folder, got {config.init_from!r} (no such folder)")
+    prior = load_prior(source, device=device)
+    ours = {"denoiser": config.denoiser.to_dict(), "window": config.window, "diffusion_steps": config.diffusion_steps,
+            "schedule_kind": config.schedule_kind}  # fmt: skip
+    theirs = {"denoiser": prior.denoiser.config.to_dict(), "window": prior.window,
+              "diffusion_steps": prior.schedule.num_steps, "schedule_kind": prior.schedule.kind}  # fmt: skip
+    changed = [k for k in ours if ours[k] != theirs[k]]
+    if prior.has_control and prior.denoiser.control.copied_blocks != config.copied_blocks:
+        changed.append("copied_blocks")
+    if changed:
+        raise InputError(f"init_from: the prior in {source} has a different {', '.join(changed)} than this configuration")
+    earlier = {k: v for k, v in prior.info.items() if k != "continued_from"}
+    prior.info = {"continued_from": [*prior.info.get("continued_from", []), earlier]}
+    log.info("initialised from the trained prior in %s", source)
     return prior
 
 

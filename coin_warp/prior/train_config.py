@@ -44,6 +44,14 @@ class TrainConfig:
     # normaliser std (the same normalised precision then means fewer metres) and weigh them more.
     max_transl_std: float | None = None  # [m] cap on the translation dims' normaliser std (None: as fitted)
     trajectory_weight: float = 1.0  # extra factor on the translation dims' loss weight (on top of root_weight)
+    # MDM-style foot-contact loss (issue 5: feet labelled in contact slid 0.2 m/s in samples):
+    # the predicted x0's contact joints, posed by forward kinematics, should not move between
+    # two frames the data labels in contact.  0 turns it off.
+    foot_contact_weight: float = 0.0
+    # Start from a trained prior's weights and normaliser ("shipped": the package's weights;
+    # else a folder written by train-prior) instead of a fresh network: both phases continue
+    # training it, with new optimisers.  None: a fresh run.
+    init_from: str | None = None
     ema_decay: float = 0.999  # backbone weights' moving average (0: none)
     control_ema_decay: float = 0.99  # the control branch's: short, as the branch learns fast late
     amp: bool = True  # bf16 autocast on CUDA (ignored on the CPU)
@@ -92,6 +100,12 @@ PRESETS = {
         ema_decay=0.999, log_every=50, eval_every=500, checkpoint_every=2000,
     ),
 }  # fmt: skip
+# The shipped prior's second stage: the gpu run above, continued on the GPU from its weights
+# for one more device slot, with the foot-contact loss and a fresh batch stream.
+PRESETS["gpu-continue"] = dict(
+    PRESETS["gpu"], init_from="shipped", backbone_budget_s=190.0, control_budget_s=230.0, lr=1.5e-4,
+    control_lr=2e-4, warmup_steps=200, foot_contact_weight=0.01, seed=1,
+)  # fmt: skip
 
 
 def preset(name: str, **overrides) -> TrainConfig:

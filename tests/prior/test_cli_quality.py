@@ -113,3 +113,15 @@ def test_amass_folder_becomes_clips(tmp_path, monkeypatch):
     (tmp_path / "empty").mkdir()
     with pytest.raises(InputError, match="no AMASS"):
         train_module.amass_corpus(tmp_path / "empty")
+
+
+def test_set_overrides_read_numbers_as_their_fields_types():
+    from coin_warp.prior.cli import _overrides
+
+    values = _overrides(["lr=5e-4", "backbone_steps=12", "init_from=shipped", "max_transl_std=null", "foot_contact_weight=1"])
+    assert values == {"lr": 5e-4, "backbone_steps": 12, "init_from": "shipped", "max_transl_std": None, "foot_contact_weight": 1}
+    assert isinstance(values["lr"], float)
+    with pytest.raises(InputError, match="--set lr: expected a number"):
+        _overrides(["lr=fast"])
+    with pytest.raises(InputError, match="--set: expected KEY=VALUE"):
+        _overrides(["no_such_key=1"])

@@ -184,3 +184,51 @@ def test_translation_std_cap_and_trajectory_weight(clips):
     # a capped run resumed with another cap is another model
     with pytest.raises(InputError, match="max_transl_std"):
         train_module._check_same_model(preset("tiny", max_transl_std=0.5), preset("tiny"))
+
+
+def test_foot_contact_loss_is_zero_for_planted_feet_and_grows_with_sliding(clips):
+    from coin_warp.motion import layout
+    from coin_warp.motion.normalize import FeatureNormalizer
+    from coin_warp.motion.representation import pack_motion
+
+    clip = clips[0]
+    motion = MotionParams(*(torch.as_tensor(getattr(clip, k))[None] for k in ("global_orient", "body_pose", "transl", "contacts")))
+    still = MotionParams(motion.global_orient[:, :1].expand(1, 16, 3), motion.body_pose[:, :1].expand(1, 16, 23, 3),
+                         motion.transl[:, :1].expand(1, 16, 3), torch.ones(1, 16, 4))  # fmt: skip
+    normalizer = FeatureNormalizer(torch.zeros(layout.FEATURE_DIM), torch.ones(layout.FEATURE_DIM))
+    x = pack_motion(still)
+    assert train_module.foot_contact_loss(x, x, normalizer).item() == pytest.approx(0.0, abs=1e-8)
+    # the whole body slides 1 cm a frame (one FOOT_STEP) while the labels say planted
+    sliding = x.clone()
+    sliding[..., 0] += 0.01 * torch.arange(16.0)
+    slid = sliding.clone().requires_grad_()
+    loss = train_module.foot_contact_loss(slid, x, normalizer)
+    assert loss.item() == pytest.approx(1.0, rel=1e-4)
+    loss.backward()
+    assert slid.grad[..., layout.TRANSL].abs().sum() > 0
+    # feet labelled in the air: no penalty
+    airborne = x.clone()
+    airborne[..., layout.CONTACTS] = 0.0
+    assert train_module.foot_contact_loss(sliding, airborne, normalizer).item() == 0.0
+
+
+def test_init_from_continues_a_trained_prior(trained, clips, tmp_path):
+    out, prior = trained
+    same = train_prior(preset("tiny", init_from=str(out), backbone_steps=0, control_steps=0), tmp_path / "a",
+                       clips=clips, device="cpu", progress=False)  # fmt: skip
+    for k, v in prior.denoiser.state_dict().items():
+        assert torch.equal(same.denoiser.state_dict()[k], v), k
+    assert torch.equal(same.normalizer.std, prior.normalizer.std)
+    assert same.info["continued_from"][0]["phase_steps"] == {"backbone": 40, "control": 20}
+    # trained further (with the foot-contact loss on): it starts where the first run ended
+    more = preset("tiny", init_from=str(out), backbone_steps=5, control_steps=5, foot_contact_weight=0.01, log_every=1)
+    train_prior(more, tmp_path / "b", clips=clips, device="cpu", progress=False)
+    log = json.loads((tmp_path / "b" / LOG_JSON).read_text())["log"]
+    first = json.loads((out / LOG_JSON).read_text())["log"]
+    start = next(e["loss"] for e in first if e["phase"] == "backbone" and "loss" in e)
+    continued = next(e for e in log if e["phase"] == "backbone" and "loss" in e)
+    assert continued["loss"] < 0.8 * start and "foot_loss" in continued
+    with pytest.raises(InputError, match="init_from: the prior .* different denoiser"):
+        train_prior(preset("tiny", init_from=str(out), denoiser=preset("cpu").denoiser), tmp_path / "c", clips=clips, device="cpu", progress=False)
+    with pytest.raises(InputError, match="init_from"):
+        train_prior(preset("tiny", init_from=str(tmp_path / "nothing")), tmp_path / "d", clips=clips, device="cpu", progress=False)
