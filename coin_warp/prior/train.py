@@ -126,8 +126,6 @@ def fit_normalizer(bank: FrameBank, config: TrainConfig) -> FeatureNormalizer:
     fitted = FeatureNormalizer.fit(bank.windows(starts), min_std=config.min_std)
     if config.max_transl_std is None:
         return fitted
-    if config.max_transl_std <= 0:
-        raise InputError(f"max_transl_std: expected a positive length in metres or None, got {config.max_transl_std}")
     std = fitted.std.clone()
     std[layout.TRANSL] = std[layout.TRANSL].clamp_max(config.max_transl_std)
     return FeatureNormalizer(fitted.mean, std)
@@ -159,17 +157,23 @@ def diffusion_loss(pred: torch.Tensor, target: torch.Tensor, weights: torch.Tens
 FOOT_STEP = 0.01  # [m] per frame (0.3 m/s at 30 fps): the foot-contact loss's unit of displacement
 
 
-def foot_contact_loss(pred: torch.Tensor, target: torch.Tensor, normalizer: FeatureNormalizer) -> torch.Tensor:
+def foot_contact_loss(
+    pred: torch.Tensor, target: torch.Tensor, normalizer: FeatureNormalizer, window_weights: torch.Tensor | None = None
+) -> torch.Tensor:
     """Mean squared displacement of the predicted contact joints between two consecutive
     frames that the data labels in contact, in units of FOOT_STEP (MDM's foot-contact loss).
 
     pred, target: (B, T, F) normalised features (the network's x0 and the clean window).
+    window_weights: (B,) optional weight of each window's pairs.
     """
     feet = feature_joint_positions(normalizer.denormalize(pred.float()))  # (B, T, 4, 3) canonical [m]
     step = feet.diff(dim=1) / FOOT_STEP
     labels = normalizer.denormalize(target.float())[..., layout.CONTACTS] > 0.5
     both = (labels[:, 1:] & labels[:, :-1]).to(step.dtype)
-    return (both * step.square().sum(-1)).sum() / both.sum().clamp_min(1.0)
+    per_pair = both * step.square().sum(-1)
+    if window_weights is not None:
+        per_pair = per_pair * window_weights.to(per_pair).reshape(-1, 1, 1)
+    return per_pair.sum() / both.sum().clamp_min(1.0)
 
 
 class _Batches:
@@ -247,12 +251,17 @@ def _run_phase(
             return  # finished before, and no more steps asked for
     weights = loss_weights(config).to(batches.device)
 
-    def objective(pred: torch.Tensor, x0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+    def objective(pred: torch.Tensor, batch: dict) -> tuple[torch.Tensor, torch.Tensor | None]:
         """(total loss, its foot-contact part or None)."""
+        x0 = batch["x0"]
         loss = diffusion_loss(pred, x0, weights, config.velocity_weight)
         if not config.foot_contact_weight:
             return loss, None
-        foot = foot_contact_loss(pred, x0, batches.normalizer)
+        # Weighted by each window's signal fraction alpha_bar: from a heavily noised window the
+        # best x0 is a blurred average of the motions it could be, whose feet rightly smear;
+        # penalising them there (measured on the CPU A/B) slows every motion down.
+        signal = batches.schedule.alpha_bar_at(batch["n"], pred.float()).reshape(-1)
+        foot = foot_contact_loss(pred, x0, batches.normalizer, signal)
         return loss + config.foot_contact_weight * foot, foot
 
     use_amp = config.amp and batches.device.type == "cuda"
@@ -272,7 +281,7 @@ def _run_phase(
     def validate() -> float:
         module.eval()
         with torch.no_grad(), averaged(), autocast():
-            loss, _ = objective(_predict(denoiser, batches.val, phase), batches.val["x0"])
+            loss, _ = objective(_predict(denoiser, batches.val, phase), batches.val)
         module.train()
         return float(loss)
 
@@ -281,7 +290,7 @@ def _run_phase(
     while step < steps and (budget is None or time.perf_counter() - start < budget):
         batch = batches.next()
         with autocast():
-            loss, foot = objective(_predict(denoiser, batch, phase), batch["x0"])
+            loss, foot = objective(_predict(denoiser, batch, phase), batch)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(params, config.grad_clip)

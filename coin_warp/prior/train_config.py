@@ -62,6 +62,32 @@ class TrainConfig:
     min_std: float = 0.02
     augmentation: AugmentationConfig = field(default_factory=AugmentationConfig)
 
+    def __post_init__(self) -> None:
+        """Refuse settings no run can use, naming the field (before any data is built)."""
+
+        def need(ok: bool, name: str, expected: str) -> None:
+            if not ok:
+                raise InputError(f"train config: {name} expected {expected}, got {getattr(self, name)!r}")
+
+        number = lambda x: isinstance(x, (int, float)) and not isinstance(x, bool)  # noqa: E731
+        for name in ("backbone_steps", "control_steps", "warmup_steps", "corpus_clips", "corpus_frames"):
+            need(isinstance(getattr(self, name), int) and getattr(self, name) >= 0, name, "an integer >= 0")
+        for name in ("batch_size", "diffusion_steps", "copied_blocks", "log_every", "eval_every", "checkpoint_every"):
+            need(isinstance(getattr(self, name), int) and getattr(self, name) >= 1, name, "an integer >= 1")
+        need(isinstance(self.window, int) and self.window >= 3, "window", "an integer >= 3 (frames)")
+        for name in ("backbone_budget_s", "control_budget_s", "max_transl_std"):
+            value = getattr(self, name)
+            need(value is None or (number(value) and value > 0), name, "a positive number or None")
+        for name in ("lr", "control_lr", "grad_clip", "trajectory_weight", "root_weight", "min_std"):
+            need(number(getattr(self, name)) and getattr(self, name) > 0, name, "a positive number")
+        for name in ("weight_decay", "velocity_weight", "foot_contact_weight"):
+            need(number(getattr(self, name)) and getattr(self, name) >= 0, name, "a number >= 0")
+        for name in ("ema_decay", "control_ema_decay"):
+            need(number(getattr(self, name)) and 0 <= getattr(self, name) < 1, name, "a number in [0, 1)")
+        need(number(self.val_fraction) and 0 <= self.val_fraction < 1, "val_fraction", "a number in [0, 1)")
+        need(self.init_from is None or (isinstance(self.init_from, str) and self.init_from != ""), "init_from",
+             "'shipped', a trained prior's folder, or None")  # fmt: skip
+
     def to_dict(self) -> dict:
         return asdict(self)
 

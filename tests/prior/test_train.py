@@ -175,7 +175,7 @@ def test_translation_std_cap_and_trajectory_weight(clips):
     assert torch.equal(capped.std[layout.TRANSL.stop:], fitted.std[layout.TRANSL.stop:])
     assert torch.equal(capped.mean, fitted.mean)
     with pytest.raises(InputError, match="max_transl_std"):
-        train_module.fit_normalizer(bank, preset("tiny", max_transl_std=0.0))
+        preset("tiny", max_transl_std=0.0)
 
     base, heavy = train_module.loss_weights(preset("tiny")), train_module.loss_weights(preset("tiny", trajectory_weight=4.0))
     assert base.mean().item() == pytest.approx(1.0) and heavy.mean().item() == pytest.approx(1.0)
@@ -204,6 +204,8 @@ def test_foot_contact_loss_is_zero_for_planted_feet_and_grows_with_sliding(clips
     slid = sliding.clone().requires_grad_()
     loss = train_module.foot_contact_loss(slid, x, normalizer)
     assert loss.item() == pytest.approx(1.0, rel=1e-4)
+    half = train_module.foot_contact_loss(sliding, x, normalizer, torch.tensor([0.5]))
+    assert half.item() == pytest.approx(0.5, rel=1e-4)  # a window's weight scales its pairs
     loss.backward()
     assert slid.grad[..., layout.TRANSL].abs().sum() > 0
     # feet labelled in the air: no penalty
@@ -232,3 +234,12 @@ def test_init_from_continues_a_trained_prior(trained, clips, tmp_path):
         train_prior(preset("tiny", init_from=str(out), denoiser=preset("cpu").denoiser), tmp_path / "c", clips=clips, device="cpu", progress=False)
     with pytest.raises(InputError, match="init_from"):
         train_prior(preset("tiny", init_from=str(tmp_path / "nothing")), tmp_path / "d", clips=clips, device="cpu", progress=False)
+
+
+@pytest.mark.parametrize("field, value", [
+    ("lr", 0.0), ("lr", "fast"), ("batch_size", 0), ("window", 2), ("backbone_steps", -1), ("backbone_budget_s", 0),
+    ("ema_decay", 1.0), ("val_fraction", 1.0), ("foot_contact_weight", -0.1), ("init_from", ""), ("copied_blocks", 0),
+])  # fmt: skip
+def test_bad_training_settings_are_refused_naming_the_field(field, value):
+    with pytest.raises(InputError, match=f"train config: {field} expected"):
+        preset("tiny", **{field: value})
