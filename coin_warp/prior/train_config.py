@@ -130,7 +130,7 @@ PRESETS = {
 # for one more device slot, with the foot-contact loss and a fresh batch stream.
 PRESETS["gpu-continue"] = dict(
     PRESETS["gpu"], init_from="shipped", backbone_budget_s=190.0, control_budget_s=230.0, lr=1.5e-4,
-    control_lr=2e-4, warmup_steps=200, foot_contact_weight=0.01, seed=1,
+    control_lr=2e-4, warmup_steps=200, foot_contact_weight=0.02, seed=1,
 )  # fmt: skip
 
 
