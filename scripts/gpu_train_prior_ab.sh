@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
-# Two continuations of the shipped prior side by side on one GPU (the gpu-continue preset),
-# A without and B with the foot-contact loss, each with its quality report; packs what comes
-# back into OUT: each run's weights as 15 MiB parts (a/, b/) and one archive of the rest.
+# Three continuations of the shipped prior side by side on one GPU (the gpu-continue preset),
+# each with its quality report: A without the foot-contact loss, B as the preset, C as B with
+# the control's translation noise at 0.02 m instead of the appendix's 0.1 m (a diagnostic, not
+# for shipping).  Packs what comes back into OUT: A's and B's weights as 15 MiB parts (a/, b/)
+# and one archive of the rest.
 # Usage: bash scripts/gpu_train_prior_ab.sh OUT
 set -uo pipefail
 out=${1:-prior-ab}
@@ -11,13 +13,18 @@ PRIOR_RUN_DIR=/tmp/prior-a bash scripts/gpu_train_prior.sh /tmp/pack-a --preset 
 a=$!
 PRIOR_RUN_DIR=/tmp/prior-b bash scripts/gpu_train_prior.sh /tmp/pack-b --preset gpu-continue > /tmp/run-b.log 2>&1 &
 b=$!
+PRIOR_RUN_DIR=/tmp/prior-c bash scripts/gpu_train_prior.sh /tmp/pack-c --preset gpu-continue --set augmentation.noise_transl=0.02 > /tmp/run-c.log 2>&1 &
+c=$!
 wait $a; ra=$?
 wait $b; rb=$?
-echo "run a: $ra, run b: $rb"
+wait $c; rc=$?
+echo "run a: $ra, run b: $rb, run c: $rc"
+rm -f /tmp/pack-c/prior.safetensors.part-*
+cp /tmp/run-c.log /tmp/pack-c/run.log
 for r in a b; do
   mkdir -p "$out/$r"
   mv /tmp/pack-$r/prior.safetensors.part-* "$out/$r/" 2>/dev/null
   cp /tmp/run-$r.log /tmp/pack-$r/run.log
 done
-tar czf "$out/rest.tgz" -C /tmp pack-a pack-b
-for r in a b; do tail -3 /tmp/run-$r.log; grep -h "visible RMSE\|prior trained" /tmp/pack-$r/train.log | tail -8; done
+tar czf "$out/rest.tgz" -C /tmp pack-a pack-b pack-c
+for r in a b c; do tail -3 /tmp/run-$r.log; grep -h "visible RMSE\|prior trained" /tmp/pack-$r/train.log | tail -8; done

@@ -19,7 +19,7 @@ def register(sub) -> None:
     train.add_argument("--device", help="cpu or cuda (default: cuda when present)")
     train.add_argument("--amass", help="train on an AMASS folder instead of the procedural corpus")
     train.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                       help="override a training setting, e.g. --set backbone_steps=2000 (repeatable)")  # fmt: skip
+                       help="override a training setting, e.g. --set backbone_steps=2000 or --set augmentation.noise_transl=0.05 (repeatable)")  # fmt: skip
     train.add_argument("--threads", type=int, help="torch CPU threads")
     train.set_defaults(run=_train)
 
@@ -42,9 +42,12 @@ def register(sub) -> None:
 def _overrides(pairs: list[str]) -> dict:
     from coin_warp.prior.train_config import TrainConfig
 
+    from coin_warp.prior.augment import AugmentationConfig
+
     types = {f.name: str(f.type) for f in dataclasses.fields(TrainConfig)}
+    types.update({f"augmentation.{f.name}": str(f.type) for f in dataclasses.fields(AugmentationConfig)})
     known = set(types) - {"denoiser", "augmentation", "preset"}
-    values = {}
+    values, augmentation = {}, {}
     for pair in pairs:
         key, sep, text = pair.partition("=")
         if not sep or key not in known:
@@ -55,7 +58,12 @@ def _overrides(pairs: list[str]) -> dict:
                 value = float(text)
             except ValueError:
                 raise InputError(f"--set {key}: expected a number, got {text!r}") from None
-        values[key] = value
+        if key.startswith("augmentation."):
+            augmentation[key.partition(".")[2]] = value
+        else:
+            values[key] = value
+    if augmentation:  # the appendix's settings, with these changed
+        values["augmentation"] = AugmentationConfig(**augmentation)
     return values
 
 

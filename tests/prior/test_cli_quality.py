@@ -121,6 +121,8 @@ def test_set_overrides_read_numbers_as_their_fields_types():
     values = _overrides(["lr=5e-4", "backbone_steps=12", "init_from=shipped", "max_transl_std=null", "foot_contact_weight=1"])
     assert values == {"lr": 5e-4, "backbone_steps": 12, "init_from": "shipped", "max_transl_std": None, "foot_contact_weight": 1}
     assert isinstance(values["lr"], float)
+    assert _overrides(["augmentation.noise_transl=0.02"])["augmentation"].noise_transl == 0.02
+    assert _overrides(["augmentation.noise_transl=0.02"])["augmentation"].p_mask_trajectory == 0.5  # the rest as before
     with pytest.raises(InputError, match="--set lr: expected a number"):
         _overrides(["lr=fast"])
     with pytest.raises(InputError, match="--set: expected KEY=VALUE"):
