@@ -29,7 +29,7 @@ from coin_warp.motion import layout
 from coin_warp.motion.kinematics import joint_positions
 from coin_warp.motion.representation import unpack_motion
 from coin_warp.motion.windows import PRIOR_FPS, FrameBank
-from coin_warp.prior.augment import AugmentationConfig, random_visibility
+from coin_warp.prior.augment import AugmentationConfig, noisy_condition, random_visibility
 from coin_warp.prior.model import MotionPrior
 from coin_warp.prior.sampling import sample
 
@@ -202,6 +202,31 @@ def evaluate_control(prior: MotionPrior, x0: torch.Tensor, floor: torch.Tensor, 
     return metrics, outputs
 
 
+@torch.no_grad()
+def evaluate_control_noise(prior: MotionPrior, x0: torch.Tensor, config: QualityConfig, augmentation: AugmentationConfig | None = None) -> dict:
+    """How much the branch trusts its control: everything visible, denoised from t = control_t
+    with the clean window as control and with the same window carrying the training's
+    condition noise (the appendix's: 0.1 m on the translation ...), against that noisy control
+    itself.  Equal errors for clean and noisy control mean the branch treats every control as
+    carrying that noise, so its error on visible dims is the noise it learned to smooth away."""
+    augmentation = augmentation or AugmentationConfig()
+    device = prior.device
+    g = torch.Generator().manual_seed(config.seed + 2)
+    B, T, F = x0.shape
+    n = prior.schedule.index_at(config.control_t)
+    x0 = x0.to(device)
+    x_t = prior.schedule.q_sample(x0, n, torch.randn(x0.shape, generator=g).to(device))
+    noisy = noisy_condition(x0.cpu(), prior.normalizer, augmentation, g).to(device)
+    mask = torch.ones_like(x0)
+    run = lambda c: sample(prior.denoiser, prior.schedule, (B, T, F), steps=config.control_steps, start=n, x_start=x_t,  # noqa: E731
+                           device=device, control=c, mask=mask)  # fmt: skip
+    return {
+        "clean_control": _errors(prior, run(x0), x0, mask),
+        "noisy_control": _errors(prior, run(noisy), x0, mask),
+        "the_noisy_control_itself": _errors(prior, noisy, x0, mask),
+    }
+
+
 # ---------------------------------------------------------------------- the report
 def evaluate_prior(prior: MotionPrior, data_clips, heldout_clips, out_dir: str | Path, config: QualityConfig | None = None) -> dict:
     """Run both evaluations, write quality.json and the figures into ``out_dir``; returns the metrics."""
@@ -224,7 +249,9 @@ def evaluate_prior(prior: MotionPrior, data_clips, heldout_clips, out_dir: str |
 
     held_bank = FrameBank(heldout_clips, prior.window)
     held_starts = held_bank.strided_starts(prior.window)[: config.control_windows]
-    control_metrics, _ = evaluate_control(prior, prior.normalizer.normalize(held_bank.windows(held_starts)), floor, config)
+    held = prior.normalizer.normalize(held_bank.windows(held_starts))
+    control_metrics, _ = evaluate_control(prior, held, floor, config)
+    noise_metrics = evaluate_control_noise(prior, held, config)
 
     report = {
         "config": asdict(config),
@@ -233,6 +260,7 @@ def evaluate_prior(prior: MotionPrior, data_clips, heldout_clips, out_dir: str |
         "samples": summarise(sample_stats),
         "samples_vs_data": distances(data_stats, sample_stats),
         "control": control_metrics,
+        "control_noise": noise_metrics,
     }
     (out / "quality.json").write_text(json.dumps(report, indent=2))
     _plot_distributions(data_stats, sample_stats, out / "quality_distributions.png")
@@ -321,4 +349,6 @@ def main(argv: list[str] | None = None) -> int:
     log.info("samples vs data: %s", report["samples_vs_data"])
     for name, m in report["control"].items():
         log.info("%-26s visible RMSE controlled %.3f vs unconditioned %.3f", name, m["controlled"]["visible_rmse_normalised"], m["unconditioned"]["visible_rmse_normalised"])
+    for name, m in report["control_noise"].items():
+        log.info("%-26s root %.3f m, joint rotations %.2f deg", name, m["visible_root_position_m"], m["visible_joint_angle_deg"])
     return 0

@@ -79,6 +79,10 @@ def test_training_and_quality_report_on_each_device(clips, tmp_path, device):
     assert {"w1_joint_speed", "w1_root_height", "w1_contact_foot_speed"} <= set(report["samples_vs_data"])
     visible = report["control"]["all visible"]["controlled"]
     assert np.isfinite(visible["visible_rmse_normalised"]) and np.isnan(visible["hidden_rmse_normalised"])
+    noise = report["control_noise"]
+    assert set(noise) == {"clean_control", "noisy_control", "the_noisy_control_itself"}
+    # the appendix's condition noise: 0.1 m a coordinate, so ~0.16 m on the root's position
+    assert 0.1 < noise["the_noisy_control_itself"]["visible_root_position_m"] < 0.25
     assert np.isfinite(visible["visible_trajectory_rmse_normalised"]) and np.isnan(visible["hidden_trajectory_rmse_normalised"])
 
 
