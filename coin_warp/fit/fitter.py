@@ -294,6 +294,10 @@ def fit(
         prior = load_default_prior(device=device)
     if not prior.has_control:
         raise InputError("prior: the fitter needs a prior with a control branch (COIN-SDS and the init use it)")
+    wanted = torch.device(device)
+    for name, where in (("body", body.v_template.device), ("prior", prior.device)):
+        if where.type != wanted.type or (wanted.index is not None and where != wanted):
+            raise InputError(f"{name}: expected it on the fit's device {device!r}, got one on {where} (load it with device={device!r})")
     if config.overlap >= prior.window:
         raise InputError(f"overlap: expected fewer than the prior's window ({prior.window}) frames, got {config.overlap}")
 

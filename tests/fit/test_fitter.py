@@ -222,3 +222,32 @@ def test_umeyama_recovers_a_similarity_and_metrics_vanish_on_the_truth():
     scaled = cams.copy()
     scaled[:, :3, 3] *= 0.3
     assert camera_ate(scaled, cams) < 1e-9 and camera_ate(scaled + 0.0, cams[::-1].copy()) > 0.1
+
+
+
+def test_a_prior_on_another_device_is_refused(sequence, body, prior):
+    obs, _ = sequence
+
+    class PriorElsewhere:  # what the check reads of a prior whose weights live on a GPU
+        has_control = True
+        window = prior.window
+        device = torch.device("cuda", 0)
+
+    with pytest.raises(InputError, match="prior: expected it on the fit's device 'cpu', got one on cuda:0"):
+        fit(obs, small_config(), prior=PriorElsewhere(), body=body, progress=False)
+
+
+@pytest.mark.slow
+def test_short_fit_on_cuda(sequence, tiny_prior_dir):
+    if not torch.cuda.is_available():
+        pytest.skip("no CUDA device")
+    from coin_warp.body import load_body_model
+    from coin_warp.prior import load_prior
+
+    obs, _ = sequence
+    result = fit(obs, small_config(device="cuda", steps=(8, 8, 4)), prior=load_prior(tiny_prior_dir, device="cuda"),
+                 body=load_body_model(device="cuda"), progress=False)  # fmt: skip
+    for stage in result.history.values():
+        assert all(np.isfinite(r["total"]) for r in stage)
+    assert np.isfinite(result.joints).all() and result.scale > 0
+    assert result.history["stage3"][-1]["2d"] < result.history["stage1"][0]["2d"]
