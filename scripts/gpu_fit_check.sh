@@ -11,6 +11,7 @@ export PYTHONUNBUFFERED=1
 work=${FIT_CHECK_DIR:-/tmp/coin-warp-fit-check}
 mkdir -p "$work"
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv | tee "$out/gpu.txt"
+python3 -m pytest -q -k cuda -p no:cacheprovider tests/fit 2>&1 | tail -5 | tee "$out/fit-tests.log"
 python3 -m coin_warp.cli synth --seed 0 --frames 160 --points 5000 --out "$work/seq" > "$out/synth.log" 2>&1
 start=$(date +%s.%N)
 python3 -m coin_warp.cli fit "$work/seq/observations.npz" --out "$work/run" --steps "$steps" --device cuda \
