@@ -4,16 +4,17 @@
 # the control's translation noise at 0.02 m instead of the appendix's 0.1 m (a diagnostic, not
 # for shipping).  Packs what comes back into OUT: A's and B's weights as 15 MiB parts (a/, b/)
 # and one archive of the rest.
-# Usage: bash scripts/gpu_train_prior_ab.sh OUT
+# Usage: bash scripts/gpu_train_prior_ab.sh OUT [train-prior options for all three, e.g. shorter budgets]
 set -uo pipefail
 out=${1:-prior-ab}
+shift || true
 mkdir -p "$out"
 export PYTHONUNBUFFERED=1
-PRIOR_RUN_DIR=/tmp/prior-a bash scripts/gpu_train_prior.sh /tmp/pack-a --preset gpu-continue --set foot_contact_weight=0 > /tmp/run-a.log 2>&1 &
+PRIOR_RUN_DIR=/tmp/prior-a bash scripts/gpu_train_prior.sh /tmp/pack-a --preset gpu-continue --set foot_contact_weight=0 "$@" > /tmp/run-a.log 2>&1 &
 a=$!
-PRIOR_RUN_DIR=/tmp/prior-b bash scripts/gpu_train_prior.sh /tmp/pack-b --preset gpu-continue > /tmp/run-b.log 2>&1 &
+PRIOR_RUN_DIR=/tmp/prior-b bash scripts/gpu_train_prior.sh /tmp/pack-b --preset gpu-continue "$@" > /tmp/run-b.log 2>&1 &
 b=$!
-PRIOR_RUN_DIR=/tmp/prior-c bash scripts/gpu_train_prior.sh /tmp/pack-c --preset gpu-continue --set augmentation.noise_transl=0.02 > /tmp/run-c.log 2>&1 &
+PRIOR_RUN_DIR=/tmp/prior-c bash scripts/gpu_train_prior.sh /tmp/pack-c --preset gpu-continue --set augmentation.noise_transl=0.02 "$@" > /tmp/run-c.log 2>&1 &
 c=$!
 wait $a; ra=$?
 wait $b; rb=$?
