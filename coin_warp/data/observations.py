@@ -203,7 +203,13 @@ class Observations:
         """Read and validate a bundle written by ``save`` (or by anything following the schema)."""
         if not os.path.isfile(path):
             raise FileNotFoundError(f"observations file not found: {path}")
-        with np.load(path, allow_pickle=False) as data:
+        try:
+            archive = np.load(path, allow_pickle=False)
+        except (ValueError, OSError) as err:  # numpy's words for "not an npz" mislead ("pickled data")
+            raise InputError(f"{path}: not a readable .npz archive of observations ({type(err).__name__})") from None
+        if not isinstance(archive, np.lib.npyio.NpzFile):
+            raise InputError(f"{path}: expected a .npz archive of observations, got a single .npy array")
+        with archive as data:
             keys = set(data.files)
             version = int(data["format_version"]) if "format_version" in keys else FORMAT_VERSION
             if version > FORMAT_VERSION:

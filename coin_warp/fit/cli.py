@@ -1,4 +1,5 @@
-"""``coin-warp fit OBS.npz --out DIR``: run the three-stage fitter on one observations bundle."""
+"""``coin-warp fit OBS.npz --out DIR``: run the three-stage fitter on one observations bundle;
+``coin-warp fit-dataset ROOT --out DIR``: on every bundle below a folder (coin_warp.fit.dataset)."""
 from __future__ import annotations
 
 import json
@@ -11,32 +12,33 @@ def register(sub) -> None:
     parser = sub.add_parser("fit", help="fit world motion and cameras to an observations bundle (COIN's 3 stages)")
     parser.add_argument("observations", help="an observations .npz (coin_warp.data.observations)")
     parser.add_argument("--out", required=True, help="folder for result.npz, losses.png, checkpoints, metrics.json")
-    parser.add_argument("--steps", type=int, help="Adam steps of every stage (default 500 each)")
-    parser.add_argument("--device", choices=("cpu", "cuda"), help="default: cuda when present, else cpu")
     parser.add_argument("--resume", action="store_true", help="continue from the checkpoint in --out")
     parser.add_argument("--truth", help="a synthetic sequence's ground_truth.npz: writes metrics.json")
+    _add_fit_options(parser)
+    parser.set_defaults(run=run)
+
+    many = sub.add_parser("fit-dataset", help="fit every observations bundle below a folder (resumable, with a summary)")
+    many.add_argument("root", help="a folder with one observations.npz per sequence folder (any depth)")
+    many.add_argument("--out", required=True, help="folder for one result folder per sequence and summary.json/.csv")
+    _add_fit_options(many)
+    many.set_defaults(run=run_dataset)
+
+
+def _add_fit_options(parser) -> None:
+    parser.add_argument("--steps", type=int, help="Adam steps of every stage (default 500 each)")
+    parser.add_argument("--device", choices=("cpu", "cuda"), help="default: cuda when present, else cpu")
     parser.add_argument("--init-denoise", action="store_true", help="initialise with the controlled denoiser (the paper's init)")
     parser.add_argument("--prior", help="a trained prior's folder (coin-warp train-prior --out); default: the shipped prior")
     parser.add_argument("--seed", type=int, default=0)
-    parser.set_defaults(run=run)
 
 
-def run(args) -> int:
-    from coin_warp.data.observations import Observations
-    from coin_warp.fit.fitter import FitConfig, fit
+def _config_and_prior(args):
+    """The FitConfig and prior (None: the shipped one) that --steps, --device, ... ask for."""
+    from coin_warp.fit.fitter import FitConfig
+    from coin_warp.warp_runtime import cuda_available
 
     if args.steps is not None and args.steps < 0:
         raise InputError(f"--steps: expected >= 0, got {args.steps}")
-    truth = None
-    if args.truth:
-        from coin_warp.data.synth.simulate import GroundTruth
-
-        if not os.path.isfile(args.truth):
-            raise FileNotFoundError(f"ground truth file not found: {args.truth}")
-        truth = GroundTruth.load(args.truth)
-    obs = Observations.load(args.observations)
-    from coin_warp.warp_runtime import cuda_available
-
     device = args.device or ("cuda" if cuda_available() else "cpu")
     config = FitConfig(device=device, seed=args.seed, init_denoise=args.init_denoise)
     if args.steps is not None:
@@ -48,21 +50,53 @@ def run(args) -> int:
         if not os.path.isdir(args.prior):
             raise FileNotFoundError(f"--prior: no folder {args.prior}")
         prior = load_prior(args.prior, device=device)
+    return config, prior
+
+
+def run_dataset(args) -> int:
+    from coin_warp.fit.dataset import fit_dataset, print_summary
+
+    config, prior = _config_and_prior(args)
+    rows = fit_dataset(args.root, args.out, config, prior=prior)
+    print_summary(rows)
+    print(f"wrote {os.path.join(args.out, 'summary.json')} and summary.csv")
+    return 1 if any(r["status"] == "failed" for r in rows) else 0
+
+
+def write_metrics(result, obs, truth, out_dir: str) -> dict:
+    """metrics.json of a fit against a synthetic sequence's ground truth; returns it."""
+    from coin_warp.fit.metrics import fit_metrics
+
+    if truth.joints.shape[0] != obs.num_frames:
+        raise InputError(f"--truth: {truth.joints.shape[0]} frames, the observations have {obs.num_frames}")
+    metrics = {
+        "init": fit_metrics(result.init["joints"], result.init["cam_to_world"], result.init["scale"], truth),
+        "result": fit_metrics(result.joints, result.cam_to_world, result.scale, truth),
+    }
+    with open(os.path.join(out_dir, "metrics.json"), "w") as f:
+        json.dump(metrics, f, indent=1)
+    return metrics
+
+
+def run(args) -> int:
+    from coin_warp.data.observations import Observations
+    from coin_warp.fit.fitter import fit
+
+    config, prior = _config_and_prior(args)
+    truth = None
+    if args.truth:
+        from coin_warp.data.synth.simulate import GroundTruth
+
+        if not os.path.isfile(args.truth):
+            raise FileNotFoundError(f"ground truth file not found: {args.truth}")
+        truth = GroundTruth.load(args.truth)
+    obs = Observations.load(args.observations)
     result = fit(obs, config, out_dir=args.out, resume=args.resume, prior=prior)
     result.save(os.path.join(args.out, "result.npz"))
     plot_losses(result.history, os.path.join(args.out, "losses.png"))
     print(f"wrote {os.path.join(args.out, 'result.npz')} and losses.png; scale s = {result.scale:.4f}")
     if truth is not None:
-        from coin_warp.fit.metrics import fit_metrics
-
-        if truth.joints.shape[0] != obs.num_frames:
-            raise InputError(f"--truth: {truth.joints.shape[0]} frames, the observations have {obs.num_frames}")
-        metrics = {
-            "init": fit_metrics(result.init["joints"], result.init["cam_to_world"], result.init["scale"], truth),
-            "result": fit_metrics(result.joints, result.cam_to_world, result.scale, truth),
-        }
-        with open(os.path.join(args.out, "metrics.json"), "w") as f:
-            json.dump(metrics, f, indent=1)
+        metrics = write_metrics(result, obs, truth, args.out)
         print(f"{'metric':<14}{'init':>10}{'result':>10}")
         for name in metrics["init"]:
             print(f"{name:<14}{metrics['init'][name]:>10.4f}{metrics['result'][name]:>10.4f}")

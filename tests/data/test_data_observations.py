@@ -123,3 +123,9 @@ def test_file_errors(tmp_path):
         Observations.load(tmp_path / "c.npz")
     with pytest.raises(InputError, match="missing fields"):
         Observations.from_dict({"fps": 30.0})
+    (tmp_path / "text.npz").write_text("not an archive")
+    with pytest.raises(InputError, match="text.npz: not a readable .npz archive"):
+        Observations.load(tmp_path / "text.npz")
+    np.save(tmp_path / "array.npy", np.zeros(3))
+    with pytest.raises(InputError, match="array.npy: expected a .npz archive"):
+        Observations.load(tmp_path / "array.npy")

@@ -1,0 +1,139 @@
+"""Fitting a whole dataset: every observations bundle under a folder, one after another.
+
+``coin-warp fit-dataset ROOT --out OUT`` finds each ``observations.npz`` below ROOT and fits
+it into ``OUT/<its folder relative to ROOT>/`` (result.npz, losses.png, checkpoints, and
+metrics.json where a ``ground_truth.npz`` lies beside it, as ``coin-warp synth`` and
+``scripts/make_benchmark.py`` write them).  The body model and the prior are loaded once.
+The run can be stopped and started again at will: a sequence with a result is skipped, one
+with a checkpoint resumes from it.  A sequence that fails (bad input, a missing file) is
+recorded with its error and the others go on.  ``OUT/summary.json`` and ``summary.csv``
+list every sequence's status, time, scale and metrics, rewritten after each sequence.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import logging
+import os
+import time
+from dataclasses import replace
+from pathlib import Path
+
+from tqdm.auto import tqdm
+
+from coin_warp.validate import InputError
+
+log = logging.getLogger(__name__)
+
+OBSERVATIONS = "observations.npz"
+GROUND_TRUTH = "ground_truth.npz"
+RESULT = "result.npz"
+SUMMARY_JSON = "summary.json"
+SUMMARY_CSV = "summary.csv"
+
+
+def find_sequences(root: str | os.PathLike, name: str = OBSERVATIONS) -> list[Path]:
+    """Every file called ``name`` below ``root`` (recursively), sorted."""
+    root = Path(root)
+    if not root.is_dir():
+        raise FileNotFoundError(f"dataset folder not found: {root}")
+    found = sorted(root.rglob(name))
+    if not found:
+        raise InputError(f"{root}: no {name} below it (expected one observations bundle per sequence folder)")
+    return found
+
+
+def fit_sequence(observations_path: Path, out_dir: Path, config, *, prior, body, progress: bool = False) -> dict:
+    """Fit one bundle into ``out_dir`` (resuming a checkpoint there); returns its summary row."""
+    from coin_warp.data.observations import Observations
+    from coin_warp.fit.cli import plot_losses, write_metrics
+    from coin_warp.fit.fitter import fit
+
+    start = time.perf_counter()
+    obs = Observations.load(observations_path)
+    result = fit(obs, config, out_dir=out_dir, resume=True, prior=prior, body=body, progress=progress)
+    result.save(out_dir / RESULT)
+    plot_losses(result.history, str(out_dir / "losses.png"))
+    row = {"frames": obs.num_frames, "scale": float(result.scale)}
+    truth = observations_path.parent / GROUND_TRUTH
+    if truth.is_file():
+        from coin_warp.data.synth.simulate import GroundTruth
+
+        metrics = write_metrics(result, obs, GroundTruth.load(truth), str(out_dir))
+        row.update({k: v for k, v in metrics["result"].items()})
+    row["seconds"] = round(time.perf_counter() - start, 2)
+    return row
+
+
+def fit_dataset(root, out, config, *, prior=None, body=None, progress: bool = True) -> list[dict]:
+    """Fit every sequence below ``root`` into ``out`` (see the module doc); returns the summary rows."""
+    from coin_warp.body import load_body_model
+    from coin_warp.prior import load_default_prior
+
+    root, out = Path(root), Path(out)
+    sequences = find_sequences(root)
+    out.mkdir(parents=True, exist_ok=True)
+    body = body if body is not None else load_body_model(device=config.device)
+    prior = prior if prior is not None else load_default_prior(device=config.device)
+    rows = []
+    bar = tqdm(sequences, desc="fit dataset", unit="sequence", disable=not progress)
+    for path in bar:
+        name = path.parent.relative_to(root).as_posix() or "."
+        bar.set_postfix_str(name)
+        target = out / name
+        row = {"sequence": name, "observations": str(path)}
+        if (target / RESULT).is_file():
+            row.update(status="done before", **_previous(target))
+        else:
+            target.mkdir(parents=True, exist_ok=True)
+            try:
+                row.update(status="fitted", **fit_sequence(path, target, replace(config), prior=prior, body=body))
+            except (InputError, FileNotFoundError, ValueError, KeyError) as error:  # bad input: record, go on
+                log.error("%s: %s", name, error)
+                row.update(status="failed", error=f"{type(error).__name__}: {error}")
+        rows.append(row)
+        write_summary(rows, out)
+    return rows
+
+
+def _previous(target: Path) -> dict:
+    """What a finished sequence's folder says of it: its scale and, if any, its metrics."""
+    import numpy as np
+
+    row = {}
+    with np.load(target / RESULT) as result:
+        if "scale" in result:
+            row["scale"] = float(result["scale"])
+    metrics = target / "metrics.json"
+    if metrics.is_file():
+        row.update(json.loads(metrics.read_text())["result"])
+    return row
+
+
+def write_summary(rows: list[dict], out: Path) -> None:
+    """summary.json (the rows) and summary.csv (one line a sequence), each written whole then renamed."""
+    _write_atomic(out / SUMMARY_JSON, json.dumps(rows, indent=1))
+    columns = list(dict.fromkeys(k for row in rows for k in row))
+    tmp = out / (SUMMARY_CSV + ".tmp")
+    with open(tmp, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=columns)
+        writer.writeheader()
+        writer.writerows(rows)
+    os.replace(tmp, out / SUMMARY_CSV)
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def print_summary(rows: list[dict]) -> None:
+    metrics = ("wa_mpjpe_m", "w_mpjpe_m", "camera_ate_m", "scale_error")
+    print(f"{'sequence':<28}{'status':<13}{'seconds':>9}" + "".join(f"{m:>14}" for m in metrics))
+    for row in rows:
+        values = "".join(f"{row[m]:>14.4f}" if m in row else f"{'-':>14}" for m in metrics)
+        seconds = f"{row['seconds']:>9.1f}" if "seconds" in row else f"{'-':>9}"
+        print(f"{row['sequence']:<28}{row['status']:<13}{seconds}{values}")
+        if row["status"] == "failed":
+            print(f"    {row['error']}")
