@@ -1,5 +1,6 @@
 """``coin-warp fit OBS.npz --out DIR``: run the three-stage fitter on one observations bundle;
-``coin-warp fit-dataset ROOT --out DIR``: on every bundle below a folder (coin_warp.fit.dataset)."""
+``coin-warp fit-dataset ROOT --out DIR``: on every bundle below a folder (coin_warp.fit.dataset);
+``coin-warp export RESULT.npz --out DIR``: its motion, cameras, meshes and video (coin_warp.fit.export)."""
 from __future__ import annotations
 
 import json
@@ -22,6 +23,25 @@ def register(sub) -> None:
     many.add_argument("--out", required=True, help="folder for one result folder per sequence and summary.json/.csv")
     _add_fit_options(many)
     many.set_defaults(run=run_dataset)
+
+    export = sub.add_parser("export", help="write a fit's SMPL motion, TUM cameras, meshes and a video (coin_warp.fit.export)")
+    export.add_argument("result", help="a fit's result.npz")
+    export.add_argument("--out", required=True, help="folder for smpl_world.npz, cameras_world.tum, meshes/, motion.mp4/.png")
+    export.add_argument("--fps", type=float, default=30.0, help="frame rate of the video (timestamps, video)")
+    export.add_argument("--meshes", type=int, default=0, metavar="EVERY", help="an OBJ mesh of every EVERY-th frame (0: none)")
+    export.add_argument("--body", help="an SMPL model file for the meshes (default: the built-in body)")
+    export.add_argument("--no-video", action="store_true", help="skip motion.mp4 and motion.png")
+    export.set_defaults(run=run_export)
+
+
+def run_export(args) -> int:
+    from coin_warp.fit.export import export_result
+
+    written = export_result(args.result, args.out, fps=args.fps, mesh_every=args.meshes, body_path=args.body, video=not args.no_video)
+    meshes = sum(1 for p in written if p.suffix == ".obj")
+    others = [p.name for p in written if p.suffix != ".obj"]
+    print(f"wrote {', '.join(others)}" + (f" and {meshes} meshes" if meshes else "") + f" to {args.out}")
+    return 0
 
 
 def _add_fit_options(parser) -> None:

@@ -36,7 +36,7 @@ def draw_skeleton(canvas: np.ndarray, points: np.ndarray, contacts: np.ndarray |
                 cv2.circle(canvas, tuple(int(v) for v in points[j]), 4, (0, 0, 220), -1, cv2.LINE_AA)
 
 
-def _side_view(joints: np.ndarray, size: int, centre_x: float, scale: float) -> np.ndarray:
+def side_view(joints: np.ndarray, size: int, centre_x: float, scale: float) -> np.ndarray:
     """(…, 24, 3) [m] -> (…, 24, 2) pixels of the view from +x (z to the right, y up)."""
     u = (joints[..., 2] - centre_x) * scale + size / 2
     v = size * 0.9 - joints[..., 1] * scale
@@ -57,7 +57,7 @@ def image_strip(joints: np.ndarray, contacts: np.ndarray | None, path: Path, *, 
             tile = np.full((size, size, 3), 255, np.uint8)
             cv2.line(tile, (0, int(size * 0.9)), (size, int(size * 0.9)), (190, 190, 190), 1)
             # Each tile follows the body: centre on the root, show the frame number.
-            pts = _side_view(joints[i, t], size, float(joints[i, t, 0, 2]), size / 2.2)
+            pts = side_view(joints[i, t], size, float(joints[i, t, 0, 2]), size / 2.2)
             draw_skeleton(tile, pts, None if contacts is None else contacts[i, t])
             cv2.putText(tile, f"#{i} t={t}", (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
             tiles.append(tile)
@@ -77,7 +77,7 @@ def video(joints: np.ndarray, contacts: np.ndarray | None, path: Path, *, fps: f
         for i in range(N):
             side = np.full((size, size, 3), 255, np.uint8)
             cv2.line(side, (0, int(size * 0.9)), (size, int(size * 0.9)), (190, 190, 190), 1)
-            draw_skeleton(side, _side_view(joints[i, t], size, float(joints[i, t, 0, 2]), size / 2.4),
+            draw_skeleton(side, side_view(joints[i, t], size, float(joints[i, t, 0, 2]), size / 2.4),
                           None if contacts is None else contacts[i, t])  # fmt: skip
             top = np.full((size, size, 3), 245, np.uint8)
             trail = np.stack([joints[i, : t + 1, 0, 0], joints[i, : t + 1, 0, 2]], -1) * top_scale + size / 2
