@@ -137,3 +137,7 @@ def print_summary(rows: list[dict]) -> None:
         print(f"{row['sequence']:<28}{row['status']:<13}{seconds}{values}")
         if row["status"] == "failed":
             print(f"    {row['error']}")
+    scored = [r for r in rows if all(m in r for m in metrics)]
+    if len(scored) > 1:
+        means = "".join(f"{sum(r[m] for r in scored) / len(scored):>14.4f}" for m in metrics)
+        print(f"{f'mean of {len(scored)}':<28}{'':<13}{'':>9}{means}")
