@@ -51,7 +51,10 @@ def fit_sequence(observations_path: Path, out_dir: Path, config, *, prior, body,
 
     start = time.perf_counter()
     obs = Observations.load(observations_path)
-    result = fit(obs, config, out_dir=out_dir, resume=True, prior=prior, body=body, progress=progress)
+    from coin_warp.fit.checkpoint import CHECKPOINT_FILE
+
+    resume = (out_dir / CHECKPOINT_FILE).is_file()  # an interrupted run of this sequence
+    result = fit(obs, config, out_dir=out_dir, resume=resume, prior=prior, body=body, progress=progress)
     result.save(out_dir / RESULT)
     plot_losses(result.history, str(out_dir / "losses.png"))
     row = {"frames": obs.num_frames, "scale": float(result.scale)}
