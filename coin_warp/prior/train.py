@@ -402,7 +402,8 @@ def train_prior(
 
 def initial_prior(config: TrainConfig, device: torch.device) -> MotionPrior:
     """The trained prior ``config.init_from`` names, checked to be the model ``config``
-    describes; its normaliser comes with it (the network was trained against it)."""
+    describes; its normaliser comes with it (the network was trained against it: this
+    config's ``max_transl_std`` and ``min_std`` do not refit it)."""
     from coin_warp.prior.model import DEFAULT_WEIGHTS_DIR
 
     source = DEFAULT_WEIGHTS_DIR if config.init_from == "shipped" else Path(config.init_from)
