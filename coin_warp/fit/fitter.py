@@ -20,7 +20,7 @@ import json
 import logging
 import os
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 import torch
@@ -35,6 +35,9 @@ from coin_warp.fit.variables import GROUPS, FitVariables
 from coin_warp.fit.windows import plan_windows
 from coin_warp.geometry.rigid import invert_rigid
 from coin_warp.validate import InputError
+
+if TYPE_CHECKING:
+    from coin_warp.data.observations import Observations
 
 log = logging.getLogger(__name__)
 
@@ -67,6 +70,11 @@ class FitConfig:
         device: "cpu" or "cuda".
         seed: fixes the denoiser's init noise and COIN-SDS's draws.
         checkpoint_every: steps between checkpoints (0: only at the end of each stage).
+        min_camera_parallax: the scale s is optimised only when the SLAM camera moves, at the
+            initial scale, at least this fraction of its distance to the person: a camera that
+            only rotates (static, panning; SLAM's jitter aside) leaves s unobservable, and
+            L_HSR, one-sided, would then only ever push it up; it stays at its scene-based
+            initial value.
     """
 
     steps: tuple[int, int, int] = (500, 500, 500)
@@ -80,6 +88,7 @@ class FitConfig:
     device: str = "cpu"
     seed: int = 0
     checkpoint_every: int = 100
+    min_camera_parallax: float = 0.03
 
     def check(self) -> None:
         steps, lrs = tuple(self.steps), tuple(self.lrs)
@@ -102,6 +111,8 @@ class FitConfig:
             raise InputError(f"device: expected 'cpu' or 'cuda', got {self.device!r}")
         if self.checkpoint_every < 0:
             raise InputError(f"checkpoint_every: expected >= 0, got {self.checkpoint_every}")
+        if not (float(self.min_camera_parallax) >= 0):
+            raise InputError(f"min_camera_parallax: expected >= 0 (a fraction of the distance to the person), got {self.min_camera_parallax}")
 
     def weight(self, name: str) -> float:
         return float(self.weights.get(name, DEFAULT_WEIGHTS[name]))
@@ -353,9 +364,14 @@ def fit(
             "init": jsonable_init, "config": config.to_json(),
         })  # fmt: skip
 
+    parallax = camera_parallax(variables, observations)
+    fixed = {id(variables.params["log_scale"])} if parallax < config.min_camera_parallax else set()
+    if fixed:
+        log.info("the SLAM camera moves %.1f %% of its distance to the person (< %.1f %%): the scale is unobservable "
+                 "and stays at %.3f", 100 * parallax, 100 * config.min_camera_parallax, float(variables.scale().detach()))  # fmt: skip
     for stage in range(start_stage, 3):
         name = f"stage{stage + 1}"
-        params = [p for group in STAGE_GROUPS[stage] for p in variables.group(group)]
+        params = [p for group in STAGE_GROUPS[stage] for p in variables.group(group) if id(p) not in fixed]
         optimizer = torch.optim.Adam(params, lr=float(config.lrs[stage]))
         first = start_step if stage == start_stage else 0
         if first > 0:
@@ -403,6 +419,16 @@ def _result(variables: FitVariables, body, history: dict, init: dict) -> FitResu
         cam_to_world=snap["cam_to_world"], scale=snap["scale"], R0=to_np(variables.R0()), h0=float(variables.h0),
         history=history, init=init,
     )  # fmt: skip
+
+
+def camera_parallax(variables: FitVariables, observations: Observations) -> float:
+    """The farthest the SLAM camera gets from its first position, at the current scale, over
+    the median distance of the person (the camera-space estimate's root) from the camera."""
+    c = variables.slam.c.detach()
+    baseline = float((c - c[0]).norm(dim=-1).max() * variables.scale().detach())
+    valid = np.asarray(observations.valid, dtype=bool)
+    depth = np.linalg.norm(np.asarray(observations.smpl_transl)[valid], axis=-1)
+    return baseline / max(float(np.median(depth)) if depth.size else 1.0, 1e-6)
 
 
 __all__ = ["DEFAULT_WEIGHTS", "FitConfig", "FitProgress", "FitResult", "GROUPS", "fit"]

@@ -251,3 +251,21 @@ def test_short_fit_on_cuda(sequence, tiny_prior_dir):
         assert all(np.isfinite(r["total"]) for r in stage)
     assert np.isfinite(result.joints).all() and result.scale > 0
     assert result.history["stage3"][-1]["2d"] < result.history["stage1"][0]["2d"]
+
+
+@pytest.mark.slow
+def test_the_scale_stays_put_when_the_camera_only_rotates(body, prior):
+    # a panning camera (rotation about a fixed centre) says nothing of the SLAM scale; the
+    # tracking camera of the other tests does, and there the scale moves
+    obs, _ = synthesize(SequenceSpec(seed=5, num_frames=48, num_points=300, camera="panning"), body=body)
+    result = fit(obs, small_config(), prior=prior, body=body, progress=False)
+    assert result.scale == pytest.approx(float(result.init["scale"]), rel=1e-6)
+    with pytest.raises(InputError, match="min_camera_parallax"):
+        FitConfig(min_camera_parallax=-1.0).check()
+
+
+@pytest.mark.slow
+def test_the_scale_is_fitted_when_the_camera_travels(sequence, body, prior):
+    obs, _ = sequence
+    result = fit(obs, small_config(), prior=prior, body=body, progress=False)
+    assert result.scale != pytest.approx(float(result.init["scale"]), rel=1e-6)
