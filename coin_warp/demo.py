@@ -133,7 +133,8 @@ def run(args) -> int:
     print(
         "\nThe whole COIN fitter (three stages combining these terms over a video's windows) is its own\n"
         f"command, minutes on a CPU: coin-warp fit {paths_obs} --out fit-run --truth {paths_truth}\n"
-        "(a first version; docs/fit.md says what it measured and what is left)."
+        "then coin-warp export fit-run/result.npz --out fit-run/export (SMPL motion, TUM cameras, meshes,\n"
+        "a video); coin-warp fit-dataset runs a folder of sequences. docs/fit.md says what they measured."
     )
     return 0
 
