@@ -83,24 +83,32 @@ def run_dataset(args) -> int:
     return 1 if any(r["status"] == "failed" for r in rows) else 0
 
 
-def write_metrics(result, obs, truth, out_dir: str) -> dict:
-    """metrics.json of a fit against a synthetic sequence's ground truth; returns it."""
+def fit_and_write(obs, out_dir, config, *, prior=None, body=None, resume=False, truth=None, progress=True):
+    """Fit ``obs`` into ``out_dir``: result.npz, losses.png (and the fitter's checkpoints) and,
+    given a synthetic sequence's ground truth, metrics.json.  Returns (result, metrics or None).
+    The ground truth is checked against the observations before any step is taken."""
+    from coin_warp.fit.fitter import fit
     from coin_warp.fit.metrics import fit_metrics
 
-    if truth.joints.shape[0] != obs.num_frames:
+    out_dir = os.fspath(out_dir)
+    if truth is not None and truth.joints.shape[0] != obs.num_frames:
         raise InputError(f"--truth: {truth.joints.shape[0]} frames, the observations have {obs.num_frames}")
+    result = fit(obs, config, out_dir=out_dir, resume=resume, prior=prior, body=body, progress=progress)
+    result.save(os.path.join(out_dir, "result.npz"))
+    plot_losses(result.history, os.path.join(out_dir, "losses.png"))
+    if truth is None:
+        return result, None
     metrics = {
         "init": fit_metrics(result.init["joints"], result.init["cam_to_world"], result.init["scale"], truth),
         "result": fit_metrics(result.joints, result.cam_to_world, result.scale, truth),
     }
     with open(os.path.join(out_dir, "metrics.json"), "w") as f:
         json.dump(metrics, f, indent=1)
-    return metrics
+    return result, metrics
 
 
 def run(args) -> int:
     from coin_warp.data.observations import Observations
-    from coin_warp.fit.fitter import fit
 
     config, prior = _config_and_prior(args)
     truth = None
@@ -111,12 +119,9 @@ def run(args) -> int:
             raise FileNotFoundError(f"ground truth file not found: {args.truth}")
         truth = GroundTruth.load(args.truth)
     obs = Observations.load(args.observations)
-    result = fit(obs, config, out_dir=args.out, resume=args.resume, prior=prior)
-    result.save(os.path.join(args.out, "result.npz"))
-    plot_losses(result.history, os.path.join(args.out, "losses.png"))
+    result, metrics = fit_and_write(obs, args.out, config, prior=prior, resume=args.resume, truth=truth)
     print(f"wrote {os.path.join(args.out, 'result.npz')} and losses.png; scale s = {result.scale:.4f}")
-    if truth is not None:
-        metrics = write_metrics(result, obs, truth, args.out)
+    if metrics is not None:
         print(f"{'metric':<14}{'init':>10}{'result':>10}")
         for name in metrics["init"]:
             print(f"{name:<14}{metrics['init'][name]:>10.4f}{metrics['result'][name]:>10.4f}")

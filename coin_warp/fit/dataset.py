@@ -16,7 +16,6 @@ import json
 import logging
 import os
 import time
-from dataclasses import replace
 from pathlib import Path
 
 from tqdm.auto import tqdm
@@ -46,24 +45,22 @@ def find_sequences(root: str | os.PathLike, name: str = OBSERVATIONS) -> list[Pa
 def fit_sequence(observations_path: Path, out_dir: Path, config, *, prior, body, progress: bool = False) -> dict:
     """Fit one bundle into ``out_dir`` (resuming a checkpoint there); returns its summary row."""
     from coin_warp.data.observations import Observations
-    from coin_warp.fit.cli import plot_losses, write_metrics
-    from coin_warp.fit.fitter import fit
+    from coin_warp.fit.checkpoint import CHECKPOINT_FILE
+    from coin_warp.fit.cli import fit_and_write
 
     start = time.perf_counter()
     obs = Observations.load(observations_path)
-    from coin_warp.fit.checkpoint import CHECKPOINT_FILE
-
-    resume = (out_dir / CHECKPOINT_FILE).is_file()  # an interrupted run of this sequence
-    result = fit(obs, config, out_dir=out_dir, resume=resume, prior=prior, body=body, progress=progress)
-    result.save(out_dir / RESULT)
-    plot_losses(result.history, str(out_dir / "losses.png"))
-    row = {"frames": obs.num_frames, "scale": float(result.scale)}
-    truth = observations_path.parent / GROUND_TRUTH
-    if truth.is_file():
+    truth_path = observations_path.parent / GROUND_TRUTH
+    truth = None
+    if truth_path.is_file():
         from coin_warp.data.synth.simulate import GroundTruth
 
-        metrics = write_metrics(result, obs, GroundTruth.load(truth), str(out_dir))
-        row.update({k: v for k, v in metrics["result"].items()})
+        truth = GroundTruth.load(truth_path)
+    resume = (out_dir / CHECKPOINT_FILE).is_file()  # an interrupted run of this sequence
+    result, metrics = fit_and_write(obs, out_dir, config, prior=prior, body=body, resume=resume, truth=truth, progress=progress)
+    row = {"frames": obs.num_frames, "scale": float(result.scale)}
+    if metrics is not None:
+        row.update(metrics["result"])
     row["seconds"] = round(time.perf_counter() - start, 2)
     return row
 
@@ -90,7 +87,7 @@ def fit_dataset(root, out, config, *, prior=None, body=None, progress: bool = Tr
         else:
             target.mkdir(parents=True, exist_ok=True)
             try:
-                row.update(status="fitted", **fit_sequence(path, target, replace(config), prior=prior, body=body))
+                row.update(status="fitted", **fit_sequence(path, target, config, prior=prior, body=body))
             except (InputError, FileNotFoundError, ValueError, KeyError) as error:  # bad input: record, go on
                 log.error("%s: %s", name, error)
                 row.update(status="failed", error=f"{type(error).__name__}: {error}")
