@@ -20,6 +20,7 @@ from pathlib import Path
 
 from tqdm.auto import tqdm
 
+from coin_warp.atomic import atomic_path
 from coin_warp.validate import InputError
 
 log = logging.getLogger(__name__)
@@ -112,20 +113,13 @@ def _previous(target: Path) -> dict:
 
 def write_summary(rows: list[dict], out: Path) -> None:
     """summary.json (the rows) and summary.csv (one line a sequence), each written whole then renamed."""
-    _write_atomic(out / SUMMARY_JSON, json.dumps(rows, indent=1))
+    with atomic_path(out / SUMMARY_JSON) as tmp:
+        tmp.write_text(json.dumps(rows, indent=1))
     columns = list(dict.fromkeys(k for row in rows for k in row))
-    tmp = out / (SUMMARY_CSV + ".tmp")
-    with open(tmp, "w", newline="") as f:
+    with atomic_path(out / SUMMARY_CSV) as tmp, open(tmp, "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=columns)
         writer.writeheader()
         writer.writerows(rows)
-    os.replace(tmp, out / SUMMARY_CSV)
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def print_summary(rows: list[dict]) -> None:

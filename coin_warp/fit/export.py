@@ -14,8 +14,8 @@ From a ``result.npz`` (``FitResult``) into one folder:
 - ``motion.mp4`` and ``motion.png``: a side view of the skeleton following the person and a
   top view of the root's trail with the cameras (dots) and their viewing directions.
 
-Every file is written to a temporary name and renamed, so an interrupted export leaves no
-half-written file behind.
+Every file is written to a temporary name and renamed (``coin_warp.atomic``), so an
+interrupted export leaves no half-written file behind.
 """
 from __future__ import annotations
 
@@ -25,6 +25,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from coin_warp.atomic import atomic_path
 from coin_warp.validate import InputError
 
 SMPL_FILE = "smpl_world.npz"
@@ -74,19 +75,17 @@ def write_smpl(result, path: Path, fps: float) -> Path:
         trans=result.transl, contacts=result.contacts, joints=result.joints, fps=np.float64(fps),
         scale=np.float64(result.scale), up_axis=np.array("y"),
     )  # fmt: skip
-    tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez(tmp, **{k: np.asarray(v) for k, v in arrays.items()})
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        np.savez(tmp, **{k: np.asarray(v) for k, v in arrays.items()})
     return path
 
 
 def write_cameras(result, path: Path, fps: float) -> Path:
     from coin_warp.data.adapters.trajectory import write_tum
 
-    tmp = path.with_name(path.name + ".tmp")
-    # float64: quaternions of rotations near 180 degrees lose ~1e-4 in float32
-    write_tum(tmp, np.arange(result.cam_to_world.shape[0]) / fps, result.cam_to_world.astype(np.float64))
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        # float64: quaternions of rotations near 180 degrees lose ~1e-4 in float32
+        write_tum(tmp, np.arange(result.cam_to_world.shape[0]) / fps, result.cam_to_world.astype(np.float64))
     return path
 
 
@@ -110,9 +109,8 @@ def write_meshes(result, folder: Path, every: int, body_path=None) -> list[Path]
     written = []
     for t, vertices in zip(frames, out.vertices.cpu().numpy()):
         path = folder / f"frame_{t:05d}.obj"
-        tmp = folder / f".frame_{t:05d}.tmp.obj"
-        trimesh.Trimesh(vertices, faces, process=False).export(tmp)
-        os.replace(tmp, path)
+        with atomic_path(path) as tmp:
+            trimesh.Trimesh(vertices, faces, process=False).export(tmp)
         written.append(path)
     return written
 
@@ -159,15 +157,13 @@ def write_views(result, out: Path, fps: float, *, size: int = 360, picture_frame
         raise InputError("fit result: joints or cameras are not finite; nothing to draw")
     centre, scale = _layout(result, size)
     T = result.joints.shape[0]
-    video_tmp = out / ".motion.tmp.mp4"
-    writer = cv2.VideoWriter(str(video_tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps, (2 * size, size))
-    for t in range(T):
-        writer.write(_frame(result, t, size, centre, scale))
-    writer.release()
-    os.replace(video_tmp, out / VIDEO_FILE)
+    with atomic_path(out / VIDEO_FILE) as tmp:
+        writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps, (2 * size, size))
+        for t in range(T):
+            writer.write(_frame(result, t, size, centre, scale))
+        writer.release()
     picks = np.linspace(0, T - 1, min(picture_frames, T)).round().astype(int)
     picture = np.concatenate([_frame(result, int(t), size, centre, scale) for t in picks], 0)
-    picture_tmp = out / ".motion.tmp.png"
-    cv2.imwrite(str(picture_tmp), picture)
-    os.replace(picture_tmp, out / PICTURE_FILE)
+    with atomic_path(out / PICTURE_FILE) as tmp:
+        cv2.imwrite(str(tmp), picture)
     return [out / VIDEO_FILE, out / PICTURE_FILE]
