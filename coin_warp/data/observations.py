@@ -18,6 +18,7 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
+from coin_warp.atomic import atomic_path
 from coin_warp.body import keypoints as kp
 from coin_warp.body import skeleton
 from coin_warp.validate import InputError, check_finite, check_range, check_shape
@@ -194,9 +195,8 @@ class Observations:
             value = getattr(self, f.name)
             if value is not None:
                 arrays[f.name] = np.asarray(value)
-        tmp = f"{os.fspath(path)}.tmp.npz"
-        np.savez(tmp, **arrays)
-        os.replace(tmp, path)  # a reader never sees a half-written bundle
+        with atomic_path(path) as tmp:  # a reader never sees a half-written bundle
+            np.savez(tmp, **arrays)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "Observations":

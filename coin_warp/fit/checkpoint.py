@@ -13,6 +13,8 @@ import os
 import torch
 from safetensors.torch import load_file, safe_open, save_file
 
+from coin_warp.atomic import atomic_path
+
 CHECKPOINT_FILE = "checkpoint.safetensors"
 STATE_FILE = "checkpoint.json"
 
@@ -22,13 +24,10 @@ def save_checkpoint(out_dir, tensors: dict[str, torch.Tensor], state: dict) -> s
     os.makedirs(out_dir, exist_ok=True)
     path = os.path.join(out_dir, CHECKPOINT_FILE)
     text = json.dumps(state)
-    tmp = path + ".tmp"
-    save_file({k: v.detach().cpu().contiguous() for k, v in tensors.items()}, tmp, metadata={"state": text})
-    os.replace(tmp, path)
-    json_path = os.path.join(out_dir, STATE_FILE)
-    with open(json_path + ".tmp", "w") as f:
+    with atomic_path(path) as tmp:
+        save_file({k: v.detach().cpu().contiguous() for k, v in tensors.items()}, str(tmp), metadata={"state": text})
+    with atomic_path(os.path.join(out_dir, STATE_FILE)) as tmp, open(tmp, "w") as f:
         json.dump(state, f, indent=1)
-    os.replace(json_path + ".tmp", json_path)
     return path
 
 

@@ -26,6 +26,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from coin_warp.atomic import atomic_path
 from coin_warp.body import keypoints as kp
 from coin_warp.fit import checkpoint as ckpt
 from coin_warp.fit import init as fit_init
@@ -151,9 +152,8 @@ class FitResult:
         arrays = {k: np.asarray(v) for k, v in dataclasses.asdict(self).items() if k not in ("history", "init")}
         arrays.update({f"init_{k}": np.asarray(v) for k, v in self.init.items()})
         arrays["history"] = np.asarray(json.dumps(self.history))
-        tmp = f"{os.fspath(path)}.tmp.npz"
-        np.savez(tmp, **arrays)
-        os.replace(tmp, path)
+        with atomic_path(path) as tmp:
+            np.savez(tmp, **arrays)
 
     @classmethod
     def load(cls, path) -> "FitResult":
