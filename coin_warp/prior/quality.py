@@ -177,24 +177,36 @@ def _errors(prior: MotionPrior, out: torch.Tensor, x0: torch.Tensor, mask: torch
     return res
 
 
+def _denoising_from_control_t(prior: MotionPrior, x0: torch.Tensor, config: QualityConfig, generator: torch.Generator):
+    """(x0 on the prior's device, run): x0 noised to t = control_t (the noise drawn first from
+    ``generator``), and ``run(control=..., mask=...)`` denoising that latent with
+    ``config.control_steps`` DDIM steps (no arguments: unconditioned)."""
+    device = prior.device
+    n = prior.schedule.index_at(config.control_t)
+    noise = torch.randn(x0.shape, generator=generator).to(device)
+    x0 = x0.to(device)
+    x_t = prior.schedule.q_sample(x0, n, noise)
+
+    def run(**control):
+        return sample(prior.denoiser, prior.schedule, tuple(x0.shape), steps=config.control_steps, start=n, x_start=x_t,
+                      device=device, **control)  # fmt: skip
+
+    return x0, run
+
+
 @torch.no_grad()
 def evaluate_control(prior: MotionPrior, x0: torch.Tensor, floor: torch.Tensor, config: QualityConfig) -> tuple[dict, dict]:
     """Controlled vs unconditioned denoising from t = control_t, per mask (see module doc).
 
     floor: (4,) planted foot-joint heights (``foot_floor``) for the motion statistics.
     Returns (metrics by mask, denoised controlled features by mask)."""
-    device = prior.device
     g = torch.Generator().manual_seed(config.seed + 1)
-    B, T, F = x0.shape
-    n = prior.schedule.index_at(config.control_t)
-    noise = torch.randn(x0.shape, generator=g).to(device)
-    x0 = x0.to(device)
-    x_t = prior.schedule.q_sample(x0, n, noise)
-    run = lambda **kw: sample(prior.denoiser, prior.schedule, (B, T, F), steps=config.control_steps, start=n, x_start=x_t, device=device, **kw)  # noqa: E731
+    x0, run = _denoising_from_control_t(prior, x0, config, g)
+    B, T, _ = x0.shape
     free = run()
     metrics, outputs = {}, {}
     for name, mask in control_masks(B, T, g).items():
-        mask = mask.to(device)
+        mask = mask.to(prior.device)
         controlled = run(control=x0, mask=mask)
         outputs[name] = controlled
         metrics[name] = {"controlled": _errors(prior, controlled, x0, mask), "unconditioned": _errors(prior, free, x0, mask),
@@ -210,19 +222,13 @@ def evaluate_control_noise(prior: MotionPrior, x0: torch.Tensor, config: Quality
     itself.  Equal errors for clean and noisy control mean the branch treats every control as
     carrying that noise, so its error on visible dims is the noise it learned to smooth away."""
     augmentation = augmentation or AugmentationConfig()
-    device = prior.device
     g = torch.Generator().manual_seed(config.seed + 2)
-    B, T, F = x0.shape
-    n = prior.schedule.index_at(config.control_t)
-    x0 = x0.to(device)
-    x_t = prior.schedule.q_sample(x0, n, torch.randn(x0.shape, generator=g).to(device))
-    noisy = noisy_condition(x0.cpu(), prior.normalizer, augmentation, g).to(device)
+    x0, run = _denoising_from_control_t(prior, x0, config, g)
+    noisy = noisy_condition(x0.cpu(), prior.normalizer, augmentation, g).to(prior.device)
     mask = torch.ones_like(x0)
-    run = lambda c: sample(prior.denoiser, prior.schedule, (B, T, F), steps=config.control_steps, start=n, x_start=x_t,  # noqa: E731
-                           device=device, control=c, mask=mask)  # fmt: skip
     return {
-        "clean_control": _errors(prior, run(x0), x0, mask),
-        "noisy_control": _errors(prior, run(noisy), x0, mask),
+        "clean_control": _errors(prior, run(control=x0, mask=mask), x0, mask),
+        "noisy_control": _errors(prior, run(control=noisy, mask=mask), x0, mask),
         "the_noisy_control_itself": _errors(prior, noisy, x0, mask),
     }
 
