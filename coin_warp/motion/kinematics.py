@@ -10,7 +10,8 @@ from __future__ import annotations
 import torch
 
 from coin_warp.body import reference, skeleton
-from coin_warp.geometry.rotations import axis_angle_to_matrix
+from coin_warp.geometry.rotations import axis_angle_to_matrix, rot6d_to_matrix
+from coin_warp.motion import layout
 from coin_warp.motion.representation import MotionParams
 
 
@@ -39,9 +40,6 @@ def feature_joint_positions(features: torch.Tensor, joints=skeleton.CONTACT_JOIN
     Returns:
         (..., T, len(joints), 3) positions [m], differentiable in ``features``.
     """
-    from coin_warp.geometry.rotations import rot6d_to_matrix
-    from coin_warp.motion import layout
-
     parents = skeleton.PARENTS
     needed: set[int] = set()
     for j in joints:
