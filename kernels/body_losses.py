@@ -5,8 +5,8 @@ Each term's math is the ``wp.func`` of its own module (``reprojection``, ``joint
 one forward and one backward launch for the whole body objective instead of eight (the
 launches, not the arithmetic, dominate on a GPU at these sizes).  Two thread layouts
 (``STRATEGIES``): a thread per frame (the CPU's), and a block of threads per frame whose
-sums are block reductions (CUDA's). The terms come back as a (4,) vector, in ``BODY_TERMS`` order, each normalised like
-its standalone function, so
+sums are block reductions (CUDA's).  The terms come back as a (4,) vector, in
+``BODY_TERMS`` order, each normalised like its standalone function, so
 
     values = body_losses(...)
     loss = (weights * values).sum()
