@@ -1,4 +1,5 @@
-"""``coin-warp bench body|losses``: Warp kernels against their torch references."""
+"""``coin-warp bench body|losses|sds``: Warp kernels against their torch references, and
+COIN-SDS's loop as a CUDA graph against the eager loop."""
 from __future__ import annotations
 
 import importlib
@@ -6,6 +7,7 @@ import importlib
 BENCHMARKS = {
     "body": ("coin_warp.bench.body", "body model forward+backward: Warp vs smplx"),
     "losses": ("coin_warp.bench.losses", "loss kernels forward+backward: Warp vs torch references"),
+    "sds": ("coin_warp.bench.sds", "COIN-SDS's denoising loop: CUDA-graph replay vs eager (CUDA only)"),
 }
 
 

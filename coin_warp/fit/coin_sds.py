@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 
 import torch
 
+from coin_warp.cuda_graphs import GraphedFunction
 from coin_warp.fit.sds_evidence import check_evidence
 from coin_warp.fit.terms import LossInputs, LossTerm
 from coin_warp.motion.canonical import CanonicalFrame
@@ -105,6 +106,9 @@ class CoinSDS:
             paper's "w/o dynamic control" ablation).
         soft_inpainting: blend the observations into x0 (False: "w/o soft inpainting").
         weighting, max_weight: omega(t) and the cap on the loss weight (see WEIGHTINGS).
+        cuda_graphs: on CUDA, replay the denoising loop as a CUDA graph (one capture per
+            window count): the same math with ~200 kernel launches fewer per evaluation,
+            which on a GPU are most of its time. No effect on the CPU.
     """
 
     prior: MotionPrior
@@ -115,6 +119,8 @@ class CoinSDS:
     soft_inpainting: bool = True
     weighting: str = "1-alpha_bar"
     max_weight: float = 10.0
+    cuda_graphs: bool = True
+    _graphed: GraphedFunction | None = field(default=None, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         schedule = self.prior.schedule
@@ -205,28 +211,49 @@ class CoinSDS:
             steps: (B,) starting step index per window; noise: (B, T, F) eps.
         Returns: (B, T, F) in the denoiser's dtype.
         """
-        denoiser, schedule = self.prior.denoiser, self.prior.schedule
+        denoiser = self.prior.denoiser
         dtype = next(denoiser.parameters()).dtype
         h = features.detach().to(dtype)
         confidence, mask = confidence.to(h), mask.to(h)
         n_table, prev_table = self._step_tables(steps, h.device)
-        x = schedule.q_sample(h, n_table[0], noise.to(h))
+        inputs = (h, confidence, mask, n_table, prev_table, noise.to(h))
         was_training = denoiser.training
         denoiser.eval()
         try:
-            for n, n_prev in zip(n_table, prev_table):
-                # Inputs were checked once above; the denoiser's own NaN scans would sync every call.
-                if self.use_control:
-                    unknown = denoiser(x, n, h, mask, check_finite=False)  # c = H: dynamic control
-                else:
-                    unknown = denoiser(x, n, check_finite=False)
-                if self.soft_inpainting:
-                    x0 = soft_inpaint(h, unknown, soft_mask(confidence, mask, (n + 1).to(h.dtype) / schedule.num_steps))
-                else:
-                    x0 = unknown
-                x = schedule.ddim_step(x, x0, n, n_prev)
+            if self.cuda_graphs and h.is_cuda:
+                if self._graphed is None:
+                    self._graphed = GraphedFunction(self._denoising_loop)
+                # The graph bakes in the weights' addresses: a moved or reloaded denoiser
+                # (new storage) must be captured afresh.
+                weights = tuple(p.data_ptr() for p in denoiser.parameters())
+                return self._graphed(*inputs, key=(weights, self.use_control, self.soft_inpainting))
+            return self._denoising_loop(*inputs)
         finally:
             denoiser.train(was_training)
+
+    def _denoising_loop(
+        self,
+        h: torch.Tensor,
+        confidence: torch.Tensor,
+        mask: torch.Tensor,
+        n_table: torch.Tensor,
+        prev_table: torch.Tensor,
+        noise: torch.Tensor,
+    ) -> torch.Tensor:
+        """Alg. 1's loop on device tensors only (no host syncs: CUDA graphs replay it)."""
+        denoiser, schedule = self.prior.denoiser, self.prior.schedule
+        x = schedule.q_sample(h, n_table[0], noise)
+        for n, n_prev in zip(n_table, prev_table):
+            # Inputs were checked once in __call__; the denoiser's own NaN scans would sync every call.
+            if self.use_control:
+                unknown = denoiser(x, n, h, mask, check_finite=False)  # c = H: dynamic control
+            else:
+                unknown = denoiser(x, n, check_finite=False)
+            if self.soft_inpainting:
+                x0 = soft_inpaint(h, unknown, soft_mask(confidence, mask, (n + 1).to(h.dtype) / schedule.num_steps))
+            else:
+                x0 = unknown
+            x = schedule.ddim_step(x, x0, n, n_prev)
         return x  # the last step goes to index -1 (alpha_bar = 1): x is that step's x0
 
     def _step_tables(self, steps: torch.Tensor, device) -> tuple[torch.Tensor, torch.Tensor]:

@@ -35,7 +35,8 @@ def random_evidence(shape, device, seed=1):
 
 
 class CountingDenoiser(nn.Module):
-    """The denoiser, recording each call's step indices and output."""
+    """The denoiser, recording each call's step indices and output (Python calls: the tests
+    that use it run the loop eagerly, ``cuda_graphs=False``)."""
 
     def __init__(self, inner: ControlledDenoiser) -> None:
         super().__init__()
@@ -82,7 +83,7 @@ def test_soft_inpainting_keeps_fully_trusted_dims_exactly_and_blends_the_rest():
 
 def test_at_t_1_with_full_trust_the_first_step_keeps_H_exactly(tiny_prior):
     prior, wrapper = counting(tiny_prior)
-    sds = CoinSDS(prior, ddim_steps=4, t_min=1.0, t_max=1.0)
+    sds = CoinSDS(prior, ddim_steps=4, t_min=1.0, t_max=1.0, cuda_graphs=False)
     H = features(prior, B=1)
     ones = torch.ones_like(H)
     result = sds(H, ones, ones, generator=torch.Generator().manual_seed(3))
@@ -115,6 +116,25 @@ def test_with_nothing_visible_it_is_plain_controlled_ddim_from_the_same_latent(t
         for n, n_prev in prior.schedule.ddim_timesteps(10, n0):
             x, _ = ddim_control_step(prior.denoiser, prior.schedule, x, n, n_prev, control=H, mask=zeros)
     assert torch.allclose(result.pseudo_gt, x, atol=1e-5)
+
+
+def test_the_cuda_graph_replay_gives_the_eager_loop_s_pseudo_ground_truth(tiny_prior):
+    if not tiny_prior.device.type == "cuda":
+        pytest.skip("CUDA graphs replay only on CUDA (on the CPU the loop always runs eagerly)")
+    graphed = CoinSDS(tiny_prior, ddim_steps=10, t_min=0.1)
+    eager = CoinSDS(tiny_prior, ddim_steps=10, t_min=0.1, cuda_graphs=False)
+    H = features(tiny_prior, B=3)
+    S, M = random_evidence(H.shape, H.device)
+    for seed in (1, 2, 3):  # new t, noise and H each call: the replay must read them all
+        H = H + 0.1
+        a = graphed(H, S, M, generator=torch.Generator().manual_seed(seed))
+        b = eager(H, S, M, generator=torch.Generator().manual_seed(seed))
+        assert torch.equal(a.step, b.step)
+        torch.testing.assert_close(a.pseudo_gt, b.pseudo_gt, rtol=1e-4, atol=1e-5)
+        torch.testing.assert_close(a.loss, b.loss, rtol=1e-4, atol=1e-7)
+    assert graphed._graphed.captures == 1
+    graphed(features(tiny_prior, B=2), S[:2], M[:2])  # another window count: its own graph
+    assert graphed._graphed.captures == 2
 
 
 # ---------------------------------------------------------------------------- (c) stop-gradient
@@ -153,7 +173,7 @@ def test_world_motion_gradient_reaches_every_smpl_parameter(tiny_prior):
 @pytest.mark.parametrize("ddim_steps", [1, 3, 10])
 def test_the_loop_calls_the_denoiser_once_per_step_and_ends_on_clean_data(tiny_prior, ddim_steps):
     prior, wrapper = counting(tiny_prior)
-    sds = CoinSDS(prior, ddim_steps=ddim_steps, t_min=0.1, t_max=0.9)
+    sds = CoinSDS(prior, ddim_steps=ddim_steps, t_min=0.1, t_max=0.9, cuda_graphs=False)
     H = features(prior, B=3)
     zeros = torch.zeros_like(H)
     result = sds(H, zeros, zeros, generator=torch.Generator().manual_seed(4))
@@ -167,7 +187,7 @@ def test_the_loop_calls_the_denoiser_once_per_step_and_ends_on_clean_data(tiny_p
 
 def test_from_step_k_minus_1_the_steps_are_every_index_down_to_0(tiny_prior):
     prior, wrapper = counting(tiny_prior)
-    sds = CoinSDS(prior, ddim_steps=10, t_min=0.1, t_max=0.1)  # t = 0.1 of 100 steps: index 9
+    sds = CoinSDS(prior, ddim_steps=10, t_min=0.1, t_max=0.1, cuda_graphs=False)  # t = 0.1 of 100 steps: index 9
     H = features(prior, B=1)
     sds(H, torch.ones_like(H), torch.ones_like(H))
     assert [call[0] for call in wrapper.steps] == list(range(9, -1, -1))
