@@ -132,6 +132,12 @@ PRESETS["gpu-continue"] = dict(
     PRESETS["gpu"], init_from="shipped", backbone_budget_s=170.0, control_budget_s=220.0, lr=1.5e-4,
     control_lr=2e-4, warmup_steps=200, foot_contact_weight=0.02, seed=1,
 )  # fmt: skip
+# Its third stage: the control branch alone, trained on for another slot against the
+# continued backbone (which the second stage's 220 s of control training had barely caught up
+# with). Give the second stage's folder: --set init_from=DIR.
+PRESETS["gpu-control"] = dict(
+    PRESETS["gpu-continue"], backbone_steps=0, control_budget_s=420.0, control_lr=3e-4, seed=2,
+)  # fmt: skip
 
 
 def preset(name: str, **overrides) -> TrainConfig:

@@ -46,8 +46,11 @@ def test_shipped_prior_loads_when_present():
         pytest.skip("no shipped weights in this checkout")
     prior = model.load_default_prior()
     assert prior.has_control and prior.window == 128
-    # the shipped weights: the GPU preset, stored at half size (package <= 50 MB)
-    assert prior.info["preset"] == "gpu" and prior.info["device"] == "cuda"
+    # the shipped weights: trained on a GPU from the gpu preset (then continued on the GPU),
+    # stored at half size (package <= 50 MB)
+    lineage = [*prior.info.get("continued_from", []), prior.info]
+    assert lineage[0]["preset"] == "gpu" and all(run["device"] == "cuda" for run in lineage)
+    assert all(run["preset"] in ("gpu", "gpu-continue", "gpu-control") for run in lineage)
     assert (model.DEFAULT_WEIGHTS_DIR / model.WEIGHTS_FILE).stat().st_size < 50e6
 
 

@@ -236,6 +236,26 @@ def test_init_from_continues_a_trained_prior(trained, clips, tmp_path):
         train_prior(preset("tiny", init_from=str(tmp_path / "nothing")), tmp_path / "d", clips=clips, device="cpu", progress=False)
 
 
+def test_control_only_continuation_keeps_the_backbone_and_trains_the_branch(trained, clips, tmp_path):
+    out, prior = trained  # what the gpu-control preset does: backbone_steps=0 from a trained prior
+    cont = train_prior(preset("tiny", init_from=str(out), backbone_steps=0, control_steps=5), tmp_path / "a",
+                       clips=clips, device="cpu", progress=False)  # fmt: skip
+    for k, v in prior.denoiser.backbone.state_dict().items():
+        assert torch.equal(cont.denoiser.backbone.state_dict()[k], v), k
+    changed = [k for k, v in prior.denoiser.control.state_dict().items() if not torch.equal(cont.denoiser.control.state_dict()[k], v)]
+    assert changed and cont.info["phase_steps"] == {"backbone": 0, "control": 5}
+
+
+def test_the_continuation_presets_describe_the_shipped_model():
+    base = preset("gpu")
+    for name in ("gpu-continue", "gpu-control"):
+        cfg = preset(name)
+        assert (cfg.denoiser, cfg.window, cfg.diffusion_steps, cfg.copied_blocks) == (
+            base.denoiser, base.window, base.diffusion_steps, base.copied_blocks)
+        assert cfg.init_from == "shipped" and cfg.augmentation == base.augmentation
+    assert preset("gpu-control").backbone_steps == 0
+
+
 @pytest.mark.parametrize("field, value", [
     ("lr", 0.0), ("lr", "fast"), ("batch_size", 0), ("window", 2), ("backbone_steps", -1), ("backbone_budget_s", 0),
     ("ema_decay", 1.0), ("val_fraction", 1.0), ("foot_contact_weight", -0.1), ("init_from", ""), ("copied_blocks", 0),
