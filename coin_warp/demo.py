@@ -114,7 +114,7 @@ def run(args) -> int:
     low = sweep["ratio"][int(np.argmax(sweep["loss"] <= 1e-9))] if (sweep["loss"] <= 1e-9).any() else float("nan")
     _done(t, f"L_HSR is large for small scales and vanishes from {low:.2f} x the true scale up; {picture}")
 
-    t = _step("7. Motions sampled from the shipped diffusion prior (DDIM, 50 steps)")
+    t = _step("7. Motions sampled from the shipped diffusion prior (DDPM, every one of its 1000 steps: ~1 min on a 2-core CPU)")
     prior = load_default_prior(device=device)
     trained = prior.info.get("preset", "unknown")
     paths = write_prior_samples(prior, os.path.join(args.out, "prior_samples"), num=4, seed=args.seed, device=device, with_video=False)

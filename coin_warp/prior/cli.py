@@ -31,8 +31,10 @@ def register(sub) -> None:
     smp.add_argument("--weights", help="a trained prior's folder (default: the shipped prior)")
     smp.add_argument("--num", type=int, default=4, help="number of motions")
     smp.add_argument("--frames", type=int, help="frames per motion (default: the prior's window, 128)")
+    smp.add_argument("--method", default="ddpm", choices=("ddpm", "ddim"),
+                     help="ddpm (default): every diffusion step, motions at the data's pace; ddim: --steps deterministic "
+                          "steps, ~20x faster but slow, averaged-looking motions")  # fmt: skip
     smp.add_argument("--steps", type=int, default=50, help="DDIM steps (ddpm uses every step)")
-    smp.add_argument("--method", default="ddim", choices=("ddim", "ddpm"))
     smp.add_argument("--seed", type=int, default=0)
     smp.add_argument("--device", default="cpu")
     smp.add_argument("--no-video", action="store_true", help="skip the mp4")

@@ -1,7 +1,7 @@
 """Evidence that the prior is good: motion statistics of samples against the training data,
 and how closely controlled denoising follows the visible control.
 
-1. Unconditional samples vs training windows: foot skating (horizontal speed of foot joints
+1. Unconditional samples (DDPM through every step, by default) vs training windows: foot skating (horizontal speed of foot joints
    while on the ground), joint speeds, joint accelerations and root height; distributions
    compared by their 1-Wasserstein distance.
 2. Control: held-out windows noised to t = 0.5, then denoised with 10 DDIM steps (COIN-SDS's
@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -42,7 +43,11 @@ SKATE_SPEED = 0.3  # [m/s] a foot on the ground moving faster than this skates
 @dataclass
 class QualityConfig:
     num_samples: int = 64
-    sample_steps: int = 50  # DDIM steps for unconditional samples
+    # Unconditional samples: DDPM through every step. 50 deterministic DDIM steps (or 50-100
+    # stochastic ones) gave the shipped prior's samples a third of the data's joint speed
+    # (0.45 against 1.18 m/s); the full DDPM chain gives 1.47 (docs/prior.md).
+    sample_method: str = "ddpm"
+    sample_steps: int = 50  # DDIM steps, when sample_method is "ddim"
     control_t: float = 0.5
     control_steps: int = 10  # DDIM steps from control_t (COIN-SDS uses 10)
     control_windows: int = 64
@@ -247,8 +252,8 @@ def evaluate_prior(prior: MotionPrior, data_clips, heldout_clips, out_dir: str |
     floor = foot_floor(data_joints)
     data_stats = motion_statistics(data_joints, data_motion.contacts, floor)
     F = layout.FEATURE_DIM
-    samples = sample(prior.denoiser, prior.schedule, (config.num_samples, prior.window, F), steps=config.sample_steps,
-                     generator=g, device=prior.device, progress=True)  # fmt: skip
+    samples = sample(prior.denoiser, prior.schedule, (config.num_samples, prior.window, F), method=config.sample_method,
+                     steps=config.sample_steps, generator=g, device=prior.device, progress=True)  # fmt: skip
     sample_motion = prior.decode(samples)
     sample_joints = joint_positions(sample_motion)
     sample_stats = motion_statistics(sample_joints, sample_motion.contacts, floor)
@@ -261,6 +266,7 @@ def evaluate_prior(prior: MotionPrior, data_clips, heldout_clips, out_dir: str |
 
     report = {
         "config": asdict(config),
+        "evaluated_on": _device_name(prior.device),
         "prior": prior.info,
         "data": summarise(data_stats),
         "samples": summarise(sample_stats),
@@ -275,6 +281,12 @@ def evaluate_prior(prior: MotionPrior, data_clips, heldout_clips, out_dir: str |
 
     image_strip(sample_joints[:4].cpu().numpy(), sample_motion.contacts[:4].cpu().numpy(), out / "quality_samples.png")
     return report
+
+
+def _device_name(device: torch.device) -> str:
+    if device.type == "cuda":
+        return f"{torch.cuda.get_device_name(device)}, torch {torch.__version__}"
+    return f"cpu ({os.cpu_count()} cores), torch {torch.__version__}"
 
 
 def _plot_distributions(data: dict, samples: dict, path: Path) -> None:
@@ -337,7 +349,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--heldout-clips", type=int, default=64)
     parser.add_argument("--frames", type=int, default=300)
     parser.add_argument("--num-samples", type=int, default=QualityConfig.num_samples)
-    parser.add_argument("--sample-steps", type=int, default=QualityConfig.sample_steps)
+    parser.add_argument("--sample-method", choices=("ddpm", "ddim"), default=QualityConfig.sample_method,
+                        help="how the unconditional samples are drawn (ddpm: every step)")
+    parser.add_argument("--sample-steps", type=int, default=QualityConfig.sample_steps, help="DDIM steps (with --sample-method ddim)")
     parser.add_argument("--control-windows", type=int, default=QualityConfig.control_windows)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
@@ -350,7 +364,8 @@ def main(argv: list[str] | None = None) -> int:
         train_cfg = TrainConfig(corpus_clips=saved.corpus_clips, corpus_frames=saved.corpus_frames, corpus_seed=saved.corpus_seed)
     data = procedural_corpus(train_cfg, cache)
     held = procedural_corpus(TrainConfig(corpus_clips=args.heldout_clips, corpus_frames=args.frames, corpus_seed=train_cfg.corpus_seed + 7919))
-    config = QualityConfig(num_samples=args.num_samples, sample_steps=args.sample_steps, control_windows=args.control_windows)
+    config = QualityConfig(num_samples=args.num_samples, sample_method=args.sample_method, sample_steps=args.sample_steps,
+                           control_windows=args.control_windows)  # fmt: skip
     report = evaluate_prior(prior, data, held, args.out, config)
     log.info("samples vs data: %s", report["samples_vs_data"])
     for name, m in report["control"].items():

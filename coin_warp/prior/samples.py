@@ -19,7 +19,7 @@ def write_prior_samples(
     num: int = 4,
     frames: int | None = None,
     steps: int = 50,
-    method: str = "ddim",
+    method: str = "ddpm",
     seed: int = 0,
     device: str = "cpu",
     with_video: bool = True,

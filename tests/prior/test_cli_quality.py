@@ -79,6 +79,7 @@ def test_training_and_quality_report_on_each_device(clips, tmp_path, device):
     for name in ("quality.json", "quality_distributions.png", "quality_control.png", "quality_samples.png"):
         assert (tmp_path / "q" / name).is_file(), name
     assert set(report["control"]) >= {"all visible", "trajectory hidden", "random (appendix)"}
+    assert report["config"]["sample_method"] == "ddpm" and report["evaluated_on"].startswith("cpu") == (device == "cpu")
     assert {"w1_joint_speed", "w1_root_height", "w1_contact_foot_speed"} <= set(report["samples_vs_data"])
     visible = report["control"]["all visible"]["controlled"]
     assert np.isfinite(visible["visible_rmse_normalised"]) and np.isnan(visible["hidden_rmse_normalised"])
