@@ -116,9 +116,11 @@ def run(args) -> int:
 
     t = _step("7. Motions sampled from the shipped diffusion prior (DDPM, every one of its 1000 steps: ~1 min on a 2-core CPU)")
     prior = load_default_prior(device=device)
-    trained = prior.info.get("preset", "unknown")
+    # A continued prior lists its earlier runs: show the whole lineage of presets.
+    runs = [*prior.info.get("continued_from", []), prior.info]
+    trained = " -> ".join(str(run.get("preset", "unknown")) for run in runs)
     paths = write_prior_samples(prior, os.path.join(args.out, "prior_samples"), num=4, seed=args.seed, device=device, with_video=False)
-    _done(t, f"prior trained with the '{trained}' preset; {paths['strip']}")
+    _done(t, f"prior trained with the preset(s) {trained}; {paths['strip']}")
 
     t = _step("8. COIN-SDS (Alg. 1: 10 controlled DDIM steps, soft inpainting) pulls a jittery walk toward the prior")
     picture = os.path.join(args.out, "coin_sds.png")

@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
 # The fitter on a GPU: the 160-frame synthetic walk of docs/fit.md (seed 0, 5000 scene points)
 # fitted with the paper's 500 Adam steps per stage on CUDA, timed, with its metrics against
-# the ground truth.  Usage: bash scripts/gpu_fit_check.sh OUT [STEPS]
+# the ground truth; then the same fit with COIN-SDS's loop eager (--eager-sds), timed on the
+# same machine (the CUDA graph's gain).  Usage: bash scripts/gpu_fit_check.sh OUT [STEPS]
+# (COMPARE_EAGER=0 skips the eager fit).
 # Needs Warp on the machine (scripts/gpu_stage_pieces.sh has the device calls).
 set -euo pipefail
 out=${1:-fit-cuda}
@@ -18,6 +20,15 @@ python3 -m coin_warp.cli fit "$work/seq/observations.npz" --out "$work/run" --st
   --truth "$work/seq/ground_truth.npz" 2>&1 | tr '\r' '\n' | grep -v '%|' > "$out/fit.log" || { tail -40 "$out/fit.log"; exit 1; }
 end=$(date +%s.%N)
 python3 -c "import sys; print(f'fit wall time: {float(sys.argv[2]) - float(sys.argv[1]):.1f} s')" "$start" "$end" | tee -a "$out/fit.log"
+if [ "${COMPARE_EAGER:-1}" = 1 ]; then
+  # The same fit with COIN-SDS's loop run eagerly, on the same machine: the CUDA graph's gain.
+  start=$(date +%s.%N)
+  python3 -m coin_warp.cli fit "$work/seq/observations.npz" --out "$work/run-eager" --steps "$steps" --device cuda \
+    --truth "$work/seq/ground_truth.npz" --eager-sds 2>&1 | tr '\r' '\n' | grep -v '%|' > "$out/fit-eager.log" || { tail -40 "$out/fit-eager.log"; exit 1; }
+  end=$(date +%s.%N)
+  python3 -c "import sys; print(f'fit wall time, eager COIN-SDS loop: {float(sys.argv[2]) - float(sys.argv[1]):.1f} s')" "$start" "$end" | tee -a "$out/fit.log"
+  cp "$work/run-eager/metrics.json" "$out/metrics-eager.json"
+fi
 cp "$work/run/metrics.json" "$out/metrics.json"
 cp "$work/run/losses.png" "$out/" 2>/dev/null || true
 tail -15 "$out/fit.log"

@@ -50,6 +50,8 @@ def _add_fit_options(parser) -> None:
     parser.add_argument("--init-denoise", action="store_true", help="initialise with the controlled denoiser (the paper's init)")
     parser.add_argument("--prior", help="a trained prior's folder (coin-warp train-prior --out); default: the shipped prior")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--eager-sds", action="store_true",
+                        help="on CUDA, run COIN-SDS's denoising loop eagerly instead of as a CUDA graph (for timing)")
 
 
 def _config_and_prior(args):
@@ -60,7 +62,7 @@ def _config_and_prior(args):
     if args.steps is not None and args.steps < 0:
         raise InputError(f"--steps: expected >= 0, got {args.steps}")
     device = args.device or ("cuda" if cuda_available() else "cpu")
-    config = FitConfig(device=device, seed=args.seed, init_denoise=args.init_denoise)
+    config = FitConfig(device=device, seed=args.seed, init_denoise=args.init_denoise, cuda_graphs=not args.eager_sds)
     if args.steps is not None:
         config.steps = (args.steps,) * 3
     prior = None

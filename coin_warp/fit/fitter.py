@@ -76,6 +76,9 @@ class FitConfig:
             only rotates (static, panning; SLAM's jitter aside) leaves s unobservable, and
             L_HSR, one-sided, would then only ever push it up; it stays at its scene-based
             initial value.
+        cuda_graphs: on CUDA, replay COIN-SDS's denoising loop as a CUDA graph (the same math,
+            without its ~2000 launches from the host each step); False runs it eagerly (for
+            timing against it, or to debug the loop). No effect on the CPU.
     """
 
     steps: tuple[int, int, int] = (500, 500, 500)
@@ -90,6 +93,7 @@ class FitConfig:
     seed: int = 0
     checkpoint_every: int = 100
     min_camera_parallax: float = 0.03
+    cuda_graphs: bool = True
 
     def check(self) -> None:
         steps, lrs = tuple(self.steps), tuple(self.lrs)
@@ -206,7 +210,7 @@ class Objective:
         if config.weight("coin_sds") > 0:
             confidence, mask = fit_init.evidence(obs, plan, device=dev)
             self.sds = CoinSDSTerm(
-                weight=config.weight("coin_sds"), sds=CoinSDS(prior, ddim_steps=config.ddim_steps),
+                weight=config.weight("coin_sds"), sds=CoinSDS(prior, ddim_steps=config.ddim_steps, cuda_graphs=config.cuda_graphs),
                 confidence=confidence, mask=mask, generator=generator,
             )  # fmt: skip
 

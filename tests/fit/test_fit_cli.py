@@ -66,3 +66,16 @@ def test_fit_dataset_fits_every_sequence_records_failures_and_resumes(tmp_path, 
     assert rows["walk"]["status"] == "done before" and rows["walk"]["wa_mpjpe_m"] > 0
     assert main(["fit-dataset", str(tmp_path / "empty"), "--out", str(out)]) != 0
     assert "dataset folder not found" in capsys.readouterr().err
+
+
+def test_eager_sds_flag_reaches_the_fit_config():
+    import argparse
+
+    from coin_warp.fit import cli
+
+    parser = argparse.ArgumentParser()
+    cli.register(parser.add_subparsers(dest="command"))
+    base = ["fit", "obs.npz", "--out", "run", "--device", "cpu"]
+    assert cli._config_and_prior(parser.parse_args(base))[0].cuda_graphs is True
+    assert cli._config_and_prior(parser.parse_args(base + ["--eager-sds"]))[0].cuda_graphs is False
+

@@ -251,6 +251,11 @@ def test_short_fit_on_cuda(sequence, tiny_prior_dir):
         assert all(np.isfinite(r["total"]) for r in stage)
     assert np.isfinite(result.joints).all() and result.scale > 0
     assert result.history["stage3"][-1]["2d"] < result.history["stage1"][0]["2d"]
+    # COIN-SDS replayed as a CUDA graph (the default) and run eagerly: the same fit
+    eager = fit(obs, small_config(device="cuda", steps=(8, 8, 4), cuda_graphs=False),
+                prior=load_prior(tiny_prior_dir, device="cuda"), body=load_body_model(device="cuda"), progress=False)  # fmt: skip
+    np.testing.assert_allclose(result.joints, eager.joints, atol=1e-2)
+    np.testing.assert_allclose(result.history["stage3"][-1]["total"], eager.history["stage3"][-1]["total"], rtol=1e-2)
 
 
 @pytest.mark.slow
