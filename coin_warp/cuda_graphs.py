@@ -1,7 +1,7 @@
 """Replay a pure tensor function as CUDA graphs, one graph per input signature.
 
 A fitting step calls the same short PyTorch loops again and again with new values in tensors
-of the same shapes: COIN-SDS's ten controlled DDIM steps are ~200 small kernel launches each
+of the same shapes: COIN-SDS's ten controlled DDIM steps are ~2000 small kernel launches each
 evaluation, and on a GPU their cost is the host's launch overhead, not the GPU's work. A CUDA
 graph records the launches once and replays them with one call. ``GraphedFunction`` does the
 bookkeeping: static input buffers per signature (shapes, dtypes, device), warm-up on a side

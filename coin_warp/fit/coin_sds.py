@@ -107,8 +107,8 @@ class CoinSDS:
         soft_inpainting: blend the observations into x0 (False: "w/o soft inpainting").
         weighting, max_weight: omega(t) and the cap on the loss weight (see WEIGHTINGS).
         cuda_graphs: on CUDA, replay the denoising loop as a CUDA graph (one capture per
-            window count): the same math with ~200 kernel launches fewer per evaluation,
-            which on a GPU are most of its time. No effect on the CPU.
+            window count): the same math without its ~2000 kernel launches from the host,
+            which on a GPU are most of an evaluation's time. No effect on the CPU.
     """
 
     prior: MotionPrior
