@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import torch
 
-from coin_warp.bench.common import BenchReport, BenchRow, median_time
+from coin_warp.bench.common import BenchReport, BenchRow, median_time, wanted_devices
 from coin_warp.body import BodyModel, BodyModelData, load_body_data
-from coin_warp.warp_runtime import available_devices
+
 
 DEFAULT_FRAMES = (128, 1024, 4096)
 QUICK_FRAMES = (16,)
@@ -35,7 +35,7 @@ def _inputs(T: int, device: str, seed: int = 0) -> dict[str, torch.Tensor]:
 
 
 def run(args) -> None:
-    devices = args.device or available_devices()
+    devices = wanted_devices(args)
     frames = tuple(args.frames or (QUICK_FRAMES if args.quick else DEFAULT_FRAMES))
     data = load_body_data(args.model)
     report = BenchReport("body")

@@ -33,6 +33,19 @@ def device_name(device: str) -> str:
     return f"{model} ({os.cpu_count()} cores, torch threads {torch.get_num_threads()})"
 
 
+def wanted_devices(args) -> list[str]:
+    """The devices ``--device`` names (default: every one present), each checked to be here."""
+    from coin_warp.validate import InputError
+    from coin_warp.warp_runtime import available_devices
+
+    present = available_devices()
+    wanted = args.device or present
+    for dev in wanted:
+        if dev not in present:
+            raise InputError(f"--device: {dev!r} is not available here (present: {', '.join(present)})")
+    return wanted
+
+
 # How every benchmark times a case (written into each JSON record).
 TIMING_METHOD = (
     "median over repeats; a repeat runs the case k times back to back and then synchronises "

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import torch
 
-from coin_warp.bench.common import BenchReport, BenchRow, median_time
+from coin_warp.bench.common import BenchReport, BenchRow, median_time, wanted_devices
 from coin_warp.fit import reference_losses as ref
 from coin_warp.geometry.rotations import axis_angle_to_matrix
 from coin_warp.kernels.body_losses import STRATEGIES, body_losses
@@ -24,8 +24,6 @@ from coin_warp.kernels.joints3d import joints3d_loss
 from coin_warp.kernels.reprojection import reprojection_loss
 from coin_warp.kernels.scene import hsr_loss
 from coin_warp.kernels.smoothness import camera_smoothness_loss, smoothness_loss
-from coin_warp.validate import InputError
-from coin_warp.warp_runtime import available_devices
 
 WINDOW = 128
 REFERENCE = "torch reference (coin_warp.fit.reference_losses)"
@@ -194,15 +192,6 @@ def _graph_rows(frames: int, device: str, timing: dict):
             )
 
 
-def _devices(args) -> list[str]:
-    present = available_devices()
-    wanted = args.device or present
-    for dev in wanted:
-        if dev not in present:
-            raise InputError(f"--device: {dev!r} is not available here (present: {', '.join(present)})")
-    return wanted
-
-
 def run(args) -> int:
     """Run the benchmark; print a table and write ``args.out`` (JSON)."""
     quick = bool(getattr(args, "quick", False))
@@ -211,7 +200,7 @@ def run(args) -> int:
     timing = dict(warmup=1, repeats=3, max_seconds=2.0) if quick else dict(warmup=2, repeats=7, max_seconds=10.0)
     report = BenchReport("losses")
     report.header()
-    for device in _devices(args):
+    for device in wanted_devices(args):
         for frames in frame_counts:
             nb, nt = _frames_shape(frames)
             for name, ours, reference in _body_cases(frames, device):

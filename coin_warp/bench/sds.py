@@ -2,29 +2,26 @@
 loop run eagerly, with the shipped prior (its ten controlled DDIM steps are the fitter's
 largest cost on a GPU, and nearly all of it is kernel-launch overhead on the host).
 
-Cases per window count B (a sequence of T frames has B = ceil((T - 16) / 112) windows of 128):
+Cases per window count B (the fitter's windows of 128 frames, 16 shared, for a sequence of T frames):
 ``pseudo_gt`` (the loop alone) and ``coin_sds call`` (the whole loss: draws of t and noise on
 the CPU, the loop, the weighted residual). CUDA graphs exist only on CUDA: on the CPU nothing
 is timed.
 """
 from __future__ import annotations
 
-import math
-
 import torch
 
-from coin_warp.bench.common import BenchReport, BenchRow, median_time
-from coin_warp.bench.losses import _devices
+from coin_warp.bench.common import BenchReport, BenchRow, median_time, wanted_devices
 from coin_warp.fit.coin_sds import CoinSDS
+from coin_warp.fit.windows import plan_windows
 from coin_warp.motion.layout import FEATURE_DIM
 
 REFERENCE = "the same loop run eagerly (cuda_graphs=False)"
-OVERLAP = 16
 
 
 def windows_for(frames: int, window: int = 128) -> int:
-    """Windows of ``window`` frames overlapping by 16 that cover ``frames`` frames."""
-    return max(1, math.ceil((frames - OVERLAP) / (window - OVERLAP)))
+    """Windows the fitter cuts ``frames`` frames into (``fit.windows.plan_windows``, 16 shared)."""
+    return len(plan_windows(frames, window).starts)
 
 
 def _cases(prior, windows: int, device: str):
@@ -56,7 +53,7 @@ def run(args) -> int:
     timing = dict(warmup=1, repeats=3, max_seconds=2.0) if quick else dict(warmup=3, repeats=9, max_seconds=10.0)
     report = BenchReport("sds")
     report.header()
-    for device in _devices(args):
+    for device in wanted_devices(args):
         if not device.startswith("cuda"):
             print(f"{device}: CUDA graphs replay only on CUDA; the CPU runs the eager loop (nothing to compare)")
             continue

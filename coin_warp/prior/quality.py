@@ -17,13 +17,13 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from coin_warp.bench.common import device_name
 from coin_warp.body import skeleton
 from coin_warp.geometry.rotations import axis_angle_to_matrix
 from coin_warp.motion import layout
@@ -266,7 +266,7 @@ def evaluate_prior(prior: MotionPrior, data_clips, heldout_clips, out_dir: str |
 
     report = {
         "config": asdict(config),
-        "evaluated_on": _device_name(prior.device),
+        "evaluated_on": f"{prior.device.type}: {device_name(str(prior.device))}, torch {torch.__version__}",
         "prior": prior.info,
         "data": summarise(data_stats),
         "samples": summarise(sample_stats),
@@ -281,12 +281,6 @@ def evaluate_prior(prior: MotionPrior, data_clips, heldout_clips, out_dir: str |
 
     image_strip(sample_joints[:4].cpu().numpy(), sample_motion.contacts[:4].cpu().numpy(), out / "quality_samples.png")
     return report
-
-
-def _device_name(device: torch.device) -> str:
-    if device.type == "cuda":
-        return f"{torch.cuda.get_device_name(device)}, torch {torch.__version__}"
-    return f"cpu ({os.cpu_count()} cores), torch {torch.__version__}"
 
 
 def _plot_distributions(data: dict, samples: dict, path: Path) -> None:
