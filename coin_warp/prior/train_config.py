@@ -133,7 +133,7 @@ PRESETS["gpu-continue"] = dict(
     control_lr=2e-4, warmup_steps=200, foot_contact_weight=0.02, seed=1,
 )  # fmt: skip
 # Its third stage: the control branch alone, trained on for another slot against the
-# continued backbone (which the second stage's 220 s of control training had barely caught up
+# continued backbone (which the second stage's 220 s of control training had not caught up
 # with). Give the second stage's folder: --set init_from=DIR.
 PRESETS["gpu-control"] = dict(
     PRESETS["gpu-continue"], backbone_steps=0, control_budget_s=420.0, control_lr=3e-4, seed=2,
