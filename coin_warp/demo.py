@@ -150,8 +150,7 @@ def coin_sds_smoothing(prior, seed: int, picture: str, steps: int = 30) -> dict:
     import matplotlib.pyplot as plt
 
     from coin_warp.data.synth.motions import generate_motion
-    from coin_warp.fit.coin_sds import CoinSDS, CoinSDSTerm
-    from coin_warp.fit.terms import LossInputs
+    from coin_warp.prior.sds import CoinSDS
     from coin_warp.motion.kinematics import joint_positions
     from coin_warp.motion.layout import FEATURE_DIM
     from coin_warp.motion.representation import MotionParams
@@ -165,11 +164,11 @@ def coin_sds_smoothing(prior, seed: int, picture: str, steps: int = 30) -> dict:
     variables = {k: (v + jitter[k] * torch.randn(v.shape, generator=g).to(device)).requires_grad_() for k, v in clean.items()}
     noisy = {k: v.detach().clone() for k, v in variables.items()}
     ones = torch.ones(1, 1, FEATURE_DIM, device=device)
-    term = CoinSDSTerm(sds=CoinSDS(prior), confidence=ones, mask=ones, generator=torch.Generator().manual_seed(seed + 1))
+    sds, draws = CoinSDS(prior), torch.Generator().manual_seed(seed + 1)
     optimiser = torch.optim.Adam(variables.values(), lr=0.02)
     for _ in range(steps):
         optimiser.zero_grad()
-        term(LossInputs(joints_world=torch.empty(0), motion=MotionParams(**variables))).backward()
+        sds.world_motion(MotionParams(**variables), ones, ones, generator=draws).loss.backward()
         optimiser.step()
 
     def joints(values):

@@ -1,4 +1,4 @@
-"""Shared fixtures: the devices kernels run on, and the built-in body, built once."""
+"""Shared fixtures: the devices kernels run on, the built-in body, and the priors (a tiny one trained here, the shipped one)."""
 from __future__ import annotations
 
 import os
@@ -35,3 +35,28 @@ def builtin_data():
 
     return load_body_data()
 
+
+@pytest.fixture(scope="session")
+def tiny_prior_dir(tmp_path_factory):
+    """A prior of the "tiny" preset (32-frame windows, 100 diffusion steps, control branch),
+    trained on a small procedural corpus; its folder, for ``load_prior(dir, device=...)``."""
+    from coin_warp.prior.train import train_prior
+    from coin_warp.prior.train_config import preset
+
+    out = tmp_path_factory.mktemp("tiny_prior")
+    train_prior(preset("tiny"), out, device="cpu", progress=False)
+    return out
+
+
+@pytest.fixture
+def tiny_prior(tiny_prior_dir, device):
+    from coin_warp.prior import load_prior
+
+    return load_prior(tiny_prior_dir, device=device)
+
+
+@pytest.fixture(scope="session")
+def shipped_prior():
+    from coin_warp.prior import load_default_prior
+
+    return load_default_prior()

@@ -45,26 +45,63 @@ def run_export(args) -> int:
 
 
 def _add_fit_options(parser) -> None:
+    from coin_warp.fit.methods import METHODS
+
+    parser.add_argument("--config", metavar="FILE",
+                        help="a YAML/JSON fit config, or a run's config.json to reproduce it (default: the paper's schedule)")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="override one setting, e.g. --set stages.0.steps=10 --set stages.2.terms.hsr=0 (repeatable)")
+    parser.add_argument("--method", choices=sorted(METHODS),
+                        help="a row of the paper's tables (coin_warp.fit.methods; default: the config's, coin)")
     parser.add_argument("--steps", type=int, help="Adam steps of every stage (default 500 each)")
     parser.add_argument("--device", choices=("cpu", "cuda"), help="default: cuda when present, else cpu")
     parser.add_argument("--init-denoise", action="store_true", help="initialise with the controlled denoiser (the paper's init)")
     parser.add_argument("--prior", help="a trained prior's folder (coin-warp train-prior --out); default: the shipped prior")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, help="the draws of COIN-SDS and the init (default 0)")
     parser.add_argument("--eager-sds", action="store_true",
                         help="on CUDA, run COIN-SDS's denoising loop eagerly instead of as a CUDA graph (for timing)")
 
 
-def _config_and_prior(args):
-    """The FitConfig and prior (None: the shipped one) that --steps, --device, ... ask for."""
-    from coin_warp.fit.fitter import FitConfig
+def fit_config(args, method: str | None = None):
+    """The FitConfig that --config, --method, --set, --steps, --device, ... ask for: the file (or
+    the defaults), then the method's preset, then --set, then the single-purpose flags."""
+    from dataclasses import replace
+
+    from coin_warp.config import apply_overrides, from_data, read_file, to_data
+    from coin_warp.fit.config import FitConfig
+    from coin_warp.fit.methods import method_config
     from coin_warp.warp_runtime import cuda_available
 
     if args.steps is not None and args.steps < 0:
         raise InputError(f"--steps: expected >= 0, got {args.steps}")
-    device = args.device or ("cuda" if cuda_available() else "cpu")
-    config = FitConfig(device=device, seed=args.seed, init_denoise=args.init_denoise, cuda_graphs=not args.eager_sds)
+    data = to_data(FitConfig())
+    if args.config:
+        data.update(read_file(args.config))
+    config = from_data(FitConfig, data, "config")
+    method = method or args.method
+    if method:
+        config = method_config(method, config)
+    config = from_data(FitConfig, apply_overrides(to_data(config), args.set), "config")
     if args.steps is not None:
-        config.steps = (args.steps,) * 3
+        config = config.with_steps(args.steps)
+    changes = {}
+    if args.device or not args.config:
+        changes["device"] = args.device or ("cuda" if cuda_available() else "cpu")
+    if args.seed is not None:
+        changes["seed"] = args.seed
+    if args.init_denoise:
+        changes["init"] = replace(config.init, denoise=True)
+    if args.eager_sds:
+        changes["sds"] = replace(config.sds, cuda_graphs=False)
+    config = replace(config, **changes)
+    config.check()
+    return config
+
+
+def _config_and_prior(args):
+    """The FitConfig and prior (None: the shipped one) that the options ask for."""
+    config = fit_config(args)
+    device = config.device
     prior = None
     if args.prior:
         from coin_warp.prior import load_prior
@@ -85,7 +122,10 @@ def run_dataset(args) -> int:
     return 1 if any(r["status"] == "failed" for r in rows) else 0
 
 
-def fit_and_write(obs, out_dir, config, *, prior=None, body=None, resume=False, truth=None, progress=True):
+def fit_and_write(
+    obs, out_dir, config, *, prior=None, body=None, resume=False, truth=None, progress=True, observations_path=None,
+    prior_path=None,
+):  # fmt: skip
     """Fit ``obs`` into ``out_dir``: result.npz, losses.png (and the fitter's checkpoints) and,
     given a synthetic sequence's ground truth, metrics.json.  Returns (result, metrics or None).
     The ground truth is checked against the observations before any step is taken."""
@@ -95,7 +135,10 @@ def fit_and_write(obs, out_dir, config, *, prior=None, body=None, resume=False, 
     out_dir = os.fspath(out_dir)
     if truth is not None and truth.joints.shape[0] != obs.num_frames:
         raise InputError(f"--truth: {truth.joints.shape[0]} frames, the observations have {obs.num_frames}")
-    result = fit(obs, config, out_dir=out_dir, resume=resume, prior=prior, body=body, progress=progress)
+    result = fit(
+        obs, config, out_dir=out_dir, resume=resume, prior=prior, body=body, progress=progress,
+        observations_path=observations_path, prior_path=prior_path,
+    )  # fmt: skip
     result.save(os.path.join(out_dir, "result.npz"))
     plot_losses(result.history, os.path.join(out_dir, "losses.png"))
     if truth is None:
@@ -121,7 +164,10 @@ def run(args) -> int:
             raise FileNotFoundError(f"ground truth file not found: {args.truth}")
         truth = GroundTruth.load(args.truth)
     obs = Observations.load(args.observations)
-    result, metrics = fit_and_write(obs, args.out, config, prior=prior, resume=args.resume, truth=truth)
+    result, metrics = fit_and_write(
+        obs, args.out, config, prior=prior, resume=args.resume, truth=truth, observations_path=args.observations,
+        prior_path=args.prior,
+    )  # fmt: skip
     print(f"wrote {os.path.join(args.out, 'result.npz')} and losses.png; scale s = {result.scale:.4f}")
     if metrics is not None:
         print(f"{'metric':<14}{'init':>10}{'result':>10}")

@@ -1,18 +1,25 @@
-"""The COIN fitter: three stages of Adam over the world motion, shape, gauge and cameras.
+"""The COIN fitter: stages of Adam over the world motion, shape, gauge and cameras.
 
     min_{H, C, s, h0, R0, beta}  L2D + L3D + Lbeta + Lsmooth + Lcontact + L_COIN-SDS + L_HSR
 
-Stages (paper appendix C, after PACE):
+The stages are data (``FitConfig.stages``; the paper's three by default, appendix C):
+
     1. R0, h0, s, beta               (lr 0.01)
-    2. + the global motion H         (lr 0.01)
-    3. + the full camera trajectory  (lr 0.001), with camera smoothness
-COIN-SDS runs on windows of the prior's length (128) overlapping by 16 frames, all windows
-in one batch; it has no gradient on stage 1's variables, so stage 1 skips it.
+    2. + the global motion H         (lr 0.01), + COIN-SDS
+    3. + the full camera trajectory  (lr 0.001), + camera smoothness and anchor
+
+A fit is the sequence of its steps:
+
+    run = prepare(observations, config, body, prior)      windows, draws, lifted variables
+    progress = resume(run, out_dir) or initialise(run)    where to start, the init snapshot
+    for each stage from there: run_stage(run, ...)        Adam over the stage's groups
+    result(run, progress)                                 world motion, cameras, history
 
 Usage:
     result = fit(Observations.load("obs.npz"), FitConfig(), out_dir="run")
     result.save("run/result.npz")
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -27,14 +34,14 @@ import torch
 from tqdm.auto import tqdm
 
 from coin_warp.atomic import atomic_path
-from coin_warp.body import keypoints as kp
+from coin_warp.config import write_resolved
 from coin_warp.fit import checkpoint as ckpt
 from coin_warp.fit import init as fit_init
-from coin_warp.fit.coin_sds import CoinSDS, CoinSDSTerm
-from coin_warp.fit.terms import BODY_TERMS, BetaTerm, BodyTerms, CameraSmoothnessTerm, HSRTerm, LossInputs
+from coin_warp.fit import provenance as prov
+from coin_warp.fit.config import DEFAULT_WEIGHTS, FitConfig, Stage
+from coin_warp.fit.objective import Objective
 from coin_warp.fit.variables import GROUPS, FitVariables
-from coin_warp.fit.windows import plan_windows
-from coin_warp.geometry.rigid import invert_rigid
+from coin_warp.fit.windows import WindowPlan, plan_windows
 from coin_warp.validate import InputError
 
 if TYPE_CHECKING:
@@ -42,88 +49,7 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-STAGE_GROUPS = (("gauge", "shape"), ("gauge", "shape", "motion"), ("gauge", "shape", "motion", "cameras"))
-# Default weights (the paper gives none). Chosen so that at a typical init each weighted term
-# is O(0.1..1): L2D sums a Geman-McClure (sigma 100 px) over keypoints, ~1e3 per frame at
-# ~10 px errors; L3D and Lcontact are squared metres per frame; Lsmooth squared joint
-# accelerations [m/frame^2]^2; COIN-SDS is a mean over normalised features.
-DEFAULT_WEIGHTS = {
-    "2d": 1e-3, "3d": 10.0, "contact": 100.0, "smooth": 10.0, "beta": 1e-2, "coin_sds": 1.0, "hsr": 1.0,
-    "camera_smooth": 100.0, "camera_anchor": 100.0,
-}  # fmt: skip
-
-
-@dataclass
-class FitConfig:
-    """Settings of a fit (saved as config.json next to its outputs).
-
-    Attributes:
-        steps: Adam steps of stages 1, 2, 3 (paper: 500 each).
-        lrs: their learning rates (paper: 0.01, 0.01, 0.001).
-        weights: term name -> weight (DEFAULT_WEIGHTS' names; 0 drops a term).
-        overlap: frames shared by neighbouring windows (paper: 16); the window length is the prior's.
-        ddim_steps: COIN-SDS's DDIM steps per evaluation (paper: 10); it runs every step of stages 2-3.
-        init_denoise: initialise H with the controlled denoiser (the paper's init) instead of the
-            lifted motion. Off by default: with the shipped prior the denoised motion loses the
-            2D alignment (L2D x20 on a synthetic walk, docs/fit.md), the prior's root following
-            its control least well.
-        init_sampling, init_steps: how: "ddim" with ``init_steps`` steps, or "ddpm" (every step).
-        device: "cpu" or "cuda".
-        seed: fixes the denoiser's init noise and COIN-SDS's draws.
-        checkpoint_every: steps between checkpoints (0: only at the end of each stage).
-        min_camera_parallax: the scale s is optimised only when the SLAM camera moves, at the
-            initial scale, at least this fraction of its distance to the person: a camera that
-            only rotates (static, panning; SLAM's jitter aside) leaves s unobservable, and
-            L_HSR, one-sided, would then only ever push it up; it stays at its scene-based
-            initial value.
-        cuda_graphs: on CUDA, replay COIN-SDS's denoising loop as a CUDA graph (the same math,
-            without its ~2000 launches from the host each step); False runs it eagerly (for
-            timing against it, or to debug the loop). No effect on the CPU.
-    """
-
-    steps: tuple[int, int, int] = (500, 500, 500)
-    lrs: tuple[float, float, float] = (0.01, 0.01, 0.001)
-    weights: dict = field(default_factory=lambda: dict(DEFAULT_WEIGHTS))
-    overlap: int = 16
-    ddim_steps: int = 10
-    init_denoise: bool = False
-    init_sampling: str = "ddim"
-    init_steps: int = 50
-    device: str = "cpu"
-    seed: int = 0
-    checkpoint_every: int = 100
-    min_camera_parallax: float = 0.03
-    cuda_graphs: bool = True
-
-    def check(self) -> None:
-        steps, lrs = tuple(self.steps), tuple(self.lrs)
-        if len(steps) != 3 or any(not isinstance(s, (int, np.integer)) or s < 0 for s in steps):
-            raise InputError(f"steps: expected 3 non-negative integers (one per stage), got {self.steps!r}")
-        if len(lrs) != 3 or any(not (float(lr) > 0) for lr in lrs):
-            raise InputError(f"lrs: expected 3 positive learning rates, got {self.lrs!r}")
-        unknown = sorted(set(self.weights) - set(DEFAULT_WEIGHTS))
-        if unknown:
-            raise InputError(f"weights: unknown terms {unknown} (expected names among {sorted(DEFAULT_WEIGHTS)})")
-        if any(not (float(w) >= 0) for w in self.weights.values()):
-            raise InputError(f"weights: expected non-negative weights, got {self.weights}")
-        if self.overlap < 0:
-            raise InputError(f"overlap: expected >= 0 frames, got {self.overlap}")
-        if self.ddim_steps < 1 or self.init_steps < 1:
-            raise InputError(f"ddim_steps, init_steps: expected >= 1, got {self.ddim_steps}, {self.init_steps}")
-        if self.init_sampling not in ("ddim", "ddpm"):
-            raise InputError(f"init_sampling: expected 'ddim' or 'ddpm', got {self.init_sampling!r}")
-        if self.device not in ("cpu", "cuda") and not str(self.device).startswith("cuda:"):
-            raise InputError(f"device: expected 'cpu' or 'cuda', got {self.device!r}")
-        if self.checkpoint_every < 0:
-            raise InputError(f"checkpoint_every: expected >= 0, got {self.checkpoint_every}")
-        if not (float(self.min_camera_parallax) >= 0):
-            raise InputError(f"min_camera_parallax: expected >= 0 (a fraction of the distance to the person), got {self.min_camera_parallax}")
-
-    def weight(self, name: str) -> float:
-        return float(self.weights.get(name, DEFAULT_WEIGHTS[name]))
-
-    def to_json(self) -> dict:
-        return {**dataclasses.asdict(self), "steps": list(self.steps), "lrs": list(self.lrs)}
+CONFIG_FILE = "config.json"
 
 
 @dataclass
@@ -136,7 +62,7 @@ class FitResult:
         cam_to_world: (T, 4, 4) world cameras.
         scale: SLAM-to-metric s; R0 (3, 3); h0 [m].
         history: stage name -> list of per-step {term: weighted value, "total": sum}.
-        init: the same arrays (joints, cam_to_world, scale) at the start of stage 1.
+        init: the same arrays (joints, cam_to_world, scale) at the start of the first stage.
     """
 
     global_orient: np.ndarray
@@ -160,7 +86,7 @@ class FitResult:
             np.savez(tmp, **arrays)
 
     @classmethod
-    def load(cls, path) -> "FitResult":
+    def load(cls, path) -> FitResult:
         with np.load(path, allow_pickle=False) as data:
             values = {k: data[k] for k in data.files}
         init = {k[len("init_") :]: values.pop(k) for k in list(values) if k.startswith("init_")}
@@ -172,101 +98,41 @@ class FitResult:
 
 @dataclass
 class FitProgress:
-    """Handed to ``fit``'s callback after every step: stage (0-2), step within it, losses."""
+    """Handed to ``fit``'s callback after every step: stage index, step within it, losses."""
 
     stage: int
     step: int
     losses: dict
 
 
-class Objective:
-    """The loss of one step: builds LossInputs from the variables and sums the stage's terms."""
+@dataclass
+class Run:
+    """What a fit works on, built once: the observations, models, windows, draws and variables."""
 
-    def __init__(self, obs, config: FitConfig, variables: FitVariables, body, prior, plan, generator) -> None:
-        dev = config.device
-        as_t = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32, device=dev)  # noqa: E731
-        self.config, self.variables, self.body, self.prior, self.plan = config, variables, body, prior, plan
-        valid = as_t(obs.valid)
-        self.K = as_t(obs.intrinsics)
-        self.keypoints2d = as_t(obs.keypoints_2d)
-        self.keypoints_conf = as_t(obs.keypoints_2d_conf) * valid[:, None]  # invalid frames do not count
-        self.joints3d = as_t(obs.joints_3d)
-        self.joints3d_conf = as_t(obs.joints_3d_conf) * valid[:, None]
-        self.boxes = as_t(obs.boxes) if obs.boxes is not None else None
-        self.keypoint_map = kp.KeypointMap(obs.keypoints_2d_format, body)
-        self.face = None
-        if self.keypoint_map.vertex_ids is not None:
-            self.face = body.vertex_subset(torch.as_tensor(self.keypoint_map.vertex_ids, device=dev))
-        weights = {name: config.weight(name) for name in BODY_TERMS}
-        self.body_terms = BodyTerms(weights=weights)
-        self.beta_term = BetaTerm(weight=config.weight("beta"))
-        self.camera_term = CameraSmoothnessTerm(weight=config.weight("camera_smooth"))
-        self.hsr = None
-        if obs.has_scene and config.weight("hsr") > 0 and len(obs.scene_points):
-            self.hsr = HSRTerm(weight=config.weight("hsr"), image_size=tuple(float(v) for v in obs.image_size))
-            self.points = as_t(obs.scene_points)
-            self.seen = torch.as_tensor(obs.visibility_dense(), device=dev)
-        self.sds = None
-        if config.weight("coin_sds") > 0:
-            confidence, mask = fit_init.evidence(obs, plan, device=dev)
-            self.sds = CoinSDSTerm(
-                weight=config.weight("coin_sds"), sds=CoinSDS(prior, ddim_steps=config.ddim_steps, cuda_graphs=config.cuda_graphs),
-                confidence=confidence, mask=mask, generator=generator,
-            )  # fmt: skip
+    observations: Observations
+    config: FitConfig
+    body: object
+    prior: object
+    plan: WindowPlan
+    generator: torch.Generator
+    variables: FitVariables
+    record: dict  # provenance (coin_warp.fit.provenance)
+    out_dir: str | None
+    lifted: object  # MotionParams: the lifted world motion, before any step or denoising
+    objective: Objective | None = None
 
-    def joints_and_keypoints(self) -> tuple[torch.Tensor, torch.Tensor | None]:
-        v = self.variables
-        T = v.num_frames
-        betas = v.betas[None].expand(T, -1)
-        pose = v.body_pose.reshape(T, 69)
-        if self.face is None:
-            return self.body.joints(betas, v.global_orient, pose, v.transl, check_values=False), None
-        out = self.body.forward(betas, v.global_orient, pose, v.transl, vertex_ids=self.face, check_values=False)
-        return out.joints, self.keypoint_map.combine(out.joints, out.vertices)
 
-    def __call__(self, stage: int) -> dict[str, torch.Tensor]:
-        v = self.variables
-        losses: dict[str, torch.Tensor] = {}
-        motion = v.motion()
-        contact = motion.contacts.detach()
-        if self.sds is not None and stage > 0:  # no gradient on stage 1's variables: skipped there
-            losses["coin_sds"] = self.sds(LossInputs(joints_world=v.transl, motion=fit_init.window_motion(self.plan, motion)))
-            # Lcontact's labels: the contacts of COIN-SDS's pseudo ground truth (Sec. 3.3)
-            last = self.sds.last
-            pseudo = self.prior.decode_world(last.pseudo_gt, last.frame)
-            contact = fit_init.blend(self.plan, pseudo.contacts.detach()).clamp(0.0, 1.0)
-        joints, keypoints = self.joints_and_keypoints()
-        R_slam, c_slam = v.slam_cameras()  # once per step: projection, HSR and smoothness share them
-        R_w2c, t_w2c = v.world_to_camera((R_slam, c_slam))
-        inputs = LossInputs(
-            joints_world=joints, R_w2c=R_w2c, t_w2c=t_w2c, K=self.K, keypoints_world=keypoints,
-            keypoints2d=self.keypoints2d, keypoints_conf=self.keypoints_conf, joints3d=self.joints3d,
-            joints3d_conf=self.joints3d_conf, contact=contact, betas=v.betas,
-            R_c2w_slam=R_slam, t_c2w_slam=c_slam, scale=v.scale(), world_from_slam=(v.R0(), v.t0()),
-            person_box=self.boxes,
-        )  # fmt: skip
-        values = self.body_terms.values(inputs)
-        for i, name in enumerate(BODY_TERMS):
-            if self.body_terms.weights[name] > 0:
-                losses[name] = self.body_terms.weights[name] * values[i]
-        losses["beta"] = self.beta_term(inputs)
-        if self.hsr is not None:
-            inputs.points_slam, inputs.seen = self.points, self.seen
-            losses["hsr"] = self.hsr(inputs)
-        if stage == 2 and self.camera_term.weight > 0:
-            # Smoothness of the cameras, not of the scale: with s detached, shrinking the whole
-            # trajectory (which would shrink every acceleration) is not a way to lower it.
-            R0 = v.R0()
-            R_c2w, centre = R0 @ R_slam, v.scale().detach() * c_slam @ R0.T.detach()
-            R_cw, t_cw = invert_rigid(R_c2w, centre)
-            losses["camera_smooth"] = self.camera_term(LossInputs(joints_world=joints, R_w2c=R_cw, t_w2c=t_cw))
-        if stage == 2 and self.config.weight("camera_anchor") > 0:
-            # SLAM is good frame to frame; its corrections should need evidence. Smoothness alone
-            # lets them drift together (a measured 60-step fit lost camera accuracy that way).
-            # Rotation [rad^2] and the metric translation [m^2] of the corrections, per frame.
-            anchor = v.cam_rotation.square().sum(-1) + (v.scale().detach() * v.cam_translation).square().sum(-1)
-            losses["camera_anchor"] = self.config.weight("camera_anchor") * anchor.mean()
-        return losses
+@dataclass
+class Progress:
+    """Where a fit stands: the next stage and step, the history so far, the init snapshot,
+    whether s is held fixed (decided once, at the initial scale), and Adam's saved state."""
+
+    stage: int
+    step: int
+    history: dict
+    init: dict
+    scale_fixed: bool
+    optimizer_tensors: dict = field(default_factory=dict)
 
 
 def fit(
@@ -279,25 +145,57 @@ def fit(
     prior=None,
     body=None,
     callback: Callable[[FitProgress], None] | None = None,
+    observations_path=None,
+    prior_path=None,
 ) -> FitResult:
     """Fit the world motion and cameras of ``observations`` (an Observations).
 
     Args:
         config: FitConfig (None: the defaults).
         out_dir: folder for checkpoints and config.json (None: no checkpoints).
-        resume: continue from the checkpoint in ``out_dir`` (a fresh start when there is none).
+        resume: continue from the checkpoint in ``out_dir`` (a fresh start when there is none);
+            a checkpoint of another run (observations, config, prior, code version) is refused.
         prior: a MotionPrior with a control branch (None: the shipped prior).
         body: the BodyModel (None: the built-in body).
         callback: called with a FitProgress after every step (raise from it to stop a fit).
+        observations_path, prior_path: recorded in config.json's provenance.
     """
+    config = _checked(observations, config or FitConfig(), out_dir, resume)
+    body, prior = _models(config, body, prior)
+    run = prepare(observations, config, body, prior, out_dir, observations_path, prior_path)
+    state = resume_from_checkpoint(run) if resume else None
+    if state is None:
+        state = initialise(run)
+    _write_config(run)
+    run.objective = Objective(
+        observations, config, run.variables, body, prior, run.plan, run.generator, sds=_sds(config, prior),
+        initial_motion=run.lifted,
+    )  # fmt: skip
+    bar = tqdm(total=config.total_steps, desc="fit", unit="step", disable=not progress)
+    bar.update(sum(s.steps for s in config.stages[: state.stage]) + state.step)
+    try:
+        for index in range(state.stage, len(config.stages)):
+            run_stage(run, index, state, bar, callback)
+    finally:
+        bar.close()
+    return result(run, state)
+
+
+def _checked(observations, config: FitConfig, out_dir, resume: bool) -> FitConfig:
     from coin_warp.data.observations import Observations
 
     if not isinstance(observations, Observations):
         raise InputError(f"observations: expected an Observations, got {type(observations).__name__}")
-    config = config or FitConfig()
+    if not isinstance(config, FitConfig):
+        raise InputError(f"config: expected a FitConfig, got {type(config).__name__}")
     config.check()
     if resume and out_dir is None:
         raise InputError("resume: needs out_dir, the folder holding the checkpoint")
+    return config
+
+
+def _models(config: FitConfig, body, prior):
+    """The body and prior on the fit's device (loaded when not given), checked."""
     device = config.device
     if body is None:
         from coin_warp.body import load_body_model
@@ -307,121 +205,199 @@ def fit(
         from coin_warp.prior import load_default_prior
 
         prior = load_default_prior(device=device)
-    if not prior.has_control:
-        raise InputError("prior: the fitter needs a prior with a control branch (COIN-SDS and the init use it)")
+    if config.uses("coin_sds") and config.sds.use_control and not prior.has_control:
+        raise InputError("prior: COIN-SDS with control needs a prior with a control branch; this one has none")
+    if config.init.denoise and not prior.has_control:
+        raise InputError("prior: the denoised init needs a prior with a control branch; this one has none")
     wanted = torch.device(device)
     for name, where in (("body", body.v_template.device), ("prior", prior.device)):
         if where.type != wanted.type or (wanted.index is not None and where != wanted):
             raise InputError(f"{name}: expected it on the fit's device {device!r}, got one on {where} (load it with device={device!r})")
     if config.overlap >= prior.window:
         raise InputError(f"overlap: expected fewer than the prior's window ({prior.window}) frames, got {config.overlap}")
+    return body, prior
 
+
+def prepare(observations, config: FitConfig, body, prior, out_dir=None, observations_path=None, prior_path=None) -> Run:
+    """The windows, the random draws and the lifted variables of a fit."""
     plan = plan_windows(observations.num_frames, prior.window, config.overlap)
     if plan.padded:
-        log.info("%d frames: one window of %d, padded by repeating the last frame", plan.num_frames, plan.length)
+        log.info("%d frames: one window of %d, padded (the padded slots carry no weight)", plan.num_frames, plan.length)
+    variables = fit_init.lift(
+        observations, body, device=config.device, use_scene=config.hsr.init_scale and config.uses("hsr"),
+        parametrization=config.parametrization, scene_tolerance=config.hsr.init_tolerance,
+    )  # fmt: skip
+    record = prov.provenance(observations, prior, observations_path=observations_path, prior_path=prior_path)
     generator = torch.Generator().manual_seed(config.seed)
-    variables = fit_init.lift(observations, body, device=device)
-    saved = ckpt.load_checkpoint(out_dir, device) if resume else None
-    if resume and saved is None:
-        log.warning("resume: no checkpoint in %s, starting afresh", out_dir)
-    if saved is not None:
-        tensors, state = saved
-        if state["num_frames"] != observations.num_frames:
-            raise InputError(f"resume: the checkpoint is of {state['num_frames']} frames, these observations have {observations.num_frames}")
-        variables.load_state({k[len("var.") :]: v for k, v in tensors.items() if k.startswith("var.")})
-        generator.set_state(tensors["rng"])
-        init, history, start_stage, start_step = state["init"], state["history"], state["stage"], state["step"]
-        init = {k: np.asarray(v) for k, v in init.items()}
-        init["scale"] = float(init["scale"])
-    else:
-        tensors = {}
-        if config.init_denoise:
-            _, mask = fit_init.evidence(observations, plan, device=device)
-            variables.set_motion(
-                fit_init.denoise(
-                    prior, plan, variables.motion(), mask, method=config.init_sampling, steps=config.init_steps,
-                    generator=generator,
-                )
-            )  # fmt: skip
-        init = _snapshot(variables, body)
-        history = {f"stage{i + 1}": [] for i in range(3)}
-        start_stage, start_step = 0, 0
-    if out_dir is not None:
-        os.makedirs(out_dir, exist_ok=True)
-        with open(os.path.join(out_dir, "config.json"), "w") as f:
-            json.dump(config.to_json(), f, indent=1)
+    with torch.no_grad():
+        lifted = variables.motion()
+    return Run(observations, config, body, prior, plan, generator, variables, record, _folder(out_dir), lifted)
 
-    objective = Objective(observations, config, variables, body, prior, plan, generator)
-    bar = tqdm(total=sum(config.steps), desc="fit", unit="step", disable=not progress)
-    bar.update(sum(config.steps[:start_stage]) + start_step)
 
-    def save(stage: int, step: int, optimizer) -> None:
-        if out_dir is None:
-            return
-        tensors = {f"var.{k}": v for k, v in variables.state().items()}
-        tensors["rng"] = generator.get_state()
-        if optimizer is not None:
-            tensors.update(ckpt.optimizer_tensors(optimizer))
-        jsonable_init = {k: np.asarray(v).tolist() for k, v in init.items()}
-        ckpt.save_checkpoint(out_dir, tensors, {
-            "stage": stage, "step": step, "num_frames": observations.num_frames, "history": history,
-            "init": jsonable_init, "config": config.to_json(),
-        })  # fmt: skip
+def _folder(out_dir) -> str | None:
+    if out_dir is None:
+        return None
+    out_dir = os.fspath(out_dir)
+    if os.path.exists(out_dir) and not os.path.isdir(out_dir):
+        raise InputError(f"out_dir: {out_dir} is a file; expected a folder for the fit's outputs")
+    return out_dir
 
-    parallax = camera_parallax(variables, observations)
-    fixed = {id(variables.params["log_scale"])} if parallax < config.min_camera_parallax else set()
+
+def initialise(run: Run) -> Progress:
+    """A fresh start: the optional denoised init, the init snapshot, the scale decision."""
+    config, v = run.config, run.variables
+    if config.init.denoise:
+        _, mask = fit_init.evidence(run.observations, run.plan, device=config.device)
+        v.set_motion(
+            fit_init.denoise(
+                run.prior, run.plan, v.motion(), mask, method=config.init.sampling, steps=config.init.steps,
+                generator=run.generator,
+            )
+        )  # fmt: skip
+    parallax = camera_parallax(v, run.observations)
+    fixed = parallax < config.min_camera_parallax
     if fixed:
         log.info("the SLAM camera moves %.1f %% of its distance to the person (< %.1f %%): the scale is unobservable "
-                 "and stays at %.3f", 100 * parallax, 100 * config.min_camera_parallax, float(variables.scale().detach()))  # fmt: skip
-    for stage in range(start_stage, 3):
-        name = f"stage{stage + 1}"
-        params = [p for group in STAGE_GROUPS[stage] for p in variables.group(group) if id(p) not in fixed]
-        optimizer = torch.optim.Adam(params, lr=float(config.lrs[stage]))
-        first = start_step if stage == start_stage else 0
-        if first > 0:
-            ckpt.restore_optimizer(optimizer, tensors)
-        for step in range(first, config.steps[stage]):
-            optimizer.zero_grad(set_to_none=True)
-            losses = objective(stage)
-            total = sum(losses.values())
+                 "and stays at %.3f", 100 * parallax, 100 * config.min_camera_parallax, float(v.scale().detach()))  # fmt: skip
+    history = {stage.name: [] for stage in config.stages}
+    return Progress(0, 0, history, _snapshot(v, run.body), scale_fixed=bool(fixed))
+
+
+def resume_from_checkpoint(run: Run) -> Progress | None:
+    """The saved progress of this same run, or None when ``out_dir`` holds no checkpoint."""
+    saved = ckpt.load_checkpoint(run.out_dir, run.config.device)
+    if saved is None:
+        log.warning("resume: no checkpoint in %s, starting afresh", run.out_dir)
+        return None
+    tensors, state = saved
+    prov.check_same_run(state.get("identity"), _identity(run), run.out_dir)
+    run.variables.load_state({k[len("var.") :]: v for k, v in tensors.items() if k.startswith("var.")})
+    run.generator.set_state(tensors["rng"])
+    init = {k: np.asarray(v) for k, v in state["init"].items()}
+    init["scale"] = float(init["scale"])
+    return Progress(state["stage"], state["step"], state["history"], init, bool(state["scale_fixed"]), tensors)
+
+
+def _identity(run: Run) -> dict:
+    return prov.identity(run.config.fingerprint(), run.record)
+
+
+def _write_config(run: Run) -> None:
+    if run.out_dir is None:
+        return
+    os.makedirs(run.out_dir, exist_ok=True)
+    write_resolved(run.config, os.path.join(run.out_dir, CONFIG_FILE), provenance=run.record)
+
+
+def _sds(config: FitConfig, prior):
+    """The configured score distillation (None when no stage weighs COIN-SDS)."""
+    if not config.uses("coin_sds"):
+        return None
+    from coin_warp.prior.sds import CoinSDS
+
+    s = config.sds
+    if s.variant == "vanilla":  # Eq. 3: one denoiser call from t to x0, no control, no inpainting
+        return CoinSDS(prior, ddim_steps=1, t_min=s.t_min, t_max=s.t_max, use_control=False, soft_inpainting=False,
+                       weighting=s.weighting, max_weight=s.max_weight, cuda_graphs=s.cuda_graphs)  # fmt: skip
+    return CoinSDS(
+        prior, ddim_steps=s.ddim_steps, t_min=s.t_min, t_max=s.t_max, use_control=s.use_control,
+        soft_inpainting=s.soft_inpainting, weighting=s.weighting, max_weight=s.max_weight, cuda_graphs=s.cuda_graphs,
+    )  # fmt: skip
+
+
+def run_stage(run: Run, index: int, state: Progress, bar, callback) -> None:
+    """Adam over the stage's groups for its steps, checkpointing on the way and at its end."""
+    config, v = run.config, run.variables
+    stage = config.stages[index]
+    fixed = {id(v.params["log_scale"])} if state.scale_fixed else set()
+    params = [p for group in stage.groups for p in v.group(group) if id(p) not in fixed]
+    optimizer = torch.optim.Adam(params, lr=float(stage.lr)) if params else None
+    first = state.step if index == state.stage else 0
+    if first > 0 and optimizer is not None:
+        ckpt.restore_optimizer(optimizer, state.optimizer_tensors)
+    record = state.history.setdefault(stage.name, [])
+    for step in range(first, stage.steps):
+        losses = optimisation_step(run, stage, optimizer)
+        entry = _record(losses, stage, step)
+        record.append(entry)
+        bar.update(1)
+        bar.set_postfix_str(f"{stage.name} loss {entry['total']:.4g}")
+        if config.checkpoint_every and (step + 1) % config.checkpoint_every == 0 and step + 1 < stage.steps:
+            save(run, state, index, step + 1, optimizer)
+        if callback is not None:
+            callback(FitProgress(index, step, entry))
+    state.stage, state.step = index + 1, 0
+    save(run, state, index + 1, 0, None)  # the stage is done: the next one starts with a fresh Adam
+
+
+def optimisation_step(run: Run, stage: Stage, optimizer) -> dict[str, torch.Tensor]:
+    """One Adam step on the stage's objective; returns its weighted terms (detached)."""
+    if optimizer is not None:
+        optimizer.zero_grad(set_to_none=True)
+    losses = run.objective(stage)
+    if losses and optimizer is not None:
+        total = sum(losses.values())
+        if total.requires_grad:
             total.backward()
             optimizer.step()
-            record = {k: float(v.detach()) for k, v in losses.items()}
-            record["total"] = float(total.detach())
-            if not np.isfinite(record["total"]):
-                raise FloatingPointError(f"{name} step {step}: the loss became {record}")
-            history[name].append(record)
-            bar.update(1)
-            bar.set_postfix_str(f"{name} loss {record['total']:.4g}")
-            if config.checkpoint_every and (step + 1) % config.checkpoint_every == 0 and step + 1 < config.steps[stage]:
-                save(stage, step + 1, optimizer)
-            if callback is not None:
-                callback(FitProgress(stage, step, record))
-        save(stage + 1, 0, None)  # the stage is done: the next one starts with a fresh Adam
-    bar.close()
-    return _result(variables, body, history, init)
+    return {k: t.detach() for k, t in losses.items()}
+
+
+def _record(losses: dict[str, torch.Tensor], stage: Stage, step: int) -> dict:
+    """The step's weighted terms and their total as floats; a non-finite one stops the fit."""
+    values = torch.stack(list(losses.values())).tolist() if losses else []  # one host copy per step
+    entry = dict(zip(losses, values))
+    entry["total"] = float(sum(values))
+    bad = [k for k, x in entry.items() if not np.isfinite(x)]
+    if bad:
+        terms = ", ".join(f"{k} = {entry[k]}" for k in bad if k != "total")
+        raise FloatingPointError(f"{stage.name} step {step}: the loss became non-finite ({terms or 'total'}); "
+                                 "the last checkpoint is kept")  # fmt: skip
+    return entry
+
+
+def save(run: Run, state: Progress, stage: int, step: int, optimizer) -> None:
+    """A checkpoint of the variables, the draws, Adam's state and the progress (with the run's identity)."""
+    if run.out_dir is None:
+        return
+    tensors = {f"var.{k}": t for k, t in run.variables.state().items()}
+    tensors["rng"] = run.generator.get_state()
+    if optimizer is not None:
+        tensors.update(ckpt.optimizer_tensors(optimizer))
+    ckpt.save_checkpoint(run.out_dir, tensors, {
+        "stage": stage, "step": step, "num_frames": run.observations.num_frames, "history": state.history,
+        "init": {k: np.asarray(t).tolist() for k, t in state.init.items()}, "scale_fixed": state.scale_fixed,
+        "identity": _identity(run),
+    })  # fmt: skip
 
 
 @torch.no_grad()
 def _snapshot(variables: FitVariables, body) -> dict:
     T = variables.num_frames
-    joints = body.joints(variables.betas[None].expand(T, -1), variables.global_orient, variables.body_pose.reshape(T, 69), variables.transl)
+    motion = variables.motion()
+    joints = body.joints(variables.betas[None].expand(T, -1), motion.global_orient, motion.body_pose.reshape(T, 69), motion.transl)
     return {
-        "joints": joints.cpu().numpy(), "cam_to_world": variables.cam_to_world_matrices().cpu().numpy(),
+        "joints": joints.cpu().numpy(),
+        "cam_to_world": variables.cam_to_world_matrices().cpu().numpy(),
         "scale": float(variables.scale()),
-    }  # fmt: skip
+    }
 
 
 @torch.no_grad()
-def _result(variables: FitVariables, body, history: dict, init: dict) -> FitResult:
-    motion = variables.motion()
-    snap = _snapshot(variables, body)
-    to_np = lambda t: t.detach().cpu().numpy()  # noqa: E731
+def result(run: Run, state: Progress) -> FitResult:
+    """The fit's world motion, cameras and gauge, with its history and init snapshot."""
+    v = run.variables
+    motion = v.motion()
+    snap = _snapshot(v, run.body)
+
+    def to_np(t):
+        return t.detach().cpu().numpy()
+
     return FitResult(
         global_orient=to_np(motion.global_orient), body_pose=to_np(motion.body_pose), transl=to_np(motion.transl),
-        contacts=to_np(motion.contacts), betas=to_np(variables.betas), joints=snap["joints"],
-        cam_to_world=snap["cam_to_world"], scale=snap["scale"], R0=to_np(variables.R0()), h0=float(variables.h0),
-        history=history, init=init,
+        contacts=to_np(motion.contacts), betas=to_np(v.betas), joints=snap["joints"],
+        cam_to_world=snap["cam_to_world"], scale=snap["scale"], R0=to_np(v.R0()), h0=float(v.h0),
+        history=state.history, init=state.init,
     )  # fmt: skip
 
 

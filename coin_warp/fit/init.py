@@ -17,23 +17,31 @@ import torch
 
 from coin_warp.body.skeleton import CONTACT_JOINTS
 from coin_warp.fit.variables import (
-    UP, FitVariables, SlamTrack, initial_scale, initial_up_rotation, joint_confidences, nearest_valid, scene_scale,
+    SCENE_SCALE_TOLERANCE, UP, FitVariables, SlamTrack, initial_scale, initial_up_rotation, joint_confidences,
+    nearest_valid, scene_scale,
 )  # fmt: skip
-from coin_warp.fit.windows import WindowPlan, batch, blend
-from coin_warp.fit.sds_evidence import evidence_from_confidences
+from coin_warp.fit.windows import WindowPlan, batch, blend, motion_windows
+from coin_warp.prior.sds_evidence import evidence_from_confidences
 from coin_warp.geometry.rotations import axis_angle_to_matrix, matrix_to_axis_angle, matrix_to_rot6d, rot6d_to_matrix
 from coin_warp.motion.representation import MotionParams
 from coin_warp.validate import InputError
 
-CONTACT_SPEED = 0.02  # [m/frame] (0.6 m/s at 30 fps): slower than this, a foot near the ground is planted
-CONTACT_HEIGHT = 0.1  # [m] above its standing height
+# The lifted motion's initial contact labels. Looser than the synthetic world's ground-truth
+# labels (coin_warp.data.synth.motions.CONTACT_SPEED / CONTACT_HEIGHT): a lifted foot carries
+# the camera-space estimate's jitter.
+PLANTED_SPEED = 0.02  # [m/frame] (0.6 m/s at 30 fps): slower than this, a foot near the ground is planted
+PLANTED_HEIGHT = 0.1  # [m] above its standing height
 
 
-def lift(obs, body, *, device="cpu", use_scene: bool = True) -> FitVariables:
+def lift(
+    obs, body, *, device="cpu", use_scene: bool = True, parametrization: str = "world",
+    scene_tolerance: float = SCENE_SCALE_TOLERANCE,
+) -> FitVariables:  # fmt: skip
     """FitVariables of ``obs`` lifted to the world (cameras uncorrected, no denoising).
 
-    ``use_scene``: the initial s from the scene points (``scene_scale``) when there are any;
-    False (or no scene): from the stillest stance foot (``initial_scale``)."""
+    ``use_scene``: the initial s from the scene points (``scene_scale``, with ``scene_tolerance``)
+    when there are any; False (or no scene): from the stillest stance foot (``initial_scale``).
+    ``parametrization``: how the variables hold the root pose (``FitVariables``)."""
     valid = np.asarray(obs.valid, dtype=bool)
     if not valid.any():
         raise InputError("valid: expected at least one valid frame to initialise from, got none")
@@ -53,7 +61,7 @@ def lift(obs, body, *, device="cpu", use_scene: bool = True) -> FitVariables:
     clearance = (rest.joints[0, list(CONTACT_JOINTS), 1] - rest.vertices[0, :, 1].min()).double().cpu().numpy()
 
     # the scene's bound where the scene hides points behind the person, else the feet
-    scale = scene_scale(joints_cam, slam, valid, obs, device=device) if use_scene else None
+    scale = scene_scale(joints_cam, slam, valid, obs, device=device, tolerance=scene_tolerance) if use_scene else None
     scale = initial_scale(joints_cam, slam, valid) if scale is None else scale
     R0 = initial_up_rotation(obs.smpl_global_orient, slam, valid)
     R_w = R0 @ slam.R.double().cpu().numpy()  # (T, 3, 3) world camera-to-world
@@ -74,7 +82,7 @@ def lift(obs, body, *, device="cpu", use_scene: bool = True) -> FitVariables:
     feet = joints_w[:, list(CONTACT_JOINTS)]
     speed = np.linalg.norm(np.diff(feet, axis=0), axis=-1)
     speed = np.concatenate([speed[:1], speed], 0)  # frame t's speed: from t - 1 (t = 0: from 1)
-    planted = (speed < CONTACT_SPEED) & (feet[..., 1] - clearance < CONTACT_HEIGHT)
+    planted = (speed < PLANTED_SPEED) & (feet[..., 1] - clearance < PLANTED_HEIGHT)
     contacts = np.where(planted, 0.9, 0.1)
 
     values = {
@@ -83,20 +91,19 @@ def lift(obs, body, *, device="cpu", use_scene: bool = True) -> FitVariables:
         "h0": as_t(h0), "r0": as_t(matrix_to_axis_angle(torch.as_tensor(R0)).numpy()),
         "cam_rotation": torch.zeros(T, 3, device=device), "cam_translation": torch.zeros(T, 3, device=device),
     }  # fmt: skip
-    return FitVariables(slam, values)
+    return FitVariables(slam, values, parametrization=parametrization, pelvis=as_t(pelvis_rest))
 
 
 def evidence(obs, plan: WindowPlan, *, device="cpu") -> tuple[torch.Tensor, torch.Tensor]:
-    """COIN-SDS's S and M (B, window, F) for the windows of ``plan`` (from 2D keypoint confidences)."""
+    """COIN-SDS's S and M (B, window, F) for the windows of ``plan`` (from 2D keypoint confidences).
+
+    Padded slots (repeats of the last frame in a sequence shorter than a window) observe
+    nothing: S = M = 0 there, so the denoiser fills them in rather than copying a held pose."""
     trajectory, joints = joint_confidences(obs)
-    trajectory = batch(plan, torch.as_tensor(trajectory, device=device))
-    joints = batch(plan, torch.as_tensor(joints, device=device))
+    slot = plan.slot_valid(device).to(torch.float32)
+    trajectory = batch(plan, torch.as_tensor(trajectory, device=device)) * slot
+    joints = batch(plan, torch.as_tensor(joints, device=device)) * slot[..., None]
     return evidence_from_confidences(trajectory, joints)
-
-
-def window_motion(plan: WindowPlan, motion: MotionParams) -> MotionParams:
-    """(T, ...) motion -> (B, window, ...) windows (differentiable)."""
-    return MotionParams(*(batch(plan, x) for x in (motion.global_orient, motion.body_pose, motion.transl, motion.contacts)))
 
 
 def blend_motion(plan: WindowPlan, windows: MotionParams) -> MotionParams:
@@ -125,7 +132,7 @@ def denoise(
     """
     from coin_warp.prior.sampling import sample
 
-    features, frame = prior.encode_world(window_motion(plan, motion))
+    features, frame = prior.encode_world(motion_windows(plan, motion))
     x = sample(
         prior.denoiser, prior.schedule, tuple(features.shape), method=method, steps=steps, control=features,
         mask=mask.to(features), generator=generator, device=features.device,

@@ -28,7 +28,6 @@ from coin_warp.kernels.joints3d import joints3d_loss
 from coin_warp.kernels.reprojection import reprojection_loss
 from coin_warp.kernels.scene import hsr_loss
 from coin_warp.kernels.smoothness import camera_smoothness_loss, smoothness_loss
-from coin_warp.motion.representation import MotionParams
 from coin_warp.validate import InputError
 
 
@@ -49,12 +48,7 @@ class LossInputs:
         points_slam: (P, 3) SLAM scene points [SLAM units]; seen (*F, P) bool.
         R_c2w_slam, t_c2w_slam: (*F, 3, 3), (*F, 3) SLAM camera-to-world trajectory.
         scale: () SLAM-to-metric scale s.
-        world_from_slam: optional (R0 (3, 3), t0 (3,)) taking scaled SLAM coordinates to the
-            world (X_world = R0 s X_slam + t0; PACE's h0 up is t0). Needed by HSR, which works
-            in the SLAM cameras: the joints are moved into them through it.
         person_box: optional (*F, 4) person boxes for HSR (default: the projected body).
-        motion: optional world-frame SMPL motion windows (B, T, ...) being optimised, for
-            COIN-SDS (``coin_warp.fit.coin_sds.CoinSDSTerm``).
     """
 
     joints_world: torch.Tensor
@@ -73,9 +67,12 @@ class LossInputs:
     R_c2w_slam: torch.Tensor | None = None
     t_c2w_slam: torch.Tensor | None = None
     scale: torch.Tensor | None = None
-    world_from_slam: tuple[torch.Tensor, torch.Tensor] | None = None
     person_box: torch.Tensor | None = None
-    motion: MotionParams | None = None
+    joints_cam: torch.Tensor | None = None
+    R_c2w: torch.Tensor | None = None
+    centre: torch.Tensor | None = None
+    cam_rotation: torch.Tensor | None = None
+    cam_translation: torch.Tensor | None = None
 
 
 def _need(inputs: LossInputs, term: str, *names: str) -> list[torch.Tensor]:
@@ -161,9 +158,27 @@ class CameraSmoothnessTerm(LossTerm):
     rotation_weight: float = 1.0
 
     def evaluate(self, inputs: LossInputs) -> torch.Tensor:
-        R, t = _need(inputs, self.name, "R_w2c", "t_w2c")
-        R_c2w, centre = invert_rigid(R, t)
+        if inputs.R_c2w is not None and inputs.centre is not None:
+            R_c2w, centre = inputs.R_c2w, inputs.centre
+        else:
+            R_c2w, centre = invert_rigid(*_need(inputs, self.name, "R_w2c", "t_w2c"))
         return camera_smoothness_loss(R_c2w, centre, rotation_weight=self.rotation_weight, check_values=self.check_values)
+
+
+@dataclass
+class CameraAnchorTerm(LossTerm):
+    """Stage 3's camera corrections stay small unless the evidence asks for them.
+
+    Mean over frames of |correction rotation|^2 [rad^2] + |s x correction translation|^2 [m^2]
+    (s a constant here): SLAM is good frame to frame, and smoothness alone would let the
+    corrections drift together.
+    """
+
+    name: str = "camera_anchor"
+
+    def evaluate(self, inputs: LossInputs) -> torch.Tensor:
+        rotation, translation, scale = _need(inputs, self.name, "cam_rotation", "cam_translation", "scale")
+        return (rotation.square().sum(-1) + (scale.detach() * translation).square().sum(-1)).mean()
 
 
 @dataclass
@@ -190,14 +205,12 @@ class HSRTerm(LossTerm):
         points, seen, R_slam, t_slam, scale, K = _need(
             inputs, self.name, "points_slam", "seen", "R_c2w_slam", "t_c2w_slam", "scale", "K"
         )
-        joints = inputs.joints_world
-        if inputs.world_from_slam is not None:
-            # world -> scaled SLAM frame: X = R0^T (X_world - t0)
-            R0, t0 = inputs.world_from_slam
-            joints = torch.einsum("ji,...kj->...ki", R0, joints - t0)
-        # scaled SLAM frame -> each frame's metric camera
-        R_w2c, t_w2c = invert_rigid(R_slam, scale * t_slam)
-        joints_cam = transform_points(R_w2c, t_w2c, joints)
+        joints_cam = inputs.joints_cam
+        if joints_cam is None:
+            # The metric camera of a SLAM camera is the world camera it maps to, so the
+            # world-to-camera transform gives the joints in the frame the points are measured in.
+            R_w2c, t_w2c = _need(inputs, self.name, "R_w2c", "t_w2c")
+            joints_cam = transform_points(R_w2c, t_w2c, inputs.joints_world)
         return hsr_loss(
             points, R_slam, t_slam, scale, joints_cam, K, seen, person_box=inputs.person_box,
             box_margin=self.box_margin, image_size=self.image_size, near=self.near, check_values=self.check_values,

@@ -10,6 +10,24 @@ the same corrected trajectory.
 The motion is one per-frame sequence (T, ...), not one copy per window: the windows the
 prior sees are gathered from it (``windows.batch``), so overlapping windows agree by
 construction and their COIN-SDS gradients add up on the shared frames.
+
+Two parametrisations of the person's root pose (``FitConfig.parametrization``):
+
+- "world": root orientation and translation are free world variables. A change of s, R0 or
+  h0 then moves the cameras but not the person, so the image terms hold the gauge where the
+  init put it, and s can move only as fast as every frame's translation follows it.
+- "camera" (default): root orientation and translation are the person's pose in its own
+  (uncorrected) SLAM camera, metric, the way the camera-space estimate gives them; the world
+  pose is that camera's, mapped by the gauge:
+
+      R_world_i = R0 R_slam_i L_i,
+      transl_world_i = R0 (s c_slam_i + R_slam_i (x_i + p)) + h0 up - p
+
+  (p: the rest pelvis of the initial shape, so the body turns about its pelvis as SMPL's
+  transl convention needs). The same set of motions, a different landscape: s, R0 and h0
+  carry the person with the cameras, the image terms no longer pin them, and the scale is
+  decided by what depends on it in the world (feet that stay planted, smooth motion, the
+  prior, L_HSR). Stage 3's camera corrections still move the cameras alone.
 """
 from __future__ import annotations
 
@@ -21,7 +39,7 @@ import torch
 from coin_warp.body import keypoints as kp
 from coin_warp.body.skeleton import CONTACT_JOINTS
 from coin_warp.geometry.rigid import invert_rigid
-from coin_warp.geometry.rotations import axis_angle_to_matrix
+from coin_warp.geometry.rotations import axis_angle_to_matrix, matrix_to_axis_angle
 from coin_warp.motion.representation import MotionParams
 
 UP = (0.0, 1.0, 0.0)
@@ -29,7 +47,7 @@ UP = (0.0, 1.0, 0.0)
 GROUPS = {
     "gauge": ("log_scale", "h0", "r0"),  # stage 1 on
     "shape": ("betas",),  # stage 1 on
-    "motion": ("global_orient", "body_pose", "transl", "contact_logits"),  # stage 2 on
+    "motion": ("root_orient", "body_pose", "root_transl", "contact_logits"),  # stage 2 on
     "cameras": ("cam_rotation", "cam_translation"),  # stage 3
 }
 
@@ -46,7 +64,9 @@ class FitVariables:
     """All optimised variables of one fit (T frames), each a leaf tensor with requires_grad.
 
     Attributes (parameters):
-        global_orient (T, 3), body_pose (T, 23, 3), transl (T, 3): world SMPL motion [rad, m].
+        root_orient (T, 3), root_transl (T, 3): the root pose [rad, m], in the world or in each
+            frame's SLAM camera (``parametrization``); ``motion()`` gives the world motion.
+        body_pose (T, 23, 3): SMPL's body joint rotations [rad].
         contact_logits (T, 4): foot contacts of CONTACT_JOINTS, as logits (sigmoid -> [0, 1]).
         betas (10,): one shape for the whole sequence.
         log_scale (): log s, so s stays positive.
@@ -56,12 +76,30 @@ class FitVariables:
             [rad, SLAM units], zero at the start.
     """
 
-    def __init__(self, slam: SlamTrack, values: dict[str, torch.Tensor]) -> None:
+    def __init__(
+        self,
+        slam: SlamTrack,
+        values: dict[str, torch.Tensor],
+        *,
+        parametrization: str = "world",
+        pelvis: torch.Tensor | None = None,
+    ) -> None:
+        """``values``: every parameter, with the root pose as world ``global_orient`` and
+        ``transl`` (T, 3); ``pelvis``: (3,) the rest pelvis [m] ("camera" needs it)."""
+        if parametrization not in ("world", "camera"):
+            raise ValueError(f"parametrization: expected 'world' or 'camera', got {parametrization!r}")
         self.slam = slam
+        self.parametrization = parametrization
+        self.pelvis = torch.zeros(3).to(slam.R) if pelvis is None else pelvis.detach().to(slam.R)
         self.params: dict[str, torch.Tensor] = {}
+        world = {"root_orient": values["global_orient"], "root_transl": values["transl"]}
         for group in GROUPS.values():
             for name in group:
-                self.params[name] = values[name].detach().clone().to(slam.R).requires_grad_(True)
+                value = world[name] if name in world else values[name]
+                self.params[name] = value.detach().clone().to(slam.R).requires_grad_(True)
+        if parametrization == "camera":  # express the world root pose in the cameras, at this gauge
+            self.set_motion(MotionParams(values["global_orient"], values["body_pose"], values["transl"],
+                                         torch.sigmoid(values["contact_logits"])))
 
     def __getattr__(self, name: str) -> torch.Tensor:
         params = self.__dict__.get("params", {})
@@ -114,16 +152,36 @@ class FitVariables:
         return out
 
     # ------------------------------------------------------------------ motion
+    def _root_frames(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """The uncorrected SLAM cameras in the world at the current gauge: (T, 3, 3), (T, 3)."""
+        R0 = self.R0()
+        return R0 @ self.slam.R, self.scale() * self.slam.c @ R0.T + self.t0()
+
     def motion(self) -> MotionParams:
         """(T, ...) world motion with contact probabilities."""
-        return MotionParams(self.global_orient, self.body_pose, self.transl, torch.sigmoid(self.contact_logits))
+        contacts = torch.sigmoid(self.contact_logits)
+        if self.parametrization == "world":
+            return MotionParams(self.root_orient, self.body_pose, self.root_transl, contacts)
+        R, c = self._root_frames()
+        p = self.pelvis
+        global_orient = matrix_to_axis_angle(R @ axis_angle_to_matrix(self.root_orient))
+        transl = torch.einsum("tij,tj->ti", R, self.root_transl + p) + c - p
+        return MotionParams(global_orient, self.body_pose, transl, contacts)
 
     def set_motion(self, motion: MotionParams) -> None:
-        """Overwrite the motion in place (keeps the same leaf tensors, so optimisers stay valid)."""
+        """Make ``motion()`` the given world motion, in place (the same leaf tensors, so
+        optimisers stay valid); in "camera", at the current gauge."""
         with torch.no_grad():
-            self.global_orient.copy_(motion.global_orient)
+            if self.parametrization == "world":
+                orient, transl = motion.global_orient, motion.transl
+            else:
+                R, c = self._root_frames()
+                p = self.pelvis
+                orient = matrix_to_axis_angle(R.transpose(-1, -2) @ axis_angle_to_matrix(motion.global_orient.to(R)))
+                transl = torch.einsum("tji,tj->ti", R, motion.transl.to(R) + p - c) - p
+            self.root_orient.copy_(orient)
             self.body_pose.copy_(motion.body_pose)
-            self.transl.copy_(motion.transl)
+            self.root_transl.copy_(transl)
             self.contact_logits.copy_(torch.logit(motion.contacts.clamp(0.02, 0.98)))
 
     def state(self) -> dict[str, torch.Tensor]:

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import torch
 
+from coin_warp.motion.representation import MotionParams
 from coin_warp.validate import InputError
 
 WINDOW = 128  # the paper's window length [frames]
@@ -112,3 +113,9 @@ def blend(plan: WindowPlan, windows: torch.Tensor) -> torch.Tensor:
     w = plan.weights(windows.device, windows.dtype).reshape(expected + (1,) * (windows.ndim - 2))
     out = windows.new_zeros((plan.num_frames,) + tuple(windows.shape[2:]))
     return out.index_add_(0, plan.indices(windows.device).reshape(-1), (w * windows).flatten(0, 1))
+
+
+def motion_windows(plan: WindowPlan, motion: MotionParams) -> MotionParams:
+    """(T, ...) motion -> (B, length, ...) windows of every part (differentiable)."""
+    parts = (motion.global_orient, motion.body_pose, motion.transl, motion.contacts)
+    return MotionParams(*(batch(plan, x) for x in parts))

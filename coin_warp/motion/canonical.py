@@ -67,16 +67,29 @@ def canonicalise(global_orient: torch.Tensor, transl: torch.Tensor) -> tuple[tor
     return canonicalise_unchecked(global_orient, transl)
 
 
+def canonical_frame(global_orient: torch.Tensor, transl: torch.Tensor) -> CanonicalFrame:
+    """The CanonicalFrame of (..., T, 3) world root poses: the first frame's heading and ground point."""
+    yaw = heading(axis_angle_to_matrix(global_orient[..., 0, :]))
+    origin = transl[..., 0, :] * torch.tensor([1.0, 0.0, 1.0], dtype=transl.dtype, device=transl.device)
+    return CanonicalFrame(yaw=yaw, origin=origin)
+
+
+def to_frame(global_orient: torch.Tensor, transl: torch.Tensor, frame: CanonicalFrame) -> tuple[torch.Tensor, torch.Tensor]:
+    """(..., T, 3) world root poses in a given canonical ``frame`` (``uncanonicalise`` undoes it).
+
+    With a frame taken from detached poses (``canonical_frame(x.detach(), ...)``), the result's
+    gradient reaches each frame only through that frame's own pose.
+    """
+    to_canonical = yaw_matrix(-frame.yaw)[..., None, :, :]  # (..., 1, 3, 3)
+    transl_c = (to_canonical @ (transl - frame.origin[..., None, :])[..., None])[..., 0]
+    return matrix_to_axis_angle(to_canonical @ axis_angle_to_matrix(global_orient)), transl_c
+
+
 def canonicalise_unchecked(global_orient: torch.Tensor, transl: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, CanonicalFrame]:
     """``canonicalise`` without the input checks (each a device sync on CUDA), for data
     validated once up front (coin_warp.motion.windows.FrameBank)."""
-    root_R = axis_angle_to_matrix(global_orient)
-    yaw = heading(root_R[..., 0, :, :])
-    origin = transl[..., 0, :] * torch.tensor([1.0, 0.0, 1.0], dtype=transl.dtype, device=transl.device)
-    frame = CanonicalFrame(yaw=yaw, origin=origin)
-    to_canonical = yaw_matrix(-yaw)[..., None, :, :]  # (..., 1, 3, 3)
-    transl_c = (to_canonical @ (transl - origin[..., None, :])[..., None])[..., 0]
-    return matrix_to_axis_angle(to_canonical @ root_R), transl_c, frame
+    frame = canonical_frame(global_orient, transl)
+    return (*to_frame(global_orient, transl, frame), frame)
 
 
 def uncanonicalise(

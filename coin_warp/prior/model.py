@@ -14,7 +14,7 @@ from pathlib import Path
 import torch
 from safetensors.torch import load_file, save_file
 
-from coin_warp.motion.canonical import CanonicalFrame, canonicalise, uncanonicalise
+from coin_warp.motion.canonical import CanonicalFrame, canonical_frame, canonicalise, to_frame, uncanonicalise
 from coin_warp.motion.layout import FEATURE_DIM
 from coin_warp.motion.normalize import FeatureNormalizer
 from coin_warp.motion.representation import MotionParams, pack_motion, unpack_motion
@@ -71,10 +71,21 @@ class MotionPrior(torch.nn.Module):
         """(..., T, F) normalised features -> SMPL motion (canonical frame)."""
         return unpack_motion(self.normalizer.denormalize(features))
 
-    def encode_world(self, motion: MotionParams) -> tuple[torch.Tensor, CanonicalFrame]:
+    def encode_world(
+        self, motion: MotionParams, *, detach_frame: bool = False, frame: CanonicalFrame | None = None
+    ) -> tuple[torch.Tensor, CanonicalFrame]:
         """World-frame windows (..., T, ...) -> their normalised canonical features and the
-        canonical frames to come back with (differentiable in the motion)."""
-        go_c, transl_c, frame = canonicalise(motion.global_orient, motion.transl)
+        canonical frames to come back with (differentiable in the motion).
+
+        ``detach_frame``: the frames are constants (taken from the detached motion), so a
+        feature's gradient reaches only its own frame. ``frame``: use these frames instead.
+        """
+        if frame is None and not detach_frame:
+            go_c, transl_c, frame = canonicalise(motion.global_orient, motion.transl)
+        else:
+            if frame is None:
+                frame = canonical_frame(motion.global_orient.detach(), motion.transl.detach())
+            go_c, transl_c = to_frame(motion.global_orient, motion.transl, frame)
         return self.encode(MotionParams(go_c, motion.body_pose, transl_c, motion.contacts)), frame
 
     def decode_world(self, features: torch.Tensor, frame: CanonicalFrame) -> MotionParams:

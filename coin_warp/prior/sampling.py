@@ -1,7 +1,7 @@
 """Sampling loops around the (controlled) denoiser: DDIM and DDPM, with optional control.
 
 The one reusable piece is ``ddim_control_step``: denoise x_n with the controlled denoiser,
-then take the schedule's step.  COIN-SDS (``coin_warp.fit.coin_sds``) runs the same step with
+then take the schedule's step.  COIN-SDS (``coin_warp.prior.sds``) runs the same step with
 its soft inpainting between the two halves, calling the denoiser with a step index per window
 and then ``NoiseSchedule.ddim_step``.
 """

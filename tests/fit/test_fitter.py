@@ -5,6 +5,7 @@ import torch
 
 from coin_warp.data.synth.world import SequenceSpec, synthesize
 from coin_warp.fit import init as fit_init
+from coin_warp.fit.config import InitConfig, SDSConfig
 from coin_warp.fit.fitter import FitConfig, FitResult, fit
 from coin_warp.fit.metrics import camera_ate, umeyama, w_mpjpe, wa_mpjpe
 from coin_warp.fit.windows import plan_windows
@@ -31,10 +32,12 @@ def prior(tiny_prior_dir):
     return load_prior(tiny_prior_dir, device="cpu")  # 32-frame windows: a 48-frame video has 2
 
 
-def small_config(**kw):
-    values = dict(steps=(4, 4, 4), ddim_steps=2, init_steps=4, checkpoint_every=3)
+def small_config(*, steps=(4, 4, 4), lrs=(0.01, 0.01, 0.001), weights=None, init_denoise=False, cuda_graphs=True,
+                 **kw):  # fmt: skip
+    values = dict(checkpoint_every=3, sds=SDSConfig(ddim_steps=2, cuda_graphs=cuda_graphs),
+                  init=InitConfig(denoise=init_denoise, steps=4))  # fmt: skip
     values.update(kw)
-    return FitConfig(**values)
+    return FitConfig.paper(steps=steps, lrs=lrs, weights=weights, **values)
 
 
 def test_world_cameras_round_trip_a_point(sequence, body):
@@ -60,7 +63,8 @@ def test_lift_reproduces_the_camera_space_init_and_a_plausible_gauge(sequence, b
     v = fit_init.lift(obs, body)
     T = obs.num_frames
     with torch.no_grad():
-        joints = body.joints(v.betas[None].expand(T, -1), v.global_orient, v.body_pose.reshape(T, 69), v.transl)
+        m = v.motion()
+        joints = body.joints(v.betas[None].expand(T, -1), m.global_orient, m.body_pose.reshape(T, 69), m.transl)
         R_w2c, t_w2c = v.world_to_camera()
         cam = torch.einsum("tij,tkj->tki", R_w2c, joints) + t_w2c[:, None]
         expected = body.joints(v.betas[None].expand(T, -1), torch.as_tensor(obs.smpl_global_orient),
@@ -113,7 +117,7 @@ def test_denoised_init_is_finite(sequence, body, prior):
     assert motion.transl.shape == (48, 3) and motion.body_pose.shape == (48, 23, 3)
     for x in (motion.global_orient, motion.body_pose, motion.transl, motion.contacts):
         assert torch.isfinite(x).all()
-    assert not torch.allclose(motion.transl, v.transl)  # the denoiser did something
+    assert not torch.allclose(motion.transl, v.motion().transl)  # the denoiser did something
 
 
 @pytest.mark.slow
@@ -190,10 +194,14 @@ def test_bad_inputs_name_the_field(sequence, body, prior):
         fit({"valid": 1}, small_config(), prior=prior, body=body)
     with pytest.raises(InputError, match="steps"):
         fit(obs, small_config(steps=(1, 2)), prior=prior, body=body)
-    with pytest.raises(InputError, match="lrs"):
+    with pytest.raises(InputError, match=r"stages.1.lr"):
         fit(obs, small_config(lrs=(0.01, -1.0, 0.1)), prior=prior, body=body)
     with pytest.raises(InputError, match="weights"):
         fit(obs, small_config(weights={"2D": 1.0}), prior=prior, body=body)
+    config = small_config()
+    config.stages[2].terms["2D"] = 1.0
+    with pytest.raises(InputError, match=r"stages.2.terms: unknown terms \['2D'\]"):
+        fit(obs, config, prior=prior, body=body)
     with pytest.raises(InputError, match="overlap"):
         fit(obs, small_config(overlap=32), prior=prior, body=body)
     with pytest.raises(InputError, match="resume"):
@@ -267,6 +275,8 @@ def test_the_scale_stays_put_when_the_camera_only_rotates(body, prior):
     assert result.scale == pytest.approx(float(result.init["scale"]), rel=1e-6)
     with pytest.raises(InputError, match="min_camera_parallax"):
         FitConfig(min_camera_parallax=-1.0).check()
+    # the decision is taken once, at the initial scale, and saved for a resumed fit
+    assert result.init["scale"] > 0
 
 
 @pytest.mark.slow

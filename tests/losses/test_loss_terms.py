@@ -71,7 +71,8 @@ def test_missing_inputs_are_named(device):
         HSRTerm()(x)
 
 
-def test_hsr_term_moves_world_joints_into_the_slam_cameras(device):
+def test_hsr_term_reads_world_joints_through_the_world_cameras(device):
+    # The metric camera of a SLAM camera is the world camera X_world = R0 s X_slam + t0 maps it to.
     dtype = torch.float64
     g = torch.Generator().manual_seed(0)
     T, P = 5, 300
@@ -86,15 +87,19 @@ def test_hsr_term_moves_world_joints_into_the_slam_cameras(device):
     joints_world = transform_points(R0.expand(T, 3, 3), t0.expand(T, 3), joints_slam_scaled)
     seen = (torch.rand(T, P, generator=g) < 0.3).to(device)
     K = torch.tensor([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]], dtype=dtype, device=device)
+    world_R_w2c, world_t_w2c = invert_rigid(R0 @ R_slam, s * t_slam @ R0.T + t0)
     x = LossInputs(
         joints_world=joints_world, K=K, points_slam=points, seen=seen, R_c2w_slam=R_slam, t_c2w_slam=t_slam, scale=s,
-        world_from_slam=(R0, t0),
+        R_w2c=world_R_w2c, t_w2c=world_t_w2c,
     )  # fmt: skip
     R_w2c, t_w2c = scaled_camera(R_slam, t_slam, s)
     expected = hsr_loss(points, R_slam, t_slam, s, transform_points(R_w2c, t_w2c, joints_slam_scaled), K, seen)
     value = HSRTerm()(x)
     assert float(value) > 0
     torch.testing.assert_close(value, expected)
+    # given the camera-space joints, the term reads them as they are
+    x.joints_cam = transform_points(R_w2c, t_w2c, joints_slam_scaled)
+    torch.testing.assert_close(HSRTerm()(x), expected)
 
 
 def test_invert_rigid(device):

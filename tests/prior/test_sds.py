@@ -9,9 +9,8 @@ import torch
 from torch import nn
 
 from coin_warp.data.synth.motions import generate_motion
-from coin_warp.fit.coin_sds import CoinSDS, CoinSDSTerm, observation_weight, sds_weight, soft_inpaint, soft_mask
-from coin_warp.fit.sds_evidence import evidence_from_confidences
-from coin_warp.fit.terms import LossInputs
+from coin_warp.prior.sds import CoinSDS, observation_weight, sds_weight, soft_inpaint, soft_mask
+from coin_warp.prior.sds_evidence import evidence_from_confidences
 from coin_warp.motion import MotionParams, feature_mask
 from coin_warp.motion.kinematics import joint_positions
 from coin_warp.motion.layout import CONTACTS, TRANSL, joint_slice
@@ -158,15 +157,43 @@ def test_world_motion_gradient_reaches_every_smpl_parameter(tiny_prior):
     clip = generate_motion("walk", prior.window, rng)
     motion = MotionParams(*(torch.tensor(getattr(clip, k))[None].to(prior.device).requires_grad_() for k in PARAMS))
     S, M = evidence_from_confidences(torch.ones(1, prior.window), torch.full((1, prior.window, 24), 0.9))
-    term = CoinSDSTerm(weight=2.0, sds=CoinSDS(prior, ddim_steps=2), confidence=S.to(prior.device), mask=M.to(prior.device))
-    loss = term(LossInputs(joints_world=joint_positions(motion), motion=motion))
-    loss.backward()
-    assert torch.allclose(loss.detach(), 2.0 * term.last.loss.detach())
+    result = CoinSDS(prior, ddim_steps=2).world_motion(motion, S.to(prior.device), M.to(prior.device))
+    result.loss.backward()
     for name in PARAMS:
         grad = getattr(motion, name).grad
         assert grad is not None and torch.isfinite(grad).all() and grad.abs().sum() > 0, name
-    world = prior.decode_world(term.last.pseudo_gt, term.last.frame)  # H~0 back as world motion
+    world = prior.decode_world(result.pseudo_gt, result.frame)  # H~0 back as world motion
     assert world.transl.shape == motion.transl.shape
+
+
+def test_each_frame_is_pulled_by_its_own_residual_alone(tiny_prior, monkeypatch):
+    # A constant residual in the normalised features pulls every frame the same way; through a
+    # differentiated canonical frame, frame 0 also took minus the sum of every other frame's pull.
+    prior = tiny_prior
+    clip = generate_motion("walk", prior.window, np.random.default_rng(1))
+    motion = MotionParams(*(torch.tensor(getattr(clip, k))[None].to(prior.device).double().requires_grad_() for k in PARAMS))
+    sds = CoinSDS(prior, ddim_steps=2)
+    monkeypatch.setattr(sds, "pseudo_ground_truth", lambda features, *a, **k: features.detach() - 0.1)
+    ones = torch.ones(1, prior.window, F, device=prior.device)
+    sds.world_motion(motion, ones, ones).loss.backward()
+    transl = motion.transl.grad[0].norm(dim=-1)  # the translation features are linear in it: a flat profile
+    assert float(transl.max() / transl.median()) < 1.01, transl
+    # the 6D features' Jacobian varies with the rotation, so the profile follows the motion; no spike at frame 0
+    orient = motion.global_orient.grad[0].norm(dim=-1)
+    assert float(orient[0] / orient[1:4].mean()) < 1.2, orient[:4]
+
+
+def test_slot_weights_leave_padded_slots_out_of_the_mean(tiny_prior):
+    prior = tiny_prior
+    H = features(prior, B=1).double().requires_grad_()
+    S, M = random_evidence(H.shape, H.device)
+    slot = torch.ones(1, prior.window, dtype=torch.float64, device=H.device)
+    slot[0, 20:] = 0
+    result = CoinSDS(prior, ddim_steps=2)(H, S, M, generator=torch.Generator().manual_seed(0), slot_weight=slot)
+    (grad,) = torch.autograd.grad(result.loss, H)
+    assert float(grad[0, 20:].abs().max()) == 0.0 and float(grad[0, :20].abs().max()) > 0
+    expected = (result.weight * (H.detach() - result.pseudo_gt)[0, :20].square()).mean()
+    torch.testing.assert_close(result.loss.detach(), expected)
 
 
 # ---------------------------------------------------------------------------- (d) the DDIM loop
@@ -272,12 +299,10 @@ def test_bad_input_is_named(tiny_prior):
         with pytest.raises(InputError, match=match):
             CoinSDS(prior, **kwargs)
 
-    with pytest.raises(InputError, match="sds"):
-        CoinSDSTerm(confidence=ones, mask=ones)
     with pytest.raises(InputError, match="mask: expected values 0 or 1"):
-        CoinSDSTerm(sds=sds, confidence=ones, mask=0.5 * ones)
-    with pytest.raises(InputError, match="LossInputs.motion"):
-        CoinSDSTerm(sds=sds, confidence=ones, mask=ones)(LossInputs(joints_world=torch.zeros(2, 32, 24, 3)))
+        sds(H, ones, 0.5 * ones)
+    with pytest.raises(InputError, match="control"):
+        sds(H, ones, ones, control=H[:, :3])
 
 
 # ---------------------------------------------------------------------------- (e) it smooths a noisy motion
@@ -302,12 +327,12 @@ def test_minimising_coin_sds_with_the_shipped_prior_removes_jitter(shipped_prior
     # Everything observed with full confidence, the whole t range: the paper's setting for a
     # well-observed person. 5 DDIM steps instead of 10 keep the test short.
     S = M = torch.ones(1, 1, F)
-    term = CoinSDSTerm(sds=CoinSDS(prior, ddim_steps=5), confidence=S, mask=M, generator=torch.Generator().manual_seed(1))
+    sds, generator = CoinSDS(prior, ddim_steps=5), torch.Generator().manual_seed(1)
     optimiser = torch.optim.Adam(variables.values(), lr=0.02)
     for _ in range(20):
         optimiser.zero_grad()
         motion = MotionParams(**variables)
-        term(LossInputs(joints_world=torch.empty(0), motion=motion)).backward()
+        sds.world_motion(motion, S, M, generator=generator).loss.backward()
         optimiser.step()
     after = mean_joint_acceleration(MotionParams(**variables))
     assert after < 0.6 * before, (before, after)

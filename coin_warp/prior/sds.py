@@ -26,8 +26,7 @@ from dataclasses import dataclass, field
 import torch
 
 from coin_warp.cuda_graphs import GraphedFunction
-from coin_warp.fit.sds_evidence import check_evidence
-from coin_warp.fit.terms import LossInputs, LossTerm
+from coin_warp.prior.sds_evidence import check_evidence
 from coin_warp.motion.canonical import CanonicalFrame
 from coin_warp.motion.layout import FEATURE_DIM
 from coin_warp.motion.representation import MotionParams
@@ -148,6 +147,8 @@ class CoinSDS:
         *,
         generator: torch.Generator | None = None,
         check_values: bool = True,
+        slot_weight: torch.Tensor | None = None,
+        control: torch.Tensor | None = None,
     ) -> SDSResult:
         """L_COIN-SDS of normalised motion features.
 
@@ -160,15 +161,28 @@ class CoinSDS:
                 None uses torch's global generator.
             check_values: False skips the value scans (finite H, S's range, M's 0/1), each
                 a device sync; shapes are always checked.
+            slot_weight: optional (B, T) weight of each window slot in the mean (0 on the
+                padded slots of a sequence shorter than a window: they repeat its last frame,
+                and would otherwise pile their gradient onto it).
+            control: optional (B, T, F) fixed control signal (the "w/o dynamic control"
+                ablation: the initial motion); None uses c = H, the dynamic control.
         """
         shape = self._check_features(features, check_values)
         confidence, mask = check_evidence(confidence, mask, shape, values=check_values)
+        if control is not None:
+            check_shape("control", control, shape)
         t, steps = self.sample_times(shape[0], generator)
         noise = torch.randn(shape, generator=generator, dtype=torch.float32).to(features.device)
-        pseudo_gt = self.pseudo_ground_truth(features, confidence, mask, steps, noise).to(features.dtype)
+        pseudo_gt = self.pseudo_ground_truth(features, confidence, mask, steps, noise, control=control).to(features.dtype)
         alpha_bar = self.prior.schedule.alpha_bar_at(steps, features).reshape(-1)
         weight = sds_weight(alpha_bar, self.weighting, self.max_weight)
-        loss = (weight.reshape(-1, 1, 1) * (features - pseudo_gt).square()).mean()
+        residual = weight.reshape(-1, 1, 1) * (features - pseudo_gt).square()
+        if slot_weight is None:
+            loss = residual.mean()
+        else:
+            check_shape("slot_weight", slot_weight, shape[:2])
+            slot = slot_weight.to(residual)[..., None]
+            loss = (slot * residual).sum() / (slot.sum() * shape[2]).clamp_min(1e-12)
         return SDSResult(loss=loss, pseudo_gt=pseudo_gt, t=t, step=steps, weight=weight)
 
     def world_motion(
@@ -179,11 +193,25 @@ class CoinSDS:
         *,
         generator: torch.Generator | None = None,
         check_values: bool = True,
+        slot_weight: torch.Tensor | None = None,
+        control: MotionParams | None = None,
     ) -> SDSResult:
         """L_COIN-SDS of world-frame SMPL windows (B, T, ...): through ``prior.encode_world``,
-        so the gradient reaches translation, root orientation, body pose and contacts."""
-        features, frame = self.prior.encode_world(motion)
-        result = self(features, confidence, mask, generator=generator, check_values=check_values)
+        so the gradient reaches translation, root orientation, body pose and contacts.
+
+        The windows' canonical frames (origin and heading of each window's first frame) are
+        taken as constants: H~0 is compared with H in the frame H is in now, so each frame's
+        gradient comes from its own residual alone. Differentiating through the frame would
+        hand a window's first frame minus the sum of every other frame's residual (measured:
+        ~100x the median frame's translation gradient), opening a step after it.
+        ``control``: optional fixed world-frame control windows, put in the same frames.
+        """
+        features, frame = self.prior.encode_world(motion, detach_frame=True)
+        fixed = None if control is None else self.prior.encode_world(control, frame=frame)[0]
+        result = self(
+            features, confidence, mask, generator=generator, check_values=check_values, slot_weight=slot_weight,
+            control=fixed,
+        )
         result.frame = frame
         return result
 
@@ -202,6 +230,7 @@ class CoinSDS:
         mask: torch.Tensor,
         steps: torch.Tensor,
         noise: torch.Tensor,
+        control: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """H~0 (Alg. 1's loop): noise H to each window's step, then ``ddim_steps`` DDIM steps to 0.
 
@@ -209,14 +238,16 @@ class CoinSDS:
             features: (B, T, F) H (read, not differentiated: H~0 is a stop-gradient target).
             confidence, mask: (B, T, F) S and M.
             steps: (B,) starting step index per window; noise: (B, T, F) eps.
+            control: (B, T, F) a fixed control c (None: c = H, dynamic control).
         Returns: (B, T, F) in the denoiser's dtype.
         """
         denoiser = self.prior.denoiser
         dtype = next(denoiser.parameters()).dtype
         h = features.detach().to(dtype)
+        c = h if control is None else control.detach().to(dtype)
         confidence, mask = confidence.to(h), mask.to(h)
         n_table, prev_table = self._step_tables(steps, h.device)
-        inputs = (h, confidence, mask, n_table, prev_table, noise.to(h))
+        inputs = (h, c, confidence, mask, n_table, prev_table, noise.to(h))
         was_training = denoiser.training
         denoiser.eval()
         try:
@@ -234,6 +265,7 @@ class CoinSDS:
     def _denoising_loop(
         self,
         h: torch.Tensor,
+        control: torch.Tensor,
         confidence: torch.Tensor,
         mask: torch.Tensor,
         n_table: torch.Tensor,
@@ -246,7 +278,7 @@ class CoinSDS:
         for n, n_prev in zip(n_table, prev_table):
             # Inputs were checked once in __call__; the denoiser's own NaN scans would sync every call.
             if self.use_control:
-                unknown = denoiser(x, n, h, mask, check_finite=False)  # c = H: dynamic control
+                unknown = denoiser(x, n, control, mask, check_finite=False)  # c = H unless a fixed control is given
             else:
                 unknown = denoiser(x, n, check_finite=False)
             if self.soft_inpainting:
@@ -276,41 +308,3 @@ class CoinSDS:
         if check_values:
             check_finite("features", features)
         return tuple(features.shape)
-
-
-@dataclass
-class CoinSDSTerm(LossTerm):
-    """L_COIN-SDS as a loss term: reads ``LossInputs.motion`` (world-frame windows (B, T, ...)).
-
-    S and M come from the observations, so they are fixed for a fit and checked once here;
-    each call draws a fresh t and noise (from ``generator`` when given). ``last`` keeps the
-    latest SDSResult: the fitter reads the pseudo ground truth's contact labels from it
-    (Lcontact's labels come from COIN-SDS's H~0, paper Sec. 3.3).
-    """
-
-    name: str = "coin_sds"
-    sds: CoinSDS | None = None
-    confidence: torch.Tensor | None = None
-    mask: torch.Tensor | None = None
-    generator: torch.Generator | None = None
-    last: SDSResult | None = field(default=None, init=False, repr=False)
-
-    def __post_init__(self) -> None:
-        if not isinstance(self.sds, CoinSDS):
-            raise InputError(f"sds: expected a CoinSDS, got {type(self.sds).__name__}")
-        if not isinstance(self.confidence, torch.Tensor) or not isinstance(self.mask, torch.Tensor):
-            raise InputError("confidence, mask: expected the (B, T, F) S and M tensors (sds_evidence.evidence_from_confidences)")
-        try:
-            shape = tuple(torch.broadcast_shapes(self.confidence.shape, self.mask.shape))
-        except RuntimeError as error:
-            shapes = f"{tuple(self.confidence.shape)} and {tuple(self.mask.shape)}"
-            raise InputError(f"confidence, mask: shapes {shapes} do not broadcast") from error
-        check_evidence(self.confidence, self.mask, shape)
-
-    def evaluate(self, inputs: LossInputs) -> torch.Tensor:
-        if inputs.motion is None:
-            raise InputError(f"{self.name}: needs LossInputs.motion, got None")
-        self.last = self.sds.world_motion(
-            inputs.motion, self.confidence, self.mask, generator=self.generator, check_values=self.check_values
-        )
-        return self.last.loss

@@ -1,0 +1,255 @@
+"""Everything a fit depends on, as one typed tree (loaded and overridden by ``coin_warp.config``).
+
+A stage is data: the variable groups it optimises, its learning rate and step count, and
+its objective as ``{term name: weight}``. The fitter runs the stages in order and never
+branches on which stage it is in, so a baseline or an ablation of the paper is a
+different tree (``coin_warp.fit.methods``), not a fork of the loop.
+
+    config = FitConfig()                                  # the paper's schedule, our weights
+    config = FitConfig.paper(steps=(60, 60, 60))          # the same with fewer steps
+    config = load_config(FitConfig, "run/config.json", ["stages.2.terms.hsr=0"])
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+from coin_warp.validate import InputError
+
+# Variable groups (coin_warp.fit.variables.GROUPS) in the order the paper's stages add them.
+GROUP_NAMES = ("gauge", "shape", "motion", "cameras")
+# Loss terms the objective knows (coin_warp.fit.objective.TERMS).
+TERM_NAMES = ("2d", "3d", "contact", "smooth", "beta", "coin_sds", "hsr", "camera_smooth", "camera_anchor")
+# Default weights (the paper gives none). Chosen so that at a typical init each weighted term
+# is O(0.1..1): L2D sums a Geman-McClure (sigma 100 px) over keypoints, ~1e3 per frame at
+# ~10 px errors; L3D and Lcontact are squared metres per frame; Lsmooth squared joint
+# accelerations [m/frame^2]^2; COIN-SDS is a mean over normalised features.
+DEFAULT_WEIGHTS = {
+    "2d": 1e-3,
+    "3d": 10.0,
+    "contact": 100.0,
+    "smooth": 10.0,
+    "beta": 1e-2,
+    "coin_sds": 1.0,
+    "hsr": 1.0,
+    "camera_smooth": 100.0,
+    "camera_anchor": 100.0,
+}
+# The terms of each paper stage: COIN-SDS depends only on H, which stage 1 does not optimise;
+# the camera terms only on the corrections, which only stage 3 optimises.
+_STAGE_TERMS = (
+    ("2d", "3d", "contact", "smooth", "beta", "hsr"),
+    ("2d", "3d", "contact", "smooth", "beta", "hsr", "coin_sds"),
+    ("2d", "3d", "contact", "smooth", "beta", "hsr", "coin_sds", "camera_smooth", "camera_anchor"),
+)
+_STAGE_GROUPS = (("gauge", "shape"), ("gauge", "shape", "motion"), ("gauge", "shape", "motion", "cameras"))
+
+
+@dataclass
+class Stage:
+    """One stage of Adam: ``steps`` steps at ``lr`` over ``groups``, minimising sum(weight x term)."""
+
+    name: str
+    groups: tuple[str, ...]
+    lr: float
+    steps: int
+    terms: dict[str, float]
+
+    def active_terms(self) -> dict[str, float]:
+        """The terms that count: a weight of 0 drops a term entirely (it is not evaluated)."""
+        return {name: float(w) for name, w in self.terms.items() if float(w) > 0}
+
+
+def paper_stages(steps=(500, 500, 500), lrs=(0.01, 0.01, 0.001), weights: dict | None = None) -> list[Stage]:
+    """The paper's three stages (appendix C) with ``weights`` (default DEFAULT_WEIGHTS)."""
+    weights = {**DEFAULT_WEIGHTS, **(weights or {})}
+    unknown = sorted(set(weights) - set(TERM_NAMES))
+    if unknown:
+        raise InputError(f"weights: unknown terms {unknown} (expected names among {sorted(TERM_NAMES)})")
+    if len(tuple(steps)) != 3 or len(tuple(lrs)) != 3:
+        raise InputError(f"steps, lrs: expected 3 values each (one per stage), got {steps!r}, {lrs!r}")
+    return [
+        Stage(f"stage{i + 1}", _STAGE_GROUPS[i], float(lrs[i]), int(steps[i]), {n: weights[n] for n in _STAGE_TERMS[i]})
+        for i in range(3)
+    ]
+
+
+@dataclass
+class BodyTermsConfig:
+    """L2D / L3D settings: sigma [px] of the Geman-McClure, the keypoint confidence threshold,
+    and the nearest depth [m] a point may have to be projected."""
+
+    sigma: float = 100.0
+    conf_threshold: float = 0.3
+    near: float = 0.05
+
+
+@dataclass
+class HSRConfig:
+    """L_HSR settings and the scene-based initial scale.
+
+    Attributes:
+        box_margin: the person's region is the projected joints' box grown by this fraction.
+        near: points nearer the camera than this [m] do not count.
+        init_scale: take the initial s from the scene (L_HSR's own cue); False: from the feet.
+        init_tolerance: the initial s is where the count of violating pairs falls to this
+            fraction of its peak (``coin_warp.fit.variables.scene_scale``).
+    """
+
+    box_margin: float = 0.1
+    near: float = 0.05
+    init_scale: bool = True
+    init_tolerance: float = 0.1
+
+
+@dataclass
+class SDSConfig:
+    """The score-distillation term (``coin_warp.prior.sds``).
+
+    Attributes:
+        variant: "coin" (Alg. 1: ``ddim_steps`` controlled DDIM steps with soft inpainting) or
+            "vanilla" (Eq. 3: one denoiser call from t, no control, no inpainting).
+        ddim_steps: denoiser calls from t down to 0 (paper: 10).
+        t_min, t_max: t ~ U(t_min, t_max).
+        weighting, max_weight: omega(t) and the loss weight's cap (coin_warp.prior.sds.WEIGHTINGS).
+        use_control: the control branch (False: the backbone alone, "w/o controlled sampling").
+        dynamic_control: c = the current H (False: c = the initial motion, "w/o dynamic control").
+        soft_inpainting: blend the observations into x0 (False: "w/o soft inpainting").
+        cuda_graphs: on CUDA, replay the denoising loop as a CUDA graph.
+    """
+
+    variant: str = "coin"
+    ddim_steps: int = 10
+    t_min: float = 0.02
+    t_max: float = 0.98
+    weighting: str = "1-alpha_bar"
+    max_weight: float = 10.0
+    use_control: bool = True
+    dynamic_control: bool = True
+    soft_inpainting: bool = True
+    cuda_graphs: bool = True
+
+
+@dataclass
+class InitConfig:
+    """The starting point: the lifted motion, optionally denoised by the controlled denoiser
+    (the paper's init; off by default, docs/fit.md says why) with ``sampling`` ("ddim" with
+    ``steps`` steps, or "ddpm")."""
+
+    denoise: bool = False
+    sampling: str = "ddim"
+    steps: int = 50
+
+
+@dataclass
+class FitConfig:
+    """Settings of a fit (saved resolved as config.json beside its outputs).
+
+    Attributes:
+        method: the preset this tree came from (``coin_warp.fit.methods``); a label only.
+        stages: the stages, run in order.
+        body, hsr, sds, init: the terms' and the init's settings.
+        overlap: frames shared by neighbouring windows (paper: 16); the window is the prior's.
+        parametrization: "camera": the person's root pose is optimised relative to its SLAM
+            camera (scaled by s and placed by R0, h0), so s, R0 and h0 move the person with the
+            cameras and the image terms do not hold them; "world": the root pose is a free world
+            variable (docs/fit.md compares them).
+        device: "cpu" or "cuda"; seed: fixes the denoiser's init noise and COIN-SDS's draws.
+        checkpoint_every: steps between checkpoints (0: only at the end of each stage).
+        min_camera_parallax: s is optimised only when the SLAM camera moves, at the initial
+            scale, at least this fraction of its distance to the person (static or panning
+            cameras leave s unobservable; it then stays at its initial value).
+    """
+
+    method: str = "coin"
+    stages: list[Stage] = field(default_factory=paper_stages)
+    body: BodyTermsConfig = field(default_factory=BodyTermsConfig)
+    hsr: HSRConfig = field(default_factory=HSRConfig)
+    sds: SDSConfig = field(default_factory=SDSConfig)
+    init: InitConfig = field(default_factory=InitConfig)
+    overlap: int = 16
+    parametrization: str = "camera"
+    device: str = "cpu"
+    seed: int = 0
+    checkpoint_every: int = 100
+    min_camera_parallax: float = 0.03
+
+    @classmethod
+    def paper(cls, *, steps=(500, 500, 500), lrs=(0.01, 0.01, 0.001), weights: dict | None = None, **values) -> FitConfig:
+        """The paper's three stages with other step counts, rates or weights, plus any field."""
+        return cls(stages=paper_stages(steps, lrs, weights), **values)
+
+    def with_steps(self, steps: int) -> FitConfig:
+        """The same config with every stage run for ``steps`` steps."""
+        return replace(self, stages=[replace(s, steps=int(steps)) for s in self.stages])
+
+    @property
+    def total_steps(self) -> int:
+        return sum(s.steps for s in self.stages)
+
+    def uses(self, term: str) -> bool:
+        """Whether any stage evaluates ``term`` (weight > 0)."""
+        return any(term in s.active_terms() for s in self.stages)
+
+    def check(self) -> None:
+        """Refuse settings no fit can use, naming the field."""
+        if not self.stages:
+            raise InputError("stages: expected at least one stage")
+        for i, stage in enumerate(self.stages):
+            where = f"stages.{i}"
+            if not isinstance(stage.steps, int) or stage.steps < 0:
+                raise InputError(f"{where}.steps: expected an integer >= 0, got {stage.steps!r}")
+            if not float(stage.lr) > 0:
+                raise InputError(f"{where}.lr: expected a positive learning rate, got {stage.lr!r}")
+            bad = sorted(set(stage.groups) - set(GROUP_NAMES))
+            if bad or not stage.groups:
+                raise InputError(f"{where}.groups: expected names among {GROUP_NAMES}, got {list(stage.groups)}")
+            unknown = sorted(set(stage.terms) - set(TERM_NAMES))
+            if unknown:
+                raise InputError(f"{where}.terms: unknown terms {unknown} (expected names among {sorted(TERM_NAMES)})")
+            negative = {k: w for k, w in stage.terms.items() if not float(w) >= 0}
+            if negative:
+                raise InputError(f"{where}.terms: expected weights >= 0, got {negative}")
+        if self.overlap < 0:
+            raise InputError(f"overlap: expected >= 0 frames, got {self.overlap}")
+        if self.parametrization not in ("camera", "world"):
+            raise InputError(f"parametrization: expected 'camera' or 'world', got {self.parametrization!r}")
+        if self.sds.variant not in ("coin", "vanilla"):
+            raise InputError(f"sds.variant: expected 'coin' or 'vanilla', got {self.sds.variant!r}")
+        if self.sds.ddim_steps < 1 or self.init.steps < 1:
+            raise InputError(f"sds.ddim_steps, init.steps: expected >= 1, got {self.sds.ddim_steps}, {self.init.steps}")
+        if self.init.sampling not in ("ddim", "ddpm"):
+            raise InputError(f"init.sampling: expected 'ddim' or 'ddpm', got {self.init.sampling!r}")
+        if self.device not in ("cpu", "cuda") and not str(self.device).startswith("cuda:"):
+            raise InputError(f"device: expected 'cpu' or 'cuda', got {self.device!r}")
+        if self.checkpoint_every < 0:
+            raise InputError(f"checkpoint_every: expected >= 0, got {self.checkpoint_every}")
+        if not float(self.min_camera_parallax) >= 0:
+            raise InputError(f"min_camera_parallax: expected >= 0 (a fraction of the distance), got {self.min_camera_parallax}")
+        if not 0 < self.hsr.init_tolerance < 1:
+            raise InputError(f"hsr.init_tolerance: expected a fraction in (0, 1), got {self.hsr.init_tolerance}")
+
+    def fingerprint(self) -> dict:
+        """What must match for a checkpoint to be resumed: everything but the device, the
+        checkpoint cadence and the CUDA-graph switch (they change how, not what, is computed)."""
+        from coin_warp.config import to_data
+
+        data = to_data(self)
+        for key in ("device", "checkpoint_every"):
+            data.pop(key)
+        data["sds"].pop("cuda_graphs")
+        return data
+
+
+__all__ = [
+    "DEFAULT_WEIGHTS",
+    "GROUP_NAMES",
+    "TERM_NAMES",
+    "BodyTermsConfig",
+    "FitConfig",
+    "HSRConfig",
+    "InitConfig",
+    "SDSConfig",
+    "Stage",
+    "paper_stages",
+]

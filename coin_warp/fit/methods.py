@@ -1,0 +1,90 @@
+"""The rows of the paper's tables as fit methods: each a named FitConfig, not a fork of the fitter.
+
+| method                          | what it is (paper)                                              |
+|---------------------------------|------------------------------------------------------------------|
+| ``init``                        | the lifted HybrIK + SLAM motion, no optimisation (Tab. 1's first row) |
+| ``no-prior``                    | the data terms alone: no score distillation                      |
+| ``vanilla-sds``                 | Eq. 3: one denoiser call from t, no control, no inpainting        |
+| ``coin-no-controlled-sampling`` | COIN-SDS with the backbone alone (no control branch)              |
+| ``coin-no-dynamic-control``     | the control fixed to the initial motion instead of c = H           |
+| ``coin-no-soft-inpainting``     | no blending of the observations into x0                           |
+| ``coin-no-hsr``                 | no L_HSR: not in the loss and not in the initial scale            |
+| ``coin``                        | the full method                                                   |
+
+The guided-sampling and noise-optimisation baselines of Sec. 4.3 change the optimiser, not
+the objective; they are not methods here yet (docs/fit.md).
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+from coin_warp.fit.config import FitConfig
+from coin_warp.validate import InputError
+
+
+def _without(config: FitConfig, *terms: str) -> FitConfig:
+    stages = [replace(s, terms={k: w for k, w in s.terms.items() if k not in terms}) for s in config.stages]
+    return replace(config, stages=stages)
+
+
+def _init(c: FitConfig) -> FitConfig:
+    return c.with_steps(0)
+
+
+def _no_prior(c: FitConfig) -> FitConfig:
+    return _without(c, "coin_sds")
+
+
+def _vanilla(c: FitConfig) -> FitConfig:
+    return replace(c, sds=replace(c.sds, variant="vanilla"))
+
+
+def _no_control(c: FitConfig) -> FitConfig:
+    return replace(c, sds=replace(c.sds, use_control=False))
+
+
+def _no_dynamic(c: FitConfig) -> FitConfig:
+    return replace(c, sds=replace(c.sds, dynamic_control=False))
+
+
+def _no_inpainting(c: FitConfig) -> FitConfig:
+    return replace(c, sds=replace(c.sds, soft_inpainting=False))
+
+
+def _no_hsr(c: FitConfig) -> FitConfig:
+    return replace(_without(c, "hsr"), hsr=replace(c.hsr, init_scale=False))
+
+
+METHODS = {
+    "init": _init,
+    "no-prior": _no_prior,
+    "vanilla-sds": _vanilla,
+    "coin-no-controlled-sampling": _no_control,
+    "coin-no-dynamic-control": _no_dynamic,
+    "coin-no-soft-inpainting": _no_inpainting,
+    "coin-no-hsr": _no_hsr,
+    "coin": lambda c: c,
+}
+
+
+def method_config(name: str, base: FitConfig | None = None) -> FitConfig:
+    """The FitConfig of method ``name``, built on ``base`` (default: FitConfig())."""
+    if name not in METHODS:
+        raise InputError(f"method: expected one of {sorted(METHODS)}, got {name!r}")
+    config = METHODS[name](base if base is not None else FitConfig())
+    return replace(config, method=name)
+
+
+def parse_methods(text: str) -> list[str]:
+    """``"coin,init"`` -> ["coin", "init"], each checked."""
+    names = [n.strip() for n in str(text).split(",") if n.strip()]
+    if not names:
+        raise InputError("--methods: expected a comma-separated list of methods, got none")
+    for name in names:
+        if name not in METHODS:
+            raise InputError(f"--methods: {name!r} is not a method (expected among {sorted(METHODS)})")
+    return names
+
+
+__all__ = ["METHODS", "method_config", "parse_methods"]
