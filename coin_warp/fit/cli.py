@@ -89,8 +89,8 @@ def fit_and_write(obs, out_dir, config, *, prior=None, body=None, resume=False, 
     """Fit ``obs`` into ``out_dir``: result.npz, losses.png (and the fitter's checkpoints) and,
     given a synthetic sequence's ground truth, metrics.json.  Returns (result, metrics or None).
     The ground truth is checked against the observations before any step is taken."""
+    from coin_warp.eval import evaluate
     from coin_warp.fit.fitter import fit
-    from coin_warp.fit.metrics import fit_metrics
 
     out_dir = os.fspath(out_dir)
     if truth is not None and truth.joints.shape[0] != obs.num_frames:
@@ -100,10 +100,7 @@ def fit_and_write(obs, out_dir, config, *, prior=None, body=None, resume=False, 
     plot_losses(result.history, os.path.join(out_dir, "losses.png"))
     if truth is None:
         return result, None
-    metrics = {
-        "init": fit_metrics(result.init["joints"], result.init["cam_to_world"], result.init["scale"], truth),
-        "result": fit_metrics(result.joints, result.cam_to_world, result.scale, truth),
-    }
+    metrics = {"init": evaluate(result.init, truth), "result": evaluate(result, truth)}  # coin_warp.eval's keys
     with open(os.path.join(out_dir, "metrics.json"), "w") as f:
         json.dump(metrics, f, indent=1)
     return result, metrics
@@ -124,9 +121,9 @@ def run(args) -> int:
     result, metrics = fit_and_write(obs, args.out, config, prior=prior, resume=args.resume, truth=truth)
     print(f"wrote {os.path.join(args.out, 'result.npz')} and losses.png; scale s = {result.scale:.4f}")
     if metrics is not None:
-        print(f"{'metric':<14}{'init':>10}{'result':>10}")
+        print(f"{'metric':<28}{'init':>10}{'result':>10}")
         for name in metrics["init"]:
-            print(f"{name:<14}{metrics['init'][name]:>10.4f}{metrics['result'][name]:>10.4f}")
+            print(f"{name:<28}{metrics['init'][name]:>10.2f}{metrics['result'][name]:>10.2f}")
     return 0
 
 

@@ -123,15 +123,15 @@ def write_summary(rows: list[dict], out: Path) -> None:
 
 
 def print_summary(rows: list[dict]) -> None:
-    metrics = ("wa_mpjpe_m", "w_mpjpe_m", "camera_ate_m", "scale_error")
-    print(f"{'sequence':<28}{'status':<13}{'seconds':>9}" + "".join(f"{m:>14}" for m in metrics))
+    metrics = ("wa_mpjpe_mm", "w_mpjpe_mm", "camera_ate_mm", "scale_error_percent")  # coin_warp.eval's keys
+    print(f"{'sequence':<28}{'status':<13}{'seconds':>9}" + "".join(f"{m:>21}" for m in metrics))
     for row in rows:
-        values = "".join(f"{row[m]:>14.4f}" if m in row else f"{'-':>14}" for m in metrics)
+        values = "".join(f"{row[m]:>21.2f}" if m in row else f"{'-':>21}" for m in metrics)
         seconds = f"{row['seconds']:>9.1f}" if "seconds" in row else f"{'-':>9}"
         print(f"{row['sequence']:<28}{row['status']:<13}{seconds}{values}")
         if row["status"] == "failed":
             print(f"    {row['error']}")
     scored = [r for r in rows if all(m in r for m in metrics)]
     if len(scored) > 1:
-        means = "".join(f"{sum(r[m] for r in scored) / len(scored):>14.4f}" for m in metrics)
+        means = "".join(f"{sum(r[m] for r in scored) / len(scored):>21.2f}" for m in metrics)
         print(f"{f'mean of {len(scored)}':<28}{'':<13}{'':>9}{means}")

@@ -19,6 +19,9 @@ def test_fit_command_writes_result_and_metrics(tmp_path, capsys):
         assert (out / name).is_file(), name
     metrics = json.loads((out / "metrics.json").read_text())
     assert set(metrics) == {"init", "result"} and metrics["init"].keys() == metrics["result"].keys()
+    from coin_warp.eval import METRIC_LABELS
+
+    assert list(metrics["result"]) == list(METRIC_LABELS)  # every metric of coin_warp.eval, in its units
     assert "scale" in capsys.readouterr().out
     assert main(args[:-4] + ["--steps", "-1"]) != 0  # the CLI reports the InputError and fails
     assert "--steps: expected >= 0" in capsys.readouterr().err
@@ -57,13 +60,13 @@ def test_fit_dataset_fits_every_sequence_records_failures_and_resumes(tmp_path, 
     for name in ("walk", "set2/turn"):
         assert rows[name]["status"] == "fitted" and rows[name]["frames"] == 40
         assert (out / name / "result.npz").is_file() and (out / name / "metrics.json").is_file()
-        assert rows[name]["wa_mpjpe_m"] > 0  # the ground truth beside the bundle was used
+        assert rows[name]["wa_mpjpe_mm"] > 0  # the ground truth beside the bundle was used
     assert (out / "summary.csv").read_text().splitlines()[0].startswith("sequence,")
     assert "set2/turn" in capsys.readouterr().out
     # run again: finished sequences are not fitted twice
     assert main(args) == 1
     rows = {r["sequence"]: r for r in json.loads((out / "summary.json").read_text())}
-    assert rows["walk"]["status"] == "done before" and rows["walk"]["wa_mpjpe_m"] > 0
+    assert rows["walk"]["status"] == "done before" and rows["walk"]["wa_mpjpe_mm"] > 0
     assert main(["fit-dataset", str(tmp_path / "empty"), "--out", str(out)]) != 0
     assert "dataset folder not found" in capsys.readouterr().err
 

@@ -1,4 +1,4 @@
-"""The fitter: variables and cameras, init, a short three-stage fit, resume, metrics, bad input."""
+"""The fitter: variables and cameras, init, a short three-stage fit, resume, bad input (its metrics: tests/eval)."""
 import numpy as np
 import pytest
 import torch
@@ -6,9 +6,7 @@ import torch
 from coin_warp.data.synth.world import SequenceSpec, synthesize
 from coin_warp.fit import init as fit_init
 from coin_warp.fit.fitter import FitConfig, FitResult, fit
-from coin_warp.fit.metrics import camera_ate, umeyama, w_mpjpe, wa_mpjpe
 from coin_warp.fit.windows import plan_windows
-from coin_warp.geometry.rotations import axis_angle_to_matrix
 from coin_warp.validate import InputError
 
 
@@ -202,27 +200,6 @@ def test_bad_inputs_name_the_field(sequence, body, prior):
 
     with pytest.raises(InputError, match="valid"):
         fit(replace(obs, valid=np.zeros(obs.num_frames, bool)), small_config(), prior=prior, body=body)
-
-
-def test_umeyama_recovers_a_similarity_and_metrics_vanish_on_the_truth():
-    rng = np.random.default_rng(0)
-    x = rng.normal(size=(50, 3))
-    R = axis_angle_to_matrix(torch.tensor([0.3, -1.0, 0.5], dtype=torch.float64)).numpy()
-    y = 2.5 * x @ R.T + [1.0, -2.0, 0.5]
-    c, R_est, t = umeyama(x, y)
-    assert abs(c - 2.5) < 1e-9 and np.allclose(R_est, R) and np.allclose(t, [1.0, -2.0, 0.5])
-    joints = rng.normal(size=(20, 24, 3))
-    moved = joints @ R.T + [3.0, 0.0, 1.0]
-    assert w_mpjpe(moved, joints) < 1e-9 and wa_mpjpe(2 * moved, joints) < 1e-9
-    drifted = moved.copy()
-    drifted[1:] += [0.0, 0.1, 0.0]  # frame 0 aligns exactly; the other 19 are 0.1 m off
-    assert w_mpjpe(drifted, moved) == pytest.approx(0.1 * 19 / 20)
-    cams = np.tile(np.eye(4), (20, 1, 1))
-    cams[:, :3, 3] = rng.normal(size=(20, 3))
-    scaled = cams.copy()
-    scaled[:, :3, 3] *= 0.3
-    assert camera_ate(scaled, cams) < 1e-9 and camera_ate(scaled + 0.0, cams[::-1].copy()) > 0.1
-
 
 
 def test_a_prior_on_another_device_is_refused(sequence, body, prior):
