@@ -7,8 +7,8 @@ from coin_warp.eval.metrics import METRIC_LABELS, evaluate
 __all__ = ["METRIC_LABELS", "evaluate", "write_tables"]
 
 
-def write_tables(rows, out_dir):
-    """See coin_warp.eval.tables.write_tables (imported on use: it draws with matplotlib)."""
+def write_tables(rows, out_dir, *, charts: bool = True):
+    """The paper's tables of per-(sequence, method) metric rows: coin_warp.eval.tables.write_tables."""
     from coin_warp.eval.tables import write_tables as write
 
-    return write(rows, out_dir)
+    return write(rows, out_dir, charts=charts)
