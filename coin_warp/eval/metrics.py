@@ -73,7 +73,7 @@ METRIC_LABELS = {
 def _joints_pair(pred, gt, *, min_frames: int = 1) -> tuple[np.ndarray, np.ndarray]:
     pred, gt = np.asarray(pred, np.float64), np.asarray(gt, np.float64)
     if gt.ndim != 3 or gt.shape[-1] != 3 or pred.shape != gt.shape:
-        raise InputError(f"joints: expected the estimate and the truth as two (T, J, 3) arrays of one shape, got {pred.shape} and {gt.shape}")
+        raise InputError(f"joints: expected the estimate and the truth as (T, J, 3) arrays of one shape, got {pred.shape} and {gt.shape}")
     if len(gt) < min_frames:
         raise InputError(f"joints: expected at least {min_frames} frames, got {len(gt)}")
     if not (np.isfinite(pred).all() and np.isfinite(gt).all()):
@@ -84,7 +84,7 @@ def _joints_pair(pred, gt, *, min_frames: int = 1) -> tuple[np.ndarray, np.ndarr
 def _cameras_pair(pred, gt, *, min_frames: int = 1) -> tuple[np.ndarray, np.ndarray]:
     pred, gt = np.asarray(pred, np.float64), np.asarray(gt, np.float64)
     if gt.ndim != 3 or gt.shape[1:] != (4, 4) or pred.shape != gt.shape:
-        raise InputError(f"cam_to_world: expected the estimate and the truth as two (T, 4, 4) arrays of one shape, got {pred.shape} and {gt.shape}")
+        raise InputError(f"cam_to_world: expected the estimate and the truth as (T, 4, 4) arrays, got {pred.shape} and {gt.shape}")
     if len(gt) < min_frames:
         raise InputError(f"cam_to_world: expected at least {min_frames} frames, got {len(gt)}")
     return pred[:, :3, 3], gt[:, :3, 3]

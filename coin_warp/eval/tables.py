@@ -108,9 +108,8 @@ def _mean_cell(stats: dict, key: str, sequences: int, best: bool) -> str:
 
 def _markdown(rows: list[dict], summary: dict) -> str:
     methods, sequences = list(summary), list(dict.fromkeys(r["sequence"] for r in rows))
-    lines = [f"# Evaluation: {len(methods)} methods on {len(sequences)} sequences", "",
-             "Means over sequences ± sample standard deviation; lowest mean in bold; '-': missing. "
-             "Definitions: docs/eval.md.", ""]  # fmt: skip
+    legend = "Means over sequences ± sample standard deviation; lowest mean in bold; '-': missing. Definitions: docs/eval.md."
+    lines = [f"# Evaluation: {len(methods)} methods on {len(sequences)} sequences", "", legend, ""]
     for title, keys in TABLES.values():
         lines += [f"## {title}", "", "| method | " + " | ".join(METRIC_LABELS[k] for k in keys) + " |",
                   "|---|" + "---:|" * len(keys)]  # fmt: skip

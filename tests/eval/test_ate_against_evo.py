@@ -8,7 +8,7 @@ from eval_cases import camera_path, similarity
 from coin_warp.eval.metrics import camera_ate, camera_ate_s
 
 evo_trajectory = pytest.importorskip("evo.core.trajectory", reason="evo (the test extra) is not installed")
-from evo.core import metrics as evo_metrics  # noqa: E402
+evo_metrics = pytest.importorskip("evo.core.metrics")
 
 
 def evo_ate_mm(est: np.ndarray, ref: np.ndarray, *, correct_scale: bool) -> float:

@@ -70,7 +70,8 @@ def test_csv_and_json_hold_the_same_numbers(tmp_path):
     summary = json.loads((tmp_path / "tables.json").read_text())
     assert summary["methods"] == ["init", "coin"] and summary["sequences"] == ["seq0", "seq1", "seq2"]
     coin = [r["w_mpjpe_mm"] for r in rows if r["method"] == "coin"]
-    assert summary["summary"]["coin"]["w_mpjpe_mm"] == {"mean": pytest.approx(np.mean(coin)), "std": pytest.approx(np.std(coin, ddof=1)), "n": 3}
+    expected = {"mean": pytest.approx(np.mean(coin)), "std": pytest.approx(np.std(coin, ddof=1)), "n": 3}
+    assert summary["summary"]["coin"]["w_mpjpe_mm"] == expected
     assert summary["summary"]["init"]["foot_skating_mm_per_frame"] == {"mean": None, "std": None, "n": 0}
     with open(tmp_path / "human_means.csv") as f:
         means = {r["method"]: r for r in csv.DictReader(f)}
