@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 
 from coin_warp.validate import InputError
@@ -101,8 +102,9 @@ def fit_and_write(obs, out_dir, config, *, prior=None, body=None, resume=False, 
     if truth is None:
         return result, None
     metrics = {"init": evaluate(result.init, truth), "result": evaluate(result, truth)}  # coin_warp.eval's keys
+    strict = {part: {k: (None if math.isnan(v) else v) for k, v in values.items()} for part, values in metrics.items()}
     with open(os.path.join(out_dir, "metrics.json"), "w") as f:
-        json.dump(metrics, f, indent=1)
+        json.dump(strict, f, indent=1, allow_nan=False)  # an undefined metric (NaN) is null
     return result, metrics
 
 
