@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 
 from coin_warp.validate import InputError
@@ -129,8 +130,8 @@ def fit_and_write(
     """Fit ``obs`` into ``out_dir``: result.npz, losses.png (and the fitter's checkpoints) and,
     given a synthetic sequence's ground truth, metrics.json.  Returns (result, metrics or None).
     The ground truth is checked against the observations before any step is taken."""
+    from coin_warp.eval import evaluate
     from coin_warp.fit.fitter import fit
-    from coin_warp.fit.metrics import fit_metrics
 
     out_dir = os.fspath(out_dir)
     if truth is not None and truth.joints.shape[0] != obs.num_frames:
@@ -143,12 +144,10 @@ def fit_and_write(
     plot_losses(result.history, os.path.join(out_dir, "losses.png"))
     if truth is None:
         return result, None
-    metrics = {
-        "init": fit_metrics(result.init["joints"], result.init["cam_to_world"], result.init["scale"], truth),
-        "result": fit_metrics(result.joints, result.cam_to_world, result.scale, truth),
-    }
+    metrics = {"init": evaluate(result.init, truth), "result": evaluate(result, truth)}  # coin_warp.eval's keys
+    strict = {part: {k: (None if math.isnan(v) else v) for k, v in values.items()} for part, values in metrics.items()}
     with open(os.path.join(out_dir, "metrics.json"), "w") as f:
-        json.dump(metrics, f, indent=1)
+        json.dump(strict, f, indent=1, allow_nan=False)  # an undefined metric (NaN) is null
     return result, metrics
 
 
@@ -170,9 +169,9 @@ def run(args) -> int:
     )  # fmt: skip
     print(f"wrote {os.path.join(args.out, 'result.npz')} and losses.png; scale s = {result.scale:.4f}")
     if metrics is not None:
-        print(f"{'metric':<14}{'init':>10}{'result':>10}")
+        print(f"{'metric':<28}{'init':>10}{'result':>10}")
         for name in metrics["init"]:
-            print(f"{name:<14}{metrics['init'][name]:>10.4f}{metrics['result'][name]:>10.4f}")
+            print(f"{name:<28}{metrics['init'][name]:>10.2f}{metrics['result'][name]:>10.2f}")
     return 0
 
 
