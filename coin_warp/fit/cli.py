@@ -1,6 +1,7 @@
 """``coin-warp fit OBS.npz --out DIR``: run the three-stage fitter on one observations bundle;
 ``coin-warp fit-dataset ROOT --out DIR``: on every bundle below a folder (coin_warp.fit.dataset);
-``coin-warp export RESULT.npz --out DIR``: its motion, cameras, meshes and video (coin_warp.fit.export)."""
+``coin-warp export RESULT.npz --out DIR``: its motion, cameras, meshes, video, glTF and Rerun recording
+(coin_warp.export)."""
 from __future__ import annotations
 
 import json
@@ -24,20 +25,26 @@ def register(sub) -> None:
     _add_fit_options(many)
     many.set_defaults(run=run_dataset)
 
-    export = sub.add_parser("export", help="write a fit's SMPL motion, TUM cameras, meshes and a video (coin_warp.fit.export)")
+    export = sub.add_parser("export", help="write a fit's SMPL motion, TUM cameras, meshes, video, glTF, Rerun recording (coin_warp.export)")
     export.add_argument("result", help="a fit's result.npz")
-    export.add_argument("--out", required=True, help="folder for smpl_world.npz, cameras_world.tum, meshes/, motion.mp4/.png")
-    export.add_argument("--fps", type=float, default=30.0, help="frame rate of the video (timestamps, video)")
+    export.add_argument("--out", required=True, help="folder for smpl_world.npz, cameras_world.tum and the outputs asked for")
+    export.add_argument("--fps", type=float, help="frame rate of timestamps, videos and animations (default: the observations', else 30)")
+    export.add_argument("--observations", metavar="OBS.npz", help="the fit's observations: camera intrinsics, 2D keypoints, video, scene points")
+    export.add_argument("--body", help="an SMPL model file for the meshes and the glTF (default: the built-in body)")
     export.add_argument("--meshes", type=int, default=0, metavar="EVERY", help="an OBJ mesh of every EVERY-th frame (0: none)")
-    export.add_argument("--body", help="an SMPL model file for the meshes (default: the built-in body)")
     export.add_argument("--no-video", action="store_true", help="skip motion.mp4 and motion.png")
+    export.add_argument("--gltf", action="store_true", help="motion.glb: the animated, skinned body, ground and camera (Blender, ...)")
+    export.add_argument("--rerun", action="store_true", help="motion.rrd: a Rerun recording (needs rerun-sdk: pip install 'coin-warp[viz]')")
     export.set_defaults(run=run_export)
 
 
 def run_export(args) -> int:
-    from coin_warp.fit.export import export_result
+    from coin_warp.export import export_result
 
-    written = export_result(args.result, args.out, fps=args.fps, mesh_every=args.meshes, body_path=args.body, video=not args.no_video)
+    written = export_result(
+        args.result, args.out, fps=args.fps, mesh_every=args.meshes, body_path=args.body,
+        observations_path=args.observations, video=not args.no_video, gltf=args.gltf, rerun=args.rerun,
+    )  # fmt: skip
     meshes = sum(1 for p in written if p.suffix == ".obj")
     others = [p.name for p in written if p.suffix != ".obj"]
     print(f"wrote {', '.join(others)}" + (f" and {meshes} meshes" if meshes else "") + f" to {args.out}")

@@ -5,39 +5,9 @@ import torch
 
 from coin_warp.cli import main
 from coin_warp.data.adapters.trajectory import read_tum
-from coin_warp.fit.export import export_result
+from coin_warp.export import export_result
 from coin_warp.fit.fitter import FitResult
-from coin_warp.geometry.rotations import axis_angle_to_matrix
 from coin_warp.validate import InputError
-
-
-@pytest.fixture(scope="module")
-def result_path(tmp_path_factory, body):
-    """A 12-frame walk-like FitResult with cameras circling the person."""
-    T = 12
-    rng = np.random.default_rng(0)
-    go = np.stack([np.zeros(T), np.linspace(0, 0.6, T), np.zeros(T)], 1).astype(np.float32)
-    pose = (0.2 * rng.standard_normal((T, 23, 3))).astype(np.float32)
-    transl = np.stack([np.linspace(0, 1.2, T), np.full(T, 0.95), np.zeros(T)], 1).astype(np.float32)
-    betas = (0.5 * rng.standard_normal(10)).astype(np.float32)
-    with torch.no_grad():
-        joints = body(torch.as_tensor(betas)[None], torch.as_tensor(go), torch.as_tensor(pose), torch.as_tensor(transl), vertices=False).joints.numpy()
-    cams = np.tile(np.eye(4, dtype=np.float32), (T, 1, 1))
-    cams[:, :3, :3] = axis_angle_to_matrix(torch.as_tensor(np.stack([np.zeros(T), np.linspace(3.0, 3.4, T), np.zeros(T)], 1))).numpy()
-    cams[:, :3, 3] = np.stack([np.linspace(0, 1, T), np.full(T, 1.5), np.full(T, 4.0)], 1)
-    result = FitResult(go, pose, transl, (rng.random((T, 4)) > 0.5).astype(np.float32), betas, joints, cams, 2.0,
-                       np.eye(3, dtype=np.float32), 0.1, {"stage1": [{"total": 1.0}]},
-                       {"joints": joints, "cam_to_world": cams, "scale": np.float64(1.9)})  # fmt: skip
-    path = tmp_path_factory.mktemp("fit") / "result.npz"
-    result.save(path)
-    return path
-
-
-@pytest.fixture(scope="module")
-def body():
-    from coin_warp.body import load_body_model
-
-    return load_body_model()
 
 
 def test_export_writes_motion_cameras_meshes_and_pictures(result_path, body, tmp_path):
