@@ -32,6 +32,8 @@ class ExportInputs:
         body_path: the SMPL file the meshes are posed with, or None for the built-in body.
         observations: the fit's ``Observations`` (intrinsics, image size, 2D keypoints, video,
             scene points), or None.
+        body_model: the ``BodyModel`` of ``body_path`` (SMPL's 6890 vertices).
+        observations_path: where the observations were read from, or None.
     """
 
     result: object
@@ -40,6 +42,7 @@ class ExportInputs:
     body_path: str | None
     observations: object | None
     body_model: object
+    observations_path: Path | None = None
 
     @property
     def num_frames(self) -> int:
@@ -97,6 +100,7 @@ def prepare_inputs(
     return ExportInputs(
         result=result, result_path=Path(result_path), fps=float(fps),
         body_path=None if body_path is None else os.fspath(body_path), observations=observations, body_model=body,
+        observations_path=None if observations_path is None else Path(observations_path),
     )  # fmt: skip
 
 
@@ -188,3 +192,43 @@ def check_out_dir(out_dir: str | os.PathLike) -> None:
             pass
     except OSError as error:
         raise InputError(f"--out: cannot write into {existing} ({error.strerror or error})") from None
+
+
+def video_file(inputs: ExportInputs) -> Path | None:
+    """The observations' video, or None where they name none.  A relative ``video_path`` is
+    taken from the current folder, else from the observations file's folder."""
+    obs = inputs.observations
+    if obs is None or not obs.video_path:
+        return None
+    path = Path(obs.video_path)
+    if not path.is_absolute() and not path.exists() and inputs.observations_path is not None:
+        path = inputs.observations_path.parent / path
+    return path
+
+
+def check_video(inputs: ExportInputs) -> None:
+    """Raise InputError unless the observations' video (if they name one) can be read and has
+    their frame count and image size."""
+    import cv2
+
+    path = video_file(inputs)
+    if path is None:
+        return
+    if not path.is_file():
+        raise InputError(f"video_path: the observations name the video {path}, which does not exist")
+    capture = cv2.VideoCapture(str(path))
+    try:
+        if not capture.isOpened():
+            raise InputError(f"video_path: OpenCV cannot read {path} as a video")
+        frames = int(capture.get(cv2.CAP_PROP_FRAME_COUNT))
+        size = (int(capture.get(cv2.CAP_PROP_FRAME_WIDTH)), int(capture.get(cv2.CAP_PROP_FRAME_HEIGHT)))
+        ok, _ = capture.read()
+    finally:
+        capture.release()
+    if not ok:
+        raise InputError(f"video_path: {path} holds no readable frame")
+    want_size = tuple(int(v) for v in inputs.observations.image_size)
+    if size != want_size:
+        raise InputError(f"video_path: {path} has frames of {size[0]} x {size[1]} px, the observations' image_size is {want_size[0]} x {want_size[1]}")
+    if frames != inputs.num_frames:
+        raise InputError(f"video_path: {path} has {frames} frames, the observations have {inputs.num_frames}")
