@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import os
 import tempfile
+import zipfile
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -127,7 +129,7 @@ def load_result(path: str | os.PathLike):
         raise FileNotFoundError(f"fit result not found: {path}")
     try:
         result = FitResult.load(path)
-    except (KeyError, TypeError, ValueError, OSError, EOFError) as error:
+    except (KeyError, TypeError, ValueError, OSError, EOFError, zipfile.BadZipFile, zlib.error) as error:
         raise InputError(f"{path}: not a coin-warp fit result, or an incomplete one ({type(error).__name__}: {error})") from None
     body_pose = np.asarray(result.body_pose)
     if body_pose.ndim == 2 and body_pose.shape[1] == 3 * skeleton.NUM_BODY_JOINTS:

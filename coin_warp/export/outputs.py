@@ -14,10 +14,10 @@ from __future__ import annotations
 
 import importlib
 import os
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
-from typing import Callable
 
 from coin_warp.export.inputs import ExportInputs, prepare_inputs
 from coin_warp.export.staging import final_paths, staged_folder
@@ -52,7 +52,7 @@ OUTPUTS: dict[str, Output] = {
         "coin_warp.export.recording:write_recording", "--rerun",
         (("rerun", "pip install 'coin-warp[viz]' (or: pip install rerun-sdk)"),),
         check="coin_warp.export.recording:check_recording",
-    ),  # fmt: skip
+    ),
 }
 
 

@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import pytest
-
 from export_helpers import make_result, observation_fields
 
 

@@ -183,7 +183,7 @@ def test_blender_imports_the_gltf(result_path, body, tmp_path):
     run = subprocess.run(
         ["blender", "-b", "--factory-startup", "--python", str(script), "--",
          str(tmp_path / "motion.glb"), str(int(FPS)), json.dumps(list(CHECK_FRAMES))],
-        capture_output=True, text=True, timeout=300,
+        capture_output=True, text=True, timeout=300, check=False,
     )  # fmt: skip
     lines = [line for line in run.stdout.splitlines() if line.startswith("RESULT")]
     assert lines, f"Blender failed (exit {run.returncode}):\n{run.stdout[-3000:]}\n{run.stderr[-3000:]}"

@@ -7,13 +7,12 @@ import sys
 import numpy as np
 import pytest
 import torch
+from export_helpers import T, observation_fields
 
 from coin_warp.export import export_result
 from coin_warp.export.recording import ENTITIES
 from coin_warp.fit.fitter import FitResult
 from coin_warp.validate import InputError
-
-from export_helpers import T, observation_fields
 
 
 def read_recording(path) -> dict[str, list]:
