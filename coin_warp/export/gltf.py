@@ -25,8 +25,9 @@ project's cameras are OpenCV's (x right, y down, z forward): the camera node's r
 
 Not representable in plain glTF skinning: SMPL's pose-dependent blend shapes (pose
 correctives), so the glTF mesh is linear blend skinning of the shaped rest mesh; the joints
-are exact, the surface differs from SMPL's near bent joints by the correctives (millimetres
-to about two centimetres).
+are exact, the surface differs from the fit's near bent joints by the correctives (for the
+built-in body at most 3.2 mm, median 0.2 mm, on the tests' poses; official SMPL's are
+larger).
 """
 from __future__ import annotations
 
