@@ -79,7 +79,8 @@ def prepare_inputs(
     Args:
         result_path: a fit's ``result.npz``.
         out_dir: the folder the files go to (made if missing; must not be a file).
-        fps: frame rate [1/s]; None takes the observations' (else 30).
+        fps: frame rate [1/s]; None takes the result's if it records one, else the
+            observations' (else 30).
         body_path: an SMPL model file, or None for the built-in body.
         observations_path: the fit's observations ``.npz``, or None.
 
@@ -93,14 +94,18 @@ def prepare_inputs(
     observations = None
     if observations_path is not None:
         observations = _load_observations(observations_path, T)
-    if fps is None:
-        fps = float(observations.fps) if observations is not None else DEFAULT_FPS
-    if not (isinstance(fps, (int, float)) and np.isfinite(fps) and fps > 0):
-        raise InputError(f"fps: expected a positive frame rate [1/s], got {fps}")
+    if fps is None:  # a result that records its frame rate says it best, else its observations
+        fps = getattr(result, "fps", None) or (observations.fps if observations is not None else DEFAULT_FPS)
+    try:
+        rate = float(fps)
+    except (TypeError, ValueError):
+        rate = float("nan")
+    if not (np.isfinite(rate) and rate > 0):
+        raise InputError(f"fps: expected a positive frame rate [1/s], got {fps!r}")
     body = _load_body(body_path)
     check_out_dir(out_dir)
     return ExportInputs(
-        result=result, result_path=Path(result_path), fps=float(fps),
+        result=result, result_path=Path(result_path), fps=rate,
         body_path=None if body_path is None else os.fspath(body_path), observations=observations, body_model=body,
         observations_path=None if observations_path is None else Path(observations_path),
     )  # fmt: skip

@@ -124,7 +124,7 @@ def write_recording(inputs, folder: Path, *, chunk: int = 64) -> list[Path]:
 
     path = folder / RERUN_FILE
     result, T, obs = inputs.result, inputs.num_frames, inputs.observations
-    rec = rr.RecordingStream(APPLICATION_ID, recording_id=f"coin-warp-{inputs.result_path.stem}")
+    rec = rr.RecordingStream(APPLICATION_ID)  # a fresh recording id: the viewer would merge equal ones
     rec.save(path)
     faces = inputs.body_model.faces.cpu().numpy().astype(np.uint32)
     parents = inputs.body_model.parents.cpu().numpy()

@@ -145,6 +145,27 @@ def test_gltf_without_observations_uses_the_default_camera(result_path, tmp_path
     np.testing.assert_allclose(times[1], 1 / 30.0, rtol=1e-6)
 
 
+def test_gltf_poses_the_users_body_file(result_path, builtin_data, tmp_path):
+    import dataclasses
+
+    from coin_warp.body import load_body_model
+    from coin_warp.body.files import body_arrays
+
+    # an SMPL-format file other than the built-in body: the same topology, 5 % larger
+    larger = dataclasses.replace(builtin_data, v_template=1.05 * builtin_data.v_template, name="larger")
+    np.savez(tmp_path / "larger.npz", **body_arrays(larger))
+    export_result(result_path, tmp_path / "out", body_path=tmp_path / "larger.npz", video=False, gltf=True)
+    gltf = pygltflib.GLTF2().load(str(tmp_path / "out" / "motion.glb"))
+    body = load_body_model(tmp_path / "larger.npz")
+    result = FitResult.load(result_path)
+    positions = read_accessor(gltf, gltf.meshes[0].primitives[0].attributes.POSITION)
+    with torch.no_grad():
+        rest = body(torch.as_tensor(result.betas)[None], torch.zeros(1, 3), torch.zeros(1, 69)).vertices[0].numpy()
+    np.testing.assert_allclose(positions, rest, atol=1e-5)
+    ours = our_pose(body, result, [5]).joints[0].numpy()
+    np.testing.assert_allclose(world_matrices(gltf, 5)[gltf.skins[0].joints, :3, 3], ours, atol=1e-3)
+
+
 def test_top4_weights():
     weights = np.array([[0.5, 0.2, 0.1, 0.1, 0.06, 0.04] + [0.0] * 18, [0.0] * 23 + [1.0]])
     joints, kept = skin_weights_top4(weights)

@@ -79,6 +79,10 @@ def test_recording_entities_frames_and_values(result_path, video_observations, b
     assert frames.tolist() == list(range(T)) and len(keypoints[0]) == 17
     frames, contacts = column(entities["/world/body/contacts"], "Points3D:positions")
     assert [len(c) for c in contacts] == (result.contacts > 0.5).sum(1).tolist()
+    # the SLAM points in the world frame: X_world = R0 (s X_slam) + h0 up (R0 = I, s = 2, h0 = 0.1 here)
+    (static,) = [c for c in entities["/world/scene_points"] if c.is_static]
+    points = np.asarray(static.to_record_batch().column("Points3D:positions").to_pylist()[0])
+    np.testing.assert_allclose(points, 2.0 * observation_fields()["scene_points"] + [0, 0.1, 0], atol=1e-5)
 
 
 def test_recording_without_observations_has_no_camera_view_data(result_path, tmp_path):
