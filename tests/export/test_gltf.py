@@ -188,11 +188,14 @@ bpy.context.scene.render.fps, bpy.context.scene.render.fps_base = fps, 1.0  # ke
 bpy.ops.import_scene.gltf(filepath=glb)
 armature = next(o for o in bpy.data.objects if o.type == "ARMATURE")
 start, end = armature.animation_data.action.frame_range
-heads = {}
+camera = next(o for o in bpy.data.objects if o.type == "CAMERA")
+heads, cameras = {}, {}
 for t in frames:
     bpy.context.scene.frame_set(int(round(start)) + t)
     heads[t] = {b.name: list(armature.matrix_world @ b.head) for b in armature.pose.bones}
-print("RESULT" + json.dumps({"bones": len(armature.data.bones), "start": start, "end": end, "heads": heads}))
+    cameras[t] = [list(row) for row in camera.matrix_world]
+print("RESULT" + json.dumps({"bones": len(armature.data.bones), "start": start, "end": end, "heads": heads,
+                             "cameras": cameras, "lens_fov": camera.data.angle_y}))
 """
 
 
@@ -212,12 +215,20 @@ def test_blender_imports_the_gltf(result_path, body, tmp_path):
     result = FitResult.load(result_path)
     T = result.transl.shape[0]
     assert seen["bones"] == 24
+    gltf = pygltflib.GLTF2().load(str(tmp_path / "motion.glb"))
+    np.testing.assert_allclose(seen["lens_fov"], gltf.cameras[0].perspective.yfov, rtol=1e-4)  # the field of view kept
     assert round(seen["end"] - seen["start"]) + 1 == T  # one key per frame, at the file's fps
     ours = our_pose(body, result, list(CHECK_FRAMES)).joints.numpy()
     for i, t in enumerate(CHECK_FRAMES):
         heads = np.array([seen["heads"][str(t)][name] for name in skeleton.JOINT_NAMES])
         # Blender is Z-up: its (x, y, z) is glTF's (x, -z, y)
         np.testing.assert_allclose(np.stack([heads[:, 0], heads[:, 2], -heads[:, 1]], 1), ours[i], atol=1e-3)
+        # Blender's camera looks down its -z with +y up too: its centre and optical axis are the fit's
+        camera = np.array(seen["cameras"][str(t)])
+        to_ours = lambda v: np.array([v[0], v[2], -v[1]])  # noqa: E731
+        np.testing.assert_allclose(to_ours(camera[:3, 3]), result.cam_to_world[t, :3, 3], atol=1e-4)
+        np.testing.assert_allclose(to_ours(camera[:3, :3] @ [0, 0, -1]), result.cam_to_world[t, :3, 2], atol=1e-4)
+        np.testing.assert_allclose(to_ours(camera[:3, :3] @ [0, 1, 0]), -result.cam_to_world[t, :3, 1], atol=1e-4)
 
 
 if __name__ == "__main__":
