@@ -131,10 +131,7 @@ def apply_overrides(data: dict, overrides: list[str] | tuple[str, ...]) -> dict:
         key, sep, raw = item.partition("=")
         if not sep or not key.strip():
             raise InputError(f"--set: expected KEY=VALUE (e.g. stages.0.steps=10), got {item!r}")
-        try:
-            value = yaml.safe_load(raw)
-        except yaml.YAMLError:
-            value = raw
+        value = _parse_value(raw)
         parts = key.strip().split(".")
         node = data
         for depth, part in enumerate(parts):
@@ -158,6 +155,20 @@ def apply_overrides(data: dict, overrides: list[str] | tuple[str, ...]) -> dict:
             else:
                 raise InputError(f"--set {key}: {'.'.join(parts[:depth])} is a value, not a group of settings")
     return data
+
+
+def _parse_value(raw: str) -> Any:
+    """A --set value as YAML, and "5e-3" as the number YAML 1.1 would leave as a string."""
+    try:
+        value = yaml.safe_load(raw)
+    except yaml.YAMLError:
+        return raw
+    if isinstance(value, str):
+        try:
+            return float(value)
+        except ValueError:
+            return value
+    return value
 
 
 def load_config(cls: type[C], path=None, overrides=(), *, base: C | None = None) -> C:

@@ -53,7 +53,7 @@ def run_job(job: dict) -> dict:
     from coin_warp.body import load_body_model
     from coin_warp.config import apply_overrides, from_data, to_data
     from coin_warp.data.synth.world import SequenceSpec, synthesize
-    from coin_warp.fit.metrics import fit_metrics as sequence_metrics
+    from coin_warp.eval import evaluate
     from coin_warp.fit import fitter as F
     from coin_warp.fit import variables as fit_variables
     from coin_warp.fit.config import FitConfig
@@ -87,9 +87,9 @@ def run_job(job: dict) -> dict:
                    callback=lambda p: scales.append(None))  # fmt: skip
     seconds = time.time() - start
     row = {k: job[k] for k in ("seed", "motion", "camera", "variant", "scale_bias", "steps")}
+    init = dict(joints=result.init["joints"], cam_to_world=result.init["cam_to_world"], scale=result.init["scale"])
     row.update(seconds=round(seconds, 1), true_scale=truth.slam_scale, init_scale=result.init["scale"], scale=result.scale,
-               init=sequence_metrics(result.init["joints"], result.init["cam_to_world"], result.init["scale"], truth),
-               result=sequence_metrics(result.joints, result.cam_to_world, result.scale, truth))  # fmt: skip
+               init=evaluate(init, truth), result=evaluate(result, truth))  # fmt: skip
     row["stage_totals"] = {k: (v[0]["total"], v[-1]["total"]) for k, v in result.history.items() if v}
     return row
 
@@ -122,9 +122,9 @@ def main(argv=None) -> int:
         for row in pool.imap_unordered(run_job, jobs):
             rows.append(row)
             print(f"{row['seed']:>5} {row['motion']:<8} {row['camera']:<9} {row['variant']:<24} bias {row['scale_bias']:.2f}  "
-                  f"scale err {row['init']['scale_error']:.3f} -> {row['result']['scale_error']:.3f}  "
-                  f"W-MPJPE {row['init']['w_mpjpe_m']:.3f} -> {row['result']['w_mpjpe_m']:.3f}  "
-                  f"WA {row['init']['wa_mpjpe_m']:.3f} -> {row['result']['wa_mpjpe_m']:.3f}  {row['seconds']:.0f} s", flush=True)  # fmt: skip
+                  f"scale err {row['init']['scale_error_percent']:.1f} -> {row['result']['scale_error_percent']:.1f} %  "
+                  f"W-MPJPE {row['init']['w_mpjpe_mm']:.0f} -> {row['result']['w_mpjpe_mm']:.0f}  "
+                  f"WA {row['init']['wa_mpjpe_mm']:.0f} -> {row['result']['wa_mpjpe_mm']:.0f} mm  {row['seconds']:.0f} s", flush=True)  # fmt: skip
             with open(os.path.join(args.out, "results.json"), "w") as f:
                 json.dump(rows, f, indent=1)
     return 0

@@ -52,15 +52,16 @@ def run_export(args) -> int:
     return 0
 
 
-def _add_fit_options(parser) -> None:
+def _add_fit_options(parser, *, with_method: bool = True) -> None:
     from coin_warp.fit.methods import METHODS
 
     parser.add_argument("--config", metavar="FILE",
                         help="a YAML/JSON fit config, or a run's config.json to reproduce it (default: the paper's schedule)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override one setting, e.g. --set stages.0.steps=10 --set stages.2.terms.hsr=0 (repeatable)")
-    parser.add_argument("--method", choices=sorted(METHODS),
-                        help="a row of the paper's tables (coin_warp.fit.methods; default: the config's, coin)")
+    if with_method:
+        parser.add_argument("--method", choices=sorted(METHODS),
+                            help="a row of the paper's tables (coin_warp.fit.methods; default: the config's, coin)")
     parser.add_argument("--steps", type=int, help="Adam steps of every stage (default 500 each)")
     parser.add_argument("--device", choices=("cpu", "cuda"), help="default: cuda when present, else cpu")
     parser.add_argument("--init-denoise", action="store_true", help="initialise with the controlled denoiser (the paper's init)")
@@ -86,7 +87,7 @@ def fit_config(args, method: str | None = None):
     if args.config:
         data.update(read_file(args.config))
     config = from_data(FitConfig, data, "config")
-    method = method or args.method
+    method = method or getattr(args, "method", None)
     if method:
         config = method_config(method, config)
     config = from_data(FitConfig, apply_overrides(to_data(config), args.set), "config")

@@ -76,12 +76,21 @@ def paper_stages(steps=(500, 500, 500), lrs=(0.01, 0.01, 0.001), weights: dict |
 
 @dataclass
 class BodyTermsConfig:
-    """L2D / L3D settings: sigma [px] of the Geman-McClure, the keypoint confidence threshold,
-    and the nearest depth [m] a point may have to be projected."""
+    """L2D / L3D / Lsmooth settings.
+
+    Attributes:
+        sigma: [px] of L2D's Geman-McClure; conf_threshold: keypoints below it do not count.
+        near: the nearest depth [m] a point may have to be projected.
+        smooth_scale: Lsmooth differentiates through s. With the camera parametrisation the
+            world joints carry s c_slam, so Lsmooth then also sees SLAM's frame-to-frame
+            jitter times s, which only a smaller s makes smoother; False takes s as a
+            constant inside Lsmooth (the person's motion is still smoothed).
+    """
 
     sigma: float = 100.0
     conf_threshold: float = 0.3
     near: float = 0.05
+    smooth_scale: bool = True
 
 
 @dataclass

@@ -15,7 +15,7 @@ one fused kernel pair (``BodyTerms``) with the stage's weights.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
@@ -25,7 +25,7 @@ from coin_warp.fit import init as fit_init
 from coin_warp.fit.config import FitConfig, Stage
 from coin_warp.fit.sds_term import SDSTerm
 from coin_warp.fit.terms import (
-    BODY_TERMS, BetaTerm, BodyTerms, CameraAnchorTerm, CameraSmoothnessTerm, HSRTerm, LossInputs,
+    BODY_TERMS, BetaTerm, BodyTerms, CameraAnchorTerm, CameraSmoothnessTerm, HSRTerm, JointSmoothnessTerm, LossInputs,
 )  # fmt: skip
 from coin_warp.fit.variables import FitVariables
 from coin_warp.fit.windows import WindowPlan
@@ -109,6 +109,8 @@ class Objective:
             self.face = body.vertex_subset(torch.as_tensor(self.keypoint_map.vertex_ids, device=dev))
         settings = config.body
         self._body_settings = dict(sigma=settings.sigma, conf_threshold=settings.conf_threshold, near=settings.near)
+        self.smooth_scale = settings.smooth_scale
+        self.smoothness = JointSmoothnessTerm(weight=1.0)
         self._body_terms: dict[tuple, BodyTerms] = {}
         self.terms = {
             "beta": BetaTerm(weight=1.0),
@@ -138,11 +140,25 @@ class Objective:
             contact = self.sds.contact_labels(distilled)  # Lcontact's labels: H~0's (Sec. 3.3)
         joints, keypoints = self.pose(motion)
         inputs = self.inputs(joints, keypoints, camera_view(self.variables), contact)
-        losses.update(self.body_losses(active, inputs))
+        if not self.smooth_scale and "smooth" in active:
+            smooth = {k: w for k, w in active.items() if k != "smooth"}
+            losses.update(self.body_losses(smooth, inputs))
+            losses["smooth"] = active["smooth"] * self.smoothness.evaluate(replace(inputs, joints_world=self._fixed_scale(joints)))
+        else:
+            losses.update(self.body_losses(active, inputs))
         for name, term in self.terms.items():
             if name in active:
                 losses[name] = active[name] * term.evaluate(inputs)
         return losses
+
+    def _fixed_scale(self, joints: torch.Tensor) -> torch.Tensor:
+        """The world joints with s a constant (the same values): in the camera parametrisation
+        s enters them only as s R0 c_slam, so that part's gradient is removed."""
+        v = self.variables
+        if v.parametrization == "world":
+            return joints
+        s = v.scale()
+        return joints - ((s - s.detach()) * v.slam.c @ v.R0().T)[:, None, :]
 
     def pose(self, motion: MotionParams) -> tuple[torch.Tensor, torch.Tensor | None]:
         """World joints (T, 24, 3) and the keypoints L2D reads (None: the joints)."""

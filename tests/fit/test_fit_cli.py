@@ -79,6 +79,6 @@ def test_eager_sds_flag_reaches_the_fit_config():
     parser = argparse.ArgumentParser()
     cli.register(parser.add_subparsers(dest="command"))
     base = ["fit", "obs.npz", "--out", "run", "--device", "cpu"]
-    assert cli._config_and_prior(parser.parse_args(base))[0].cuda_graphs is True
-    assert cli._config_and_prior(parser.parse_args(base + ["--eager-sds"]))[0].cuda_graphs is False
+    assert cli._config_and_prior(parser.parse_args(base))[0].sds.cuda_graphs is True
+    assert cli._config_and_prior(parser.parse_args(base + ["--eager-sds"]))[0].sds.cuda_graphs is False
 

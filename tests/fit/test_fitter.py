@@ -8,6 +8,7 @@ from coin_warp.fit import init as fit_init
 from coin_warp.fit.config import InitConfig, SDSConfig
 from coin_warp.fit.fitter import FitConfig, FitResult, fit
 from coin_warp.fit.windows import plan_windows
+from coin_warp.geometry.rotations import axis_angle_to_matrix
 from coin_warp.validate import InputError
 
 
@@ -157,9 +158,10 @@ def test_camera_anchor_keeps_stage_3_near_slam(sequence, body, prior):
         result = fit(obs, config, prior=prior, body=body, progress=False)
         gaps[anchor] = _relative_rotation_gap(result.cam_to_world, obs.slam_cam_to_world)
     # Adam's normalised steps leave an lr-sized jitter in the corrections even when the anchor
-    # dominates their gradient, so the gap roughly halves here (0.46-0.54 over step counts and
-    # rates) rather than vanishing; the 160-frame fit in docs/fit.md shows the full effect
-    assert gaps[1e4] < 0.65 * gaps[0.0], gaps
+    # dominates their gradient, so the gap shrinks here rather than vanishing: by about half with
+    # the world parametrisation (0.46-0.54 over step counts and rates), by a fifth with the camera
+    # one (0.74-0.79); the 160-frame fit in docs/fit.md shows the full effect
+    assert gaps[1e4] < 0.85 * gaps[0.0], gaps
 
 
 @pytest.mark.slow
@@ -261,3 +263,38 @@ def test_the_scale_is_fitted_when_the_camera_travels(sequence, body, prior):
     obs, _ = sequence
     result = fit(obs, small_config(), prior=prior, body=body, progress=False)
     assert result.scale != pytest.approx(float(result.init["scale"]), rel=1e-6)
+
+
+def test_resume_refuses_another_run_s_checkpoint_naming_what_differs(sequence, body, prior, tmp_path):
+    obs, _ = sequence
+    other, _ = synthesize(SequenceSpec(seed=4, num_frames=48, num_points=300), body=body)  # same length
+    config = small_config(steps=(2, 0, 0), checkpoint_every=1)
+    fit(obs, config, out_dir=tmp_path, prior=prior, body=body, progress=False)
+    with pytest.raises(InputError, match="other observations"):
+        fit(other, config, out_dir=tmp_path, resume=True, prior=prior, body=body, progress=False)
+    with pytest.raises(InputError, match=r"another config \(seed: 0 -> 5"):
+        fit(obs, small_config(steps=(2, 0, 0), checkpoint_every=1, seed=5), out_dir=tmp_path, resume=True, prior=prior,
+            body=body, progress=False)  # fmt: skip
+    # the same run resumes (here: nothing left to do), and its config.json reproduces it
+    again = fit(obs, config, out_dir=tmp_path, resume=True, prior=prior, body=body, progress=False)
+    from coin_warp.config import load_config
+
+    saved = load_config(FitConfig, tmp_path / "config.json")
+    assert saved == config and len(again.history["stage1"]) == 2
+
+
+def test_the_two_parametrisations_start_from_the_same_world_motion(sequence, body):
+    obs, _ = sequence
+    world, camera = fit_init.lift(obs, body, parametrization="world"), fit_init.lift(obs, body, parametrization="camera")
+    a, b = world.motion(), camera.motion()
+    torch.testing.assert_close(a.transl, b.transl, atol=1e-4, rtol=1e-4)
+    torch.testing.assert_close(axis_angle_to_matrix(a.global_orient), axis_angle_to_matrix(b.global_orient), atol=1e-4, rtol=1e-4)
+    # in "camera" the gauge carries the person with the cameras: a larger s moves the person
+    # by exactly the camera centres' displacement, so every camera still sees the same image
+    with torch.no_grad():
+        camera.log_scale += 0.2
+        moved = camera.motion()
+        R_c2w, centre = camera.world_cameras()
+        R0 = camera.R0()
+        shift = (camera.scale() - world.scale()) * camera.slam.c @ R0.T
+    torch.testing.assert_close(moved.transl - b.transl, shift, atol=1e-4, rtol=1e-4)

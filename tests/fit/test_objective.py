@@ -1,0 +1,64 @@
+"""The one-way objective: a stage's terms and nothing else, one camera view, Lsmooth's scale switch."""
+
+from dataclasses import replace
+
+import pytest
+import torch
+
+from coin_warp.data.synth.world import SequenceSpec, synthesize
+from coin_warp.fit import init as fit_init
+from coin_warp.fit.config import BodyTermsConfig, FitConfig, Stage
+from coin_warp.fit.objective import Objective, camera_view
+from coin_warp.fit.windows import plan_windows
+
+
+@pytest.fixture(scope="module")
+def body():
+    from coin_warp.body import load_body_model
+
+    return load_body_model()
+
+
+@pytest.fixture(scope="module")
+def sequence(body):
+    return synthesize(SequenceSpec(seed=8, num_frames=40, num_points=400), body=body)
+
+
+def _objective(obs, body, config, prior=None):
+    variables = fit_init.lift(obs, body, parametrization=config.parametrization)
+    plan = plan_windows(obs.num_frames, 32, 8)
+    return Objective(obs, config, variables, body, prior, plan, torch.Generator().manual_seed(0)), variables
+
+
+def test_a_stage_evaluates_exactly_its_weighted_terms(sequence, body):
+    obs, _ = sequence
+    config = FitConfig.paper(weights={"beta": 0.0})
+    objective, _ = _objective(obs, body, config)
+    stage = Stage("s", ("gauge",), 0.01, 1, {"2d": 1e-3, "hsr": 1.0, "beta": 0.0, "camera_anchor": 3.0})
+    losses = objective(stage)
+    assert set(losses) == {"2d", "hsr", "camera_anchor"}  # beta weighs 0: not evaluated
+    assert float(losses["camera_anchor"]) == 0.0  # no corrections yet
+
+
+def test_the_camera_view_maps_the_world_into_every_camera_and_back(sequence, body):
+    obs, _ = sequence
+    _, v = _objective(obs, body, FitConfig())
+    view = camera_view(v)
+    X = torch.randn(obs.num_frames, 5, 3)
+    cam = view.to_camera(X)
+    back = torch.einsum("tij,tkj->tki", view.R_c2w, cam) + view.centre[:, None]
+    torch.testing.assert_close(back, X, atol=1e-5, rtol=1e-5)
+
+
+def test_lsmooth_can_take_the_scale_as_a_constant(sequence, body):
+    obs, _ = sequence
+    stage = Stage("s", ("gauge",), 0.01, 1, {"smooth": 10.0})
+    grads, values = {}, {}
+    for flag in (True, False):
+        config = replace(FitConfig(parametrization="camera"), body=BodyTermsConfig(smooth_scale=flag))
+        objective, v = _objective(obs, body, config)
+        loss = objective(stage)["smooth"]
+        (grads[flag],) = torch.autograd.grad(loss, v.log_scale)
+        values[flag] = float(loss)
+    assert values[True] == pytest.approx(values[False], rel=1e-5)
+    assert float(grads[False]) == 0.0 and float(grads[True]) != 0.0

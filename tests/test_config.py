@@ -1,0 +1,78 @@
+"""One config system: dataclass trees to plain data and back, files, overrides, clear errors."""
+
+import json
+
+import pytest
+
+from coin_warp.config import apply_overrides, from_data, load_config, read_file, to_data, write_resolved
+from coin_warp.fit.config import FitConfig, Stage
+from coin_warp.fit.methods import METHODS, method_config, parse_methods
+from coin_warp.validate import InputError
+
+
+def test_a_fit_config_survives_a_round_trip_through_json(tmp_path):
+    config = FitConfig.paper(steps=(3, 4, 5), weights={"hsr": 2.0}, seed=7)
+    path = tmp_path / "config.json"
+    write_resolved(config, path, provenance={"observations": {"sha256": "abc"}})
+    again = load_config(FitConfig, path)
+    assert again == config and isinstance(again.stages[0], Stage) and again.stages[0].groups == ("gauge", "shape")
+    assert json.loads(path.read_text())["provenance"]["observations"]["sha256"] == "abc"
+
+
+def test_overrides_reach_any_setting_and_parse_their_values(tmp_path):
+    config = load_config(FitConfig, None, ["stages.0.steps=10", "stages.2.terms.hsr=0", "sds.ddim_steps=4", "seed=3",
+                                           "hsr.init_scale=false", "stages.1.lr=5e-3"])  # fmt: skip
+    assert config.stages[0].steps == 10 and config.stages[2].terms["hsr"] == 0.0 and config.sds.ddim_steps == 4
+    assert config.seed == 3 and config.hsr.init_scale is False and config.stages[1].lr == 0.005
+    assert "hsr" not in config.stages[2].active_terms()  # a weight of 0 drops the term
+    yaml_file = tmp_path / "fit.yaml"
+    yaml_file.write_text("seed: 11\nparametrization: world\n")
+    assert load_config(FitConfig, yaml_file).parametrization == "world"
+
+
+@pytest.mark.parametrize(
+    "overrides, match",
+    [
+        (["stages.5.steps=1"], "stages.5 expected an index below 3"),
+        (["nothing.here=1"], "no setting nothing"),
+        (["nothing=1"], r"config: unknown keys \['nothing'\]"),
+        (["sds.ddim_steps=ten"], "config.sds.ddim_steps: expected an integer, got 'ten'"),
+        (["seed"], "expected KEY=VALUE"),
+        (["seed.x=1"], "seed is a value"),
+    ],
+)
+def test_bad_overrides_name_the_setting(overrides, match):
+    with pytest.raises(InputError, match=match):
+        from_data(FitConfig, apply_overrides(to_data(FitConfig()), overrides), "config")
+
+
+def test_bad_config_files_are_named(tmp_path):
+    with pytest.raises(InputError, match="no file"):
+        read_file(tmp_path / "missing.yaml")
+    with pytest.raises(InputError, match="is a folder"):
+        read_file(tmp_path)
+    (tmp_path / "list.yaml").write_text("- 1\n- 2\n")
+    with pytest.raises(InputError, match="holds list"):
+        read_file(tmp_path / "list.yaml")
+
+
+def test_every_method_is_a_valid_config_and_says_its_name():
+    for name in METHODS:
+        config = method_config(name)
+        config.check()
+        assert config.method == name
+    assert method_config("init").total_steps == 0
+    assert not method_config("no-prior").uses("coin_sds") and method_config("coin").uses("coin_sds")
+    no_hsr = method_config("coin-no-hsr")
+    assert not no_hsr.uses("hsr") and no_hsr.hsr.init_scale is False
+    assert method_config("vanilla-sds").sds.variant == "vanilla"
+    assert method_config("coin-no-dynamic-control").sds.dynamic_control is False
+    assert parse_methods("coin, init") == ["coin", "init"]
+    with pytest.raises(InputError, match="'coinn' is not a method"):
+        parse_methods("coin,coinn")
+
+
+def test_the_fingerprint_ignores_how_but_not_what():
+    a, b = FitConfig(), FitConfig(device="cuda", checkpoint_every=5)
+    assert a.fingerprint() == b.fingerprint()
+    assert a.fingerprint() != FitConfig(seed=1).fingerprint()
