@@ -8,6 +8,7 @@ vertices, W weights per vertex (the most any vertex has: exact, not truncated).
 The bridges at the bottom (``axis_angle_to_matrix``, ``pose_skeleton``, ``skin``) have the
 signatures of the torch reference (coin_warp.body.reference), so BodyModel swaps backends.
 """
+
 from __future__ import annotations
 
 import weakref
@@ -33,7 +34,7 @@ CHUNK = 64
 # --------------------------------------------------------------------------- Rodrigues
 @wp.func
 def rodrigues_coefficients(t2: Any):
-    """a = sin t / t, b = (1 - cos t) / t^2 and c = a'/t, d = b'/t for t^2 = |r|^2.
+    """A = sin t / t, b = (1 - cos t) / t^2 and c = a'/t, d = b'/t for t^2 = |r|^2.
 
     Below t = 0.1 the closed forms lose precision to cancellation (c and d badly so in
     float32), so their Taylor series in t^2 are used; four terms are exact to float64 there.
@@ -79,8 +80,10 @@ def rodrigues_backward(r: Any, G: Any):
     """dL/dr from dL/dR = G: a vee(G) - b (vee(GK) + vee(KG)) + r (c <G,K> + d <G,K^2>)."""
     a, b, c, d = rodrigues_coefficients(wp.dot(r, r))
     K = wp.skew(r)
-    return a * vee_antisymmetric(G) - b * (vee_antisymmetric(G * K) + vee_antisymmetric(K * G)) + r * (
-        c * wp.ddot(G, K) + d * wp.ddot(G, K * K)
+    return (
+        a * vee_antisymmetric(G)
+        - b * (vee_antisymmetric(G * K) + vee_antisymmetric(K * G))
+        + r * (c * wp.ddot(G, K) + d * wp.ddot(G, K * K))
     )
 
 
@@ -90,6 +93,7 @@ def axis_angle_to_matrix_kernel(
     # outputs
     rotation: wp.array(dtype=Any),  # (M,) mat33
 ):
+    """Rodrigues: rotation[i] = exp(skew(axis_angle[i])); a thread per rotation."""
     i = wp.tid()
     rotation[i] = rodrigues(axis_angle[i])
 
@@ -101,6 +105,7 @@ def axis_angle_to_matrix_backward_kernel(
     # outputs
     grad_axis_angle: wp.array(dtype=Any),  # (M,) vec3 dL/dr
 ):
+    """dL/dr from dL/dR for each rotation (rodrigues_backward); a thread per rotation."""
     i = wp.tid()
     grad_axis_angle[i] = rodrigues_backward(axis_angle[i], grad_rotation[i])
 
@@ -121,11 +126,22 @@ def rest_joint(n: int, j: int, betas: Any, joint_template: Any, joint_shapedirs:
 
 @wp.func
 def store_joint(
-    n: int, j: int, R: Any, Rw: Any, J: Any, jr: Any,
-    rotation: Any, world_rotation: Any, joints: Any, joints_rest: Any, transform_translation: Any,
-):  # fmt: skip
-    """Write joint j of frame n: local and world rotation, posed and rest position, and
-    skinning's translation J - Rw Jr (the transform taking a rest point to its posed place)."""
+    n: int,
+    j: int,
+    R: Any,
+    Rw: Any,
+    J: Any,
+    jr: Any,
+    rotation: Any,
+    world_rotation: Any,
+    joints: Any,
+    joints_rest: Any,
+    transform_translation: Any,
+):
+    """Write joint j of frame n: local and world rotation, posed and rest position, skinning's translation.
+
+    Skinning's translation is J - Rw Jr: the transform taking a rest point to its posed place.
+    """
     rotation[n, j] = R
     world_rotation[n, j] = Rw
     joints[n, j] = J
@@ -148,6 +164,7 @@ def pose_skeleton_kernel(
     joints_rest: wp.array2d(dtype=Any),  # (N, J) vec3 shaped rest joints [m]
     transform_translation: wp.array2d(dtype=Any),  # (N, J) vec3 J - Rw Jr: skinning's translation [m]
 ):
+    """Shape, pose and walk the kinematic tree of frame n root-first; a thread per frame."""
     # One thread per frame: shape the rest joints, Rodrigues, then walk the tree root-first
     # (a parent's result is already in its output slot), all without leaving the thread.
     n = wp.tid()
@@ -173,7 +190,7 @@ def pose_skeleton_backward_kernel(
     world_rotation: wp.array2d(dtype=Any),  # (N, J) mat33, from the forward pass
     joints_rest: wp.array2d(dtype=Any),  # (N, J) vec3, from the forward pass
     grad_transform_translation: wp.array2d(dtype=Any),  # (N, J) vec3
-    # accumulators: dL/d(output) on entry, overwritten
+    # inputs used as scratch: dL/d(output) on entry, overwritten (the launch passes them as inputs)
     grad_rotation: wp.array2d(dtype=Any),  # (N, J) mat33
     grad_world_rotation: wp.array2d(dtype=Any),  # (N, J) mat33
     grad_joints: wp.array2d(dtype=Any),  # (N, J) vec3
@@ -183,6 +200,7 @@ def pose_skeleton_backward_kernel(
     grad_body_pose: wp.array2d(dtype=Any),  # (N, J-1) vec3
     grad_betas: wp.array2d(dtype=Any),  # (N, B)
 ):
+    """Gradients of pose_skeleton_kernel's outputs, the tree walked leaves-first; a thread per frame."""
     n = wp.tid()
     num_joints = parents.shape[0]
     # t_j = J_j - Rw_j Jr_j
@@ -216,7 +234,12 @@ def pose_skeleton_backward_kernel(
         acc = type(joint_shapedirs[0, 0, 0])(0.0)
         for j in range(num_joints):
             g = grad_joints_rest[n, j]
-            acc = acc + g[0] * joint_shapedirs[j, 0, b] + g[1] * joint_shapedirs[j, 1, b] + g[2] * joint_shapedirs[j, 2, b]
+            acc = (
+                acc
+                + g[0] * joint_shapedirs[j, 0, b]
+                + g[1] * joint_shapedirs[j, 1, b]
+                + g[2] * joint_shapedirs[j, 2, b]
+            )
         grad_betas[n, b] = acc
 
 
@@ -236,6 +259,7 @@ def pose_skeleton_parallel_kernel(
     joints_rest: wp.array2d(dtype=Any),  # (N, J) vec3 [m]
     transform_translation: wp.array2d(dtype=Any),  # (N, J) vec3 [m]
 ):
+    """pose_skeleton_kernel's outputs with a thread per (frame, joint), each walking its path from the root."""
     # One thread per (frame, joint), for GPUs: each thread walks its own path from the root
     # (SMPL's is at most 9 joints long), redoing its ancestors' Rodrigues in registers.  The
     # per-frame kernel's one thread chains 24 joints through global memory: latency-bound,
@@ -282,6 +306,7 @@ def pose_skeleton_parallel_backward_kernel(
     grad_body_pose: wp.array2d(dtype=Any),  # (N, J-1) vec3
     grad_joints_rest_total: wp.array2d(dtype=Any),  # (N, J) vec3 dL/dJr, all paths: betas' gradient follows in torch
 ):
+    """Gradients of the skeleton's outputs with a thread per (frame, joint), gathered over its subtree."""
     # Thread (n, j) gathers what joint j's subtree asks of it, without the per-frame kernel's
     # leaves-first chain.  With g_k, G_k the direct gradients of joint k's position and world
     # rotation (t_k = J_k - Rw_k Jr_k folded in) and the sums over k in subtree(j)
@@ -338,24 +363,59 @@ def pose_skeleton_parallel_backward_kernel(
 
 
 element_kinds(
-    pose_skeleton_kernel, global_orient="v", body_pose="v", joint_template="v", rotation="m", world_rotation="m",
-    joints="v", joints_rest="v", transform_translation="v",
-)  # fmt: skip
+    pose_skeleton_kernel,
+    global_orient="v",
+    body_pose="v",
+    joint_template="v",
+    rotation="m",
+    world_rotation="m",
+    joints="v",
+    joints_rest="v",
+    transform_translation="v",
+)
 element_kinds(
-    pose_skeleton_backward_kernel, global_orient="v", body_pose="v", rotation="m", world_rotation="m", joints_rest="v",
-    grad_transform_translation="v", grad_rotation="m", grad_world_rotation="m", grad_joints="v", grad_joints_rest="v",
-    grad_global_orient="v", grad_body_pose="v",
-)  # fmt: skip
+    pose_skeleton_backward_kernel,
+    global_orient="v",
+    body_pose="v",
+    rotation="m",
+    world_rotation="m",
+    joints_rest="v",
+    grad_transform_translation="v",
+    grad_rotation="m",
+    grad_world_rotation="m",
+    grad_joints="v",
+    grad_joints_rest="v",
+    grad_global_orient="v",
+    grad_body_pose="v",
+)
 
 element_kinds(
-    pose_skeleton_parallel_kernel, global_orient="v", body_pose="v", joint_template="v", rotation="m",
-    world_rotation="m", joints="v", joints_rest="v", transform_translation="v",
-)  # fmt: skip
+    pose_skeleton_parallel_kernel,
+    global_orient="v",
+    body_pose="v",
+    joint_template="v",
+    rotation="m",
+    world_rotation="m",
+    joints="v",
+    joints_rest="v",
+    transform_translation="v",
+)
 element_kinds(
-    pose_skeleton_parallel_backward_kernel, global_orient="v", body_pose="v", world_rotation="m", joints="v",
-    joints_rest="v", grad_rotation="m", grad_world_rotation="m", grad_joints="v", grad_joints_rest="v",
-    grad_transform_translation="v", grad_global_orient="v", grad_body_pose="v", grad_joints_rest_total="v",
-)  # fmt: skip
+    pose_skeleton_parallel_backward_kernel,
+    global_orient="v",
+    body_pose="v",
+    world_rotation="m",
+    joints="v",
+    joints_rest="v",
+    grad_rotation="m",
+    grad_world_rotation="m",
+    grad_joints="v",
+    grad_joints_rest="v",
+    grad_transform_translation="v",
+    grad_global_orient="v",
+    grad_body_pose="v",
+    grad_joints_rest_total="v",
+)
 
 
 # --------------------------------------------------------------------------- skinning
@@ -386,6 +446,7 @@ def skin_kernel(
     # outputs
     points: wp.array2d(dtype=Any),  # (N, K) vec3 skinned vertices [m]
 ):
+    """Linear blend skinning, a thread per (frame, vertex): v = (sum_w weight R_j) v_rest + sum_w weight t_j."""
     n, k = wp.tid()
     R, t = blended_transform(n, k, weight_joint, weight, transform_rotation, transform_translation)
     points[n, k] = R * points_rest[n, k] + t
@@ -401,6 +462,7 @@ def skin_backward_points_kernel(
     # outputs
     grad_points_rest: wp.array2d(dtype=Any),  # (N, K) vec3
 ):
+    """dL/d(points_rest) = (blended R)^T dL/d(points); a thread per (frame, vertex)."""
     n, k = wp.tid()
     R, t = blended_transform(n, k, weight_joint, weight, transform_rotation, transform_translation)
     grad_points_rest[n, k] = wp.transpose(R) * grad_points[n, k]
@@ -415,10 +477,11 @@ def skin_backward_transforms_kernel(
     chunk_joint: wp.array(dtype=wp.int32),  # (C,) joint of each chunk of entries
     chunk_start: wp.array(dtype=wp.int32),  # (C,) first entry of the chunk
     chunk_end: wp.array(dtype=wp.int32),  # (C,) one past its last entry
-    # outputs
-    grad_rotation: wp.array2d(dtype=Any),  # (N, J) mat33, zero on entry
-    grad_translation: wp.array2d(dtype=Any),  # (N, J) vec3, zero on entry
+    # accumulators, zero on entry
+    grad_rotation: wp.array2d(dtype=Any),  # (N, J) mat33
+    grad_translation: wp.array2d(dtype=Any),  # (N, J) vec3
 ):
+    """dL/dR_j and dL/dt_j summed over chunks of joint j's weighted vertices; a thread per (frame, chunk)."""
     # dL/dR_j = sum_k w_kj g_k v_k^T and dL/dt_j = sum_k w_kj g_k over joint j's vertices: a
     # gather over a chunk of the joint's entries, then one atomic add per chunk.
     n, c = wp.tid()
@@ -440,7 +503,9 @@ def skin_backward_transforms_kernel(
 _transforms = dict(transform_rotation="m", transform_translation="v")
 element_kinds(skin_kernel, points_rest="v", points="v", **_transforms)
 element_kinds(skin_backward_points_kernel, grad_points="v", grad_points_rest="v", **_transforms)
-element_kinds(skin_backward_transforms_kernel, grad_points="v", points_rest="v", grad_rotation="m", grad_translation="v")
+element_kinds(
+    skin_backward_transforms_kernel, grad_points="v", points_rest="v", grad_rotation="m", grad_translation="v"
+)
 
 
 @dataclass(frozen=True)
@@ -461,7 +526,7 @@ class SkinningLayout:
     chunk_end: torch.Tensor  # (C,) int32
 
     @staticmethod
-    def from_dense(weights: torch.Tensor) -> "SkinningLayout":
+    def from_dense(weights: torch.Tensor) -> SkinningLayout:
         """Build from dense (K, J) weights (exact: every nonzero weight is kept)."""
         K, J = weights.shape
         nonzero = weights != 0
@@ -500,7 +565,7 @@ class _AxisAngleToMatrix(torch.autograd.Function):
     def forward(ctx, axis_angle):
         flat = axis_angle.detach().reshape(-1, 3).contiguous()
         rotation = flat.new_empty(flat.shape[0], 3, 3)
-        launch(axis_angle_to_matrix_kernel, flat.shape[0], [flat, rotation], like=flat)
+        launch(axis_angle_to_matrix_kernel, flat.shape[0], inputs=[flat], outputs=[rotation], like=flat)
         ctx.save_for_backward(flat)
         ctx.input_shape = axis_angle.shape
         return rotation.reshape(axis_angle.shape[:-1] + (3, 3))
@@ -510,7 +575,9 @@ class _AxisAngleToMatrix(torch.autograd.Function):
         (flat,) = ctx.saved_tensors
         grad_rotation = grad_rotation.reshape(-1, 3, 3).contiguous()
         grad = torch.empty_like(flat)
-        launch(axis_angle_to_matrix_backward_kernel, flat.shape[0], [flat, grad_rotation, grad], like=flat)
+        launch(
+            axis_angle_to_matrix_backward_kernel, flat.shape[0], inputs=[flat, grad_rotation], outputs=[grad], like=flat
+        )
         return grad.reshape(ctx.input_shape)
 
 
@@ -529,7 +596,8 @@ class KinematicTree:
     num_descendants: torch.Tensor  # (J,)
 
     @staticmethod
-    def from_parents(parents: "list[int]", device: torch.device) -> "KinematicTree":
+    def from_parents(parents: list[int], device: torch.device) -> KinematicTree:
+        """The tables of a tree given by each joint's parent (-1 at the root), parents before children."""
         J = len(parents)
         paths: list[list[int]] = []
         for j, p in enumerate(parents):
@@ -538,7 +606,7 @@ class KinematicTree:
             paths.append([j] if p < 0 else paths[p] + [j])
         subtrees = [[k for k in range(J) if j in paths[k]] for j in range(J)]  # j first: paths end at k
 
-        def padded(rows: "list[list[int]]") -> torch.Tensor:
+        def padded(rows: list[list[int]]) -> torch.Tensor:
             table = torch.full((J, J), -1, dtype=torch.int32)
             for r, row in enumerate(rows):
                 table[r, : len(row)] = torch.tensor(row, dtype=torch.int32)
@@ -546,9 +614,12 @@ class KinematicTree:
 
         lengths = lambda rows: torch.tensor([len(r) for r in rows], dtype=torch.int32, device=device)  # noqa: E731
         return KinematicTree(
-            torch.tensor(parents, dtype=torch.int32, device=device), padded(paths), lengths(paths),
-            padded(subtrees), lengths(subtrees),
-        )  # fmt: skip
+            torch.tensor(parents, dtype=torch.int32, device=device),
+            padded(paths),
+            lengths(paths),
+            padded(subtrees),
+            lengths(subtrees),
+        )
 
 
 # parents tensor -> (the tensor, its tables): a body's parents buffer is read back once, not per call.
@@ -574,6 +645,7 @@ STRATEGIES = ("per_frame", "per_joint")
 
 
 def default_strategy(device: torch.device) -> str:
+    """The skeleton kernels' thread layout when none is named: per joint on CUDA, per frame elsewhere."""
     return "per_joint" if device.type == "cuda" else "per_frame"
 
 
@@ -588,11 +660,11 @@ class _PoseSkeleton(torch.autograd.Function):
         joints, joints_rest, transform_translation = (global_orient.new_empty(N, J, 3) for _ in range(3))
         outputs = [rotation, world_rotation, joints, joints_rest, transform_translation]
         if strategy == "per_joint":
-            args = [global_orient, body_pose, betas, joint_template, joint_shapedirs, tree.ancestors, tree.depth]
-            launch(pose_skeleton_parallel_kernel, (N, J), args + outputs, like=global_orient)
+            inputs = [global_orient, body_pose, betas, joint_template, joint_shapedirs, tree.ancestors, tree.depth]
+            launch(pose_skeleton_parallel_kernel, (N, J), inputs=inputs, outputs=outputs, like=global_orient)
         else:
-            args = [global_orient, body_pose, betas, joint_template, joint_shapedirs, tree.parents]
-            launch(pose_skeleton_kernel, N, args + outputs, like=global_orient)
+            inputs = [global_orient, body_pose, betas, joint_template, joint_shapedirs, tree.parents]
+            launch(pose_skeleton_kernel, N, inputs=inputs, outputs=outputs, like=global_orient)
         ctx.save_for_backward(global_orient, body_pose, joint_shapedirs, rotation, world_rotation, joints, joints_rest)
         ctx.tree, ctx.strategy = tree, strategy
         # Outputs nobody used get None, not autograd's materialised zeros: the backward makes
@@ -609,18 +681,21 @@ class _PoseSkeleton(torch.autograd.Function):
         likes = (rotation, world_rotation, joints, joints_rest, joints_rest)
         if ctx.strategy == "per_joint":
             # Reads the gradients as they are; an absent one is flagged, never read.
-            given = [g.contiguous() if g is not None else like.new_empty((1, 1) + like.shape[2:])
-                     for g, like in zip(grads, likes)]  # fmt: skip
+            given = [
+                g.contiguous() if g is not None else like.new_empty((1, 1) + like.shape[2:])
+                for g, like in zip(grads, likes, strict=True)
+            ]
             flags = [int(g is not None) for g in grads]
             grad_joints_rest = torch.empty_like(joints_rest)
             N, J = joints.shape[:2]
+            tables = [tree.parents, tree.descendants, tree.num_descendants]
             launch(
                 pose_skeleton_parallel_backward_kernel,
                 (N, J),
-                [global_orient, body_pose, tree.parents, tree.descendants, tree.num_descendants, world_rotation,
-                 joints, joints_rest, *given, *flags, grad_global_orient, grad_body_pose, grad_joints_rest],
+                inputs=[global_orient, body_pose, *tables, world_rotation, joints, joints_rest, *given, *flags],
+                outputs=[grad_global_orient, grad_body_pose, grad_joints_rest],
                 like=global_orient,
-            )  # fmt: skip
+            )
             # Jr = template + shapedirs betas: the betas' gradient is one small matmul.
             grad_betas = grad_joints_rest.reshape(N, -1) @ joint_shapedirs.reshape(J * 3, -1)
             return grad_global_orient, grad_body_pose, grad_betas, None, None, None, None
@@ -630,15 +705,17 @@ class _PoseSkeleton(torch.autograd.Function):
         def writable(grad, like):
             return torch.zeros_like(like) if grad is None else grad.clone(memory_format=torch.contiguous_format)
 
-        g_rot, g_world, g_joints, g_rest, g_trans = (writable(g, like) for g, like in zip(grads, likes))
+        g_rot, g_world, g_joints, g_rest, g_trans = (writable(g, like) for g, like in zip(grads, likes, strict=True))
         grad_betas = global_orient.new_empty(global_orient.shape[0], joint_shapedirs.shape[2])
+        forward = [global_orient, body_pose, joint_shapedirs, tree.parents, rotation, world_rotation, joints_rest]
         launch(
             pose_skeleton_backward_kernel,
             global_orient.shape[0],
-            [global_orient, body_pose, joint_shapedirs, tree.parents, rotation, world_rotation, joints_rest,
-             g_trans, g_rot, g_world, g_joints, g_rest, grad_global_orient, grad_body_pose, grad_betas],
+            # the output gradients are inputs the kernel sums into in place (leaves first)
+            inputs=[*forward, g_trans, g_rot, g_world, g_joints, g_rest],
+            outputs=[grad_global_orient, grad_body_pose, grad_betas],
             like=global_orient,
-        )  # fmt: skip
+        )
         return grad_global_orient, grad_body_pose, grad_betas, None, None, None, None
 
 
@@ -652,7 +729,8 @@ class _Skin(torch.autograd.Function):
         launch(
             skin_kernel,
             points_rest.shape[:2],
-            [points_rest, layout.weight_joint, layout.weight, transform_rotation, transform_translation, points],
+            inputs=[points_rest, layout.weight_joint, layout.weight, transform_rotation, transform_translation],
+            outputs=[points],
             like=points_rest,
         )
         ctx.layout = layout
@@ -670,19 +748,22 @@ class _Skin(torch.autograd.Function):
             launch(
                 skin_backward_points_kernel,
                 points_rest.shape[:2],
-                [grad_points, layout.weight_joint, layout.weight, transform_rotation, transform_translation, grad_points_rest],
+                inputs=[grad_points, layout.weight_joint, layout.weight, transform_rotation, transform_translation],
+                outputs=[grad_points_rest],
                 like=points_rest,
             )
         if ctx.needs_input_grad[1] or ctx.needs_input_grad[2]:
             grad_rotation = torch.zeros_like(transform_rotation)
             grad_translation = torch.zeros_like(transform_translation)
+            entries = [layout.entry_vertex, layout.entry_weight]
+            chunks = [layout.chunk_joint, layout.chunk_start, layout.chunk_end]
             launch(
                 skin_backward_transforms_kernel,
                 (points_rest.shape[0], layout.chunk_joint.shape[0]),
-                [grad_points, points_rest, layout.entry_vertex, layout.entry_weight, layout.chunk_joint,
-                 layout.chunk_start, layout.chunk_end, grad_rotation, grad_translation],
+                inputs=[grad_points, points_rest, *entries, *chunks],
+                accumulators=[grad_rotation, grad_translation],  # one atomic add per chunk
                 like=points_rest,
-            )  # fmt: skip
+            )
         return grad_points_rest, grad_rotation, grad_translation, None
 
 
@@ -708,6 +789,7 @@ def pose_skeleton(
         betas: (N, B); joint_template: (J, 3) [m]; joint_shapedirs: (J, 3, B) [m];
         parents: (J,) parent indices, -1 at the root (joint 0), parents before children.
         strategy: "per_frame" or "per_joint" threads (see STRATEGIES); default by device.
+
     Returns:
         rotations (N, J, 3, 3) local, world_rotations (N, J, 3, 3), joints (N, J, 3) [m],
         joints_rest (N, J, 3) [m], transform_translation (N, J, 3) = joints - Rw joints_rest [m].

@@ -15,6 +15,7 @@ gives the weighted objective, and autograd hands the backward kernel each term's
 upstream gradient. In L3D the estimate's root-relative joints are rotated into the camera
 by ``R_w2c`` (the detector's 3D joints are camera-space).
 """
+
 from __future__ import annotations
 
 from typing import Any
@@ -27,10 +28,14 @@ from coin_warp.kernels.contact import contact_frame, contact_frame_grad, contact
 from coin_warp.kernels.joints3d import joint_residual, joints3d_frame, joints3d_frame_grad
 from coin_warp.kernels.launching import check_float_like, element_kinds, launch
 from coin_warp.kernels.reprojection import (
-    camera_matrices, frame_intrinsics, keypoint_camera_grad, keypoint_residual, reprojection_frame,
+    camera_matrices,
+    frame_intrinsics,
+    keypoint_camera_grad,
+    keypoint_residual,
+    reprojection_frame,
     reprojection_frame_grad,
-)  # fmt: skip
-from coin_warp.kernels.smoothness import acceleration, accel_grad, norm2, smoothness_frame, smoothness_frame_grad
+)
+from coin_warp.kernels.smoothness import accel_grad, acceleration, norm2, smoothness_frame, smoothness_frame_grad
 from coin_warp.validate import InputError, check_range, check_tensor
 
 # Every backward here is hand-written: don't compile Warp's adjoints.
@@ -54,7 +59,8 @@ def default_strategy(device: torch.device) -> str:
     backward replayed as a CUDA graph: tiled 0.019 ms, per-frame 0.093 ms (and an earlier
     thread-per-lane layout with atomics, since removed, 0.042 ms); eager, all are host-bound
     at ~0.7 ms.  On the CPU, where Warp runs a kernel on one thread, per-frame does the
-    least work (1.0 against 1.35 ms for tiled's one-thread blocks, 2-core machine)."""
+    least work (1.0 against 1.35 ms for tiled's one-thread blocks, 2-core machine).
+    """
     return "tiled" if device.type == "cuda" else "per_frame"
 
 
@@ -82,6 +88,7 @@ def body_losses_forward(
     # outputs
     frame_terms: wp.array2d(dtype=Any),  # (N, 4) each frame's normalised share of each term
 ):
+    """Each frame's normalised share of (L2D, L3D, Lcontact, Lsmooth); a thread per frame."""
     n = wp.tid()
     t = n % window
     frame_terms[n, 0] = inv_frames * reprojection_frame(
@@ -114,21 +121,36 @@ def body_losses_backward(
     inv_pairs: Any,
     inv_accels: Any,
     grad_out: wp.array(dtype=Any),  # (4,) upstream gradient of each term
-    # outputs, zero-initialised
+    # accumulators, zero on entry
     grad_keypoints_world: wp.array2d(dtype=Any),  # (N, K) vec3
     grad_rot: wp.array(dtype=Any),  # (N,) mat33
     grad_trans: wp.array(dtype=Any),  # (N,) vec3
     grad_joints: wp.array2d(dtype=Any),  # (N, J) vec3
     grad_contact: wp.array2d(dtype=Any),  # (N, C)
 ):
+    """The four terms' gradients, each frame's thread adding its own rows (no atomics)."""
     n = wp.tid()
     t = n % window
     reprojection_frame_grad(
-        keypoints_world, rot, trans, intrinsics, keypoints2d, keypoints_conf, sigma, conf_threshold, near, n,
-        grad_out[0] * inv_frames, grad_keypoints_world, grad_rot, grad_trans,
-    )  # fmt: skip
+        keypoints_world,
+        rot,
+        trans,
+        intrinsics,
+        keypoints2d,
+        keypoints_conf,
+        sigma,
+        conf_threshold,
+        near,
+        n,
+        grad_out[0] * inv_frames,
+        grad_keypoints_world,
+        grad_rot,
+        grad_trans,
+    )
     joints3d_frame_grad(joints, joints3d, joints3d_conf, rot, root, n, grad_out[1] * inv_frames, grad_joints, grad_rot)
-    contact_frame_grad(joints, contact, contact_joints, n, t, window, grad_out[2] * inv_pairs, grad_joints, grad_contact)
+    contact_frame_grad(
+        joints, contact, contact_joints, n, t, window, grad_out[2] * inv_pairs, grad_joints, grad_contact
+    )
     smoothness_frame_grad(joints, n, t, window, grad_out[3] * inv_accels, grad_joints)
 
 
@@ -167,28 +189,28 @@ def lane_terms(
     contact_joints: wp.array(dtype=wp.int32),
     window: int,
     n: int,
-    l: int,
+    lane: int,
 ):
-    """Lane l of frame n's unnormalised share of (L2D, L3D, Lcontact, Lsmooth)."""
+    """Lane ``lane`` of frame n's unnormalised share of (L2D, L3D, Lcontact, Lsmooth)."""
     t = n % window
     zero = type(sigma)(0.0)
     v2d = zero
-    if l < keypoints_world.shape[1]:
+    if lane < keypoints_world.shape[1]:
         intr = frame_intrinsics(intrinsics, n)
         w, Y, ru, rv, rho, slope = keypoint_residual(
-            keypoints_world, keypoints2d, keypoints_conf, rot[n], trans[n], intr, sigma, conf_threshold, near, n, l
+            keypoints_world, keypoints2d, keypoints_conf, rot[n], trans[n], intr, sigma, conf_threshold, near, n, lane
         )
         v2d = w * rho
     v3d = zero
     vc = zero
     vs = zero
-    if l < joints.shape[1]:
-        o, d = joint_residual(joints, joints3d, rot[n], root, n, l)
-        v3d = joints3d_conf[n, l] * wp.dot(d, d)
-        vs = norm2(acceleration(joints, n, t, window, l))
-        k = contact_label_of(contact_joints, l)
+    if lane < joints.shape[1]:
+        o, d = joint_residual(joints, joints3d, rot[n], root, n, lane)
+        v3d = joints3d_conf[n, lane] * wp.dot(d, d)
+        vs = norm2(acceleration(joints, n, t, window, lane))
+        k = contact_label_of(contact_joints, lane)
         if k >= 0 and t + 1 < window:
-            step = joint_step(joints, n, l)
+            step = joint_step(joints, n, lane)
             vc = contact[n, k] * contact[n + 1, k] * wp.dot(step, step)
     return v2d, v3d, vc, vs
 
@@ -217,14 +239,16 @@ def lane_grad(
     grad_out: wp.array(dtype=Any),
     shared_points: int,
     n: int,
-    l: int,
+    lane: int,
     grad_keypoints_world: wp.array2d(dtype=Any),
     grad_contact: wp.array2d(dtype=Any),
 ):
-    """Lane l of frame n's gradients.  Writes its own keypoint's and contact label's
-    gradients; returns (its joint's gradient, save the root's share of L3D; that share
-    R^T dL3D/d(offset) of this joint, which the root joint takes with a minus; its parts of
-    the frame's camera gradients dR and dt)."""
+    """Lane ``lane`` of frame n's gradients.
+
+    Writes its own keypoint's and contact label's gradients; returns (its joint's gradient,
+    save the root's share of L3D; that share R^T dL3D/d(offset) of this joint, which the root
+    joint takes with a minus; its parts of the frame's camera gradients dR and dt).
+    """
     t = n % window
     two = type(sigma)(2.0)
     R = rot[n]
@@ -234,33 +258,33 @@ def lane_grad(
     g_point = type(trans[n])()
     g_joint = type(trans[n])()
     g_offset = type(trans[n])()
-    if l < keypoints_world.shape[1]:
+    if lane < keypoints_world.shape[1]:
         intr = frame_intrinsics(intrinsics, n)
         w, Y, ru, rv, rho, slope = keypoint_residual(
-            keypoints_world, keypoints2d, keypoints_conf, R, trans[n], intr, sigma, conf_threshold, near, n, l
+            keypoints_world, keypoints2d, keypoints_conf, R, trans[n], intr, sigma, conf_threshold, near, n, lane
         )
         if w != type(sigma)(0.0):
             gY = keypoint_camera_grad((grad_out[0] * inv_frames) * w * slope * two, Y, ru, rv, intr[0, 0], intr[1, 1])
             g_point = Rt * gY
-            gR = gR + wp.outer(gY, keypoints_world[n, l])
+            gR = gR + wp.outer(gY, keypoints_world[n, lane])
             gt = gt + gY
         if shared_points == 0:
-            grad_keypoints_world[n, l] = g_point
-    if l < joints.shape[1]:
+            grad_keypoints_world[n, lane] = g_point
+    if lane < joints.shape[1]:
         if shared_points != 0:
             g_joint = g_point
-        o, d = joint_residual(joints, joints3d, R, root, n, l)
-        gd = (two * grad_out[1] * inv_frames * joints3d_conf[n, l]) * d
+        o, d = joint_residual(joints, joints3d, R, root, n, lane)
+        gd = (two * grad_out[1] * inv_frames * joints3d_conf[n, lane]) * d
         g_offset = Rt * gd
         g_joint = g_joint + g_offset
         gR = gR + wp.outer(gd, o)
-        k = contact_label_of(contact_joints, l)
+        k = contact_label_of(contact_joints, lane)
         if k >= 0:
             gc = grad_out[2] * inv_pairs
-            dc, dx = contact_label_grad(joints, contact, n, t, window, k, l)
+            dc, dx = contact_label_grad(joints, contact, n, t, window, k, lane)
             grad_contact[n, k] = gc * dc
             g_joint = g_joint + (two * gc) * dx
-        g_joint = g_joint + (two * grad_out[3] * inv_accels) * accel_grad(joints, n, t, window, l)
+        g_joint = g_joint + (two * grad_out[3] * inv_accels) * accel_grad(joints, n, t, window, lane)
     return g_joint, g_offset, gR, gt
 
 
@@ -296,9 +320,10 @@ def body_losses_tiled_forward(
     inv_accels: Any,
     lanes: int,  # max(K, J)
     blocks: int,  # the launch's block count (a grid-stride loop covers N x lanes)
-    # outputs, zero-initialised
+    # accumulators, zero on entry
     terms: wp.array(dtype=Any),  # (4,) the normalised terms
 ):
+    """The four summed terms, a block of threads per group of (frame, lane) items, reduced per block."""
     b, i = wp.tid()
     threads = blocks * wp.block_dim()
     zero = type(sigma)(0.0)
@@ -309,14 +334,32 @@ def body_losses_tiled_forward(
     for item in range(b * wp.block_dim() + i, keypoints_world.shape[0] * lanes, threads):
         n = item // lanes
         v2d, v3d, vc, vs = lane_terms(
-            keypoints_world, rot, trans, intrinsics, keypoints2d, keypoints_conf, sigma, conf_threshold, near, joints,
-            joints3d, joints3d_conf, root, contact, contact_joints, window, n, item - n * lanes,
-        )  # fmt: skip
+            keypoints_world,
+            rot,
+            trans,
+            intrinsics,
+            keypoints2d,
+            keypoints_conf,
+            sigma,
+            conf_threshold,
+            near,
+            joints,
+            joints3d,
+            joints3d_conf,
+            root,
+            contact,
+            contact_joints,
+            window,
+            n,
+            item - n * lanes,
+        )
         s2d = s2d + v2d
         s3d = s3d + v3d
         sc = sc + vc
         ss = ss + vs
-    total = wp.tile_sum(wp.tile(wp.vector(inv_frames * s2d, inv_frames * s3d, inv_pairs * sc, inv_accels * ss), preserve_type=True))
+    total = wp.tile_sum(
+        wp.tile(wp.vector(inv_frames * s2d, inv_frames * s3d, inv_pairs * sc, inv_accels * ss), preserve_type=True)
+    )
     if i == 0:
         block_sum = total[0]
         for k in range(4):
@@ -354,24 +397,47 @@ def body_losses_tiled_backward(
     grad_joints: wp.array2d(dtype=Any),  # (N, J) vec3
     grad_contact: wp.array2d(dtype=Any),  # (N, C)
 ):
+    """The four terms' gradients, a block of threads per frame, its camera sums reduced in shared memory."""
     n, i = wp.tid()
     gR = type(rot[n])()
     gt = type(trans[n])()
     g_offsets = type(trans[n])()
     g_root = type(trans[n])()
-    for l in range(i, lanes, wp.block_dim()):
+    for lane in range(i, lanes, wp.block_dim()):
         g_joint, g_offset, g_rot, g_trans = lane_grad(
-            keypoints_world, rot, trans, intrinsics, keypoints2d, keypoints_conf, sigma, conf_threshold, near, joints,
-            joints3d, joints3d_conf, root, contact, contact_joints, window, inv_frames, inv_pairs, inv_accels,
-            grad_out, shared_points, n, l, grad_keypoints_world, grad_contact,
-        )  # fmt: skip
+            keypoints_world,
+            rot,
+            trans,
+            intrinsics,
+            keypoints2d,
+            keypoints_conf,
+            sigma,
+            conf_threshold,
+            near,
+            joints,
+            joints3d,
+            joints3d_conf,
+            root,
+            contact,
+            contact_joints,
+            window,
+            inv_frames,
+            inv_pairs,
+            inv_accels,
+            grad_out,
+            shared_points,
+            n,
+            lane,
+            grad_keypoints_world,
+            grad_contact,
+        )
         gR = gR + g_rot
         gt = gt + g_trans
         g_offsets = g_offsets + g_offset
-        if l == root:
+        if lane == root:
             g_root = g_joint  # written below, once the frame's offsets are summed
-        elif l < joints.shape[1]:
-            grad_joints[n, l] = g_joint
+        elif lane < joints.shape[1]:
+            grad_joints[n, lane] = g_joint
     sum_rot = wp.tile_sum(wp.tile(gR, preserve_type=True))
     sum_trans = wp.tile_sum(wp.tile(gt, preserve_type=True))
     sum_offsets = wp.tile_sum(wp.tile(g_offsets, preserve_type=True))
@@ -391,28 +457,53 @@ for _kernel in (body_losses_backward, body_losses_tiled_backward):
 
 
 class _BodyLosses(torch.autograd.Function):
-    """Bridge: one forward launch (per-frame terms then one torch.sum, or tiled: the summed
-    terms) and one backward launch."""
+    """Bridge: one forward launch and one backward launch.
+
+    The forward gives per-frame terms and then one torch.sum, or (tiled) the summed terms.
+    """
 
     @staticmethod
     def forward(ctx, keypoints_world, rot, trans, joints, contact, constants, params):
         intrinsics, keypoints2d, keypoints_conf, joints3d, joints3d_conf, contact_joints = constants
         n = joints.shape[0]
         args = [
-            keypoints_world, rot, trans, intrinsics, keypoints2d, keypoints_conf, params["sigma"],
-            params["conf_threshold"], params["near"], joints, joints3d, joints3d_conf, params["root"], contact,
-            contact_joints, params["window"], params["inv_frames"], params["inv_pairs"], params["inv_accels"],
-        ]  # fmt: skip
+            keypoints_world,
+            rot,
+            trans,
+            intrinsics,
+            keypoints2d,
+            keypoints_conf,
+            params["sigma"],
+            params["conf_threshold"],
+            params["near"],
+            joints,
+            joints3d,
+            joints3d_conf,
+            params["root"],
+            contact,
+            contact_joints,
+            params["window"],
+            params["inv_frames"],
+            params["inv_pairs"],
+            params["inv_accels"],
+        ]
         ctx.save_for_backward(keypoints_world, rot, trans, joints, contact, *constants)
         ctx.params = params
         lanes = max(keypoints_world.shape[1], joints.shape[1])
         if params["strategy"] == "tiled":
             terms = torch.zeros(4, dtype=joints.dtype, device=joints.device)
             blocks = -(-n * lanes // TILED_FORWARD_BLOCK) if joints.is_cuda else n
-            launch(body_losses_tiled_forward, blocks, [*args, lanes, blocks, terms], joints, tile_block=TILED_FORWARD_BLOCK)
+            launch(
+                body_losses_tiled_forward,
+                blocks,
+                inputs=[*args, lanes, blocks],
+                accumulators=[terms],  # one atomic add per block and term
+                like=joints,
+                tile_block=TILED_FORWARD_BLOCK,
+            )
             return terms
         frame_terms = torch.empty(n, 4, dtype=joints.dtype, device=joints.device)
-        launch(body_losses_forward, n, [*args, frame_terms], joints)
+        launch(body_losses_forward, n, inputs=args, outputs=[frame_terms], like=joints)
         return frame_terms.sum(dim=0)
 
     @staticmethod
@@ -429,27 +520,53 @@ class _BodyLosses(torch.autograd.Function):
         if shared:  # the 2D keypoints are the joints: both terms add into the joints' gradient
             grad_points = grad_joints
         args = [
-            keypoints_world, rot, trans, intrinsics, keypoints2d, keypoints_conf, p["sigma"], p["conf_threshold"],
-            p["near"], joints, joints3d, joints3d_conf, p["root"], contact, contact_joints, p["window"],
+            keypoints_world,
+            rot,
+            trans,
+            intrinsics,
+            keypoints2d,
+            keypoints_conf,
+            p["sigma"],
+            p["conf_threshold"],
+            p["near"],
+            joints,
+            joints3d,
+            joints3d_conf,
+            p["root"],
+            contact,
+            contact_joints,
+            p["window"],
             # strided as it comes (loss.sum() hands back a stride-0 expand): no copy kernel
-            p["inv_frames"], p["inv_pairs"], p["inv_accels"], grad_out,
-        ]  # fmt: skip
+            p["inv_frames"],
+            p["inv_pairs"],
+            p["inv_accels"],
+            grad_out,
+        ]
         grads = (grad_points, grad_rot, grad_trans, grad_joints, grad_contact)
         lanes = max(keypoints_world.shape[1], joints.shape[1])
-        if p["strategy"] == "tiled":
-            launch(body_losses_tiled_backward, joints.shape[0], [*args, int(shared), lanes, *grads], joints, tile_block=TILED_BACKWARD_BLOCK)
-        else:
-            launch(body_losses_backward, joints.shape[0], [*args, *grads], joints)
+        if p["strategy"] == "tiled":  # every gradient element written once
+            launch(
+                body_losses_tiled_backward,
+                joints.shape[0],
+                inputs=[*args, int(shared), lanes],
+                outputs=grads,
+                like=joints,
+                tile_block=TILED_BACKWARD_BLOCK,
+            )
+        else:  # each frame's thread adds its terms' shares into zeroed buffers
+            launch(body_losses_backward, joints.shape[0], inputs=args, accumulators=grads, like=joints)
         return (None if shared else grad_points, grad_rot, grad_trans, grad_joints, grad_contact, None, None)
 
 
 def _buffers_like_all(tensors, zero: bool) -> list[torch.Tensor]:
-    """Tensors shaped like ``tensors`` (same dtype and device), views of one buffer, zeroed
-    or not (a kernel that writes every element needs no memset)."""
+    """Tensors shaped like ``tensors`` (same dtype and device), views of one buffer.
+
+    Zeroed or not: a kernel that writes every element needs no memset.
+    """
     sizes = [t.numel() for t in tensors]
     make = torch.zeros if zero else torch.empty
     flat = make(sum(sizes), dtype=tensors[0].dtype, device=tensors[0].device)
-    return [part.view(t.shape) for part, t in zip(flat.split(sizes), tensors)]
+    return [part.view(t.shape) for part, t in zip(flat.split(sizes), tensors, strict=True)]
 
 
 def body_losses(
@@ -510,11 +627,16 @@ def body_losses(
     index = contact_index(contact_joints, joints_world.shape[-2], joints_world.device)
     nc = index.numel()
     shapes = dict(
-        joints_world=(joints_world, (*frames, nj, 3)), keypoints_world=(points, (*frames, nk, 3)),
-        R_w2c=(R_w2c, (*frames, 3, 3)), t_w2c=(t_w2c, (*frames, 3)), keypoints2d=(keypoints2d, (*frames, nk, 2)),
-        keypoints_conf=(keypoints_conf, (*frames, nk)), joints3d=(joints3d, (*frames, nj, 3)),
-        joints3d_conf=(joints3d_conf, (*frames, nj)), contact=(contact, (*frames, nc)),
-    )  # fmt: skip
+        joints_world=(joints_world, (*frames, nj, 3)),
+        keypoints_world=(points, (*frames, nk, 3)),
+        R_w2c=(R_w2c, (*frames, 3, 3)),
+        t_w2c=(t_w2c, (*frames, 3)),
+        keypoints2d=(keypoints2d, (*frames, nk, 2)),
+        keypoints_conf=(keypoints_conf, (*frames, nk)),
+        joints3d=(joints3d, (*frames, nj, 3)),
+        joints3d_conf=(joints3d_conf, (*frames, nj)),
+        contact=(contact, (*frames, nc)),
+    )
     for name, (x, shape) in shapes.items():
         check_tensor(name, x, shape, finite=check_values)
         check_float_like(name, x, joints_world)
@@ -542,10 +664,17 @@ def body_losses(
         index,
     )
     params = dict(
-        sigma=float(sigma), conf_threshold=float(conf_threshold), near=float(near), root=int(root), window=nt,
-        inv_frames=1.0 / n, inv_pairs=1.0 / (nb * (nt - 1)), inv_accels=1.0 / (nb * (nt - 2)),
-        shared_points=keypoints_world is None, strategy=strategy,
-    )  # fmt: skip
+        sigma=float(sigma),
+        conf_threshold=float(conf_threshold),
+        near=float(near),
+        root=int(root),
+        window=nt,
+        inv_frames=1.0 / n,
+        inv_pairs=1.0 / (nb * (nt - 1)),
+        inv_accels=1.0 / (nb * (nt - 2)),
+        shared_points=keypoints_world is None,
+        strategy=strategy,
+    )
     flat_joints = joints_world.reshape(n, nj, 3).contiguous()
     return _BodyLosses.apply(
         flat_joints if keypoints_world is None else points.reshape(n, nk, 3).contiguous(),

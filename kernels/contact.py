@@ -13,6 +13,7 @@ Threads: one per (window, frame), windows flattened into frames. The backward (b
 gathers the two displacements a joint takes part in, so every gradient entry is written
 once, no atomics. The per-frame parts are ``wp.func``s, shared with ``body_losses``.
 """
+
 from __future__ import annotations
 
 import functools
@@ -63,8 +64,11 @@ def contact_label_grad(
     k: int,  # contact label
     j: int,  # its joint
 ):
-    """Label k at frame n, from the two steps X_n takes part in: d(term)/dc_n and
-    sum of w d (+ where X_n ends a step, - where it starts one; d(term)/dX_n = 2 of it)."""
+    """Label k at frame n's gradients, from the two steps X_n takes part in.
+
+    Returns d(term)/dc_n and the sum of w d (+ where X_n ends a step, - where it starts one;
+    d(term)/dX_n = 2 of it).
+    """
     gc = type(contact[n, k])(0.0)
     gx = type(joints[n, j])()
     if t > 0:  # the step n-1 -> n, where X_n is the end point
@@ -109,6 +113,7 @@ def contact_forward(
     # outputs
     frame_loss: wp.array(dtype=Any),  # (B*T,)
 ):
+    """Each frame's Lcontact term (its step to the next frame); a thread per frame."""
     n = wp.tid()
     frame_loss[n] = contact_frame(joints, contact, contact_joints, n, n % window, window)
 
@@ -121,10 +126,11 @@ def contact_backward(
     window: int,
     grad_out: wp.array(dtype=Any),  # (1,) upstream gradient of the loss
     inv_pairs: Any,  # 1 / (B (T-1))
-    # outputs, zero-initialised
+    # accumulators, zero on entry
     grad_joints: wp.array2d(dtype=Any),  # (B*T, J) vec3
     grad_contact: wp.array2d(dtype=Any),  # (B*T, C)
 ):
+    """Lcontact's gradients for joints and labels; a thread per frame, writing only its own rows."""
     n = wp.tid()
     g = grad_out[0] * inv_pairs
     contact_frame_grad(joints, contact, contact_joints, n, n % window, window, g, grad_joints, grad_contact)
@@ -159,7 +165,13 @@ class _Contact(torch.autograd.Function):
         flat_joints = joints.reshape(nb * nt, nj, 3)
         flat_contact = contact.reshape(nb * nt, -1)
         frame_loss = torch.empty(nb * nt, dtype=joints.dtype, device=joints.device)
-        launch(contact_forward, nb * nt, [flat_joints, flat_contact, contact_joints, nt, frame_loss], joints)
+        launch(
+            contact_forward,
+            nb * nt,
+            inputs=[flat_joints, flat_contact, contact_joints, nt],
+            outputs=[frame_loss],
+            like=joints,
+        )
         ctx.save_for_backward(joints, contact, contact_joints)
         return frame_loss.sum() / (nb * (nt - 1))
 
@@ -169,13 +181,21 @@ class _Contact(torch.autograd.Function):
         nb, nt, nj = joints.shape[:3]
         grad_joints = torch.zeros_like(joints)
         grad_contact = torch.zeros_like(contact)
+        flat = nb * nt
         launch(
-            contact_backward, nb * nt,
-            [joints.reshape(nb * nt, nj, 3), contact.reshape(nb * nt, -1), contact_joints, nt,
-             grad_out.reshape(1).contiguous(), 1.0 / (nb * (nt - 1)),
-             grad_joints.reshape(nb * nt, nj, 3), grad_contact.reshape(nb * nt, -1)],
-            joints,
-        )  # fmt: skip
+            contact_backward,
+            flat,
+            inputs=[
+                joints.reshape(flat, nj, 3),
+                contact.reshape(flat, -1),
+                contact_joints,
+                nt,
+                grad_out.reshape(1).contiguous(),
+                1.0 / (nb * (nt - 1)),
+            ],
+            accumulators=[grad_joints.reshape(flat, nj, 3), grad_contact.reshape(flat, -1)],
+            like=joints,
+        )
         return grad_joints, grad_contact, None
 
 
@@ -201,7 +221,9 @@ def contact_loss(
     if joints.dim() == 3:
         joints = joints.unsqueeze(0)
         if contact.dim() != 2:
-            raise InputError(f"contact: expected shape (T, C) for joints of shape (T, J, 3), got {tuple(contact.shape)}")
+            raise InputError(
+                f"contact: expected shape (T, C) for joints of shape (T, J, 3), got {tuple(contact.shape)}"
+            )
         contact = contact.unsqueeze(0)
     if joints.dim() != 4:
         raise InputError(f"joints: expected shape (T, J, 3) or (B, T, J, 3), got {tuple(joints.shape)}")
@@ -217,5 +239,4 @@ def contact_loss(
         raise InputError(f"joints: expected at least 2 frames for a velocity, got {nt}")
     if check_values:
         check_range("contact", contact, 0.0, 1.0)
-    return _Contact.apply(
-        joints.contiguous(), contact.contiguous(), index)
+    return _Contact.apply(joints.contiguous(), contact.contiguous(), index)

@@ -10,6 +10,7 @@ Threads: one per frame, looping over joints; the backward (by hand) writes each 
 gradient, the root's (minus the sum of the others') and the rotation's once per frame, with
 no atomics. The per-frame parts are ``wp.func``s, shared with the fused ``body_losses``.
 """
+
 from __future__ import annotations
 
 import math
@@ -99,6 +100,7 @@ def joints3d_forward(
     # outputs
     frame_loss: wp.array(dtype=Any),  # (N,)
 ):
+    """Each frame's L3D sum over joints; a thread per frame."""
     n = wp.tid()
     frame_loss[n] = joints3d_frame(joints, target, conf, rot, root, n)
 
@@ -112,10 +114,11 @@ def joints3d_backward(
     root: int,
     grad_out: wp.array(dtype=Any),  # (1,) upstream gradient of the loss
     inv_frames: Any,  # 1 / N
-    # outputs, zero-initialised
+    # accumulators, zero on entry
     grad_joints: wp.array2d(dtype=Any),  # (N, J) vec3
     grad_rot: wp.array(dtype=Any),  # (N,) mat33
 ):
+    """L3D's gradients for joints and camera rotations; a thread per frame, writing only its own rows."""
     n = wp.tid()
     joints3d_frame_grad(joints, target, conf, rot, root, n, grad_out[0] * inv_frames, grad_joints, grad_rot)
 
@@ -131,7 +134,7 @@ class _Joints3D(torch.autograd.Function):
     def forward(ctx, joints, target, conf, rot, root):
         n = joints.shape[0]
         frame_loss = torch.empty(n, dtype=joints.dtype, device=joints.device)
-        launch(joints3d_forward, n, [joints, target, conf, rot, root, frame_loss], joints)
+        launch(joints3d_forward, n, inputs=[joints, target, conf, rot, root], outputs=[frame_loss], like=joints)
         ctx.save_for_backward(joints, target, conf, rot)
         ctx.root = root
         return frame_loss.sum() / n
@@ -143,9 +146,12 @@ class _Joints3D(torch.autograd.Function):
         grad_joints = torch.zeros_like(joints)
         grad_rot = torch.zeros_like(rot)
         launch(
-            joints3d_backward, n,
-            [joints, target, conf, rot, ctx.root, grad_out.reshape(1).contiguous(), 1.0 / n, grad_joints, grad_rot], joints,
-        )  # fmt: skip
+            joints3d_backward,
+            n,
+            inputs=[joints, target, conf, rot, ctx.root, grad_out.reshape(1).contiguous(), 1.0 / n],
+            accumulators=[grad_joints, grad_rot],
+            like=joints,
+        )
         return grad_joints, None, None, grad_rot, None
 
 

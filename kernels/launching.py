@@ -8,12 +8,14 @@ of a generic kernel on full Warp arrays cost ~90 us of Python, this path ~20 us)
 launches on the stream torch is using, so no synchronisation is needed between torch ops
 and kernels.
 """
+
 from __future__ import annotations
 
 import functools
 import math
 import threading
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import torch
 import warp as wp
@@ -35,6 +37,12 @@ WARP_TYPES = {
 _FOLDED = {"s": 0, "v": 1, "m": 2}
 # kernel -> {argument label: "v" (vec3) or "m" (mat33)}; other ``Any`` arrays hold scalars.
 _ELEMENT_KINDS: dict[wp.Kernel, dict[str, str]] = {}
+# Tests switch this on (tests/kernels/conftest.py, tests/losses/conftest.py): every launch then
+# fills its ``outputs`` with NaN first (integer ones with their dtype's lowest value), so an
+# element a kernel should write but never does fails the test's comparison by construction,
+# instead of passing with whatever the allocator's memory held.  Off at run time: one fill
+# launch per output.
+FILL_OUTPUTS_WITH_NAN = False
 
 try:  # the descriptor type behind wp.from_torch(..., return_ctype=True); not public API
     from warp._src.types import array_t as _array_t
@@ -54,7 +62,7 @@ def element_kinds(kernel: wp.Kernel, **kinds: str) -> wp.Kernel:
     return kernel
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def specialise(kernel: wp.Kernel, torch_dtype: torch.dtype) -> wp.Kernel:
     """The overload of a generic ``kernel`` whose ``Any`` scalars and arrays use ``torch_dtype``."""
     scalar, vec, mat = WARP_TYPES[torch_dtype]
@@ -69,14 +77,14 @@ def specialise(kernel: wp.Kernel, torch_dtype: torch.dtype) -> wp.Kernel:
     return wp.overload(kernel, types)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _folded_dims(kernel: wp.Kernel) -> tuple[int, ...]:
     """Per positional argument, how many trailing tensor dimensions form one element."""
     kinds = _ELEMENT_KINDS.get(kernel, {})
     return tuple(_FOLDED[kinds.get(arg.label, "s")] for arg in kernel.adj.args)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _device(device: torch.device) -> wp.context.Device:
     return warp_device(device)
 
@@ -104,16 +112,31 @@ def as_warp(tensor: torch.Tensor, folded: int = 0) -> wp.types.array_t:
 
 
 def launch(
-    kernel: wp.Kernel, dim: int | Sequence[int], args: Sequence[object], like: torch.Tensor, *, tile_block: int | None = None
+    kernel: wp.Kernel,
+    dim: int | Sequence[int],
+    inputs: Sequence[object],
+    like: torch.Tensor,
+    *,
+    outputs: Sequence[torch.Tensor] = (),
+    accumulators: Sequence[torch.Tensor] = (),
+    tile_block: int | None = None,
 ) -> None:
     """Launch the ``like.dtype`` overload of ``kernel`` over ``dim`` threads on ``like``'s device.
+
+    The kernel's arguments are ``inputs``, then ``outputs``, then ``accumulators``, in its
+    signature's order (as ``wp.launch(kernel, dim, inputs=..., outputs=...)`` lays them out).
 
     Args:
         kernel: A generic kernel (``Any`` scalars/arrays) defined at module level.
         dim: Launch grid.
-        args: Kernel arguments in order: tensors (passed as C descriptors; contiguous where
-            they hold vec3/mat33 elements) or Python numbers.
+        inputs: The arguments the kernel reads: tensors (passed as C descriptors; contiguous
+            where they hold vec3/mat33 elements) or Python numbers.  A buffer the kernel reads
+            and then overwrites (an upstream gradient it sums into in place) is an input.
         like: A tensor whose dtype picks the overload and whose device/stream runs the kernel.
+        outputs: Tensors the kernel writes in full, every element, without reading them.
+            With ``FILL_OUTPUTS_WITH_NAN`` on they are NaN-filled first (tests do this).
+        accumulators: Tensors the kernel adds into (zero on entry: atomics, or a thread's own
+            ``+=``); never pre-filled.
         tile_block: For a block-cooperative (tile) kernel: threads per block, appended to
             ``dim`` as ``wp.launch_tiled`` does.  On the CPU a block is one thread (Warp's
             default there), so such kernels must loop over ``wp.block_dim()``.
@@ -121,6 +144,10 @@ def launch(
     dims = (dim,) if isinstance(dim, int) else tuple(dim)
     if 0 in dims:
         return
+    if FILL_OUTPUTS_WITH_NAN:
+        for out in outputs:
+            out.fill_(math.nan if out.is_floating_point() else torch.iinfo(out.dtype).min)
+    args = [*inputs, *outputs, *accumulators]
     device = like.device
     if tile_block is not None:
         tile_block = tile_block if device.type == "cuda" else 1
@@ -157,7 +184,7 @@ _MAX_RECORDED = 512
 _PACKED_STRIDES = {0: (), 1: (1,), 2: (3, 1)}
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _multiprocessors(device: torch.device) -> int:
     return torch.cuda.get_device_properties(device).multi_processor_count
 
@@ -185,7 +212,7 @@ class _RecordedLaunch:
             raise RuntimeError(f"{overload.key}: expected {len(overload.adj.args)} arguments, got {len(args)}")
         self.folded = folded
         self.ndims = tuple(a.type.ndim if wp.types.is_array(a.type) else None for a in overload.adj.args)
-        inputs = [as_warp(a, f) if isinstance(a, torch.Tensor) else a for a, f in zip(args, folded)]
+        inputs = [as_warp(a, f) if isinstance(a, torch.Tensor) else a for a, f in zip(args, folded, strict=True)]
         self.command = wp.launch(overload, dim=dims, inputs=inputs, device=device, record_cmd=True, block_dim=block_dim)
         self.seen = [self._layout(a, i) if isinstance(a, torch.Tensor) else a for i, a in enumerate(args)]
 
@@ -194,9 +221,13 @@ class _RecordedLaunch:
         ndim = tensor.dim() - self.folded[index]
         label = self.command.kernel.adj.args[index].label
         if ndim != self.ndims[index]:
-            raise RuntimeError(f"{self.command.kernel.key}: argument {label!r} expects {self.ndims[index]} dimension(s), got {ndim}")
+            raise RuntimeError(
+                f"{self.command.kernel.key}: argument {label!r} expects {self.ndims[index]} dimension(s), got {ndim}"
+            )
         if tensor.stride()[ndim:] != _PACKED_STRIDES[self.folded[index]]:
-            raise RuntimeError(f"{self.command.kernel.key}: argument {label!r} needs its vec3/mat33 elements packed (contiguous)")
+            raise RuntimeError(
+                f"{self.command.kernel.key}: argument {label!r} needs its vec3/mat33 elements packed (contiguous)"
+            )
         return tensor.data_ptr(), tensor.shape, tensor.stride()
 
     def update(self, args: Sequence[object]) -> None:

@@ -19,6 +19,7 @@ by hand: it recomputes the projection (``keypoint_residual``, shared with the fo
 writes every gradient entry directly. The per-frame parts are ``wp.func``s, shared with the
 fused body-loss kernel (``body_losses``).
 """
+
 from __future__ import annotations
 
 import math
@@ -168,6 +169,7 @@ def reprojection_forward(
     # outputs
     frame_loss: wp.array(dtype=Any),  # (N,)
 ):
+    """Each frame's L2D sum over keypoints (Geman-McClure of the reprojection error); a thread per frame."""
     n = wp.tid()
     frame_loss[n] = reprojection_frame(points, rot, trans, intrinsics, keypoints, conf, sigma, conf_threshold, near, n)
 
@@ -185,15 +187,29 @@ def reprojection_backward(
     near: Any,
     grad_out: wp.array(dtype=Any),  # (1,) upstream gradient of the loss
     inv_frames: Any,  # 1 / N
-    # outputs, zero-initialised
+    # accumulators, zero on entry
     grad_points: wp.array2d(dtype=Any),  # (N, K) vec3
     grad_rot: wp.array(dtype=Any),  # (N,) mat33
     grad_trans: wp.array(dtype=Any),  # (N,) vec3
 ):
+    """L2D's gradients for points and cameras; a thread per frame, writing only its own rows."""
     n = wp.tid()
     g = grad_out[0] * inv_frames
     reprojection_frame_grad(
-        points, rot, trans, intrinsics, keypoints, conf, sigma, conf_threshold, near, n, g, grad_points, grad_rot, grad_trans
+        points,
+        rot,
+        trans,
+        intrinsics,
+        keypoints,
+        conf,
+        sigma,
+        conf_threshold,
+        near,
+        n,
+        g,
+        grad_points,
+        grad_rot,
+        grad_trans,
     )
 
 
@@ -212,8 +228,9 @@ class _Reprojection(torch.autograd.Function):
         launch(
             reprojection_forward,
             n,
-            [points, rot, trans, intrinsics, keypoints, conf, sigma, conf_threshold, near, frame_loss],
-            points,
+            inputs=[points, rot, trans, intrinsics, keypoints, conf, sigma, conf_threshold, near],
+            outputs=[frame_loss],
+            like=points,
         )
         ctx.save_for_backward(points, rot, trans, intrinsics, keypoints, conf)
         ctx.params = (sigma, conf_threshold, near)
@@ -229,10 +246,20 @@ class _Reprojection(torch.autograd.Function):
         launch(
             reprojection_backward,
             n,
-            [points, rot, trans, intrinsics, keypoints, conf, *ctx.params, grad_out.reshape(1).contiguous(), 1.0 / n,
-             grad_points, grad_rot, grad_trans],
-            points,
-        )  # fmt: skip
+            inputs=[
+                points,
+                rot,
+                trans,
+                intrinsics,
+                keypoints,
+                conf,
+                *ctx.params,
+                grad_out.reshape(1).contiguous(),
+                1.0 / n,
+            ],
+            accumulators=[grad_points, grad_rot, grad_trans],
+            like=points,
+        )
         return grad_points, grad_rot, grad_trans, None, None, None, None, None, None
 
 

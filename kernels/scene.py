@@ -26,6 +26,7 @@ no T x P x J tensor, deterministic); torch evaluates the line above, so autograd
 exact gradients w.r.t. s, the camera (R_i through r3_i, c_i through S_i) and the joints'
 depths z_ij, and no backward kernel over T x P is needed.
 """
+
 from __future__ import annotations
 
 import math
@@ -61,9 +62,11 @@ def hsr_statistics(
     use_mask: int,
     near: Any,  # [m]
     # outputs
-    counts: wp.array3d(dtype=wp.int32),  # (T, L, J) zero-initialised: active points per nearest joint
     offsets: wp.array2d(dtype=Any),  # (T, L) vec3 sum of (p - c_i) over active points
+    # accumulators, zero on entry
+    counts: wp.array3d(dtype=wp.int32),  # (T, L, J) active points per nearest joint
 ):
+    """Per (frame, lane): how many scene points hide each joint, and the sum of their offsets from the camera."""
     i, lane = wp.tid()
     lanes = counts.shape[1]
     s = scale[0]
@@ -130,7 +133,9 @@ def intrinsics_vector(K: torch.Tensor, frames: tuple[int, ...], *, finite: bool 
     return vec.detach().contiguous()
 
 
-def project_joints(joints_cam: torch.Tensor, intrinsics: torch.Tensor, near: float) -> tuple[torch.Tensor, torch.Tensor]:
+def project_joints(
+    joints_cam: torch.Tensor, intrinsics: torch.Tensor, near: float
+) -> tuple[torch.Tensor, torch.Tensor]:
     """(T, J, 2) pixel projections of camera-space joints (far away where z < near) and (T, J) validity."""
     z = joints_cam[..., 2]
     valid = z >= near
@@ -206,9 +211,13 @@ def visibility_from_pairs(frames: torch.Tensor, points: torch.Tensor, num_frames
     if frames.is_floating_point() or points.is_floating_point():
         raise InputError("frames, points: expected integer indices")
     if frames.numel() and (int(frames.min()) < 0 or int(frames.max()) >= num_frames):
-        raise InputError(f"frames: expected indices in [0, {num_frames}), got [{int(frames.min())}, {int(frames.max())}]")
+        raise InputError(
+            f"frames: expected indices in [0, {num_frames}), got [{int(frames.min())}, {int(frames.max())}]"
+        )
     if points.numel() and (int(points.min()) < 0 or int(points.max()) >= num_points):
-        raise InputError(f"points: expected indices in [0, {num_points}), got [{int(points.min())}, {int(points.max())}]")
+        raise InputError(
+            f"points: expected indices in [0, {num_points}), got [{int(points.min())}, {int(points.max())}]"
+        )
     seen = torch.zeros(num_frames, num_points, dtype=torch.uint8, device=frames.device)
     seen[frames.long(), points.long()] = 1
     return seen
@@ -233,8 +242,11 @@ _CUDA_THREADS = 262_144
 
 
 def default_lanes(device: torch.device, num_frames: int, num_points: int) -> int:
-    """Threads per frame: 1 on the CPU (Warp runs CPU kernels on one thread); on CUDA enough
-    for about ``_CUDA_THREADS`` threads, between 32 and 1024 per frame and at most one per point."""
+    """Threads per frame of the L_HSR statistics kernel.
+
+    1 on the CPU (Warp runs CPU kernels on one thread); on CUDA enough for about
+    ``_CUDA_THREADS`` threads, between 32 and 1024 per frame and at most one per point.
+    """
     if device.type == "cpu":
         return 1
     return max(1, min(num_points, 1024, max(32, _CUDA_THREADS // max(1, num_frames))))
@@ -292,10 +304,22 @@ def hsr_loss(
         Scalar loss [m], differentiable w.r.t. scale, R_c2w, t_c2w and joints_cam.
     """
     stats = _statistics(
-        points_slam, R_c2w, t_c2w, scale, joints_cam, K, seen, person_box=person_box, person_mask=person_mask,
-        frame_mask=frame_mask, box_margin=box_margin, image_size=image_size, near=near, lanes=lanes,
+        points_slam,
+        R_c2w,
+        t_c2w,
+        scale,
+        joints_cam,
+        K,
+        seen,
+        person_box=person_box,
+        person_mask=person_mask,
+        frame_mask=frame_mask,
+        box_margin=box_margin,
+        image_size=image_size,
+        near=near,
+        lanes=lanes,
         check_values=check_values,
-    )  # fmt: skip
+    )
     if stats.active is None:
         # no scene point (or no joint): nothing can be hidden; a zero that keeps the graph
         return (stats.zj.sum() + stats.s.sum() + stats.rot.sum() + stats.centre.sum()) * 0.0
@@ -315,9 +339,12 @@ def hsr_violations(
     seen: torch.Tensor,
     **options,
 ) -> int:
-    """How many (frame, point) pairs L_HSR penalises at ``scale``: hidden, on the person, in
-    front of the camera and in front of their nearest joint.  Same arguments as ``hsr_loss``
-    (its keyword options included); no gradient.  The fitter's initial scale reads it."""
+    """How many (frame, point) pairs L_HSR penalises at ``scale``.
+
+    Those are the points hidden, on the person, in front of the camera and in front of their
+    nearest joint.  Same arguments as ``hsr_loss`` (its keyword options included); no
+    gradient.  The fitter's initial scale reads it.
+    """
     with torch.no_grad():
         stats = _statistics(points_slam, R_c2w, t_c2w, scale, joints_cam, K, seen, **options)
     return 0 if stats.active is None else int(stats.active.sum())
@@ -337,9 +364,23 @@ class _Statistics:
 
 
 def _statistics(
-    points_slam, R_c2w, t_c2w, scale, joints_cam, K, seen, *, person_box=None, person_mask=None, frame_mask=None,
-    box_margin=0.1, image_size=None, near=0.05, lanes=None, check_values=True,
-) -> _Statistics:  # fmt: skip
+    points_slam,
+    R_c2w,
+    t_c2w,
+    scale,
+    joints_cam,
+    K,
+    seen,
+    *,
+    person_box=None,
+    person_mask=None,
+    frame_mask=None,
+    box_margin=0.1,
+    image_size=None,
+    near=0.05,
+    lanes=None,
+    check_values=True,
+) -> _Statistics:
     """Check ``hsr_loss``'s inputs and run the statistics kernel (see the module docstring)."""
     if joints_cam.dim() < 3:
         raise InputError(f"joints_cam: expected shape (*F, J, 3), got {tuple(joints_cam.shape)}")
@@ -409,12 +450,23 @@ def _statistics(
         launch(
             hsr_statistics,
             (n, nl),
-            [
-                points_slam.detach().contiguous(), rot.detach(), centre.detach(), s.detach().contiguous(), intr,
-                uv.contiguous(), zj.detach().contiguous(), seen8, box.contiguous(), mask,
-                int(person_mask is not None), float(near), counts, offsets,
+            inputs=[
+                points_slam.detach().contiguous(),
+                rot.detach(),
+                centre.detach(),
+                s.detach().contiguous(),
+                intr,
+                uv.contiguous(),
+                zj.detach().contiguous(),
+                seen8,
+                box.contiguous(),
+                mask,
+                int(person_mask is not None),
+                float(near),
             ],
-            like,
+            outputs=[offsets],
+            accumulators=[counts],  # a thread's own counts[i, lane, :]: read-modify-write
+            like=like,
         )
         active = counts.sum(dim=1).to(like.dtype)  # (n, J)
         summed = offsets.sum(dim=1)  # (n, 3)

@@ -11,6 +11,7 @@ Threads: one per (window, frame), windows flattened into frames; the backward ga
 three accelerations x_t takes part in (d/dx_t = 2 (a_{t-1} - 2 a_t + a_{t+1})), so there are
 no atomics. The per-frame parts are ``wp.func``s, shared with ``body_losses``.
 """
+
 from __future__ import annotations
 
 from typing import Any
@@ -34,14 +35,15 @@ def acceleration(x: wp.array2d(dtype=Any), n: int, t: int, window: int, a: int):
     return type(x[0, 0])(0.0)  # frame 0 is always there; only its type is used
 
 
-# |a|^2 of one feature: a scalar, or a vec3 (the body's joints)
 @wp.func
 def norm2(a: wp.Float):
+    """|a|^2 of a scalar feature."""
     return a * a
 
 
 @wp.func
 def norm2(a: wp.types.vector(length=3, dtype=wp.Float)):  # noqa: F811  (a Warp overload of the above)
+    """|a|^2 of a vec3 feature (the body's joints)."""
     return wp.dot(a, a)
 
 
@@ -90,6 +92,7 @@ def smoothness_forward(
     # outputs
     frame_loss: wp.array(dtype=Any),  # (B*T,)
 ):
+    """Each frame's squared acceleration; a thread per frame."""
     n = wp.tid()
     frame_loss[n] = smoothness_frame(x, n, n % window, window)
 
@@ -100,9 +103,10 @@ def smoothness_backward(
     window: int,
     grad_out: wp.array(dtype=Any),  # (1,) upstream gradient of the loss
     inv_frames: Any,  # 1 / (B (T-2))
-    # outputs, zero-initialised
+    # accumulators, zero on entry
     grad_x: wp.array2d(dtype=Any),  # (B*T, A)
 ):
+    """Lsmooth's gradient; a thread per frame, gathering the three accelerations its frame is in."""
     n = wp.tid()
     smoothness_frame_grad(x, n, n % window, window, grad_out[0] * inv_frames, grad_x)
 
@@ -114,7 +118,7 @@ class _Smoothness(torch.autograd.Function):
     def forward(ctx, x):
         nb, nt, nd = x.shape
         frame_loss = torch.empty(nb * nt, dtype=x.dtype, device=x.device)
-        launch(smoothness_forward, nb * nt, [x.reshape(nb * nt, nd), nt, frame_loss], x)
+        launch(smoothness_forward, nb * nt, inputs=[x.reshape(nb * nt, nd), nt], outputs=[frame_loss], like=x)
         ctx.save_for_backward(x)
         return frame_loss.sum() / (nb * (nt - 2))
 
@@ -124,11 +128,12 @@ class _Smoothness(torch.autograd.Function):
         nb, nt, nd = x.shape
         grad_x = torch.zeros_like(x)
         launch(
-            smoothness_backward, nb * nt,
-            [x.reshape(nb * nt, nd), nt, grad_out.reshape(1).contiguous(), 1.0 / (nb * (nt - 2)),
-             grad_x.reshape(nb * nt, nd)],
-            x,
-        )  # fmt: skip
+            smoothness_backward,
+            nb * nt,
+            inputs=[x.reshape(nb * nt, nd), nt, grad_out.reshape(1).contiguous(), 1.0 / (nb * (nt - 2))],
+            accumulators=[grad_x.reshape(nb * nt, nd)],
+            like=x,
+        )
         return grad_x
 
 

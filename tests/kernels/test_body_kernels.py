@@ -1,4 +1,5 @@
 """Warp body kernels against the plain-torch reference and finite differences."""
+
 from __future__ import annotations
 
 import math
@@ -15,11 +16,15 @@ TOL = {torch.float32: dict(atol=2e-5, rtol=1e-4), torch.float64: dict(atol=1e-10
 
 
 def _axis_angles(n: int, dtype, device, seed: int = 0) -> torch.Tensor:
-    """Random rotations spanning the range that matters: zero, tiny, the series/closed-form
-    switch at 0.1 rad, ordinary, and angles at and near pi."""
+    """Random rotations spanning the range that matters.
+
+    Zero, tiny, the series/closed-form switch at 0.1 rad, ordinary, and angles at and near pi.
+    """
     g = torch.Generator().manual_seed(seed)
     axis = torch.nn.functional.normalize(torch.randn(n, 3, generator=g, dtype=torch.float64), dim=-1)
-    special = torch.tensor([0.0, 1e-9, 1e-4, 0.0999, 0.1001, 0.5, 2.0, math.pi - 1e-3, math.pi, math.pi + 1e-3], dtype=torch.float64)
+    special = torch.tensor(
+        [0.0, 1e-9, 1e-4, 0.0999, 0.1001, 0.5, 2.0, math.pi - 1e-3, math.pi, math.pi + 1e-3], dtype=torch.float64
+    )
     angle = torch.cat([special, torch.rand(n - len(special), generator=g, dtype=torch.float64) * math.pi])
     return (axis * angle[:, None]).to(dtype=dtype, device=device)
 
@@ -47,12 +52,18 @@ def test_axis_angle_to_matrix_gradcheck(device):
 
 def _skeleton_inputs(n: int, dtype, device, seed: int = 0):
     g = torch.Generator().manual_seed(seed)
-    make = lambda *shape, scale=1.0: (torch.randn(*shape, generator=g, dtype=torch.float64) * scale).to(dtype=dtype, device=device)  # noqa: E731
+
+    def make(*shape, scale=1.0):
+        return (torch.randn(*shape, generator=g, dtype=torch.float64) * scale).to(dtype=dtype, device=device)
+
     return dict(
-        global_orient=make(n, 3), body_pose=make(n, 23, 3), betas=make(n, 10),
-        joint_template=make(24, 3, scale=0.3), joint_shapedirs=make(24, 3, 10, scale=0.02),
+        global_orient=make(n, 3),
+        body_pose=make(n, 23, 3),
+        betas=make(n, 10),
+        joint_template=make(24, 3, scale=0.3),
+        joint_shapedirs=make(24, 3, 10, scale=0.02),
         parents=torch.as_tensor(PARENTS, device=device),
-    )  # fmt: skip
+    )
 
 
 DIFFERENTIABLE = ("global_orient", "body_pose", "betas")
@@ -67,13 +78,13 @@ def test_pose_skeleton_matches_reference(device, dtype, strategy):
     ours = wb.pose_skeleton(**a, strategy=strategy)
     theirs = reference.pose_skeleton(**b)
     names = ("rotations", "world_rotations", "joints", "joints_rest", "transform_translation")
-    for name, x, y in zip(names, ours, theirs):
+    for name, x, y in zip(names, ours, theirs, strict=True):
         torch.testing.assert_close(x, y, **TOL[dtype], msg=lambda m, n=name: f"{n}: {m}")
     # a gradient on every output at once, as the full mesh path gives them
     g = torch.Generator().manual_seed(11)
     ups = [torch.randn(x.shape, generator=g, dtype=torch.float64).to(dtype=dtype, device=device) for x in ours]
-    sum((x * u).sum() for x, u in zip(ours, ups)).backward()
-    sum((y * u).sum() for y, u in zip(theirs, ups)).backward()
+    sum((x * u).sum() for x, u in zip(ours, ups, strict=True)).backward()
+    sum((y * u).sum() for y, u in zip(theirs, ups, strict=True)).backward()
     for name in DIFFERENTIABLE:
         torch.testing.assert_close(a[name].grad, b[name].grad, **TOL[dtype], msg=lambda m, n=name: f"{n}: {m}")
 
@@ -150,7 +161,7 @@ def test_skinning_matches_reference(device, dtype):
     up = torch.randn_like(out)
     (out * up).sum().backward()
     (out_ref * up).sum().backward()
-    for x, y in zip(a, b):
+    for x, y in zip(a, b, strict=True):
         torch.testing.assert_close(x.grad, y.grad, **TOL[dtype])
 
 
@@ -161,7 +172,9 @@ def test_skinning_gradcheck(device):
     pts = torch.randn(2, 40, 3, generator=g, dtype=torch.float64).to(device).requires_grad_(True)
     rot = torch.randn(2, 24, 3, 3, generator=g, dtype=torch.float64).to(device).requires_grad_(True)
     transl = torch.randn(2, 24, 3, generator=g, dtype=torch.float64).to(device).requires_grad_(True)
-    assert torch.autograd.gradcheck(lambda p, R, t: wb.skin_points(p, R, t, layout), (pts, rot, transl), eps=1e-6, atol=1e-6)
+    assert torch.autograd.gradcheck(
+        lambda p, R, t: wb.skin_points(p, R, t, layout), (pts, rot, transl), eps=1e-6, atol=1e-6
+    )
 
 
 def test_skinning_layout_is_exact():

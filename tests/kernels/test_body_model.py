@@ -2,6 +2,7 @@
 
 (Agreement with smplx on the same model file, Warp and torch paths: tests/body/test_files.py.)
 """
+
 from __future__ import annotations
 
 import math
@@ -53,7 +54,12 @@ def random_inputs(n: int, dtype, device, seed: int = 0, near_pi: bool = True):
     betas = torch.randn(n, 10, generator=g, dtype=torch.float64)
     transl = torch.randn(n, 3, generator=g, dtype=torch.float64)
     cast = lambda t: t.to(dtype=dtype, device=device)  # noqa: E731
-    return dict(betas=cast(betas), global_orient=cast(pose[:, 0]), body_pose=cast(pose[:, 1:].reshape(n, 69)), transl=cast(transl))
+    return dict(
+        betas=cast(betas),
+        global_orient=cast(pose[:, 0]),
+        body_pose=cast(pose[:, 1:].reshape(n, 69)),
+        transl=cast(transl),
+    )
 
 
 @pytest.fixture(scope="module")
@@ -107,7 +113,9 @@ def test_vertex_subset_belongs_to_its_model(data):
 
 def test_check_values_false_skips_only_the_finiteness_check(data):
     model = BodyModel(data)
-    inputs = dict(betas=torch.zeros(1, 10), global_orient=torch.full((1, 3), float("nan")), body_pose=torch.zeros(1, 69))
+    inputs = dict(
+        betas=torch.zeros(1, 10), global_orient=torch.full((1, 3), float("nan")), body_pose=torch.zeros(1, 69)
+    )
     assert torch.isnan(model.joints(**inputs, check_values=False)).any()  # no sync, no check: the caller's promise
     with pytest.raises(InputError, match="body_pose: expected shape"):
         model.joints(**dict(inputs, body_pose=torch.zeros(1, 68)), check_values=False)
@@ -142,7 +150,12 @@ def test_full_forward_gradcheck(device):
 )
 def test_bad_inputs_name_the_argument(data, field, value, message):
     model = BodyModel(data)
-    inputs = dict(betas=torch.zeros(2, 10), global_orient=torch.zeros(2, 3), body_pose=torch.zeros(2, 69), transl=torch.zeros(2, 3))
+    inputs = dict(
+        betas=torch.zeros(2, 10),
+        global_orient=torch.zeros(2, 3),
+        body_pose=torch.zeros(2, 69),
+        transl=torch.zeros(2, 3),
+    )
     inputs[field] = value
     with pytest.raises(InputError, match=__import__("re").escape(message)):
         model(**inputs)

@@ -1,4 +1,5 @@
 """Helpers shared by the loss-kernel tests: a kernel-vs-reference comparison, cameras."""
+
 from __future__ import annotations
 
 import torch
@@ -19,7 +20,7 @@ def matches_reference(kernel_fn, reference_fn, wrt, dtype):
     ref_grads = torch.autograd.grad(ref_value, wrt, allow_unused=True)
     tol = TOLERANCES[dtype]
     torch.testing.assert_close(value, ref_value, **tol)
-    for g, rg in zip(grads, ref_grads):
+    for g, rg in zip(grads, ref_grads, strict=True):
         g = torch.zeros_like(rg) if g is None else g
         rg = torch.zeros_like(g) if rg is None else rg
         scale = max(1.0, float(rg.abs().max())) if rg.numel() else 1.0

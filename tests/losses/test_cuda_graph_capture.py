@@ -1,4 +1,5 @@
 """The fused body terms can be captured in a CUDA graph and replayed (a fitting loop's fast path)."""
+
 import pytest
 import torch
 
@@ -28,5 +29,5 @@ def test_fused_body_terms_replay_as_a_cuda_graph(device, strategy):
     values = body_losses(X, R, t, *observed, check_values=False, strategy=strategy)
     grads = torch.autograd.grad(values.sum(), (X, R, t))
     torch.testing.assert_close(out["values"], values)
-    for got, want in zip(out["grads"], grads):
+    for got, want in zip(out["grads"], grads, strict=True):
         torch.testing.assert_close(got, want)

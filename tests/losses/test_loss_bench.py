@@ -1,4 +1,5 @@
 """Smoke run of ``coin-warp bench losses --quick``: every case is measured and recorded."""
+
 from __future__ import annotations
 
 import argparse
@@ -10,8 +11,16 @@ from coin_warp.bench.losses import run
 from coin_warp.validate import InputError
 
 CASES = {
-    "l2d", "l3d", "contact", "smooth_joints", "smooth_camera", "body_all_separate", "body_all", "body_all_per_frame",
-    "body_all_tiled", "hsr",
+    "l2d",
+    "l3d",
+    "contact",
+    "smooth_joints",
+    "smooth_camera",
+    "body_all_separate",
+    "body_all",
+    "body_all_per_frame",
+    "body_all_tiled",
+    "hsr",
 }
 
 

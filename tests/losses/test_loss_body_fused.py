@@ -1,15 +1,15 @@
 """The fused body-loss kernel: each of its four values and their gradients against the references."""
+
 from __future__ import annotations
 
 import pytest
 import torch
+from loss_helpers import matches_reference
 
 from coin_warp.bench.losses import body_problem
 from coin_warp.fit import reference_losses as ref
 from coin_warp.kernels.body_losses import BODY_TERMS, STRATEGIES, body_losses
 from coin_warp.validate import InputError
-
-from loss_helpers import matches_reference
 
 
 def _leaves(d):
@@ -18,12 +18,14 @@ def _leaves(d):
 
 def _reference_values(X, R, t, c, d, points=None):
     points = X if points is None else points
-    return torch.stack([
-        ref.reprojection_loss(points, R, t, d["K"], d["keypoints"], d["kp_conf"]),
-        ref.joints3d_loss(X, d["joints3d"], d["j3d_conf"], rotation=R),
-        ref.contact_loss(X, c),
-        ref.smoothness_loss(X),
-    ])  # fmt: skip
+    return torch.stack(
+        [
+            ref.reprojection_loss(points, R, t, d["K"], d["keypoints"], d["kp_conf"]),
+            ref.joints3d_loss(X, d["joints3d"], d["j3d_conf"], rotation=R),
+            ref.contact_loss(X, c),
+            ref.smoothness_loss(X),
+        ]
+    )
 
 
 @pytest.mark.parametrize("strategy", STRATEGIES)
@@ -40,7 +42,7 @@ def test_each_term_matches_reference(device, dtype, frames, strategy):
 
     assert values().shape == (len(BODY_TERMS),)
     for i in range(len(BODY_TERMS)):
-        matches_reference(lambda: values()[i], lambda: _reference_values(X, R, t, c, d)[i], (X, R, t, c), dtype)
+        matches_reference(lambda i=i: values()[i], lambda i=i: _reference_values(X, R, t, c, d)[i], (X, R, t, c), dtype)
     # the weighted sum, as a fitting stage uses it
     w = torch.tensor([1e-3, 10.0, 5.0, 2.0], dtype=dtype, device=device)
     matches_reference(
@@ -61,14 +63,21 @@ def test_strided_upstream_gradients(device, strategy):
         lambda values: (torch.stack([values, values.detach() ** 2], dim=1) * W).sum(),
     )
     for upstream in upstreams:
-        ours = lambda: upstream(body_losses(  # noqa: E731
-            X, R, t, d["K"], d["keypoints"], d["kp_conf"], d["joints3d"], d["j3d_conf"], c, strategy=strategy
-        ))  # fmt: skip
-        matches_reference(ours, lambda: upstream(_reference_values(X, R, t, c, d)), (X, R, t, c), torch.float64)
+
+        def ours(upstream=upstream):
+            observed = (d["K"], d["keypoints"], d["kp_conf"], d["joints3d"], d["j3d_conf"])
+            return upstream(body_losses(X, R, t, *observed, c, strategy=strategy))
+
+        def theirs(upstream=upstream):
+            return upstream(_reference_values(X, R, t, c, d))
+
+        matches_reference(ours, theirs, (X, R, t, c), torch.float64)
 
 
 @pytest.mark.parametrize("strategy", STRATEGIES)
-@pytest.mark.parametrize("num_points", [10, 30, 40])  # fewer and more keypoints than joints (40: more than a CUDA block of lanes)
+@pytest.mark.parametrize(
+    "num_points", [10, 30, 40]
+)  # fewer and more keypoints than joints (40: more than a CUDA block of lanes)
 def test_separate_keypoint_points_and_finite_differences(device, strategy, num_points):
     d = body_problem(5, device, dtype=torch.float64)
     X, R, t, c = _leaves(d)
@@ -79,9 +88,19 @@ def test_separate_keypoint_points_and_finite_differences(device, strategy, num_p
 
     def fn(X, P, R, t, c):
         values = body_losses(
-            X, R, t, d["K"], kp, conf, d["joints3d"], d["j3d_conf"], c, keypoints_world=P, check_values=False,
+            X,
+            R,
+            t,
+            d["K"],
+            kp,
+            conf,
+            d["joints3d"],
+            d["j3d_conf"],
+            c,
+            keypoints_world=P,
+            check_values=False,
             strategy=strategy,
-        )  # fmt: skip
+        )
         return (w * values).sum()
 
     assert torch.autograd.gradcheck(fn, (X, P, R, t, c))
@@ -108,12 +127,14 @@ def test_shared_points_windows_and_per_frame_cameras_finite_differences(device, 
         return (w * body_losses(X, R, t, K, kp, conf, j3d, j3d_conf, c, check_values=False, strategy=strategy)).sum()
 
     assert torch.autograd.gradcheck(fn, (X, R, t, c))
-    expected = torch.stack([
-        ref.reprojection_loss(X, R, t, K, kp, conf),
-        ref.joints3d_loss(X, j3d, j3d_conf, rotation=R),
-        ref.contact_loss(X, c),
-        ref.smoothness_loss(X),
-    ])  # fmt: skip
+    expected = torch.stack(
+        [
+            ref.reprojection_loss(X, R, t, K, kp, conf),
+            ref.joints3d_loss(X, j3d, j3d_conf, rotation=R),
+            ref.contact_loss(X, c),
+            ref.smoothness_loss(X),
+        ]
+    )
     torch.testing.assert_close(body_losses(X, R, t, K, kp, conf, j3d, j3d_conf, c, strategy=strategy), expected)
 
 

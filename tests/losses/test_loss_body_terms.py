@@ -1,16 +1,16 @@
 """L3D, Lcontact and Lsmooth kernels: against the torch references, finite differences, edge cases."""
+
 from __future__ import annotations
 
 import pytest
 import torch
+from loss_helpers import matches_reference, random_cameras
 
 from coin_warp.fit import reference_losses as ref
 from coin_warp.kernels.contact import contact_loss
 from coin_warp.kernels.joints3d import joints3d_loss
 from coin_warp.kernels.smoothness import camera_smoothness_loss, smoothness_loss
 from coin_warp.validate import InputError
-
-from loss_helpers import matches_reference, random_cameras
 
 
 def _randn(*shape, dtype, device, seed=0, grad=False):
@@ -37,9 +37,11 @@ def test_joints3d_matches_reference(device, dtype, frames, with_rotation):
     wrt = (X, R) if with_rotation else (X,)
     for root in (0, 5):
         _, grads = matches_reference(
-            lambda: joints3d_loss(X, Y, conf, rotation=R, root=root),
-            lambda: ref.joints3d_loss(X, Y, conf, rotation=R, root=root), wrt, dtype,
-        )  # fmt: skip
+            lambda root=root: joints3d_loss(X, Y, conf, rotation=R, root=root),
+            lambda root=root: ref.joints3d_loss(X, Y, conf, rotation=R, root=root),
+            wrt,
+            dtype,
+        )
         assert all(float(g.abs().max()) > 0 for g in grads)
 
 
@@ -89,9 +91,11 @@ def test_contact_custom_joints_and_finite_differences(device):
     c = _rand(2, 4, 2, dtype=torch.float64, device=device, seed=1, grad=True)
     assert torch.autograd.gradcheck(lambda X, c: contact_loss(X, c, contact_joints=(4, 1)), (X, c))
     matches_reference(
-        lambda: contact_loss(X, c, contact_joints=(4, 1)), lambda: ref.contact_loss(X, c, contact_joints=(4, 1)),
-        (X, c), torch.float64,
-    )  # fmt: skip
+        lambda: contact_loss(X, c, contact_joints=(4, 1)),
+        lambda: ref.contact_loss(X, c, contact_joints=(4, 1)),
+        (X, c),
+        torch.float64,
+    )
 
 
 def test_contact_edge_cases(device):
@@ -147,8 +151,10 @@ def test_camera_smoothness(device):
     t.requires_grad_()
     features = lambda: torch.cat([0.5 * R.reshape(2, 6, 9), t], dim=-1)  # noqa: E731
     matches_reference(
-        lambda: camera_smoothness_loss(R, t, rotation_weight=0.5), lambda: ref.smoothness_loss(features()),
-        (R, t), torch.float64,
-    )  # fmt: skip
+        lambda: camera_smoothness_loss(R, t, rotation_weight=0.5),
+        lambda: ref.smoothness_loss(features()),
+        (R, t),
+        torch.float64,
+    )
     with pytest.raises(InputError, match="R_c2w"):
         camera_smoothness_loss(R[0, 0], t[0, 0])

@@ -1,15 +1,15 @@
 """L_HSR kernel: against the torch reference, a hand-computed case, finite differences, edge cases."""
+
 from __future__ import annotations
 
 import pytest
 import torch
+from loss_helpers import INTRINSICS, matches_reference
 
 from coin_warp.fit import reference_losses as ref
 from coin_warp.geometry.rotations import axis_angle_to_matrix
 from coin_warp.kernels.scene import default_lanes, hsr_loss, keypoint_boxes, visibility_from_pairs
 from coin_warp.validate import InputError
-
-from loss_helpers import INTRINSICS, matches_reference
 
 
 def _scene(frames, npts, dtype, device, *, seen_fraction=0.3, seed=0):
@@ -37,9 +37,11 @@ def test_matches_reference(device, dtype, lanes):
     points, R, c, J, s, K, seen = _scene((6,), 400, dtype, device)
     R, c, J, s = _with_grad(R, c, J, s)
     value, grads = matches_reference(
-        lambda: hsr_loss(points, R, c, s, J, K, seen, lanes=lanes), lambda: ref.hsr_loss(points, R, c, s, J, K, seen),
-        (s, R, c, J), dtype,
-    )  # fmt: skip
+        lambda: hsr_loss(points, R, c, s, J, K, seen, lanes=lanes),
+        lambda: ref.hsr_loss(points, R, c, s, J, K, seen),
+        (s, R, c, J),
+        dtype,
+    )
     assert float(value) > 0 and all(float(g.abs().max()) > 0 for g in grads)
 
 
@@ -65,9 +67,11 @@ def test_region_options_match_reference(device, region):
         K = K.expand(6, 3, 3).clone()
         K[:, 0, 0] += 30.0 * torch.arange(6, device=device, dtype=dtype)
     value, _ = matches_reference(
-        lambda: hsr_loss(points, R, c, s, J, K, seen, **kw), lambda: ref.hsr_loss(points, R, c, s, J, K, seen, **kw),
-        (s, R, c, J), dtype,
-    )  # fmt: skip
+        lambda: hsr_loss(points, R, c, s, J, K, seen, **kw),
+        lambda: ref.hsr_loss(points, R, c, s, J, K, seen, **kw),
+        (s, R, c, J),
+        dtype,
+    )
     assert float(value) > 0
 
 
@@ -134,14 +138,18 @@ def test_points_behind_the_camera_are_ignored(device):
     both = torch.cat([points, behind])
     seen2 = torch.cat([seen, torch.zeros_like(seen)], dim=1)
     # the mirrored points (behind the cameras) add nothing; only the normaliser |P| changes
-    assert float(hsr_loss(both, R, c, s, J, K, seen2)) * 2 == pytest.approx(float(hsr_loss(points, R, c, s, J, K, seen)))
+    assert float(hsr_loss(both, R, c, s, J, K, seen2)) * 2 == pytest.approx(
+        float(hsr_loss(points, R, c, s, J, K, seen))
+    )
     assert float(hsr_loss(behind, R, c, s, J, K, torch.zeros_like(seen))) == 0.0
 
 
 def test_frame_without_a_person(device):
     points, R, c, J, s, K, seen = _scene((4,), 200, torch.float64, device)
     full = float(hsr_loss(points, R, c, s, J, K, seen))
-    per_frame = [float(hsr_loss(points, R[i : i + 1], c[i : i + 1], s, J[i : i + 1], K, seen[i : i + 1])) for i in range(4)]
+    per_frame = [
+        float(hsr_loss(points, R[i : i + 1], c[i : i + 1], s, J[i : i + 1], K, seen[i : i + 1])) for i in range(4)
+    ]
     assert sum(per_frame) == pytest.approx(full)
     absent = torch.tensor([True, False, True, True], device=device)
     assert float(hsr_loss(points, R, c, s, J, K, seen, frame_mask=absent)) == pytest.approx(full - per_frame[1])
@@ -185,8 +193,17 @@ def test_bad_input_is_rejected(device):
     with pytest.raises(InputError, match="points_slam"):
         hsr_loss(points.double(), R, c, s, J, K, seen)
     with pytest.raises(InputError, match="person_box, person_mask"):
-        hsr_loss(points, R, c, s, J, K, seen, person_box=torch.zeros(4, 4, device=device),
-                 person_mask=torch.zeros(4, 8, 8, dtype=torch.bool, device=device))  # fmt: skip
+        hsr_loss(
+            points,
+            R,
+            c,
+            s,
+            J,
+            K,
+            seen,
+            person_box=torch.zeros(4, 4, device=device),
+            person_mask=torch.zeros(4, 8, 8, dtype=torch.bool, device=device),
+        )
 
 
 def test_default_lanes():

@@ -1,14 +1,14 @@
 """L2D kernel: against the torch reference, finite differences, behind-camera safety, bad input."""
+
 from __future__ import annotations
 
 import pytest
 import torch
+from loss_helpers import INTRINSICS, matches_reference, random_cameras
 
 from coin_warp.fit import reference_losses as ref
 from coin_warp.kernels.reprojection import reprojection_loss
 from coin_warp.validate import InputError
-
-from loss_helpers import INTRINSICS, matches_reference, random_cameras
 
 
 def _problem(frames, nk, dtype, device, seed=0):
@@ -27,9 +27,11 @@ def test_matches_reference(device, dtype, frames):
     X, R, t, K, kp, conf = _problem(frames, 17, dtype, device)
     kw = dict(sigma=60.0, conf_threshold=0.3, near=0.05)
     value, grads = matches_reference(
-        lambda: reprojection_loss(X, R, t, K, kp, conf, **kw), lambda: ref.reprojection_loss(X, R, t, K, kp, conf, **kw),
-        (X, R, t), dtype,
-    )  # fmt: skip
+        lambda: reprojection_loss(X, R, t, K, kp, conf, **kw),
+        lambda: ref.reprojection_loss(X, R, t, K, kp, conf, **kw),
+        (X, R, t),
+        dtype,
+    )
     assert float(value) > 0 and all(float(g.abs().max()) > 0 for g in grads)
 
 
@@ -38,8 +40,10 @@ def test_per_frame_intrinsics(device):
     Ks = K.expand(6, 3, 3).clone()
     Ks[:, 0, 0] += torch.arange(6, device=device, dtype=Ks.dtype) * 10
     matches_reference(
-        lambda: reprojection_loss(X, R, t, Ks, kp, conf), lambda: ref.reprojection_loss(X, R, t, Ks, kp, conf),
-        (X, R, t), torch.float64,
+        lambda: reprojection_loss(X, R, t, Ks, kp, conf),
+        lambda: ref.reprojection_loss(X, R, t, Ks, kp, conf),
+        (X, R, t),
+        torch.float64,
     )
 
 
@@ -74,7 +78,9 @@ def test_points_at_and_behind_the_camera_are_safe(device):
     eye = torch.eye(3, dtype=dtype, device=device).expand(3, 3, 3).contiguous().requires_grad_()
     zero_t = torch.zeros(3, 3, dtype=dtype, device=device, requires_grad=True)
     # depth exactly 0, slightly in front (below the near plane), and behind the camera
-    pts = torch.tensor([[0.1, 0.1, 0.0], [0.2, -0.1, 1e-7], [0.3, 0.2, -2.0], [0.0, 0.0, 3.0]], dtype=dtype, device=device)
+    pts = torch.tensor(
+        [[0.1, 0.1, 0.0], [0.2, -0.1, 1e-7], [0.3, 0.2, -2.0], [0.0, 0.0, 3.0]], dtype=dtype, device=device
+    )
     pts = pts.expand(3, 4, 3).contiguous().requires_grad_()
     loss = reprojection_loss(pts, eye, zero_t, K, kp, torch.ones_like(conf))
     loss.backward()
@@ -94,7 +100,9 @@ def test_gradient_is_bounded_near_the_near_plane(device):
     grads = []
     for z in (0.05, 0.051, 0.06, 0.1):
         p = torch.tensor([[[0.02, 0.01, z]]], dtype=dtype, device=device, requires_grad=True)
-        reprojection_loss(p, eye, t, K, kp, torch.ones(1, 1, dtype=dtype, device=device), sigma=100.0, near=0.05).backward()
+        reprojection_loss(
+            p, eye, t, K, kp, torch.ones(1, 1, dtype=dtype, device=device), sigma=100.0, near=0.05
+        ).backward()
         grads.append(float(p.grad.abs().max()))
     # Geman-McClure saturates: |d rho/d e| <= 1, so the gradient stays below 2 sigma f / near
     assert max(grads) < 2 * 100.0 * 520.0 / 0.05

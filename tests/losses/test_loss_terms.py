@@ -1,4 +1,5 @@
 """Loss terms: one interface over the kernels, weights, the fused body terms, HSR's frames."""
+
 from __future__ import annotations
 
 import pytest
@@ -6,9 +7,16 @@ import torch
 
 from coin_warp.bench.losses import body_problem
 from coin_warp.fit.terms import (
-    BetaTerm, BodyTerms, CameraSmoothnessTerm, ContactTerm, HSRTerm, Joints3DTerm, JointSmoothnessTerm, LossInputs,
+    BetaTerm,
+    BodyTerms,
+    CameraSmoothnessTerm,
+    ContactTerm,
+    HSRTerm,
+    Joints3DTerm,
+    JointSmoothnessTerm,
+    LossInputs,
     ReprojectionTerm,
-)  # fmt: skip
+)
 from coin_warp.geometry.rigid import invert_rigid, scaled_camera, transform_points
 from coin_warp.geometry.rotations import axis_angle_to_matrix
 from coin_warp.kernels.body_losses import STRATEGIES
@@ -21,11 +29,17 @@ from coin_warp.validate import InputError
 def _inputs(device, dtype=torch.float64):
     d = body_problem(6, device, dtype=dtype)
     return LossInputs(
-        joints_world=d["joints"], R_w2c=d["R"], t_w2c=d["t"], K=d["K"],
-        keypoints2d=d["keypoints"], keypoints_conf=d["kp_conf"],
-        joints3d=d["joints3d"], joints3d_conf=d["j3d_conf"], contact=d["contact"],
+        joints_world=d["joints"],
+        R_w2c=d["R"],
+        t_w2c=d["t"],
+        K=d["K"],
+        keypoints2d=d["keypoints"],
+        keypoints_conf=d["kp_conf"],
+        joints3d=d["joints3d"],
+        joints3d_conf=d["j3d_conf"],
+        contact=d["contact"],
         betas=torch.ones(1, 10, dtype=dtype, device=device),
-    )  # fmt: skip
+    )
 
 
 def test_terms_are_their_kernels_times_weight(device):
@@ -48,9 +62,15 @@ def test_fused_body_terms_equal_the_separate_terms(device, strategy):
     x.joints_world.requires_grad_()
     weights = {"2d": 1e-3, "3d": 10.0, "contact": 3.0, "smooth": 0.5}
     fused = BodyTerms(weights=weights, strategy=strategy)(x)
-    separate = sum(t(x) for t in (
-        ReprojectionTerm(weight=1e-3), Joints3DTerm(weight=10.0), ContactTerm(weight=3.0), JointSmoothnessTerm(weight=0.5),
-    ))  # fmt: skip
+    separate = sum(
+        t(x)
+        for t in (
+            ReprojectionTerm(weight=1e-3),
+            Joints3DTerm(weight=10.0),
+            ContactTerm(weight=3.0),
+            JointSmoothnessTerm(weight=0.5),
+        )
+    )
     g_fused = torch.autograd.grad(fused, x.joints_world)[0]
     g_separate = torch.autograd.grad(separate, x.joints_world)[0]
     torch.testing.assert_close(fused, separate)
@@ -87,9 +107,15 @@ def test_hsr_term_moves_world_joints_into_the_slam_cameras(device):
     seen = (torch.rand(T, P, generator=g) < 0.3).to(device)
     K = torch.tensor([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]], dtype=dtype, device=device)
     x = LossInputs(
-        joints_world=joints_world, K=K, points_slam=points, seen=seen, R_c2w_slam=R_slam, t_c2w_slam=t_slam, scale=s,
+        joints_world=joints_world,
+        K=K,
+        points_slam=points,
+        seen=seen,
+        R_c2w_slam=R_slam,
+        t_c2w_slam=t_slam,
+        scale=s,
         world_from_slam=(R0, t0),
-    )  # fmt: skip
+    )
     R_w2c, t_w2c = scaled_camera(R_slam, t_slam, s)
     expected = hsr_loss(points, R_slam, t_slam, s, transform_points(R_w2c, t_w2c, joints_slam_scaled), K, seen)
     value = HSRTerm()(x)
