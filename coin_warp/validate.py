@@ -4,9 +4,10 @@ Every public entry point checks its inputs here before any kernel runs, so bad i
 an error naming the argument, what was seen and what was expected -- never a traceback from
 inside a kernel and never a silently wrong answer.
 """
+
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 import torch
@@ -23,7 +24,7 @@ def _shape_text(shape: Sequence[int | None | str]) -> str:
 def check_shape(name: str, x, shape: Sequence[int | None]) -> None:
     """Raise InputError unless ``x.shape`` matches ``shape`` (None matches any size)."""
     seen = tuple(x.shape)
-    if len(seen) != len(shape) or any(s is not None and s != d for s, d in zip(shape, seen)):
+    if len(seen) != len(shape) or any(s is not None and s != d for s, d in zip(shape, seen, strict=True)):
         raise InputError(f"{name}: expected shape {_shape_text(shape)}, got {seen}")
 
 

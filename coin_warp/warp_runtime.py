@@ -4,6 +4,7 @@ Warp prints a banner and compiles kernels into a cache on first use; both are se
 that every caller (library, tests, benchmarks, CLI) gets the same quiet, cached start.
 The cache folder follows ``WARP_CACHE_PATH`` when set (CI keeps it in a known place).
 """
+
 from __future__ import annotations
 
 import functools
@@ -13,7 +14,7 @@ import torch
 import warp as wp
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def init_warp() -> None:
     """Initialise Warp once: quiet log, the kernel cache where WARP_CACHE_PATH says."""
     wp.config.log_level = wp.LOG_WARNING
@@ -40,4 +41,3 @@ def cuda_available() -> bool:
 def available_devices() -> list[str]:
     """Devices kernels can run on here: always ``cpu``, plus ``cuda`` when present."""
     return ["cpu"] + (["cuda"] if cuda_available() else [])
-

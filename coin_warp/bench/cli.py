@@ -1,5 +1,8 @@
-"""``coin-warp bench body|losses|sds``: Warp kernels against their torch references, and
-COIN-SDS's loop as a CUDA graph against the eager loop."""
+"""``coin-warp bench body|losses|sds``: Warp kernels against their torch references.
+
+``sds`` times COIN-SDS's loop as a CUDA graph against the eager loop.
+"""
+
 from __future__ import annotations
 
 import importlib
@@ -12,6 +15,7 @@ BENCHMARKS = {
 
 
 def register(sub) -> None:
+    """Add ``bench`` and its benchmarks to the ``coin-warp`` subcommands ``sub``."""
     parser = sub.add_parser("bench", help="benchmark kernels against their torch references")
     which = parser.add_subparsers(dest="benchmark", metavar="BENCHMARK")
     which.required = True
@@ -24,6 +28,9 @@ def register(sub) -> None:
         if name == "body":
             p.add_argument("--model", help="an SMPL model file or folder (default: the built-in body)")
         if name == "losses":
-            p.add_argument("--graphs", action="store_true",
-                           help="on CUDA also time the fused body terms (both sides) replayed as CUDA graphs")
+            p.add_argument(
+                "--graphs",
+                action="store_true",
+                help="on CUDA also time the fused body terms (both sides) replayed as CUDA graphs",
+            )
         p.set_defaults(run=lambda args, module=module: importlib.import_module(module).run(args))

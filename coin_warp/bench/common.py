@@ -4,6 +4,7 @@ A benchmark measures a callable's median wall time per call over repeats (after 
 with CUDA synchronised; see TIMING_METHOD), prints a table and writes a JSON record naming
 the device it ran on.
 """
+
 from __future__ import annotations
 
 import json
@@ -11,8 +12,8 @@ import os
 import platform
 import statistics
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
-from typing import Callable
 
 import torch
 
@@ -105,21 +106,26 @@ class BenchRow:
 
     @property
     def speedup(self) -> float:
+        """Reference time over ours (inf when ours took no measurable time)."""
         return self.reference_s / self.ours_s if self.ours_s > 0 else float("inf")
 
 
 @dataclass
 class BenchReport:
+    """A benchmark's rows, printed as they come and written as JSON with the machine's description."""
+
     name: str
     rows: list[BenchRow] = field(default_factory=list)
     devices: dict = field(default_factory=dict)
 
     def add(self, row: BenchRow) -> None:
+        """Record ``row`` and print it as a table line."""
         self.devices.setdefault(row.device, device_name(row.device))
         self.rows.append(row)
         print(self._format(row), flush=True)
 
     def header(self) -> None:
+        """Print the table's header line."""
         print(f"{'case':<34} {'device':<6} {'size':<22} {'ours ms':>10} {'ref ms':>10} {'speedup':>8}  reference")
 
     @staticmethod
@@ -131,6 +137,7 @@ class BenchReport:
         )
 
     def write_json(self, path: str) -> None:
+        """Write every row, the devices, versions and timing method to ``path``."""
         os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
         record = {
             "benchmark": self.name,

@@ -11,6 +11,7 @@ the references check nothing either.  ``--graphs`` adds, on CUDA, the fused body
 their reference each captured once as a CUDA graph and replayed (what a fitting loop with
 static buffers could do): the GPU work alone, without Python, autograd or launch costs.
 """
+
 from __future__ import annotations
 
 import torch
@@ -46,11 +47,16 @@ def body_problem(frames: int, device: str, dtype=torch.float32, seed: int = 0) -
     cam = torch.einsum("btij,btkj->btki", R, joints) + t.unsqueeze(-2)
     uv = 1000.0 * cam[..., :2] / cam[..., 2:] + torch.tensor([640.0, 360.0])
     data = dict(
-        joints=joints, R=R, t=t, K=K,
-        keypoints=uv + 5.0 * torch.randn(uv.shape, generator=g), kp_conf=torch.rand(nb, nt, 24, generator=g),
-        joints3d=joints + 0.02 * torch.randn(joints.shape, generator=g), j3d_conf=torch.rand(nb, nt, 24, generator=g),
+        joints=joints,
+        R=R,
+        t=t,
+        K=K,
+        keypoints=uv + 5.0 * torch.randn(uv.shape, generator=g),
+        kp_conf=torch.rand(nb, nt, 24, generator=g),
+        joints3d=joints + 0.02 * torch.randn(joints.shape, generator=g),
+        j3d_conf=torch.rand(nb, nt, 24, generator=g),
         contact=(torch.rand(nb, nt, 4, generator=g) > 0.5).float(),
-    )  # fmt: skip
+    )
     return {k: v.to(device=device, dtype=dtype) for k, v in data.items()}
 
 
@@ -101,9 +107,18 @@ def _body_cases(frames: int, device: str):
     # the same pair in each thread layout (body_all is the device's default among them)
     for strategy in STRATEGIES:
         ours[f"body_all_{strategy}"] = lambda lib, strategy=strategy: lib.body_losses(
-            X, R, t, d["K"], d["keypoints"], d["kp_conf"], d["joints3d"], d["j3d_conf"], c, **lib.fast,
+            X,
+            R,
+            t,
+            d["K"],
+            d["keypoints"],
+            d["kp_conf"],
+            d["joints3d"],
+            d["j3d_conf"],
+            c,
+            **lib.fast,
             **lib.layout(strategy),
-        ).sum()  # fmt: skip
+        ).sum()
     for name, fn in ours.items():
         yield name, _fwd_bwd(lambda fn=fn: fn(_Kernels), (X, R, t)), _fwd_bwd(lambda fn=fn: fn(_References), (X, R, t))
 
@@ -147,12 +162,14 @@ class _References:
 
     @staticmethod
     def body_losses(X, R, t, K, keypoints, kp_conf, joints3d, j3d_conf, contact):
-        return torch.stack([
-            ref.reprojection_loss(X, R, t, K, keypoints, kp_conf),
-            ref.joints3d_loss(X, joints3d, j3d_conf, rotation=R),
-            ref.contact_loss(X, contact),
-            ref.smoothness_loss(X),
-        ])  # fmt: skip
+        return torch.stack(
+            [
+                ref.reprojection_loss(X, R, t, K, keypoints, kp_conf),
+                ref.joints3d_loss(X, joints3d, j3d_conf, rotation=R),
+                ref.contact_loss(X, contact),
+                ref.smoothness_loss(X),
+            ]
+        )
 
 
 def _hsr_case(frames: int, points: int, device: str):
@@ -169,7 +186,7 @@ def _hsr_case(frames: int, points: int, device: str):
     return _fwd_bwd(ours, leaves), _fwd_bwd(reference, leaves)
 
 
-def graph_replay(step) -> "callable":
+def graph_replay(step) -> callable:
     """``step`` captured as a CUDA graph (after warm-up on a side stream); returns its replay."""
     side = torch.cuda.Stream()
     side.wait_stream(torch.cuda.current_stream())
@@ -187,8 +204,10 @@ def _graph_rows(frames: int, device: str, timing: dict):
     """(name, ours, reference) median seconds of the fused body terms replayed as CUDA graphs."""
     for name, ours, reference in _body_cases(frames, device):
         if name.startswith("body_all") and name != "body_all_separate":
-            yield f"{name}, CUDA graph", median_time(graph_replay(ours), device, **timing), median_time(
-                graph_replay(reference), device, **timing
+            yield (
+                f"{name}, CUDA graph",
+                median_time(graph_replay(ours), device, **timing),
+                median_time(graph_replay(reference), device, **timing),
             )
 
 
@@ -204,10 +223,16 @@ def run(args) -> int:
         for frames in frame_counts:
             nb, nt = _frames_shape(frames)
             for name, ours, reference in _body_cases(frames, device):
-                report.add(BenchRow(
-                    name, device, dict(T=frames, windows=nb),
-                    median_time(ours, device, **timing), median_time(reference, device, **timing), REFERENCE,
-                ))  # fmt: skip
+                report.add(
+                    BenchRow(
+                        name,
+                        device,
+                        dict(T=frames, windows=nb),
+                        median_time(ours, device, **timing),
+                        median_time(reference, device, **timing),
+                        REFERENCE,
+                    )
+                )
             if device.startswith("cuda") and getattr(args, "graphs", False):
                 try:
                     for name, ours_s, reference_s in _graph_rows(frames, device, timing):
@@ -222,9 +247,15 @@ def run(args) -> int:
                 # the dense reference is slow on a CPU: time it once there (it still runs twice
                 # through the kernel's warm-up budget on CUDA)
                 slow = dict(warmup=0, repeats=1) if device == "cpu" and not quick else timing
-                report.add(BenchRow(
-                    "hsr", device, dict(T=hsr_frames, P=points),
-                    median_time(ours, device, **timing), median_time(reference, device, **slow), REFERENCE,
-                ))  # fmt: skip
+                report.add(
+                    BenchRow(
+                        "hsr",
+                        device,
+                        dict(T=hsr_frames, P=points),
+                        median_time(ours, device, **timing),
+                        median_time(reference, device, **slow),
+                        REFERENCE,
+                    )
+                )
     report.write_json(args.out)
     return 0

@@ -1,12 +1,15 @@
-"""``coin-warp bench sds``: COIN-SDS's denoising loop replayed as a CUDA graph against the same
-loop run eagerly, with the shipped prior (its ten controlled DDIM steps are the fitter's
-largest cost on a GPU, and nearly all of it is kernel-launch overhead on the host).
+"""``coin-warp bench sds``: COIN-SDS's denoising loop as a CUDA graph against the eager loop.
+
+The same loop, with the shipped prior, replayed as a CUDA graph and run eagerly (its ten
+controlled DDIM steps are the fitter's largest cost on a GPU, and nearly all of it is
+kernel-launch overhead on the host).
 
 Cases per window count B (the fitter's windows of 128 frames, 16 shared, for a sequence of T frames):
 ``pseudo_gt`` (the loop alone) and ``coin_sds call`` (the whole loss: draws of t and noise on
 the CPU, the loop, the weighted residual). CUDA graphs exist only on CUDA: on the CPU nothing
 is timed.
 """
+
 from __future__ import annotations
 
 import torch
@@ -46,6 +49,7 @@ def _cases(prior, windows: int, device: str):
 
 
 def run(args) -> int:
+    """Time both cases per window count on CUDA; print the table and write the JSON (nothing on the CPU)."""
     from coin_warp.prior import load_default_prior
 
     quick = bool(getattr(args, "quick", False))
@@ -61,9 +65,15 @@ def run(args) -> int:
         for frames in frame_counts:
             windows = windows_for(frames, prior.window)
             for name, ours, reference in _cases(prior, windows, device):
-                report.add(BenchRow(
-                    name, device, dict(T=frames, windows=windows),
-                    median_time(ours, device, **timing), median_time(reference, device, **timing), REFERENCE,
-                ))  # fmt: skip
+                report.add(
+                    BenchRow(
+                        name,
+                        device,
+                        dict(T=frames, windows=windows),
+                        median_time(ours, device, **timing),
+                        median_time(reference, device, **timing),
+                        REFERENCE,
+                    )
+                )
     report.write_json(args.out)
     return 0

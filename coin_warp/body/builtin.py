@@ -10,6 +10,7 @@ marching cubes, and takes seconds; the result is cached in memory and in a compr
 ``.npz`` (5 MB) under ``$COIN_WARP_CACHE`` (default ``~/.cache/coin_warp``), keyed by
 ``GENERATOR_VERSION``.
 """
+
 from __future__ import annotations
 
 import functools
@@ -103,7 +104,9 @@ def _write_cache(path: str, arrays: dict[str, np.ndarray]) -> None:
             os.unlink(tmp)
             raise
     except OSError as err:
-        warnings.warn(f"could not cache the stand-in body at {path} ({err}); it will be rebuilt next time")
+        warnings.warn(
+            f"could not cache the stand-in body at {path} ({err}); it will be rebuilt next time", stacklevel=2
+        )
 
 
 @functools.lru_cache(maxsize=1)

@@ -1,4 +1,5 @@
 """``coin-warp body export|show|info``: the body model as files, pictures and numbers."""
+
 from __future__ import annotations
 
 import argparse
@@ -12,9 +13,11 @@ BUILTIN_SOURCE = "the built-in stand-in body (coin_warp.body.builtin: our own SM
 
 def _add_model_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
-        "--model", metavar="PATH", default=None,
+        "--model",
+        metavar="PATH",
+        default=None,
         help="an SMPL .pkl/.npz file or a folder holding SMPL_<GENDER>.pkl (default: the built-in body)",
-    )  # fmt: skip
+    )
     parser.add_argument("--gender", choices=GENDERS, default="neutral", help="picks the file inside a --model folder")
 
 
@@ -68,6 +71,7 @@ def _run_info(args: argparse.Namespace) -> int:
 
 
 def register(sub) -> None:
+    """Add ``body export|show|info`` to the ``coin-warp`` subcommands ``sub``."""
     parser = sub.add_parser("body", help="SMPL-format body models: export a file, render a sheet, print facts")
     which = parser.add_subparsers(dest="body_command", metavar="ACTION")
     which.required = True

@@ -1,4 +1,5 @@
 """The content of an SMPL-format body model file, as plain numpy arrays."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -33,10 +34,12 @@ class BodyModelData:
 
     @property
     def num_vertices(self) -> int:
+        """V, the template's vertex count."""
         return self.v_template.shape[0]
 
     @property
     def num_betas(self) -> int:
+        """B, the number of shape directions."""
         return self.shapedirs.shape[2]
 
     def validate(self) -> None:
@@ -55,7 +58,11 @@ class BodyModelData:
         for field, shape in expected.items():
             arr = getattr(self, field)
             seen = tuple(arr.shape)
-            if V < 0 or len(seen) != len(shape) or any(s is not None and s != d for s, d in zip(shape, seen)):
+            if (
+                V < 0
+                or len(seen) != len(shape)
+                or any(s is not None and s != d for s, d in zip(shape, seen, strict=True))
+            ):
                 text = "(" + ", ".join("V" if s == V else ("*" if s is None else str(s)) for s in shape) + ")"
                 raise InputError(f"{self.name}: field '{field}' expected shape {text} with V = {V}, got {seen}")
             if arr.dtype.kind == "f" and not np.isfinite(arr).all():

@@ -7,6 +7,7 @@ imported and no code in the file runs), an ``.npz`` with the same keys, or a smp
 the file.  Write: an SMPL-format ``.pkl`` of plain numpy arrays that ``smplx.SMPL`` loads, or an
 ``.npz``; both atomically.
 """
+
 from __future__ import annotations
 
 import os
@@ -14,8 +15,9 @@ import pickle
 import tempfile
 import zipfile
 import zlib
+from collections.abc import Callable
 from pathlib import Path
-from typing import IO, Any, Callable
+from typing import IO, Any
 
 import numpy as np
 
@@ -65,17 +67,23 @@ def resolve_body_path(path: str | os.PathLike, *, gender: str = "neutral") -> Pa
                 return candidate
     prefix = f"basicmodel_{_official_name(gender)}_lbs_"
     official = sorted(
-        f for folder in folders if folder.is_dir() for f in folder.iterdir()
+        f
+        for folder in folders
+        if folder.is_dir()
+        for f in folder.iterdir()
         if f.is_file() and f.name.lower().startswith(prefix) and f.suffix == ".pkl"
-    )  # fmt: skip
+    )
     if len(official) > 1:
         raise InputError(f"{path}: several {gender} SMPL files, name one of them: {[str(f) for f in official]}")
     if official:
         return official[0]
     present = sorted(
-        str(f.relative_to(path)) for folder in folders if folder.is_dir() for f in folder.iterdir()
+        str(f.relative_to(path))
+        for folder in folders
+        if folder.is_dir()
+        for f in folder.iterdir()
         if f.is_file() and f.suffix in SUFFIXES
-    )  # fmt: skip
+    )
     raise FileNotFoundError(
         f"{path}: no {gender} SMPL model (looked for SMPL_{gender.upper()}.pkl/.npz in it and in its smpl/ "
         f"folder, and for {prefix}*.pkl); model files there: {', '.join(present) or 'none'}"
@@ -89,9 +97,21 @@ def _read_pkl(path: Path) -> dict[str, Any]:
             content = safe_pickle.load_restricted(file)
     except InputError as err:
         raise InputError(f"{path}: {err}") from err
-    except (pickle.UnpicklingError, EOFError, ValueError, TypeError, AttributeError, IndexError, KeyError,
-            UnicodeDecodeError, MemoryError, RuntimeError) as err:  # fmt: skip
-        raise InputError(f"{path}: not a readable SMPL pickle, truncated or corrupt ({type(err).__name__}: {err})") from err
+    except (
+        pickle.UnpicklingError,
+        EOFError,
+        ValueError,
+        TypeError,
+        AttributeError,
+        IndexError,
+        KeyError,
+        UnicodeDecodeError,
+        MemoryError,
+        RuntimeError,
+    ) as err:
+        raise InputError(
+            f"{path}: not a readable SMPL pickle, truncated or corrupt ({type(err).__name__}: {err})"
+        ) from err
     if not isinstance(content, dict):
         raise InputError(f"{path}: expected a pickled dict of SMPL arrays, got {type(content).__name__}")
     return content
@@ -132,7 +152,9 @@ def _parents(kintree_table: np.ndarray, path: Path) -> np.ndarray:
     """(24,) parents, -1 at the root, from SMPL's (2, 24) [parent; joint] table."""
     check_shape(f"{path}: key 'kintree_table'", kintree_table, (2, skeleton.NUM_JOINTS))
     if not np.array_equal(kintree_table[1], np.arange(skeleton.NUM_JOINTS)):
-        raise InputError(f"{path}: key 'kintree_table' row 1 must list the joints 0..23 in order, got {kintree_table[1].tolist()}")
+        raise InputError(
+            f"{path}: key 'kintree_table' row 1 must list the joints 0..23 in order, got {kintree_table[1].tolist()}"
+        )
     parents = kintree_table[0].copy()
     if parents[0] in (-1, ROOT_PARENT_UINT32):
         parents[0] = -1
@@ -152,7 +174,9 @@ def body_data_from_arrays(arrays: dict[str, Any], path: str | os.PathLike) -> Bo
         raise InputError(f"{path}: missing SMPL keys {missing} (it has {sorted(arrays)})")
     shapedirs = _numeric(arrays, "shapedirs", path, np.float64)
     if shapedirs.ndim == 3 and shapedirs.shape[2] < skeleton.NUM_BETAS:
-        raise InputError(f"{path}: key 'shapedirs' expected at least {skeleton.NUM_BETAS} shape directions, got {shapedirs.shape}")
+        raise InputError(
+            f"{path}: key 'shapedirs' expected at least {skeleton.NUM_BETAS} shape directions, got {shapedirs.shape}"
+        )
     return BodyModelData(
         v_template=_numeric(arrays, "v_template", path, np.float64),
         faces=_integers(arrays, "f", path),
@@ -182,8 +206,10 @@ def read_body_file(path: str | os.PathLike, *, gender: str = "neutral") -> BodyM
         path: a ``.pkl`` / ``.npz`` file, or a folder holding ``SMPL_<GENDER>.pkl`` (or
             ``smpl/SMPL_<GENDER>.pkl``, see ``resolve_body_path``).
         gender: "neutral", "male" or "female"; picks the file in a folder (a file is read as is).
+
     Returns:
         BodyModelData in float64 (int64 faces and parents), named by the file's name.
+
     Raises:
         FileNotFoundError: no such file, or no file for ``gender`` in the folder.
         InputError: a refused pickle, a corrupt or truncated file, a missing key, wrong shapes
@@ -249,7 +275,7 @@ class _PortablePickler(pickle._Pickler):  # the pure-Python Pickler: its save_gl
             super().save_global(obj, name)
             return
         name = name or obj.__qualname__
-        self.write(pickle.GLOBAL + f"numpy.core.{module[len('numpy._core.'):]}\n{name}\n".encode("ascii"))
+        self.write(pickle.GLOBAL + f"numpy.core.{module[len('numpy._core.') :]}\n{name}\n".encode("ascii"))
         self.memoize(obj)
 
 

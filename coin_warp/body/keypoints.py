@@ -7,6 +7,7 @@ so they are mesh vertices: SMPL's published vertex ids for official SMPL files, 
 built-in stand-in body (or any other topology) the vertex nearest a point just outside the
 head, found from the rest mesh's geometry.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -50,6 +51,7 @@ def edges(fmt: str) -> tuple[tuple[int, int], ...]:
 
 
 def check_format(fmt: str) -> None:
+    """Raise InputError unless ``fmt`` names one of KEYPOINT_FORMATS."""
     if fmt not in KEYPOINT_FORMATS:
         raise InputError(f"keypoint format: expected one of {tuple(KEYPOINT_FORMATS)}, got {fmt!r}")
 
@@ -111,6 +113,7 @@ class KeypointMap:
 
     @property
     def names(self) -> tuple[str, ...]:
+        """The format's keypoint names, in its order."""
         return KEYPOINT_FORMATS[self.fmt]
 
     def from_body(self, body, betas, global_orient, body_pose, transl=None, *, backend: str = "warp") -> torch.Tensor:

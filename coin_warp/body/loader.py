@@ -1,4 +1,5 @@
 """``load_body_model``: the one way to get a body, built-in or from a user's SMPL files."""
+
 from __future__ import annotations
 
 import os

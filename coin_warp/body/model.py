@@ -9,6 +9,7 @@ translations and passes them in.  Two backends compute the same math:
 
 Blend shapes stay torch matmuls on both (dense products belong to BLAS/cuBLAS).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -43,7 +44,7 @@ class VertexSubset:
     pays for slicing and validation once.  Make it after moving the model to its device.
     """
 
-    def __init__(self, model: "BodyModel", ids: torch.Tensor) -> None:
+    def __init__(self, model: BodyModel, ids: torch.Tensor) -> None:
         V = model.v_template.shape[0]
         self.owner = id(model)
         self.ids = ids  # (K,) int64
@@ -96,7 +97,9 @@ class BodyModel(torch.nn.Module):
         bp = check_tensor("body_pose", body_pose, (N, 3 * skeleton.NUM_BODY_JOINTS), finite=False)
         b = check_tensor("betas", betas, (None, self.num_betas), finite=False)
         if b.shape[0] not in (1, N):
-            raise InputError(f"betas: expected shape ({N}, {self.num_betas}) or (1, {self.num_betas}), got {tuple(b.shape)}")
+            raise InputError(
+                f"betas: expected shape ({N}, {self.num_betas}) or (1, {self.num_betas}), got {tuple(b.shape)}"
+            )
         given = {"betas": b, "global_orient": go, "body_pose": bp}
         if transl is not None:
             given["transl"] = check_tensor("transl", transl, (N, 3), finite=False)
@@ -120,7 +123,7 @@ class BodyModel(torch.nn.Module):
         *,
         backend: str = "warp",
         vertices: bool = True,
-        vertex_ids: "torch.Tensor | VertexSubset | None" = None,
+        vertex_ids: torch.Tensor | VertexSubset | None = None,
         check_values: bool = True,
     ) -> BodyOutput:
         """Pose the body.

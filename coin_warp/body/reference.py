@@ -3,6 +3,7 @@
 Same equations as smplx's ``lbs`` (Loper et al. 2015), written for clarity, not speed.
 Shapes: N frames, V vertices, J joints, B shape coefficients.
 """
+
 from __future__ import annotations
 
 import torch
@@ -30,6 +31,7 @@ def forward_kinematics(
         rotations: (N, J, 3, 3) local joint rotations (joint 0: the global orientation).
         joints_rest: (N, J, 3) rest joint positions [m].
         parents: (J,) parent indices, -1 for the root, parents before children.
+
     Returns:
         joints: (N, J, 3) posed joint positions [m] (root at its rest position).
         world_rotations: (N, J, 3, 3) each joint's accumulated rotation.
@@ -51,6 +53,7 @@ def pose_skeleton(global_orient, body_pose, betas, joint_template, joint_shapedi
         global_orient: (N, 3) [rad]; body_pose: (N, J-1, 3) [rad]; betas: (N, B);
         joint_template: (J, 3) rest joints at betas = 0 [m]; joint_shapedirs: (J, 3, B) [m];
         parents: (J,).
+
     Returns:
         rotations (N, J, 3, 3), world_rotations (N, J, 3, 3), joints (N, J, 3),
         joints_rest (N, J, 3), transform_translation (N, J, 3) = joints - Rw joints_rest.

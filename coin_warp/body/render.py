@@ -4,6 +4,7 @@ A small painter's-algorithm rasteriser (triangles sorted back to front, filled w
 Lambert-shaded per face) with an orthographic camera: no OpenGL, no display, the same
 picture on every machine.  Used by ``coin-warp body show`` to eyeball a body model.
 """
+
 from __future__ import annotations
 
 import os
@@ -81,7 +82,9 @@ def _label(image: np.ndarray, text: str) -> np.ndarray:
     return image
 
 
-def render_body_sheet(model: BodyModel, out_path: str | os.PathLike, *, num_random_poses: int = 4, seed: int = 0) -> np.ndarray:
+def render_body_sheet(
+    model: BodyModel, out_path: str | os.PathLike, *, num_random_poses: int = 4, seed: int = 0
+) -> np.ndarray:
     """Write a PNG of ``model``: rest pose (front and right side) and random poses (front).
 
     Args:
@@ -89,6 +92,7 @@ def render_body_sheet(model: BodyModel, out_path: str | os.PathLike, *, num_rand
         out_path: where the PNG goes (folders are created).
         num_random_poses: how many random poses after the rest pose (0..16).
         seed: seed of the random poses.
+
     Returns:
         The (H, W, 3) uint8 BGR image that was written.
     """
@@ -106,8 +110,10 @@ def render_body_sheet(model: BodyModel, out_path: str | os.PathLike, *, num_rand
         )
     verts = out.vertices.double().cpu().numpy()
     faces = model.faces.cpu().numpy()
-    panels = [_label(rasterise(verts[0], faces, PANEL_SIZE), "rest (front)"),
-              _label(rasterise(verts[0], faces, PANEL_SIZE, side=True), "rest (right side)")]  # fmt: skip
+    panels = [
+        _label(rasterise(verts[0], faces, PANEL_SIZE), "rest (front)"),
+        _label(rasterise(verts[0], faces, PANEL_SIZE, side=True), "rest (right side)"),
+    ]
     panels += [_label(rasterise(verts[i], faces, PANEL_SIZE), f"random pose {i}") for i in range(1, N)]
     columns = min(len(panels), 3)
     rows = -(-len(panels) // columns)

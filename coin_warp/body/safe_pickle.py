@@ -8,11 +8,13 @@ from a fixed table only: chumpy's array classes and scipy's compressed sparse ma
 stand-ins that keep the pickled state and turn it into numpy arrays; numpy's own
 reconstruction helpers are allowed; every other global is refused, before anything runs.
 """
+
 from __future__ import annotations
 
 import copyreg
 import pickle
-from typing import IO, Any, Callable
+from collections.abc import Callable
+from typing import IO, Any
 
 import numpy as np
 
@@ -78,7 +80,9 @@ class _ChumpyStandIn:
 
     def __setstate__(self, state: Any) -> None:
         if not isinstance(state, dict):
-            raise InputError(f"{'.'.join(self.chumpy_class)}: expected a dict as pickled state, got {type(state).__name__}")
+            raise InputError(
+                f"{'.'.join(self.chumpy_class)}: expected a dict as pickled state, got {type(state).__name__}"
+            )
         self.state = state
 
     def to_array(self) -> np.ndarray:
@@ -87,9 +91,7 @@ class _ChumpyStandIn:
         return _CHUMPY_VALUES[self.chumpy_class](self.state)
 
 
-_CHUMPY_STANDINS = {
-    key: type(f"Chumpy_{key[1]}", (_ChumpyStandIn,), {"chumpy_class": key}) for key in _CHUMPY_VALUES
-}
+_CHUMPY_STANDINS = {key: type(f"Chumpy_{key[1]}", (_ChumpyStandIn,), {"chumpy_class": key}) for key in _CHUMPY_VALUES}
 
 
 # ---------------------------------------------------------------- scipy.sparse stand-ins
@@ -100,14 +102,18 @@ class _SparseStandIn:
 
     def __setstate__(self, state: Any) -> None:
         if not isinstance(state, dict):
-            raise InputError(f"scipy.sparse {self.layout} matrix: expected a dict as pickled state, got {type(state).__name__}")
+            raise InputError(
+                f"scipy.sparse {self.layout} matrix: expected a dict as pickled state, got {type(state).__name__}"
+            )
         self.state = state
 
     def to_array(self) -> np.ndarray:
         what = f"scipy.sparse {self.layout} matrix"
         state = getattr(self, "state", {})
         shape = state.get("_shape", state.get("shape"))  # scipy >= 0.14 stores '_shape'
-        missing = [k for k in ("data", "indices", "indptr") if k not in state] + ([] if shape is not None else ["_shape"])
+        missing = [k for k in ("data", "indices", "indptr") if k not in state] + (
+            [] if shape is not None else ["_shape"]
+        )
         if missing:
             raise InputError(f"{what}: its pickled state lacks {missing} (keys: {sorted(state)})")
         rows, cols = (int(n) for n in shape)
@@ -147,17 +153,32 @@ class _CsrStandIn(_SparseStandIn):
 
 # The modules old and new scipy pickle these classes under.
 _SPARSE_MODULES = (
-    "scipy.sparse", "scipy.sparse.csc", "scipy.sparse.csr", "scipy.sparse._csc", "scipy.sparse._csr",
+    "scipy.sparse",
+    "scipy.sparse.csc",
+    "scipy.sparse.csr",
+    "scipy.sparse._csc",
+    "scipy.sparse._csr",
     "scipy.sparse._arrays",
-)  # fmt: skip
-_SPARSE_CLASSES = {"csc_matrix": _CscStandIn, "csc_array": _CscStandIn, "csr_matrix": _CsrStandIn, "csr_array": _CsrStandIn}
+)
+_SPARSE_CLASSES = {
+    "csc_matrix": _CscStandIn,
+    "csc_array": _CscStandIn,
+    "csr_matrix": _CsrStandIn,
+    "csr_array": _CsrStandIn,
+}
 
 
 # ---------------------------------------------------------------- the other allowed globals
 def _reconstructor(cls: type, base: type, state: Any) -> object:
     """``copyreg._reconstructor`` (protocol 0/1 pickles of plain classes), for stand-ins only."""
-    if not (isinstance(cls, type) and issubclass(cls, (_ChumpyStandIn, _SparseStandIn))) or base is not object or state is not None:
-        raise InputError(f"refused copyreg._reconstructor({cls!r:.60}, {base!r:.60}, ...): only chumpy and sparse stand-ins")
+    if (
+        not (isinstance(cls, type) and issubclass(cls, (_ChumpyStandIn, _SparseStandIn)))
+        or base is not object
+        or state is not None
+    ):
+        raise InputError(
+            f"refused copyreg._reconstructor({cls!r:.60}, {base!r:.60}, ...): only chumpy and sparse stand-ins"
+        )
     return copyreg._reconstructor(cls, base, state)
 
 

@@ -1,4 +1,5 @@
 """Rotations, projections and alignments shared across coin-warp (plain torch)."""
+
 from coin_warp.geometry.rotations import (
     axis_angle_to_matrix,
     matrix_to_axis_angle,

@@ -4,6 +4,7 @@ Trajectories are stored camera-to-world (R_c2w, t_c2w: the camera's orientation 
 projection needs world-to-camera (R_w2c = R_c2w^T, t_w2c = -R_c2w^T t_c2w). Rotations act on
 column vectors; arrays are frames-first.
 """
+
 from __future__ import annotations
 
 import torch

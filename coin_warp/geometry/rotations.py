@@ -4,6 +4,7 @@ Conventions: rotation matrices act on column vectors (x' = R x); axis-angle vect
 angle |r| in radians; the 6D representation is the first two columns of R (Zhou et al. 2019),
 stored as (..., 6) = [R[:, 0], R[:, 1]].
 """
+
 from __future__ import annotations
 
 import torch
@@ -14,7 +15,7 @@ _SMALL_ANGLE_SQ = 1e-6
 
 
 def skew(v: torch.Tensor) -> torch.Tensor:
-    """(..., 3) vectors -> (..., 3, 3) cross-product matrices, skew(v) @ x = v x x."""
+    """(..., 3) vectors -> (..., 3, 3) cross-product matrices: the matrix of v, times x, is v x x."""
     x, y, z = v.unbind(-1)
     o = torch.zeros_like(x)
     return torch.stack([o, -z, y, z, o, -x, -y, x, o], dim=-1).reshape(v.shape[:-1] + (3, 3))

@@ -7,6 +7,7 @@ above the ground are unchanged and the whole window moves rigidly.  Rotating the
 constant horizontal shift of the whole window, R J_0 - J_0, so it is still a rigid motion of
 the body and needs no body shape.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -52,12 +53,15 @@ def heading(root_rotation: torch.Tensor) -> torch.Tensor:
     return torch.atan2(direction[..., 0], direction[..., 1])
 
 
-def canonicalise(global_orient: torch.Tensor, transl: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, CanonicalFrame]:
+def canonicalise(
+    global_orient: torch.Tensor, transl: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, CanonicalFrame]:
     """Move a window into its canonical frame.
 
     Args:
         global_orient: (..., T, 3) root axis-angle in the world [rad].
         transl: (..., T, 3) root translation in the world [m] (ground at y = 0).
+
     Returns:
         global_orient_c: (..., T, 3), transl_c: (..., T, 3) in the canonical frame, and the
         CanonicalFrame that ``uncanonicalise`` undoes.
@@ -67,9 +71,13 @@ def canonicalise(global_orient: torch.Tensor, transl: torch.Tensor) -> tuple[tor
     return canonicalise_unchecked(global_orient, transl)
 
 
-def canonicalise_unchecked(global_orient: torch.Tensor, transl: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, CanonicalFrame]:
-    """``canonicalise`` without the input checks (each a device sync on CUDA), for data
-    validated once up front (coin_warp.motion.windows.FrameBank)."""
+def canonicalise_unchecked(
+    global_orient: torch.Tensor, transl: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, CanonicalFrame]:
+    """``canonicalise`` without the input checks (each a device sync on CUDA).
+
+    For data validated once up front (coin_warp.motion.windows.FrameBank).
+    """
     root_R = axis_angle_to_matrix(global_orient)
     yaw = heading(root_R[..., 0, :, :])
     origin = transl[..., 0, :] * torch.tensor([1.0, 0.0, 1.0], dtype=transl.dtype, device=transl.device)

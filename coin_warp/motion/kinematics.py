@@ -5,6 +5,7 @@ joints, not parameters.  Posing ``skeleton.REST_JOINTS`` (the built-in body's re
 beta = 0) by forward kinematics gives them without any mesh; training data and samples go
 through the same function, so their statistics compare like with like.
 """
+
 from __future__ import annotations
 
 import torch
@@ -21,13 +22,16 @@ def joint_positions(motion: MotionParams) -> torch.Tensor:
     axis_angles = torch.cat([motion.global_orient[..., None, :], motion.body_pose], dim=-2)  # (..., T, 24, 3)
     rotations = axis_angle_to_matrix(axis_angles.reshape(-1, skeleton.NUM_JOINTS, 3))
     rest = torch.as_tensor(skeleton.REST_JOINTS, dtype=rotations.dtype, device=rotations.device)
-    joints, _ = reference.forward_kinematics(rotations, rest.expand(rotations.shape[0], -1, -1), torch.as_tensor(skeleton.PARENTS))
+    joints, _ = reference.forward_kinematics(
+        rotations, rest.expand(rotations.shape[0], -1, -1), torch.as_tensor(skeleton.PARENTS)
+    )
     return joints.reshape(lead + (skeleton.NUM_JOINTS, 3)) + motion.transl[..., None, :]
 
 
 def feature_joint_positions(features: torch.Tensor, joints=skeleton.CONTACT_JOINTS) -> torch.Tensor:
-    """Positions of a few ``joints`` straight from (denormalised) prior features, as
-    ``joint_positions`` would give them, posing only those joints' ancestors.
+    """Positions of a few ``joints`` straight from (denormalised) prior features.
+
+    The same as ``joint_positions`` gives them, posing only those joints' ancestors.
 
     The prior's training loss on foot contacts needs the feet of every predicted window at
     every step: the chain pelvis-hip-knee-ankle-foot is 5 of the 24 joints, and the 6D
@@ -37,6 +41,7 @@ def feature_joint_positions(features: torch.Tensor, joints=skeleton.CONTACT_JOIN
         features: (..., T, FEATURE_DIM) denormalised features (coin_warp.motion.layout);
             unconstrained 6D values (a network's output) are projected onto rotations.
         joints: SMPL joint indices wanted.
+
     Returns:
         (..., T, len(joints), 3) positions [m], differentiable in ``features``.
     """

@@ -11,6 +11,7 @@ The mask helpers here are the one place that says which feature dimensions a pie
 evidence covers: the control branch's training augmentation and COIN-SDS's visibility masks
 (from 2D keypoint confidences per joint) both build their masks through them.
 """
+
 from __future__ import annotations
 
 import torch
@@ -57,6 +58,7 @@ def feature_values(trajectory: torch.Tensor, joints: torch.Tensor) -> torch.Tens
         trajectory: (..., T) one value per frame for the root translation tau.
         joints: (..., T, 24) one value per joint rotation (j = 0: the root orientation Phi);
             contact labels take their foot joint's value.
+
     Returns:
         (..., T, FEATURE_DIM) float32: each dim holds the value of the part it belongs to.
     """
@@ -75,6 +77,7 @@ def feature_mask(trajectory_visible: torch.Tensor, joints_visible: torch.Tensor)
         trajectory_visible: (..., T) bool or {0, 1}: the root translation tau is observed.
         joints_visible: (..., T, 24) bool or {0, 1}: joint j's rotation is observed
             (j = 0: the root orientation Phi); contact labels follow their foot joints.
+
     Returns:
         (..., T, FEATURE_DIM) float mask, 1 where observed.
     """

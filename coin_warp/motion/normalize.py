@@ -1,4 +1,5 @@
 """Per-dimension feature normalisation (zero mean, unit spread), fitted on training windows."""
+
 from __future__ import annotations
 
 import torch
@@ -23,18 +24,22 @@ class FeatureNormalizer:
         self.std = std.detach().to(torch.float32)
 
     @classmethod
-    def fit(cls, features: torch.Tensor, *, min_std: float = 0.02) -> "FeatureNormalizer":
+    def fit(cls, features: torch.Tensor, *, min_std: float = 0.02) -> FeatureNormalizer:
         """Statistics of (..., FEATURE_DIM) features (every leading dim pooled)."""
-        flat = check_tensor("features", features, (None,) * (features.ndim - 1) + (FEATURE_DIM,)).reshape(-1, FEATURE_DIM)
+        flat = check_tensor("features", features, (None,) * (features.ndim - 1) + (FEATURE_DIM,)).reshape(
+            -1, FEATURE_DIM
+        )
         if flat.shape[0] < 2:
             raise InputError(f"features: expected at least 2 frames to fit statistics, got {flat.shape[0]}")
         flat = flat.to(torch.float64)
         return cls(flat.mean(0).float(), flat.std(0).clamp_min(min_std).float())
 
     def normalize(self, features: torch.Tensor) -> torch.Tensor:
+        """(..., D) features -> (features - mean) / std."""
         return (features - self.mean.to(features)) / self.std.to(features)
 
     def denormalize(self, features: torch.Tensor) -> torch.Tensor:
+        """The inverse of ``normalize``."""
         return features * self.std.to(features) + self.mean.to(features)
 
     def tensors(self) -> dict[str, torch.Tensor]:

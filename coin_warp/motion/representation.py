@@ -5,6 +5,7 @@ axis-angle -> matrix -> 6D (the first two columns); back, 6D -> matrix by Gram-S
 axis-angle, which is the exact inverse on valid 6D vectors (and a projection onto the
 nearest rotation for the network's unconstrained outputs).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -45,8 +46,10 @@ def pack_motion(motion: MotionParams) -> torch.Tensor:
 
 
 def pack_motion_unchecked(motion: MotionParams) -> torch.Tensor:
-    """``pack_motion`` without the input checks (each a device sync on CUDA), for data
-    validated once up front (coin_warp.motion.windows.FrameBank)."""
+    """``pack_motion`` without the input checks (each a device sync on CUDA).
+
+    For data validated once up front (coin_warp.motion.windows.FrameBank).
+    """
     root6d = matrix_to_rot6d(axis_angle_to_matrix(motion.global_orient))
     body6d = matrix_to_rot6d(axis_angle_to_matrix(motion.body_pose)).flatten(-2)
     return torch.cat([motion.transl, root6d, body6d, motion.contacts.to(root6d.dtype)], dim=-1)

@@ -5,9 +5,11 @@ windows from it on demand, each moved into its own canonical frame: training dra
 random windows every step (no window tensor of the whole corpus in memory), evaluation
 takes evenly strided ones.
 """
+
 from __future__ import annotations
 
-from typing import Iterable, Protocol
+from collections.abc import Iterable
+from typing import Protocol
 
 import numpy as np
 import torch
@@ -75,12 +77,13 @@ class FrameBank:
             raise InputError(f"clips: expected at least one clip of >= {length} frames at {PRIOR_FPS:g} fps, got none")
         self.frames = {k: torch.as_tensor(np.concatenate(v)).to(device) for k, v in parts.items()}
         self.starts = torch.as_tensor(np.concatenate(starts)).to(device)  # (S,) valid window starts
-        self.clip_of_start = torch.as_tensor(
-            np.concatenate([np.full(len(s), c) for c, s in enumerate(starts)])
-        ).to(device)
+        self.clip_of_start = torch.as_tensor(np.concatenate([np.full(len(s), c) for c, s in enumerate(starts)])).to(
+            device
+        )
 
     @property
     def num_frames(self) -> int:
+        """Frames in the bank, all clips together."""
         return int(self.frames["transl"].shape[0])
 
     def windows(self, starts: torch.Tensor) -> torch.Tensor:
@@ -115,7 +118,12 @@ def _clip_arrays(clip: MotionClipLike, index: int) -> dict[str, np.ndarray]:
         "contacts": np.asarray(clip.contacts, dtype=np.float32),
     }
     T = len(arrays["transl"])
-    expected = {"global_orient": (T, 3), "body_pose": (T, NUM_BODY_JOINTS, 3), "transl": (T, 3), "contacts": (T, len(CONTACT_JOINTS))}
+    expected = {
+        "global_orient": (T, 3),
+        "body_pose": (T, NUM_BODY_JOINTS, 3),
+        "transl": (T, 3),
+        "contacts": (T, len(CONTACT_JOINTS)),
+    }
     for key, shape in expected.items():
         if arrays[key].shape != shape:
             raise InputError(f"clips[{index}].{key}: expected shape {shape}, got {arrays[key].shape}")

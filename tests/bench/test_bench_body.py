@@ -1,4 +1,5 @@
 """The body benchmark runs end to end and records what it measured."""
+
 import json
 
 from coin_warp.cli import main

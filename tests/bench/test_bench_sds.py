@@ -1,4 +1,5 @@
 """The COIN-SDS benchmark: on the CPU it says why it times nothing; on CUDA it times both sides."""
+
 import json
 
 import pytest

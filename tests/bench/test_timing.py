@@ -1,4 +1,5 @@
 """The benchmarks' timer: how many calls it makes and what it divides by (no timing asserted)."""
+
 from coin_warp.bench.common import median_time
 
 

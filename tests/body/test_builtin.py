@@ -1,4 +1,5 @@
 """The built-in stand-in body: SMPL's shapes, one closed surface, human proportions, a sane rig."""
+
 from __future__ import annotations
 
 import itertools
@@ -32,9 +33,14 @@ def _heights(data, betas: np.ndarray) -> np.ndarray:
 def test_smpl_shapes_and_dtypes(builtin_data):
     d = builtin_data
     expected = {
-        "v_template": (6890, 3), "faces": (13776, 3), "shapedirs": (6890, 3, 10),
-        "posedirs": (6890, 3, 207), "J_regressor": (24, 6890), "weights": (6890, 24), "parents": (24,),
-    }  # fmt: skip
+        "v_template": (6890, 3),
+        "faces": (13776, 3),
+        "shapedirs": (6890, 3, 10),
+        "posedirs": (6890, 3, 207),
+        "J_regressor": (24, 6890),
+        "weights": (6890, 24),
+        "parents": (24,),
+    }
     for field, shape in expected.items():
         assert getattr(d, field).shape == shape, field
     assert d.faces.dtype == np.int64 and d.parents.dtype == np.int64
@@ -51,8 +57,8 @@ def _vertex_fans(faces: np.ndarray, num_vertices: int) -> int:
     corners = np.arange(faces.size)
     v, w = faces.reshape(-1), faces[:, [2, 0, 1]].reshape(-1)  # corner's vertex, previous vertex
     # the next corner round v is where the half-edge v -> w starts
-    start = {(int(a), int(b)): c for c, (a, b) in enumerate(zip(v, faces[:, [1, 2, 0]].reshape(-1)))}
-    nxt = np.array([start[(int(a), int(b))] for a, b in zip(v, w)])
+    start = {(int(a), int(b)): c for c, (a, b) in enumerate(zip(v, faces[:, [1, 2, 0]].reshape(-1), strict=True))}
+    nxt = np.array([start[(int(a), int(b))] for a, b in zip(v, w, strict=True)])
     graph = sp.coo_matrix((np.ones(faces.size), (corners, nxt)), shape=(faces.size, faces.size))
     return connected_components(graph, directed=False)[0]
 
@@ -163,7 +169,7 @@ def test_shape_directions_ordered_and_distinct(builtin_data):
     S = builtin_data.shapedirs
     rms = np.sqrt((S**2).sum(axis=1).mean(axis=0))
     assert (rms > 1e-3).all()
-    assert (np.diff(rms) <= 0).all(), dict(zip(blendshapes.SHAPE_NAMES, rms))
+    assert (np.diff(rms) <= 0).all(), dict(zip(blendshapes.SHAPE_NAMES, rms, strict=True))
     flat = S.reshape(-1, 10) / np.linalg.norm(S.reshape(-1, 10), axis=0)
     cosines = flat.T @ flat - np.eye(10)
     assert np.abs(cosines).max() < 0.9  # no direction is a copy of another

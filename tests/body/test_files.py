@@ -1,5 +1,8 @@
-"""SMPL-format model files: the restricted unpickler, the reader's layouts and errors, the
-writers, and smplx loading what we write (against our own torch forward)."""
+"""SMPL-format model files: the restricted unpickler, the reader's layouts and errors, the writers.
+
+And smplx loading what we write (against our own torch forward).
+"""
+
 from __future__ import annotations
 
 import argparse
@@ -20,9 +23,8 @@ import numpy as np
 import pytest
 import torch
 
-from coin_warp.body import BodyModel, BodyModelData, skeleton
+from coin_warp.body import BodyModel, BodyModelData, safe_pickle, skeleton
 from coin_warp.body import cli as body_cli
-from coin_warp.body import safe_pickle
 from coin_warp.body.files import (
     ROOT_PARENT_UINT32,
     read_body_arrays,
@@ -40,10 +42,14 @@ NO_BUILTIN = "coin_warp.body.builtin (the built-in body) is not merged into this
 
 
 # ---------------------------------------------------------------- fixtures of our own
-def random_body_data(seed: int = 0, num_vertices: int = 300, num_faces: int = 596, num_betas: int = 10,
-                     name: str = "random") -> BodyModelData:  # fmt: skip
-    """A random but valid SMPL-format body: vertices around the rest joints, normalised
-    skinning weights, a joint regressor whose rows sum to 1, SMPL's kinematic tree."""
+def random_body_data(
+    seed: int = 0, num_vertices: int = 300, num_faces: int = 596, num_betas: int = 10, name: str = "random"
+) -> BodyModelData:
+    """A random but valid SMPL-format body.
+
+    Vertices around the rest joints, normalised skinning weights, a joint regressor whose rows
+    sum to 1, SMPL's kinematic tree.
+    """
     rng = np.random.default_rng(seed)
     V, J = num_vertices, skeleton.NUM_JOINTS
     owner = rng.integers(0, J, V)
@@ -77,8 +83,9 @@ def smpl_dict(data: BodyModelData) -> dict:
         "posedirs": data.posedirs,
         "J_regressor": data.J_regressor,
         "weights": data.weights,
-        "kintree_table": np.stack([np.where(data.parents < 0, ROOT_PARENT_UINT32, data.parents),
-                                   np.arange(skeleton.NUM_JOINTS)]).astype(np.uint32),  # fmt: skip
+        "kintree_table": np.stack(
+            [np.where(data.parents < 0, ROOT_PARENT_UINT32, data.parents), np.arange(skeleton.NUM_JOINTS)]
+        ).astype(np.uint32),
         "bs_style": "lbs",
     }
 
@@ -92,8 +99,10 @@ def assert_same_body(read: BodyModelData, expected: BodyModelData) -> None:
 
 @contextlib.contextmanager
 def fake_modules(monkeypatch: pytest.MonkeyPatch, classes: dict[str, list[type]]):
-    """Register throwaway modules (e.g. 'chumpy.ch' holding a class Ch) so pickle writes
-    their classes under those names; they are gone again when the block ends."""
+    """Register throwaway modules (e.g. 'chumpy.ch' holding a class Ch) for one block.
+
+    Pickle then writes their classes under those names; they are gone again when the block ends.
+    """
     fakes = {}
     with monkeypatch.context() as patch:
         for module_name, module_classes in classes.items():
@@ -113,8 +122,11 @@ def fake_modules(monkeypatch: pytest.MonkeyPatch, classes: dict[str, list[type]]
 
 
 class Python2StylePickler(pickle._Pickler):
-    """Writes pickles as Python 2 did: bytes and text as Python-2 ``str`` (STRING / BINSTRING
-    opcodes, which Python 3 reads back as latin-1 text) and numpy's globals under ``numpy.core``."""
+    """Writes pickles as Python 2 did.
+
+    Bytes and text as Python-2 ``str`` (STRING / BINSTRING opcodes, which Python 3 reads back
+    as latin-1 text) and numpy's globals under ``numpy.core``.
+    """
 
     dispatch = dict(pickle._Pickler.dispatch)
 
@@ -141,9 +153,12 @@ class Python2StylePickler(pickle._Pickler):
 
 
 def chumpy_like_pickle(data: BodyModelData, protocol: int, monkeypatch: pytest.MonkeyPatch) -> bytes:
-    """An official-SMPL-like Python-2 pickle: shapedirs a chumpy Ch, v_template a chumpy
-    transpose of one, posedirs a chumpy Reshape, J_regressor a scipy csc_matrix as old scipy
-    pickled it (module scipy.sparse.csc, state with '_shape', 'format', ...)."""
+    """An official-SMPL-like Python-2 pickle.
+
+    shapedirs a chumpy Ch, v_template a chumpy transpose of one, posedirs a chumpy Reshape,
+    J_regressor a scipy csc_matrix as old scipy pickled it (module scipy.sparse.csc, state
+    with '_shape', 'format', ...).
+    """
 
     class Ch:
         pass
@@ -160,20 +175,26 @@ def chumpy_like_pickle(data: BodyModelData, protocol: int, monkeypatch: pytest.M
     def chumpy(cls, **terms):
         obj = cls.__new__(cls)
         # chumpy's own bookkeeping travels in the state too
-        obj.__dict__.update(terms, _dirty_vars=set(terms), _itr=None, _depends_on_deps={}, _make_dense=False,
-                            _make_sparse=False)  # fmt: skip
+        obj.__dict__.update(
+            terms, _dirty_vars=set(terms), _itr=None, _depends_on_deps={}, _make_dense=False, _make_sparse=False
+        )
         return obj
 
     dense = data.J_regressor
     cols, rows = np.nonzero(dense.T)  # column-major order, as csc stores it
     sparse = csc_matrix.__new__(csc_matrix)
     sparse.__dict__.update(
-        _shape=dense.shape, maxprint=50, format="csc", data=dense[rows, cols], indices=rows.astype(np.int32),
+        _shape=dense.shape,
+        maxprint=50,
+        format="csc",
+        data=dense[rows, cols],
+        indices=rows.astype(np.int32),
         indptr=np.concatenate([[0], np.cumsum(np.bincount(cols, minlength=dense.shape[1]))]).astype(np.int32),
-    )  # fmt: skip
+    )
     content = smpl_dict(data)
-    with fake_modules(monkeypatch, {"chumpy.ch": [Ch], "chumpy.reordering": [Reshape, transpose],
-                                    "scipy.sparse.csc": [csc_matrix]}):  # fmt: skip
+    with fake_modules(
+        monkeypatch, {"chumpy.ch": [Ch], "chumpy.reordering": [Reshape, transpose], "scipy.sparse.csc": [csc_matrix]}
+    ):
         content["shapedirs"] = chumpy(Ch, x=data.shapedirs)
         content["v_template"] = chumpy(transpose, a=chumpy(Ch, x=np.ascontiguousarray(data.v_template.T)), axes=None)
         content["posedirs"] = chumpy(Reshape, a=chumpy(Ch, x=data.posedirs.ravel()), newshape=data.posedirs.shape)
@@ -344,7 +365,7 @@ def test_refuses_allowed_helpers_used_as_gadgets(tmp_path):
             reconstruct, (np.ndarray, (0,), b"b"), (1, (1,), np.dtype("O"), False, b"\x01" * 8)
         ),
     }
-    for name, gadget in gadgets.items():
+    for gadget in gadgets.values():
         path = tmp_path / "g.pkl"
         path.write_bytes(pickle.dumps({"v_template": gadget}, protocol=2))
         with pytest.raises(InputError, match="refused|corrupt"):
@@ -578,8 +599,12 @@ def written_smpl(request, tmp_path_factory):
 def _random_inputs(n: int, dtype, device, seed: int = 0):
     g = torch.Generator().manual_seed(seed)
     make = lambda *shape, scale: (torch.randn(*shape, generator=g, dtype=torch.float64) * scale).to(device, dtype)  # noqa: E731
-    return dict(betas=make(n, 10, scale=1.0), global_orient=make(n, 3, scale=1.0),
-                body_pose=make(n, 69, scale=0.5), transl=make(n, 3, scale=0.5))  # fmt: skip
+    return dict(
+        betas=make(n, 10, scale=1.0),
+        global_orient=make(n, 3, scale=1.0),
+        body_pose=make(n, 69, scale=0.5),
+        transl=make(n, 3, scale=0.5),
+    )
 
 
 def _smplx_model(path, dtype, device):
@@ -606,21 +631,25 @@ def test_smplx_gradients_agree_float64(written_smpl, device, backend):
     data, path = written_smpl
     theirs = _smplx_model(path, torch.float64, device)
     # smplx passes every array through float32 (utils.to_np) even for dtype=float64
-    via_float32 = {f: getattr(data, f).astype(np.float32).astype(np.float64)
-                   for f in ("v_template", "shapedirs", "posedirs", "J_regressor", "weights")}  # fmt: skip
+    via_float32 = {
+        f: getattr(data, f).astype(np.float32).astype(np.float64)
+        for f in ("v_template", "shapedirs", "posedirs", "J_regressor", "weights")
+    }
     ours = BodyModel(dataclasses.replace(data, **via_float32), dtype=torch.float64, device=device)
     inputs = _random_inputs(2, torch.float64, device, seed=1)
     g = torch.Generator().manual_seed(2)
     vertex_weights = torch.randn(2, data.num_vertices, 3, generator=g, dtype=torch.float64).to(device)
     joint_weights = torch.randn(2, 24, 3, generator=g, dtype=torch.float64).to(device)
+
     # smplx's Rodrigues adds 1e-8 to every axis-angle component (angle = |r + 1e-8|), which
     # moves its gradients by ~1e-8; so smplx gets rotation matrices (pose2rot=False) made by
     # our conversion, and all that follows is compared to float64 round-off.  (The float32
     # test above runs smplx's own Rodrigues.)
     def smplx_on_matrices(x):
         mats = axis_angle_to_matrix(torch.cat([x["global_orient"], x["body_pose"]], 1).reshape(-1, 24, 3))
-        return theirs(betas=x["betas"], global_orient=mats[:, :1], body_pose=mats[:, 1:],
-                      transl=x["transl"], pose2rot=False)  # fmt: skip
+        return theirs(
+            betas=x["betas"], global_orient=mats[:, :1], body_pose=mats[:, 1:], transl=x["transl"], pose2rot=False
+        )
 
     grads = []
     for run in (smplx_on_matrices, lambda x: ours(**x, backend=backend)):
@@ -628,8 +657,8 @@ def test_smplx_gradients_agree_float64(written_smpl, device, backend):
         out = run(leaves)
         loss = (out.vertices * vertex_weights).sum() + (out.joints[:, :24] * joint_weights).sum()
         grads.append(torch.autograd.grad(loss, list(leaves.values())))
-    for name, g_theirs, g_ours in zip(inputs, *grads):
-        torch.testing.assert_close(g_ours, g_theirs, rtol=1e-9, atol=1e-9, msg=lambda m: f"{name}: {m}")
+    for name, g_theirs, g_ours in zip(inputs, *grads, strict=True):
+        torch.testing.assert_close(g_ours, g_theirs, rtol=1e-9, atol=1e-9, msg=lambda m, name=name: f"{name}: {m}")
 
 
 @pytest.mark.skipif(not HAVE_BUILTIN, reason=NO_BUILTIN)
@@ -683,9 +712,13 @@ def test_cli_info(tmp_path, monkeypatch, capsys):
     assert _run_cli("body", "info", "--model", str(folder), "--gender", "male") == 0
     out = capsys.readouterr().out
     height = data.v_template[:, 1].max() - data.v_template[:, 1].min()
-    for expected in (f"vertices:          {data.num_vertices}", f"faces:             {data.faces.shape[0]}",
-                     "joints:            24", f"height:            {height:.3f} m",
-                     str((folder / "smpl" / "SMPL_MALE.pkl").resolve())):  # fmt: skip
+    for expected in (
+        f"vertices:          {data.num_vertices}",
+        f"faces:             {data.faces.shape[0]}",
+        "joints:            24",
+        f"height:            {height:.3f} m",
+        str((folder / "smpl" / "SMPL_MALE.pkl").resolve()),
+    ):
         assert expected in out
 
 
@@ -697,9 +730,13 @@ def test_cli_show_calls_the_renderer(tmp_path, monkeypatch):
     render.render_body_sheet = lambda model, out_path, **kw: calls.append((model, out_path, kw))
     monkeypatch.setitem(sys.modules, "coin_warp.body.render", render)
     out = tmp_path / "sheet.png"
-    assert _run_cli("body", "show", "--out", str(out), "--model", str(folder), "--gender", "male",
-                    "--poses", "3", "--seed", "7") == 0  # fmt: skip
-    (model, out_path, kw), = calls
+    assert (
+        _run_cli(
+            "body", "show", "--out", str(out), "--model", str(folder), "--gender", "male", "--poses", "3", "--seed", "7"
+        )
+        == 0
+    )
+    ((model, out_path, kw),) = calls
     assert isinstance(model, BodyModel) and model.v_template.shape == (data.num_vertices, 3)
     assert str(out_path) == str(out) and kw == {"num_random_poses": 3, "seed": 7}
     with pytest.raises(InputError, match="--poses"):

@@ -1,4 +1,5 @@
 """The motion tests use small tensors: one torch thread each (tests/conftest.py)."""
+
 import pytest
 
 

@@ -6,9 +6,8 @@ import pytest
 import torch
 
 from coin_warp.geometry.rotations import axis_angle_to_matrix
-from coin_warp.motion import FEATURE_DIM, FrameBank, canonicalise, corpus_windows, uncanonicalise
+from coin_warp.motion import FEATURE_DIM, FrameBank, canonicalise, corpus_windows, layout, uncanonicalise
 from coin_warp.motion.canonical import heading, yaw_matrix
-from coin_warp.motion import layout
 from coin_warp.validate import InputError
 
 
@@ -54,11 +53,16 @@ def test_heading_of_pure_yaw_and_of_a_body_lying_face_up():
 
 def test_windows_are_canonical_and_skip_short_clips():
     rng = np.random.default_rng(0)
+
     def clip(T, fps=30.0):
         return types.SimpleNamespace(
-            global_orient=rng.normal(size=(T, 3)) * 0.5, body_pose=rng.normal(size=(T, 23, 3)) * 0.2,
-            transl=rng.normal(size=(T, 3)), contacts=(rng.random((T, 4)) > 0.5).astype(np.float32), fps=fps,
+            global_orient=rng.normal(size=(T, 3)) * 0.5,
+            body_pose=rng.normal(size=(T, 23, 3)) * 0.2,
+            transl=rng.normal(size=(T, 3)),
+            contacts=(rng.random((T, 4)) > 0.5).astype(np.float32),
+            fps=fps,
         )
+
     clips = [clip(50), clip(10), clip(120, fps=60.0)]  # the 60 fps clip resamples to 60 frames
     bank = FrameBank(clips, length=20)
     assert bank.num_clips == 2 and bank.num_frames == 110

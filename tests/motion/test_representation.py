@@ -2,16 +2,19 @@ import pytest
 import torch
 
 from coin_warp.geometry.rotations import axis_angle_to_matrix
-from coin_warp.motion import FEATURE_DIM, MotionParams, feature_mask, joint_slice, pack_motion, unpack_motion
-from coin_warp.motion import layout
+from coin_warp.motion import FEATURE_DIM, MotionParams, feature_mask, joint_slice, layout, pack_motion, unpack_motion
 from coin_warp.validate import InputError
 
 
 def random_motion(batch=(2,), frames=16, seed=0, dtype=torch.float32) -> MotionParams:
     g = torch.Generator().manual_seed(seed)
+
     def aa(*shape):  # angles up to 3 rad, away from pi where axis-angle is two-valued
         v = torch.randn(*shape, 3, generator=g, dtype=torch.float64)
-        return (v / v.norm(dim=-1, keepdim=True) * torch.rand(*shape, 1, generator=g, dtype=torch.float64) * 3.0).to(dtype)
+        return (v / v.norm(dim=-1, keepdim=True) * torch.rand(*shape, 1, generator=g, dtype=torch.float64) * 3.0).to(
+            dtype
+        )
+
     return MotionParams(
         global_orient=aa(*batch, frames),
         body_pose=aa(*batch, frames, 23),

@@ -16,6 +16,7 @@ trace of R - I) and leans to the outside of the bend (linear in the skew part of
 a Gaussian neighbourhood of the joint on the two parts it joins: about 1 cm on the outside
 and -2 mm on the inside at 90 degrees, where linear blend skinning thins and folds a joint.
 """
+
 from __future__ import annotations
 
 import numpy as np

@@ -9,6 +9,7 @@ Regressor: each joint is a weighted mean of the vertices around it (a Gaussian i
 over the nearest shell of the surface), the weights then corrected multiplicatively, in the
 least-change sense, so that they sum to one and their centroid is exactly the rest joint.
 """
+
 from __future__ import annotations
 
 import numpy as np

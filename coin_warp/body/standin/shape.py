@@ -11,6 +11,7 @@ stays one genus-0 shell.
 Every primitive names the joint whose bone it dresses: that label seeds the skinning weights.
 All arithmetic is float64 numpy, so the field is the same on every machine.
 """
+
 from __future__ import annotations
 
 import functools
@@ -45,11 +46,13 @@ class RoundCone:
     squash_x: float = 1.0
 
     def box(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lo, hi) corners [m] of an axis-aligned box holding the primitive."""
         r = max(self.ra, self.rb) * np.array([self.squash_x, 1.0, 1.0])
         ends = np.array([self.a, self.b])
         return ends.min(axis=0) - r, ends.max(axis=0) + r
 
     def sdf(self, p: np.ndarray) -> np.ndarray:
+        """(N, 3) points [m] -> (N,) signed distances [m], negative inside (the class says how exact)."""
         a, b = np.asarray(self.a), np.asarray(self.b)
         if self.squash_x != 1.0:
             # Shrink x distances to the axis line (x is interpolated along it by z/y position).
@@ -85,9 +88,11 @@ class Ellipsoid:
     joint: int
 
     def box(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lo, hi) corners [m] of an axis-aligned box holding the primitive."""
         return np.asarray(self.center) - self.radii, np.asarray(self.center) + self.radii
 
     def sdf(self, p: np.ndarray) -> np.ndarray:
+        """(N, 3) points [m] -> (N,) signed distances [m], negative inside (the class says how exact)."""
         q = (p - np.asarray(self.center)) / np.asarray(self.radii)
         k0 = np.linalg.norm(q, axis=1)
         k1 = np.linalg.norm(q / np.asarray(self.radii), axis=1)
@@ -104,10 +109,12 @@ class RoundBox:
     joint: int
 
     def box(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lo, hi) corners [m] of an axis-aligned box holding the primitive."""
         extent = np.asarray(self.half) + self.radius
         return np.asarray(self.center) - extent, np.asarray(self.center) + extent
 
     def sdf(self, p: np.ndarray) -> np.ndarray:
+        """(N, 3) points [m] -> (N,) signed distances [m], negative inside (the class says how exact)."""
         q = np.abs(p - np.asarray(self.center)) - np.asarray(self.half)
         outside = np.linalg.norm(np.maximum(q, 0.0), axis=1)
         inside = np.minimum(q.max(axis=1), 0.0)
@@ -132,10 +139,13 @@ class Loft:
     joint_heights: tuple
 
     def box(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lo, hi) corners [m] of an axis-aligned box holding the primitive."""
         prof = np.asarray(self.profile)
         r = prof[:, 1:3].max(axis=0)
-        return (np.array([-r[0], prof[0, 0], prof[:, 3].min() - r[1]]),
-                np.array([r[0], prof[-1, 0], prof[:, 3].max() + r[1]]))  # fmt: skip
+        return (
+            np.array([-r[0], prof[0, 0], prof[:, 3].min() - r[1]]),
+            np.array([r[0], prof[-1, 0], prof[:, 3].max() + r[1]]),
+        )
 
     @functools.cached_property
     def _sections(self) -> PchipInterpolator:
@@ -143,6 +153,7 @@ class Loft:
         return PchipInterpolator(prof[:, 0], prof[:, 1:])
 
     def sdf(self, p: np.ndarray) -> np.ndarray:
+        """(N, 3) points [m] -> (N,) signed distances [m], negative inside (the class says how exact)."""
         prof = np.asarray(self.profile)
         y0, y1 = prof[0, 0] + self.rounding, prof[-1, 0] - self.rounding
         width, depth, zc = self._sections(np.clip(p[:, 1], prof[0, 0], prof[-1, 0])).T
@@ -156,6 +167,7 @@ class Loft:
         return outside + np.minimum(np.maximum(across, along), 0.0) - self.rounding
 
     def labels(self, p: np.ndarray) -> np.ndarray:
+        """(N, 3) points [m] -> (N,) the joint of the torso section at each point's height."""
         return np.asarray(self.joints)[np.searchsorted(np.asarray(self.joint_heights), p[:, 1])]
 
 
@@ -193,7 +205,7 @@ def body_primitives() -> list:
         hip, knee, ankle, shoulder, elbow, wrist = (
             tuple(_j(_side(n, s))) for n in ("hip", "knee", "ankle", "shoulder", "elbow", "wrist")
         )
-        mx = lambda x, y, z: (s * x, y, z)  # noqa: E731  (mirror a left-side point)
+        mx = lambda x, y, z, s=s: (s * x, y, z)  # noqa: E731  (mirror a left-side point)
         prims += [
             Ellipsoid(mx(0.070, 0.895, -0.060), (0.075, 0.085, 0.065), J("pelvis")),  # buttock
             # leg: thigh, calf (knee -> calf bulge -> ankle)
@@ -243,7 +255,7 @@ class BodySDF:
         """(N, 3) points [m] -> (N,) signed distances [m]."""
         points = np.asarray(points, dtype=np.float64)
         d = np.full(len(points), 1e3)
-        for prim, (lo, hi) in zip(self.primitives, self.boxes):
+        for prim, (lo, hi) in zip(self.primitives, self.boxes, strict=True):
             near = np.all((points > lo - self.FAR) & (points < hi + self.FAR), axis=1)
             d[near] = smooth_min(d[near], prim.sdf(points[near]), self.k)
         return np.maximum(np.minimum(d, self.FAR), -points[:, 1])
@@ -251,8 +263,13 @@ class BodySDF:
     def parts(self, points: np.ndarray) -> np.ndarray:
         """(N, 3) points -> (N,) the joint whose primitive is nearest each point."""
         dists = np.stack([prim.sdf(points) for prim in self.primitives], axis=1)
-        labels = np.stack([prim.labels(points) if hasattr(prim, "labels") else np.full(len(points), prim.joint)
-                           for prim in self.primitives], axis=1)  # fmt: skip
+        labels = np.stack(
+            [
+                prim.labels(points) if hasattr(prim, "labels") else np.full(len(points), prim.joint)
+                for prim in self.primitives
+            ],
+            axis=1,
+        )
         return np.take_along_axis(labels, np.argmin(dists, axis=1)[:, None], axis=1)[:, 0]
 
     def gradient(self, points: np.ndarray, eps: float = 1e-6) -> np.ndarray:

@@ -11,6 +11,7 @@
 Vertices and faces are put in a canonical order (sorted) right after extraction and again at
 the end, so nothing depends on the extractor's internal order.
 """
+
 from __future__ import annotations
 
 import logging
@@ -96,8 +97,10 @@ def edge_faces(faces: np.ndarray, num_vertices: int) -> tuple[np.ndarray, np.nda
     key = np.minimum(a, b) * num_vertices + np.maximum(a, b)
     order = np.argsort(key, kind="stable")
     sorted_key = key[order]
-    if len(order) % 2 or not np.all(sorted_key[0::2] == sorted_key[1::2]) or (
-        len(order) > 2 and np.any(sorted_key[2::2] == sorted_key[1:-1:2])
+    if (
+        len(order) % 2
+        or not np.all(sorted_key[0::2] == sorted_key[1::2])
+        or (len(order) > 2 and np.any(sorted_key[2::2] == sorted_key[1:-1:2]))
     ):
         raise RuntimeError("stand-in body surface is not a closed 2-manifold")
     halves = order.reshape(-1, 2)
@@ -143,6 +146,7 @@ def split_longest_edges(
 
 def _min_angle(p: np.ndarray, q: np.ndarray, r: np.ndarray) -> np.ndarray:
     """Smallest corner angle [rad] of triangles (p, q, r), each (N, 3)."""
+
     def corner(o, u, w):
         a, b = u - o, w - o
         cos = np.sum(a * b, axis=1) / np.maximum(np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-18)
@@ -168,8 +172,16 @@ def flip_edges_to_even_valence(verts: np.ndarray, faces: np.ndarray, passes: int
         c, d = faces[f1, (c1 + 2) % 3], faces[f2, (c2 + 2) % 3]
         val = np.bincount(faces.reshape(-1), minlength=V)
         dev = lambda x: (x - 6.0) ** 2  # noqa: E731
-        gain = (dev(val[a]) + dev(val[b]) + dev(val[c]) + dev(val[d])
-                - dev(val[a] - 1) - dev(val[b] - 1) - dev(val[c] + 1) - dev(val[d] + 1))  # fmt: skip
+        gain = (
+            dev(val[a])
+            + dev(val[b])
+            + dev(val[c])
+            + dev(val[d])
+            - dev(val[a] - 1)
+            - dev(val[b] - 1)
+            - dev(val[c] + 1)
+            - dev(val[d] + 1)
+        )
         existing = np.sort(edges[:, 0] * V + edges[:, 1])
         new_key = np.minimum(c, d) * V + np.maximum(c, d)
         pos = np.minimum(np.searchsorted(existing, new_key), len(existing) - 1)
@@ -211,8 +223,9 @@ def adjacency(faces: np.ndarray, num_vertices: int) -> sp.csr_matrix:
     """(V, V) symmetric 0/1 vertex adjacency of the mesh."""
     i = faces.reshape(-1)
     j = faces[:, [1, 2, 0]].reshape(-1)
-    A = sp.coo_matrix((np.ones(2 * len(i)), (np.concatenate([i, j]), np.concatenate([j, i]))),
-                      shape=(num_vertices, num_vertices)).tocsr()  # fmt: skip
+    A = sp.coo_matrix(
+        (np.ones(2 * len(i)), (np.concatenate([i, j]), np.concatenate([j, i]))), shape=(num_vertices, num_vertices)
+    ).tocsr()
     A.data[:] = 1.0
     return A
 
@@ -229,9 +242,7 @@ def relax(sdf: BodySDF, verts: np.ndarray, faces: np.ndarray, iterations: int, s
     return verts
 
 
-def build_surface(
-    sdf: BodySDF, target_vertices: int, *, relax_iterations: int = 4
-) -> tuple[np.ndarray, np.ndarray]:
+def build_surface(sdf: BodySDF, target_vertices: int, *, relax_iterations: int = 4) -> tuple[np.ndarray, np.ndarray]:
     """A closed genus-0 mesh of ``sdf``'s zero set with exactly ``target_vertices`` vertices.
 
     Returns (V, 3) float64 vertices [m] and (2 V - 4, 3) int64 outward-wound faces.
