@@ -159,10 +159,12 @@ class FitConfig:
         stages: the stages, run in order.
         body, hsr, sds, init: the terms' and the init's settings.
         overlap: frames shared by neighbouring windows (paper: 16); the window is the prior's.
-        parametrization: "camera": the person's root pose is optimised relative to its SLAM
-            camera (scaled by s and placed by R0, h0), so s, R0 and h0 move the person with the
-            cameras and the image terms do not hold them; "world": the root pose is a free world
-            variable (docs/fit.md compares them).
+        parametrization: "world" (default): the root pose is a free world variable, and the
+            image terms hold s, R0, h0 near where the init put them; "camera": the root pose is
+            optimised relative to its SLAM camera (scaled by s, placed by R0, h0), so the gauge
+            carries the person with the cameras. docs/fit.md compares them: with "camera" the
+            one-sided L_HSR has no counterweight and pushes s past the truth where unseen
+            points lie in front of the person.
         device: "cpu" or "cuda"; seed: fixes the denoiser's init noise and COIN-SDS's draws.
         checkpoint_every: steps between checkpoints (0: only at the end of each stage).
         min_camera_parallax: s is optimised only when the SLAM camera moves, at the initial
@@ -177,7 +179,7 @@ class FitConfig:
     sds: SDSConfig = field(default_factory=SDSConfig)
     init: InitConfig = field(default_factory=InitConfig)
     overlap: int = 16
-    parametrization: str = "camera"
+    parametrization: str = "world"
     device: str = "cpu"
     seed: int = 0
     checkpoint_every: int = 100

@@ -13,10 +13,10 @@ construction and their COIN-SDS gradients add up on the shared frames.
 
 Two parametrisations of the person's root pose (``FitConfig.parametrization``):
 
-- "world": root orientation and translation are free world variables. A change of s, R0 or
+- "world" (the default): root orientation and translation are free world variables. A change of s, R0 or
   h0 then moves the cameras but not the person, so the image terms hold the gauge where the
   init put it, and s can move only as fast as every frame's translation follows it.
-- "camera" (default): root orientation and translation are the person's pose in its own
+- "camera": root orientation and translation are the person's pose in its own
   (uncorrected) SLAM camera, metric, the way the camera-space estimate gives them; the world
   pose is that camera's, mapped by the gauge:
 

@@ -158,10 +158,10 @@ def test_camera_anchor_keeps_stage_3_near_slam(sequence, body, prior):
         result = fit(obs, config, prior=prior, body=body, progress=False)
         gaps[anchor] = _relative_rotation_gap(result.cam_to_world, obs.slam_cam_to_world)
     # Adam's normalised steps leave an lr-sized jitter in the corrections even when the anchor
-    # dominates their gradient, so the gap shrinks here rather than vanishing: by about half with
-    # the world parametrisation (0.46-0.54 over step counts and rates), by a fifth with the camera
-    # one (0.74-0.79); the 160-frame fit in docs/fit.md shows the full effect
-    assert gaps[1e4] < 0.85 * gaps[0.0], gaps
+    # dominates their gradient, so the gap roughly halves here (0.46-0.54 over step counts and
+    # rates) rather than vanishing; the 160-frame fit in docs/fit.md shows the full effect. (With
+    # the camera parametrisation it shrinks by only a fifth here: 0.74-0.79.)
+    assert gaps[1e4] < 0.65 * gaps[0.0], gaps
 
 
 @pytest.mark.slow
