@@ -1,7 +1,7 @@
 """SMPL-format model files: reading the official ``.pkl`` / ``.npz`` files, writing our own.
 
 Read: an SMPL ``.pkl`` as distributed (chumpy arrays and a sparse ``J_regressor`` included,
-through the restricted unpickler of coin_warp.body.safe_pickle: neither chumpy nor scipy is
+through the restricted unpickler of coin_warp.io.safe_pickle: neither chumpy nor scipy is
 imported and no code in the file runs), an ``.npz`` with the same keys, or a smplx-style folder
 (``DIR/SMPL_NEUTRAL.pkl`` or ``DIR/smpl/SMPL_NEUTRAL.pkl``, ``.npz`` too) where the gender picks
 the file.  Write: an SMPL-format ``.pkl`` of plain numpy arrays that ``smplx.SMPL`` loads, or an
@@ -19,9 +19,10 @@ from typing import IO, Any, Callable
 
 import numpy as np
 
-from coin_warp.body import safe_pickle, skeleton
+from coin_warp.body import skeleton
 from coin_warp.body.data import BodyModelData
 from coin_warp.body.loader import GENDERS
+from coin_warp.io import safe_pickle
 from coin_warp.validate import InputError, check_shape
 
 # The keys an SMPL file must hold (others, e.g. J_regressor_prior or bs_style, are ignored).

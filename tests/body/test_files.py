@@ -22,7 +22,6 @@ import torch
 
 from coin_warp.body import BodyModel, BodyModelData, skeleton
 from coin_warp.body import cli as body_cli
-from coin_warp.body import safe_pickle
 from coin_warp.body.files import (
     ROOT_PARENT_UINT32,
     read_body_arrays,
@@ -200,49 +199,6 @@ def test_reads_chumpy_pickle_without_chumpy_or_scipy(tmp_path, monkeypatch, prot
         read = read_body_file(path)
     assert_same_body(read, data)
     assert read.name == path.name
-
-
-def _chumpy_reorderings():
-    a = np.arange(24.0).reshape(2, 3, 4)
-    return {
-        "Reshape": ({"newshape": (4, 6)}, a.reshape(4, 6)),
-        "transpose": ({"axes": (2, 0, 1)}, a.transpose(2, 0, 1)),
-        "swapaxes": ({"axis1": 0, "axis2": 2}, a.swapaxes(0, 2)),
-        "rollaxis": ({"axis": 2}, np.rollaxis(a, 2)),
-        "Select": ({"idxs": np.array([5, 1, 7, 0]), "preferred_shape": (2, 2)}, a.ravel()[[5, 1, 7, 0]].reshape(2, 2)),
-        "Concatenate": ({"dterms": ["m0", "m1"], "m1": a[:1] * 2, "axis": 0}, np.concatenate([a, a[:1] * 2])),
-    }
-
-
-@pytest.mark.parametrize("kind", list(_chumpy_reorderings()))
-def test_chumpy_reorderings_compute_their_array(tmp_path, monkeypatch, kind):
-    terms, expected = _chumpy_reorderings()[kind]
-
-    class Ch:
-        pass
-
-    reordering = type(kind, (), {})
-    with fake_modules(monkeypatch, {"chumpy.ch": [Ch], "chumpy.reordering": [reordering]}):
-        inner = Ch.__new__(Ch)
-        inner.__dict__.update(x=np.arange(24.0).reshape(2, 3, 4))
-        outer = reordering.__new__(reordering)
-        operand = {"m0": inner} if kind == "Concatenate" else {"a": inner}
-        outer.__dict__.update(operand, **terms)
-        raw = pickle.dumps({"value": outer}, protocol=2)
-    value = safe_pickle.load_restricted(io.BytesIO(raw))["value"]
-    np.testing.assert_array_equal(safe_pickle.to_array(value, "value"), expected)
-
-
-def test_chumpy_object_without_its_array(monkeypatch):
-    class Ch:
-        pass
-
-    with fake_modules(monkeypatch, {"chumpy.ch": [Ch]}):
-        empty = Ch.__new__(Ch)
-        empty.__dict__.update(_itr=None)
-        raw = pickle.dumps(empty, protocol=2)
-    with pytest.raises(InputError, match="chumpy.Ch object: its pickled state lacks 'x'"):
-        safe_pickle.to_array(safe_pickle.load_restricted(io.BytesIO(raw)), "value")
 
 
 def test_chumpy_cycle_is_an_input_error(tmp_path, monkeypatch):

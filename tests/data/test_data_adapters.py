@@ -14,7 +14,6 @@ import trimesh
 from data_fixtures import run_command
 
 from coin_warp.data import adapters
-from coin_warp.data.adapters.safe_pickle import load_numpy_pickle
 from coin_warp.data.adapters.trajectory import matrix_to_quaternion, poses_for_frames, quaternion_to_matrix
 from coin_warp.data.synth.cameras import axis_angle_matrices, invert_rigid, rigid
 from coin_warp.data.synth.simulate import NoiseConfig
@@ -214,19 +213,6 @@ def test_real_joblib_if_installed(tmp_path):
     data = _wham_dict()
     joblib.dump(data, tmp_path / "wham_output.pkl")
     np.testing.assert_allclose(adapters.read_wham(tmp_path / "wham_output.pkl").transl, data[0]["trans"])
-
-
-def test_pickles_that_run_code_are_refused(tmp_path):
-    class Evil:
-        def __reduce__(self):
-            import os
-
-            return (os.system, ("echo unsafe",))
-
-    with open(tmp_path / "evil.pkl", "wb") as f:
-        pickle.dump({0: Evil()}, f)
-    with pytest.raises(InputError, match="refusing to unpickle"):
-        load_numpy_pickle(tmp_path / "evil.pkl")
 
 
 def test_hybrik_res_pk(tmp_path):

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from coin_warp.data.adapters.safe_pickle import load_numpy_pickle
+from coin_warp.io.safe_pickle import load_pickle_file
 from coin_warp.geometry.rotations import matrix_to_axis_angle
 from coin_warp.validate import InputError
 
@@ -56,7 +56,7 @@ def read_wham(path, *, subject=None) -> SmplTrack:
     """
     if not os.path.isfile(path):
         raise FileNotFoundError(f"WHAM output not found: {path}")
-    data = load_numpy_pickle(path)
+    data = load_pickle_file(path)
     if not isinstance(data, dict) or not data:
         raise InputError(f"{path}: expected a dict of subjects {{id: {{'pose', 'trans', 'betas', 'frame_ids'}}}}")
     if subject is None:
@@ -99,7 +99,7 @@ def read_hybrik(path, *, intrinsics: np.ndarray | None = None, hybrik_focal: flo
     """
     if not os.path.isfile(path):
         raise FileNotFoundError(f"HybrIK output not found: {path}")
-    d = load_numpy_pickle(path)
+    d = load_pickle_file(path)
     if not isinstance(d, dict):
         raise InputError(f"{path}: expected HybrIK's dict of arrays (pred_thetas, pred_betas, pred_cam_root, ...)")
     if "pred_thetas" not in d:

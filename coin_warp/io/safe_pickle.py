@@ -1,16 +1,25 @@
-"""Reading SMPL's pickles without chumpy, without scipy, and without running their code.
+"""The one restricted unpickler: SMPL's pickles, WHAM's joblib files and HybrIK's pickles, without running their code.
 
-The official SMPL ``.pkl`` files are Python-2 pickles that hold chumpy ``Ch`` objects (an
-autodiff array library that no longer installs on current Python) and a ``scipy.sparse``
-``J_regressor``.  A pickle can call any importable function while it loads, so
-``pickle.load`` on a file from the internet can run code.  This unpickler resolves globals
-from a fixed table only: chumpy's array classes and scipy's compressed sparse matrices map to
-stand-ins that keep the pickled state and turn it into numpy arrays; numpy's own
-reconstruction helpers are allowed; every other global is refused, before anything runs.
+A pickle can call any importable function while it loads, so ``pickle.load`` on a file from
+the internet can run code.  This unpickler resolves globals from a fixed table only:
+numpy's own array-rebuilding helpers; chumpy's array classes and scipy's compressed sparse
+matrices (the official SMPL ``.pkl`` files are Python-2 pickles holding chumpy ``Ch`` objects
+and a ``scipy.sparse`` ``J_regressor``), mapped to stand-ins that keep the pickled state and
+turn it into numpy arrays; and joblib's ``NumpyArrayWrapper`` (WHAM's writer stores each array
+as that wrapper followed by the raw bytes in the stream), read here without joblib.  Every
+other global is refused, before anything runs.
+
+A small pickle can still describe a huge value: memo references let one list hold another
+a thousand times, a thousand levels deep ("billion laughs"), and ``np.asarray`` on it would
+expand every reference.  ``load_restricted`` therefore measures what the loaded value would
+expand to (each reference counted, each shared object measured once) and its nesting depth,
+and refuses values beyond ``max_bytes`` or ``max_depth`` before anyone converts them.
 """
 from __future__ import annotations
 
+import collections
 import copyreg
+import os
 import pickle
 from typing import IO, Any, Callable
 
@@ -20,6 +29,12 @@ from coin_warp.validate import InputError
 
 # Python-2 module names as Python-2 pickles write them, and their Python-3 homes.
 _PY2_MODULES = {"__builtin__": "builtins", "copy_reg": "copyreg"}
+
+# What one loaded value may expand to, and how deeply it may nest: a WHAM file of a
+# 10,000-frame video with its vertices is ~0.8 GB, an SMPL model ~0.1 GB; real files nest
+# a handful of levels (subject -> key -> array, chumpy term -> operand).
+MAX_BYTES = 4 * 2**30
+MAX_DEPTH = 64
 
 
 def to_array(value: Any, what: str) -> np.ndarray:
@@ -196,19 +211,65 @@ def _allowed_globals() -> dict[tuple[str, str], Any]:
     allowed[("builtins", "object")] = object  # the base argument of copyreg._reconstructor
     allowed[("copyreg", "_reconstructor")] = _reconstructor
     allowed[("_codecs", "encode")] = _latin1_bytes
+    allowed[("collections", "OrderedDict")] = collections.OrderedDict
+    allowed[_JOBLIB_WRAPPER] = _ArrayWrapper
     return allowed
+
+
+# ---------------------------------------------------------------- joblib's arrays
+_JOBLIB_WRAPPER = ("joblib.numpy_pickle", "NumpyArrayWrapper")
+
+
+class _ArrayWrapper:
+    """Stand-in for joblib's NumpyArrayWrapper: its pickled state says how to read the raw bytes after it."""
+
+    def read(self, file, budget: int) -> np.ndarray:
+        state = self.__dict__
+        try:
+            dtype, shape, order = np.dtype(state["dtype"]), tuple(int(n) for n in state["shape"]), state.get("order", "C")
+        except (KeyError, TypeError, ValueError) as err:
+            raise InputError(f"joblib array: unreadable header ({type(err).__name__}: {err})") from None
+        if dtype.hasobject:
+            raise InputError("joblib file holds an array of Python objects; refusing to unpickle it")
+        if any(n < 0 for n in shape):
+            raise InputError(f"joblib array: negative shape {shape}")
+        count = int(np.prod(shape, dtype=object)) if shape else 1
+        if count * dtype.itemsize > budget:  # before reading: the header may claim any size
+            raise InputError(
+                f"joblib array of shape {shape} ({count * dtype.itemsize} bytes) exceeds the limit of {budget} bytes left "
+                f"of max_bytes"
+            )
+        if state.get("numpy_array_alignment_bytes") is not None:
+            padding = int.from_bytes(file.read(1), "little")
+            file.read(padding)
+        raw = file.read(count * dtype.itemsize)
+        if len(raw) != count * dtype.itemsize:
+            raise InputError("joblib file ends inside an array")
+        array = np.frombuffer(raw, dtype=dtype).copy()
+        if order == "F":
+            return array.reshape(shape[::-1]).transpose()
+        return array.reshape(shape)
 
 
 _ALLOWED_GLOBALS = _allowed_globals()
 
 
-class _RestrictedUnpickler(pickle.Unpickler):
-    """An Unpickler whose globals come from ``_ALLOWED_GLOBALS`` only."""
+class _RestrictedUnpickler(pickle._Unpickler):  # the pure-Python unpickler: its opcodes can be extended
+    """An Unpickler whose globals come from ``_ALLOWED_GLOBALS`` only, reading joblib's raw arrays."""
+
+    dispatch = dict(pickle._Unpickler.dispatch)
+
+    def __init__(self, file: IO[bytes], max_bytes: int):
+        super().__init__(file, encoding="latin1")
+        self._file_handle = file
+        self._budget = int(max_bytes)
 
     def find_class(self, module: str, name: str) -> Any:
         key = (_PY2_MODULES.get(module, module), name)
         if key in _ALLOWED_GLOBALS:
             return _ALLOWED_GLOBALS[key]
+        if module == "numpy.dtypes" and name.endswith("DType"):  # numpy 2's dtype classes: plain types
+            return super().find_class(module, name)
         hint = ""
         if module.startswith("chumpy"):
             hint = (
@@ -220,11 +281,102 @@ class _RestrictedUnpickler(pickle.Unpickler):
             f"chumpy arrays and scipy csc/csr matrices{hint}"
         )
 
+    def load_build(self) -> None:
+        pickle._Unpickler.load_build(self)
+        if isinstance(self.stack[-1], _ArrayWrapper):
+            array = self.stack[-1].read(self._file_handle, self._budget)
+            self._budget -= array.nbytes
+            self.stack[-1] = array
 
-def load_restricted(file: IO[bytes]) -> Any:
-    """Unpickle ``file`` (Python 2 or 3) with the restricted globals; stand-ins stay unresolved.
+    dispatch[pickle.BUILD[0]] = load_build
+
+
+def load_restricted(file: IO[bytes], *, max_bytes: int = MAX_BYTES, max_depth: int = MAX_DEPTH) -> Any:
+    """Unpickle ``file`` (Python 2 or 3, plain or joblib) with the restricted globals; stand-ins stay unresolved.
+
+    Args:
+        max_bytes: the most the value may expand to (arrays' bytes, 8 bytes per list item
+            or number, every reference counted as ``np.asarray`` would copy it).
+        max_depth: the deepest nesting of containers allowed.
 
     Raises:
-        InputError: the pickle names a global outside the table (nothing it names has run).
+        InputError: the pickle names a global outside the table (nothing it names has run),
+            or its value is larger or deeper than the limits (the message names the limit).
     """
-    return _RestrictedUnpickler(file, encoding="latin1").load()
+    try:
+        value = _RestrictedUnpickler(file, max_bytes).load()
+    except (InputError, MemoryError):
+        raise
+    except Exception as err:  # a truncated or garbled stream breaks the unpickler in many ways (struct, EOF, ...)
+        raise InputError(f"not a readable pickle, truncated or corrupt ({type(err).__name__}: {err})") from None
+    check_size(value, max_bytes=max_bytes, max_depth=max_depth)
+    return value
+
+
+def check_size(value: Any, *, max_bytes: int = MAX_BYTES, max_depth: int = MAX_DEPTH) -> int:
+    """The bytes ``value`` expands to, each reference counted; InputError past ``max_bytes`` or ``max_depth``.
+
+    Shared objects are measured once (memoised by identity), so a value of a billion
+    references to the same few lists costs as many steps as it has distinct lists. A
+    reference back to an object being measured (a cycle) adds nothing: numpy refuses those.
+    """
+    sizes: dict[int, int] = {}
+    busy: set[int] = set()
+    keep: list = []  # holds what was measured, so that ids are not reused meanwhile
+
+    def measure(obj: Any, depth: int) -> int:
+        if depth > max_depth:
+            raise InputError(f"pickled value nests deeper than max_depth = {max_depth} levels")
+        if isinstance(obj, np.ndarray):
+            return int(obj.nbytes)
+        if isinstance(obj, (str, bytes, bytearray)):
+            return len(obj)
+        if isinstance(obj, (list, tuple, dict, set, frozenset, _ChumpyStandIn, _SparseStandIn)):
+            key = id(obj)
+            if key in sizes:
+                return sizes[key]
+            if key in busy:
+                return 0
+            busy.add(key)
+            keep.append(obj)
+            if isinstance(obj, dict):
+                items = [*obj.keys(), *obj.values()]
+            elif isinstance(obj, (_ChumpyStandIn, _SparseStandIn)):
+                items = [getattr(obj, "state", None)]
+            else:
+                items = obj
+            total = 8 * len(items)
+            for item in items:
+                total += measure(item, depth + 1)
+                if total > max_bytes:
+                    raise InputError(f"pickled value expands to more than max_bytes = {max_bytes} bytes")
+            busy.discard(key)
+            sizes[key] = total
+            return total
+        return 8
+
+    total = measure(value, 0)
+    if total > max_bytes:
+        raise InputError(f"pickled value expands to more than max_bytes = {max_bytes} bytes")
+    return total
+
+
+def load_pickle_file(path, *, max_bytes: int = MAX_BYTES, max_depth: int = MAX_DEPTH) -> Any:
+    """The value in a pickle or (uncompressed) joblib file, every failure an InputError naming the file."""
+    from coin_warp.io.files import check_file
+
+    check_file(path, "pickle")
+    with open(path, "rb") as f:
+        head = f.read(2)
+        f.seek(0)
+        if head[:1] in (b"\x1f", b"x") or head == b"BZ":
+            raise InputError(f"{path}: compressed joblib files are not supported; re-save with joblib.dump(..., compress=0)")
+        if not head:
+            raise InputError(f"{path}: empty file, expected a pickle")
+        try:
+            return load_restricted(f, max_bytes=max_bytes, max_depth=max_depth)
+        except InputError as err:
+            raise InputError(f"{path}: {err}") from None
+
+
+load_numpy_pickle = load_pickle_file  # the adapters' older name

@@ -1,0 +1,1 @@
+"""Reading files safely: one restricted unpickler, checked paths, bounded npz reads."""

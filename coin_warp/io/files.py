@@ -1,0 +1,20 @@
+"""Path checks that say what is wrong with a path a user gave as an input file."""
+from __future__ import annotations
+
+import os
+
+from coin_warp.validate import InputError
+
+
+def check_file(path, what: str) -> None:
+    """Raise FileNotFoundError when ``path`` does not exist, InputError when it is not a regular file.
+
+    Args:
+        what: what the file should hold ("trajectory", "keypoints"), for the message.
+    """
+    if os.path.isdir(path):
+        raise InputError(f"{what} file: {path} is a directory, expected a file")
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"{what} file not found: {path}")
+    if not os.path.isfile(path):
+        raise InputError(f"{what} file: {path} is not a regular file")
