@@ -63,6 +63,18 @@ def register_import(sub) -> None:
     p.add_argument("--trajectory-format", choices=("tum", "slahmr"), help="default: slahmr for .npz, tum otherwise")
     p.add_argument("--time-unit", choices=("index", "seconds"), default="index", help="TUM timestamps: frame numbers or seconds")
     p.add_argument("--points", help="SLAM point cloud (.ply) in the trajectory's frame")
+    p.add_argument(
+        "--observed-points",
+        help="per-frame observed points of that cloud (.npz: indptr+indices, frame_ids+point_ids or visibility; docs/data.md)",
+    )
+    p.add_argument(
+        "--visibility", choices=("occlusion", "projection"), default="occlusion",
+        help="without --observed-points: estimate which points each frame saw with the person hiding its region "
+        "(occlusion, default) or count every point in view as seen (projection)",
+    )  # fmt: skip
+    p.add_argument("--max-frames", type=int, default=100_000, help="refuse inputs of more frames (default 100000)")
+    p.add_argument("--max-points", type=int, default=2_000_000, help="refuse point clouds of more points (default 2000000)")
+    p.add_argument("--max-gap", type=int, default=3000, help="refuse keypoint tracks with a larger gap between detected frames")
     p.add_argument("--intrinsics", type=float, nargs=4, metavar=("FX", "FY", "CX", "CY"), help="camera [px] (SLAHMR files carry it)")
     p.add_argument("--image-size", type=int, nargs=2, metavar=("W", "H"), help="image size [px] (SLAHMR files carry it)")
     p.add_argument("--fps", type=float, default=30.0)
@@ -96,11 +108,28 @@ def _run_import(args) -> int:
         smpl = adapters.read_wham(args.smpl, subject=args.subject)
     else:
         smpl = adapters.read_hybrik(args.smpl, intrinsics=K)
-    keypoints = adapters.read_coco_keypoints(args.keypoints, num_frames=args.frames, track_id=args.track_id, first_frame=args.first_frame)
-    points = adapters.read_ply_points(args.points) if args.points else None
+    for name in ("max_frames", "max_points", "max_gap"):
+        if getattr(args, name) < 1:
+            raise InputError(f"--{name.replace('_', '-')}: expected a positive number, got {getattr(args, name)}")
+    if args.frames is not None and not 1 <= args.frames <= args.max_frames:
+        raise InputError(f"--frames: expected 1..{args.max_frames} (--max-frames), got {args.frames}")
+    if args.observed_points and not args.points:
+        raise InputError("--observed-points: needs --points (the cloud its indices refer to)")
+    keypoints = adapters.read_coco_keypoints(
+        args.keypoints, num_frames=args.frames, track_id=args.track_id, first_frame=args.first_frame, max_frames=args.max_frames,
+        max_gap=args.max_gap,
+    )  # fmt: skip
+    points = adapters.read_ply_points(args.points, max_points=args.max_points) if args.points else None
+    T = args.frames if args.frames is not None else max(int(smpl.frames.max()) + 1, len(keypoints.conf))
+    if T > args.max_frames:
+        raise InputError(f"{args.smpl}: frame ids reach {int(smpl.frames.max())}, more than --max-frames {args.max_frames}")
+    observed = None
+    if args.observed_points:
+        observed = adapters.read_observed_points(args.observed_points, num_frames=T, num_points=len(points))
     obs = adapters.assemble_observations(
         smpl, keypoints, poses, body=load_body_model(args.body), intrinsics=K, image_size=size, fps=args.fps,
-        num_frames=args.frames, time_unit=args.time_unit, points=points, video_path=args.video,
+        num_frames=T, time_unit=args.time_unit, points=points, observed=observed, visibility_mode=args.visibility,
+        video_path=args.video, max_frames=args.max_frames,
     )  # fmt: skip
     obs.save(args.out)
     print(f"observations: {args.out} ({obs.num_frames} frames, {int(obs.valid.sum())} valid)")

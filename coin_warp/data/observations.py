@@ -21,10 +21,14 @@ import numpy as np
 from coin_warp.atomic import atomic_path
 from coin_warp.body import keypoints as kp
 from coin_warp.body import skeleton
+from coin_warp.io.files import check_file
+from coin_warp.io.npz import read_npz
 from coin_warp.validate import InputError, check_finite, check_range, check_shape
 
 FORMAT_VERSION = 1
 ROTATION_TOLERANCE = 1e-3  # max |R^T R - I| entry and |det R - 1| accepted as a rotation
+MAX_ABS_BETA = 10.0  # SMPL shapes live within a few units; estimators' outputs past this are broken
+MIN_ROOT_DEPTH_M = 0.1  # a person's root nearer the camera than this is inside the camera
 
 # field -> (shape with "T"/"K"/"P"/"N"/"H"/"W" symbols, numpy dtype, required)
 SCHEMA: dict[str, tuple[tuple, str, bool]] = {
@@ -165,6 +169,7 @@ class Observations:
         check_range("keypoints_2d_conf", self.keypoints_2d_conf, 0.0, 1.0)
         check_range("joints_3d_conf", self.joints_3d_conf, 0.0, 1.0)
         _check_rigid("slam_cam_to_world", self.slam_cam_to_world)
+        _check_physical(self)
         if self.has_scene:
             _check_csr(self.scene_visibility_indptr, self.scene_visibility_indices, self.scene_points.shape[0])
         if self.boxes is not None and ((self.boxes[:, 2] < self.boxes[:, 0]) | (self.boxes[:, 3] < self.boxes[:, 1])).any():
@@ -201,26 +206,22 @@ class Observations:
     @classmethod
     def load(cls, path: str | os.PathLike) -> "Observations":
         """Read and validate a bundle written by ``save`` (or by anything following the schema)."""
-        if not os.path.isfile(path):
-            raise FileNotFoundError(f"observations file not found: {path}")
+        check_file(path, "observations")
+        data = read_npz(path, what="observations")
+        keys = set(data)
         try:
-            archive = np.load(path, allow_pickle=False)
-        except (ValueError, OSError) as err:  # numpy's words for "not an npz" mislead ("pickled data")
-            raise InputError(f"{path}: not a readable .npz archive of observations ({type(err).__name__})") from None
-        if not isinstance(archive, np.lib.npyio.NpzFile):
-            raise InputError(f"{path}: expected a .npz archive of observations, got a single .npy array")
-        with archive as data:
-            keys = set(data.files)
             version = int(data["format_version"]) if "format_version" in keys else FORMAT_VERSION
-            if version > FORMAT_VERSION:
-                raise InputError(f"{path}: format_version {version} is newer than this coin-warp reads ({FORMAT_VERSION})")
-            missing = [name for name, (_, _, req) in SCHEMA.items() if req and name not in keys]
-            if missing:
-                raise InputError(f"{path}: missing keys {missing}")
-            unknown = sorted(keys - set(SCHEMA) - {"format_version"})
-            if unknown:
-                raise InputError(f"{path}: unknown keys {unknown} (expected only {sorted(SCHEMA)})")
-            values = {name: data[name] for name in SCHEMA if name in keys}
+        except (TypeError, ValueError):
+            raise InputError(f"{path}: format_version: expected an integer, got {data['format_version']!r:.40}") from None
+        if version > FORMAT_VERSION:
+            raise InputError(f"{path}: format_version {version} is newer than this coin-warp reads ({FORMAT_VERSION})")
+        missing = [name for name, (_, _, req) in SCHEMA.items() if req and name not in keys]
+        if missing:
+            raise InputError(f"{path}: missing keys {missing}")
+        unknown = sorted(keys - set(SCHEMA) - {"format_version"})
+        if unknown:
+            raise InputError(f"{path}: unknown keys {unknown} (expected only {sorted(SCHEMA)})")
+        values = {name: data[name] for name in SCHEMA if name in keys}
         try:
             return cls(**values)
         except InputError as err:
@@ -241,6 +242,10 @@ class Observations:
 def visibility_to_csr(visible: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(T, P) bool matrix -> (T + 1,) int64 indptr and (N,) int32 point indices."""
     visible = np.asarray(visible, dtype=bool)
+    if visible.ndim != 2:
+        raise InputError(f"visibility: expected a (T, P) bool matrix, got shape {visible.shape}")
+    if visible.shape[1] > np.iinfo(np.int32).max + 1:  # indices are stored as int32
+        raise InputError(f"visibility: {visible.shape[1]} points do not fit int32 point indices")
     rows, cols = np.nonzero(visible)
     indptr = np.zeros(visible.shape[0] + 1, dtype=np.int64)
     np.cumsum(np.bincount(rows, minlength=visible.shape[0]), out=indptr[1:])
@@ -265,6 +270,9 @@ def _as_dtype(name: str, value, dtype: str) -> np.ndarray:
         raise InputError(f"{name}: expected booleans, got dtype {arr.dtype}")
     if dtype.startswith("int"):
         if kind in "iu" or (kind == "f" and np.all(np.isfinite(arr)) and np.all(arr == np.round(arr))):
+            info = np.iinfo(dtype)
+            if arr.size and (arr.min() < info.min or arr.max() > info.max):  # astype would wrap them around
+                raise InputError(f"{name}: expected values that fit {dtype} ([{info.min}, {info.max}]), got [{arr.min()}, {arr.max()}]")
             return arr.astype(dtype)
         raise InputError(f"{name}: expected integers, got dtype {arr.dtype}")
     if kind not in "iuf":
@@ -277,22 +285,54 @@ def _check_intrinsics(K: np.ndarray) -> None:
         raise InputError(f"intrinsics: expected [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, got {K.tolist()}")
 
 
+def _check_physical(obs: "Observations") -> None:
+    """Refuse values no real person or tool gives (they would be fitted to, silently)."""
+    big = np.abs(obs.smpl_betas)
+    if big.size and big.max() > MAX_ABS_BETA:
+        t, k = (int(i) for i in np.unravel_index(np.argmax(big), big.shape))
+        raise InputError(
+            f"smpl_betas: expected |beta| <= {MAX_ABS_BETA} (SMPL shapes span a few units), got {obs.smpl_betas[t, k]:.4g} "
+            f"at frame {t}, coefficient {k}"
+        )
+    depth = np.where(obs.valid, obs.smpl_transl[:, 2], np.inf)
+    if depth.size and depth.min() < MIN_ROOT_DEPTH_M:
+        t = int(np.argmin(depth))
+        raise InputError(
+            f"smpl_transl: valid frame {t} puts the person's root at depth {depth[t]:.3g} m, below {MIN_ROOT_DEPTH_M} m "
+            f"(at or behind the camera centre); mark such frames invalid"
+        )
+    if obs.valid.any() and not (obs.keypoints_2d_conf[obs.valid] > 0).any():
+        raise InputError("keypoints_2d_conf: every confidence on the valid frames is 0, so no 2D keypoint can be used")
+
+
+def check_rotations(name: str, R: np.ndarray, *, tolerance: float = ROTATION_TOLERANCE, unit: str = "frame") -> None:
+    """Raise InputError unless every (..., 3, 3) matrix is a rotation (R^T R = I, det R = +1) within ``tolerance``.
+
+    The one tolerance for every rotation read from a file (SLAM poses, SLAHMR ``w2c``,
+    HybrIK ``pred_thetas``): a scaled, reflected or random matrix is refused, never
+    silently projected onto some rotation.
+    """
+    R = np.asarray(R, dtype=np.float64).reshape(-1, 3, 3)
+    if R.shape[0] == 0:
+        return
+    ortho = np.abs(np.einsum("tji,tjk->tik", R, R) - np.eye(3)).max((1, 2))
+    det = np.abs(np.linalg.det(R) - 1.0)
+    bad = np.where(np.isfinite(ortho + det), np.maximum(ortho, det), np.inf)
+    if (bad > tolerance).any():
+        t = int(np.argmax(bad))
+        raise InputError(
+            f"{name}: expected rotation matrices (R^T R = I, det R = +1), {unit} {t} is off by {bad[t]:.3g} "
+            f"(tolerance {tolerance}); det = {np.linalg.det(R[t]):.4f}"
+        )
+
+
 def _check_rigid(name: str, M: np.ndarray) -> None:
     """Each (4, 4) must be [R t; 0 0 0 1] with R a rotation (orthonormal, det +1)."""
     bottom = np.abs(M[:, 3] - np.array([0, 0, 0, 1], dtype=M.dtype)).max(1)
     if (bottom > 1e-6).any():
         t = int(np.argmax(bottom))
         raise InputError(f"{name}: expected a last row [0, 0, 0, 1], got {M[t, 3].tolist()} at frame {t}")
-    R = M[:, :3, :3].astype(np.float64)
-    ortho = np.abs(np.einsum("tji,tjk->tik", R, R) - np.eye(3)).max((1, 2))
-    det = np.abs(np.linalg.det(R) - 1.0)
-    bad = np.maximum(ortho, det)
-    if (bad > ROTATION_TOLERANCE).any():
-        t = int(np.argmax(bad))
-        raise InputError(
-            f"{name}: expected rotation matrices (R^T R = I, det R = +1), frame {t} is off by {bad[t]:.3g} "
-            f"(tolerance {ROTATION_TOLERANCE}); det = {np.linalg.det(R[t]):.4f}"
-        )
+    check_rotations(name, M[:, :3, :3])
 
 
 def _check_csr(indptr: np.ndarray, indices: np.ndarray, num_points: int) -> None:

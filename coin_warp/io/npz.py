@@ -30,7 +30,11 @@ def read_npz(path, *, what: str, max_elements: int | None = None) -> dict[str, n
     except OSError as err:
         raise InputError(f"{path}: cannot be read ({err.strerror or type(err).__name__})") from None
     if not is_zip:  # np.load would take anything else for a pickle or an .npy
-        raise InputError(f"{path}: not a .npz archive of {what} (not a zip file: empty, truncated or corrupt)")
+        with open(path, "rb") as f:
+            head = f.read(6)
+        if head == b"\x93NUMPY":
+            raise InputError(f"{path}: expected a .npz archive of {what}, got a single .npy array")
+        raise InputError(f"{path}: not a readable .npz archive of {what} (not a zip file: empty, truncated or corrupt)")
     try:
         archive = np.load(path, allow_pickle=False)
     except MemoryError:

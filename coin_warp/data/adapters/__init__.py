@@ -8,8 +8,10 @@ from coin_warp.data.adapters.keypoints_json import read_coco_keypoints
 from coin_warp.data.adapters.points import read_ply_points, visibility_by_projection
 from coin_warp.data.adapters.smpl_outputs import SmplTrack, read_hybrik, read_wham
 from coin_warp.data.adapters.trajectory import CameraPoses, read_slahmr_cameras, read_tum, write_tum
+from coin_warp.data.adapters.visibility import estimate_visibility, read_observed_points
 
 __all__ = [
-    "CameraPoses", "SmplTrack", "assemble_observations", "read_coco_keypoints", "read_hybrik", "read_ply_points",
-    "read_slahmr_cameras", "read_tum", "read_wham", "visibility_by_projection", "write_tum",
+    "CameraPoses", "SmplTrack", "assemble_observations", "estimate_visibility", "read_coco_keypoints", "read_hybrik",
+    "read_observed_points", "read_ply_points", "read_slahmr_cameras", "read_tum", "read_wham", "visibility_by_projection",
+    "write_tum",
 ]  # fmt: skip

@@ -6,11 +6,12 @@ import warnings
 import numpy as np
 import torch
 
-from coin_warp.data.adapters.keypoints_json import KeypointTrack
+from coin_warp.data.adapters.keypoints_json import MAX_FRAMES, KeypointTrack
 from coin_warp.data.adapters.points import visibility_by_projection
+from coin_warp.data.adapters.visibility import estimate_visibility
 from coin_warp.data.adapters.smpl_outputs import SmplTrack
 from coin_warp.data.adapters.trajectory import CameraPoses, poses_for_frames, rebase_to_first_camera
-from coin_warp.data.observations import Observations, visibility_to_csr
+from coin_warp.data.observations import MIN_ROOT_DEPTH_M, Observations, visibility_to_csr
 from coin_warp.validate import InputError
 
 
@@ -27,8 +28,11 @@ def assemble_observations(
     time_unit: str = "index",
     points: np.ndarray | None = None,
     visibility: np.ndarray | None = None,
+    observed: tuple[np.ndarray, np.ndarray] | None = None,
+    visibility_mode: str = "occlusion",
     video_path: str | None = None,
     max_points_per_frame: int = 2000,
+    max_frames: int = MAX_FRAMES,
 ) -> Observations:
     """One bundle of T frames (frame t = video frame t).
 
@@ -43,9 +47,27 @@ def assemble_observations(
         num_frames: T (default: every frame the SMPL and keypoints cover).
         time_unit: how the trajectory's timestamps count ("index" frames or "seconds").
         points: (P, 3) SLAM point cloud in the trajectory's frame, or None.
-        visibility: (T, P) bool per-frame visibility; None: computed by projection.
+        visibility: (T, P) bool per-frame visibility, used as given.
+        observed: (seen (T, P) bool, covered (T,) bool) from ``read_observed_points``: the
+            SLAM tool's own per-frame observations (preferred); frames it does not cover
+            are estimated as ``visibility_mode`` says.
+        visibility_mode: how visibility is estimated from the cloud alone: "occlusion"
+            (``estimate_visibility``: depth-ordered splatting, and nothing on the person's
+            box is seen: the person's detector box, else the SMPL estimate's projected
+            joints' box) or "projection" (every point in view is seen: L_HSR then has
+            almost nothing to work with; kept to compare).
+        max_frames: refuse a bundle of more frames than this (before allocating it).
     """
+    if visibility_mode not in ("occlusion", "projection"):
+        raise InputError(f"visibility_mode: expected 'occlusion' or 'projection', got {visibility_mode!r}")
     T = int(num_frames) if num_frames is not None else int(max(smpl.frames.max() + 1, len(keypoints.conf)))
+    if T > max_frames:
+        raise InputError(
+            f"num_frames: {T} frames (SMPL frame ids up to {int(smpl.frames.max())}) is more than max_frames = {max_frames} "
+            f"(--max-frames)"
+        )
+    if T < 1:
+        raise InputError(f"num_frames: expected at least 1 frame, got {T}")
     have = np.zeros(T, dtype=bool)
     inside = (smpl.frames >= 0) & (smpl.frames < T)
     have[smpl.frames[inside]] = True
@@ -82,6 +104,16 @@ def assemble_observations(
     if smpl.boxes is not None:
         boxes = np.where(detected[:, None], boxes, smpl.boxes[rows])
     valid = have & detected
+    # the root's camera depth (pelvis = rest pelvis + transl), and the translation's own z that the bundle checks
+    near = np.minimum(transl[:, 2] + joints[:, 0, 2], transl[:, 2])
+    inside_camera = valid & (near < MIN_ROOT_DEPTH_M)
+    if inside_camera.any():
+        warnings.warn(
+            f"smpl: {int(inside_camera.sum())} frames put the person's root within {MIN_ROOT_DEPTH_M} m of the camera "
+            f"centre (first: frame {int(np.argmax(inside_camera))}, depth {near[inside_camera][0]:.3g} m); marked invalid",
+            stacklevel=2,
+        )
+        valid &= ~inside_camera
     joints_conf = np.where(have[:, None], joints_conf, 0.0)
     if not valid.any():
         warnings.warn("assemble_observations: no frame has both an SMPL estimate and a keypoint detection", stacklevel=2)
@@ -94,7 +126,19 @@ def assemble_observations(
     if points is not None:
         points_first = points @ to_first[:3, :3].T + to_first[:3, 3]
         if visibility is None:
-            visibility = visibility_by_projection(points_first, slam, intrinsics, image_size, max_per_frame=max_points_per_frame)
+            if visibility_mode == "projection":
+                visibility = visibility_by_projection(points_first, slam, intrinsics, image_size, max_per_frame=max_points_per_frame)
+            else:
+                person = np.where((detected | (smpl.boxes is not None))[:, None], _ordered(boxes), [1.0, 1.0, 0.0, 0.0])
+                visibility = estimate_visibility(
+                    points_first, slam, intrinsics, image_size, person_boxes=person, joints_cam=joints + transl[:, None],
+                    max_per_frame=max_points_per_frame,
+                )  # fmt: skip
+            if observed is not None:
+                seen, covered = observed
+                if seen.shape != visibility.shape or covered.shape != (T,):
+                    raise InputError(f"observed: expected ({T}, {len(points)}) seen and ({T},) covered, got {seen.shape}, {covered.shape}")
+                visibility = np.where(covered[:, None], seen, visibility)
         indptr, indices = visibility_to_csr(visibility)
         fields = dict(scene_points=points_first, scene_visibility_indptr=indptr, scene_visibility_indices=indices)
     return Observations(

@@ -8,8 +8,10 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from coin_warp.io.safe_pickle import load_pickle_file
+from coin_warp.data.observations import check_rotations
 from coin_warp.geometry.rotations import matrix_to_axis_angle
+from coin_warp.io.files import check_file
+from coin_warp.io.safe_pickle import load_pickle_file, to_array
 from coin_warp.validate import InputError
 
 
@@ -37,10 +39,38 @@ class SmplTrack:
 def _array(d: dict, key: str, path, shape_tail: tuple) -> np.ndarray:
     if key not in d:
         raise InputError(f"{path}: missing key {key!r} (has {sorted(map(str, d))})")
-    a = np.asarray(d[key], dtype=np.float64)
+    a = _numbers(d[key], f"{path}: {key}")
     if a.ndim != 1 + len(shape_tail) or a.shape[1:] != shape_tail:
         raise InputError(f"{path}: {key}: expected shape (N, {', '.join(map(str, shape_tail))}), got {a.shape}")
     return a
+
+
+def _numbers(value, what: str) -> np.ndarray:
+    """A pickled value as a finite float64 array, or InputError naming ``what``."""
+    try:
+        a = np.asarray(to_array(value, what), dtype=np.float64)
+    except InputError:
+        raise
+    except (TypeError, ValueError) as err:
+        raise InputError(f"{what}: expected a numeric array, got {type(value).__name__} ({err})") from None
+    if not np.isfinite(a).all():
+        raise InputError(f"{what}: expected finite values, found NaN or inf")
+    return a
+
+
+def _integers(value, what: str) -> np.ndarray:
+    a = _numbers(value, what).reshape(-1)
+    if (a != np.round(a)).any() or (np.abs(a) > 2**40).any():
+        raise InputError(f"{what}: expected integer frame numbers, got values in [{a.min()}, {a.max()}]")
+    return a.astype(np.int64)
+
+
+def _track_length(entry: dict) -> int:
+    """How many frames a WHAM subject lists (0 when its frame_ids / pose are not arrays)."""
+    value = entry.get("frame_ids", entry.get("pose"))
+    if isinstance(value, np.ndarray):
+        return int(value.shape[0]) if value.ndim >= 1 else 0
+    return len(value) if isinstance(value, (list, tuple)) else 0
 
 
 def read_wham(path, *, subject=None) -> SmplTrack:
@@ -54,20 +84,24 @@ def read_wham(path, *, subject=None) -> SmplTrack:
     Args:
         subject: which subject id to read (default: the one with the most frames).
     """
-    if not os.path.isfile(path):
-        raise FileNotFoundError(f"WHAM output not found: {path}")
+    check_file(path, "WHAM output")
     data = load_pickle_file(path)
     if not isinstance(data, dict) or not data:
         raise InputError(f"{path}: expected a dict of subjects {{id: {{'pose', 'trans', 'betas', 'frame_ids'}}}}")
+    for key, entry in data.items():
+        if not isinstance(entry, dict):
+            raise InputError(f"{path}: subject {key}: expected a dict with 'pose', 'trans', 'betas', 'frame_ids', got {type(entry).__name__}")
     if subject is None:
-        subject = max(data, key=lambda k: len(np.asarray(data[k].get("frame_ids", data[k].get("pose", [])))))
+        subject = max(data, key=lambda k: _track_length(data[k]))
     matches = [k for k in data if str(k) == str(subject)]
     if not matches:
         raise InputError(f"{path}: no subject {subject!r} (subjects: {sorted(map(str, data))})")
     d = data[matches[0]]
     pose = _array(d, "pose", path, (72,))
     N = len(pose)
-    frames = np.asarray(d.get("frame_ids", d.get("frame_id", np.arange(N))), dtype=np.int64).reshape(-1)
+    if N == 0:
+        raise InputError(f"{path}: subject {matches[0]}: pose: expected at least one frame, got shape {pose.shape}")
+    frames = _integers(d.get("frame_ids", d.get("frame_id", np.arange(N))), f"{path}: frame_ids")
     if len(frames) != N:
         raise InputError(f"{path}: frame_ids has {len(frames)} entries for {N} poses")
     if "betas" not in d:
@@ -75,7 +109,10 @@ def read_wham(path, *, subject=None) -> SmplTrack:
     if np.ndim(d["betas"]) == 2:
         betas = _array(d, "betas", path, (10,))
     else:  # one shape for the whole track
-        betas = np.tile(np.asarray(d["betas"], dtype=np.float64).reshape(1, -1)[:, :10], (N, 1))
+        one = _numbers(d["betas"], f"{path}: betas").reshape(1, -1)[:, :10]
+        if one.shape[1] != 10:
+            raise InputError(f"{path}: betas: expected 10 shape coefficients, got {one.shape[1]}")
+        betas = np.tile(one, (N, 1))
     return SmplTrack(
         frames=frames, global_orient=pose[:, :3], body_pose=pose[:, 3:].reshape(N, 23, 3), betas=betas,
         transl=_array(d, "trans", path, (3,)),
@@ -97,18 +134,21 @@ def read_hybrik(path, *, intrinsics: np.ndarray | None = None, hybrik_focal: flo
     image; with ``intrinsics`` given, the pelvis depth is rescaled to the real focal fx so the
     body projects the same way.
     """
-    if not os.path.isfile(path):
-        raise FileNotFoundError(f"HybrIK output not found: {path}")
+    check_file(path, "HybrIK output")
     d = load_pickle_file(path)
     if not isinstance(d, dict):
         raise InputError(f"{path}: expected HybrIK's dict of arrays (pred_thetas, pred_betas, pred_cam_root, ...)")
     if "pred_thetas" not in d:
         raise InputError(f"{path}: missing key 'pred_thetas' (has {sorted(map(str, d))})")
-    thetas = np.asarray(d["pred_thetas"], dtype=np.float64)
+    thetas = _numbers(d["pred_thetas"], f"{path}: pred_thetas")
     N = thetas.shape[0] if thetas.ndim >= 2 else 0
     if N == 0 or thetas.reshape(N, -1).shape[1] != 216:
         raise InputError(f"{path}: pred_thetas: expected (N, 216) or (N, 24, 3, 3) rotation matrices, got {thetas.shape}")
     R = thetas.reshape(N, 24, 3, 3)
+    try:  # a scaled, reflected or random matrix would be turned into some rotation below
+        check_rotations("pred_thetas", R, unit="joint matrix (frame * 24 + joint)")
+    except InputError as err:
+        raise InputError(f"{path}: {err}") from None
     aa = matrix_to_axis_angle(torch.from_numpy(R)).numpy()
     betas = _array(d, "pred_betas", path, (10,))
     pelvis = _array(d, "pred_cam_root", path, (3,))
@@ -120,10 +160,15 @@ def read_hybrik(path, *, intrinsics: np.ndarray | None = None, hybrik_focal: flo
         pelvis = pelvis * (float(intrinsics[0, 0]) / focal_virtual)[:, None]
     conf = None
     if "pred_scores" in d:
-        conf = np.clip(np.asarray(d["pred_scores"], dtype=np.float64).reshape(N, -1)[:, :24], 0.0, 1.0)
+        scores = _numbers(d["pred_scores"], f"{path}: pred_scores")
+        if scores.size < N * 24 or scores.size % N:
+            raise InputError(f"{path}: pred_scores: expected (N, 29) joint scores for N = {N}, got shape {scores.shape}")
+        conf = np.clip(scores.reshape(N, -1)[:, :24], 0.0, 1.0)
     order, frames = np.arange(N), np.arange(N)
     if "img_path" in d:
-        names = np.asarray(d["img_path"]).astype(str)
+        names = np.asarray(d["img_path"]).reshape(-1).astype(str)
+        if len(names) != N:
+            raise InputError(f"{path}: img_path: expected {N} names (one per pred_thetas row), got {len(names)}")
         order = np.argsort(names, kind="stable")
         frames = _frame_numbers(names[order], N)
     take = lambda a: None if a is None else a[order]  # noqa: E731

@@ -1,13 +1,19 @@
 """Camera trajectories: TUM text files (DROID-SLAM / DPVO tooling) and SLAHMR's ``cameras.npz``."""
 from __future__ import annotations
 
-import os
+import logging
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
 
+from coin_warp.data.observations import check_rotations
 from coin_warp.data.synth.cameras import invert_rigid, rigid
+from coin_warp.io.files import check_file
+from coin_warp.io.npz import read_npz
 from coin_warp.validate import InputError
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -56,21 +62,26 @@ def read_tum(path) -> CameraPoses:
 
     TUM poses are camera-to-world: (tx, ty, tz) is the camera centre, q its orientation.
     """
-    if not os.path.isfile(path):
-        raise FileNotFoundError(f"trajectory file not found: {path}")
+    check_file(path, "trajectory")
     rows = []
-    with open(path) as f:
-        for number, line in enumerate(f, 1):
-            line = line.strip()
-            if not line or line.startswith("#"):
-                continue
-            parts = line.replace(",", " ").split()
-            if len(parts) != 8:
-                raise InputError(f"{path}:{number}: expected 8 numbers 'timestamp tx ty tz qx qy qz qw', got {len(parts)}")
-            try:
-                rows.append([float(p) for p in parts])
-            except ValueError:
-                raise InputError(f"{path}:{number}: expected numbers, got {line!r:.80}") from None
+    try:
+        with open(path, "rb") as f:
+            text = f.read().decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise InputError(f"{path}: not a TUM text file (byte {err.start} is not UTF-8 text: a binary file?)") from None
+    if "\x00" in text:
+        raise InputError(f"{path}: not a TUM text file (it holds NUL bytes: a binary file?)")
+    for number, line in enumerate(text.splitlines(), 1):
+        line = line.strip()
+        if not line or line.startswith("#"):
+            continue
+        parts = line.replace(",", " ").split()
+        if len(parts) != 8:
+            raise InputError(f"{path}:{number}: expected 8 numbers 'timestamp tx ty tz qx qy qz qw', got {len(parts)}")
+        try:
+            rows.append([float(p) for p in parts])
+        except ValueError:
+            raise InputError(f"{path}:{number}: expected numbers, got {line!r:.80}") from None
     if not rows:
         raise InputError(f"{path}: no poses")
     data = np.array(rows)
@@ -80,7 +91,23 @@ def read_tum(path) -> CameraPoses:
     if (np.abs(norms - 1) > 0.01).any():
         line = int(np.argmax(np.abs(norms - 1)))
         raise InputError(f"{path}: pose {line} has a quaternion of norm {norms[line]:.4f}, expected a unit quaternion")
+    _warn_on_stamp_order(path, data[:, 0])
     return CameraPoses(timestamps=data[:, 0], cam_to_world=rigid(quaternion_to_matrix(data[:, 4:8]), data[:, 1:4]))
+
+
+def _warn_on_stamp_order(path, stamps: np.ndarray) -> None:
+    """Warn when a trajectory's timestamps repeat or go backwards (poses are sorted by time later)."""
+    step = np.diff(stamps)
+    if (step < 0).any():
+        line = int(np.argmax(step < 0)) + 1
+        message = f"{path}: timestamps are not sorted (pose {line} at {stamps[line]:g} comes after {stamps[line - 1]:g}); poses are used in time order"
+        log.warning(message)
+        warnings.warn(message, stacklevel=3)
+    values, counts = np.unique(stamps, return_counts=True)
+    if (counts > 1).any():
+        message = f"{path}: {int((counts > 1).sum())} timestamps repeat (first {values[counts > 1][0]:g}); the first pose of each is used"
+        log.warning(message)
+        warnings.warn(message, stacklevel=3)
 
 
 def write_tum(path, timestamps: np.ndarray, cam_to_world: np.ndarray) -> None:
@@ -98,17 +125,34 @@ def read_slahmr_cameras(path) -> CameraPoses:
 
     Frames are numbered 0..N-1 (SLAHMR writes one camera per video frame).
     """
-    if not os.path.isfile(path):
-        raise FileNotFoundError(f"cameras file not found: {path}")
-    with np.load(path, allow_pickle=False) as data:
-        missing = [k for k in ("w2c", "height", "width", "focal") if k not in data.files]
-        if missing:
-            raise InputError(f"{path}: missing keys {missing} (SLAHMR cameras.npz has w2c, height, width, focal, intrins)")
-        w2c = np.asarray(data["w2c"], dtype=np.float64)
-        width, height, focal = int(data["width"]), int(data["height"]), float(data["focal"])
-        intrins = np.asarray(data["intrins"], dtype=np.float64) if "intrins" in data.files else None
-    if w2c.ndim != 3 or w2c.shape[1:] != (4, 4):
-        raise InputError(f"{path}: w2c: expected shape (N, 4, 4), got {w2c.shape}")
+    check_file(path, "cameras")
+    data = read_npz(path, what="SLAHMR cameras")
+    missing = [k for k in ("w2c", "height", "width", "focal") if k not in data]
+    if missing:
+        raise InputError(f"{path}: missing keys {missing} (SLAHMR cameras.npz has w2c, height, width, focal, intrins)")
+    numbers = {}
+    for key in ("w2c", "height", "width", "focal") + (("intrins",) if "intrins" in data else ()):
+        if data[key].dtype.kind not in "iuf" or not np.isfinite(data[key]).all():
+            raise InputError(f"{path}: {key}: expected finite numbers, got {data[key].dtype} {data[key].shape}")
+        if key != "w2c" and key != "intrins" and data[key].size != 1:
+            raise InputError(f"{path}: {key}: expected one number, got shape {data[key].shape}")
+        numbers[key] = np.asarray(data[key], dtype=np.float64)
+    w2c = numbers["w2c"]
+    width, height, focal = int(numbers["width"].item()), int(numbers["height"].item()), float(numbers["focal"].item())
+    intrins = numbers.get("intrins")
+    if w2c.ndim != 3 or w2c.shape[1:] != (4, 4) or len(w2c) == 0:
+        raise InputError(f"{path}: w2c: expected shape (N, 4, 4) with N >= 1, got {w2c.shape}")
+    if width < 1 or height < 1 or not focal > 0:
+        raise InputError(f"{path}: width, height, focal: expected positive values, got {width}, {height}, {focal}")
+    bottom = np.abs(w2c[:, 3] - [0, 0, 0, 1]).max(1)
+    if (bottom > 1e-6).any():
+        raise InputError(f"{path}: w2c: expected a last row [0, 0, 0, 1], got {w2c[int(np.argmax(bottom)), 3].tolist()} at camera {int(np.argmax(bottom))}")
+    try:
+        check_rotations("w2c", w2c[:, :3, :3], unit="camera")
+    except InputError as err:
+        raise InputError(f"{path}: {err}") from None
+    if intrins is not None and intrins.size % 4 != 0 or intrins is not None and intrins.size == 0:
+        raise InputError(f"{path}: intrins: expected (N, 4) or (4,) values (fx, fy, cx, cy), got shape {intrins.shape}")
     if intrins is None:
         fx = fy = focal
         cx, cy = width / 2, height / 2
@@ -148,7 +192,7 @@ def poses_for_frames(poses: CameraPoses, num_frames: int, *, fps: float, time_un
     """
     if time_unit not in ("index", "seconds"):
         raise InputError(f"time_unit: expected 'index' or 'seconds', got {time_unit!r}")
-    t = poses.timestamps if time_unit == "index" else (poses.timestamps - poses.timestamps[0]) * fps
+    t = poses.timestamps if time_unit == "index" else (poses.timestamps - poses.timestamps.min()) * fps
     frames = np.round(t).astype(np.int64)
     order = np.argsort(frames, kind="stable")
     frames, M = frames[order], poses.cam_to_world[order]
