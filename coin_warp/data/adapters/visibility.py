@@ -105,6 +105,8 @@ def estimate_visibility(
     person_masks: np.ndarray | None = None,
     joints_cam: np.ndarray | None = None,
     box_margin: float = DEFAULT_BOX_MARGIN,
+    region: str = "box",
+    limb_radius_m: float = 0.15,
     splat_px: float = 4.0,
     depth_tolerance: float = 0.05,
     max_per_frame: int | None = 2000,
@@ -121,6 +123,11 @@ def estimate_visibility(
         joints_cam: (T, J, 3) the person's camera-space joints [m] (the SMPL estimate);
             their projected box grown by ``box_margin`` per side is the region where no
             detector region is given. None and no box/mask: no person region (splatting only).
+        region: "box" (the detector box, else the joints' box) or "silhouette" (pixels
+            within ``limb_radius_m`` of a projected bone of ``joints_cam``: a mask drawn from
+            the SMPL estimate, tighter than a box, so fewer points in front of the person's
+            box corners are wrongly marked unseen; detector boxes are then not used).
+        limb_radius_m: the bones' radius for "silhouette" [m].
         splat_px: splat cell size [px]; a point is hidden when a scene point in its cell is
             nearer by more than ``depth_tolerance`` (relative).
         max_per_frame: keep at most this many random seen points per frame (None: all).
@@ -130,6 +137,10 @@ def estimate_visibility(
     W, H = (int(v) for v in image_size)
     if splat_px <= 0 or depth_tolerance < 0 or box_margin < 0:
         raise InputError(f"splat_px, depth_tolerance, box_margin: expected > 0, >= 0, >= 0, got {splat_px}, {depth_tolerance}, {box_margin}")
+    if region not in ("box", "silhouette"):
+        raise InputError(f"region: expected 'box' or 'silhouette', got {region!r}")
+    if region == "silhouette" and joints_cam is None:
+        raise InputError("region: 'silhouette' needs joints_cam (the SMPL estimate's camera-space joints)")
     regions = person_regions(T, intrinsics, person_boxes=person_boxes, joints_cam=joints_cam, box_margin=box_margin)
     rng = np.random.default_rng(seed)
     cols = int(np.ceil(W / splat_px))
@@ -152,6 +163,8 @@ def estimate_visibility(
             m = person_masks[t]
             on = m[np.clip(v.astype(np.int64), 0, m.shape[0] - 1), np.clip(u.astype(np.int64), 0, m.shape[1] - 1)]
             idx = idx[~on]
+        elif region == "silhouette":
+            idx = idx[~on_silhouette(uv[idx], joints_cam[t], intrinsics, limb_radius_m)]
         elif regions is not None:
             x0, y0, x1, y1 = regions[t]
             idx = idx[~((u >= x0) & (u <= x1) & (v >= y0) & (v <= y1))]
@@ -159,6 +172,31 @@ def estimate_visibility(
             idx = rng.choice(idx, max_per_frame, replace=False)
         visible[t, idx] = True
     return visible
+
+
+def on_silhouette(uv: np.ndarray, joints: np.ndarray, intrinsics: np.ndarray, radius_m: float, near: float = 0.05) -> np.ndarray:
+    """(n,) bool: image points within a bone's projected radius of the person (SMPL's tree of bones).
+
+    Args:
+        uv: (n, 2) image points [px]; joints: (J, 3) camera-space joints [m]; radius_m: bone radius [m].
+    """
+    from coin_warp.body import skeleton
+
+    out = np.zeros(len(uv), dtype=bool)
+    if len(uv) == 0 or (joints[:, 2] < near).any():
+        return out
+    ju = project(joints, intrinsics)
+    focal = float(intrinsics[0, 0])
+    for child, parent in enumerate(skeleton.PARENTS):
+        if parent < 0:
+            continue
+        a, b = ju[parent], ju[child]
+        radius_px = focal * radius_m / min(joints[parent, 2], joints[child, 2])
+        ab = b - a
+        w = np.clip(((uv - a) @ ab) / max(float(ab @ ab), 1e-12), 0.0, 1.0)
+        d2 = np.sum((uv - (a + w[:, None] * ab)) ** 2, axis=1)
+        out |= d2 <= radius_px**2
+    return out
 
 
 def person_regions(
