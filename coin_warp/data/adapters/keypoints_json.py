@@ -182,7 +182,10 @@ def _frame_id(value, path, key: str) -> int:
 
 
 def _mmpose_instance(inst, frame_id, path):
-    xy = np.asarray(inst["keypoints"], dtype=np.float64).reshape(-1, 2)
+    xy = np.asarray(inst["keypoints"], dtype=np.float64)
+    if xy.size != 2 * NUM_COCO:
+        raise InputError(f"{path}: frame {frame_id}: expected 17 keypoints [x, y], got {xy.size} numbers")
+    xy = xy.reshape(NUM_COCO, 2)
     scores = np.asarray(inst.get("keypoint_scores", np.ones(len(xy))), dtype=np.float64).reshape(-1)
     if xy.shape[0] != NUM_COCO or scores.shape[0] != NUM_COCO:
         raise InputError(f"{path}: frame {frame_id}: expected 17 keypoints and 17 scores, got {xy.shape[0]} and {scores.shape[0]}")
