@@ -72,6 +72,11 @@ def register_import(sub) -> None:
         help="without --observed-points: estimate which points each frame saw with the person hiding its region "
         "(occlusion, default) or count every point in view as seen (projection)",
     )  # fmt: skip
+    p.add_argument(
+        "--person-region", choices=("box", "silhouette"), default="box",
+        help="with --visibility occlusion: the person's region is the detector box, else the SMPL joints' box (box), "
+        "or the SMPL estimate's bones drawn 15 cm thick (silhouette)",
+    )  # fmt: skip
     p.add_argument("--max-frames", type=int, default=100_000, help="refuse inputs of more frames (default 100000)")
     p.add_argument("--max-points", type=int, default=2_000_000, help="refuse point clouds of more points (default 2000000)")
     p.add_argument("--max-gap", type=int, default=3000, help="refuse keypoint tracks with a larger gap between detected frames")
@@ -129,6 +134,7 @@ def _run_import(args) -> int:
     obs = adapters.assemble_observations(
         smpl, keypoints, poses, body=load_body_model(args.body), intrinsics=K, image_size=size, fps=args.fps,
         num_frames=T, time_unit=args.time_unit, points=points, observed=observed, visibility_mode=args.visibility,
+        person_region=args.person_region,
         video_path=args.video, max_frames=args.max_frames,
     )  # fmt: skip
     obs.save(args.out)

@@ -71,7 +71,10 @@ def bundles(draw):
             fields[name] = fields[name] * draw(st.sampled_from([0.0, -1.0, 1e6, 1e30, np.nan, np.inf]))
         elif action == "flip" and isinstance(fields.get(name), np.ndarray) and fields[name].size:
             a = fields[name].copy()
-            a.reshape(-1)[draw(st.integers(0, a.size - 1))] = draw(numbers) if a.dtype.kind != "b" else True
+            value = draw(numbers) if a.dtype.kind != "b" else True
+            if a.dtype.kind in "iu" and not np.iinfo(a.dtype).min <= value <= np.iinfo(a.dtype).max:
+                a = a.astype(np.int64) if abs(value) < 2**62 else a.astype(np.float64)
+            a.reshape(-1)[draw(st.integers(0, a.size - 1))] = value
             fields[name] = a
         else:
             fields[name] = draw(values)

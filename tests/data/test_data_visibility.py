@@ -206,3 +206,5 @@ def test_import_estimates_occlusion_or_reads_observed_points(tmp_path, joint_bod
     assert (projection & uv_in_box).any()  # the old rule saw points on the person
     assert not (occlusion & uv_in_box).any()
     assert (occlusion & ~uv_in_box).sum() > 0.5 * (projection & ~uv_in_box).sum()
+    silhouette = imported("silhouette.npz", "--person-region", "silhouette").visibility_dense()
+    assert (silhouette & ~occlusion).any() and silhouette.sum() <= projection.sum()

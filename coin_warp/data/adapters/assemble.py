@@ -30,6 +30,7 @@ def assemble_observations(
     visibility: np.ndarray | None = None,
     observed: tuple[np.ndarray, np.ndarray] | None = None,
     visibility_mode: str = "occlusion",
+    person_region: str = "box",
     video_path: str | None = None,
     max_points_per_frame: int = 2000,
     max_frames: int = MAX_FRAMES,
@@ -132,7 +133,7 @@ def assemble_observations(
                 person = np.where((detected | (smpl.boxes is not None))[:, None], _ordered(boxes), [1.0, 1.0, 0.0, 0.0])
                 visibility = estimate_visibility(
                     points_first, slam, intrinsics, image_size, person_boxes=person, joints_cam=joints + transl[:, None],
-                    max_per_frame=max_points_per_frame,
+                    region=person_region, max_per_frame=max_points_per_frame,
                 )  # fmt: skip
             if observed is not None:
                 seen, covered = observed
