@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import collections
 import copyreg
-import os
 import pickle
 from typing import IO, Any, Callable
 

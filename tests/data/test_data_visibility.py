@@ -206,5 +206,13 @@ def test_import_estimates_occlusion_or_reads_observed_points(tmp_path, joint_bod
     assert (projection & uv_in_box).any()  # the old rule saw points on the person
     assert not (occlusion & uv_in_box).any()
     assert (occlusion & ~uv_in_box).sum() > 0.5 * (projection & ~uv_in_box).sum()
+    out = ["--out", str(tmp_path / "refused.npz")]
+    with pytest.raises(InputError, match=r"--frames: expected 1..5 \(--max-frames\), got 12"):
+        run_command([*base, *out, "--frames", "12", "--max-frames", "5"])
+    with pytest.raises(InputError, match=r"spans 12 frames \(ids 0..11\), more than max_frames = 5"):
+        run_command([*base, *out, "--max-frames", "5"])
+    with pytest.raises(InputError, match="declares 400 vertices, more than max_points = 10"):
+        run_command([*base, *out, "--max-points", "10"])
+    assert not (tmp_path / "refused.npz").exists()
     silhouette = imported("silhouette.npz", "--person-region", "silhouette").visibility_dense()
     assert (silhouette & ~occlusion).any() and silhouette.sum() <= projection.sum()

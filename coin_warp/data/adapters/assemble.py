@@ -8,9 +8,9 @@ import torch
 
 from coin_warp.data.adapters.keypoints_json import MAX_FRAMES, KeypointTrack
 from coin_warp.data.adapters.points import visibility_by_projection
-from coin_warp.data.adapters.visibility import estimate_visibility
 from coin_warp.data.adapters.smpl_outputs import SmplTrack
 from coin_warp.data.adapters.trajectory import CameraPoses, poses_for_frames, rebase_to_first_camera
+from coin_warp.data.adapters.visibility import estimate_visibility
 from coin_warp.data.observations import MIN_ROOT_DEPTH_M, Observations, visibility_to_csr
 from coin_warp.validate import InputError
 
