@@ -23,7 +23,9 @@ from coin_warp.data import adapters
 from coin_warp.data.observations import SCHEMA, Observations
 from coin_warp.validate import InputError
 
-FUZZ = settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow], derandomize=True)
+FUZZ = settings(
+    max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow], derandomize=True, database=None
+)
 NAMES = sorted(SCHEMA) + ["fields", "keys"]
 
 
