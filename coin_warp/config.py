@@ -77,7 +77,7 @@ def _convert(kind: Any, data: Any, path: str) -> Any:
         if origin is tuple and args and args[-1] is not Ellipsis:
             if len(data) != len(args):
                 raise InputError(f"{path}: expected {len(args)} items, got {len(data)}")
-            return tuple(_convert(a, v, f"{path}.{i}") for i, (a, v) in enumerate(zip(args, data)))
+            return tuple(_convert(a, v, f"{path}.{i}") for i, (a, v) in enumerate(zip(args, data, strict=False)))
         item = args[0] if args else Any
         items = [_convert(item, v, f"{path}.{i}") for i, v in enumerate(data)]
         return tuple(items) if origin is tuple else items

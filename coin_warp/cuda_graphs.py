@@ -15,9 +15,10 @@ no autograd (call it under ``torch.no_grad``), and the same launches for the sam
 Anything else it reads (module weights) is baked in by address: ``key`` lets the caller add
 what must trigger a fresh capture (e.g. the parameters' storage addresses after a ``.to()``).
 """
+
 from __future__ import annotations
 
-from typing import Callable, Hashable
+from collections.abc import Callable, Hashable
 
 import torch
 
@@ -59,7 +60,7 @@ class GraphedFunction:
                 self._graphs.pop(next(iter(self._graphs)))
             self._graphs[signature] = entry
         graph, static_inputs, static_output = entry
-        for buffer, x in zip(static_inputs, inputs):
+        for buffer, x in zip(static_inputs, inputs, strict=False):
             buffer.copy_(x)
         graph.replay()
         return static_output.clone()

@@ -4,6 +4,7 @@ The demo runs coin-warp's parts end to end on its own body, data and prior (COIN
 among them, each on its own) and writes what a person would want to look at into ``--out``;
 the whole fitter (``coin-warp fit``) takes minutes on a CPU and is left to its own command.
 """
+
 from __future__ import annotations
 
 import os
@@ -114,12 +115,16 @@ def run(args) -> int:
     low = sweep["ratio"][int(np.argmax(sweep["loss"] <= 1e-9))] if (sweep["loss"] <= 1e-9).any() else float("nan")
     _done(t, f"L_HSR is large for small scales and vanishes from {low:.2f} x the true scale up; {picture}")
 
-    t = _step("7. Motions sampled from the shipped diffusion prior (DDPM, every one of its 1000 steps: ~1 min on a 2-core CPU)")
+    t = _step(
+        "7. Motions sampled from the shipped diffusion prior (DDPM, every one of its 1000 steps: ~1 min on a 2-core CPU)"
+    )
     prior = load_default_prior(device=device)
     # A continued prior lists its earlier runs: show the whole lineage of presets.
     runs = [*prior.info.get("continued_from", []), prior.info]
     trained = " -> ".join(str(run.get("preset", "unknown")) for run in runs)
-    paths = write_prior_samples(prior, os.path.join(args.out, "prior_samples"), num=4, seed=args.seed, device=device, with_video=False)
+    paths = write_prior_samples(
+        prior, os.path.join(args.out, "prior_samples"), num=4, seed=args.seed, device=device, with_video=False
+    )
     _done(t, f"prior trained with the preset(s) {trained}; {paths['strip']}")
 
     t = _step("8. COIN-SDS (Alg. 1: 10 controlled DDIM steps, soft inpainting) pulls a jittery walk toward the prior")
@@ -143,17 +148,18 @@ def run(args) -> int:
 
 def coin_sds_smoothing(prior, seed: int, picture: str, steps: int = 30) -> dict:
     """Adam on a noisy copy of a procedural walk with COIN-SDS as the only loss (everything
-    observed, full confidence); the joints' acceleration before and after, and a plot."""
+    observed, full confidence); the joints' acceleration before and after, and a plot.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     from coin_warp.data.synth.motions import generate_motion
-    from coin_warp.prior.sds import CoinSDS
     from coin_warp.motion.kinematics import joint_positions
     from coin_warp.motion.layout import FEATURE_DIM
     from coin_warp.motion.representation import MotionParams
+    from coin_warp.prior.sds import CoinSDS
 
     names = ("global_orient", "body_pose", "transl", "contacts")
     clip = generate_motion("walk", prior.window, np.random.default_rng(seed))
@@ -161,7 +167,9 @@ def coin_sds_smoothing(prior, seed: int, picture: str, steps: int = 30) -> dict:
     clean = {k: torch.tensor(np.asarray(getattr(clip, k), dtype=np.float32), device=device)[None] for k in names}
     g = torch.Generator().manual_seed(seed)
     jitter = {"global_orient": 0.03, "body_pose": 0.05, "transl": 0.02, "contacts": 0.0}  # rad, rad, m: HybrIK-like
-    variables = {k: (v + jitter[k] * torch.randn(v.shape, generator=g).to(device)).requires_grad_() for k, v in clean.items()}
+    variables = {
+        k: (v + jitter[k] * torch.randn(v.shape, generator=g).to(device)).requires_grad_() for k, v in clean.items()
+    }
     noisy = {k: v.detach().clone() for k, v in variables.items()}
     ones = torch.ones(1, 1, FEATURE_DIM, device=device)
     sds, draws = CoinSDS(prior), torch.Generator().manual_seed(seed + 1)
@@ -180,13 +188,15 @@ def coin_sds_smoothing(prior, seed: int, picture: str, steps: int = 30) -> dict:
 
     curves = {"clean": joints(clean), "noisy (input)": joints(noisy), "after COIN-SDS": joints(variables)}
     fig, axes = plt.subplots(1, 2, figsize=(11, 3.6))
-    for (label, j), style in zip(curves.items(), ("k-", "r-", "b-")):
+    for (label, j), style in zip(curves.items(), ("k-", "r-", "b-"), strict=False):
         axes[0].plot(j[:, 7, 1], style, lw=1.2, label=label)  # left ankle height
         axes[1].plot(j[:, 20, 0], style, lw=1.2, label=label)  # left wrist, sideways
     axes[0].set(title="left ankle height [m]", xlabel="frame")
     axes[1].set(title="left wrist x [m]", xlabel="frame")
     axes[0].legend(fontsize=8)
-    fig.suptitle(f"COIN-SDS alone, {steps} Adam steps on a jittered walk (prior: '{prior.info.get('preset', '?')}' preset)")
+    fig.suptitle(
+        f"COIN-SDS alone, {steps} Adam steps on a jittered walk (prior: '{prior.info.get('preset', '?')}' preset)"
+    )
     fig.tight_layout()
     fig.savefig(picture, dpi=110)
     plt.close(fig)
@@ -217,15 +227,24 @@ def hsr_scale_sweep(body, obs, true_scale: float, device: str, picture: str) -> 
     T = obs.num_frames
     with torch.no_grad():
         joints_cam = body.joints(
-            as_t(obs.smpl_betas), as_t(obs.smpl_global_orient), as_t(obs.smpl_body_pose).reshape(T, 69), as_t(obs.smpl_transl)
+            as_t(obs.smpl_betas),
+            as_t(obs.smpl_global_orient),
+            as_t(obs.smpl_body_pose).reshape(T, 69),
+            as_t(obs.smpl_transl),
         )
     cam = as_t(obs.slam_cam_to_world)
-    points, seen, K = as_t(obs.scene_points), torch.as_tensor(obs.visibility_dense(), device=device), as_t(obs.intrinsics)
+    points, seen, K = (
+        as_t(obs.scene_points),
+        torch.as_tensor(obs.visibility_dense(), device=device),
+        as_t(obs.intrinsics),
+    )
     ratios = np.geomspace(0.25, 4.0, 41)
     losses, grads = [], []
     for ratio in ratios:
         scale = torch.tensor(float(ratio * true_scale), device=device, requires_grad=True)
-        loss = hsr_loss(points, cam[:, :3, :3], cam[:, :3, 3], scale, joints_cam, K, seen, image_size=tuple(obs.image_size))
+        loss = hsr_loss(
+            points, cam[:, :3, :3], cam[:, :3, 3], scale, joints_cam, K, seen, image_size=tuple(obs.image_size)
+        )
         loss.backward()
         losses.append(float(loss.detach()))
         grads.append(float(scale.grad))

@@ -1,8 +1,9 @@
 #!/usr/bin/env python
 """Run a coin-warp benchmark from a checkout: same as `coin-warp bench body|losses ...`.
 
-    python scripts/bench.py body --frames 1024 --out bench-results/body.json
+python scripts/bench.py body --frames 1024 --out bench-results/body.json
 """
+
 import sys
 
 from coin_warp.cli import main

@@ -1,8 +1,9 @@
 """Regenerate the synthetic benchmark (24 HCM-like sequences) or its tiny test set.
 
-    python scripts/make_benchmark.py --out benchmark/           # the full set, built-in body
-    python scripts/make_benchmark.py --out tiny/ --set tiny     # 8 x 60 frames
+python scripts/make_benchmark.py --out benchmark/           # the full set, built-in body
+python scripts/make_benchmark.py --out tiny/ --set tiny     # 8 x 60 frames
 """
+
 from __future__ import annotations
 
 import argparse
@@ -19,7 +20,9 @@ def main() -> None:
     parser.add_argument("--only", nargs="*", help="write only these sequence names (or prefixes)")
     parser.add_argument("--no-pictures", action="store_true")
     args = parser.parse_args()
-    manifest = write_benchmark(args.out, args.set, body=load_body_model(args.body), pictures=not args.no_pictures, only=args.only)
+    manifest = write_benchmark(
+        args.out, args.set, body=load_body_model(args.body), pictures=not args.no_pictures, only=args.only
+    )
     print(f"manifest: {manifest}")
 
 

@@ -2,6 +2,7 @@
 
 Thin over coin_warp.prior.quality (samples vs training data; controlled denoising).
 """
+
 import sys
 
 from coin_warp.prior.quality import main

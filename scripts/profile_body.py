@@ -7,6 +7,7 @@ the thread layout --strategy names; default: the device's).  The table's GPU tim
 kernels'; below it, cProfile's view of the same steps' host (Python) time, the cost that
 bounds an eager step on a GPU.
 """
+
 import argparse
 import cProfile
 import io
@@ -16,8 +17,8 @@ import torch
 
 from coin_warp.bench.body import _inputs
 from coin_warp.bench.losses import body_problem
-from coin_warp.kernels.body_losses import body_losses
 from coin_warp.body import BodyModel, load_body_data
+from coin_warp.kernels.body_losses import body_losses
 
 
 def main() -> None:

@@ -6,6 +6,7 @@ Thin over ``coin-warp train-prior`` (same options), then ``scripts/prior_quality
 result into DIR/quality/ (on the same device).  To ship: copy DIR/prior.safetensors,
 prior.json, train_log.json, loss_curves.png and DIR/quality/ into coin_warp/prior/weights/.
 """
+
 import argparse
 import os
 import sys

@@ -1,4 +1,5 @@
 """Shared fixtures: the devices kernels run on, the built-in body, and the priors (a tiny one trained here, the shipped one)."""
+
 from __future__ import annotations
 
 import os
@@ -39,7 +40,8 @@ def builtin_data():
 @pytest.fixture(scope="session")
 def tiny_prior_dir(tmp_path_factory):
     """A prior of the "tiny" preset (32-frame windows, 100 diffusion steps, control branch),
-    trained on a small procedural corpus; its folder, for ``load_prior(dir, device=...)``."""
+    trained on a small procedural corpus; its folder, for ``load_prior(dir, device=...)``.
+    """
     from coin_warp.prior.train import train_prior
     from coin_warp.prior.train_config import preset
 

@@ -1,4 +1,5 @@
 """The README's first command: ``coin-warp demo`` runs end to end and writes what it says."""
+
 import pytest
 
 from coin_warp.cli import main

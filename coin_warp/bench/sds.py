@@ -15,9 +15,9 @@ from __future__ import annotations
 import torch
 
 from coin_warp.bench.common import BenchReport, BenchRow, median_time, wanted_devices
-from coin_warp.prior.sds import CoinSDS
 from coin_warp.fit.windows import plan_windows
 from coin_warp.motion.layout import FEATURE_DIM
+from coin_warp.prior.sds import CoinSDS
 
 REFERENCE = "the same loop run eagerly (cuda_graphs=False)"
 

@@ -1,4 +1,5 @@
 """Observations (the one validated input), adapters for real tools' outputs, the synthetic world."""
+
 from coin_warp.data.observations import Observations
 
 __all__ = ["Observations"]

@@ -14,6 +14,7 @@ releases: ``mocap_frame_rate``, ``poses`` (N, 165)) and ``gender``. Loading:
 The shape coefficients are SMPL-H's first 10 (approximately SMPL's for official models; for
 the built-in stand-in body they have another meaning, so ``betas="zero"`` is available).
 """
+
 from __future__ import annotations
 
 import os
@@ -51,7 +52,9 @@ def load_amass_motion(
         missing = [k for k in ("poses", "trans") if k not in data.files]
         rate_key = next((k for k in ("mocap_framerate", "mocap_frame_rate") if k in data.files), None)
         if missing or rate_key is None:
-            raise InputError(f"{path}: missing {missing + ([] if rate_key else ['mocap_framerate'])} (an AMASS .npz has poses, trans, betas, mocap_framerate)")
+            raise InputError(
+                f"{path}: missing {missing + ([] if rate_key else ['mocap_framerate'])} (an AMASS .npz has poses, trans, betas, mocap_framerate)"
+            )
         poses = np.asarray(data["poses"], dtype=np.float64)
         trans = np.asarray(data["trans"], dtype=np.float64)
         file_betas = np.asarray(data["betas"], dtype=np.float64).reshape(-1) if "betas" in data.files else np.zeros(10)
@@ -84,14 +87,21 @@ def load_amass_motion(
     dtype, device = body.v_template.dtype, body.v_template.device
     t = lambda a: torch.as_tensor(np.asarray(a), dtype=dtype, device=device)  # noqa: E731
     betas_t = t(shape[None])
-    pelvis_rest = body.joints(betas_t, t(np.zeros((1, 3))), t(np.zeros((1, 69))), backend="torch")[0, 0].double().cpu().numpy()
+    pelvis_rest = (
+        body.joints(betas_t, t(np.zeros((1, 3))), t(np.zeros((1, 69))), backend="torch")[0, 0].double().cpu().numpy()
+    )
     # rotate the whole body about the world origin: the root turns, and the translation
     # compensates for SMPL rotating the root about its rest pelvis, not the origin
     rot[:, 0] = Z_UP_TO_Y_UP @ rot[:, 0]
     transl = (trans + pelvis_rest) @ Z_UP_TO_Y_UP.T - pelvis_rest
     aa = matrix_to_axis_angle(torch.from_numpy(rot)).numpy()
     go, bp = aa[:, 0], aa[:, 1:]
-    joints = body.joints(betas_t.expand(T, -1), t(go), t(bp.reshape(T, -1)), t(transl), backend="torch").double().cpu().numpy()
+    joints = (
+        body.joints(betas_t.expand(T, -1), t(go), t(bp.reshape(T, -1)), t(transl), backend="torch")
+        .double()
+        .cpu()
+        .numpy()
+    )
     soles = sole_heights(body, betas_t)
     lowest = (joints[:, list(skeleton.CONTACT_JOINTS), 1] - soles).min(1)
     # capture floors are not exactly at z = 0: rest the feet on the ground where they are lowest

@@ -8,6 +8,7 @@ Reference: S. Umeyama, "Least-squares estimation of transformation parameters be
 point patterns", IEEE TPAMI 13(4), 1991 (Eqs. 40-42: the SVD of the cross-covariance, the sign
 correction that keeps R a rotation, and the scale from the singular values).
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -30,7 +31,9 @@ def umeyama(source, target, *, with_scale: bool = True) -> tuple[np.ndarray, np.
     """
     x, y = np.asarray(source, np.float64), np.asarray(target, np.float64)
     if x.shape != y.shape or x.ndim < 2 or x.shape[-1] != 3 or x.shape[-2] < 1:
-        raise InputError(f"source, target: expected two (..., N, 3) arrays of the same shape, got {x.shape} and {y.shape}")
+        raise InputError(
+            f"source, target: expected two (..., N, 3) arrays of the same shape, got {x.shape} and {y.shape}"
+        )
     n = x.shape[-2]
     mu_x, mu_y = x.mean(-2), y.mean(-2)
     xc, yc = x - mu_x[..., None, :], y - mu_y[..., None, :]

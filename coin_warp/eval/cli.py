@@ -11,9 +11,14 @@ def register(sub) -> None:
 
     parser = sub.add_parser("eval", help="fit every sequence with every method and write the paper's tables")
     parser.add_argument("root", help="a folder with one observations.npz (+ ground_truth.npz) per sequence folder")
-    parser.add_argument("--out", required=True, help="folder for <method>/<sequence>/ fits, tables.md/.csv/.json, bar charts")
-    parser.add_argument("--methods", default="init,no-prior,vanilla-sds,coin",
-                        help=f"comma-separated methods among {', '.join(sorted(METHODS))} (default: %(default)s)")
+    parser.add_argument(
+        "--out", required=True, help="folder for <method>/<sequence>/ fits, tables.md/.csv/.json, bar charts"
+    )
+    parser.add_argument(
+        "--methods",
+        default="init,no-prior,vanilla-sds,coin",
+        help=f"comma-separated methods among {', '.join(sorted(METHODS))} (default: %(default)s)",
+    )
     parser.add_argument("--no-charts", action="store_true", help="skip the bar charts")
     _add_fit_options(parser, with_method=False)
     parser.set_defaults(run=run)

@@ -37,6 +37,7 @@ benchmark (Sturm et al., IROS 2012) and ``evo`` compute it (RMSE after a Sim(3) 
 ATE-S and CAM ACCEL as COIN (Li et al., ECCV 2024, Sec. 5) and PACE (Kocabas et al., CVPR 2024)
 name them.
 """
+
 from __future__ import annotations
 
 import math
@@ -73,7 +74,9 @@ METRIC_LABELS = {
 def _joints_pair(pred, gt, *, min_frames: int = 1) -> tuple[np.ndarray, np.ndarray]:
     pred, gt = np.asarray(pred, np.float64), np.asarray(gt, np.float64)
     if gt.ndim != 3 or gt.shape[-1] != 3 or pred.shape != gt.shape:
-        raise InputError(f"joints: expected the estimate and the truth as (T, J, 3) arrays of one shape, got {pred.shape} and {gt.shape}")
+        raise InputError(
+            f"joints: expected the estimate and the truth as (T, J, 3) arrays of one shape, got {pred.shape} and {gt.shape}"
+        )
     if len(gt) < min_frames:
         raise InputError(f"joints: expected at least {min_frames} frames, got {len(gt)}")
     if not (np.isfinite(pred).all() and np.isfinite(gt).all()):
@@ -84,7 +87,9 @@ def _joints_pair(pred, gt, *, min_frames: int = 1) -> tuple[np.ndarray, np.ndarr
 def _cameras_pair(pred, gt, *, min_frames: int = 1) -> tuple[np.ndarray, np.ndarray]:
     pred, gt = np.asarray(pred, np.float64), np.asarray(gt, np.float64)
     if gt.ndim != 3 or gt.shape[1:] != (4, 4) or pred.shape != gt.shape:
-        raise InputError(f"cam_to_world: expected the estimate and the truth as (T, 4, 4) arrays, got {pred.shape} and {gt.shape}")
+        raise InputError(
+            f"cam_to_world: expected the estimate and the truth as (T, 4, 4) arrays, got {pred.shape} and {gt.shape}"
+        )
     if len(gt) < min_frames:
         raise InputError(f"cam_to_world: expected at least {min_frames} frames, got {len(gt)}")
     return pred[:, :3, 3], gt[:, :3, 3]
@@ -163,14 +168,16 @@ def _chunked(pred: np.ndarray, gt: np.ndarray, align, chunk: int) -> float:
 
 def w_mpjpe_chunked(pred, gt, chunk: int = CHUNK_FRAMES) -> float:
     """W-MPJPE_100: W-MPJPE of each ``chunk``-frame piece (aligned on its own first two
-    frames), averaged over all frames [mm]. (T, J, 3) joints [m]; the EMDB protocol."""
+    frames), averaged over all frames [mm]. (T, J, 3) joints [m]; the EMDB protocol.
+    """
     pred, gt = _joints_pair(pred, gt)
     return _chunked(pred, gt, _first_two_aligned, chunk)
 
 
 def wa_mpjpe_chunked(pred, gt, chunk: int = CHUNK_FRAMES) -> float:
     """WA-MPJPE_100: WA-MPJPE of each ``chunk``-frame piece (its own similarity), averaged over
-    all frames [mm]. (T, J, 3) joints [m]; the EMDB protocol."""
+    all frames [mm]. (T, J, 3) joints [m]; the EMDB protocol.
+    """
     pred, gt = _joints_pair(pred, gt)
     return _chunked(pred, gt, _all_frames_aligned, chunk)
 

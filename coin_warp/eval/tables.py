@@ -16,6 +16,7 @@ A missing value (a metric a method did not produce, a failed sequence, NaN) show
 the markdown and is left out of the means, whose sequence count then says how many remain.
 All metrics are errors: lower is better.
 """
+
 from __future__ import annotations
 
 import csv
@@ -31,9 +32,18 @@ from coin_warp.validate import InputError
 
 # table name -> (title, its metric keys), as the paper's Tabs. 1-4 group them
 TABLES = {
-    "human": ("Human motion (world frame)", ("pa_mpjpe_mm", "w_mpjpe_mm", "wa_mpjpe_mm", "w_rje_mm", "accel_mm_per_frame2")),
-    "chunked": ("Human motion in 100-frame chunks (EMDB protocol)", ("w_mpjpe_100_mm", "wa_mpjpe_100_mm", "rte_percent", "roe_deg")),
-    "camera": ("Camera motion", ("camera_ate_mm", "camera_ate_s_mm", "camera_accel_mm_per_frame2", "scale_error_percent")),
+    "human": (
+        "Human motion (world frame)",
+        ("pa_mpjpe_mm", "w_mpjpe_mm", "wa_mpjpe_mm", "w_rje_mm", "accel_mm_per_frame2"),
+    ),
+    "chunked": (
+        "Human motion in 100-frame chunks (EMDB protocol)",
+        ("w_mpjpe_100_mm", "wa_mpjpe_100_mm", "rte_percent", "roe_deg"),
+    ),
+    "camera": (
+        "Camera motion",
+        ("camera_ate_mm", "camera_ate_s_mm", "camera_accel_mm_per_frame2", "scale_error_percent"),
+    ),
     "feet": ("Foot skating", ("foot_skating_mm_per_frame",)),
 }
 DECIMALS = {"rte_percent": 2, "scale_error_percent": 2}  # the rest: 1 decimal (mm, deg)
@@ -56,11 +66,17 @@ def _check_rows(rows) -> list[dict]:
         raise InputError("rows: expected at least one (sequence, method) row, got none")
     seen = set()
     for i, row in enumerate(rows):
-        if not isinstance(row, dict) or not isinstance(row.get("sequence"), str) or not isinstance(row.get("method"), str):
+        if (
+            not isinstance(row, dict)
+            or not isinstance(row.get("sequence"), str)
+            or not isinstance(row.get("method"), str)
+        ):
             raise InputError(f"rows[{i}]: expected a dict with string 'sequence' and 'method', got {row!r:.200}")
         pair = (row["sequence"], row["method"])
         if pair in seen:
-            raise InputError(f"rows[{i}]: ({pair[0]}, {pair[1]}) appears twice; expected one row per (sequence, method)")
+            raise InputError(
+                f"rows[{i}]: ({pair[0]}, {pair[1]}) appears twice; expected one row per (sequence, method)"
+            )
         seen.add(pair)
         for key in METRIC_LABELS:
             _value(row, key)  # a bad value fails here, before any file is written
@@ -113,15 +129,24 @@ def _markdown(rows: list[dict], summary: dict) -> str:
     for title, keys in TABLES.values():
         lines += [f"## {title}", "", "| method | " + " | ".join(METRIC_LABELS[k] for k in keys) + " |",
                   "|---|" + "---:|" * len(keys)]  # fmt: skip
-        best = {k: min((s[k]["mean"] for s in summary.values() if s[k]["mean"] is not None), default=None) for k in keys}
+        best = {
+            k: min((s[k]["mean"] for s in summary.values() if s[k]["mean"] is not None), default=None) for k in keys
+        }
         for method in methods:
             count = sum(1 for r in rows if r["method"] == method)
-            cells = [_mean_cell(summary[method][k], k, count, best[k] is not None and summary[method][k]["mean"] == best[k]) for k in keys]
+            cells = [
+                _mean_cell(summary[method][k], k, count, best[k] is not None and summary[method][k]["mean"] == best[k])
+                for k in keys
+            ]
             lines.append(f"| {method} | " + " | ".join(cells) + " |")
         lines += ["", f"### {title}: per sequence", "", "| sequence | method | " + " | ".join(METRIC_LABELS[k] for k in keys) + " |",
                   "|---|---|" + "---:|" * len(keys)]  # fmt: skip
         for row in rows:
-            lines.append(f"| {row['sequence']} | {row['method']} | " + " | ".join(_number(_value(row, k), k) for k in keys) + " |")
+            lines.append(
+                f"| {row['sequence']} | {row['method']} | "
+                + " | ".join(_number(_value(row, k), k) for k in keys)
+                + " |"
+            )
         lines.append("")
     return "\n".join(lines)
 
@@ -135,7 +160,8 @@ def _write_csv(path: Path, header: list[str], records: list[list]) -> None:
 
 def _bar_charts(summary: dict, out: Path) -> list[Path]:
     """bar_<metric>.png for every metric some method has: one figure, redrawn per metric (the
-    figure's layout is fixed rather than fitted, which keeps a chart to a fraction of a second)."""
+    figure's layout is fixed rather than fitted, which keeps a chart to a fraction of a second).
+    """
     import matplotlib
 
     matplotlib.use("Agg")

@@ -16,6 +16,7 @@ returns the paths it wrote:
   the person and a top view of the root's trail with the cameras (dots) and their viewing
   directions.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -67,7 +68,7 @@ def write_meshes(inputs, folder: Path, every: int) -> list[Path]:
     faces = inputs.body_model.faces.cpu().numpy()
     (folder / MESH_DIR).mkdir(parents=True, exist_ok=True)
     written = []
-    for t, verts in zip(frames, vertices):
+    for t, verts in zip(frames, vertices, strict=False):
         path = folder / MESH_DIR / f"frame_{t:05d}.obj"
         trimesh.Trimesh(verts, faces, process=False).export(path)
         written.append(path)
@@ -77,7 +78,9 @@ def write_meshes(inputs, folder: Path, every: int) -> list[Path]:
 # ---------------------------------------------------------------------- pictures
 def _top_view(points: np.ndarray, centre: np.ndarray, scale: float, size: int) -> np.ndarray:
     """(..., 3) world points [m] -> (..., 2) pixels of the view from above (x right, z down)."""
-    return np.stack([(points[..., 0] - centre[0]) * scale + size / 2, (points[..., 2] - centre[1]) * scale + size / 2], -1)
+    return np.stack(
+        [(points[..., 0] - centre[0]) * scale + size / 2, (points[..., 2] - centre[1]) * scale + size / 2], -1
+    )
 
 
 def _frame(result, t: int, size: int, centre: np.ndarray, top_scale: float) -> np.ndarray:
@@ -96,7 +99,9 @@ def _frame(result, t: int, size: int, centre: np.ndarray, top_scale: float) -> n
     cv2.polylines(top, [cam_trail.astype(np.int32)], False, (200, 170, 120), 1, cv2.LINE_AA)
     here = _top_view(cams[t, :3, 3], centre, top_scale, size)
     ahead = _top_view(cams[t, :3, 3] + 0.5 * cams[t, :3, 2], centre, top_scale, size)  # the optical axis
-    cv2.arrowedLine(top, tuple(int(v) for v in here), tuple(int(v) for v in ahead), (200, 120, 40), 2, cv2.LINE_AA, tipLength=0.3)
+    cv2.arrowedLine(
+        top, tuple(int(v) for v in here), tuple(int(v) for v in ahead), (200, 120, 40), 2, cv2.LINE_AA, tipLength=0.3
+    )
     draw_skeleton(top, _top_view(joints[t], centre, top_scale, size))
     cv2.putText(top, "top view: person, camera", (4, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
     return np.concatenate([side, top], 1)

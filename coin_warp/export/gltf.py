@@ -29,6 +29,7 @@ are exact, the surface differs from the fit's near bent joints by the corrective
 built-in body at most 3.2 mm, median 0.2 mm, on the tests' poses; official SMPL's are
 larger).
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -88,7 +89,8 @@ def camera_intrinsics(inputs) -> tuple[float, float, str]:
 
 def _continuous(q: np.ndarray) -> np.ndarray:
     """(T, ..., 4) quaternions with signs flipped so neighbours in time lie on one hemisphere
-    (q and -q are one rotation; interpolation between opposite signs takes the long way)."""
+    (q and -q are one rotation; interpolation between opposite signs takes the long way).
+    """
     q = q.copy()
     for t in range(1, q.shape[0]):
         flip = (q[t] * q[t - 1]).sum(-1) < 0
@@ -137,7 +139,8 @@ def local_rotations(result) -> np.ndarray:
 
 def opencv_to_gltf_camera(cam_to_world: np.ndarray) -> np.ndarray:
     """(T, 4, 4) OpenCV camera-to-world -> (T, 3, 3) glTF camera node rotation (x right,
-    y up, looking down -z): flip the camera's y and z axes."""
+    y up, looking down -z): flip the camera's y and z axes.
+    """
     return cam_to_world[:, :3, :3].astype(np.float64) * np.array([1.0, -1.0, -1.0])
 
 
@@ -151,7 +154,11 @@ class _Binary:
         import pygltflib as g
 
         array = np.ascontiguousarray(array)
-        component = {np.dtype(np.float32): FLOAT, np.dtype(np.uint16): UNSIGNED_SHORT, np.dtype(np.uint32): UNSIGNED_INT}
+        component = {
+            np.dtype(np.float32): FLOAT,
+            np.dtype(np.uint16): UNSIGNED_SHORT,
+            np.dtype(np.uint32): UNSIGNED_INT,
+        }
         offset = len(self.blob)
         self.blob += array.tobytes()
         self.blob += b"\0" * (-len(self.blob) % 4)
@@ -178,7 +185,9 @@ def build_gltf(inputs):
     betas = torch.as_tensor(np.asarray(result.betas, dtype=np.float32))[: body.num_betas]
     with torch.no_grad():  # betas baked into the rest mesh and the rest joints
         rest_vertices = (body.v_template + torch.einsum("vkb,b->vk", body.shapedirs, betas)).numpy().astype(np.float64)
-        rest_joints = (body.joint_template + torch.einsum("jkb,b->jk", body.joint_shapedirs, betas)).numpy().astype(np.float64)
+        rest_joints = (
+            (body.joint_template + torch.einsum("jkb,b->jk", body.joint_shapedirs, betas)).numpy().astype(np.float64)
+        )
     faces = body.faces.cpu().numpy().astype(np.uint32)
     normals = trimesh.Trimesh(rest_vertices, faces, process=False).vertex_normals.astype(np.float32)
     joint_ids, weights = skin_weights_top4(body.lbs_weights.cpu().numpy().astype(np.float64))
@@ -208,14 +217,18 @@ def build_gltf(inputs):
         WEIGHTS_0=binary.accessor(weights, "VEC4", target=ARRAY_BUFFER),
     )
     indices = binary.accessor(faces.reshape(-1), "SCALAR", target=ELEMENT_ARRAY_BUFFER)
-    gltf.meshes.append(g.Mesh(name="body", primitives=[g.Primitive(attributes=attributes, indices=indices, material=0)]))
+    gltf.meshes.append(
+        g.Mesh(name="body", primitives=[g.Primitive(attributes=attributes, indices=indices, material=0)])
+    )
     body_node = len(gltf.nodes)
     gltf.nodes.append(g.Node(name="body", mesh=0, skin=0))
 
     # ---- the ground: a square at y = 0 under the person's and the camera's paths
     xz = np.concatenate([result.joints[:, 0, [0, 2]], result.cam_to_world[:, [0, 2], 3]])
     low, high = xz.min(0) - 1.0, xz.max(0) + 1.0
-    corners = np.array([[low[0], 0, low[1]], [high[0], 0, low[1]], [high[0], 0, high[1]], [low[0], 0, high[1]]], np.float32)
+    corners = np.array(
+        [[low[0], 0, low[1]], [high[0], 0, low[1]], [high[0], 0, high[1]], [low[0], 0, high[1]]], np.float32
+    )
     gltf.materials.append(g.Material(name="ground", doubleSided=True, pbrMetallicRoughness=g.PbrMetallicRoughness(
         baseColorFactor=[0.55, 0.55, 0.55, 1.0], metallicFactor=0.0, roughnessFactor=1.0)))  # fmt: skip
     ground_attributes = g.Attributes(
@@ -223,7 +236,11 @@ def build_gltf(inputs):
         NORMAL=binary.accessor(np.tile(np.float32([0, 1, 0]), (4, 1)), "VEC3", target=ARRAY_BUFFER),
     )
     ground_indices = binary.accessor(np.array([0, 2, 1, 0, 3, 2], np.uint32), "SCALAR", target=ELEMENT_ARRAY_BUFFER)
-    gltf.meshes.append(g.Mesh(name="ground", primitives=[g.Primitive(attributes=ground_attributes, indices=ground_indices, material=1)]))
+    gltf.meshes.append(
+        g.Mesh(
+            name="ground", primitives=[g.Primitive(attributes=ground_attributes, indices=ground_indices, material=1)]
+        )
+    )
     ground_node = len(gltf.nodes)
     gltf.nodes.append(g.Node(name="ground", mesh=1))
 

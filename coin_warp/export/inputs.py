@@ -5,6 +5,7 @@ checks that they belong together and that the output folder can take the files, 
 one ``ExportInputs``.  Every writer of coin_warp.export takes that object, so a writer never
 meets a half-checked input in the middle of an export that has already written other files.
 """
+
 from __future__ import annotations
 
 import os
@@ -53,7 +54,8 @@ class ExportInputs:
     def pose(self, frames=None, *, vertices: bool = True):
         """The body posed at ``frames`` (default: all), on the CPU, in the world frame [m]:
         ``BodyOutput`` with (N, V, 3) vertices (None without ``vertices``), (N, 24, 3) joints
-        and (N, 24, 3, 3) world joint rotations."""
+        and (N, 24, 3, 3) world joint rotations.
+        """
         import torch
 
         r = self.result
@@ -125,7 +127,8 @@ RESULT_FIELDS = {
 
 def load_result(path: str | os.PathLike):
     """A ``FitResult`` read from ``path`` and checked to be complete: every field present,
-    of one frame count T >= 1, and finite."""
+    of one frame count T >= 1, and finite.
+    """
     from coin_warp.fit.fitter import FitResult
 
     if os.path.isdir(path):
@@ -135,13 +138,17 @@ def load_result(path: str | os.PathLike):
     try:
         result = FitResult.load(path)
     except (KeyError, TypeError, ValueError, OSError, EOFError, zipfile.BadZipFile, zlib.error) as error:
-        raise InputError(f"{path}: not a coin-warp fit result, or an incomplete one ({type(error).__name__}: {error})") from None
+        raise InputError(
+            f"{path}: not a coin-warp fit result, or an incomplete one ({type(error).__name__}: {error})"
+        ) from None
     body_pose = np.asarray(result.body_pose)
     if body_pose.ndim == 2 and body_pose.shape[1] == 3 * skeleton.NUM_BODY_JOINTS:
         result.body_pose = body_pose.reshape(-1, skeleton.NUM_BODY_JOINTS, 3)
     T = np.shape(result.transl)[0] if np.ndim(result.transl) == 2 else -1
     if T < 1:
-        raise InputError(f"{path}: field 'transl' expected shape (T, 3) with T >= 1 frames, got {np.shape(result.transl)}")
+        raise InputError(
+            f"{path}: field 'transl' expected shape (T, 3) with T >= 1 frames, got {np.shape(result.transl)}"
+        )
     for name, shape in RESULT_FIELDS.items():
         value = np.asarray(getattr(result, name))
         want = tuple(T if s == "T" else s for s in shape)
@@ -203,7 +210,8 @@ def check_out_dir(out_dir: str | os.PathLike) -> None:
 
 def video_file(inputs: ExportInputs) -> Path | None:
     """The observations' video, or None where they name none.  A relative ``video_path`` is
-    taken from the current folder, else from the observations file's folder."""
+    taken from the current folder, else from the observations file's folder.
+    """
     obs = inputs.observations
     if obs is None or not obs.video_path:
         return None
@@ -215,7 +223,8 @@ def video_file(inputs: ExportInputs) -> Path | None:
 
 def check_video(inputs: ExportInputs) -> None:
     """Raise InputError unless the observations' video (if they name one) can be read and has
-    their frame count and image size."""
+    their frame count and image size.
+    """
     import cv2
 
     path = video_file(inputs)
@@ -236,6 +245,8 @@ def check_video(inputs: ExportInputs) -> None:
         raise InputError(f"video_path: {path} holds no readable frame")
     want_size = tuple(int(v) for v in inputs.observations.image_size)
     if size != want_size:
-        raise InputError(f"video_path: {path} has frames of {size[0]} x {size[1]} px, the observations' image_size is {want_size[0]} x {want_size[1]}")
+        raise InputError(
+            f"video_path: {path} has frames of {size[0]} x {size[1]} px, the observations' image_size is {want_size[0]} x {want_size[1]}"
+        )
     if frames != inputs.num_frames:
         raise InputError(f"video_path: {path} has {frames} frames, the observations have {inputs.num_frames}")

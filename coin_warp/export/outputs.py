@@ -10,6 +10,7 @@ output is a new entry there and a flag in the CLI (coin_warp.fit.cli).  The sequ
 3. the writers run into a staging folder (coin_warp.export.staging), whose files move into
    the output folder only once every writer has finished.
 """
+
 from __future__ import annotations
 
 import importlib
@@ -49,7 +50,8 @@ OUTPUTS: dict[str, Output] = {
     "views": Output("coin_warp.export.files:write_views", "(unless --no-video)"),
     "gltf": Output("coin_warp.export.gltf:write_gltf", "--gltf", (("pygltflib", "pip install pygltflib"),)),
     "rerun": Output(
-        "coin_warp.export.recording:write_recording", "--rerun",
+        "coin_warp.export.recording:write_recording",
+        "--rerun",
         (("rerun", "pip install 'coin-warp[viz]' (or: pip install rerun-sdk)"),),
         check="coin_warp.export.recording:check_recording",
     ),
@@ -68,7 +70,9 @@ def check_requirements(name: str, inputs: ExportInputs) -> None:
         try:
             importlib.import_module(package)
         except ImportError:
-            raise InputError(f"{output.flag}: needs the Python package '{package}', which is not installed: {hint}") from None
+            raise InputError(
+                f"{output.flag}: needs the Python package '{package}', which is not installed: {hint}"
+            ) from None
     if output.check is not None:
         _function(output.check)(inputs)
 
@@ -113,12 +117,15 @@ def export_result(
     names = [name for name in OUTPUTS if wanted.get(name)]
     for name in names:
         check_requirements(name, inputs)
-    return write_outputs(inputs, out_dir, {name: partial(_function(OUTPUTS[name].writer), **options.get(name, {})) for name in names})
+    return write_outputs(
+        inputs, out_dir, {name: partial(_function(OUTPUTS[name].writer), **options.get(name, {})) for name in names}
+    )
 
 
 def write_outputs(inputs: ExportInputs, out_dir, writers: dict[str, Callable]) -> list[Path]:
     """Run ``writers`` (name -> ``write(inputs, folder)``) into a staging folder and move the
-    files into ``out_dir`` once all have finished; on failure nothing is left behind."""
+    files into ``out_dir`` once all have finished; on failure nothing is left behind.
+    """
     out = Path(out_dir)
     written: list[Path] = []
     with staged_folder(out) as stage:

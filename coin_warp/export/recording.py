@@ -22,6 +22,7 @@ Open it with ``rerun motion.rrd`` (the viewer comes with ``pip install rerun-sdk
 
 Timelines: ``frame`` (the frame index) and ``time`` (frame / fps, seconds).
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -51,7 +52,8 @@ def check_recording(inputs) -> None:
 
 def intrinsics_and_size(inputs) -> tuple[np.ndarray, tuple[int, int]]:
     """(3, 3) K [px] and (width, height) of the camera: the result's, the observations', or a
-    default 1280 x 720 with a 60 degree horizontal field of view (coin_warp.export.gltf)."""
+    default 1280 x 720 with a 60 degree horizontal field of view (coin_warp.export.gltf).
+    """
     from coin_warp.export.gltf import DEFAULT_HFOV_DEG, DEFAULT_IMAGE_SIZE
 
     for source in (inputs.result, inputs.observations):
@@ -65,7 +67,8 @@ def intrinsics_and_size(inputs) -> tuple[np.ndarray, tuple[int, int]]:
 
 def world_scene_points(inputs) -> np.ndarray | None:
     """(P, 3) scene points in the world frame [m]: the result's, else the observations' SLAM
-    points mapped by the fit's ``X_world = R0 (s X_slam) + h0 up``; None without a scene."""
+    points mapped by the fit's ``X_world = R0 (s X_slam) + h0 up``; None without a scene.
+    """
     points = getattr(inputs.result, "scene_points", None)
     if points is not None:
         return np.asarray(points, np.float64)
@@ -79,7 +82,9 @@ def world_scene_points(inputs) -> np.ndarray | None:
 
 def _vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(V, 3) unit normals: the area-weighted sum of the adjacent faces' normals."""
-    face_normals = np.cross(vertices[faces[:, 1]] - vertices[faces[:, 0]], vertices[faces[:, 2]] - vertices[faces[:, 0]])
+    face_normals = np.cross(
+        vertices[faces[:, 1]] - vertices[faces[:, 0]], vertices[faces[:, 2]] - vertices[faces[:, 0]]
+    )
     normals = np.zeros_like(vertices)
     for corner in range(3):
         np.add.at(normals, faces[:, corner], face_normals)
@@ -136,7 +141,11 @@ def write_recording(inputs, folder: Path, *, chunk: int = 64) -> list[Path]:
     if points is not None:
         rec.log("world/scene_points", rr.Points3D(points, colors=[[90, 130, 200]], radii=0.01), static=True)
     # static: the triangles and colour only (a static component would hide the per-frame vertices)
-    rec.log("world/body/mesh", rr.Mesh3D.from_fields(triangle_indices=faces, albedo_factor=[190, 160, 135, 255]), static=True)
+    rec.log(
+        "world/body/mesh",
+        rr.Mesh3D.from_fields(triangle_indices=faces, albedo_factor=[190, 160, 135, 255]),
+        static=True,
+    )
     rec.log("world/camera/image", rr.Pinhole(image_from_camera=K, resolution=[width, height],
                                               camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=0.3), static=True)  # fmt: skip
 
@@ -153,11 +162,18 @@ def write_recording(inputs, folder: Path, *, chunk: int = 64) -> list[Path]:
             joints = posed.joints[i].numpy()
             rec.log("world/body/mesh", rr.Mesh3D.from_fields(vertex_positions=vertices,
                                                              vertex_normals=_vertex_normals(vertices, faces)))  # fmt: skip
-            rec.log("world/body/skeleton", rr.LineStrips3D([joints[[a, b]] for a, b in bones], colors=[[40, 40, 40]], radii=0.012))
+            rec.log(
+                "world/body/skeleton",
+                rr.LineStrips3D([joints[[a, b]] for a, b in bones], colors=[[40, 40, 40]], radii=0.012),
+            )
             rec.log("world/body/joints", rr.Points3D(joints, colors=[[230, 120, 30]], radii=0.02))
             touching = feet[np.asarray(result.contacts[t]) > CONTACT_THRESHOLD]
-            rec.log("world/body/contacts", rr.Points3D(joints[touching].reshape(-1, 3), colors=[[220, 30, 30]], radii=0.035))
-            rec.log("world/body/trail", rr.LineStrips3D([result.joints[: t + 1, 0]], colors=[[120, 120, 120]], radii=0.006))
+            rec.log(
+                "world/body/contacts", rr.Points3D(joints[touching].reshape(-1, 3), colors=[[220, 30, 30]], radii=0.035)
+            )
+            rec.log(
+                "world/body/trail", rr.LineStrips3D([result.joints[: t + 1, 0]], colors=[[120, 120, 120]], radii=0.006)
+            )
             cam = result.cam_to_world[t].astype(np.float64)
             rec.log("world/camera", rr.Transform3D(translation=cam[:3, 3], mat3x3=cam[:3, :3]))
             jpeg = next(frames)
@@ -165,7 +181,10 @@ def write_recording(inputs, folder: Path, *, chunk: int = 64) -> list[Path]:
                 rec.log("world/camera/image", rr.EncodedImage(contents=jpeg, media_type="image/jpeg"))
             if obs is not None:
                 seen = obs.keypoints_2d_conf[t] > 0
-                rec.log("world/camera/image/keypoints", rr.Points2D(obs.keypoints_2d[t][seen], colors=[[40, 200, 60]], radii=3.0))
+                rec.log(
+                    "world/camera/image/keypoints",
+                    rr.Points2D(obs.keypoints_2d[t][seen], colors=[[40, 200, 60]], radii=3.0),
+                )
     frames.close()
     rec.flush()  # blocks until the file sink has written everything
     rec.disconnect()

@@ -6,6 +6,7 @@ writer fails, or the export is interrupted, the staging folder is removed, and s
 output folder if the export made it: an export that fails leaves nothing behind, and a file
 that was there before it stays as it was.
 """
+
 from __future__ import annotations
 
 import os

@@ -1,4 +1,5 @@
 """The global optimisation: loss terms (``terms``), their plain-torch references, COIN-SDS
 (``coin_sds``, with its evidence S and M from ``sds_evidence``), and the fitter (``fitter``: the
 three stages over ``windows`` of the ``variables``, started by ``init``, saved by ``checkpoint``;
-scored by ``coin_warp.eval``)."""
+scored by ``coin_warp.eval``).
+"""

@@ -143,7 +143,8 @@ class SDSConfig:
 class InitConfig:
     """The starting point: the lifted motion, optionally denoised by the controlled denoiser
     (the paper's init; off by default, docs/fit.md says why) with ``sampling`` ("ddim" with
-    ``steps`` steps, or "ddpm")."""
+    ``steps`` steps, or "ddpm").
+    """
 
     denoise: bool = False
     sampling: str = "ddim"
@@ -186,7 +187,9 @@ class FitConfig:
     min_camera_parallax: float = 0.03
 
     @classmethod
-    def paper(cls, *, steps=(500, 500, 500), lrs=(0.01, 0.01, 0.001), weights: dict | None = None, **values) -> FitConfig:
+    def paper(
+        cls, *, steps=(500, 500, 500), lrs=(0.01, 0.01, 0.001), weights: dict | None = None, **values
+    ) -> FitConfig:
         """The paper's three stages with other step counts, rates or weights, plus any field."""
         return cls(stages=paper_stages(steps, lrs, weights), **values)
 
@@ -236,13 +239,16 @@ class FitConfig:
         if self.checkpoint_every < 0:
             raise InputError(f"checkpoint_every: expected >= 0, got {self.checkpoint_every}")
         if not float(self.min_camera_parallax) >= 0:
-            raise InputError(f"min_camera_parallax: expected >= 0 (a fraction of the distance), got {self.min_camera_parallax}")
+            raise InputError(
+                f"min_camera_parallax: expected >= 0 (a fraction of the distance), got {self.min_camera_parallax}"
+            )
         if not 0 < self.hsr.init_tolerance < 1:
             raise InputError(f"hsr.init_tolerance: expected a fraction in (0, 1), got {self.hsr.init_tolerance}")
 
     def fingerprint(self) -> dict:
         """What must match for a checkpoint to be resumed: everything but the device, the
-        checkpoint cadence and the CUDA-graph switch (they change how, not what, is computed)."""
+        checkpoint cadence and the CUDA-graph switch (they change how, not what, is computed).
+        """
         from coin_warp.config import to_data
 
         data = to_data(self)

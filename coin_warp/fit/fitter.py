@@ -26,8 +26,9 @@ import dataclasses
 import json
 import logging
 import os
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -125,7 +126,8 @@ class Run:
 @dataclass
 class Progress:
     """Where a fit stands: the next stage and step, the history so far, the init snapshot,
-    whether s is held fixed (decided once, at the initial scale), and Adam's saved state."""
+    whether s is held fixed (decided once, at the initial scale), and Adam's saved state.
+    """
 
     stage: int
     step: int
@@ -212,9 +214,13 @@ def _models(config: FitConfig, body, prior):
     wanted = torch.device(device)
     for name, where in (("body", body.v_template.device), ("prior", prior.device)):
         if where.type != wanted.type or (wanted.index is not None and where != wanted):
-            raise InputError(f"{name}: expected it on the fit's device {device!r}, got one on {where} (load it with device={device!r})")
+            raise InputError(
+                f"{name}: expected it on the fit's device {device!r}, got one on {where} (load it with device={device!r})"
+            )
     if config.overlap >= prior.window:
-        raise InputError(f"overlap: expected fewer than the prior's window ({prior.window}) frames, got {config.overlap}")
+        raise InputError(
+            f"overlap: expected fewer than the prior's window ({prior.window}) frames, got {config.overlap}"
+        )
     return body, prior
 
 
@@ -346,7 +352,7 @@ def optimisation_step(run: Run, stage: Stage, optimizer) -> dict[str, torch.Tens
 def _record(losses: dict[str, torch.Tensor], stage: Stage, step: int) -> dict:
     """The step's weighted terms and their total as floats; a non-finite one stops the fit."""
     values = torch.stack(list(losses.values())).tolist() if losses else []  # one host copy per step
-    entry = dict(zip(losses, values))
+    entry = dict(zip(losses, values, strict=False))
     entry["total"] = float(sum(values))
     bad = [k for k, x in entry.items() if not np.isfinite(x)]
     if bad:
@@ -375,7 +381,9 @@ def save(run: Run, state: Progress, stage: int, step: int, optimizer) -> None:
 def _snapshot(variables: FitVariables, body) -> dict:
     T = variables.num_frames
     motion = variables.motion()
-    joints = body.joints(variables.betas[None].expand(T, -1), motion.global_orient, motion.body_pose.reshape(T, 69), motion.transl)
+    joints = body.joints(
+        variables.betas[None].expand(T, -1), motion.global_orient, motion.body_pose.reshape(T, 69), motion.transl
+    )
     return {
         "joints": joints.cpu().numpy(),
         "cam_to_world": variables.cam_to_world_matrices().cpu().numpy(),
@@ -403,7 +411,8 @@ def result(run: Run, state: Progress) -> FitResult:
 
 def camera_parallax(variables: FitVariables, observations: Observations) -> float:
     """The farthest the SLAM camera gets from its first position, at the current scale, over
-    the median distance of the person (the camera-space estimate's root) from the camera."""
+    the median distance of the person (the camera-space estimate's root) from the camera.
+    """
     c = variables.slam.c.detach()
     baseline = float((c - c[0]).norm(dim=-1).max() * variables.scale().detach())
     valid = np.asarray(observations.valid, dtype=bool)

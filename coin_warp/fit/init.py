@@ -10,6 +10,7 @@
    The paper runs DDPM; we default to DDIM with 50 steps (``FitConfig.init_sampling``), which
    is ~20x cheaper on a 1000-step schedule and deterministic given the noise.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -17,13 +18,20 @@ import torch
 
 from coin_warp.body.skeleton import CONTACT_JOINTS
 from coin_warp.fit.variables import (
-    SCENE_SCALE_TOLERANCE, UP, FitVariables, SlamTrack, initial_scale, initial_up_rotation, joint_confidences,
-    nearest_valid, scene_scale,
+    SCENE_SCALE_TOLERANCE,
+    UP,
+    FitVariables,
+    SlamTrack,
+    initial_scale,
+    initial_up_rotation,
+    joint_confidences,
+    nearest_valid,
+    scene_scale,
 )  # fmt: skip
 from coin_warp.fit.windows import WindowPlan, batch, blend, motion_windows
-from coin_warp.prior.sds_evidence import evidence_from_confidences
 from coin_warp.geometry.rotations import axis_angle_to_matrix, matrix_to_axis_angle, matrix_to_rot6d, rot6d_to_matrix
 from coin_warp.motion.representation import MotionParams
+from coin_warp.prior.sds_evidence import evidence_from_confidences
 from coin_warp.validate import InputError
 
 # The lifted motion's initial contact labels. Looser than the synthetic world's ground-truth
@@ -41,7 +49,8 @@ def lift(
 
     ``use_scene``: the initial s from the scene points (``scene_scale``, with ``scene_tolerance``)
     when there are any; False (or no scene): from the stillest stance foot (``initial_scale``).
-    ``parametrization``: how the variables hold the root pose (``FitVariables``)."""
+    ``parametrization``: how the variables hold the root pose (``FitVariables``).
+    """
     valid = np.asarray(obs.valid, dtype=bool)
     if not valid.any():
         raise InputError("valid: expected at least one valid frame to initialise from, got none")
@@ -98,7 +107,8 @@ def evidence(obs, plan: WindowPlan, *, device="cpu") -> tuple[torch.Tensor, torc
     """COIN-SDS's S and M (B, window, F) for the windows of ``plan`` (from 2D keypoint confidences).
 
     Padded slots (repeats of the last frame in a sequence shorter than a window) observe
-    nothing: S = M = 0 there, so the denoiser fills them in rather than copying a held pose."""
+    nothing: S = M = 0 there, so the denoiser fills them in rather than copying a held pose.
+    """
     trajectory, joints = joint_confidences(obs)
     slot = plan.slot_valid(device).to(torch.float32)
     trajectory = batch(plan, torch.as_tensor(trajectory, device=device)) * slot
@@ -108,7 +118,8 @@ def evidence(obs, plan: WindowPlan, *, device="cpu") -> tuple[torch.Tensor, torc
 
 def blend_motion(plan: WindowPlan, windows: MotionParams) -> MotionParams:
     """(B, window, ...) windows -> (T, ...): positions and contacts blended linearly, rotations
-    blended as matrices and projected back onto rotations (Gram-Schmidt of the 6D part)."""
+    blended as matrices and projected back onto rotations (Gram-Schmidt of the 6D part).
+    """
 
     def rotations(aa: torch.Tensor) -> torch.Tensor:
         return matrix_to_axis_angle(rot6d_to_matrix(matrix_to_rot6d(blend(plan, axis_angle_to_matrix(aa)))))

@@ -25,7 +25,14 @@ from coin_warp.fit import init as fit_init
 from coin_warp.fit.config import FitConfig, Stage
 from coin_warp.fit.sds_term import SDSTerm
 from coin_warp.fit.terms import (
-    BODY_TERMS, BetaTerm, BodyTerms, CameraAnchorTerm, CameraSmoothnessTerm, HSRTerm, JointSmoothnessTerm, LossInputs,
+    BODY_TERMS,
+    BetaTerm,
+    BodyTerms,
+    CameraAnchorTerm,
+    CameraSmoothnessTerm,
+    HSRTerm,
+    JointSmoothnessTerm,
+    LossInputs,
 )  # fmt: skip
 from coin_warp.fit.variables import FitVariables
 from coin_warp.fit.windows import WindowPlan
@@ -89,7 +96,8 @@ class Objective:
         initial_motion: MotionParams | None = None,
     ) -> None:
         """``sds``: the configured ``coin_warp.prior.sds.CoinSDS`` (None when no stage weighs it);
-        ``initial_motion``: the init's world motion (the fixed control of "w/o dynamic control")."""
+        ``initial_motion``: the init's world motion (the fixed control of "w/o dynamic control").
+        """
         dev = config.device
 
         def as_t(a):
@@ -120,7 +128,9 @@ class Objective:
         self.points = self.seen = None
         if obs.has_scene and len(obs.scene_points) and config.uses("hsr"):
             image_size = tuple(float(v) for v in obs.image_size)
-            self.terms["hsr"] = HSRTerm(weight=1.0, box_margin=config.hsr.box_margin, near=config.hsr.near, image_size=image_size)
+            self.terms["hsr"] = HSRTerm(
+                weight=1.0, box_margin=config.hsr.box_margin, near=config.hsr.near, image_size=image_size
+            )
             self.points = as_t(obs.scene_points)
             self.seen = torch.as_tensor(obs.visibility_dense(), device=dev)
         self.sds = None
@@ -143,7 +153,9 @@ class Objective:
         if not self.smooth_scale and "smooth" in active:
             smooth = {k: w for k, w in active.items() if k != "smooth"}
             losses.update(self.body_losses(smooth, inputs))
-            losses["smooth"] = active["smooth"] * self.smoothness.evaluate(replace(inputs, joints_world=self._fixed_scale(joints)))
+            losses["smooth"] = active["smooth"] * self.smoothness.evaluate(
+                replace(inputs, joints_world=self._fixed_scale(joints))
+            )
         else:
             losses.update(self.body_losses(active, inputs))
         for name, term in self.terms.items():
@@ -153,7 +165,8 @@ class Objective:
 
     def _fixed_scale(self, joints: torch.Tensor) -> torch.Tensor:
         """The world joints with s a constant (the same values): in the camera parametrisation
-        s enters them only as s R0 c_slam, so that part's gradient is removed."""
+        s enters them only as s R0 c_slam, so that part's gradient is removed.
+        """
         v = self.variables
         if v.parametrization == "world":
             return joints
@@ -168,7 +181,9 @@ class Objective:
         pose = motion.body_pose.reshape(T, 69)
         if self.face is None:
             return self.body.joints(betas, motion.global_orient, pose, motion.transl, check_values=False), None
-        out = self.body.forward(betas, motion.global_orient, pose, motion.transl, vertex_ids=self.face, check_values=False)
+        out = self.body.forward(
+            betas, motion.global_orient, pose, motion.transl, vertex_ids=self.face, check_values=False
+        )
         return out.joints, self.keypoint_map.combine(out.joints, out.vertices)
 
     def inputs(self, joints, keypoints, view: CameraView, contact: torch.Tensor) -> LossInputs:

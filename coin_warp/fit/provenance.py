@@ -121,7 +121,7 @@ def _differences(a, b, path: str = "") -> list[str]:
             out += _differences(a.get(key), b.get(key), f"{path}.{key}" if path else str(key))
         return out
     if isinstance(a, list) and isinstance(b, list) and len(a) == len(b):
-        return [d for i, (x, y) in enumerate(zip(a, b)) for d in _differences(x, y, f"{path}.{i}")]
+        return [d for i, (x, y) in enumerate(zip(a, b, strict=False)) for d in _differences(x, y, f"{path}.{i}")]
     return [] if a == b else [f"{path}: {a!r} -> {b!r}"]
 
 

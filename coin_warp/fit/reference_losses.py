@@ -4,6 +4,7 @@ The tests check every Warp kernel against these (value and gradient) and the ben
 times them as the baseline. They take the same arguments as the kernels' public functions
 (after the kernels' own input checks, so they check nothing themselves).
 """
+
 from __future__ import annotations
 
 import functools
@@ -43,7 +44,7 @@ def joints3d_loss(joints, target, conf, *, rotation=None, root=0):
     return (conf * (diff**2).sum(-1)).sum() / frames
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _index(joints: tuple, device: torch.device) -> torch.Tensor:
     # made once per device, so a CUDA graph capture (bench losses --graphs) copies nothing from the host
     return torch.tensor(joints, dtype=torch.int64, device=device)
@@ -121,7 +122,11 @@ def hsr_loss(
                     size = (hi - lo).clamp(min=0)
                     lo, hi = (lo - box_margin * size).unsqueeze(1), (hi + box_margin * size).unsqueeze(1)
                 # clipped to the image [0, W] x [0, H] (default W, H = 2 cx, 2 cy)
-                size_wh = 2 * pp if image_size is None else torch.tensor(image_size, dtype=pp.dtype).to(pp.device).expand_as(pp)
+                size_wh = (
+                    2 * pp
+                    if image_size is None
+                    else torch.tensor(image_size, dtype=pp.dtype).to(pp.device).expand_as(pp)
+                )
                 lo, hi = lo.clamp(min=0), torch.minimum(hi, size_wh.unsqueeze(1))
                 on_person = ((uv >= lo) & (uv <= hi)).all(-1)
             if frame_mask is not None:

@@ -23,7 +23,8 @@ from coin_warp.validate import InputError
 @dataclass
 class Distillation:
     """One evaluation: ``loss`` () unweighted and differentiable in the motion; ``pseudo``
-    H~0 as world SMPL windows (B, window, ...), no gradient; ``result`` the raw SDSResult."""
+    H~0 as world SMPL windows (B, window, ...), no gradient; ``result`` the raw SDSResult.
+    """
 
     loss: torch.Tensor
     pseudo: MotionParams

@@ -14,6 +14,7 @@ the launches (what a GPU step is bound by).
 Every term reads what it needs from one ``LossInputs`` per step, which the fitter fills
 from its variables (body model output, cameras) and the observations.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -77,7 +78,7 @@ class LossInputs:
 
 def _need(inputs: LossInputs, term: str, *names: str) -> list[torch.Tensor]:
     values = [getattr(inputs, n) for n in names]
-    missing = [n for n, v in zip(names, values) if v is None]
+    missing = [n for n, v in zip(names, values, strict=False) if v is None]
     if missing:
         raise InputError(f"{term}: needs LossInputs.{', '.join(missing)}, got None")
     return values
@@ -125,7 +126,9 @@ class Joints3DTerm(LossTerm):
 
     def evaluate(self, inputs: LossInputs) -> torch.Tensor:
         R, target, conf = _need(inputs, self.name, "R_w2c", "joints3d", "joints3d_conf")
-        return joints3d_loss(inputs.joints_world, target, conf, rotation=R, root=self.root, check_values=self.check_values)
+        return joints3d_loss(
+            inputs.joints_world, target, conf, rotation=R, root=self.root, check_values=self.check_values
+        )
 
 
 @dataclass
@@ -162,7 +165,9 @@ class CameraSmoothnessTerm(LossTerm):
             R_c2w, centre = inputs.R_c2w, inputs.centre
         else:
             R_c2w, centre = invert_rigid(*_need(inputs, self.name, "R_w2c", "t_w2c"))
-        return camera_smoothness_loss(R_c2w, centre, rotation_weight=self.rotation_weight, check_values=self.check_values)
+        return camera_smoothness_loss(
+            R_c2w, centre, rotation_weight=self.rotation_weight, check_values=self.check_values
+        )
 
 
 @dataclass

@@ -29,6 +29,7 @@ Two parametrisations of the person's root pose (``FitConfig.parametrization``):
   decided by what depends on it in the world (feet that stay planted, smooth motion, the
   prior, L_HSR). Stage 3's camera corrections still move the cameras alone.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -85,7 +86,8 @@ class FitVariables:
         pelvis: torch.Tensor | None = None,
     ) -> None:
         """``values``: every parameter, with the root pose as world ``global_orient`` and
-        ``transl`` (T, 3); ``pelvis``: (3,) the rest pelvis [m] ("camera" needs it)."""
+        ``transl`` (T, 3); ``pelvis``: (3,) the rest pelvis [m] ("camera" needs it).
+        """
         if parametrization not in ("world", "camera"):
             raise ValueError(f"parametrization: expected 'world' or 'camera', got {parametrization!r}")
         self.slam = slam
@@ -98,8 +100,14 @@ class FitVariables:
                 value = world[name] if name in world else values[name]
                 self.params[name] = value.detach().clone().to(slam.R).requires_grad_(True)
         if parametrization == "camera":  # express the world root pose in the cameras, at this gauge
-            self.set_motion(MotionParams(values["global_orient"], values["body_pose"], values["transl"],
-                                         torch.sigmoid(values["contact_logits"])))
+            self.set_motion(
+                MotionParams(
+                    values["global_orient"],
+                    values["body_pose"],
+                    values["transl"],
+                    torch.sigmoid(values["contact_logits"]),
+                )
+            )
 
     def __getattr__(self, name: str) -> torch.Tensor:
         params = self.__dict__.get("params", {})
@@ -140,7 +148,9 @@ class FitVariables:
         R0 = self.R0()
         return R0 @ R_slam, self.scale() * c_slam @ R0.T + self.t0()
 
-    def world_to_camera(self, slam: tuple[torch.Tensor, torch.Tensor] | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def world_to_camera(
+        self, slam: tuple[torch.Tensor, torch.Tensor] | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """World-to-camera R_w2c (T, 3, 3), t_w2c (T, 3), for projection u = K (R X + t)."""
         return invert_rigid(*self.world_cameras(slam))
 
@@ -170,7 +180,8 @@ class FitVariables:
 
     def set_motion(self, motion: MotionParams) -> None:
         """Make ``motion()`` the given world motion, in place (the same leaf tensors, so
-        optimisers stay valid); in "camera", at the current gauge."""
+        optimisers stay valid); in "camera", at the current gauge.
+        """
         with torch.no_grad():
             if self.parametrization == "world":
                 orient, transl = motion.global_orient, motion.transl
@@ -275,7 +286,7 @@ def scene_scale(
     as_t = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32, device=device)  # noqa: E731
     indptr, indices = obs.scene_visibility_indptr, obs.scene_visibility_indices
     rows = np.concatenate([np.full(indptr[f + 1] - indptr[f], i) for i, f in enumerate(frames)])
-    cols = np.concatenate([indices[indptr[f]:indptr[f + 1]] for f in frames])
+    cols = np.concatenate([indices[indptr[f] : indptr[f + 1]] for f in frames])
     points = as_t(obs.scene_points)
     seen = visibility_from_pairs(torch.as_tensor(rows), torch.as_tensor(cols), len(frames), points.shape[0]).to(device)
     args = (points, as_t(slam.R.cpu().numpy()[frames]), as_t(slam.c.cpu().numpy()[frames]))

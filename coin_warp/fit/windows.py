@@ -15,6 +15,7 @@ A ``WindowPlan`` holds, for every window, the frame index of each of its slots:
 on a window reaches the frame it came from, summed over the windows sharing it), and
 ``blend`` takes (B, length, ...) back to (T, ...) with linear cross-fades over each overlap.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -62,7 +63,8 @@ class WindowPlan:
 
     def weights(self, device=None, dtype=torch.float32) -> torch.Tensor:
         """(B, length) blending weights: linear ramps over each overlap, 0 on padded slots;
-        for every frame the weights of the windows holding it sum to 1."""
+        for every frame the weights of the windows holding it sum to 1.
+        """
         index = self.indices()
         raw = torch.ones(self.num_windows, self.length, dtype=torch.float64)
         for b in range(1, self.num_windows):

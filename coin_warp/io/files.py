@@ -1,4 +1,5 @@
 """Path checks that say what is wrong with a path a user gave as an input file."""
+
 from __future__ import annotations
 
 import os

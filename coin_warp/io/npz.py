@@ -5,6 +5,7 @@ read, with whichever of zipfile's, zlib's or numpy's errors that damage happens 
 ``read_npz`` reads every member at once and turns each of those into one message, and can
 refuse an oversized member from its header, before its data is allocated.
 """
+
 from __future__ import annotations
 
 import zipfile

@@ -246,7 +246,11 @@ class _ArrayWrapper:
     def read(self, file, budget: int) -> np.ndarray:
         state = self.__dict__
         try:
-            dtype, shape, order = np.dtype(state["dtype"]), tuple(int(n) for n in state["shape"]), state.get("order", "C")
+            dtype, shape, order = (
+                np.dtype(state["dtype"]),
+                tuple(int(n) for n in state["shape"]),
+                state.get("order", "C"),
+            )
         except (KeyError, TypeError, ValueError) as err:
             raise InputError(f"joblib array: unreadable header ({type(err).__name__}: {err})") from None
         if dtype.hasobject:
@@ -390,7 +394,9 @@ def load_pickle_file(path, *, max_bytes: int = MAX_BYTES, max_depth: int = MAX_D
         head = f.read(2)
         f.seek(0)
         if head[:1] in (b"\x1f", b"x") or head == b"BZ":
-            raise InputError(f"{path}: compressed joblib files are not supported; re-save with joblib.dump(..., compress=0)")
+            raise InputError(
+                f"{path}: compressed joblib files are not supported; re-save with joblib.dump(..., compress=0)"
+            )
         if not head:
             raise InputError(f"{path}: empty file, expected a pickle")
         try:

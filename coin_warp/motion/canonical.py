@@ -78,7 +78,9 @@ def canonical_frame(global_orient: torch.Tensor, transl: torch.Tensor) -> Canoni
     return CanonicalFrame(yaw=yaw, origin=origin)
 
 
-def to_frame(global_orient: torch.Tensor, transl: torch.Tensor, frame: CanonicalFrame) -> tuple[torch.Tensor, torch.Tensor]:
+def to_frame(
+    global_orient: torch.Tensor, transl: torch.Tensor, frame: CanonicalFrame
+) -> tuple[torch.Tensor, torch.Tensor]:
     """(..., T, 3) world root poses in a given canonical ``frame`` (``uncanonicalise`` undoes it).
 
     With a frame taken from detached poses (``canonical_frame(x.detach(), ...)``), the result's

@@ -1,5 +1,7 @@
 """The motion diffusion prior: schedule, MDM-style denoiser, ControlNet-style control branch,
-sampling loops, training and the shipped weights."""
+sampling loops, training and the shipped weights.
+"""
+
 from coin_warp.prior.control import ControlBranch, ControlledDenoiser
 from coin_warp.prior.denoiser import DenoiserConfig, MotionDenoiser
 from coin_warp.prior.model import MotionPrior, load_default_prior, load_prior, save_prior

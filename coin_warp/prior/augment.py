@@ -7,6 +7,7 @@ the lower body with p = 0.2, the whole local pose with p = 0.2, and with p = 0.5
 body joints, each with p = 0.3.  A mask holds for the whole window, as the paper describes;
 the control branch still sees a full (B, T, F) mask, so COIN-SDS can pass per-frame masks.
 """
+
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
@@ -44,10 +45,13 @@ def condition_noise_std(config: AugmentationConfig) -> torch.Tensor:
 
 
 def noisy_condition(
-    x0: torch.Tensor, normalizer: FeatureNormalizer, config: AugmentationConfig, generator: torch.Generator | None = None
+    x0: torch.Tensor,
+    normalizer: FeatureNormalizer,
+    config: AugmentationConfig,
+    generator: torch.Generator | None = None,
 ) -> torch.Tensor:
     """(B, T, F) normalised clean features -> the same plus the appendix's noise, normalised."""
-    std = (condition_noise_std(config).to(x0) / normalizer.std.to(x0))
+    std = condition_noise_std(config).to(x0) / normalizer.std.to(x0)
     noise = torch.randn(x0.shape, generator=generator, device=x0.device, dtype=x0.dtype)
     return x0 + noise * std
 

@@ -1,4 +1,5 @@
 """``coin-warp train-prior`` and ``coin-warp prior sample``."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -42,9 +43,8 @@ def register(sub) -> None:
 
 
 def _overrides(pairs: list[str]) -> dict:
-    from coin_warp.prior.train_config import TrainConfig
-
     from coin_warp.prior.augment import AugmentationConfig
+    from coin_warp.prior.train_config import TrainConfig
 
     types = {f.name: str(f.type) for f in dataclasses.fields(TrainConfig)}
     types.update({f"augmentation.{f.name}": str(f.type) for f in dataclasses.fields(AugmentationConfig)})

@@ -8,6 +8,7 @@ backbone's last 5 blocks.  Zero-initialised layers make an untrained branch an e
 no-op, so control training starts from the pre-trained model (ControlNet, Zhang et al. 2023).
 Frame-wise linear layers play the role of ControlNet's 1x1 "zero convolutions".
 """
+
 from __future__ import annotations
 
 import copy
@@ -39,7 +40,9 @@ class ControlBranch(nn.Module):
         super().__init__()
         cfg = backbone.config
         if not 1 <= copied_blocks < cfg.layers:
-            raise InputError(f"copied_blocks: expected 1..{cfg.layers - 1} for a {cfg.layers}-block backbone, got {copied_blocks}")
+            raise InputError(
+                f"copied_blocks: expected 1..{cfg.layers - 1} for a {cfg.layers}-block backbone, got {copied_blocks}"
+            )
         F = cfg.feature_dim
         self.copied_blocks = copied_blocks
         # Condition [c * M, M] (2F per frame) -> F by a zero-initialised layer, then
@@ -56,13 +59,16 @@ class ControlBranch(nn.Module):
         self.blocks = nn.ModuleList(copy.deepcopy(backbone.blocks[i]) for i in range(copied_blocks))
         self.zero_outputs = nn.ModuleList(zero_linear(cfg.width, cfg.width) for _ in range(copied_blocks + 1))
 
-    def forward(self, x_t: torch.Tensor, n: torch.Tensor, control: torch.Tensor, mask: torch.Tensor) -> list[torch.Tensor]:
+    def forward(
+        self, x_t: torch.Tensor, n: torch.Tensor, control: torch.Tensor, mask: torch.Tensor
+    ) -> list[torch.Tensor]:
         """x_t, control, mask: (B, T, F) normalised features and 0/1 mask; n: (B,) step.
-        Returns ``copied_blocks + 1`` tensors (B, T + 1, width)."""
+        Returns ``copied_blocks + 1`` tensors (B, T + 1, width).
+        """
         condition = self.condition_encoder(torch.cat([control * mask, mask], dim=-1))
         h = step_and_frame_tokens(self.input_proj(torch.cat([x_t, condition], dim=-1)), self.time_embed(n))
         outputs = [self.zero_outputs[0](h)]
-        for block, zero in zip(self.blocks, self.zero_outputs[1:]):
+        for block, zero in zip(self.blocks, self.zero_outputs[1:], strict=False):
             h = block(h)
             outputs.append(zero(h))
         return outputs

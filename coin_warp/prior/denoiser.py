@@ -9,6 +9,7 @@ post-norm ones at this size.
 
 The network knows tensors of normalised features, not SMPL (coin_warp.motion translates).
 """
+
 from __future__ import annotations
 
 import math
@@ -57,7 +58,8 @@ class TimestepEmbedding(nn.Module):
 
 def step_and_frame_tokens(frame_embedding: torch.Tensor, step_embedding: torch.Tensor) -> torch.Tensor:
     """(B, T, W) frame embeddings and (B, W) step embedding -> (B, T + 1, W) sequence
-    (step token first) with sinusoidal positions added."""
+    (step token first) with sinusoidal positions added.
+    """
     B, T, W = frame_embedding.shape
     sequence = torch.cat([step_embedding[:, None, :], frame_embedding], dim=1)
     positions = sinusoidal_embedding(torch.arange(T + 1, device=sequence.device), W).to(sequence.dtype)
@@ -93,7 +95,8 @@ class MotionDenoiser(nn.Module):
         """Validate (B, T, F) features and broadcast the step index to (B,) int64.
 
         ``finite=False`` skips the NaN/inf scan (a device sync): for the training loop,
-        whose inputs are its own."""
+        whose inputs are its own.
+        """
         check_tensor("x_t", x_t, (None, None, self.config.feature_dim), finite=finite)
         n = torch.as_tensor(n, device=x_t.device).long()
         if n.ndim == 0:
@@ -111,7 +114,8 @@ class MotionDenoiser(nn.Module):
         check_finite: bool = True,
     ) -> torch.Tensor:
         """Args: x_t (B, T, F) noisy normalised features; n (B,) or scalar step index.
-        Returns: (B, T, F) predicted clean features x0."""
+        Returns: (B, T, F) predicted clean features x0.
+        """
         n = self.check_inputs(x_t, n, check_finite)
         h = step_and_frame_tokens(self.input_proj(x_t), self.time_embed(n))
         residuals = block_residuals or []

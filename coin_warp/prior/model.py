@@ -5,6 +5,7 @@ network's normalised features and back (through coin_warp.motion), so callers ne
 feature layouts; ``save_prior`` / ``load_prior`` write and read it as ``prior.safetensors``
 (weights + normalisation statistics) and ``prior.json`` (everything needed to rebuild it).
 """
+
 from __future__ import annotations
 
 import json
@@ -143,7 +144,9 @@ def load_prior(directory: str | os.PathLike, *, device="cpu") -> MotionPrior:
     weights, config_path = directory / WEIGHTS_FILE, directory / CONFIG_FILE
     for path in (weights, config_path):
         if not path.is_file():
-            raise FileNotFoundError(f"motion prior: {path} is missing (expected {WEIGHTS_FILE} and {CONFIG_FILE} in {directory})")
+            raise FileNotFoundError(
+                f"motion prior: {path} is missing (expected {WEIGHTS_FILE} and {CONFIG_FILE} in {directory})"
+            )
     config = json.loads(config_path.read_text())
     if config.get("format_version") != FORMAT_VERSION or config.get("feature_dim") != FEATURE_DIM:
         raise InputError(
@@ -152,7 +155,7 @@ def load_prior(directory: str | os.PathLike, *, device="cpu") -> MotionPrior:
         )
     tensors = load_file(str(weights))
     denoiser = build_denoiser(config)
-    denoiser.load_state_dict({k[len("denoiser."):]: v for k, v in tensors.items() if k.startswith("denoiser.")})
+    denoiser.load_state_dict({k[len("denoiser.") :]: v for k, v in tensors.items() if k.startswith("denoiser.")})
     normalizer = FeatureNormalizer(tensors["normalizer.mean"], tensors["normalizer.std"])
     schedule = NoiseSchedule(**config["schedule"])
     prior = MotionPrior(denoiser, normalizer, schedule, window=config["window"], info=config.get("info"))
@@ -163,7 +166,8 @@ def load_prior(directory: str | os.PathLike, *, device="cpu") -> MotionPrior:
 
 def load_default_prior(*, device="cpu") -> MotionPrior:
     """The prior shipped inside the package (coin_warp/prior/weights/), trained on a GPU
-    on the procedural motion corpus."""
+    on the procedural motion corpus.
+    """
     if not (DEFAULT_WEIGHTS_DIR / WEIGHTS_FILE).is_file():
         raise FileNotFoundError(
             f"motion prior: the shipped weights are missing from {DEFAULT_WEIGHTS_DIR}; train them with "

@@ -12,6 +12,7 @@ and how closely controlled denoising follows the visible control.
 Writes quality.json and figures (quality_distributions.png, quality_control.png,
 quality_samples.png) into one folder.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -59,7 +60,8 @@ class QualityConfig:
 def foot_floor(joints: torch.Tensor) -> torch.Tensor:
     """(4,) height [m] of each contact joint when its foot is planted: the 5th percentile of
     its height over (N, T, 24, 3) joints (how low a foot joint sits depends on the body the
-    data was made with, so it is read off the training data, then applied to every motion)."""
+    data was made with, so it is read off the training data, then applied to every motion).
+    """
     heights = joints[..., list(skeleton.CONTACT_JOINTS), 1].detach().double().cpu().reshape(-1, 4)
     return torch.quantile(heights, 0.05, dim=0)
 
@@ -122,7 +124,10 @@ def wasserstein_1d(a: np.ndarray, b: np.ndarray) -> float:
 def distances(reference: dict[str, np.ndarray], other: dict[str, np.ndarray]) -> dict[str, float]:
     """1-Wasserstein distances between the per-frame distributions [m/s, m/s^2, m]."""
     keys = ("joint_speed", "joint_accel", "root_height", "ground_foot_speed", "contact_foot_speed")
-    return {f"w1_{k}": wasserstein_1d(reference[k], other[k]) if other[k].size and reference[k].size else float("nan") for k in keys}
+    return {
+        f"w1_{k}": wasserstein_1d(reference[k], other[k]) if other[k].size and reference[k].size else float("nan")
+        for k in keys
+    }
 
 
 # ---------------------------------------------------------------------- control
@@ -140,7 +145,9 @@ def control_masks(batch: int, frames: int, generator: torch.Generator) -> dict[s
         "trajectory hidden": layout.feature_mask(~ones_traj, ones_joints),
         "trajectory + root hidden": layout.feature_mask(~ones_traj, no_root),
         "lower body hidden": layout.feature_mask(ones_traj, lower),
-        "random (appendix)": layout.feature_mask(traj[:, None].expand(-1, frames), joints[:, None].expand(-1, frames, -1)),
+        "random (appendix)": layout.feature_mask(
+            traj[:, None].expand(-1, frames), joints[:, None].expand(-1, frames, -1)
+        ),
     }
 
 
@@ -185,7 +192,8 @@ def _errors(prior: MotionPrior, out: torch.Tensor, x0: torch.Tensor, mask: torch
 def _denoising_from_control_t(prior: MotionPrior, x0: torch.Tensor, config: QualityConfig, generator: torch.Generator):
     """(x0 on the prior's device, run): x0 noised to t = control_t (the noise drawn first from
     ``generator``), and ``run(control=..., mask=...)`` denoising that latent with
-    ``config.control_steps`` DDIM steps (no arguments: unconditioned)."""
+    ``config.control_steps`` DDIM steps (no arguments: unconditioned).
+    """
     device = prior.device
     n = prior.schedule.index_at(config.control_t)
     noise = torch.randn(x0.shape, generator=generator).to(device)
@@ -200,11 +208,14 @@ def _denoising_from_control_t(prior: MotionPrior, x0: torch.Tensor, config: Qual
 
 
 @torch.no_grad()
-def evaluate_control(prior: MotionPrior, x0: torch.Tensor, floor: torch.Tensor, config: QualityConfig) -> tuple[dict, dict]:
+def evaluate_control(
+    prior: MotionPrior, x0: torch.Tensor, floor: torch.Tensor, config: QualityConfig
+) -> tuple[dict, dict]:
     """Controlled vs unconditioned denoising from t = control_t, per mask (see module doc).
 
     floor: (4,) planted foot-joint heights (``foot_floor``) for the motion statistics.
-    Returns (metrics by mask, denoised controlled features by mask)."""
+    Returns (metrics by mask, denoised controlled features by mask).
+    """
     g = torch.Generator().manual_seed(config.seed + 1)
     x0, run = _denoising_from_control_t(prior, x0, config, g)
     B, T, _ = x0.shape
@@ -220,12 +231,15 @@ def evaluate_control(prior: MotionPrior, x0: torch.Tensor, floor: torch.Tensor, 
 
 
 @torch.no_grad()
-def evaluate_control_noise(prior: MotionPrior, x0: torch.Tensor, config: QualityConfig, augmentation: AugmentationConfig | None = None) -> dict:
+def evaluate_control_noise(
+    prior: MotionPrior, x0: torch.Tensor, config: QualityConfig, augmentation: AugmentationConfig | None = None
+) -> dict:
     """How much the branch trusts its control: everything visible, denoised from t = control_t
     with the clean window as control and with the same window carrying the training's
     condition noise (the appendix's: 0.1 m on the translation ...), against that noisy control
     itself.  Equal errors for clean and noisy control mean the branch treats every control as
-    carrying that noise, so its error on visible dims is the noise it learned to smooth away."""
+    carrying that noise, so its error on visible dims is the noise it learned to smooth away.
+    """
     augmentation = augmentation or AugmentationConfig()
     g = torch.Generator().manual_seed(config.seed + 2)
     x0, run = _denoising_from_control_t(prior, x0, config, g)
@@ -239,7 +253,9 @@ def evaluate_control_noise(prior: MotionPrior, x0: torch.Tensor, config: Quality
 
 
 # ---------------------------------------------------------------------- the report
-def evaluate_prior(prior: MotionPrior, data_clips, heldout_clips, out_dir: str | Path, config: QualityConfig | None = None) -> dict:
+def evaluate_prior(
+    prior: MotionPrior, data_clips, heldout_clips, out_dir: str | Path, config: QualityConfig | None = None
+) -> dict:
     """Run both evaluations, write quality.json and the figures into ``out_dir``; returns the metrics."""
     config = config or QualityConfig()
     out = Path(out_dir)
@@ -294,7 +310,7 @@ def _plot_distributions(data: dict, samples: dict, path: Path) -> None:
               ("contact_foot_speed", "foot speed while labelled in contact [m/s]", (0, 3)),
               ("joint_accel", "joint acceleration [m/s²]", (0, 80)))  # fmt: skip
     fig, axes = plt.subplots(1, 5, figsize=(20, 3.4))
-    for ax, (key, label, limits) in zip(axes, panels):
+    for ax, (key, label, limits) in zip(axes, panels, strict=False):
         for stats, name in ((data, "training data"), (samples, "prior samples")):
             if stats[key].size:
                 ax.hist(stats[key], bins=60, range=limits, density=True, histtype="step", lw=1.5, label=name)
@@ -317,7 +333,7 @@ def _plot_control(metrics: dict, path: Path) -> None:
     fig, axes = plt.subplots(1, 3, figsize=(15, 3.8))
     for ax, (key, label) in zip(axes, (("visible_rmse_normalised", "error on visible dims (normalised RMSE)"),
                                        ("visible_joint_angle_deg", "visible joints: rotation error [deg]"),
-                                       ("hidden_rmse_normalised", "error on hidden dims (normalised RMSE)"))):  # fmt: skip
+                                       ("hidden_rmse_normalised", "error on hidden dims (normalised RMSE)")), strict=False):  # fmt: skip
         for offset, which in ((-0.2, "controlled"), (0.2, "unconditioned")):
             ax.bar(x + offset, [metrics[n][which][key] for n in names], 0.4, label=which)
         ax.set_xticks(x, names, rotation=20, ha="right", fontsize=8)
@@ -339,13 +355,21 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--weights", help="a trained prior's folder (default: the shipped prior)")
     parser.add_argument("--out", required=True)
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
-    parser.add_argument("--data-clips", type=int, default=200, help="procedural clips standing in for the training data")
+    parser.add_argument(
+        "--data-clips", type=int, default=200, help="procedural clips standing in for the training data"
+    )
     parser.add_argument("--heldout-clips", type=int, default=64)
     parser.add_argument("--frames", type=int, default=300)
     parser.add_argument("--num-samples", type=int, default=QualityConfig.num_samples)
-    parser.add_argument("--sample-method", choices=("ddpm", "ddim"), default=QualityConfig.sample_method,
-                        help="how the unconditional samples are drawn (ddpm: every step)")
-    parser.add_argument("--sample-steps", type=int, default=QualityConfig.sample_steps, help="DDIM steps (with --sample-method ddim)")
+    parser.add_argument(
+        "--sample-method",
+        choices=("ddpm", "ddim"),
+        default=QualityConfig.sample_method,
+        help="how the unconditional samples are drawn (ddpm: every step)",
+    )
+    parser.add_argument(
+        "--sample-steps", type=int, default=QualityConfig.sample_steps, help="DDIM steps (with --sample-method ddim)"
+    )
     parser.add_argument("--control-windows", type=int, default=QualityConfig.control_windows)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
@@ -355,15 +379,31 @@ def main(argv: list[str] | None = None) -> int:
     train_cfg = TrainConfig(corpus_clips=args.data_clips, corpus_frames=args.frames)
     if cache is not None and (cache / "train_config.json").is_file():
         saved = TrainConfig.from_dict(json.loads((cache / "train_config.json").read_text()))
-        train_cfg = TrainConfig(corpus_clips=saved.corpus_clips, corpus_frames=saved.corpus_frames, corpus_seed=saved.corpus_seed)
+        train_cfg = TrainConfig(
+            corpus_clips=saved.corpus_clips, corpus_frames=saved.corpus_frames, corpus_seed=saved.corpus_seed
+        )
     data = procedural_corpus(train_cfg, cache)
-    held = procedural_corpus(TrainConfig(corpus_clips=args.heldout_clips, corpus_frames=args.frames, corpus_seed=train_cfg.corpus_seed + 7919))
+    held = procedural_corpus(
+        TrainConfig(
+            corpus_clips=args.heldout_clips, corpus_frames=args.frames, corpus_seed=train_cfg.corpus_seed + 7919
+        )
+    )
     config = QualityConfig(num_samples=args.num_samples, sample_method=args.sample_method, sample_steps=args.sample_steps,
                            control_windows=args.control_windows)  # fmt: skip
     report = evaluate_prior(prior, data, held, args.out, config)
     log.info("samples vs data: %s", report["samples_vs_data"])
     for name, m in report["control"].items():
-        log.info("%-26s visible RMSE controlled %.3f vs unconditioned %.3f", name, m["controlled"]["visible_rmse_normalised"], m["unconditioned"]["visible_rmse_normalised"])
+        log.info(
+            "%-26s visible RMSE controlled %.3f vs unconditioned %.3f",
+            name,
+            m["controlled"]["visible_rmse_normalised"],
+            m["unconditioned"]["visible_rmse_normalised"],
+        )
     for name, m in report["control_noise"].items():
-        log.info("%-26s root %.3f m, joint rotations %.2f deg", name, m["visible_root_position_m"], m["visible_joint_angle_deg"])
+        log.info(
+            "%-26s root %.3f m, joint rotations %.2f deg",
+            name,
+            m["visible_root_position_m"],
+            m["visible_joint_angle_deg"],
+        )
     return 0

@@ -3,6 +3,7 @@
 Deliberately simple (orthographic views of the built-in skeleton's joints drawn with
 OpenCV) so a person can judge sampled motions at a glance without any renderer.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -31,7 +32,7 @@ def draw_skeleton(canvas: np.ndarray, points: np.ndarray, contacts: np.ndarray |
             a, b = tuple(int(v) for v in points[p]), tuple(int(v) for v in points[j])
             cv2.line(canvas, a, b, _bone_color(j), 2, cv2.LINE_AA)
     if contacts is not None:
-        for c, j in zip(contacts, skeleton.CONTACT_JOINTS):
+        for c, j in zip(contacts, skeleton.CONTACT_JOINTS, strict=False):
             if c > 0.5:
                 cv2.circle(canvas, tuple(int(v) for v in points[j]), 4, (0, 0, 220), -1, cv2.LINE_AA)
 
@@ -43,7 +44,9 @@ def side_view(joints: np.ndarray, size: int, centre_x: float, scale: float) -> n
     return np.stack([u, v], -1)
 
 
-def image_strip(joints: np.ndarray, contacts: np.ndarray | None, path: Path, *, frames: int = 8, size: int = 200) -> None:
+def image_strip(
+    joints: np.ndarray, contacts: np.ndarray | None, path: Path, *, frames: int = 8, size: int = 200
+) -> None:
     """A (num motions) x ``frames`` grid of side views at evenly spaced frames.
 
     joints: (N, T, 24, 3) [m]; contacts: (N, T, 4) or None.
@@ -67,7 +70,8 @@ def image_strip(joints: np.ndarray, contacts: np.ndarray | None, path: Path, *, 
 
 def video(joints: np.ndarray, contacts: np.ndarray | None, path: Path, *, fps: float = 30.0, size: int = 320) -> None:
     """mp4 of N motions side by side: top, the side view (z right, y up) over a fixed
-    ground; bottom, the top view (x, z) with the root's trail. joints: (N, T, 24, 3)."""
+    ground; bottom, the top view (x, z) with the root's trail. joints: (N, T, 24, 3).
+    """
     N, T = joints.shape[:2]
     writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, (N * size, 2 * size))
     extent = max(2.0, float(np.abs(joints[..., [0, 2]]).max()) * 1.1)
@@ -84,7 +88,9 @@ def video(joints: np.ndarray, contacts: np.ndarray | None, path: Path, *, fps: f
             cv2.polylines(top, [trail.astype(np.int32)], False, (150, 150, 150), 1, cv2.LINE_AA)
             plan = np.stack([joints[i, t, :, 0], joints[i, t, :, 2]], -1) * top_scale + size / 2
             draw_skeleton(top, plan)
-            cv2.putText(side, f"sample {i}  frame {t}", (4, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+            cv2.putText(
+                side, f"sample {i}  frame {t}", (4, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA
+            )
             panels.append(np.concatenate([side, top], 0))
         writer.write(np.concatenate(panels, 1))
     writer.release()

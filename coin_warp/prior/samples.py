@@ -1,4 +1,5 @@
 """Sample motions from a prior and write them where a person can look at them."""
+
 from __future__ import annotations
 
 import os
@@ -39,7 +40,10 @@ def write_prior_samples(
         joints = joint_positions(motion).cpu().numpy()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    arrays = {k: getattr(motion, k).cpu().numpy().astype(np.float32) for k in ("global_orient", "body_pose", "transl", "contacts")}
+    arrays = {
+        k: getattr(motion, k).cpu().numpy().astype(np.float32)
+        for k in ("global_orient", "body_pose", "transl", "contacts")
+    }
     paths = {"npz": out / "samples.npz", "strip": out / "samples.png"}
     np.savez(paths["npz"], **arrays, betas=np.zeros((num, 10), np.float32), joints=joints, fps=30.0)
     image_strip(joints, arrays["contacts"], paths["strip"])

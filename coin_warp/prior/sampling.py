@@ -5,6 +5,7 @@ then take the schedule's step.  COIN-SDS (``coin_warp.prior.sds``) runs the same
 its soft inpainting between the two halves, calling the denoiser with a step index per window
 and then ``NoiseSchedule.ddim_step``.
 """
+
 from __future__ import annotations
 
 import torch
@@ -95,7 +96,15 @@ def sample(
         for n, n_prev in tqdm(pairs, desc=f"{method} sampling", unit="step", disable=not progress, leave=False):
             noise = draw() if eta > 0 and n_prev >= 0 else None
             x, _ = ddim_control_step(
-                denoiser, schedule, x, n, n_prev, control=control, mask=mask, eta=eta if noise is not None else 0.0, noise=noise
+                denoiser,
+                schedule,
+                x,
+                n,
+                n_prev,
+                control=control,
+                mask=mask,
+                eta=eta if noise is not None else 0.0,
+                noise=noise,
             )
     finally:
         denoiser.train(was_training)

@@ -8,6 +8,7 @@ Timesteps are integer indices n = 0 .. N-1 (N = ``num_steps``); the paper's cont
 t in (0, 1] is n = round(t N) - 1 (``index_at``).  Index -1 stands for "clean data"
 (alpha_bar = 1), the target of the last step.
 """
+
 from __future__ import annotations
 
 import math
@@ -48,7 +49,8 @@ class NoiseSchedule:
     # ------------------------------------------------------------------ lookup
     def alpha_bar_at(self, n: torch.Tensor | int, like: torch.Tensor) -> torch.Tensor:
         """alpha_bar at indices ``n`` ((B,) or scalar; -1 gives 1.0), shaped to broadcast
-        against ``like`` (B, ...) and in its dtype and device."""
+        against ``like`` (B, ...) and in its dtype and device.
+        """
         n = torch.as_tensor(n, dtype=torch.int64, device=like.device)
         # (Checked on the CPU only: on an accelerator the check would stall the stream.)
         if n.device.type == "cpu" and (bool((n < -1).any()) or bool((n >= self.num_steps).any())):
@@ -82,7 +84,7 @@ class NoiseSchedule:
             raise InputError(f"num_steps: expected at least 1, got {num_steps}")
         num_steps = min(num_steps, start + 1)
         points = torch.linspace(start, -1, num_steps + 1, dtype=torch.float64).round().long().tolist()
-        return list(zip(points[:-1], points[1:]))
+        return list(zip(points[:-1], points[1:], strict=False))
 
     # ------------------------------------------------------------------ forward process
     def q_sample(self, x0: torch.Tensor, n: torch.Tensor | int, noise: torch.Tensor) -> torch.Tensor:

@@ -19,6 +19,7 @@ Times: the paper's continuous t in (0, 1] maps to the schedule's step index n = 
 (``NoiseSchedule.index_at``); the soft-inpainting weight reads the normalised time
 t' = (n + 1) / N of each step. Each window draws its own t.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -26,11 +27,11 @@ from dataclasses import dataclass, field
 import torch
 
 from coin_warp.cuda_graphs import GraphedFunction
-from coin_warp.prior.sds_evidence import check_evidence
 from coin_warp.motion.canonical import CanonicalFrame
 from coin_warp.motion.layout import FEATURE_DIM
 from coin_warp.motion.representation import MotionParams
 from coin_warp.prior.model import MotionPrior
+from coin_warp.prior.sds_evidence import check_evidence
 from coin_warp.validate import InputError, check_finite, check_shape
 
 # omega(t) of the loss weight omega(t) sqrt(a_t) / sqrt(1 - a_t):
@@ -44,7 +45,8 @@ WEIGHTINGS = ("1-alpha_bar", "constant")
 
 def observation_weight(t: torch.Tensor) -> torch.Tensor:
     """w(t) = max(0, (t - 0.5) / 0.5): the observations' share of x0, falling from 1 at t = 1
-    to 0 at t = 0.5 and below (Sec. 3.2, Soft Inpainting). t: normalised times in [0, 1]."""
+    to 0 at t = 0.5 and below (Sec. 3.2, Soft Inpainting). t: normalised times in [0, 1].
+    """
     return ((t - 0.5) / 0.5).clamp_min(0.0)
 
 
@@ -55,7 +57,8 @@ def soft_mask(confidence: torch.Tensor, mask: torch.Tensor, t: torch.Tensor) -> 
 
 def soft_inpaint(known: torch.Tensor, unknown: torch.Tensor, soft: torch.Tensor) -> torch.Tensor:
     """x0 = M~ * known + (1 - M~) * unknown (Alg. 1): the observed motion where M~ = 1, the
-    denoiser's prediction where M~ = 0, blended in between."""
+    denoiser's prediction where M~ = 0, blended in between.
+    """
     return soft * known + (1 - soft) * unknown
 
 
@@ -124,7 +127,9 @@ class CoinSDS:
     def __post_init__(self) -> None:
         schedule = self.prior.schedule
         if self.use_control and not self.prior.has_control:
-            raise InputError("prior: COIN-SDS with use_control=True needs a prior with a control branch; this one has none")
+            raise InputError(
+                "prior: COIN-SDS with use_control=True needs a prior with a control branch; this one has none"
+            )
         if not 0.0 < self.t_min <= self.t_max <= 1.0:
             raise InputError(f"t_min, t_max: expected 0 < t_min <= t_max <= 1, got {self.t_min}, {self.t_max}")
         if self.ddim_steps < 1:
@@ -173,7 +178,9 @@ class CoinSDS:
             check_shape("control", control, shape)
         t, steps = self.sample_times(shape[0], generator)
         noise = torch.randn(shape, generator=generator, dtype=torch.float32).to(features.device)
-        pseudo_gt = self.pseudo_ground_truth(features, confidence, mask, steps, noise, control=control).to(features.dtype)
+        pseudo_gt = self.pseudo_ground_truth(features, confidence, mask, steps, noise, control=control).to(
+            features.dtype
+        )
         alpha_bar = self.prior.schedule.alpha_bar_at(steps, features).reshape(-1)
         weight = sds_weight(alpha_bar, self.weighting, self.max_weight)
         residual = weight.reshape(-1, 1, 1) * (features - pseudo_gt).square()
@@ -209,7 +216,12 @@ class CoinSDS:
         features, frame = self.prior.encode_world(motion, detach_frame=True)
         fixed = None if control is None else self.prior.encode_world(control, frame=frame)[0]
         result = self(
-            features, confidence, mask, generator=generator, check_values=check_values, slot_weight=slot_weight,
+            features,
+            confidence,
+            mask,
+            generator=generator,
+            check_values=check_values,
+            slot_weight=slot_weight,
             control=fixed,
         )
         result.frame = frame
@@ -275,7 +287,7 @@ class CoinSDS:
         """Alg. 1's loop on device tensors only (no host syncs: CUDA graphs replay it)."""
         denoiser, schedule = self.prior.denoiser, self.prior.schedule
         x = schedule.q_sample(h, n_table[0], noise)
-        for n, n_prev in zip(n_table, prev_table):
+        for n, n_prev in zip(n_table, prev_table, strict=False):
             # Inputs were checked once in __call__; the denoiser's own NaN scans would sync every call.
             if self.use_control:
                 unknown = denoiser(x, n, control, mask, check_finite=False)  # c = H unless a fixed control is given
@@ -296,7 +308,9 @@ class CoinSDS:
 
     def _check_features(self, features: torch.Tensor, check_values: bool) -> tuple[int, int, int]:
         if not isinstance(features, torch.Tensor) or not features.is_floating_point():
-            raise InputError(f"features: expected a floating-point torch.Tensor (B, T, {FEATURE_DIM}), got {features!r:.80}")
+            raise InputError(
+                f"features: expected a floating-point torch.Tensor (B, T, {FEATURE_DIM}), got {features!r:.80}"
+            )
         check_shape("features", features, (None, None, FEATURE_DIM))
         if features.shape[1] != self.prior.window:
             # The denoiser was trained on windows of exactly this length; shorter ones are

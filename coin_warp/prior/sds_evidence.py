@@ -5,6 +5,7 @@ placed?) and per joint (how sure is the detector of this joint?). ``coin_warp.mo
 is the one translator between the two; this module adds the paper's thresholding and the
 checks COIN-SDS needs (S in [0, 1], M binary, both broadcastable to H).
 """
+
 from __future__ import annotations
 
 import torch
@@ -28,6 +29,7 @@ def evidence_from_confidences(
         joints_conf: (..., T, 24) confidence in [0, 1] of each joint's rotation (joint 0: the
             root orientation); contact labels follow their foot joints.
         threshold: a dim is visible (M = 1) where its confidence is >= threshold and > 0.
+
     Returns:
         S: (..., T, F) float32 confidences; M: (..., T, F) float32 in {0, 1}.
     """

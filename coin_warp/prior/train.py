@@ -10,15 +10,16 @@ Everything lands in one folder: prior.safetensors + prior.json (the model, loada
 ``load_prior``), train_config.json, train_log.json, loss_curves.png, and
 train_state.safetensors/.json for ``resume``.
 """
+
 from __future__ import annotations
 
 import json
 import logging
 import time
+from collections.abc import Iterable
 from contextlib import nullcontext
 from pathlib import Path
 from types import SimpleNamespace
-from typing import Iterable
 
 import numpy as np
 import torch
@@ -52,7 +53,8 @@ _VAL_WINDOWS = 256
 # ---------------------------------------------------------------------- data
 def procedural_corpus(config: TrainConfig, cache_dir: Path | None = None) -> list[MotionClipLike]:
     """The synthetic world's motion corpus (coin_warp.data.synth.motions), cached in
-    ``cache_dir`` so a resumed or repeated run does not regenerate it."""
+    ``cache_dir`` so a resumed or repeated run does not regenerate it.
+    """
     key = f"{config.corpus_clips}-{config.corpus_frames}-{config.corpus_seed}"
     cache = None if cache_dir is None else cache_dir / CORPUS_CACHE
     if cache is not None and cache.is_file():
@@ -64,7 +66,12 @@ def procedural_corpus(config: TrainConfig, cache_dir: Path | None = None) -> lis
 
     start = time.perf_counter()
     clips = motion_corpus(config.corpus_clips, config.corpus_frames, config.corpus_seed)
-    log.info("procedural corpus: %d clips x %d frames in %.1f s", len(clips), config.corpus_frames, time.perf_counter() - start)
+    log.info(
+        "procedural corpus: %d clips x %d frames in %.1f s",
+        len(clips),
+        config.corpus_frames,
+        time.perf_counter() - start,
+    )
     if cache is not None:
         save_file(_clips_to_tensors(clips), str(cache), metadata={"key": key})
     return clips
@@ -72,7 +79,8 @@ def procedural_corpus(config: TrainConfig, cache_dir: Path | None = None) -> lis
 
 def amass_corpus(folder: str | Path, *, progress: bool = True) -> list[MotionClipLike]:
     """Every AMASS sequence under ``folder`` (recursively) as a 30 fps MotionClip, by the data
-    area's loader (coin_warp.data.amass: Z-up to Y-up, feet on the ground, contacts)."""
+    area's loader (coin_warp.data.amass: Z-up to Y-up, feet on the ground, contacts).
+    """
     from coin_warp.body import load_body_model
     from coin_warp.data.amass import load_amass_motion
 
@@ -90,7 +98,9 @@ def amass_corpus(folder: str | Path, *, progress: bool = True) -> list[MotionCli
 
 
 def _clips_to_tensors(clips) -> dict[str, torch.Tensor]:
-    cat = lambda name: torch.as_tensor(np.ascontiguousarray(np.concatenate([np.asarray(getattr(c, name), np.float32) for c in clips])))  # noqa: E731
+    cat = lambda name: torch.as_tensor(
+        np.ascontiguousarray(np.concatenate([np.asarray(getattr(c, name), np.float32) for c in clips]))
+    )  # noqa: E731
     return {
         "global_orient": cat("global_orient"), "body_pose": cat("body_pose"), "transl": cat("transl"),
         "contacts": cat("contacts"), "lengths": torch.tensor([len(c.transl) for c in clips]),
@@ -101,7 +111,7 @@ def _clips_to_tensors(clips) -> dict[str, torch.Tensor]:
 def _clips_from_tensors(t: dict[str, torch.Tensor]) -> list[SimpleNamespace]:
     ends = np.cumsum(t["lengths"].numpy())
     out = []
-    for end, length, fps in zip(ends, t["lengths"].numpy(), t["fps"].numpy()):
+    for end, length, fps in zip(ends, t["lengths"].numpy(), t["fps"].numpy(), strict=False):
         part = slice(int(end - length), int(end))
         arrays = {k: t[k][part].numpy() for k in ("global_orient", "body_pose", "transl", "contacts")}
         out.append(SimpleNamespace(**arrays, fps=float(fps)))
@@ -122,7 +132,9 @@ def fit_normalizer(bank: FrameBank, config: TrainConfig) -> FeatureNormalizer:
     stride = max(1, bank.length // 4)
     starts = bank.strided_starts(stride)
     if len(starts) > 20000:  # statistics of a subset are as good and much cheaper
-        starts = starts[torch.randperm(len(starts), generator=torch.Generator().manual_seed(config.seed))[:20000].to(starts.device)]
+        starts = starts[
+            torch.randperm(len(starts), generator=torch.Generator().manual_seed(config.seed))[:20000].to(starts.device)
+        ]
     fitted = FeatureNormalizer.fit(bank.windows(starts), min_std=config.min_std)
     if config.max_transl_std is None:
         return fitted
@@ -135,14 +147,17 @@ def fit_normalizer(bank: FrameBank, config: TrainConfig) -> FeatureNormalizer:
 def loss_weights(config: TrainConfig) -> torch.Tensor:
     """(F,) per-dim loss weights, mean 1: the root's translation and orientation move every
     joint, so they weigh ``root_weight`` times a body joint's dims, and the translation
-    ``trajectory_weight`` times more again."""
+    ``trajectory_weight`` times more again.
+    """
     weights = torch.ones(layout.FEATURE_DIM)
     weights[: layout.ROOT_ORIENT.stop] = config.root_weight
     weights[layout.TRANSL] *= config.trajectory_weight
     return weights / weights.mean()
 
 
-def diffusion_loss(pred: torch.Tensor, target: torch.Tensor, weights: torch.Tensor, velocity_weight: float) -> torch.Tensor:
+def diffusion_loss(
+    pred: torch.Tensor, target: torch.Tensor, weights: torch.Tensor, velocity_weight: float
+) -> torch.Tensor:
     """Weighted MSE on x0, plus ``velocity_weight`` x the same on frame-to-frame differences.
 
     pred, target: (B, T, F) normalised features; weights: (F,) per-dim weights.
@@ -314,7 +329,14 @@ def _run_phase(
     bar.close()
     elapsed = time.perf_counter() - start
     history.append({"phase": phase, "step": step, "val_loss": validate(), "phase_seconds": round(elapsed, 2)})
-    log.info("%s phase: %d steps in %.1f s (%.1f steps/s), val loss %.4f", phase, step, elapsed, step / max(elapsed, 1e-9), history[-1]["val_loss"])
+    log.info(
+        "%s phase: %d steps in %.1f s (%.1f steps/s), val loss %.4f",
+        phase,
+        step,
+        elapsed,
+        step / max(elapsed, 1e-9),
+        history[-1]["val_loss"],
+    )
     if ema is not None:
         ema.copy_to_module()  # the averaged weights are the phase's result
     checkpoint(phase_done=True)
@@ -358,7 +380,13 @@ def train_prior(
     bank = FrameBank(train_clips, config.window, device=device)
     val_bank = FrameBank(val_clips, config.window, device=device) if val_clips else None
     data_seconds = time.perf_counter() - data_start
-    log.info("data: %d training clips (%d frames), %d validation clips, %.1f s", bank.num_clips, bank.num_frames, len(val_clips), data_seconds)
+    log.info(
+        "data: %d training clips (%d frames), %d validation clips, %.1f s",
+        bank.num_clips,
+        bank.num_frames,
+        len(val_clips),
+        data_seconds,
+    )
 
     schedule = NoiseSchedule(config.diffusion_steps, config.schedule_kind)
     if state is not None:
@@ -367,7 +395,7 @@ def train_prior(
         meta = state[0]
         history = meta.get("log", [])
         prior = load_prior(out, device=device)
-        todo = PHASES[PHASES.index(meta["phase"]):]
+        todo = PHASES[PHASES.index(meta["phase"]) :]
     elif config.init_from is not None:
         history, todo = [], PHASES
         torch.manual_seed(config.seed)
@@ -379,7 +407,9 @@ def train_prior(
         backbone = MotionDenoiser(config.denoiser).to(device)
         prior = MotionPrior(ControlledDenoiser(backbone), normalizer, schedule, window=config.window)
 
-    prior.info.update(preset=config.preset, device=str(device), training_clips=bank.num_clips, training_frames=bank.num_frames)
+    prior.info.update(
+        preset=config.preset, device=str(device), training_clips=bank.num_clips, training_frames=bank.num_frames
+    )
     for name in todo:
         if name == "control" and prior.denoiser.control is None:
             prior.denoiser.control = ControlBranch(prior.denoiser.backbone, config.copied_blocks).to(device)
@@ -403,12 +433,15 @@ def train_prior(
 def initial_prior(config: TrainConfig, device: torch.device) -> MotionPrior:
     """The trained prior ``config.init_from`` names, checked to be the model ``config``
     describes; its normaliser comes with it (the network was trained against it: this
-    config's ``max_transl_std`` and ``min_std`` do not refit it)."""
+    config's ``max_transl_std`` and ``min_std`` do not refit it).
+    """
     from coin_warp.prior.model import DEFAULT_WEIGHTS_DIR
 
     source = DEFAULT_WEIGHTS_DIR if config.init_from == "shipped" else Path(config.init_from)
     if not source.is_dir():
-        raise InputError(f"init_from: expected 'shipped' or a trained prior's folder, got {config.init_from!r} (no such folder)")
+        raise InputError(
+            f"init_from: expected 'shipped' or a trained prior's folder, got {config.init_from!r} (no such folder)"
+        )
     prior = load_prior(source, device=device)
     ours = {"denoiser": config.denoiser.to_dict(), "window": config.window, "diffusion_steps": config.diffusion_steps,
             "schedule_kind": config.schedule_kind}  # fmt: skip
@@ -418,7 +451,9 @@ def initial_prior(config: TrainConfig, device: torch.device) -> MotionPrior:
     if prior.has_control and prior.denoiser.control.copied_blocks != config.copied_blocks:
         changed.append("copied_blocks")
     if changed:
-        raise InputError(f"init_from: the prior in {source} has a different {', '.join(changed)} than this configuration")
+        raise InputError(
+            f"init_from: the prior in {source} has a different {', '.join(changed)} than this configuration"
+        )
     earlier = {k: v for k, v in prior.info.items() if k != "continued_from"}
     prior.info = {"continued_from": [*prior.info.get("continued_from", []), earlier]}
     log.info("initialised from the trained prior in %s", source)
@@ -430,7 +465,9 @@ def _check_same_model(saved: TrainConfig, new: TrainConfig) -> None:
     fixed = ("denoiser", "copied_blocks", "diffusion_steps", "schedule_kind", "window", "min_std", "max_transl_std")
     changed = [k for k in fixed if getattr(saved, k) != getattr(new, k)]
     if changed:
-        raise InputError(f"resume: the saved run has different {', '.join(changed)}; use the same configuration or a new --out")
+        raise InputError(
+            f"resume: the saved run has different {', '.join(changed)}; use the same configuration or a new --out"
+        )
 
 
 def _last_step(history: list[dict], phase: str) -> int:
@@ -445,13 +482,13 @@ def plot_loss_curves(history: list[dict], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
-    for ax, phase in zip(axes, PHASES):
+    for ax, phase in zip(axes, PHASES, strict=False):
         train = [(e["step"], e["loss"]) for e in history if e["phase"] == phase and "loss" in e]
         val = [(e["step"], e["val_loss"]) for e in history if e["phase"] == phase and "val_loss" in e]
         if train:
-            ax.plot(*zip(*train), lw=0.8, label="train")
+            ax.plot(*zip(*train, strict=False), lw=0.8, label="train")
         if val:
-            ax.plot(*zip(*val), "o-", ms=3, label="validation")
+            ax.plot(*zip(*val, strict=False), "o-", ms=3, label="validation")
         ax.set_yscale("log")
         ax.set_xlabel("step")
         ax.set_title(f"{phase} phase: x0 loss")

@@ -1,4 +1,5 @@
 """Training configuration of the prior, and its presets (tiny for tests, cpu, gpu)."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -92,7 +93,7 @@ class TrainConfig:
         return asdict(self)
 
     @classmethod
-    def from_dict(cls, values: dict) -> "TrainConfig":
+    def from_dict(cls, values: dict) -> TrainConfig:
         values = dict(values)
         values["denoiser"] = DenoiserConfig(**values.get("denoiser", {}))
         values["augmentation"] = AugmentationConfig(**values.get("augmentation", {}))

@@ -1,5 +1,7 @@
 """Resumable training state: trained weights, their moving average and the optimiser, as
-safetensors (tensors) plus JSON (everything else) -- no pickles."""
+safetensors (tensors) plus JSON (everything else) -- no pickles.
+"""
+
 from __future__ import annotations
 
 import json
@@ -27,7 +29,7 @@ class ExponentialMovingAverage:
 
     @torch.no_grad()
     def copy_to_module(self) -> None:
-        for p, s in zip(self.params, self.shadow):
+        for p, s in zip(self.params, self.shadow, strict=False):
             p.copy_(s)
 
     def swapped(self):
@@ -41,17 +43,17 @@ class ExponentialMovingAverage:
 
             def __exit__(self, *exc):
                 with torch.no_grad():
-                    for p, s in zip(ema.params, self.saved):
+                    for p, s in zip(ema.params, self.saved, strict=False):
                         p.copy_(s)
 
         return _Swap()
 
     def tensors(self) -> dict[str, torch.Tensor]:
-        return {n: s for n, s in zip(self.names, self.shadow)}
+        return {n: s for n, s in zip(self.names, self.shadow, strict=False)}
 
     def load_tensors(self, tensors: dict[str, torch.Tensor]) -> None:
         with torch.no_grad():
-            for n, s in zip(self.names, self.shadow):
+            for n, s in zip(self.names, self.shadow, strict=False):
                 s.copy_(tensors[n])
 
 
@@ -67,7 +69,8 @@ def save_train_state(
     rng: torch.Tensor | None = None,
 ) -> None:
     """Write the state of the phase in progress (module: the part being trained; rng: the
-    batch generator's state)."""
+    batch generator's state).
+    """
     tensors: dict[str, torch.Tensor] = {} if rng is None else {"train.rng": rng}
     meta = {"phase": phase, "step": step, **extra}
     if module is not None:
@@ -105,9 +108,9 @@ def restore(
     ema: ExponentialMovingAverage | None,
 ) -> None:
     """Load a saved phase state into freshly built module, optimiser and EMA."""
-    module.load_state_dict({k[len("train."):]: v for k, v in tensors.items() if k.startswith("train.")})
+    module.load_state_dict({k[len("train.") :]: v for k, v in tensors.items() if k.startswith("train.")})
     if ema is not None:
-        ema.load_tensors({k[len("ema."):]: v for k, v in tensors.items() if k.startswith("ema.")})
+        ema.load_tensors({k[len("ema.") :]: v for k, v in tensors.items() if k.startswith("ema.")})
     if "param_groups" in meta:
         state: dict[int, dict] = {}
         for key, value in tensors.items():

@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 import torch
 
-from coin_warp.body import BodyModel, BodyModelData, safe_pickle, skeleton
+from coin_warp.body import BodyModel, BodyModelData, skeleton
 from coin_warp.body import cli as body_cli
 from coin_warp.body.files import (
     ROOT_PARENT_UINT32,

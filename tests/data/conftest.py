@@ -1,4 +1,5 @@
 """Fixtures of the data tests: a joints-only stand-in body, so these tests need no body file."""
+
 from __future__ import annotations
 
 import pytest

@@ -1,4 +1,5 @@
 """Builders shared by the data tests: a joints-only stand-in body and valid observation fields."""
+
 from __future__ import annotations
 
 import argparse
@@ -45,9 +46,10 @@ def joints_only_body_data(name: str = "joints-only test body", padding: int = 0)
 
 def tiny_observation_fields(T: int = 6, K: int = 17, P: int = 50, seed: int = 0) -> dict:
     """A dict of valid Observations fields with random content (coco17 keypoints, a scene)."""
+    import torch
+
     from coin_warp.data.observations import visibility_to_csr
     from coin_warp.geometry.rotations import axis_angle_to_matrix
-    import torch
 
     rng = np.random.default_rng(seed)
     R = axis_angle_to_matrix(torch.as_tensor(rng.normal(scale=0.3, size=(T, 3)))).numpy()
@@ -96,7 +98,11 @@ def write_amass_file(path, clip, body, fps_key="mocap_framerate"):
 
     T = clip.num_frames
     t = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32)  # noqa: E731
-    pelvis_rest = body.joints(t(clip.betas[None]), t(np.zeros((1, 3))), t(np.zeros((1, 69))), backend="torch")[0, 0].double().numpy()
+    pelvis_rest = (
+        body.joints(t(clip.betas[None]), t(np.zeros((1, 3))), t(np.zeros((1, 69))), backend="torch")[0, 0]
+        .double()
+        .numpy()
+    )
     R_go = axis_angle_to_matrix(torch.as_tensor(clip.global_orient, dtype=torch.float64)).numpy()
     go_z = matrix_to_axis_angle(torch.from_numpy(Z_UP_TO_Y_UP.T @ R_go)).numpy()
     trans_z = (clip.transl.astype(np.float64) + pelvis_rest) @ Z_UP_TO_Y_UP - pelvis_rest

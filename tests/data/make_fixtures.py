@@ -3,6 +3,7 @@
 Each is a small file of one kind of damage or nonsense seen in practice; ``CASES`` says which
 reader reads it and what its InputError must say. test_data_fuzz.py reads every one.
 """
+
 from __future__ import annotations
 
 import json
@@ -86,7 +87,9 @@ def write_all() -> None:
         "bundle_betas_1e6.npz": lambda f: f["smpl_betas"].__setitem__((0, 0), 1e6),
         "bundle_camera_centre.npz": lambda f: f["smpl_transl"].__setitem__((1, 2), 0.0),
         "bundle_zero_confidences.npz": lambda f: f["keypoints_2d_conf"].fill(0.0),
-        "bundle_int32_wrap.npz": lambda f: f.update(scene_visibility_indices=f["scene_visibility_indices"].astype(np.int64) + 2**32),
+        "bundle_int32_wrap.npz": lambda f: f.update(
+            scene_visibility_indices=f["scene_visibility_indices"].astype(np.int64) + 2**32
+        ),
     }.items():
         fields = _bundle_fields()
         change(fields)
@@ -97,7 +100,9 @@ def write_all() -> None:
     det = lambda i: {"image_id": i, "category_id": 1, "keypoints": [1.0, 2.0, 0.9] * 17, "score": 0.9}  # noqa: E731
     (FIXTURES / "keypoints_stray_id.json").write_text(json.dumps([det(0), det(1), det(2), det(3_000_000)]))
     (FIXTURES / "keypoints_not_dicts.json").write_text(json.dumps([1, 2, 3]))
-    (FIXTURES / "keypoints_mmpose_bad.json").write_text(json.dumps({"instance_info": [{"frame_id": 0, "instances": [{"keypoints": [[1, 2]]}]}]}))
+    (FIXTURES / "keypoints_mmpose_bad.json").write_text(
+        json.dumps({"instance_info": [{"frame_id": 0, "instances": [{"keypoints": [[1, 2]]}]}]})
+    )
     (FIXTURES / "wham_not_dicts.pkl").write_bytes(pickle.dumps({0: [1, 2, 3]}))
     laughs: list = [0.0] * 10
     for _ in range(9):
@@ -105,12 +110,18 @@ def write_all() -> None:
     (FIXTURES / "wham_billion_laughs.pkl").write_bytes(pickle.dumps({0: {"pose": laughs}}, protocol=4))
     (FIXTURES / "wham_code.pkl").write_bytes(pickle.dumps({0: _System()}))
     R = np.tile(np.eye(3), (2, 24, 1, 1)) * 1.2
-    hybrik = {"pred_thetas": R.reshape(2, 216), "pred_betas": np.zeros((2, 10)), "pred_cam_root": np.tile([0, 0, 4.0], (2, 1))}
+    hybrik = {
+        "pred_thetas": R.reshape(2, 216),
+        "pred_betas": np.zeros((2, 10)),
+        "pred_cam_root": np.tile([0, 0, 4.0], (2, 1)),
+    }
     (FIXTURES / "hybrik_scaled.pk").write_bytes(pickle.dumps(hybrik))
     w2c = np.tile(np.eye(4), (3, 1, 1))
     w2c[1, 2, 2] = -1.0
     np.savez(FIXTURES / "slahmr_reflected.npz", w2c=w2c, height=480, width=640, focal=500.0)
-    header = "ply\nformat ascii 1.0\nelement vertex 20\nproperty float x\nproperty float y\nproperty float z\nend_header\n"
+    header = (
+        "ply\nformat ascii 1.0\nelement vertex 20\nproperty float x\nproperty float y\nproperty float z\nend_header\n"
+    )
     (FIXTURES / "map_truncated.ply").write_text(header + "0.1 0.2 0.3\n")
     np.savez(FIXTURES / "observed_out_of_range.npz", frame_ids=np.array([0, 1]), point_ids=np.array([0, 60]))
 

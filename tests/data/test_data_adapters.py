@@ -1,4 +1,5 @@
 """Every adapter on files written in its tool's format inside the test, and the assembled bundle."""
+
 from __future__ import annotations
 
 import json
@@ -10,7 +11,6 @@ import numpy as np
 import pytest
 import torch
 import trimesh
-
 from data_fixtures import run_command
 
 from coin_warp.data import adapters
@@ -31,7 +31,9 @@ def _poses(n=5, seed=0):
 def test_tum(tmp_path):
     M = _poses()
     q = matrix_to_quaternion(M[:, :3, :3])
-    lines = ["# DPVO-style trajectory"] + [f"{i} {' '.join(map(str, M[i, :3, 3]))} {' '.join(map(str, q[i]))}" for i in range(5)]
+    lines = ["# DPVO-style trajectory"] + [
+        f"{i} {' '.join(map(str, M[i, :3, 3]))} {' '.join(map(str, q[i]))}" for i in range(5)
+    ]
     (tmp_path / "traj.txt").write_text("\n".join(lines) + "\n")
     poses = adapters.read_tum(tmp_path / "traj.txt")
     np.testing.assert_allclose(poses.cam_to_world, M, atol=1e-9)
@@ -140,7 +142,15 @@ def test_coco_dataset_dict_with_visibility_flags(tmp_path):
 
 def test_mmpose_predictions(tmp_path):
     xy = np.random.default_rng(1).uniform(0, 200, (17, 2))
-    frames = [{"frame_id": f, "instances": [{"keypoints": xy.tolist(), "keypoint_scores": [0.8] * 17, "bbox": [[5, 6, 70, 80]], "bbox_score": 0.9}]} for f in (1, 2)]
+    frames = [
+        {
+            "frame_id": f,
+            "instances": [
+                {"keypoints": xy.tolist(), "keypoint_scores": [0.8] * 17, "bbox": [[5, 6, 70, 80]], "bbox_score": 0.9}
+            ],
+        }
+        for f in (1, 2)
+    ]
     (tmp_path / "mm.json").write_text(json.dumps({"meta_info": {}, "instance_info": frames}))
     track = adapters.read_coco_keypoints(tmp_path / "mm.json")
     assert track.detected.all() and track.keypoints.shape == (2, 17, 2)
@@ -179,7 +189,14 @@ class _JoblibLikePickler(pickle._Pickler):
     def save(self, obj, save_persistent_id=True):
         if isinstance(obj, np.ndarray) and not obj.dtype.hasobject:
             wrapper = sys.modules["joblib.numpy_pickle"].NumpyArrayWrapper()
-            wrapper.__dict__.update(subclass=np.ndarray, shape=obj.shape, order="C", dtype=obj.dtype, allow_mmap=True, numpy_array_alignment_bytes=16)
+            wrapper.__dict__.update(
+                subclass=np.ndarray,
+                shape=obj.shape,
+                order="C",
+                dtype=obj.dtype,
+                allow_mmap=True,
+                numpy_array_alignment_bytes=16,
+            )
             super().save(wrapper)
             self.framer.commit_frame(force=True)
             pos = self._joblib_file.tell() + 1
@@ -246,7 +263,9 @@ def test_import_from_tool_files_reproduces_the_bundle(tmp_path, joint_body, monk
     T = obs.num_frames
     pose = np.concatenate([obs.smpl_global_orient, obs.smpl_body_pose.reshape(T, 69)], 1)
     with open(tmp_path / "wham_output.pkl", "wb") as f:
-        pickle.dump({0: {"pose": pose, "trans": obs.smpl_transl, "betas": obs.smpl_betas, "frame_ids": np.arange(T)}}, f)
+        pickle.dump(
+            {0: {"pose": pose, "trans": obs.smpl_transl, "betas": obs.smpl_betas, "frame_ids": np.arange(T)}}, f
+        )
     dets = [_coco_person(t + 1, obs.keypoints_2d[t], 0.9, conf=0.9) for t in range(T)]
     (tmp_path / "vitpose.json").write_text(json.dumps(dets))
     # the tool's trajectory lives in some other frame and scale: transform it and its point cloud alike

@@ -1,4 +1,5 @@
 """The AMASS loader on a file written in AMASS's layout (SMPL-H poses, Z-up, 60 fps)."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -18,7 +19,9 @@ def test_amass_round_trip(tmp_path, joint_body):
     np.testing.assert_allclose(loaded.joints, clip.joints[::2], atol=2e-4)  # Y-up again, at 30 fps
     np.testing.assert_allclose(loaded.body_pose[:, 21:], 0.0)  # SMPL's hand joints at rest
     assert loaded.contacts.any()
-    cropped = load_amass_motion(tmp_path / "walk_poses.npz", body=joint_body, start_frame=5, max_frames=10, betas="zero")
+    cropped = load_amass_motion(
+        tmp_path / "walk_poses.npz", body=joint_body, start_frame=5, max_frames=10, betas="zero"
+    )
     assert cropped.num_frames == 10 and (cropped.betas == 0).all()
 
 

@@ -1,4 +1,5 @@
 """The benchmark sets: coverage of the full set, the tiny set written with its manifest."""
+
 from __future__ import annotations
 
 import collections

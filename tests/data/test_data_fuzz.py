@@ -3,6 +3,7 @@
 The property, for every reader: it returns finite values or raises InputError naming the
 file or a field; never another exception. Examples are bounded (the suite stays fast).
 """
+
 from __future__ import annotations
 
 import io
@@ -132,7 +133,10 @@ def test_tum_files(lines, tail):
         path.write_bytes("\n".join(lines).encode() + tail)
         poses = _check(lambda: adapters.read_tum(path), names=[str(path)])
         if poses is not None:
-            _check(lambda: adapters.trajectory.poses_for_frames(poses, 5, fps=30.0, time_unit="seconds"), names=["trajectory"])
+            _check(
+                lambda: adapters.trajectory.poses_for_frames(poses, 5, fps=30.0, time_unit="seconds"),
+                names=["trajectory"],
+            )
 
 
 json_values = st.recursive(
@@ -193,7 +197,11 @@ def test_ply_files(count, body, encoding):
 
 
 @FUZZ
-@given(st.dictionaries(st.sampled_from(["indptr", "indices", "frame_ids", "point_ids", "visibility", "frames"]), arrays, max_size=3))
+@given(
+    st.dictionaries(
+        st.sampled_from(["indptr", "indices", "frame_ids", "point_ids", "visibility", "frames"]), arrays, max_size=3
+    )
+)
 def test_observed_points_files(content):
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "observed.npz"

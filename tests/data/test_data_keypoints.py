@@ -1,10 +1,10 @@
 """Keypoint formats: COCO-17 from SMPL joints and face vertices."""
+
 from __future__ import annotations
 
 import numpy as np
 import pytest
 import torch
-
 from data_fixtures import joints_only_body_data
 
 from coin_warp.body import BodyModel, skeleton

@@ -1,4 +1,5 @@
 """The procedural motion generator: planted feet, honest contact labels, feet on the ground."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -14,7 +15,10 @@ T = 90
 
 @pytest.fixture(scope="module")
 def clips(joint_body):
-    return {kind: [generate_motion(kind, T, np.random.default_rng(seed), body=joint_body) for seed in (0, 1)] for kind in MOTION_KINDS}
+    return {
+        kind: [generate_motion(kind, T, np.random.default_rng(seed), body=joint_body) for seed in (0, 1)]
+        for kind in MOTION_KINDS
+    }
 
 
 def _feet(clip: MotionClip) -> np.ndarray:
@@ -24,7 +28,13 @@ def _feet(clip: MotionClip) -> np.ndarray:
 def test_clip_fields(clips):
     for kind, (clip, _) in clips.items():
         assert clip.kind == kind and clip.fps == 30.0 and clip.num_frames == T
-        shapes = {"global_orient": (T, 3), "body_pose": (T, 23, 3), "transl": (T, 3), "betas": (10,), "contacts": (T, 4)}
+        shapes = {
+            "global_orient": (T, 3),
+            "body_pose": (T, 23, 3),
+            "transl": (T, 3),
+            "betas": (10,),
+            "contacts": (T, 4),
+        }
         for name, shape in shapes.items():
             value = getattr(clip, name)
             assert value.shape == shape and value.dtype == np.float32, name
@@ -36,7 +46,9 @@ def test_joints_are_the_body_of_the_parameters(clips, joint_body):
     """The stored world joints are the body posed by the stored parameters (transl included)."""
     clip = clips["walk"][0]
     t = lambda a: torch.as_tensor(a)  # noqa: E731
-    joints = joint_body.joints(t(clip.betas[None]), t(clip.global_orient), t(clip.body_pose), t(clip.transl), backend="torch")
+    joints = joint_body.joints(
+        t(clip.betas[None]), t(clip.global_orient), t(clip.body_pose), t(clip.transl), backend="torch"
+    )
     np.testing.assert_allclose(joints.numpy(), clip.joints, atol=1e-4)
 
 
@@ -99,7 +111,7 @@ def test_deterministic_corpus(joint_body):
     b = motion_corpus(3, 40, seed=7, body=joint_body)
     c = motion_corpus(3, 40, seed=8, body=joint_body)
     assert [x.kind for x in a] == list(MOTION_KINDS[:3])
-    for x, y in zip(a, b):
+    for x, y in zip(a, b, strict=False):
         np.testing.assert_array_equal(x.body_pose, y.body_pose)
         np.testing.assert_array_equal(x.transl, y.transl)
     assert not np.allclose(a[0].body_pose, c[0].body_pose)

@@ -1,4 +1,5 @@
 """Observations: construction, validation errors, save/load round trip, sparse visibility."""
+
 from __future__ import annotations
 
 import numpy as np

@@ -1,5 +1,7 @@
 """No silently wrong import and no traceback for corrupt input: rotations that are not rotations,
-unsorted time stamps, size caps, physically absurd values, damaged files of every kind."""
+unsorted time stamps, size caps, physically absurd values, damaged files of every kind.
+"""
+
 from __future__ import annotations
 
 import json
@@ -44,7 +46,9 @@ def test_slahmr_w2c_that_is_not_a_rotation_is_refused(tmp_path, kind):
     w2c = invert_rigid(_poses())
     w2c[:, :3, :3] = _not_rotations(w2c[:, :3, :3], kind)
     np.savez(tmp_path / "cameras.npz", w2c=w2c, height=480, width=640, focal=500.0)
-    with pytest.raises(InputError, match=r"cameras.npz: w2c: expected rotation matrices .* camera 2 is off by .*tolerance 0.001"):
+    with pytest.raises(
+        InputError, match=r"cameras.npz: w2c: expected rotation matrices .* camera 2 is off by .*tolerance 0.001"
+    ):
         adapters.read_slahmr_cameras(tmp_path / "cameras.npz")
 
 
@@ -57,7 +61,11 @@ def test_slahmr_w2c_within_the_tolerance_is_read(tmp_path):
 
 def _hybrik(tmp_path, R):
     N = R.shape[0]
-    res = {"pred_thetas": R.reshape(N, 216), "pred_betas": np.zeros((N, 10)), "pred_cam_root": np.tile([0, 0, 5.0], (N, 1))}
+    res = {
+        "pred_thetas": R.reshape(N, 216),
+        "pred_betas": np.zeros((N, 10)),
+        "pred_cam_root": np.tile([0, 0, 5.0], (N, 1)),
+    }
     with open(tmp_path / "res.pk", "wb") as f:
         pickle.dump(res, f)
     return tmp_path / "res.pk"
@@ -68,7 +76,9 @@ def test_hybrik_thetas_that_are_not_rotations_are_refused(tmp_path, kind):
     R = axis_angle_to_matrix(torch.as_tensor(np.random.default_rng(1).normal(scale=0.3, size=(3, 24, 3)))).numpy()
     flat = R.reshape(-1, 3, 3)
     flat = _not_rotations(flat, kind)
-    with pytest.raises(InputError, match=r"res.pk: pred_thetas: expected rotation matrices .* 2 is off by .*tolerance 0.001"):
+    with pytest.raises(
+        InputError, match=r"res.pk: pred_thetas: expected rotation matrices .* 2 is off by .*tolerance 0.001"
+    ):
         adapters.read_hybrik(_hybrik(tmp_path, flat.reshape(3, 24, 3, 3)))
     assert adapters.read_hybrik(_hybrik(tmp_path, R)).global_orient.shape == (3, 3)
 
@@ -183,7 +193,10 @@ def test_malformed_coco_structures_are_input_errors(tmp_path, content, message):
         ({0: {"pose": "abc", "trans": np.zeros((1, 3)), "betas": np.zeros(10)}}, "pose: expected a numeric array"),
         ({0: {"pose": np.zeros((0, 72)), "trans": np.zeros((0, 3)), "betas": np.zeros(10)}}, "at least one frame"),
         ({0: {"pose": np.zeros((2, 72)), "trans": np.zeros((2, 3)), "betas": np.zeros(3)}}, "10 shape coefficients"),
-        ({0: {"pose": np.zeros((2, 72)), "trans": np.zeros((2, 3)), "betas": np.zeros(10), "frame_ids": [0.5, 1]}}, "integer frame"),
+        (
+            {0: {"pose": np.zeros((2, 72)), "trans": np.zeros((2, 3)), "betas": np.zeros(10), "frame_ids": [0.5, 1]}},
+            "integer frame",
+        ),
         ({0: {"pose": np.full((2, 72), np.nan), "trans": np.zeros((2, 3)), "betas": np.zeros(10)}}, "finite"),
         ([1, 2], "expected a dict of subjects"),
     ],
@@ -201,7 +214,9 @@ def test_truncated_ply_is_not_read_as_a_few_points(tmp_path):
     raw = (tmp_path / "map.ply").read_bytes()
     end = raw.index(b"end_header") + len(b"end_header\n")
     (tmp_path / "cut.ply").write_bytes(raw[: end + 40])  # the header and about one vertex
-    with pytest.raises(InputError, match="cut.ply: the header declares 50 vertices but 1 were read|cut.ply: not a readable PLY"):
+    with pytest.raises(
+        InputError, match="cut.ply: the header declares 50 vertices but 1 were read|cut.ply: not a readable PLY"
+    ):
         adapters.read_ply_points(tmp_path / "cut.ply")
     assert adapters.read_ply_points(tmp_path / "map.ply").shape == (50, 3)
     with pytest.raises(InputError, match="declares 50 vertices, more than max_points = 10"):
@@ -219,7 +234,11 @@ def test_truncated_ply_is_not_read_as_a_few_points(tmp_path):
         (lambda f: f["smpl_transl"].__setitem__((1, 2), 0.02), "valid frame 1 puts the person's root at depth 0.02 m"),
         (lambda f: f["keypoints_2d_conf"].fill(0.0), "keypoints_2d_conf: every confidence on the valid frames is 0"),
         (
-            lambda f: f.update(scene_visibility_indices=np.where(f["scene_visibility_indices"] == 0, 2**32, f["scene_visibility_indices"]).astype(np.int64)),
+            lambda f: f.update(
+                scene_visibility_indices=np.where(
+                    f["scene_visibility_indices"] == 0, 2**32, f["scene_visibility_indices"]
+                ).astype(np.int64)
+            ),
             "scene_visibility_indices: expected values that fit int32",
         ),
     ],

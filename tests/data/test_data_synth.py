@@ -1,4 +1,5 @@
 """The synthetic world: cameras, scene, simulator consistency with the ground truth, files, picture."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -18,7 +19,9 @@ T = 60
 
 @pytest.fixture(scope="module")
 def clean(joint_body):
-    spec = SequenceSpec(seed=3, motion="walk", camera="orbiting", num_frames=T, keypoint_format="smpl24", num_points=2000)
+    spec = SequenceSpec(
+        seed=3, motion="walk", camera="orbiting", num_frames=T, keypoint_format="smpl24", num_points=2000
+    )
     return synthesize(spec, body=joint_body, noise=NoiseConfig.clean())
 
 
@@ -49,7 +52,9 @@ def test_slam_trajectory_rescaled_and_aligned_is_the_camera(clean):
 
 def test_scene_points_in_slam_units_and_visible_ones_in_view(clean):
     obs, gt = clean
-    np.testing.assert_allclose(gt.slam_to_world(obs.scene_points.astype(np.float64)), gt.scene_points, atol=1e-4 * max(1, gt.slam_scale))
+    np.testing.assert_allclose(
+        gt.slam_to_world(obs.scene_points.astype(np.float64)), gt.scene_points, atol=1e-4 * max(1, gt.slam_scale)
+    )
     W, H = obs.image_size
     for t in (0, T // 2, T - 1):
         seen = obs.visible_points(t)
@@ -64,7 +69,13 @@ def test_scene_points_in_slam_units_and_visible_ones_in_view(clean):
 
 def test_camera_space_smpl_is_the_world_body_seen_by_the_camera(clean, joint_body):
     obs, gt = clean
-    joints_cam = joint_body.joints(_t(obs.smpl_betas), _t(obs.smpl_global_orient), _t(obs.smpl_body_pose.reshape(T, -1)), _t(obs.smpl_transl), backend="torch")
+    joints_cam = joint_body.joints(
+        _t(obs.smpl_betas),
+        _t(obs.smpl_global_orient),
+        _t(obs.smpl_body_pose.reshape(T, -1)),
+        _t(obs.smpl_transl),
+        backend="torch",
+    )
     expected = to_camera(gt.joints.astype(np.float64), gt.cam_to_world)
     np.testing.assert_allclose(joints_cam.numpy(), expected, atol=2e-4)
     np.testing.assert_allclose(obs.joints_3d, expected - expected[:, :1], atol=2e-4)
@@ -137,6 +148,16 @@ def test_points_behind_the_person_are_hidden(clean):
     centre = gt.cam_to_world[t, :3, 3]
     spine = gt.joints[t, 6].astype(np.float64)
     ray = (spine - centre) / np.linalg.norm(spine - centre)
-    points = np.stack([spine + 1.0 * ray, spine - 1.0 * ray, spine + 1.0 * ray + [2.0, 0, 0]])  # behind, in front, beside
-    visible = _point_visibility(points, gt.cam_to_world[t : t + 1], gt.intrinsics, (1280, 720), gt.joints[t : t + 1].astype(np.float64), NoiseConfig.clean(), np.random.default_rng(0))
+    points = np.stack(
+        [spine + 1.0 * ray, spine - 1.0 * ray, spine + 1.0 * ray + [2.0, 0, 0]]
+    )  # behind, in front, beside
+    visible = _point_visibility(
+        points,
+        gt.cam_to_world[t : t + 1],
+        gt.intrinsics,
+        (1280, 720),
+        gt.joints[t : t + 1].astype(np.float64),
+        NoiseConfig.clean(),
+        np.random.default_rng(0),
+    )
     assert visible[0].tolist() == [False, True, True]

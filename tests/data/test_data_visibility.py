@@ -1,5 +1,7 @@
 """Scene visibility on import: the SLAM tool's observed points, and the occlusion-aware estimate
-checked against the simulator's true visibility (L_HSR must see points hidden by the person)."""
+checked against the simulator's true visibility (L_HSR must see points hidden by the person).
+"""
+
 from __future__ import annotations
 
 import json
@@ -113,7 +115,8 @@ def test_silhouette_marks_only_pixels_near_the_bones():
 
 def _geometric_sequence(body, seed=3):
     """A synthetic sequence whose visibility is pure geometry (no dropout, no cap): in view and
-    not behind the person; the ground truth's camera-space joints."""
+    not behind the person; the ground truth's camera-space joints.
+    """
     spec = SequenceSpec(seed=seed, motion="walk", camera="tracking", num_frames=24, num_points=3000)
     obs, gt = synthesize(spec, body=body, noise=NoiseConfig(point_dropout=0.0, max_points_per_frame=10**9))
     T = obs.num_frames
@@ -141,14 +144,17 @@ def _violations(obs, gt, joints_true, seen, factor=1.0):
 def test_occlusion_aware_estimate_agrees_with_the_simulator(joint_body):
     """Projection counts every point behind the person as seen: no violating pair at the true
     scale and none of the person-hidden pairs marked unseen. The estimate marks most of them
-    unseen, so L_HSR has pairs to push on below the true scale, and they vanish above it."""
+    unseen, so L_HSR has pairs to push on below the true scale, and they vanish above it.
+    """
     obs, gt, joints_true, joints_est = _geometric_sequence(joint_body)
     truth = obs.visibility_dense()
     P, c2w, size = obs.scene_points, obs.slam_cam_to_world.astype(np.float64), tuple(obs.image_size)
     in_view = visibility_by_projection(P, c2w, obs.intrinsics, size, max_per_frame=None)
     assert (in_view & ~truth).sum() > 100  # the person hides points in this sequence
     before = visibility_by_projection(P, c2w, obs.intrinsics, size, max_per_frame=None)
-    after = estimate_visibility(P, c2w, obs.intrinsics, size, person_boxes=obs.boxes, joints_cam=joints_est, max_per_frame=None)
+    after = estimate_visibility(
+        P, c2w, obs.intrinsics, size, person_boxes=obs.boxes, joints_cam=joints_est, max_per_frame=None
+    )
     agree_before = visibility_agreement(before, truth, region=in_view)
     agree_after = visibility_agreement(after, truth, region=in_view)
     assert agree_before["hidden_marked_unseen"] == 0.0
@@ -162,18 +168,23 @@ def test_occlusion_aware_estimate_agrees_with_the_simulator(joint_body):
 
 def test_import_estimates_occlusion_or_reads_observed_points(tmp_path, joint_body, monkeypatch):
     """`coin-warp import`: by default nothing inside the person's box is seen; with
-    --observed-points the file's visibility is used as given; --visibility projection is the old rule."""
+    --observed-points the file's visibility is used as given; --visibility projection is the old rule.
+    """
     spec = SequenceSpec(seed=2, motion="walk", camera="tracking", num_frames=12, num_points=400)
     obs, _ = synthesize(spec, body=joint_body, noise=NoiseConfig.clean())
     T = obs.num_frames
     pose = np.concatenate([obs.smpl_global_orient, obs.smpl_body_pose.reshape(T, 69)], 1)
     with open(tmp_path / "wham_output.pkl", "wb") as f:
-        pickle.dump({0: {"pose": pose, "trans": obs.smpl_transl, "betas": obs.smpl_betas, "frame_ids": np.arange(T)}}, f)
+        pickle.dump(
+            {0: {"pose": pose, "trans": obs.smpl_transl, "betas": obs.smpl_betas, "frame_ids": np.arange(T)}}, f
+        )
     dets = []
     for t in range(T):
         x0, y0, x1, y1 = (float(v) for v in obs.boxes[t])
         kps = np.concatenate([obs.keypoints_2d[t], np.full((17, 1), 0.9)], 1).reshape(-1).tolist()
-        dets.append({"image_id": t, "category_id": 1, "keypoints": kps, "score": 0.9, "bbox": [x0, y0, x1 - x0, y1 - y0]})
+        dets.append(
+            {"image_id": t, "category_id": 1, "keypoints": kps, "score": 0.9, "bbox": [x0, y0, x1 - x0, y1 - y0]}
+        )
     (tmp_path / "vitpose.json").write_text(json.dumps(dets))
     adapters.write_tum(tmp_path / "traj.txt", np.arange(T), obs.slam_cam_to_world.astype(np.float64))
     trimesh.PointCloud(obs.scene_points).export(tmp_path / "map.ply")
@@ -200,7 +211,12 @@ def test_import_estimates_occlusion_or_reads_observed_points(tmp_path, joint_bod
     from coin_warp.data.synth.cameras import project, to_camera
 
     for t in range(T):
-        uv = project(to_camera(obs.scene_points[None].astype(np.float64), obs.slam_cam_to_world[t : t + 1].astype(np.float64))[0], Kb)
+        uv = project(
+            to_camera(obs.scene_points[None].astype(np.float64), obs.slam_cam_to_world[t : t + 1].astype(np.float64))[
+                0
+            ],
+            Kb,
+        )
         x0, y0, x1, y1 = obs.boxes[t]
         uv_in_box[t] = (uv[:, 0] >= x0) & (uv[:, 0] <= x1) & (uv[:, 1] >= y0) & (uv[:, 1] <= y1)
     assert (projection & uv_in_box).any()  # the old rule saw points on the person

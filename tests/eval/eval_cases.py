@@ -1,4 +1,5 @@
 """Constructed motions and camera paths for the metric tests (plain functions: scipy rotations, the rest skeleton)."""
+
 from __future__ import annotations
 
 import numpy as np

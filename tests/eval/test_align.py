@@ -1,4 +1,5 @@
 """The Umeyama alignment every metric shares: known similarities recovered, per problem and batched."""
+
 import numpy as np
 import pytest
 from eval_cases import similarity
@@ -13,7 +14,9 @@ def test_umeyama_recovers_a_similarity_and_a_rigid_motion():
     x = rng.normal(size=(50, 3))
     rotvec, shift = np.array([0.3, -1.0, 0.5]), np.array([1.0, -2.0, 0.5])
     c, R, t = umeyama(x, similarity(x, 2.5, rotvec, shift))
-    assert c == pytest.approx(2.5) and np.allclose(R, Rotation.from_rotvec(rotvec).as_matrix()) and np.allclose(t, shift)
+    assert (
+        c == pytest.approx(2.5) and np.allclose(R, Rotation.from_rotvec(rotvec).as_matrix()) and np.allclose(t, shift)
+    )
     c, R, t = umeyama(x, similarity(x, 2.5, rotvec, shift), with_scale=False)
     assert c == 1.0 and np.allclose(R, Rotation.from_rotvec(rotvec).as_matrix())  # the best rotation ignores the scale
     assert np.allclose(apply(*umeyama(x, similarity(x, 1.0, rotvec, shift)), x), similarity(x, 1.0, rotvec, shift))

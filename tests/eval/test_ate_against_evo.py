@@ -1,4 +1,5 @@
 """Camera ATE and ATE-S against an independent implementation: evo's APE after its Umeyama alignment."""
+
 import copy
 
 import numpy as np
@@ -12,7 +13,7 @@ evo_metrics = pytest.importorskip("evo.core.metrics")
 
 
 def evo_ate_mm(est: np.ndarray, ref: np.ndarray, *, correct_scale: bool) -> float:
-    """evo's translation APE RMSE [mm] of (T, 4, 4) poses after its SE(3)/Sim(3) alignment."""
+    """Evo's translation APE RMSE [mm] of (T, 4, 4) poses after its SE(3)/Sim(3) alignment."""
     stamps = np.arange(len(ref), dtype=np.float64)
     ref_traj = evo_trajectory.PoseTrajectory3D(poses_se3=list(ref), timestamps=stamps)
     est_traj = evo_trajectory.PoseTrajectory3D(poses_se3=list(est), timestamps=stamps)

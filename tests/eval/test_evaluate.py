@@ -1,4 +1,5 @@
 """evaluate(): every metric from a result and a ground truth, as objects, dicts or npz files."""
+
 import math
 from types import SimpleNamespace
 

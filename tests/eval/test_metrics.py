@@ -1,4 +1,5 @@
 """Each metric on a constructed case whose answer is known in closed form."""
+
 import math
 
 import numpy as np
@@ -34,7 +35,9 @@ def test_a_constant_offset_is_an_mpjpe_error_but_no_aligned_error():
     gt = walking_body(T=30)
     offset = gt + [0.03, 0.0, -0.04]
     assert M.mpjpe(offset, gt) == pytest.approx(50.0)
-    assert M.w_mpjpe(offset, gt) < 1e-6 and M.wa_mpjpe(offset, gt) < 1e-6 and M.root_translation_error(offset, gt) < 1e-6
+    assert (
+        M.w_mpjpe(offset, gt) < 1e-6 and M.wa_mpjpe(offset, gt) < 1e-6 and M.root_translation_error(offset, gt) < 1e-6
+    )
 
 
 def test_pa_mpjpe_fits_each_frame_on_its_own():
@@ -55,7 +58,7 @@ def test_chunked_metrics_align_each_100_frame_piece_on_its_own():
     assert M.w_mpjpe_chunked(moved, gt) == pytest.approx(200.0 * 50 / 250)
     assert M.w_mpjpe(moved, gt) == pytest.approx(200.0 * 100 / 250)
     pieces = gt.copy()
-    for start, (s, rv) in zip((0, 100, 200), [(1.2, [0, 1, 0]), (0.8, [1, 0, 0]), (1.0, [0, 0, 2])]):
+    for start, (s, rv) in zip((0, 100, 200), [(1.2, [0, 1, 0]), (0.8, [1, 0, 0]), (1.0, [0, 0, 2])], strict=False):
         pieces[start : start + 100] = similarity(gt[start : start + 100], s, rv, [start / 50.0, 0, 0])
     assert M.wa_mpjpe_chunked(pieces, gt) < 1e-6 and M.w_mpjpe_chunked(pieces, gt) < 1e-6
     assert M.wa_mpjpe(pieces, gt) > 100.0

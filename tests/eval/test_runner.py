@@ -24,7 +24,10 @@ def test_eval_fits_each_method_and_writes_the_tables(tmp_path, tiny_prior_dir, c
     assert main(args) == 1  # the broken bundle failed; the rest were fitted
     runs = json.loads((out / "runs.json").read_text())
     assert {(r["method"], r["sequence"], r["status"]) for r in runs} >= {
-        ("init", "seq1", "fitted"), ("no-prior", "seq2", "fitted"), ("init", "broken", "failed")}
+        ("init", "seq1", "fitted"),
+        ("no-prior", "seq2", "fitted"),
+        ("init", "broken", "failed"),
+    }
     for method in ("init", "no-prior"):
         config = json.loads((out / method / "seq1" / "config.json").read_text())["config"]
         assert config["method"] == method

@@ -1,4 +1,5 @@
 """write_tables: the paper's tables as markdown, CSV and JSON, with means, spreads and bar charts."""
+
 import csv
 import json
 import re
@@ -46,10 +47,12 @@ def test_tables_are_written_and_the_markdown_shows_the_means(tmp_path):
     markdown = (tmp_path / "out" / "tables.md").read_text()
     title, keys = TABLES["human"]
     cells = means_row(markdown, title, "coin")
-    for key, cell in zip(keys, cells):
+    for key, cell in zip(keys, cells, strict=False):
         values = [r[key] for r in rows if r["method"] == "coin"]
         mean, std = re.match(r"\**([\d.]+) ± ([\d.]+)", cell).groups()
-        assert float(mean) == pytest.approx(np.mean(values), abs=0.05) and float(std) == pytest.approx(np.std(values, ddof=1), abs=0.05)
+        assert float(mean) == pytest.approx(np.mean(values), abs=0.05) and float(std) == pytest.approx(
+            np.std(values, ddof=1), abs=0.05
+        )
         assert cell.startswith("**")  # coin's errors are the lowest: bold
     assert not means_row(markdown, title, "init")[0].startswith("**")
 
@@ -60,7 +63,9 @@ def test_tables_are_written_and_the_markdown_shows_the_means(tmp_path):
     assert float(re.match(r"\**([\d.]+)", roe).group(1)) == pytest.approx(np.mean(values), abs=0.05)
     assert means_row(markdown, TABLES["feet"][0], "init") == ["-"]
     assert "| seq0 | coin | " in markdown and "| seq0 | init |" in markdown
-    per_sequence = next(l for l in markdown.split("### " + TABLES["camera"][0])[1].splitlines() if l.startswith("| seq0 | init |"))
+    per_sequence = next(
+        l for l in markdown.split("### " + TABLES["camera"][0])[1].splitlines() if l.startswith("| seq0 | init |")
+    )
     assert per_sequence.strip().endswith("| - |")  # its NaN scale error
 
 

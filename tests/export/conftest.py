@@ -1,4 +1,5 @@
 """Fixtures of the export tests: a 12-frame fit result, its observations, the built-in body."""
+
 from __future__ import annotations
 
 import pytest

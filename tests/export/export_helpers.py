@@ -1,4 +1,5 @@
 """Builders shared by the export tests: a fit result of T frames and observations to go with it."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -18,9 +19,17 @@ def make_result(body, seed: int = 0):
     transl = np.stack([np.linspace(0, 1.2, T), np.full(T, 0.95), np.zeros(T)], 1).astype(np.float32)
     betas = (0.5 * rng.standard_normal(10)).astype(np.float32)
     with torch.no_grad():
-        joints = body(torch.as_tensor(betas)[None], torch.as_tensor(go), torch.as_tensor(pose), torch.as_tensor(transl), vertices=False).joints.numpy()
+        joints = body(
+            torch.as_tensor(betas)[None],
+            torch.as_tensor(go),
+            torch.as_tensor(pose),
+            torch.as_tensor(transl),
+            vertices=False,
+        ).joints.numpy()
     cams = np.tile(np.eye(4, dtype=np.float32), (T, 1, 1))
-    cams[:, :3, :3] = axis_angle_to_matrix(torch.as_tensor(np.stack([np.zeros(T), np.linspace(3.0, 3.4, T), np.zeros(T)], 1))).numpy()
+    cams[:, :3, :3] = axis_angle_to_matrix(
+        torch.as_tensor(np.stack([np.zeros(T), np.linspace(3.0, 3.4, T), np.zeros(T)], 1))
+    ).numpy()
     cams[:, :3, 3] = np.stack([np.linspace(0, 1, T), np.full(T, 1.5), np.full(T, 4.0)], 1)
     return FitResult(go, pose, transl, (rng.random((T, 4)) > 0.5).astype(np.float32), betas, joints, cams, 2.0,
                      np.eye(3, dtype=np.float32), 0.1, {"stage1": [{"total": 1.0}]},

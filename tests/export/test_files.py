@@ -1,4 +1,5 @@
 """``coin-warp export``: a fit's SMPL motion, TUM cameras, meshes and pictures, read back."""
+
 import numpy as np
 import pytest
 import torch

@@ -1,4 +1,5 @@
 """``export`` checks every input before it writes the first file, and a failure leaves nothing behind."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -35,7 +36,9 @@ def test_unreadable_or_incomplete_results_are_refused(result_path, tmp_path):
         export_result(tmp_path / "no_contacts.npz", out)
     result = FitResult.load(result_path)
     short = _result_with(result_path, tmp_path / "short.npz", joints=result.joints[:-1])
-    with pytest.raises(InputError, match=rf"field 'joints' expected shape \(T, 24, 3\) with T = {T}, got \({T - 1}, 24, 3\)"):
+    with pytest.raises(
+        InputError, match=rf"field 'joints' expected shape \(T, 24, 3\) with T = {T}, got \({T - 1}, 24, 3\)"
+    ):
         export_result(short, out)
     transl = result.transl.copy()
     transl[4, 1] = np.nan
@@ -107,7 +110,17 @@ def test_a_failing_writer_leaves_nothing_behind(result_path, tmp_path, monkeypat
 
 def test_export_command_with_every_output(result_path, observations_path, tmp_path, capsys):
     out = tmp_path / "e"
-    args = ["export", str(result_path), "--out", str(out), "--observations", str(observations_path), "--meshes", "6", "--gltf"]
+    args = [
+        "export",
+        str(result_path),
+        "--out",
+        str(out),
+        "--observations",
+        str(observations_path),
+        "--meshes",
+        "6",
+        "--gltf",
+    ]
     try:
         import rerun  # noqa: F401
 
@@ -116,7 +129,9 @@ def test_export_command_with_every_output(result_path, observations_path, tmp_pa
         pass
     assert main(args) == 0
     printed = capsys.readouterr().out
-    assert "smpl_world.npz, cameras_world.tum, motion.mp4, motion.png, motion.glb" in printed and "and 2 meshes" in printed
+    assert (
+        "smpl_world.npz, cameras_world.tum, motion.mp4, motion.png, motion.glb" in printed and "and 2 meshes" in printed
+    )
     with np.load(out / "smpl_world.npz") as smpl:
         assert float(smpl["fps"]) == 25.0  # the observations' frame rate
     assert not [p for p in out.rglob("*") if p.name.startswith(".")]

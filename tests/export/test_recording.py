@@ -1,5 +1,7 @@
 """``export --rerun``: the .rrd read back with Rerun's own reader (entities, frames, values);
-the message without rerun-sdk."""
+the message without rerun-sdk.
+"""
+
 from __future__ import annotations
 
 import sys
@@ -16,7 +18,7 @@ from coin_warp.validate import InputError
 
 
 def read_recording(path) -> dict[str, list]:
-    """entity path -> its chunks (``rerun.chunk.Chunk``), read with Rerun's RRD reader."""
+    """Entity path -> its chunks (``rerun.chunk.Chunk``), read with Rerun's RRD reader."""
     chunk = pytest.importorskip("rerun.chunk", reason="rerun-sdk is not installed")
     if not hasattr(chunk, "RrdReader"):
         pytest.skip("this rerun-sdk has no RrdReader (coin-warp[viz] asks for rerun-sdk >= 0.46)")

@@ -1,4 +1,5 @@
 """Fixtures of the fitting tests: one torch thread (the priors are in tests/conftest.py)."""
+
 from __future__ import annotations
 
 import pytest

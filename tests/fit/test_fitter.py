@@ -1,4 +1,5 @@
 """The fitter: variables and cameras, init, a short three-stage fit, resume, bad input (its metrics: tests/eval)."""
+
 import numpy as np
 import pytest
 import torch
@@ -66,8 +67,12 @@ def test_lift_reproduces_the_camera_space_init_and_a_plausible_gauge(sequence, b
         joints = body.joints(v.betas[None].expand(T, -1), m.global_orient, m.body_pose.reshape(T, 69), m.transl)
         R_w2c, t_w2c = v.world_to_camera()
         cam = torch.einsum("tij,tkj->tki", R_w2c, joints) + t_w2c[:, None]
-        expected = body.joints(v.betas[None].expand(T, -1), torch.as_tensor(obs.smpl_global_orient),
-                               torch.as_tensor(obs.smpl_body_pose).reshape(T, 69), torch.as_tensor(obs.smpl_transl))
+        expected = body.joints(
+            v.betas[None].expand(T, -1),
+            torch.as_tensor(obs.smpl_global_orient),
+            torch.as_tensor(obs.smpl_body_pose).reshape(T, 69),
+            torch.as_tensor(obs.smpl_transl),
+        )
     valid = torch.as_tensor(obs.valid)
     torch.testing.assert_close(cam[valid], expected[valid], atol=1e-4, rtol=1e-4)
     up = v.R0().detach().numpy() @ obs.slam_cam_to_world[0, :3, :3] @ [0, -1, 0]  # first camera's up in the world
@@ -80,7 +85,14 @@ def test_lift_reproduces_the_camera_space_init_and_a_plausible_gauge(sequence, b
 def test_initial_scale_from_the_scene_beats_the_feet(body):
     # sequences outside the 25 that SCENE_SCALE_TOLERANCE was picked on
     errors = []
-    for seed, camera in ((11, "tracking"), (12, "handheld"), (13, "orbiting"), (14, "tracking"), (15, "handheld"), (16, "orbiting")):
+    for seed, camera in (
+        (11, "tracking"),
+        (12, "handheld"),
+        (13, "orbiting"),
+        (14, "tracking"),
+        (15, "handheld"),
+        (16, "orbiting"),
+    ):
         obs, truth = synthesize(SequenceSpec(seed=seed, num_frames=96, num_points=3000, camera=camera), body=body)
         error = lambda v: abs(float(v.scale().detach()) / truth.slam_scale - 1)  # noqa: E731
         errors.append((error(fit_init.lift(obs, body)), error(fit_init.lift(obs, body, use_scene=False))))
@@ -96,7 +108,9 @@ def test_scene_scale_is_none_without_a_scene_that_hides_anything(sequence, body)
     obs, _ = sequence
     T = obs.num_frames
     valid = np.asarray(obs.valid, bool)
-    slam = SlamTrack(R=torch.as_tensor(obs.slam_cam_to_world[:, :3, :3]), c=torch.as_tensor(obs.slam_cam_to_world[:, :3, 3]))
+    slam = SlamTrack(
+        R=torch.as_tensor(obs.slam_cam_to_world[:, :3, :3]), c=torch.as_tensor(obs.slam_cam_to_world[:, :3, 3])
+    )
     joints = np.zeros((T, 24, 3)) + [0.0, 0.0, 2.0]
     bare = replace(obs, scene_points=None, scene_visibility_indptr=None, scene_visibility_indices=None)
     assert scene_scale(joints, slam, valid, bare) is None
@@ -122,7 +136,9 @@ def test_denoised_init_is_finite(sequence, body, prior):
 @pytest.mark.slow
 def test_short_fit_runs_three_stages_and_lowers_the_2d_loss(sequence, body, prior, tmp_path):
     obs, _ = sequence
-    result = fit(obs, small_config(steps=(8, 8, 4), init_denoise=True), out_dir=tmp_path, prior=prior, body=body, progress=False)
+    result = fit(
+        obs, small_config(steps=(8, 8, 4), init_denoise=True), out_dir=tmp_path, prior=prior, body=body, progress=False
+    )
     assert [len(result.history[f"stage{i}"]) for i in (1, 2, 3)] == [8, 8, 4]
     for stage in result.history.values():
         assert all(np.isfinite(r["total"]) for r in stage)
@@ -142,9 +158,11 @@ def test_short_fit_runs_three_stages_and_lowers_the_2d_loss(sequence, body, prio
 
 def _relative_rotation_gap(cam_to_world: np.ndarray, slam_cam_to_world: np.ndarray) -> float:
     """Mean angle [rad] between consecutive cameras' relative rotations and SLAM's (gauge-free)."""
+
     def relative(m):
         R = m[:, :3, :3]
         return np.einsum("tji,tjk->tik", R[:-1], R[1:])
+
     gap = np.einsum("tji,tjk->tik", relative(cam_to_world), relative(slam_cam_to_world))
     return float(np.arccos(np.clip((np.trace(gap, axis1=1, axis2=2) - 1) / 2, -1, 1)).mean())
 
@@ -180,8 +198,16 @@ def test_resume_after_an_interruption_matches_an_uninterrupted_fit(sequence, bod
     with pytest.raises(Stop):
         fit(obs, config, out_dir=tmp_path, prior=prior, body=body, progress=False, callback=interrupt)
     seen = []
-    resumed = fit(obs, config, out_dir=tmp_path, resume=True, prior=prior, body=body, progress=False,
-                  callback=lambda p: seen.append((p.stage, p.step)))
+    resumed = fit(
+        obs,
+        config,
+        out_dir=tmp_path,
+        resume=True,
+        prior=prior,
+        body=body,
+        progress=False,
+        callback=lambda p: seen.append((p.stage, p.step)),
+    )
     assert seen[0] == (1, 3) and seen[-1] == (2, 3)  # continued at stage 2, step 3, and finished
     assert [len(resumed.history[f"stage{i}"]) for i in (1, 2, 3)] == [4, 4, 4]
     np.testing.assert_allclose(resumed.joints, full.joints, atol=1e-5)
@@ -285,10 +311,15 @@ def test_resume_refuses_another_run_s_checkpoint_naming_what_differs(sequence, b
 
 def test_the_two_parametrisations_start_from_the_same_world_motion(sequence, body):
     obs, _ = sequence
-    world, camera = fit_init.lift(obs, body, parametrization="world"), fit_init.lift(obs, body, parametrization="camera")
+    world, camera = (
+        fit_init.lift(obs, body, parametrization="world"),
+        fit_init.lift(obs, body, parametrization="camera"),
+    )
     a, b = world.motion(), camera.motion()
     torch.testing.assert_close(a.transl, b.transl, atol=1e-4, rtol=1e-4)
-    torch.testing.assert_close(axis_angle_to_matrix(a.global_orient), axis_angle_to_matrix(b.global_orient), atol=1e-4, rtol=1e-4)
+    torch.testing.assert_close(
+        axis_angle_to_matrix(a.global_orient), axis_angle_to_matrix(b.global_orient), atol=1e-4, rtol=1e-4
+    )
     # in "camera" the gauge carries the person with the cameras: a larger s moves the person
     # by exactly the camera centres' displacement, so every camera still sees the same image
     with torch.no_grad():

@@ -1,4 +1,5 @@
 """Windows of a long sequence: plan, gather, cross-fade back."""
+
 import pytest
 import torch
 
@@ -20,8 +21,10 @@ def test_round_trip_and_coverage(T):
     torch.testing.assert_close(blend(plan, windows), x)
     assert plan.starts[0] == 0 and (plan.padded or plan.starts[-1] + 128 == T)
     # neighbours overlap by at least the requested 16 frames, and every frame is covered
-    assert all(b - a <= 112 for a, b in zip(plan.starts, plan.starts[1:]))
-    weights = torch.zeros(T, dtype=torch.float64).index_add_(0, plan.indices().reshape(-1), plan.weights(dtype=torch.float64).reshape(-1))
+    assert all(b - a <= 112 for a, b in zip(plan.starts, plan.starts[1:], strict=False))
+    weights = torch.zeros(T, dtype=torch.float64).index_add_(
+        0, plan.indices().reshape(-1), plan.weights(dtype=torch.float64).reshape(-1)
+    )
     torch.testing.assert_close(weights, torch.ones(T, dtype=torch.float64))
 
 

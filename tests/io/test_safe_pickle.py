@@ -1,5 +1,7 @@
 """The one restricted unpickler (coin_warp.io.safe_pickle): chumpy stand-ins, code refused,
-and the size and depth limits that stop a small pickle from describing a huge value."""
+and the size and depth limits that stop a small pickle from describing a huge value.
+"""
+
 from __future__ import annotations
 
 import contextlib
@@ -21,7 +23,8 @@ from coin_warp.validate import InputError
 @contextlib.contextmanager
 def fake_modules(monkeypatch: pytest.MonkeyPatch, classes: dict[str, list[type]]):
     """Register throwaway modules (e.g. 'chumpy.ch' holding a class Ch) so pickle writes
-    their classes under those names; they are gone again when the block ends."""
+    their classes under those names; they are gone again when the block ends.
+    """
     with monkeypatch.context() as patch:
         for module_name, module_classes in classes.items():
             parts = module_name.split(".")
@@ -93,11 +96,10 @@ def test_pickles_that_run_code_are_refused(tmp_path):
         load_numpy_pickle(tmp_path / "evil.pkl")
 
 
-
-
 def _laughs(levels: int, width: int = 10) -> bytes:
     """A pickle of ``levels`` nested lists, each holding ``width`` references to the one below:
-    a few hundred bytes that expand to width ** levels numbers."""
+    a few hundred bytes that expand to width ** levels numbers.
+    """
     value: list = [0.0] * width
     for _ in range(levels - 1):
         value = [value] * width
@@ -159,7 +161,9 @@ def test_joblib_header_claiming_a_huge_array_is_refused_before_reading(tmp_path,
         load_pickle_file(tmp_path / "wham_output.pkl", max_bytes=2**30)
 
 
-@pytest.mark.parametrize("content", [b"", b"\x80\x04\x95", b"\x80\x02}q\x00(X\x04\x00\x00"], ids=["empty", "header", "cut"])
+@pytest.mark.parametrize(
+    "content", [b"", b"\x80\x04\x95", b"\x80\x02}q\x00(X\x04\x00\x00"], ids=["empty", "header", "cut"]
+)
 def test_truncated_and_empty_pickles_are_input_errors(tmp_path, content):
     (tmp_path / "res.pk").write_bytes(content)
     with pytest.raises(InputError, match=r"res\.pk: (empty file|not a readable pickle)"):

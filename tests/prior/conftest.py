@@ -1,4 +1,5 @@
 """Fixtures of the prior's tests: smooth synthetic clips (no corpus needed) and one torch thread."""
+
 from __future__ import annotations
 
 import types
@@ -15,7 +16,12 @@ def _single_thread(one_torch_thread):
 def smooth_clip(rng: np.random.Generator, frames: int) -> types.SimpleNamespace:
     """A walking-like clip: periodic leg and arm swing, a slow turn, forward travel, contacts."""
     t = np.arange(frames) / 30.0
-    freq, phase, turn, speed = rng.uniform(1.5, 2.5), rng.uniform(0, 2 * np.pi), rng.uniform(-0.4, 0.4), rng.uniform(0.5, 1.5)
+    freq, phase, turn, speed = (
+        rng.uniform(1.5, 2.5),
+        rng.uniform(0, 2 * np.pi),
+        rng.uniform(-0.4, 0.4),
+        rng.uniform(0.5, 1.5),
+    )
     swing = np.sin(2 * np.pi * freq * t / 2 + phase)
     body = np.zeros((frames, 23, 3))
     body[:, 0, 0], body[:, 1, 0] = 0.5 * swing, -0.5 * swing  # hips
@@ -28,8 +34,13 @@ def smooth_clip(rng: np.random.Generator, frames: int) -> types.SimpleNamespace:
     transl[:, 1] = 0.02 * np.abs(swing)
     contacts = np.stack([swing > 0, swing < 0, swing > 0, swing < 0], 1).astype(np.float32)
     return types.SimpleNamespace(
-        global_orient=go.astype(np.float32), body_pose=(body + rng.normal(size=body.shape) * 0.01).astype(np.float32),
-        transl=transl.astype(np.float32), contacts=contacts, betas=np.zeros(10, np.float32), fps=30.0, kind="walk",
+        global_orient=go.astype(np.float32),
+        body_pose=(body + rng.normal(size=body.shape) * 0.01).astype(np.float32),
+        transl=transl.astype(np.float32),
+        contacts=contacts,
+        betas=np.zeros(10, np.float32),
+        fps=30.0,
+        kind="walk",
     )
 
 

@@ -8,9 +8,9 @@ from coin_warp.motion import MotionParams
 from coin_warp.motion.kinematics import joint_positions
 from coin_warp.prior import cli, model
 from coin_warp.prior import train as train_module
+from coin_warp.prior.quality import QualityConfig, evaluate_prior, foot_floor, motion_statistics, wasserstein_1d
 from coin_warp.prior.train_config import preset
 from coin_warp.validate import InputError
-from coin_warp.prior.quality import QualityConfig, evaluate_prior, foot_floor, motion_statistics, wasserstein_1d
 
 
 def run_cli(argv):
@@ -87,7 +87,9 @@ def test_training_and_quality_report_on_each_device(clips, tmp_path, device):
     assert set(noise) == {"clean_control", "noisy_control", "the_noisy_control_itself"}
     # the appendix's condition noise: 0.1 m a coordinate, so ~0.16 m on the root's position
     assert 0.1 < noise["the_noisy_control_itself"]["visible_root_position_m"] < 0.25
-    assert np.isfinite(visible["visible_trajectory_rmse_normalised"]) and np.isnan(visible["hidden_trajectory_rmse_normalised"])
+    assert np.isfinite(visible["visible_trajectory_rmse_normalised"]) and np.isnan(
+        visible["hidden_trajectory_rmse_normalised"]
+    )
 
 
 def test_wasserstein_distance_matches_scipy():
@@ -126,8 +128,16 @@ def test_amass_folder_becomes_clips(tmp_path, monkeypatch):
 def test_set_overrides_read_numbers_as_their_fields_types():
     from coin_warp.prior.cli import _overrides
 
-    values = _overrides(["lr=5e-4", "backbone_steps=12", "init_from=shipped", "max_transl_std=null", "foot_contact_weight=1"])
-    assert values == {"lr": 5e-4, "backbone_steps": 12, "init_from": "shipped", "max_transl_std": None, "foot_contact_weight": 1}
+    values = _overrides(
+        ["lr=5e-4", "backbone_steps=12", "init_from=shipped", "max_transl_std=null", "foot_contact_weight=1"]
+    )
+    assert values == {
+        "lr": 5e-4,
+        "backbone_steps": 12,
+        "init_from": "shipped",
+        "max_transl_std": None,
+        "foot_contact_weight": 1,
+    }
     assert isinstance(values["lr"], float)
     assert _overrides(["augmentation.noise_transl=0.02"])["augmentation"].noise_transl == 0.02
     assert _overrides(["augmentation.noise_transl=0.02"])["augmentation"].p_mask_trajectory == 0.5  # the rest as before

@@ -47,8 +47,8 @@ def test_the_branch_is_a_copy_of_the_first_blocks_and_feeds_the_last_five():
     denoiser = model("cpu")
     control, backbone = denoiser.control, denoiser.backbone
     assert len(control.blocks) == 4 and len(control.zero_outputs) == 5
-    for copy, original in zip(control.blocks, backbone.blocks[:4]):
-        for (name, p), q in zip(copy.named_parameters(), original.parameters()):
+    for copy, original in zip(control.blocks, backbone.blocks[:4], strict=False):
+        for (name, p), q in zip(copy.named_parameters(), original.parameters(), strict=False):
             assert torch.equal(p, q) and p.data_ptr() != q.data_ptr(), name
     # zero residuals change nothing; a residual on the last block's output reaches the head
     x, n, _, _ = inputs("cpu")

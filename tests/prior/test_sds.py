@@ -1,6 +1,8 @@
 """COIN-SDS (Alg. 1): soft inpainting, the DDIM loop against plain controlled DDIM, the
 stop-gradient, the step count, determinism, bad input, and the shipped prior smoothing a
-noisy motion."""
+noisy motion.
+"""
+
 from __future__ import annotations
 
 import numpy as np
@@ -9,13 +11,13 @@ import torch
 from torch import nn
 
 from coin_warp.data.synth.motions import generate_motion
-from coin_warp.prior.sds import CoinSDS, observation_weight, sds_weight, soft_inpaint, soft_mask
-from coin_warp.prior.sds_evidence import evidence_from_confidences
 from coin_warp.motion import MotionParams, feature_mask
 from coin_warp.motion.kinematics import joint_positions
 from coin_warp.motion.layout import CONTACTS, TRANSL, joint_slice
 from coin_warp.prior import MotionPrior, ddim_control_step
 from coin_warp.prior.control import ControlledDenoiser
+from coin_warp.prior.sds import CoinSDS, observation_weight, sds_weight, soft_inpaint, soft_mask
+from coin_warp.prior.sds_evidence import evidence_from_confidences
 from coin_warp.validate import InputError
 
 F = 151
@@ -35,7 +37,8 @@ def random_evidence(shape, device, seed=1):
 
 class CountingDenoiser(nn.Module):
     """The denoiser, recording each call's step indices and output (Python calls: the tests
-    that use it run the loop eagerly, ``cuda_graphs=False``)."""
+    that use it run the loop eagerly, ``cuda_graphs=False``).
+    """
 
     def __init__(self, inner: ControlledDenoiser) -> None:
         super().__init__()
@@ -171,7 +174,9 @@ def test_each_frame_is_pulled_by_its_own_residual_alone(tiny_prior, monkeypatch)
     # differentiated canonical frame, frame 0 also took minus the sum of every other frame's pull.
     prior = tiny_prior
     clip = generate_motion("walk", prior.window, np.random.default_rng(1))
-    motion = MotionParams(*(torch.tensor(getattr(clip, k))[None].to(prior.device).double().requires_grad_() for k in PARAMS))
+    motion = MotionParams(
+        *(torch.tensor(getattr(clip, k))[None].to(prior.device).double().requires_grad_() for k in PARAMS)
+    )
     sds = CoinSDS(prior, ddim_steps=2)
     monkeypatch.setattr(sds, "pseudo_ground_truth", lambda features, *a, **k: features.detach() - 0.1)
     ones = torch.ones(1, prior.window, F, device=prior.device)

@@ -1,7 +1,6 @@
 import json
 
 import numpy as np
-
 import pytest
 import torch
 from safetensors.torch import load_file
@@ -37,7 +36,9 @@ def test_backbone_is_frozen_while_the_control_branch_trains(clips, tmp_path):
     before = train_prior(cfg, tmp_path, clips=clips, device="cpu", progress=False)
     backbone = {k: v.clone() for k, v in before.denoiser.backbone.state_dict().items()}
     control = {k: v.clone() for k, v in before.denoiser.control.state_dict().items()}
-    after = train_prior(preset("tiny", control_steps=15), tmp_path, clips=clips, device="cpu", progress=False, resume=True)
+    after = train_prior(
+        preset("tiny", control_steps=15), tmp_path, clips=clips, device="cpu", progress=False, resume=True
+    )
     for k, v in after.denoiser.backbone.state_dict().items():
         assert torch.equal(v, backbone[k]), k
     moved = [k for k, v in after.denoiser.control.state_dict().items() if not torch.equal(v, control[k])]
@@ -61,7 +62,9 @@ def test_half_size_weights_load_as_float32_and_predict_alike(trained, tmp_path):
     out, prior = trained
     save_prior(load_prior(out), tmp_path, weights_dtype="float16")
     tensors = load_file(str(tmp_path / "prior.safetensors"))
-    assert all(v.dtype == torch.float16 for k, v in tensors.items() if k.startswith("denoiser.") and v.is_floating_point())
+    assert all(
+        v.dtype == torch.float16 for k, v in tensors.items() if k.startswith("denoiser.") and v.is_floating_point()
+    )
     assert tensors["normalizer.mean"].dtype == torch.float32
     assert json.loads((tmp_path / "prior.json").read_text())["weights_dtype"] == "float16"
     half = load_prior(tmp_path)
@@ -79,21 +82,27 @@ def test_resume_continues_the_step_count_and_matches_an_uninterrupted_run(clips,
     straight = train_prior(preset("tiny", control_steps=0), tmp_path / "a", clips=clips, device="cpu", progress=False)
     # a run that dies at step 26, after its checkpoint at step 20
     calls, real_next = [], train_module._Batches.next
+
     def dying_next(self):
         calls.append(1)
         if len(calls) > 25:
             raise KeyboardInterrupt
         return real_next(self)
+
     monkeypatch.setattr(train_module._Batches, "next", dying_next)
     with pytest.raises(KeyboardInterrupt):
         train_prior(preset("tiny", control_steps=0), tmp_path / "b", clips=clips, device="cpu", progress=False)
     monkeypatch.setattr(train_module._Batches, "next", real_next)
     assert json.loads((tmp_path / "b" / "train_state.json").read_text())["step"] == 20
-    resumed = train_prior(preset("tiny", control_steps=0), tmp_path / "b", clips=clips, device="cpu", progress=False, resume=True)
+    resumed = train_prior(
+        preset("tiny", control_steps=0), tmp_path / "b", clips=clips, device="cpu", progress=False, resume=True
+    )
     log = json.loads((tmp_path / "b" / LOG_JSON).read_text())["log"]
     steps = [e["step"] for e in log if "loss" in e]
     assert steps == sorted(steps) and steps[-1] == 40 and 30 in steps and steps.count(25) == 1
-    for (k, v), w in zip(straight.denoiser.backbone.state_dict().items(), resumed.denoiser.backbone.state_dict().values()):
+    for (k, v), w in zip(
+        straight.denoiser.backbone.state_dict().items(), resumed.denoiser.backbone.state_dict().values(), strict=False
+    ):
         assert torch.allclose(v, w, atol=1e-6), k
 
 
@@ -105,10 +114,14 @@ def test_resume_refuses_a_different_model(trained, clips):
 
 def test_samples_have_the_right_shape_and_are_reproducible(trained):
     _, prior = trained
-    draw = lambda: sample(prior.denoiser, prior.schedule, (2, 32, 151), steps=5, generator=torch.Generator().manual_seed(3))  # noqa: E731
+    draw = lambda: sample(
+        prior.denoiser, prior.schedule, (2, 32, 151), steps=5, generator=torch.Generator().manual_seed(3)
+    )  # noqa: E731
     a, b = draw(), draw()
     assert a.shape == (2, 32, 151) and torch.equal(a, b) and torch.isfinite(a).all()
-    ddpm = sample(prior.denoiser, prior.schedule, (1, 32, 151), method="ddpm", generator=torch.Generator().manual_seed(3))
+    ddpm = sample(
+        prior.denoiser, prior.schedule, (1, 32, 151), method="ddpm", generator=torch.Generator().manual_seed(3)
+    )
     assert torch.isfinite(ddpm).all()
     motion = prior.decode(a)
     assert motion.body_pose.shape == (2, 32, 23, 3)
@@ -154,7 +167,7 @@ def test_procedural_corpus_is_generated_once_then_read_from_the_cache(clips, tmp
     first = train_module.procedural_corpus(cfg, tmp_path)
     again = train_module.procedural_corpus(cfg, tmp_path)
     assert calls == [(8, 64, 0)]
-    for a, b in zip(first, again):
+    for a, b in zip(first, again, strict=False):
         for name in ("global_orient", "body_pose", "transl", "contacts"):
             assert np.array_equal(np.asarray(getattr(a, name), np.float32), getattr(b, name)), name
         assert a.fps == b.fps
@@ -172,12 +185,15 @@ def test_translation_std_cap_and_trajectory_weight(clips):
     # the clips travel metres horizontally: x and z are capped, the height (std ~0.01) is not
     assert bool((fitted.std[layout.TRANSL][[0, 2]] > 0.05).all())
     assert torch.allclose(capped.std[layout.TRANSL], fitted.std[layout.TRANSL].clamp_max(0.05))
-    assert torch.equal(capped.std[layout.TRANSL.stop:], fitted.std[layout.TRANSL.stop:])
+    assert torch.equal(capped.std[layout.TRANSL.stop :], fitted.std[layout.TRANSL.stop :])
     assert torch.equal(capped.mean, fitted.mean)
     with pytest.raises(InputError, match="max_transl_std"):
         preset("tiny", max_transl_std=0.0)
 
-    base, heavy = train_module.loss_weights(preset("tiny")), train_module.loss_weights(preset("tiny", trajectory_weight=4.0))
+    base, heavy = (
+        train_module.loss_weights(preset("tiny")),
+        train_module.loss_weights(preset("tiny", trajectory_weight=4.0)),
+    )
     assert base.mean().item() == pytest.approx(1.0) and heavy.mean().item() == pytest.approx(1.0)
     ratio = lambda w: (w[layout.TRANSL] / w[layout.ROOT_ORIENT][0]).tolist()  # noqa: E731
     assert ratio(base) == pytest.approx([1.0] * 3) and ratio(heavy) == pytest.approx([4.0] * 3)
@@ -192,7 +208,9 @@ def test_foot_contact_loss_is_zero_for_planted_feet_and_grows_with_sliding(clips
     from coin_warp.motion.representation import pack_motion
 
     clip = clips[0]
-    motion = MotionParams(*(torch.as_tensor(getattr(clip, k))[None] for k in ("global_orient", "body_pose", "transl", "contacts")))
+    motion = MotionParams(
+        *(torch.as_tensor(getattr(clip, k))[None] for k in ("global_orient", "body_pose", "transl", "contacts"))
+    )
     still = MotionParams(motion.global_orient[:, :1].expand(1, 16, 3), motion.body_pose[:, :1].expand(1, 16, 23, 3),
                          motion.transl[:, :1].expand(1, 16, 3), torch.ones(1, 16, 4))  # fmt: skip
     normalizer = FeatureNormalizer(torch.zeros(layout.FEATURE_DIM), torch.ones(layout.FEATURE_DIM))
@@ -231,9 +249,21 @@ def test_init_from_continues_a_trained_prior(trained, clips, tmp_path):
     continued = next(e for e in log if e["phase"] == "backbone" and "loss" in e)
     assert continued["loss"] < 0.8 * start and "foot_loss" in continued
     with pytest.raises(InputError, match="init_from: the prior .* different denoiser"):
-        train_prior(preset("tiny", init_from=str(out), denoiser=preset("cpu").denoiser), tmp_path / "c", clips=clips, device="cpu", progress=False)
+        train_prior(
+            preset("tiny", init_from=str(out), denoiser=preset("cpu").denoiser),
+            tmp_path / "c",
+            clips=clips,
+            device="cpu",
+            progress=False,
+        )
     with pytest.raises(InputError, match="init_from"):
-        train_prior(preset("tiny", init_from=str(tmp_path / "nothing")), tmp_path / "d", clips=clips, device="cpu", progress=False)
+        train_prior(
+            preset("tiny", init_from=str(tmp_path / "nothing")),
+            tmp_path / "d",
+            clips=clips,
+            device="cpu",
+            progress=False,
+        )
 
 
 def test_control_only_continuation_keeps_the_backbone_and_trains_the_branch(trained, clips, tmp_path):
@@ -242,7 +272,11 @@ def test_control_only_continuation_keeps_the_backbone_and_trains_the_branch(trai
                        clips=clips, device="cpu", progress=False)  # fmt: skip
     for k, v in prior.denoiser.backbone.state_dict().items():
         assert torch.equal(cont.denoiser.backbone.state_dict()[k], v), k
-    changed = [k for k, v in prior.denoiser.control.state_dict().items() if not torch.equal(cont.denoiser.control.state_dict()[k], v)]
+    changed = [
+        k
+        for k, v in prior.denoiser.control.state_dict().items()
+        if not torch.equal(cont.denoiser.control.state_dict()[k], v)
+    ]
     assert changed and cont.info["phase_steps"] == {"backbone": 0, "control": 5}
 
 
@@ -251,7 +285,11 @@ def test_the_continuation_presets_describe_the_shipped_model():
     for name in ("gpu-continue", "gpu-control"):
         cfg = preset(name)
         assert (cfg.denoiser, cfg.window, cfg.diffusion_steps, cfg.copied_blocks) == (
-            base.denoiser, base.window, base.diffusion_steps, base.copied_blocks)
+            base.denoiser,
+            base.window,
+            base.diffusion_steps,
+            base.copied_blocks,
+        )
         assert cfg.init_from == "shipped" and cfg.augmentation == base.augmentation
     assert preset("gpu-control").backbone_steps == 0
 

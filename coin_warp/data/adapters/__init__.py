@@ -3,6 +3,7 @@
 Each reader returns plain numpy arrays in coin-warp's conventions; ``assemble`` turns them
 into one validated ``Observations``. docs/data.md lists the exact keys each reader uses.
 """
+
 from coin_warp.data.adapters.assemble import assemble_observations
 from coin_warp.data.adapters.keypoints_json import read_coco_keypoints
 from coin_warp.data.adapters.points import read_ply_points, visibility_by_projection

@@ -1,4 +1,5 @@
 """Assemble one ``Observations`` bundle from the adapters' pieces, aligned on video frames."""
+
 from __future__ import annotations
 
 import warnings
@@ -117,18 +118,24 @@ def assemble_observations(
         valid &= ~inside_camera
     joints_conf = np.where(have[:, None], joints_conf, 0.0)
     if not valid.any():
-        warnings.warn("assemble_observations: no frame has both an SMPL estimate and a keypoint detection", stacklevel=2)
+        warnings.warn(
+            "assemble_observations: no frame has both an SMPL estimate and a keypoint detection", stacklevel=2
+        )
 
     cams, measured = poses_for_frames(trajectory, T, fps=fps, time_unit=time_unit)
     if not measured.all():
-        warnings.warn(f"trajectory: {int((~measured).sum())} of {T} frames had no pose and were interpolated", stacklevel=2)
+        warnings.warn(
+            f"trajectory: {int((~measured).sum())} of {T} frames had no pose and were interpolated", stacklevel=2
+        )
     slam, to_first = rebase_to_first_camera(cams)
     fields = {}
     if points is not None:
         points_first = points @ to_first[:3, :3].T + to_first[:3, 3]
         if visibility is None:
             if visibility_mode == "projection":
-                visibility = visibility_by_projection(points_first, slam, intrinsics, image_size, max_per_frame=max_points_per_frame)
+                visibility = visibility_by_projection(
+                    points_first, slam, intrinsics, image_size, max_per_frame=max_points_per_frame
+                )
             else:
                 person = np.where((detected | (smpl.boxes is not None))[:, None], _ordered(boxes), [1.0, 1.0, 0.0, 0.0])
                 visibility = estimate_visibility(
@@ -138,7 +145,9 @@ def assemble_observations(
             if observed is not None:
                 seen, covered = observed
                 if seen.shape != visibility.shape or covered.shape != (T,):
-                    raise InputError(f"observed: expected ({T}, {len(points)}) seen and ({T},) covered, got {seen.shape}, {covered.shape}")
+                    raise InputError(
+                        f"observed: expected ({T}, {len(points)}) seen and ({T},) covered, got {seen.shape}, {covered.shape}"
+                    )
                 visibility = np.where(covered[:, None], seen, visibility)
         indptr, indices = visibility_to_csr(visibility)
         fields = dict(scene_points=points_first, scene_visibility_indptr=indptr, scene_visibility_indices=indices)

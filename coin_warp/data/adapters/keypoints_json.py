@@ -18,6 +18,7 @@ Sizes are checked before anything is allocated: at most ``max_frames`` frames, a
 more than ``max_gap`` frames between consecutive detected frames (one stray detection with
 image id 3,000,000 would otherwise make a 3-million-frame track).
 """
+
 from __future__ import annotations
 
 import json
@@ -36,7 +37,8 @@ MAX_GAP = 3_000  # frames without a detection between two detected frames (100 s
 @dataclass
 class KeypointTrack:
     """keypoints: (T, 17, 2) [px]; conf: (T, 17) in [0, 1] (0 where a frame had no detection);
-    boxes: (T, 4) (x0, y0, x1, y1) [px]; detected: (T,) bool."""
+    boxes: (T, 4) (x0, y0, x1, y1) [px]; detected: (T,) bool.
+    """
 
     keypoints: np.ndarray
     conf: np.ndarray
@@ -76,7 +78,9 @@ def read_coco_keypoints(
     if track_id is not None:
         detections = [d for d in detections if d[4] is not None and str(d[4]) == str(track_id)]
     if not detections:
-        raise InputError(f"{path}: no person detections" + (f" with track_id {track_id}" if track_id is not None else ""))
+        raise InputError(
+            f"{path}: no person detections" + (f" with track_id {track_id}" if track_id is not None else "")
+        )
     ids = np.array([d[0] for d in detections])
     if images is not None:  # the dataset's image list numbers the frames
         first, last = 0, images - 1
@@ -107,7 +111,9 @@ def read_coco_keypoints(
     return KeypointTrack(keypoints=keypoints, conf=np.clip(conf, 0.0, 1.0), boxes=boxes, detected=np.isfinite(best))
 
 
-def _check_frame_range(path, ids: np.ndarray, first: int, T: int, max_frames: int, max_gap: int, numbered: bool) -> None:
+def _check_frame_range(
+    path, ids: np.ndarray, first: int, T: int, max_frames: int, max_gap: int, numbered: bool
+) -> None:
     """Refuse a track too long to allocate, or whose detected frames jump a large gap (named by ids)."""
     inside = np.unique(ids[(ids >= first) & (ids < first + T)]) if T > 0 else np.zeros(0, np.int64)
     gaps = np.diff(inside)
@@ -138,11 +144,15 @@ def _detections(data, path):
             for rank, im in enumerate(sorted(images, key=lambda im: im[key])):
                 frame_of[im["id"]] = rank
         if not isinstance(data["annotations"], list) or not isinstance(images, list):
-            raise InputError(f"{path}: 'annotations' and 'images': expected lists, got {type(data['annotations']).__name__} and {type(images).__name__}")
+            raise InputError(
+                f"{path}: 'annotations' and 'images': expected lists, got {type(data['annotations']).__name__} and {type(images).__name__}"
+            )
         people = [_coco_annotation(a, path, frame_of) for a in data["annotations"] if _category(a, path) == 1]
         return people, (len(images) if images else None)
     if not isinstance(data, list):
-        raise InputError(f"{path}: expected a COCO results list, a COCO dict with 'annotations', or mmpose 'instance_info'")
+        raise InputError(
+            f"{path}: expected a COCO results list, a COCO dict with 'annotations', or mmpose 'instance_info'"
+        )
     if data and isinstance(data[0], dict) and "instances" in data[0]:
         out = []
         for frame in data:
@@ -154,14 +164,18 @@ def _detections(data, path):
 
 def _category(a, path):
     if not isinstance(a, dict):
-        raise InputError(f"{path}: each annotation: expected a dict with 'image_id' and 'keypoints', got {type(a).__name__}")
+        raise InputError(
+            f"{path}: each annotation: expected a dict with 'image_id' and 'keypoints', got {type(a).__name__}"
+        )
     return a.get("category_id", 1)
 
 
 def _coco_annotation(a, path, frame_of):
     kps = np.asarray(a.get("keypoints", []), dtype=np.float64)
     if kps.size != 3 * NUM_COCO:
-        raise InputError(f"{path}: annotation of image {a.get('image_id')}: expected 51 keypoint numbers (17 x [x, y, v]), got {kps.size}")
+        raise InputError(
+            f"{path}: annotation of image {a.get('image_id')}: expected 51 keypoint numbers (17 x [x, y, v]), got {kps.size}"
+        )
     kps = kps.reshape(NUM_COCO, 3)
     score = float(a.get("score", kps[:, 2].mean()))
     box = None
@@ -188,11 +202,19 @@ def _mmpose_instance(inst, frame_id, path):
     xy = xy.reshape(NUM_COCO, 2)
     scores = np.asarray(inst.get("keypoint_scores", np.ones(len(xy))), dtype=np.float64).reshape(-1)
     if xy.shape[0] != NUM_COCO or scores.shape[0] != NUM_COCO:
-        raise InputError(f"{path}: frame {frame_id}: expected 17 keypoints and 17 scores, got {xy.shape[0]} and {scores.shape[0]}")
+        raise InputError(
+            f"{path}: frame {frame_id}: expected 17 keypoints and 17 scores, got {xy.shape[0]} and {scores.shape[0]}"
+        )
     bbox = np.asarray(inst.get("bbox", []), dtype=np.float64).reshape(-1)
     box = bbox[:4] if bbox.size >= 4 else None
     score = float(np.asarray(inst.get("bbox_score", scores.mean())).reshape(-1)[0])
-    return _frame_id(frame_id, path, "frame_id"), np.concatenate([xy, scores[:, None]], 1), score, box, inst.get("track_id")
+    return (
+        _frame_id(frame_id, path, "frame_id"),
+        np.concatenate([xy, scores[:, None]], 1),
+        score,
+        box,
+        inst.get("track_id"),
+    )
 
 
 def _box_of(kps):

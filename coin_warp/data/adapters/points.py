@@ -1,4 +1,5 @@
 """SLAM point clouds from PLY files, and per-frame visibility from projecting them."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -55,14 +56,22 @@ def read_ply_points(path, *, max_points: int = MAX_POINTS) -> np.ndarray:
     if points.ndim != 2 or points.shape[1] != 3 or len(points) == 0:
         raise InputError(f"{path}: expected vertices (P, 3) with P >= 1, got {points.shape}")
     if len(points) != declared:
-        raise InputError(f"{path}: the header declares {declared} vertices but {len(points)} were read (a truncated file?)")
+        raise InputError(
+            f"{path}: the header declares {declared} vertices but {len(points)} were read (a truncated file?)"
+        )
     if not np.isfinite(points).all():
         raise InputError(f"{path}: vertex positions hold NaN or inf")
     return points
 
 
 def visibility_by_projection(
-    points: np.ndarray, cam_to_world: np.ndarray, intrinsics: np.ndarray, image_size, *, max_per_frame: int | None = 2000, seed: int = 0
+    points: np.ndarray,
+    cam_to_world: np.ndarray,
+    intrinsics: np.ndarray,
+    image_size,
+    *,
+    max_per_frame: int | None = 2000,
+    seed: int = 0,
 ) -> np.ndarray:
     """(T, P) bool: points in front of each camera and inside its image (a SLAM map's visibility
     when the tool did not save it). Capped at ``max_per_frame`` random points per frame.

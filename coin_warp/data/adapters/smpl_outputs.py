@@ -1,4 +1,5 @@
 """Per-frame camera-space SMPL from WHAM (``wham_output.pkl``) and HybrIK (``res.pk``)."""
+
 from __future__ import annotations
 
 import os
@@ -90,7 +91,9 @@ def read_wham(path, *, subject=None) -> SmplTrack:
         raise InputError(f"{path}: expected a dict of subjects {{id: {{'pose', 'trans', 'betas', 'frame_ids'}}}}")
     for key, entry in data.items():
         if not isinstance(entry, dict):
-            raise InputError(f"{path}: subject {key}: expected a dict with 'pose', 'trans', 'betas', 'frame_ids', got {type(entry).__name__}")
+            raise InputError(
+                f"{path}: subject {key}: expected a dict with 'pose', 'trans', 'betas', 'frame_ids', got {type(entry).__name__}"
+            )
     if subject is None:
         subject = max(data, key=lambda k: _track_length(data[k]))
     matches = [k for k in data if str(k) == str(subject)]
@@ -119,7 +122,9 @@ def read_wham(path, *, subject=None) -> SmplTrack:
     )  # fmt: skip
 
 
-def read_hybrik(path, *, intrinsics: np.ndarray | None = None, hybrik_focal: float = 1000.0, hybrik_input_size: int = 256) -> SmplTrack:
+def read_hybrik(
+    path, *, intrinsics: np.ndarray | None = None, hybrik_focal: float = 1000.0, hybrik_input_size: int = 256
+) -> SmplTrack:
     """HybrIK's ``res.pk`` (scripts/demo_video.py --save_pk): a dict of per-frame stacked arrays.
 
     Keys read: "pred_thetas" (N, 216) local joint rotation matrices (24 x 3 x 3, root first),
@@ -143,7 +148,9 @@ def read_hybrik(path, *, intrinsics: np.ndarray | None = None, hybrik_focal: flo
     thetas = _numbers(d["pred_thetas"], f"{path}: pred_thetas")
     N = thetas.shape[0] if thetas.ndim >= 2 else 0
     if N == 0 or thetas.reshape(N, -1).shape[1] != 216:
-        raise InputError(f"{path}: pred_thetas: expected (N, 216) or (N, 24, 3, 3) rotation matrices, got {thetas.shape}")
+        raise InputError(
+            f"{path}: pred_thetas: expected (N, 216) or (N, 24, 3, 3) rotation matrices, got {thetas.shape}"
+        )
     R = thetas.reshape(N, 24, 3, 3)
     try:  # a scaled, reflected or random matrix would be turned into some rotation below
         check_rotations("pred_thetas", R, unit="joint matrix (frame * 24 + joint)")
@@ -162,7 +169,9 @@ def read_hybrik(path, *, intrinsics: np.ndarray | None = None, hybrik_focal: flo
     if "pred_scores" in d:
         scores = _numbers(d["pred_scores"], f"{path}: pred_scores")
         if scores.size < N * 24 or scores.size % N:
-            raise InputError(f"{path}: pred_scores: expected (N, 29) joint scores for N = {N}, got shape {scores.shape}")
+            raise InputError(
+                f"{path}: pred_scores: expected (N, 29) joint scores for N = {N}, got shape {scores.shape}"
+            )
         conf = np.clip(scores.reshape(N, -1)[:, :24], 0.0, 1.0)
     order, frames = np.arange(N), np.arange(N)
     if "img_path" in d:

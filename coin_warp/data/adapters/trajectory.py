@@ -1,4 +1,5 @@
 """Camera trajectories: TUM text files (DROID-SLAM / DPVO tooling) and SLAHMR's ``cameras.npz``."""
+
 from __future__ import annotations
 
 import logging
@@ -115,7 +116,7 @@ def write_tum(path, timestamps: np.ndarray, cam_to_world: np.ndarray) -> None:
     q = matrix_to_quaternion(cam_to_world[:, :3, :3])
     with open(path, "w") as f:
         f.write("# timestamp tx ty tz qx qy qz qw\n")
-        for t, p, qq in zip(timestamps, cam_to_world[:, :3, 3], q):
+        for t, p, qq in zip(timestamps, cam_to_world[:, :3, 3], q, strict=False):
             f.write(" ".join(f"{v:.9g}" for v in (t, *p, *qq)) + "\n")
 
 
@@ -146,7 +147,9 @@ def read_slahmr_cameras(path) -> CameraPoses:
         raise InputError(f"{path}: width, height, focal: expected positive values, got {width}, {height}, {focal}")
     bottom = np.abs(w2c[:, 3] - [0, 0, 0, 1]).max(1)
     if (bottom > 1e-6).any():
-        raise InputError(f"{path}: w2c: expected a last row [0, 0, 0, 1], got {w2c[int(np.argmax(bottom)), 3].tolist()} at camera {int(np.argmax(bottom))}")
+        raise InputError(
+            f"{path}: w2c: expected a last row [0, 0, 0, 1], got {w2c[int(np.argmax(bottom)), 3].tolist()} at camera {int(np.argmax(bottom))}"
+        )
     try:
         check_rotations("w2c", w2c[:, :3, :3], unit="camera")
     except InputError as err:
@@ -180,12 +183,15 @@ def rebase_to_first_camera(cam_to_world: np.ndarray) -> tuple[np.ndarray, np.nda
     return to_first @ cam_to_world, to_first
 
 
-def poses_for_frames(poses: CameraPoses, num_frames: int, *, fps: float, time_unit: str = "index") -> tuple[np.ndarray, np.ndarray]:
+def poses_for_frames(
+    poses: CameraPoses, num_frames: int, *, fps: float, time_unit: str = "index"
+) -> tuple[np.ndarray, np.ndarray]:
     """One pose per video frame 0..T-1 from timestamped poses.
 
     Args:
         time_unit: "index" (timestamps are frame numbers, as DPVO/DROID-SLAM demo tooling
             writes) or "seconds" (frame = round((t - t_first) * fps)).
+
     Returns:
         (T, 4, 4) poses, interpolated (slerp + lerp) between known frames and held beyond
         the ends, and (T,) bool: True where the frame had its own pose.
@@ -200,7 +206,9 @@ def poses_for_frames(poses: CameraPoses, num_frames: int, *, fps: float, time_un
     frames, M = frames[keep], M[keep]
     inside = (frames >= 0) & (frames < num_frames)
     if not inside.any():
-        raise InputError(f"trajectory: no pose falls on frames 0..{num_frames - 1} (timestamps {t.min():g}..{t.max():g}, unit {time_unit})")
+        raise InputError(
+            f"trajectory: no pose falls on frames 0..{num_frames - 1} (timestamps {t.min():g}..{t.max():g}, unit {time_unit})"
+        )
     q = matrix_to_quaternion(M[:, :3, :3])
     q[1:] *= np.sign(np.sum(q[1:] * q[:-1], axis=1, keepdims=True) + 1e-12).cumprod(0)  # same hemisphere
     target = np.arange(num_frames)

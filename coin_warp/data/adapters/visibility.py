@@ -14,6 +14,7 @@ signal at all. Two sources, best first:
   detector's box or mask where the frame has one, else the box around the projected joints
   of the SMPL estimate grown by L_HSR's own margin (``kernels.scene.boxes_from_points``).
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -27,7 +28,9 @@ INDEX_LIMIT = np.iinfo(np.int32).max  # bundles store point indices as int32
 DEFAULT_BOX_MARGIN = 0.1  # L_HSR's default growth of the joints' box (kernels.scene.hsr_loss)
 
 
-def read_observed_points(path, *, num_frames: int, num_points: int, max_pairs: int = 200_000_000) -> tuple[np.ndarray, np.ndarray]:
+def read_observed_points(
+    path, *, num_frames: int, num_points: int, max_pairs: int = 200_000_000
+) -> tuple[np.ndarray, np.ndarray]:
     """Per-frame observed points from an ``.npz`` (layouts in docs/data.md).
 
     Accepted keys (one layout per file):
@@ -63,7 +66,9 @@ def read_observed_points(path, *, num_frames: int, num_points: int, max_pairs: i
     elif {"frame_ids", "point_ids"} <= keys:
         frames, points = _ints(path, arrays, "frame_ids"), _ints(path, arrays, "point_ids")
         if frames.shape != points.shape:
-            raise InputError(f"{path}: frame_ids, point_ids: expected equal lengths, got {frames.size} and {points.size}")
+            raise InputError(
+                f"{path}: frame_ids, point_ids: expected equal lengths, got {frames.size} and {points.size}"
+            )
     elif "visibility" in keys:
         dense = arrays["visibility"]
         if dense.ndim != 2 or dense.shape[1] != P or dense.dtype.kind not in "biu":
@@ -136,7 +141,9 @@ def estimate_visibility(
     T, P = cam_to_world.shape[0], points.shape[0]
     W, H = (int(v) for v in image_size)
     if splat_px <= 0 or depth_tolerance < 0 or box_margin < 0:
-        raise InputError(f"splat_px, depth_tolerance, box_margin: expected > 0, >= 0, >= 0, got {splat_px}, {depth_tolerance}, {box_margin}")
+        raise InputError(
+            f"splat_px, depth_tolerance, box_margin: expected > 0, >= 0, >= 0, got {splat_px}, {depth_tolerance}, {box_margin}"
+        )
     if region not in ("box", "silhouette"):
         raise InputError(f"region: expected 'box' or 'silhouette', got {region!r}")
     if region == "silhouette" and joints_cam is None:
@@ -174,7 +181,9 @@ def estimate_visibility(
     return visible
 
 
-def on_silhouette(uv: np.ndarray, joints: np.ndarray, intrinsics: np.ndarray, radius_m: float, near: float = 0.05) -> np.ndarray:
+def on_silhouette(
+    uv: np.ndarray, joints: np.ndarray, intrinsics: np.ndarray, radius_m: float, near: float = 0.05
+) -> np.ndarray:
     """(n,) bool: image points within a bone's projected radius of the person (SMPL's tree of bones).
 
     Args:
@@ -205,7 +214,8 @@ def person_regions(
 ) -> np.ndarray | None:  # fmt: skip
     """(T, 4) person regions x0, y0, x1, y1 [px]: the detector box where non-empty, else the
     projected joints' box grown as L_HSR grows it; empty (x1 < x0) where neither exists.
-    None when neither boxes nor joints are given."""
+    None when neither boxes nor joints are given.
+    """
     if person_boxes is None and joints_cam is None:
         return None
     regions = np.tile(np.array([1.0, 1.0, 0.0, 0.0]), (num_frames, 1))  # empty
@@ -228,7 +238,8 @@ def person_regions(
 def visibility_agreement(estimate: np.ndarray, truth: np.ndarray, *, region: np.ndarray | None = None) -> dict:
     """How an estimated (T, P) visibility matches a true one: the fraction of truly hidden
     pairs it marks unseen (of those in ``region``, a (T, P) bool, when given) and the fraction
-    of pairs it marks seen that truly are seen."""
+    of pairs it marks seen that truly are seen.
+    """
     estimate, truth = np.asarray(estimate, bool), np.asarray(truth, bool)
     hidden = ~truth if region is None else (~truth & region)
     return {
