@@ -358,7 +358,7 @@ def _ndim(value) -> int:
     return value.ndim if isinstance(value, torch.Tensor) else np.ndim(value)
 
 
-def _float_tensor(name: str, value, device: torch.device) -> torch.Tensor:
+def _float_tensor(name: str, value, device: torch.device, *, finite: bool = True) -> torch.Tensor:
     if isinstance(value, torch.Tensor):
         if not (value.is_floating_point() or value.dtype in (torch.int32, torch.int64)):
             raise InputError(f"{name}: expected numbers, got a tensor of dtype {value.dtype}")
@@ -368,7 +368,8 @@ def _float_tensor(name: str, value, device: torch.device) -> torch.Tensor:
         if array.dtype.kind not in "iuf":
             raise InputError(f"{name}: expected numbers, got dtype {array.dtype}")
         tensor = torch.as_tensor(array)
-    check_finite(name, tensor)
+    if finite:
+        check_finite(name, tensor)
     return tensor.to(device=device, dtype=torch.float32).contiguous()
 
 
@@ -415,5 +416,7 @@ def _colors(face_colors, num_faces: int, device: torch.device) -> torch.Tensor:
 def _background(background, B: int, height: int, width: int, device: torch.device) -> torch.Tensor:
     if background is None:
         return torch.zeros((B, height, width, 3), dtype=torch.float32, device=device)
-    back = _float_tensor("background", background, device)
+    # not checked for NaN (a background is copied, never computed with; the check would cost
+    # as much as the drawing)
+    back = _float_tensor("background", background, device, finite=False)
     return _batched("background", back, (height, width, 3), B)

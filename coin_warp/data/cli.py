@@ -23,12 +23,17 @@ def register(sub) -> None:
     p.add_argument("--clean", action="store_true", help="simulate perfect tools (no noise; the SLAM scale stays unknown)")
     p.add_argument("--body", help="SMPL model file or folder (default: the built-in body)")
     p.add_argument("--no-picture", action="store_true", help="skip preview.png")
+    # --video: the sequence filmed by its camera (Warp rasterizer), named in the observations' video_path
+    p.add_argument("--video", action="store_true", help="also render video.mp4 (the person over a checkerboard ground and sky)")
+    p.add_argument("--video-size", type=int, nargs=2, metavar=("W", "H"), default=None,
+                   help="with --video: the image size [px], which the observations take too (default 480 270)")
     p.set_defaults(run=_run_synth)
     register_import(sub)
 
 
 def _run_synth(args) -> int:
     from coin_warp.body import load_body_model
+    from coin_warp.validate import InputError
     from coin_warp.data.synth.simulate import NoiseConfig
     from coin_warp.data.synth.world import SequenceSpec, write_sequence
 
@@ -43,7 +48,18 @@ def _run_synth(args) -> int:
         num_frames=args.frames if motion is None else motion.num_frames, keypoint_format=args.keypoints,
         num_points=args.points,
     )  # fmt: skip
-    paths = write_sequence(args.out, spec, body=body, noise=NoiseConfig.clean() if args.clean else None, motion=motion, picture=not args.no_picture)
+    if args.video_size is not None and not args.video:
+        raise InputError("--video-size: only with --video")
+    if args.video:  # the observations describe the video, so they take its (small) size
+        from coin_warp.data.synth.video import DEFAULT_VIDEO_SIZE
+
+        spec.image_size = tuple(args.video_size or DEFAULT_VIDEO_SIZE)
+        if min(spec.image_size) < 16:
+            raise InputError(f"--video-size: expected at least 16 x 16 pixels, got {spec.image_size[0]} x {spec.image_size[1]}")
+    paths = write_sequence(
+        args.out, spec, body=body, noise=NoiseConfig.clean() if args.clean else None, motion=motion,
+        picture=not args.no_picture, video=args.video,
+    )  # fmt: skip
     for name, path in paths.items():
         if path:
             print(f"{name}: {path}")

@@ -74,15 +74,33 @@ def synthesize(
     return simulate_observations(clip, camera, scene, body, sim_rng, noise=noise, keypoint_format=spec.keypoint_format)
 
 
-def write_sequence(out_dir, spec: SequenceSpec, *, body=None, noise: NoiseConfig | None = None, motion=None, picture: bool = True) -> dict:
+def write_sequence(
+    out_dir, spec: SequenceSpec, *, body=None, noise: NoiseConfig | None = None, motion=None, picture: bool = True,
+    video: bool = False,
+) -> dict:  # fmt: skip
     """Synthesize and write observations.npz, ground_truth.npz, sequence.json (and preview.png) to ``out_dir``.
 
+    With ``video``, also video.mp4: the sequence filmed by its camera at ``spec.image_size``
+    (coin_warp.data.synth.video); the observations name it in ``video_path``, relative to
+    their own folder (so the folder can move).
+
     Returns:
-        {"observations": path, "ground_truth": path, "spec": path, "preview": path or None}
+        {"observations": path, "ground_truth": path, "spec": path, "preview": path or None,
+         "video": path or None}
     """
     obs, gt = synthesize(spec, body=body, noise=noise, motion=motion)
     os.makedirs(out_dir, exist_ok=True)
     paths = {name: os.path.join(out_dir, f) for name, f in (("observations", OBSERVATIONS_FILE), ("ground_truth", GROUND_TRUTH_FILE), ("spec", SPEC_FILE))}
+    paths["video"] = None
+    if video:  # before the observations, so that they never name a video that is not there
+        from coin_warp.data.synth.video import VIDEO_FILE, render_video
+
+        if body is None:
+            from coin_warp.body import load_body_model
+
+            body = load_body_model()
+        paths["video"] = render_video(os.path.join(out_dir, VIDEO_FILE), gt, body, obs.image_size, fps=obs.fps)
+        obs.video_path = VIDEO_FILE
     obs.save(paths["observations"])
     gt.save(paths["ground_truth"])
     with open(paths["spec"], "w") as f:
