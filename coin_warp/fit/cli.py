@@ -31,13 +31,27 @@ def register(sub) -> None:
     export.add_argument("--meshes", type=int, default=0, metavar="EVERY", help="an OBJ mesh of every EVERY-th frame (0: none)")
     export.add_argument("--body", help="an SMPL model file for the meshes (default: the built-in body)")
     export.add_argument("--no-video", action="store_true", help="skip motion.mp4 and motion.png")
+    # --- the fit drawn over its video (coin_warp.export.overlay) ---
+    export.add_argument("--overlay", action="store_true",
+                        help="overlay.mp4: the fitted body over the observations' video, beside a world view (needs --observations)")
+    export.add_argument("--observations", help="the fit's observations .npz (intrinsics, keypoints, video_path) for --overlay")
     export.set_defaults(run=run_export)
 
 
 def run_export(args) -> int:
     from coin_warp.fit.export import export_result
 
+    # --- overlay: every input checked before any file is written ---
+    overlay = None
+    if args.overlay:
+        from coin_warp.export.overlay import prepare_overlay
+
+        overlay = prepare_overlay(args.result, args.observations, args.out, body_path=args.body)
     written = export_result(args.result, args.out, fps=args.fps, mesh_every=args.meshes, body_path=args.body, video=not args.no_video)
+    if overlay is not None:
+        from coin_warp.export.overlay import write_overlay
+
+        written.append(write_overlay(overlay))
     meshes = sum(1 for p in written if p.suffix == ".obj")
     others = [p.name for p in written if p.suffix != ".obj"]
     print(f"wrote {', '.join(others)}" + (f" and {meshes} meshes" if meshes else "") + f" to {args.out}")
