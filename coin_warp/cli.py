@@ -19,6 +19,7 @@ COMMAND_MODULES = (
     "coin_warp.data.cli",
     "coin_warp.prior.cli",
     "coin_warp.fit.cli",
+    "coin_warp.export.cli",
 )
 
 
