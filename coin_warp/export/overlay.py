@@ -215,7 +215,7 @@ def _draw_video(inputs: OverlayInputs, path: Path, device: str) -> None:
                 if not ok:  # the container's count promised more
                     raise InputError(f"video_path: {inputs.video_path} ended after {t} frames, the observations have {T}")
                 pictures.append(picture[..., ::-1])  # BGR -> RGB
-            pictures = np.stack(pictures)
+            pictures = np.stack(pictures).astype(np.float32)
             sel = slice(frames.start, frames.stop)
             with torch.no_grad():
                 vertices = body(
@@ -226,9 +226,10 @@ def _draw_video(inputs: OverlayInputs, path: Path, device: str) -> None:
                 vertices, faces, as_t(world_to_cam[sel, :3, :3]), as_t(world_to_cam[sel, :3, 3]), obs.intrinsics,
                 (W, H), face_colors=MESH_COLOUR,
             )  # fmt: skip
-            mesh = to_uint8(drawn.color).astype(np.float32)
-            covered = (drawn.face >= 0).cpu().numpy()[..., None]
-            blended = np.where(covered, MESH_OPACITY * mesh + (1 - MESH_OPACITY) * pictures, pictures)
+            covered = (drawn.face >= 0).cpu().numpy()
+            mesh = to_uint8(drawn.color)[covered].astype(np.float32)
+            blended = pictures
+            blended[covered] = MESH_OPACITY * mesh + (1 - MESH_OPACITY) * pictures[covered]
             for i, t in enumerate(frames):
                 view = np.ascontiguousarray(blended[i][..., ::-1]).astype(np.uint8)  # back to BGR
                 draw_keypoints(view, obs, t)
@@ -254,8 +255,13 @@ def draw_keypoints(image: np.ndarray, obs, t: int) -> None:
 
 
 def _pixel(p) -> tuple[int, int]:
-    x, y = np.clip(np.nan_to_num(np.asarray(p, dtype=np.float64)), -1e5, 1e5)  # OpenCV takes ints
-    return int(round(x)), int(round(y))
+    x, y = _pixels(np.asarray(p, dtype=np.float64)[None])[0].tolist()
+    return x, y
+
+
+def _pixels(points: np.ndarray) -> np.ndarray:
+    """(N, 2) float pixels -> (N, 2) int, rounded and kept in the range OpenCV's drawing takes."""
+    return np.round(np.clip(np.nan_to_num(points), -1e5, 1e5)).astype(np.int64)
 
 
 class WorldView:
@@ -292,9 +298,9 @@ class WorldView:
     def _lines(self, image, a: np.ndarray, b: np.ndarray, colour, thickness: int = 1) -> None:
         ua, ka = self.project(a)
         ub, kb = self.project(b)
-        for p, q, ok in zip(ua, ub, ka & kb):
-            if ok:
-                cv2.line(image, _pixel(p), _pixel(q), colour, thickness, cv2.LINE_AA)
+        keep = ka & kb
+        for p, q in zip(_pixels(ua[keep]).tolist(), _pixels(ub[keep]).tolist()):
+            cv2.line(image, p, q, colour, thickness, cv2.LINE_AA)
 
     def _static(self, middle: np.ndarray, extent: float) -> np.ndarray:
         image = np.full((self.height, self.width, 3), 250, np.uint8)
