@@ -321,7 +321,7 @@ def rasterize(
     face = torch.empty((B, height, width), dtype=torch.int32, device=dev)
     k_wp = wp.mat33(*K.flatten().tolist())
     inv_k_wp = wp.mat33(*torch.linalg.inv(K).flatten().tolist())
-    vec = lambda a: wp.from_torch(a, dtype=wp.vec3)  # noqa: E731
+    vec = lambda a: wp.from_torch(a, dtype=wp.vec3)
     camera_wp, faces_wp = vec(camera), wp.from_torch(F_, dtype=wp.vec3i)
     stream = wp.stream_from_torch(torch.cuda.current_stream(dev)) if dev.type == "cuda" else None
     with wp.ScopedDevice(wdev), wp.ScopedStream(stream) if stream is not None else nullcontext():

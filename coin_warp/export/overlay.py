@@ -198,7 +198,7 @@ def _draw_video(inputs: OverlayInputs, path: Path, device: str) -> None:
     world = WorldView(result, obs, (W, H))
     body = inputs.body.to(device)
     faces = body.faces.cpu().numpy()
-    as_t = lambda a: torch.as_tensor(np.asarray(a, dtype=np.float32), device=device)  # noqa: E731
+    as_t = lambda a: torch.as_tensor(np.asarray(a, dtype=np.float32), device=device)
     betas = as_t(result.betas)[None, : body.num_betas]
     world_to_cam = np.linalg.inv(np.asarray(result.cam_to_world, dtype=np.float64))
     capture = cv2.VideoCapture(str(inputs.video_path))

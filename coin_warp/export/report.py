@@ -92,9 +92,9 @@ def _fit_page(folder: Path, out: Path, *, level: int) -> tuple[str, str, list[Pa
         raise InputError(f"{result_path}: not a readable coin-warp fit result ({type(error).__name__}: {error})") from None
     sources = [result_path]
     h = f"h{level}"
-    parts = [f"<{h}>Fit: {html.escape(folder.name)}</{h}>",
-             f"<p>{result.transl.shape[0]} frames; SLAM scale s = {float(result.scale):.4f}, "
-             f"h0 = {float(result.h0):.3f} m.</p>"]  # fmt: skip
+    summary = (f"<p>{result.transl.shape[0]} frames; SLAM scale s = {float(result.scale):.4f}, "
+               f"h0 = {float(result.h0):.3f} m.</p>")  # fmt: skip
+    parts = [f"<{h}>Fit: {html.escape(folder.name)}</{h}>", summary]
     metrics_path = folder / "metrics.json"
     if metrics_path.is_file():
         metrics = _read_json(metrics_path)
@@ -129,8 +129,8 @@ def _dataset_page(run: Path, out: Path) -> tuple[str, str, list[Path]]:
     table = [[r.get(c, "") for c in columns] for r in rows]
     if mean:  # the last row: each metric's mean over the fitted sequences
         table.append([mean.get(c, "mean of the fitted" if i == 0 else "") for i, c in enumerate(columns)])
-    parts = [f"<h2>Fit-dataset run: {len(rows)} sequences, {len(fitted)} fitted, "
-             f"{sum(r.get('status') == 'failed' for r in rows)} failed</h2>", _table(columns, table)]  # fmt: skip
+    failed = sum(r.get("status") == "failed" for r in rows)
+    parts = [f"<h2>Fit-dataset run: {len(rows)} sequences, {len(fitted)} fitted, {failed} failed</h2>", _table(columns, table)]
     for row in rows:
         folder = run / str(row.get("sequence", ""))
         if (folder / "result.npz").is_file() and folder.resolve() != run.resolve():
@@ -221,7 +221,7 @@ def _pipe_cells(line: str) -> list[str]:
 
 def json_table(records):
     """(columns, rows) of a list of flat records or a mapping of names to flat records, else None."""
-    flat = lambda r: isinstance(r, dict) and r and all(not isinstance(v, (dict, list)) for v in r.values())  # noqa: E731
+    flat = lambda r: isinstance(r, dict) and r and all(not isinstance(v, (dict, list)) for v in r.values())
     if isinstance(records, list) and records and all(flat(r) for r in records):
         columns = list(dict.fromkeys(k for r in records for k in r))
         return columns, [[r.get(c, "") for c in columns] for r in records]
@@ -361,13 +361,13 @@ def _source_commit() -> str | None:
     """The git commit of the coin-warp source this runs from, if it is a checkout."""
     here = Path(__file__).resolve().parent
     try:
-        done = subprocess.run(["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5)
+        done = subprocess.run(["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5, check=False)
     except (OSError, subprocess.SubprocessError):
         return None
     if done.returncode != 0 or not done.stdout.strip():
         return None
     dirty = subprocess.run(["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no"], capture_output=True,
-                           text=True, timeout=5).stdout.strip()  # fmt: skip
+                           text=True, timeout=5, check=False).stdout.strip()  # fmt: skip
     return done.stdout.strip() + (" (with uncommitted changes)" if dirty else "")
 
 

@@ -65,7 +65,7 @@ def test_overlay_draws_the_fit_over_the_video(sequence, tmp_path):
         # (light blue, blended) covers it
         x, y = truth.keypoints_2d[t][[5, 6, 11, 12]].mean(0).astype(int)
         assert change[y, x] > 30
-        b, g, r = left[y, x]
+        b, _, r = left[y, x]
         assert b > r + 40  # bluish
         # away from the person the video shows through unchanged (up to compression)
         assert np.median(change[:, :10]) < 12
@@ -83,7 +83,7 @@ def test_export_command_writes_the_overlay(sequence, tmp_path, capsys):
     t = T // 2
     left = read_frames(tmp_path / "e" / OVERLAY_FILE)[t][:, :W]
     confident = np.flatnonzero(obs.keypoints_2d_conf[t] > 0.5)
-    pixels = [(int(round(v)), int(round(u))) for u, v in obs.keypoints_2d[t][confident] if 0 <= round(u) < W and 0 <= round(v) < H]
+    pixels = [(round(v), round(u)) for u, v in obs.keypoints_2d[t][confident] if 0 <= round(u) < W and 0 <= round(v) < H]
     red = [left[y, x, 2] - left[y, x, 0] for y, x in pixels]
     assert len(red) >= 5 and np.median(red) > 60
 
@@ -179,7 +179,7 @@ def test_unwritable_out_folder(sequence, tmp_path):
 
 def test_video_ending_early_leaves_no_file(sequence, tmp_path, monkeypatch):
     """A container that says T frames but holds fewer: the error comes mid-way, and no overlay.mp4 is left."""
-    import coin_warp.export.overlay as overlay
+    from coin_warp.export import overlay
 
     inputs = prepare_overlay(sequence / "result.npz", sequence / "seq" / "observations.npz", tmp_path / "out")
     short = tmp_path / "short.mp4"

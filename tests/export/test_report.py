@@ -65,7 +65,7 @@ def test_fit_page_content(fit_dir, tmp_path):
     assert webm[:4] == b"\x1a\x45\xdf\xa3"  # an EBML (WebM) file
     assert "&quot;steps&quot;: [\n    6," in page  # the config, escaped
     digest = hashlib.sha256((fit_dir / "result.npz").read_bytes()).hexdigest()[:16]
-    assert f"<td>result.npz</td>" in page and digest in page  # provenance
+    assert "<td>result.npz</td>" in page and digest in page  # provenance
     assert "src='http" not in page and "href='http" not in page  # self-contained: nothing fetched
 
 
@@ -132,7 +132,7 @@ class DevTools:
             [binary, "--headless=new", "--no-sandbox", "--disable-gpu", "--remote-debugging-pipe", "--no-first-run",
              "--mute-audio", "--autoplay-policy=no-user-gesture-required", f"--user-data-dir={profile}",
              "--window-size=1200,1800", "about:blank"],
-            preexec_fn=plumbing, close_fds=False, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+            preexec_fn=plumbing, close_fds=False,  # noqa: PLW1509 (the child only calls dup2) stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
         )  # fmt: skip
         os.close(to_browser)
         os.close(from_browser)
@@ -178,8 +178,8 @@ class DevTools:
     def close(self) -> None:
         try:
             self.call("Browser.close", timeout=10)
-        except Exception:  # noqa: BLE001 (already gone is fine)
-            pass
+        except (RuntimeError, queue.Empty, OSError):
+            self.process.terminate()  # it did not answer: stop it
         try:
             self.process.wait(timeout=10)
         except subprocess.TimeoutExpired:

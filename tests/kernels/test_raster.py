@@ -5,9 +5,9 @@ import cv2
 import numpy as np
 import pytest
 import torch
+from coin_warp.kernels.raster import DEFAULT_AMBIENT, rasterize
 
 from coin_warp.data.synth.cameras import look_at
-from coin_warp.kernels.raster import DEFAULT_AMBIENT, rasterize
 from coin_warp.validate import InputError
 
 W, H = 64, 48

@@ -125,7 +125,7 @@ def render_video(
     world_to_cam = np.linalg.inv(cams)
     body = body.to(device)
     betas = torch.as_tensor(np.asarray(truth.betas, dtype=np.float32), device=device)[None, : body.num_betas]
-    as_t = lambda a: torch.as_tensor(np.asarray(a, dtype=np.float32), device=device)  # noqa: E731
+    as_t = lambda a: torch.as_tensor(np.asarray(a, dtype=np.float32), device=device)
     ground_t = as_t(ground_v)
     with atomic_path(path) as tmp:
         writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps, (width, height))
