@@ -23,8 +23,8 @@ Thread layout, three launches per batch of B images of H x W pixels:
    front of the near plane (vertices with z >= near plus the edges' crossings of z = near,
    projected), tests every pixel centre in that box and writes
    ``key = round(z * 2^20) * 2^32 + triangle`` into the pixel's int64 depth buffer by atomic
-   min. The key orders by depth (steps of 2^-20 m, ~1 um; depths up to FAR = 2047 m) and
-   then by triangle index, so the nearest triangle wins and ties go to the lower index on
+   min. The key orders by depth (steps of 2^-20 m, ~1 um, up to FAR = 2047 m; the float32
+   depth it is made from resolves 1 um up to 16 m, 8 um at 100 m) and then by triangle index, so the nearest triangle wins and ties go to the lower index on
    every device and in any thread order: the images are deterministic.
 3. ``shade_pixels``: a thread per (image, row, column). It decodes the winning triangle,
    recomputes its hit exactly (float depth, barycentrics) and shades it:
