@@ -24,8 +24,9 @@ Thread layout, three launches per batch of B images of H x W pixels:
    projected), tests every pixel centre in that box and writes
    ``key = round(z * 2^20) * 2^32 + triangle`` into the pixel's int64 depth buffer by atomic
    min. The key orders by depth (steps of 2^-20 m, ~1 um, up to FAR = 2047 m; the float32
-   depth it is made from resolves 1 um up to 16 m, 8 um at 100 m) and then by triangle index, so the nearest triangle wins and ties go to the lower index on
-   every device and in any thread order: the images are deterministic.
+   depth it is made from resolves 1 um up to 16 m, 8 um at 100 m) and then by triangle index,
+   so the nearest triangle wins and ties go to the lower index on every device and in any
+   thread order: the images are deterministic.
 3. ``shade_pixels``: a thread per (image, row, column). It decodes the winning triangle,
    recomputes its hit exactly (float depth, barycentrics) and shades it:
 
@@ -44,6 +45,7 @@ Nothing here is differentiable (the kernels compile no adjoints): the rasterizer
 results, it is not a loss. Large triangles cost one thread their whole pixel box; the meshes
 drawn here (a body of 13776 small triangles, a tiled ground) keep the boxes small.
 """
+
 from __future__ import annotations
 
 from contextlib import nullcontext
@@ -71,8 +73,10 @@ DEFAULT_AMBIENT = 0.35
 
 @wp.func
 def ray_hit(p0: wp.vec3, p1: wp.vec3, p2: wp.vec3, d: wp.vec3):
-    """Where the ray s d (d_z = 1) meets triangle (p0, p1, p2): (lambda_0, lambda_1, lambda_2, z),
-    z = -1 where it misses (outside the triangle, or a triangle edge-on to the camera centre)."""
+    """Where the ray s d (d_z = 1) meets triangle (p0, p1, p2): (lambda_0, lambda_1, lambda_2, z).
+
+    z = -1 where it misses (outside the triangle, or a triangle edge-on to the camera centre).
+    """
     e0 = wp.dot(d, wp.cross(p1, p2))
     e1 = wp.dot(d, wp.cross(p2, p0))
     e2 = wp.dot(d, wp.cross(p0, p1))
@@ -88,8 +92,10 @@ def ray_hit(p0: wp.vec3, p1: wp.vec3, p2: wp.vec3, d: wp.vec3):
 
 @wp.func
 def segment_box(a: wp.vec3, b: wp.vec3, near: float, k: wp.mat33, box: wp.vec4):
-    """``box`` (u_min, v_min, u_max, v_max) [px] grown by the projection of segment ab's part
-    with z >= near (its end points in front and its crossing of z = near)."""
+    """``box`` (u_min, v_min, u_max, v_max) [px] grown by segment ab's part with z >= near.
+
+    That part's projection is bounded by its end points in front and its crossing of z = near.
+    """
     out = box
     if a[2] >= near:
         out = box_add(out, k, a)
@@ -100,6 +106,7 @@ def segment_box(a: wp.vec3, b: wp.vec3, near: float, k: wp.mat33, box: wp.vec4):
 
 @wp.func
 def box_add(box: wp.vec4, k: wp.mat33, p: wp.vec3):
+    """``box`` (u_min, v_min, u_max, v_max) [px] grown to hold camera point p's projection K p."""
     q = k * p
     u = q[0] / q[2]
     v = q[1] / q[2]
@@ -108,7 +115,7 @@ def box_add(box: wp.vec4, k: wp.mat33, p: wp.vec3):
 
 @wp.func
 def pixel_ray(inv_k: wp.mat33, x: int, y: int):
-    """d = K^-1 (x + 0.5, y + 0.5, 1): the ray through pixel (x, y)'s centre, d_z = 1."""
+    """The ray d = K^-1 (x + 0.5, y + 0.5, 1) through pixel (x, y)'s centre, d_z = 1."""
     return inv_k * wp.vec3(float(x) + 0.5, float(y) + 0.5, 1.0)
 
 
@@ -120,6 +127,7 @@ def camera_vertices(
     # outputs
     camera_out: wp.array2d(dtype=wp.vec3),  # (B, V) camera-frame positions [m]
 ):
+    """P = R X + t for vertex v of image b."""
     b, v = wp.tid()
     camera_out[b, v] = rotation[b] * vertices[b, v] + translation[b]
 
@@ -131,6 +139,7 @@ def vertex_normals(
     # outputs (start at zero)
     normals_out: wp.array2d(dtype=wp.vec3),  # (B, V) area-weighted normal sums
 ):
+    """Add triangle f's area-weighted normal to its three vertices' sums (image b)."""
     b, f = wp.tid()
     face = faces[f]
     p0 = camera[b, face[0]]
@@ -152,6 +161,7 @@ def rasterize_faces(
     # outputs (start at _KEY_EMPTY)
     keys_out: wp.array3d(dtype=wp.int64),  # (B, H, W) depth-then-triangle keys
 ):
+    """Key (depth, then index) of triangle f into every pixel of image b whose centre it covers."""
     b, f = wp.tid()
     face = faces[f]
     p0 = camera[b, face[0]]
@@ -198,6 +208,7 @@ def shade_pixels(
     depth_out: wp.array3d(dtype=float),  # (B, H, W) camera z [m], +inf where empty
     face_out: wp.array3d(dtype=int),  # (B, H, W) triangle index, -1 where empty
 ):
+    """Colour, depth and triangle of pixel (x, y) of image b: the winner's hit, Lambert-shaded."""
     b, y, x = wp.tid()
     key = keys[b, y, x]
     if key == _KEY_EMPTY:
@@ -297,7 +308,9 @@ def rasterize(
     t = _batched("translation", t, (3,), B)
     check_shape("intrinsics", K, (3, 3))
     if not (K[0, 0] > 0 and K[1, 1] > 0 and K[1, 0] == 0 and K[2, 0] == 0 and K[2, 1] == 0 and K[2, 2] == 1):
-        raise InputError(f"intrinsics: expected [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, got {K.tolist()}")
+        raise InputError(
+            f"intrinsics: expected [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, got {K.tolist()}"
+        )
     V = X.shape[1]
     F_ = _faces(faces, V, dev)
     colors = _colors(face_colors, F_.shape[0], dev)
@@ -321,22 +334,32 @@ def rasterize(
     face = torch.empty((B, height, width), dtype=torch.int32, device=dev)
     k_wp = wp.mat33(*K.flatten().tolist())
     inv_k_wp = wp.mat33(*torch.linalg.inv(K).flatten().tolist())
-    vec = lambda a: wp.from_torch(a, dtype=wp.vec3)
+
+    def vec(a):
+        return wp.from_torch(a, dtype=wp.vec3)
+
     camera_wp, faces_wp = vec(camera), wp.from_torch(F_, dtype=wp.vec3i)
     stream = wp.stream_from_torch(torch.cuda.current_stream(dev)) if dev.type == "cuda" else None
     with wp.ScopedDevice(wdev), wp.ScopedStream(stream) if stream is not None else nullcontext():
-        wp.launch(camera_vertices, dim=(B, V), inputs=[vec(X), wp.from_torch(R, dtype=wp.mat33), vec(t)], outputs=[camera_wp])
+        wp.launch(
+            camera_vertices, dim=(B, V), inputs=[vec(X), wp.from_torch(R, dtype=wp.mat33), vec(t)], outputs=[camera_wp]
+        )
         if V and F_.shape[0]:
             if smooth:
                 wp.launch(vertex_normals, dim=(B, F_.shape[0]), inputs=[camera_wp, faces_wp], outputs=[vec(normals)])
             wp.launch(
-                rasterize_faces, dim=(B, F_.shape[0]), inputs=[camera_wp, faces_wp, k_wp, inv_k_wp, width, height, float(near)],
+                rasterize_faces,
+                dim=(B, F_.shape[0]),
+                inputs=[camera_wp, faces_wp, k_wp, inv_k_wp, width, height, float(near)],
                 outputs=[wp.from_torch(keys)],
-            )  # fmt: skip
+            )
         wp.launch(
-            shade_pixels, dim=(B, height, width),
-            inputs=[wp.from_torch(keys), camera_wp, faces_wp, vec(colors), vec(normals), int(bool(smooth)), vec(light_cam),
-                    float(ambient), vec(back), inv_k_wp],
+            shade_pixels,
+            dim=(B, height, width),
+            inputs=[
+                wp.from_torch(keys), camera_wp, faces_wp, vec(colors), vec(normals), int(bool(smooth)),
+                vec(light_cam), float(ambient), vec(back), inv_k_wp,
+            ],
             outputs=[vec(color), wp.from_torch(depth), wp.from_torch(face)],
         )  # fmt: skip
     if unbatched:

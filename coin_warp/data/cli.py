@@ -24,7 +24,7 @@ def register(sub) -> None:
     p.add_argument("--body", help="SMPL model file or folder (default: the built-in body)")
     p.add_argument("--no-picture", action="store_true", help="skip preview.png")
     # --video: the sequence filmed by its camera (Warp rasterizer), named in the observations' video_path
-    p.add_argument("--video", action="store_true", help="also render video.mp4 (the person over a checkerboard ground and sky)")
+    p.add_argument("--video", action="store_true", help="also render video.mp4 (the person over a checkerboard and sky)")
     p.add_argument("--video-size", type=int, nargs=2, metavar=("W", "H"), default=None,
                    help="with --video: the image size [px], which the observations take too (default 480 270)")
     p.set_defaults(run=_run_synth)
@@ -33,9 +33,9 @@ def register(sub) -> None:
 
 def _run_synth(args) -> int:
     from coin_warp.body import load_body_model
-    from coin_warp.validate import InputError
     from coin_warp.data.synth.simulate import NoiseConfig
     from coin_warp.data.synth.world import SequenceSpec, write_sequence
+    from coin_warp.validate import InputError
 
     body = load_body_model(args.body)
     motion = None
@@ -55,7 +55,8 @@ def _run_synth(args) -> int:
 
         spec.image_size = tuple(args.video_size or DEFAULT_VIDEO_SIZE)
         if min(spec.image_size) < 16:
-            raise InputError(f"--video-size: expected at least 16 x 16 pixels, got {spec.image_size[0]} x {spec.image_size[1]}")
+            width, height = spec.image_size
+            raise InputError(f"--video-size: expected at least 16 x 16 pixels, got {width} x {height}")
     paths = write_sequence(
         args.out, spec, body=body, noise=NoiseConfig.clean() if args.clean else None, motion=motion,
         picture=not args.no_picture, video=args.video,

@@ -13,33 +13,26 @@ X_world = R0 (s X_slam) + h0 up), the person's trail (pelvis so far) and skeleto
 cameras' path and frustums (the current one bold). The two panels side by side, each of the
 video's size, make ``overlay.mp4`` (OpenCV's ``mp4v``) at the observations' frame rate.
 
-Everything that can be wrong is checked before the first frame is drawn: the result and the
-observations must have the same frame count, the body SMPL's vertex count (the fit's
-parameters pose SMPL's mesh), the video must open and have the observations' frame count and
-image size, and the output folder must be writable. Each gives an InputError naming it. The
-video is written to a temporary name and renamed at the end, so a failure (or a video that
-turns out shorter than it said) leaves no partial file, nor an output folder made for it.
-
-A relative ``video_path`` is read relative to the observations file's folder (where
-``coin-warp synth --video`` puts it), else relative to the working folder.
+An output of ``coin_warp.export.export_result`` (``OUTPUTS["overlay"]``): its inputs are
+read and checked there (coin_warp.export.inputs: the result's and the observations' frame
+counts, the body's SMPL vertex count, the output folder), and ``check_overlay`` adds what
+an overlay needs before anything is written: the observations, and a readable video of their
+frame count and image size. The file is written into the export's staging folder, so a
+failure mid-way (a video shorter than its container said) leaves nothing behind.
 """
+
 from __future__ import annotations
 
-import os
-import tempfile
-from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
 import torch
 
-from coin_warp.atomic import atomic_path
 from coin_warp.body import skeleton
 from coin_warp.validate import InputError
 
 OVERLAY_FILE = "overlay.mp4"
-SMPL_NUM_VERTICES = 6890  # the mesh topology a fit's SMPL parameters pose
 KEYPOINT_MIN_CONF = 0.3
 MESH_COLOUR = (0.55, 0.75, 0.95)  # RGB in [0, 1]: a light blue, apart from most videos' colours
 MESH_OPACITY = 0.75
@@ -47,161 +40,60 @@ FRAMES_PER_LAUNCH = 8
 MAX_WORLD_POINTS = 4000  # scene points drawn in the world view
 
 
-@dataclass
-class OverlayInputs:
-    """Checked inputs of an overlay (T frames of W x H pixels).
+def check_overlay(inputs) -> None:
+    """Raise InputError unless ``inputs`` (``ExportInputs``) can make an overlay.
 
-    Attributes:
-        result: the ``FitResult``.
-        observations: its ``Observations`` (intrinsics, keypoints, scene points, fps).
-        video_path: the video file, resolved.
-        body: the BodyModel the motion is posed with.
-        out_dir: where ``overlay.mp4`` goes.
+    It needs observations naming a video that OpenCV reads with their frame count and image size.
     """
+    from coin_warp.export.inputs import check_video, video_file
 
-    result: object
-    observations: object
-    video_path: Path
-    body: object
-    out_dir: Path
-
-    @property
-    def num_frames(self) -> int:
-        return int(self.observations.num_frames)
-
-    @property
-    def image_size(self) -> tuple[int, int]:
-        return int(self.observations.image_size[0]), int(self.observations.image_size[1])
-
-
-def prepare_overlay(result_path, observations_path, out_dir, *, body_path=None) -> OverlayInputs:
-    """Load and check everything an overlay needs (see the module doc); nothing is written.
-
-    Raises:
-        FileNotFoundError: the result, observations or body file does not exist.
-        InputError: an input does not fit the others, the video is missing or unreadable,
-            or the output folder cannot be written (the message names which).
-    """
-    from coin_warp.body import load_body_model
-    from coin_warp.data.observations import Observations
-    from coin_warp.fit.fitter import FitResult
-
-    if not os.path.isfile(result_path):
-        raise FileNotFoundError(f"fit result not found: {result_path}")
-    try:
-        result = FitResult.load(result_path)
-    except (KeyError, TypeError, ValueError, OSError, EOFError) as error:
-        raise InputError(f"{result_path}: not a coin-warp fit result ({type(error).__name__}: {error})") from None
-    if observations_path is None:
+    if inputs.observations is None:
         raise InputError("--overlay: needs --observations OBS.npz (the intrinsics, keypoints and video of the fit)")
-    obs = Observations.load(observations_path)
-    T = int(np.shape(result.transl)[0])
-    if T != obs.num_frames:
-        raise InputError(f"--observations: {observations_path} has {obs.num_frames} frames, the fit result {result_path} has {T}")
-    for name in ("joints", "cam_to_world"):
-        if not np.isfinite(getattr(result, name)).all():
-            raise InputError(f"{result_path}: {name} holds non-finite values; nothing to draw")
-    if body_path is not None and not os.path.exists(body_path):
-        raise FileNotFoundError(f"--body: SMPL model file not found: {body_path}")
-    body = load_body_model(body_path)
-    V = int(body.v_template.shape[0])
-    if V != SMPL_NUM_VERTICES:
-        raise InputError(
-            f"--body: {body_path or 'the body'} has {V} vertices, the fit result's SMPL parameters pose SMPL's "
-            f"{SMPL_NUM_VERTICES}-vertex mesh"
-        )
-    video = resolve_video_path(obs.video_path, observations_path)
-    check_video(video, obs.num_frames, (int(obs.image_size[0]), int(obs.image_size[1])))
-    check_out_dir(out_dir)
-    return OverlayInputs(result=result, observations=obs, video_path=video, body=body, out_dir=Path(out_dir))
+    if video_file(inputs) is None:
+        raise InputError(f"--overlay: the observations {inputs.observations_path} name no video_path; an overlay needs "
+                         "the video they came from")  # fmt: skip
+    check_video(inputs)
 
 
-def resolve_video_path(video_path: str | None, observations_path) -> Path:
-    """The observations' ``video_path``: absolute as it is; relative, from the observations'
-    folder when the file is there, else from the working folder."""
-    if not video_path:
-        raise InputError(f"--observations: {observations_path} names no video_path; an overlay needs the video it came from")
-    path = Path(video_path)
-    if not path.is_absolute():
-        beside = Path(observations_path).resolve().parent / path
-        path = beside if beside.exists() or not path.exists() else path
-    if not path.is_file():
-        raise InputError(f"video_path: {video_path} (of {observations_path}) is not a file (looked at {path})")
-    return path
-
-
-def check_video(path: Path, num_frames: int, image_size: tuple[int, int]) -> None:
-    """Raise InputError unless OpenCV reads ``path`` as ``num_frames`` frames of ``image_size``."""
-    capture = cv2.VideoCapture(str(path))
-    try:
-        if not capture.isOpened():
-            raise InputError(f"video_path: OpenCV cannot read {path} as a video")
-        ok, frame = capture.read()
-        if not ok or frame is None:
-            raise InputError(f"video_path: {path} holds no readable frame")
-        count = int(capture.get(cv2.CAP_PROP_FRAME_COUNT))
-    finally:
-        capture.release()
-    size = (frame.shape[1], frame.shape[0])
-    if size != tuple(image_size):
-        raise InputError(f"video_path: {path} has frames of {size[0]} x {size[1]} px, the observations' image_size is "
-                         f"{image_size[0]} x {image_size[1]}")  # fmt: skip
-    if count != num_frames:
-        raise InputError(f"video_path: {path} has {count} frames, the observations have {num_frames}")
-
-
-def check_out_dir(out_dir) -> None:
-    """Raise InputError unless ``out_dir`` is (or can be made as) a folder we can write into."""
-    out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise InputError(f"--out: {out} is a file, expected a folder")
-    existing = out
-    while not existing.exists():
-        existing = existing.parent
-    if not existing.is_dir():
-        raise InputError(f"--out: {existing} is a file, so the folder {out} cannot be made")
-    try:  # a real file says for sure (os.access misjudges root and some mounts)
-        with tempfile.TemporaryFile(dir=existing):
-            pass
-    except OSError as error:
-        raise InputError(f"--out: cannot write into {existing} ({error.strerror or error})") from None
-
-
-def write_overlay(inputs: OverlayInputs, *, device: str | None = None) -> Path:
-    """Draw every frame (see the module doc) into ``inputs.out_dir / overlay.mp4``; returns its path."""
+def write_overlay(inputs, folder: Path, *, device: str | None = None) -> list[Path]:
+    """Draw every frame (see the module doc) into ``folder / overlay.mp4``; returns [its path]."""
+    from coin_warp.export.inputs import video_file
     from coin_warp.warp_runtime import cuda_available
 
     device = device or ("cuda" if cuda_available() else "cpu")
-    out = inputs.out_dir
-    made = [p for p in (out, *out.parents) if not p.exists()]
-    out.mkdir(parents=True, exist_ok=True)
-    path = out / OVERLAY_FILE
-    try:
-        with atomic_path(path) as tmp:
-            _draw_video(inputs, tmp, device)
-    except BaseException:
-        for folder in made:  # the folders made for it, innermost first, if still empty
-            try:
-                folder.rmdir()
-            except OSError:
-                break
-        raise
-    return path
+    path = Path(folder) / OVERLAY_FILE
+    _draw_video(inputs, video_file(inputs), path, device)
+    return [path]
 
 
-def _draw_video(inputs: OverlayInputs, path: Path, device: str) -> None:
+def render_overlay(result_path, observations_path, out_dir, *, body_path=None) -> Path:
+    """Export a fit with its overlay; returns the overlay's path.
+
+    The SMPL parameters and cameras, which every export writes, go beside it.
+    """
+    from coin_warp.export import export_result
+
+    written = export_result(result_path, out_dir, body_path=body_path, observations_path=observations_path, video=False,
+                            overlay=True)  # fmt: skip
+    return next(p for p in written if p.name == OVERLAY_FILE)
+
+
+def _draw_video(inputs, video_path: Path, path: Path, device: str) -> None:
     from coin_warp.kernels.raster import rasterize, to_uint8
 
     obs, result = inputs.observations, inputs.result
-    W, H = inputs.image_size
+    W, H = (int(v) for v in obs.image_size)
     T = inputs.num_frames
     world = WorldView(result, obs, (W, H))
-    body = inputs.body.to(device)
+    body = inputs.body_model.to(device)
     faces = body.faces.cpu().numpy()
-    as_t = lambda a: torch.as_tensor(np.asarray(a, dtype=np.float32), device=device)
+
+    def as_t(a):
+        return torch.as_tensor(np.asarray(a, dtype=np.float32), device=device)
+
     betas = as_t(result.betas)[None, : body.num_betas]
     world_to_cam = np.linalg.inv(np.asarray(result.cam_to_world, dtype=np.float64))
-    capture = cv2.VideoCapture(str(inputs.video_path))
+    capture = cv2.VideoCapture(str(video_path))
     writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), float(obs.fps), (2 * W, H))
     if not writer.isOpened():
         capture.release()
@@ -213,7 +105,7 @@ def _draw_video(inputs: OverlayInputs, path: Path, device: str) -> None:
             for t in frames:
                 ok, picture = capture.read()
                 if not ok:  # the container's count promised more
-                    raise InputError(f"video_path: {inputs.video_path} ended after {t} frames, the observations have {T}")
+                    raise InputError(f"video_path: {video_path} ended after {t} frames, the observations have {T}")
                 pictures.append(picture[..., ::-1])  # BGR -> RGB
             pictures = np.stack(pictures).astype(np.float32)
             sel = slice(frames.start, frames.stop)
@@ -233,7 +125,9 @@ def _draw_video(inputs: OverlayInputs, path: Path, device: str) -> None:
             for i, t in enumerate(frames):
                 view = np.ascontiguousarray(blended[i][..., ::-1]).astype(np.uint8)  # back to BGR
                 draw_keypoints(view, obs, t)
-                cv2.putText(view, f"frame {t}", (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
+                cv2.putText(
+                    view, f"frame {t}", (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA
+                )
                 writer.write(np.concatenate([view, world.draw(t)], 1))
     finally:
         writer.release()
@@ -249,7 +143,7 @@ def draw_keypoints(image: np.ndarray, obs, t: int) -> None:
     for a, b in kp.edges(obs.keypoints_2d_format):
         if good[a] and good[b]:
             cv2.line(image, _pixel(points[a]), _pixel(points[b]), (60, 220, 60), 1, cv2.LINE_AA)
-    for p, ok in zip(points, good):
+    for p, ok in zip(points, good, strict=True):
         if ok:
             cv2.circle(image, _pixel(p), 2, (40, 40, 230), -1, cv2.LINE_AA)
 
@@ -265,8 +159,11 @@ def _pixels(points: np.ndarray) -> np.ndarray:
 
 
 class WorldView:
-    """The world from a fixed virtual camera above and behind everything the person and the
-    cameras visit; the grid and scene points drawn once, the moving parts per frame."""
+    """The world from a fixed virtual camera above and behind the scene.
+
+    It sees everything the person and the cameras visit; the grid and the scene points are
+    drawn once, the moving parts per frame.
+    """
 
     def __init__(self, result, obs, image_size: tuple[int, int], *, fov_deg: float = 55.0) -> None:
         from coin_warp.data.synth.cameras import intrinsics_from_fov, look_at
@@ -299,7 +196,7 @@ class WorldView:
         ua, ka = self.project(a)
         ub, kb = self.project(b)
         keep = ka & kb
-        for p, q in zip(_pixels(ua[keep]).tolist(), _pixels(ub[keep]).tolist()):
+        for p, q in zip(_pixels(ua[keep]).tolist(), _pixels(ub[keep]).tolist(), strict=True):
             cv2.line(image, p, q, colour, thickness, cv2.LINE_AA)
 
     def _static(self, middle: np.ndarray, extent: float) -> np.ndarray:
@@ -328,7 +225,10 @@ class WorldView:
     def frustum(self, t: int, depth: float = 0.35) -> tuple[np.ndarray, np.ndarray]:
         """Line segments (a, b), each (8, 3) world [m], of camera t's frustum to ``depth`` metres."""
         W, H = self.width, self.height
-        corners = np.array([[0, 0, 1], [W, 0, 1], [W, H, 1], [0, H, 1]], dtype=np.float64) @ np.linalg.inv(self.obs.intrinsics).T
+        corners = (
+            np.array([[0, 0, 1], [W, 0, 1], [W, H, 1], [0, H, 1]], dtype=np.float64)
+            @ np.linalg.inv(self.obs.intrinsics).T
+        )
         c2w = np.asarray(self.result.cam_to_world[t], dtype=np.float64)
         world = (depth * corners) @ c2w[:3, :3].T + c2w[:3, 3]
         centre = np.repeat(c2w[None, :3, 3], 4, 0)
@@ -339,7 +239,9 @@ class WorldView:
         image = self.background.copy()
         if t > 0:
             self._lines(image, self.centres[:t], self.centres[1 : t + 1], (200, 160, 110))  # the cameras' path
-            self._lines(image, self.pelvis[:t] * [1, 0, 1], self.pelvis[1 : t + 1] * [1, 0, 1], (90, 90, 220), 2)  # trail
+            self._lines(
+                image, self.pelvis[:t] * [1, 0, 1], self.pelvis[1 : t + 1] * [1, 0, 1], (90, 90, 220), 2
+            )  # trail
         for past in range(0, t, max(1, self.obs.num_frames // 8)):
             self._lines(image, *self.frustum(past), (210, 180, 140))
         self._lines(image, *self.frustum(t), (170, 90, 20), 2)
@@ -347,8 +249,3 @@ class WorldView:
         children = [j for j, p in enumerate(skeleton.PARENTS) if p >= 0]
         self._lines(image, joints[skeleton.PARENTS[children]], joints[children], (40, 40, 40), 2)
         return image
-
-
-def render_overlay(result_path, observations_path, out_dir, *, body_path=None, device: str | None = None) -> Path:
-    """``prepare_overlay`` then ``write_overlay``: the checked inputs drawn into ``out_dir/overlay.mp4``."""
-    return write_overlay(prepare_overlay(result_path, observations_path, out_dir, body_path=body_path), device=device)

@@ -21,6 +21,7 @@ Pictures are embedded as base64 PNG, so the page is one file that can be mailed 
 (an embedded video too, up to ``MAX_EMBEDDED_VIDEO_BYTES``). It is written to a temporary
 name and renamed.
 """
+
 from __future__ import annotations
 
 import base64
@@ -47,8 +48,9 @@ _SKIP_DIRS = {"checkpoints", "meshes", "__pycache__"}
 
 
 def write_report(run_dir, out_path=None) -> Path:
-    """Write the page for ``run_dir`` (see the module doc) to ``out_path`` (default
-    RUN_DIR/report.html); returns its path.
+    """Write the page for ``run_dir`` (see the module doc); returns its path.
+
+    The page goes to ``out_path``, by default RUN_DIR/report.html.
 
     Raises:
         FileNotFoundError: ``run_dir`` does not exist.
@@ -89,7 +91,9 @@ def _fit_page(folder: Path, out: Path, *, level: int) -> tuple[str, str, list[Pa
     try:
         result = FitResult.load(result_path)
     except (KeyError, TypeError, ValueError, OSError, EOFError) as error:
-        raise InputError(f"{result_path}: not a readable coin-warp fit result ({type(error).__name__}: {error})") from None
+        raise InputError(
+            f"{result_path}: not a readable coin-warp fit result ({type(error).__name__}: {error})"
+        ) from None
     sources = [result_path]
     h = f"h{level}"
     summary = (f"<p>{result.transl.shape[0]} frames; SLAM scale s = {float(result.scale):.4f}, "
@@ -109,9 +113,11 @@ def _fit_page(folder: Path, out: Path, *, level: int) -> tuple[str, str, list[Pa
     if config_path.is_file():
         sources.append(config_path)
         config = _read_json(config_path)
-        parts.append(f"<{h}>Config</{h}><p class='note'>{html.escape(config_path.name)}, as the fit saved it "
-                     f"(resolved; see Provenance for when and which file)</p>"
-                     f"<pre class='config'>{html.escape(json.dumps(config, indent=2))}</pre>")
+        parts.append(
+            f"<{h}>Config</{h}><p class='note'>{html.escape(config_path.name)}, as the fit saved it "
+            f"(resolved; see Provenance for when and which file)</p>"
+            f"<pre class='config'>{html.escape(json.dumps(config, indent=2))}</pre>"
+        )
     return "fit", "\n".join(parts), sources
 
 
@@ -130,7 +136,10 @@ def _dataset_page(run: Path, out: Path) -> tuple[str, str, list[Path]]:
     if mean:  # the last row: each metric's mean over the fitted sequences
         table.append([mean.get(c, "mean of the fitted" if i == 0 else "") for i, c in enumerate(columns)])
     failed = sum(r.get("status") == "failed" for r in rows)
-    parts = [f"<h2>Fit-dataset run: {len(rows)} sequences, {len(fitted)} fitted, {failed} failed</h2>", _table(columns, table)]
+    parts = [
+        f"<h2>Fit-dataset run: {len(rows)} sequences, {len(fitted)} fitted, {failed} failed</h2>",
+        _table(columns, table),
+    ]
     for row in rows:
         folder = run / str(row.get("sequence", ""))
         if (folder / "result.npz").is_file() and folder.resolve() != run.resolve():
@@ -173,7 +182,9 @@ def _found_tables(run: Path) -> tuple[str, list[Path]]:
     for path in sorted(_walk(run)):
         tables = []
         if path.suffix == ".md":
-            tables = [_table(cols, rows) for cols, rows in markdown_tables(path.read_text(encoding="utf-8", errors="replace"))]
+            tables = [
+                _table(cols, rows) for cols, rows in markdown_tables(path.read_text(encoding="utf-8", errors="replace"))
+            ]
         elif path.suffix == ".json" and path.name not in _KNOWN_JSON:
             try:
                 records = json.loads(path.read_text(encoding="utf-8"))
@@ -221,7 +232,10 @@ def _pipe_cells(line: str) -> list[str]:
 
 def json_table(records):
     """(columns, rows) of a list of flat records or a mapping of names to flat records, else None."""
-    flat = lambda r: isinstance(r, dict) and r and all(not isinstance(v, (dict, list)) for v in r.values())
+
+    def flat(r):
+        return isinstance(r, dict) and r and all(not isinstance(v, (dict, list)) for v in r.values())
+
     if isinstance(records, list) and records and all(flat(r) for r in records):
         columns = list(dict.fromkeys(k for r in records for k in r))
         return columns, [[r.get(c, "") for c in columns] for r in records]
@@ -293,7 +307,9 @@ def _top_view_figure(result) -> bytes:
 def _video_section(folder: Path, out: Path, sources: list[Path]) -> str:
     from coin_warp.export.overlay import OVERLAY_FILE
 
-    found = sorted(p for p in folder.rglob(OVERLAY_FILE) if not any(part.startswith(".") for part in p.relative_to(folder).parts))
+    found = sorted(
+        p for p in folder.rglob(OVERLAY_FILE) if not any(part.startswith(".") for part in p.relative_to(folder).parts)
+    )
     if not found:
         return ("<p>No overlay video: <code>coin-warp export RESULT --overlay --observations OBS.npz --out "
                 f"{html.escape(str(folder))}/export</code> draws one.</p>")  # fmt: skip
@@ -329,7 +345,9 @@ def to_webm(path: Path) -> bytes:
                 if not ok:
                     break
                 if writer is None:
-                    writer = cv2.VideoWriter(target, cv2.VideoWriter_fourcc(*"VP80"), fps, (frame.shape[1], frame.shape[0]))
+                    writer = cv2.VideoWriter(
+                        target, cv2.VideoWriter_fourcc(*"VP80"), fps, (frame.shape[1], frame.shape[0])
+                    )
                 writer.write(frame)
         finally:
             capture.release()
@@ -350,8 +368,11 @@ def _provenance(run: Path, sources: list[Path]) -> str:
         digest = hashlib.sha256(path.read_bytes()).hexdigest()[:16]
         when = _dt.datetime.fromtimestamp(stat.st_mtime, _dt.timezone.utc).strftime("%Y-%m-%d %H:%M:%S UTC")
         rows.append([os.path.relpath(path, run), f"{stat.st_size:,} bytes", when, digest])
-    facts = [["coin-warp version", coin_warp.__version__], ["source commit", _source_commit() or "(not a git checkout)"],
-             ["run folder", str(run.resolve())]]  # fmt: skip
+    facts = [
+        ["coin-warp version", coin_warp.__version__],
+        ["source commit", _source_commit() or "(not a git checkout)"],
+        ["run folder", str(run.resolve())],
+    ]
     return ("<h2>Provenance</h2>" + _table(["what", "value"], facts)
             + "<p>Files this page was made from (SHA-256, first 16 hex digits):</p>"
             + _table(["file", "size", "modified", "sha256"], rows))  # fmt: skip
@@ -361,13 +382,15 @@ def _source_commit() -> str | None:
     """The git commit of the coin-warp source this runs from, if it is a checkout."""
     here = Path(__file__).resolve().parent
     try:
-        done = subprocess.run(["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5, check=False)
+        done = subprocess.run(
+            ["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5, check=False
+        )
     except (OSError, subprocess.SubprocessError):
         return None
     if done.returncode != 0 or not done.stdout.strip():
         return None
-    dirty = subprocess.run(["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no"], capture_output=True,
-                           text=True, timeout=5, check=False).stdout.strip()  # fmt: skip
+    status = ["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no"]
+    dirty = subprocess.run(status, capture_output=True, text=True, timeout=5, check=False).stdout.strip()
     return done.stdout.strip() + (" (with uncommitted changes)" if dirty else "")
 
 

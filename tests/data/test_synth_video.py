@@ -1,4 +1,5 @@
 """``coin-warp synth --video``: the synthetic person filmed by its camera, over a checkerboard and a sky."""
+
 import cv2
 import numpy as np
 import pytest
@@ -38,8 +39,10 @@ def test_video_matches_observations(sequence):
 
 
 def test_person_is_drawn_where_the_camera_sees_them(sequence):
-    """Pixels at the clean projections of the person's joints show the body (the frame differs
-    there from the same frame drawn without the person), and the frames move with the camera."""
+    """The person is drawn at the clean projections of their joints, and the frames move with the camera.
+
+    The frame differs there from the same frame drawn without the person.
+    """
     from coin_warp.body import load_body_model
     from coin_warp.data.synth.video import render_video
 

@@ -3,6 +3,7 @@
 The fit result here is the synthetic sequence's ground truth, so the drawn mesh must cover
 the person the video shows (both are drawn from the same camera by the same rasterizer).
 """
+
 import cv2
 import numpy as np
 import pytest
@@ -10,7 +11,7 @@ import pytest
 from coin_warp.cli import main
 from coin_warp.data.observations import Observations
 from coin_warp.data.synth.simulate import GroundTruth
-from coin_warp.export.overlay import OVERLAY_FILE, prepare_overlay, render_overlay
+from coin_warp.export.overlay import OVERLAY_FILE, render_overlay
 from coin_warp.fit.fitter import FitResult
 from coin_warp.validate import InputError
 
@@ -29,7 +30,8 @@ def sequence(tmp_path_factory):
     result = FitResult(
         truth.global_orient, truth.body_pose, truth.transl, truth.contacts, truth.betas, truth.joints,
         truth.cam_to_world.astype(np.float32), truth.slam_scale, truth.slam_rotation, truth.slam_height,
-        {"stage1": [{"total": 2.0}, {"total": 1.0}]}, {"joints": truth.joints, "cam_to_world": truth.cam_to_world, "scale": 1.0},
+        {"stage1": [{"total": 2.0}, {"total": 1.0}]},
+        {"joints": truth.joints, "cam_to_world": truth.cam_to_world, "scale": 1.0},
     )  # fmt: skip
     result.save(out / "result.npz")
     return out
@@ -83,7 +85,9 @@ def test_export_command_writes_the_overlay(sequence, tmp_path, capsys):
     t = T // 2
     left = read_frames(tmp_path / "e" / OVERLAY_FILE)[t][:, :W]
     confident = np.flatnonzero(obs.keypoints_2d_conf[t] > 0.5)
-    pixels = [(round(v), round(u)) for u, v in obs.keypoints_2d[t][confident] if 0 <= round(u) < W and 0 <= round(v) < H]
+    pixels = [
+        (round(v), round(u)) for u, v in obs.keypoints_2d[t][confident] if 0 <= round(u) < W and 0 <= round(v) < H
+    ]
     red = [left[y, x, 2] - left[y, x, 0] for y, x in pixels]
     assert len(red) >= 5 and np.median(red) > 60
 
@@ -107,8 +111,8 @@ def _write_video(path, frames, size):
 @pytest.mark.parametrize(
     "case, message",
     [
-        ("no video", "names no video_path"),
-        ("missing video", "is not a file"),
+        ("no video", "name no video_path"),
+        ("missing video", "which does not exist"),
         ("unreadable video", "cannot read"),
         ("short video", f"has 5 frames, the observations have {T}"),
         ("video size", f"has frames of 80 x 64 px, the observations' image_size is {W} x {H}"),
@@ -172,19 +176,19 @@ def test_unwritable_out_folder(sequence, tmp_path):
         else:
             target = locked / "out"
         with pytest.raises(InputError, match="--out"):
-            prepare_overlay(sequence / "result.npz", sequence / "seq" / "observations.npz", target)
+            render_overlay(sequence / "result.npz", sequence / "seq" / "observations.npz", target)
     finally:
         locked.chmod(0o700)
 
 
 def test_video_ending_early_leaves_no_file(sequence, tmp_path, monkeypatch):
-    """A container that says T frames but holds fewer: the error comes mid-way, and no overlay.mp4 is left."""
-    from coin_warp.export import overlay
+    """A container that says T frames but holds fewer: the error comes mid-way, and nothing is left."""
+    import coin_warp.export.inputs as inputs
 
-    inputs = prepare_overlay(sequence / "result.npz", sequence / "seq" / "observations.npz", tmp_path / "out")
     short = tmp_path / "short.mp4"
     _write_video(short, 3, (W, H))
-    inputs.video_path = short
+    obs = _observations_with(sequence, tmp_path, video_path=str(short))
+    monkeypatch.setattr(inputs, "check_video", lambda _: None)  # as if the container had promised T frames
     with pytest.raises(InputError, match="ended after 3 frames"):
-        overlay.write_overlay(inputs)
+        render_overlay(sequence / "result.npz", obs, tmp_path / "out")
     assert not (tmp_path / "out").exists()

@@ -1,6 +1,9 @@
-"""``coin-warp report RUN_DIR``: the page's content (every machine), and the page in a real browser
-(headless Chromium over the DevTools protocol: no console errors, the video plays; skipped
-where Chromium is absent)."""
+"""``coin-warp report RUN_DIR``: the page's content (every machine), and the page in a real browser.
+
+Headless Chromium over the DevTools protocol: no console errors, the video plays; skipped where
+Chromium is absent.
+"""
+
 import base64
 import fcntl
 import hashlib
@@ -34,7 +37,10 @@ def fit_dir(tmp_path_factory):
     spec = SequenceSpec(seed=5, motion="walk", camera="orbiting", num_frames=T, num_points=300, image_size=(W, H))
     write_sequence(root / "seq", spec, picture=False, video=True)
     truth = GroundTruth.load(root / "seq" / "ground_truth.npz")
-    history = {f"stage{s}": [{"total": 10.0 / (1 + i + 3 * s), "l2d": 5.0 / (1 + i), "smooth": 0.1} for i in range(6)] for s in (1, 2, 3)}
+    history = {
+        f"stage{s}": [{"total": 10.0 / (1 + i + 3 * s), "l2d": 5.0 / (1 + i), "smooth": 0.1} for i in range(6)]
+        for s in (1, 2, 3)
+    }
     result = FitResult(
         truth.global_orient, truth.body_pose, truth.transl, truth.contacts, truth.betas, truth.joints,
         truth.cam_to_world.astype(np.float32), truth.slam_scale, truth.slam_rotation, truth.slam_height, history,
@@ -47,7 +53,9 @@ def fit_dir(tmp_path_factory):
                                                   "result": {"wa_mpjpe": 0.0871, "scale_error": 0.02}}))  # fmt: skip
     (run / "config.json").write_text(json.dumps({"steps": [6, 6, 6], "device": "cpu", "seed": 0}))
     (run / "eval").mkdir()
-    (run / "eval" / "table.md").write_text("# eval\n\n| method | WA-MPJPE |\n|---|---:|\n| init | 0.41 |\n| COIN | 0.087 |\n")
+    (run / "eval" / "table.md").write_text(
+        "# eval\n\n| method | WA-MPJPE |\n|---|---:|\n| init | 0.41 |\n| COIN | 0.087 |\n"
+    )
     render_overlay(run / "result.npz", root / "seq" / "observations.npz", run / "export")
     return run
 
@@ -73,9 +81,11 @@ def test_dataset_page_and_the_command(fit_dir, tmp_path, capsys):
     run = tmp_path / "dataset"
     run.mkdir()
     shutil.copytree(fit_dir, run / "walk")
-    rows = [{"sequence": "walk", "observations": "x/observations.npz", "status": "fitted", "wa_mpjpe": 0.1, "seconds": 3.0},
-            {"sequence": "jump", "observations": "y/observations.npz", "status": "fitted", "wa_mpjpe": 0.3, "seconds": 5.0},
-            {"sequence": "bad", "observations": "z/observations.npz", "status": "failed", "error": "InputError: no"}]  # fmt: skip
+    rows = [
+        {"sequence": "walk", "observations": "x/obs.npz", "status": "fitted", "wa_mpjpe": 0.1, "seconds": 3.0},
+        {"sequence": "jump", "observations": "y/obs.npz", "status": "fitted", "wa_mpjpe": 0.3, "seconds": 5.0},
+        {"sequence": "bad", "observations": "z/obs.npz", "status": "failed", "error": "InputError: no"},
+    ]
     (run / "summary.json").write_text(json.dumps(rows))
     assert main(["report", str(run)]) == 0
     assert f"wrote {run / 'report.html'}" in capsys.readouterr().out
@@ -215,7 +225,9 @@ def test_page_in_headless_chromium(fit_dir, tmp_path):
         session = browser.call("Target.attachToTarget", targetId=target, flatten=True)["sessionId"]
         for domain in ("Runtime.enable", "Log.enable", "Page.enable"):
             browser.call(domain, session)
-        browser.call("Emulation.setDeviceMetricsOverride", session, width=1100, height=1600, deviceScaleFactor=1, mobile=False)
+        browser.call(
+            "Emulation.setDeviceMetricsOverride", session, width=1100, height=1600, deviceScaleFactor=1, mobile=False
+        )
         browser.call("Page.navigate", session, url=page.resolve().as_uri())
         browser.wait_for("Page.loadEventFired")
         state = browser.call("Runtime.evaluate", session, expression=PLAY, awaitPromise=True, returnByValue=True)

@@ -1,12 +1,12 @@
-"""The fitter: variables and cameras, init, a short three-stage fit, resume, metrics, bad input."""
+"""The fitter: variables and cameras, init, a short three-stage fit, resume, bad input (its metrics: tests/eval)."""
 import numpy as np
 import pytest
 import torch
 
 from coin_warp.data.synth.world import SequenceSpec, synthesize
 from coin_warp.fit import init as fit_init
+from coin_warp.fit.config import InitConfig, SDSConfig
 from coin_warp.fit.fitter import FitConfig, FitResult, fit
-from coin_warp.fit.metrics import camera_ate, umeyama, w_mpjpe, wa_mpjpe
 from coin_warp.fit.windows import plan_windows
 from coin_warp.geometry.rotations import axis_angle_to_matrix
 from coin_warp.validate import InputError
@@ -31,10 +31,12 @@ def prior(tiny_prior_dir):
     return load_prior(tiny_prior_dir, device="cpu")  # 32-frame windows: a 48-frame video has 2
 
 
-def small_config(**kw):
-    values = dict(steps=(4, 4, 4), ddim_steps=2, init_steps=4, checkpoint_every=3)
+def small_config(*, steps=(4, 4, 4), lrs=(0.01, 0.01, 0.001), weights=None, init_denoise=False, cuda_graphs=True,
+                 **kw):  # fmt: skip
+    values = dict(checkpoint_every=3, sds=SDSConfig(ddim_steps=2, cuda_graphs=cuda_graphs),
+                  init=InitConfig(denoise=init_denoise, steps=4))  # fmt: skip
     values.update(kw)
-    return FitConfig(**values)
+    return FitConfig.paper(steps=steps, lrs=lrs, weights=weights, **values)
 
 
 def test_world_cameras_round_trip_a_point(sequence, body):
@@ -60,7 +62,8 @@ def test_lift_reproduces_the_camera_space_init_and_a_plausible_gauge(sequence, b
     v = fit_init.lift(obs, body)
     T = obs.num_frames
     with torch.no_grad():
-        joints = body.joints(v.betas[None].expand(T, -1), v.global_orient, v.body_pose.reshape(T, 69), v.transl)
+        m = v.motion()
+        joints = body.joints(v.betas[None].expand(T, -1), m.global_orient, m.body_pose.reshape(T, 69), m.transl)
         R_w2c, t_w2c = v.world_to_camera()
         cam = torch.einsum("tij,tkj->tki", R_w2c, joints) + t_w2c[:, None]
         expected = body.joints(v.betas[None].expand(T, -1), torch.as_tensor(obs.smpl_global_orient),
@@ -113,7 +116,7 @@ def test_denoised_init_is_finite(sequence, body, prior):
     assert motion.transl.shape == (48, 3) and motion.body_pose.shape == (48, 23, 3)
     for x in (motion.global_orient, motion.body_pose, motion.transl, motion.contacts):
         assert torch.isfinite(x).all()
-    assert not torch.allclose(motion.transl, v.transl)  # the denoiser did something
+    assert not torch.allclose(motion.transl, v.motion().transl)  # the denoiser did something
 
 
 @pytest.mark.slow
@@ -155,9 +158,10 @@ def test_camera_anchor_keeps_stage_3_near_slam(sequence, body, prior):
         result = fit(obs, config, prior=prior, body=body, progress=False)
         gaps[anchor] = _relative_rotation_gap(result.cam_to_world, obs.slam_cam_to_world)
     # Adam's normalised steps leave an lr-sized jitter in the corrections even when the anchor
-    # dominates their gradient, so the gap roughly halves here (0.46-0.54 over step counts and
-    # rates) rather than vanishing; the 160-frame fit in docs/fit.md shows the full effect
-    assert gaps[1e4] < 0.65 * gaps[0.0], gaps
+    # dominates their gradient, so the gap shrinks here rather than vanishing: by about half with
+    # the world parametrisation (0.46-0.54 over step counts and rates), by a fifth with the camera
+    # one (0.74-0.79); the 160-frame fit in docs/fit.md shows the full effect
+    assert gaps[1e4] < 0.85 * gaps[0.0], gaps
 
 
 @pytest.mark.slow
@@ -190,10 +194,14 @@ def test_bad_inputs_name_the_field(sequence, body, prior):
         fit({"valid": 1}, small_config(), prior=prior, body=body)
     with pytest.raises(InputError, match="steps"):
         fit(obs, small_config(steps=(1, 2)), prior=prior, body=body)
-    with pytest.raises(InputError, match="lrs"):
+    with pytest.raises(InputError, match=r"stages.1.lr"):
         fit(obs, small_config(lrs=(0.01, -1.0, 0.1)), prior=prior, body=body)
     with pytest.raises(InputError, match="weights"):
         fit(obs, small_config(weights={"2D": 1.0}), prior=prior, body=body)
+    config = small_config()
+    config.stages[2].terms["2D"] = 1.0
+    with pytest.raises(InputError, match=r"stages.2.terms: unknown terms \['2D'\]"):
+        fit(obs, config, prior=prior, body=body)
     with pytest.raises(InputError, match="overlap"):
         fit(obs, small_config(overlap=32), prior=prior, body=body)
     with pytest.raises(InputError, match="resume"):
@@ -202,27 +210,6 @@ def test_bad_inputs_name_the_field(sequence, body, prior):
 
     with pytest.raises(InputError, match="valid"):
         fit(replace(obs, valid=np.zeros(obs.num_frames, bool)), small_config(), prior=prior, body=body)
-
-
-def test_umeyama_recovers_a_similarity_and_metrics_vanish_on_the_truth():
-    rng = np.random.default_rng(0)
-    x = rng.normal(size=(50, 3))
-    R = axis_angle_to_matrix(torch.tensor([0.3, -1.0, 0.5], dtype=torch.float64)).numpy()
-    y = 2.5 * x @ R.T + [1.0, -2.0, 0.5]
-    c, R_est, t = umeyama(x, y)
-    assert abs(c - 2.5) < 1e-9 and np.allclose(R_est, R) and np.allclose(t, [1.0, -2.0, 0.5])
-    joints = rng.normal(size=(20, 24, 3))
-    moved = joints @ R.T + [3.0, 0.0, 1.0]
-    assert w_mpjpe(moved, joints) < 1e-9 and wa_mpjpe(2 * moved, joints) < 1e-9
-    drifted = moved.copy()
-    drifted[1:] += [0.0, 0.1, 0.0]  # frame 0 aligns exactly; the other 19 are 0.1 m off
-    assert w_mpjpe(drifted, moved) == pytest.approx(0.1 * 19 / 20)
-    cams = np.tile(np.eye(4), (20, 1, 1))
-    cams[:, :3, 3] = rng.normal(size=(20, 3))
-    scaled = cams.copy()
-    scaled[:, :3, 3] *= 0.3
-    assert camera_ate(scaled, cams) < 1e-9 and camera_ate(scaled + 0.0, cams[::-1].copy()) > 0.1
-
 
 
 def test_a_prior_on_another_device_is_refused(sequence, body, prior):
@@ -267,6 +254,8 @@ def test_the_scale_stays_put_when_the_camera_only_rotates(body, prior):
     assert result.scale == pytest.approx(float(result.init["scale"]), rel=1e-6)
     with pytest.raises(InputError, match="min_camera_parallax"):
         FitConfig(min_camera_parallax=-1.0).check()
+    # the decision is taken once, at the initial scale, and saved for a resumed fit
+    assert result.init["scale"] > 0
 
 
 @pytest.mark.slow
@@ -274,3 +263,38 @@ def test_the_scale_is_fitted_when_the_camera_travels(sequence, body, prior):
     obs, _ = sequence
     result = fit(obs, small_config(), prior=prior, body=body, progress=False)
     assert result.scale != pytest.approx(float(result.init["scale"]), rel=1e-6)
+
+
+def test_resume_refuses_another_run_s_checkpoint_naming_what_differs(sequence, body, prior, tmp_path):
+    obs, _ = sequence
+    other, _ = synthesize(SequenceSpec(seed=4, num_frames=48, num_points=300), body=body)  # same length
+    config = small_config(steps=(2, 0, 0), checkpoint_every=1)
+    fit(obs, config, out_dir=tmp_path, prior=prior, body=body, progress=False)
+    with pytest.raises(InputError, match="other observations"):
+        fit(other, config, out_dir=tmp_path, resume=True, prior=prior, body=body, progress=False)
+    with pytest.raises(InputError, match=r"another config \(seed: 0 -> 5"):
+        fit(obs, small_config(steps=(2, 0, 0), checkpoint_every=1, seed=5), out_dir=tmp_path, resume=True, prior=prior,
+            body=body, progress=False)  # fmt: skip
+    # the same run resumes (here: nothing left to do), and its config.json reproduces it
+    again = fit(obs, config, out_dir=tmp_path, resume=True, prior=prior, body=body, progress=False)
+    from coin_warp.config import load_config
+
+    saved = load_config(FitConfig, tmp_path / "config.json")
+    assert saved == config and len(again.history["stage1"]) == 2
+
+
+def test_the_two_parametrisations_start_from_the_same_world_motion(sequence, body):
+    obs, _ = sequence
+    world, camera = fit_init.lift(obs, body, parametrization="world"), fit_init.lift(obs, body, parametrization="camera")
+    a, b = world.motion(), camera.motion()
+    torch.testing.assert_close(a.transl, b.transl, atol=1e-4, rtol=1e-4)
+    torch.testing.assert_close(axis_angle_to_matrix(a.global_orient), axis_angle_to_matrix(b.global_orient), atol=1e-4, rtol=1e-4)
+    # in "camera" the gauge carries the person with the cameras: a larger s moves the person
+    # by exactly the camera centres' displacement, so every camera still sees the same image
+    with torch.no_grad():
+        camera.log_scale += 0.2
+        moved = camera.motion()
+        R_c2w, centre = camera.world_cameras()
+        R0 = camera.R0()
+        shift = (camera.scale() - world.scale()) * camera.slam.c @ R0.T
+    torch.testing.assert_close(moved.transl - b.transl, shift, atol=1e-4, rtol=1e-4)

@@ -1,13 +1,17 @@
-"""The Warp rasterizer against plain references: depth by ray-triangle intersection (Moller-
-Trumbore in the world frame, numpy), silhouettes by a point-in-triangle test of the projected
-vertices and by OpenCV's fillPoly, shading by Lambert's formula; on every device present."""
+"""The Warp rasterizer against plain references, on every device present.
+
+Depth by ray-triangle intersection (Moller-Trumbore in the world frame, numpy), silhouettes by
+a point-in-triangle test of the projected vertices and by OpenCV's fillPoly, shading by
+Lambert's formula.
+"""
+
 import cv2
 import numpy as np
 import pytest
 import torch
-from coin_warp.kernels.raster import DEFAULT_AMBIENT, rasterize
 
 from coin_warp.data.synth.cameras import look_at
+from coin_warp.kernels.raster import DEFAULT_AMBIENT, rasterize
 from coin_warp.validate import InputError
 
 W, H = 64, 48
@@ -42,8 +46,10 @@ def scene(rng):
 
 
 def reference_depth(vertices, faces, R, t):
-    """(H, W) nearest hit depth (inf: none) and the smallest |barycentric| margin to an edge
-    of any triangle the ray passes, by Moller-Trumbore in the world frame."""
+    """(H, W) nearest hit depth (inf: none) and whether the ray passes near a triangle's edge.
+
+    By Moller-Trumbore in the world frame; "near" is a barycentric margin below 1e-3.
+    """
     ys, xs = np.mgrid[0:H, 0:W]
     pix = np.stack([xs + 0.5, ys + 0.5, np.ones_like(xs, float)], -1).reshape(-1, 3)
     d_cam = pix @ np.linalg.inv(K).T  # d_z = 1: the ray parameter is the camera depth
@@ -79,7 +85,9 @@ def point_in_triangles(uv, faces, W=W, H=H):
     a, b, c = (uv[faces[:, i]][None] for i in range(3))
 
     def edge(p0, p1, q):
-        return (p1[..., 0] - p0[..., 0]) * (q[..., 1] - p0[..., 1]) - (p1[..., 1] - p0[..., 1]) * (q[..., 0] - p0[..., 0])
+        return (p1[..., 0] - p0[..., 0]) * (q[..., 1] - p0[..., 1]) - (p1[..., 1] - p0[..., 1]) * (
+            q[..., 0] - p0[..., 0]
+        )
 
     e = np.stack([edge(a, b, p), edge(b, c, p), edge(c, a, p)])
     inside = (e >= 0).all(0) | (e <= 0).all(0)
@@ -161,8 +169,10 @@ def test_nearest_wins_whatever_the_order(device):
 
 
 def test_ground_through_the_near_plane(device):
-    """A ground plane with corners behind the camera (no clipping needed): every pixel below the
-    horizon has the depth of the ray's hit with y = 0, above it nothing is drawn."""
+    """A ground plane with corners behind the camera (no clipping needed).
+
+    Every pixel below the horizon has the depth of the ray's hit with y = 0; above it nothing is drawn.
+    """
     ground = np.array([[-30, 0, -30], [30, 0, -30], [30, 0, 30], [-30, 0, 30]], float)
     faces = np.array([[0, 1, 2], [0, 2, 3]])
     eye = np.array([0.3, 1.5, 0.2])
@@ -210,7 +220,11 @@ def test_batch_equals_single_images_and_torch_in_torch_out(device):
     t = np.stack([p[1] for p in poses])
     moved = np.stack([vertices, vertices + [0.1, 0.0, 0.0]])
     batch = rasterize(torch.as_tensor(moved, device=device), faces, torch.as_tensor(R), torch.as_tensor(t), K, (W, H))
-    assert isinstance(batch.color, torch.Tensor) and batch.color.shape == (2, H, W, 3) and batch.color.device.type == device
+    assert (
+        isinstance(batch.color, torch.Tensor)
+        and batch.color.shape == (2, H, W, 3)
+        and batch.color.device.type == device
+    )
     for b in range(2):
         one = rasterize(moved[b], faces, R[b], t[b], K, (W, H), device=device)
         assert isinstance(one.depth, np.ndarray) and one.depth.shape == (H, W)

@@ -11,6 +11,7 @@ describe this video and a fit's overlay can be drawn on it.
 Written as an MPEG-4 Part 2 ``.mp4`` (OpenCV's ``mp4v``, fast and readable by OpenCV,
 ffmpeg and common players), to a temporary name renamed at the end.
 """
+
 from __future__ import annotations
 
 import os
@@ -71,8 +72,10 @@ def checkerboard_ground(centre_xz: np.ndarray, half_extent: float, tile: float =
 
 
 def sky(cam_to_world: np.ndarray, intrinsics: np.ndarray, width: int, height: int) -> np.ndarray:
-    """(B, H, W, 3) background RGB: by each pixel ray's world elevation, zenith blue fading to a
-    pale horizon, haze below it; for (B, 4, 4) camera-to-world transforms."""
+    """(B, H, W, 3) background RGB for (B, 4, 4) camera-to-world transforms.
+
+    By each pixel ray's world elevation: zenith blue fading to a pale horizon, haze below it.
+    """
     ys, xs = np.mgrid[0:height, 0:width].astype(np.float32)
     pixels = np.stack([xs + 0.5, ys + 0.5, np.ones((height, width), np.float32)], -1)
     rays = pixels @ np.linalg.inv(intrinsics).T.astype(np.float32)  # (H, W, 3) camera frame
@@ -125,7 +128,10 @@ def render_video(
     world_to_cam = np.linalg.inv(cams)
     body = body.to(device)
     betas = torch.as_tensor(np.asarray(truth.betas, dtype=np.float32), device=device)[None, : body.num_betas]
-    as_t = lambda a: torch.as_tensor(np.asarray(a, dtype=np.float32), device=device)
+
+    def as_t(a):
+        return torch.as_tensor(np.asarray(a, dtype=np.float32), device=device)
+
     ground_t = as_t(ground_v)
     with atomic_path(path) as tmp:
         writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps, (width, height))
