@@ -42,8 +42,10 @@ Smooth normals are summed by ``vertex_normals`` (a thread per (image, triangle),
 on CUDA the sums' last bits depend on thread order, which only moves a shade by ~1e-7).
 
 Nothing here is differentiable (the kernels compile no adjoints): the rasterizer draws
-results, it is not a loss. Large triangles cost one thread their whole pixel box; the meshes
-drawn here (a body of 13776 small triangles, a tiled ground) keep the boxes small.
+results, it is not a loss, so its kernels are float32 only (no float64 overload for gradient
+checks) and launch through ``wp.launch`` on torch's stream. Large triangles cost one thread
+their whole pixel box; the meshes drawn here (a body of 13776 small triangles, a tiled
+ground) keep the boxes small.
 """
 
 from __future__ import annotations
@@ -136,8 +138,8 @@ def camera_vertices(
 def vertex_normals(
     camera: wp.array2d(dtype=wp.vec3),  # (B, V) camera-frame positions [m]
     faces: wp.array(dtype=wp.vec3i),  # (F,) vertex indices
-    # outputs (start at zero)
-    normals_out: wp.array2d(dtype=wp.vec3),  # (B, V) area-weighted normal sums
+    # accumulators, zero on entry
+    normals_out: wp.array2d(dtype=wp.vec3),  # (B, V) area-weighted normal sums [m^2]
 ):
     """Add triangle f's area-weighted normal to its three vertices' sums (image b)."""
     b, f = wp.tid()
@@ -158,7 +160,7 @@ def rasterize_faces(
     width: int,
     height: int,
     near: float,  # [m] nearest depth drawn
-    # outputs (start at _KEY_EMPTY)
+    # accumulators (by atomic min), _KEY_EMPTY on entry
     keys_out: wp.array3d(dtype=wp.int64),  # (B, H, W) depth-then-triangle keys
 ):
     """Key (depth, then index) of triangle f into every pixel of image b whose centre it covers."""
