@@ -210,14 +210,17 @@ def check_out_dir(out_dir: str | os.PathLike) -> None:
 
 def video_file(inputs: ExportInputs) -> Path | None:
     """The observations' video, or None where they name none.  A relative ``video_path`` is
-    taken from the current folder, else from the observations file's folder.
+    taken from the observations file's folder (where ``coin-warp synth --video`` writes it, as
+    a bare file name) when it is there, else from the current folder.
     """
     obs = inputs.observations
     if obs is None or not obs.video_path:
         return None
     path = Path(obs.video_path)
-    if not path.is_absolute() and not path.exists() and inputs.observations_path is not None:
-        path = inputs.observations_path.parent / path
+    if not path.is_absolute() and inputs.observations_path is not None:
+        beside = inputs.observations_path.parent / path
+        if beside.exists() or not path.exists():
+            path = beside
     return path
 
 

@@ -55,6 +55,9 @@ OUTPUTS: dict[str, Output] = {
         (("rerun", "pip install 'coin-warp[viz]' (or: pip install rerun-sdk)"),),
         check="coin_warp.export.recording:check_recording",
     ),
+    "overlay": Output(
+        "coin_warp.export.overlay:write_overlay", "--overlay", check="coin_warp.export.overlay:check_overlay"
+    ),
 }
 
 
@@ -88,6 +91,7 @@ def export_result(
     video: bool = True,
     gltf: bool = False,
     rerun: bool = False,
+    overlay: bool = False,
 ) -> list[Path]:
     """Export a fit: SMPL parameters and TUM cameras always, the rest as asked.
 
@@ -102,6 +106,7 @@ def export_result(
         video: write motion.mp4 and motion.png.
         gltf: write motion.glb (coin_warp.export.gltf).
         rerun: write motion.rrd (coin_warp.export.recording; needs rerun-sdk).
+        overlay: write overlay.mp4 (coin_warp.export.overlay; needs the observations and their video).
 
     Returns:
         The paths written, in the order of ``OUTPUTS``.
@@ -111,7 +116,8 @@ def export_result(
     """
     if mesh_every < 0:
         raise InputError(f"mesh_every: expected 0 (no meshes) or a positive frame step, got {mesh_every}")
-    wanted = {"smpl": True, "cameras": True, "meshes": mesh_every > 0, "views": video, "gltf": gltf, "rerun": rerun}
+    wanted = {"smpl": True, "cameras": True, "meshes": mesh_every > 0, "views": video, "gltf": gltf, "rerun": rerun,
+              "overlay": overlay}  # fmt: skip
     options = {"meshes": {"every": mesh_every}}
     inputs = prepare_inputs(result_path, out_dir, fps=fps, body_path=body_path, observations_path=observations_path)
     names = [name for name in OUTPUTS if wanted.get(name)]

@@ -36,6 +36,10 @@ def register(sub) -> None:
     export.add_argument("--no-video", action="store_true", help="skip motion.mp4 and motion.png")
     export.add_argument("--gltf", action="store_true", help="motion.glb: the animated, skinned body, ground and camera (Blender, ...)")
     export.add_argument("--rerun", action="store_true", help="motion.rrd: a Rerun recording (needs rerun-sdk: pip install 'coin-warp[viz]')")
+    export.add_argument(
+        "--overlay", action="store_true",
+        help="overlay.mp4: the fitted body over the observations' video, beside a world view (needs --observations)",
+    )  # fmt: skip
     export.set_defaults(run=run_export)
 
 
@@ -45,6 +49,7 @@ def run_export(args) -> int:
     written = export_result(
         args.result, args.out, fps=args.fps, mesh_every=args.meshes, body_path=args.body,
         observations_path=args.observations, video=not args.no_video, gltf=args.gltf, rerun=args.rerun,
+        overlay=args.overlay,
     )  # fmt: skip
     meshes = sum(1 for p in written if p.suffix == ".obj")
     others = [p.name for p in written if p.suffix != ".obj"]
