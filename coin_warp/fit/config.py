@@ -19,7 +19,9 @@ from coin_warp.validate import InputError
 # Variable groups (coin_warp.fit.variables.GROUPS) in the order the paper's stages add them.
 GROUP_NAMES = ("gauge", "shape", "motion", "cameras")
 # Loss terms the objective knows (coin_warp.fit.objective.TERMS).
-TERM_NAMES = ("2d", "3d", "contact", "smooth", "beta", "coin_sds", "hsr", "camera_smooth", "camera_anchor")
+TERM_NAMES = (
+    "2d", "3d", "contact", "smooth", "beta", "coin_sds", "hsr", "hsr_front", "camera_smooth", "camera_anchor",
+)  # fmt: skip
 # Default weights (the paper gives none). Chosen so that at a typical init each weighted term
 # is O(0.1..1): L2D sums a Geman-McClure (sigma 100 px) over keypoints, ~1e3 per frame at
 # ~10 px errors; L3D and Lcontact are squared metres per frame; Lsmooth squared joint
@@ -32,15 +34,16 @@ DEFAULT_WEIGHTS = {
     "beta": 1e-2,
     "coin_sds": 1.0,
     "hsr": 1.0,
+    "hsr_front": 0.0,  # not in the paper: L_HSR's mirror for seen points (coin_warp.fit.scene_front)
     "camera_smooth": 100.0,
     "camera_anchor": 100.0,
 }
 # The terms of each paper stage: COIN-SDS depends only on H, which stage 1 does not optimise;
 # the camera terms only on the corrections, which only stage 3 optimises.
 _STAGE_TERMS = (
-    ("2d", "3d", "contact", "smooth", "beta", "hsr"),
-    ("2d", "3d", "contact", "smooth", "beta", "hsr", "coin_sds"),
-    ("2d", "3d", "contact", "smooth", "beta", "hsr", "coin_sds", "camera_smooth", "camera_anchor"),
+    ("2d", "3d", "contact", "smooth", "beta", "hsr", "hsr_front"),
+    ("2d", "3d", "contact", "smooth", "beta", "hsr", "hsr_front", "coin_sds"),
+    ("2d", "3d", "contact", "smooth", "beta", "hsr", "hsr_front", "coin_sds", "camera_smooth", "camera_anchor"),
 )
 _STAGE_GROUPS = (("gauge", "shape"), ("gauge", "shape", "motion"), ("gauge", "shape", "motion", "cameras"))
 

@@ -23,6 +23,7 @@ import torch
 from coin_warp.body import keypoints as kp
 from coin_warp.fit import init as fit_init
 from coin_warp.fit.config import FitConfig, Stage
+from coin_warp.fit.scene_front import seen_on_body
 from coin_warp.fit.sds_term import SDSTerm
 from coin_warp.fit.terms import (
     BODY_TERMS,
@@ -133,6 +134,9 @@ class Objective:
             )
             self.points = as_t(obs.scene_points)
             self.seen = torch.as_tensor(obs.visibility_dense(), device=dev)
+        if obs.has_scene and len(obs.scene_points) and config.uses("hsr_front"):
+            self.points = as_t(obs.scene_points)
+            self.terms["hsr_front"] = HSRFrontTerm(weight=1.0, pairs=seen_on_body(obs, _camera_joints(obs, body), device=dev))
         self.sds = None
         if sds is not None and config.uses("coin_sds"):
             confidence, mask = fit_init.evidence(obs, plan, device=dev)
@@ -193,7 +197,7 @@ class Objective:
             keypoints2d=self.keypoints2d, keypoints_conf=self.keypoints_conf, joints3d=self.joints3d,
             joints3d_conf=self.joints3d_conf, contact=contact, betas=v.betas, points_slam=self.points, seen=self.seen,
             R_c2w_slam=view.R_slam, t_c2w_slam=view.c_slam, scale=v.scale(), person_box=self.boxes,
-            joints_cam=view.to_camera(joints) if "hsr" in self.terms else None, R_c2w=view.R_c2w,
+            joints_cam=view.to_camera(joints) if {"hsr", "hsr_front"} & set(self.terms) else None, R_c2w=view.R_c2w,
             centre=view.centre_fixed_scale, cam_rotation=v.cam_rotation, cam_translation=v.cam_translation,
         )  # fmt: skip
 
@@ -208,6 +212,21 @@ class Objective:
         terms = self._body_terms[key]
         values = terms.values(inputs)
         return {name: weights[name] * values[i] for i, name in enumerate(BODY_TERMS) if name in weights}
+
+
+@torch.no_grad()
+def _camera_joints(obs, body) -> np.ndarray:
+    """(T, 24, 3) the camera-space estimate's joints [m], with the median shape (as the lift uses)."""
+    valid = np.asarray(obs.valid, dtype=bool)
+    dev = body.v_template.device
+
+    def as_t(a):
+        return torch.as_tensor(np.asarray(a), dtype=torch.float32, device=dev)
+
+    T = obs.num_frames
+    betas = as_t(np.median(obs.smpl_betas[valid], axis=0))[None].expand(T, -1)
+    joints = body.joints(betas, as_t(obs.smpl_global_orient), as_t(obs.smpl_body_pose).reshape(T, 69), as_t(obs.smpl_transl))
+    return joints.double().cpu().numpy()
 
 
 __all__ = ["CameraView", "Objective", "camera_view"]

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 import torch
 
 from coin_warp.body.skeleton import CONTACT_JOINTS
+from coin_warp.fit.scene_front import FrontPairs, front_loss
 from coin_warp.geometry.rigid import invert_rigid, transform_points
 from coin_warp.kernels.body_losses import BODY_TERMS, body_losses
 from coin_warp.kernels.contact import contact_loss
@@ -220,6 +221,22 @@ class HSRTerm(LossTerm):
             points, R_slam, t_slam, scale, joints_cam, K, seen, person_box=inputs.person_box,
             box_margin=self.box_margin, image_size=self.image_size, near=self.near, check_values=self.check_values,
         )  # fmt: skip
+
+
+@dataclass
+class HSRFrontTerm(LossTerm):
+    """L_HSR's mirror: scene points seen on the body lie in front of it (``fit.scene_front``)."""
+
+    name: str = "hsr_front"
+    pairs: FrontPairs | None = None
+
+    def evaluate(self, inputs: LossInputs) -> torch.Tensor:
+        points, R_slam, t_slam, scale, K, joints_cam = _need(
+            inputs, self.name, "points_slam", "R_c2w_slam", "t_c2w_slam", "scale", "K", "joints_cam"
+        )
+        if self.pairs is None:
+            raise InputError(f"{self.name}: needs the (frame, point) pairs seen on the body (scene_front.seen_on_body)")
+        return front_loss(self.pairs, points, R_slam, t_slam, scale, joints_cam, K, points.shape[0])
 
 
 @dataclass
