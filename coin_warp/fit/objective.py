@@ -31,10 +31,11 @@ from coin_warp.fit.terms import (
     BodyTerms,
     CameraAnchorTerm,
     CameraSmoothnessTerm,
+    HSRFrontTerm,
     HSRTerm,
     JointSmoothnessTerm,
     LossInputs,
-)  # fmt: skip
+)
 from coin_warp.fit.variables import FitVariables
 from coin_warp.fit.windows import WindowPlan
 from coin_warp.geometry.rigid import invert_rigid, transform_points

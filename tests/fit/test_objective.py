@@ -62,3 +62,13 @@ def test_lsmooth_can_take_the_scale_as_a_constant(sequence, body):
         values[flag] = float(loss)
     assert values[True] == pytest.approx(values[False], rel=1e-5)
     assert float(grads[False]) == 0.0 and float(grads[True]) != 0.0
+
+
+def test_the_front_term_runs_when_a_stage_weighs_it(sequence, body):
+    obs, _ = sequence
+    config = FitConfig.paper(weights={"hsr_front": 2.0})
+    objective, v = _objective(obs, body, config)
+    losses = objective(config.stages[0])
+    assert "hsr_front" in losses and float(losses["hsr_front"]) >= 0
+    (grad,) = torch.autograd.grad(losses["hsr_front"] + losses["hsr"], v.log_scale)
+    assert torch.isfinite(grad)
