@@ -123,6 +123,7 @@ class CoinSDS:
     max_weight: float = 10.0
     cuda_graphs: bool = True
     _graphed: GraphedFunction | None = field(default=None, init=False, repr=False, compare=False)
+    _tables: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         schedule = self.prior.schedule
@@ -231,7 +232,9 @@ class CoinSDS:
         """(B,) float64 times t ~ U(t_min, t_max) and (B,) int64 step indices, on the CPU."""
         u = torch.rand(windows, generator=generator, dtype=torch.float64)
         t = self.t_min + (self.t_max - self.t_min) * u
-        steps = torch.tensor([self.prior.schedule.index_at(float(x)) for x in t], dtype=torch.int64)
+        N = self.prior.schedule.num_steps
+        # NoiseSchedule.index_at for every window at once (round half to even, as Python's round)
+        steps = (torch.round(t * N) - 1).clamp(0, N - 1).to(torch.int64)
         return t, steps
 
     @torch.no_grad()
@@ -302,9 +305,14 @@ class CoinSDS:
 
     def _step_tables(self, steps: torch.Tensor, device) -> tuple[torch.Tensor, torch.Tensor]:
         """(K, B) step indices n and n_prev of each window's DDIM steps, K = ddim_steps."""
-        pairs = [self.prior.schedule.ddim_timesteps(self.ddim_steps, int(n)) for n in steps]
-        table = torch.tensor(pairs, dtype=torch.int64).permute(1, 2, 0)  # (K, 2, B)
-        return table[:, 0].to(device), table[:, 1].to(device)
+        key = torch.device(device)
+        if key not in self._tables:  # every start's steps, built once per device: a gather per call
+            schedule, K = self.prior.schedule, self.ddim_steps
+            first = K - 1  # t_min keeps every drawn start at or above it (checked in __post_init__)
+            rows = [schedule.ddim_timesteps(K, max(n, first)) for n in range(schedule.num_steps)]
+            self._tables[key] = torch.tensor(rows, dtype=torch.int64, device=key)  # (N, K, 2)
+        table = self._tables[key][steps.to(key)].permute(1, 2, 0)  # (K, 2, B)
+        return table[:, 0], table[:, 1]
 
     def _check_features(self, features: torch.Tensor, check_values: bool) -> tuple[int, int, int]:
         if not isinstance(features, torch.Tensor) or not features.is_floating_point():

@@ -341,3 +341,13 @@ def test_minimising_coin_sds_with_the_shipped_prior_removes_jitter(shipped_prior
         optimiser.step()
     after = mean_joint_acceleration(MotionParams(**variables))
     assert after < 0.6 * before, (before, after)
+
+
+def test_the_vectorised_draws_and_step_tables_match_the_schedule_s_own(tiny_prior):
+    sds = CoinSDS(tiny_prior, ddim_steps=3, t_min=0.05)
+    t, steps = sds.sample_times(200, torch.Generator().manual_seed(0))
+    assert steps.tolist() == [tiny_prior.schedule.index_at(float(x)) for x in t]
+    n, n_prev = sds._step_tables(steps, "cpu")
+    for b in range(0, 200, 17):
+        expected = tiny_prior.schedule.ddim_timesteps(3, int(steps[b]))
+        assert list(zip(n[:, b].tolist(), n_prev[:, b].tolist())) == expected
