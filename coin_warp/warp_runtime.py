@@ -41,3 +41,24 @@ def available_devices() -> list[str]:
     """Devices kernels can run on here: always ``cpu``, plus ``cuda`` when present."""
     return ["cpu"] + (["cuda"] if cuda_available() else [])
 
+
+
+def resolve_device(requested: str | None, flag: str = "--device") -> str:
+    """The device a ``--device`` flag asks for: ``cpu``, ``cuda`` or ``cuda:i`` checked to be
+    here; None picks cuda when present, else cpu. An absent GPU is an InputError naming ``flag``."""
+    from coin_warp.validate import InputError
+
+    if requested is None:
+        return "cuda" if cuda_available() else "cpu"
+    try:
+        device = torch.device(requested)
+    except RuntimeError:
+        raise InputError(f"{flag}: expected cpu, cuda or cuda:N, got {requested!r}") from None
+    if device.type not in ("cpu", "cuda"):
+        raise InputError(f"{flag}: expected cpu, cuda or cuda:N, got {requested!r}")
+    if device.type == "cuda" and not cuda_available():
+        seen_by = "torch sees no GPU" if not torch.cuda.is_available() else "Warp sees no CUDA device"
+        raise InputError(f"{flag} {requested}: CUDA was asked for, but {seen_by} (use {flag} cpu)")
+    if device.type == "cuda" and device.index is not None and device.index >= torch.cuda.device_count():
+        raise InputError(f"{flag} {requested}: there are {torch.cuda.device_count()} GPUs here (cuda:0 to cuda:{torch.cuda.device_count() - 1})")
+    return requested

@@ -1,11 +1,12 @@
 """``coin-warp fit OBS.npz --out DIR``: run the three-stage fitter on one observations bundle;
-``coin-warp fit-dataset ROOT --out DIR``: on every bundle below a folder (coin_warp.fit.dataset);
+``coin-warp fit-dataset ROOT --out DIR``: on every bundle below a folder (coin_warp.run.dataset);
 ``coin-warp export RESULT.npz --out DIR``: its motion, cameras, meshes and video (coin_warp.fit.export)."""
 from __future__ import annotations
 
 import json
 import os
 
+from coin_warp.atomic import atomic_path
 from coin_warp.validate import InputError
 
 
@@ -14,6 +15,7 @@ def register(sub) -> None:
     parser.add_argument("observations", help="an observations .npz (coin_warp.data.observations)")
     parser.add_argument("--out", required=True, help="folder for result.npz, losses.png, checkpoints, metrics.json")
     parser.add_argument("--resume", action="store_true", help="continue from the checkpoint in --out")
+    parser.add_argument("--force", action="store_true", help="start afresh in an --out that holds a result or a checkpoint (replacing them)")
     parser.add_argument("--truth", help="a synthetic sequence's ground_truth.npz: writes metrics.json")
     _add_fit_options(parser)
     parser.set_defaults(run=run)
@@ -21,8 +23,9 @@ def register(sub) -> None:
     many = sub.add_parser("fit-dataset", help="fit every observations bundle below a folder (resumable, with a summary)")
     many.add_argument("root", help="a folder with one observations.npz per sequence folder (any depth)")
     many.add_argument("--out", required=True, help="folder for one result folder per sequence and summary.json/.csv")
+    many.add_argument("--retry-failed", action="store_true", help="fit again the sequences an earlier run recorded as failed")
     _add_fit_options(many)
-    many.set_defaults(run=run_dataset)
+    many.set_defaults(run=run_dataset, resume_hint=DATASET_RESUME_HINT)
 
     export = sub.add_parser("export", help="write a fit's SMPL motion, TUM cameras, meshes and a video (coin_warp.fit.export)")
     export.add_argument("result", help="a fit's result.npz")
@@ -44,6 +47,15 @@ def run_export(args) -> int:
     return 0
 
 
+# What an interrupted fit-dataset should do next (coin_warp.cli prints it on Ctrl-C).
+DATASET_RESUME_HINT = (
+    "run the same command again with the same --out: finished sequences are skipped and the "
+    "interrupted one resumes from its checkpoint"
+)
+# Files of one fit in its --out folder that a fresh start (--force) replaces.
+FIT_OUTPUTS = ("result.npz", "metrics.json", "losses.png", "checkpoint.safetensors", "checkpoint.json")
+
+
 def _add_fit_options(parser) -> None:
     parser.add_argument("--steps", type=int, help="Adam steps of every stage (default 500 each)")
     parser.add_argument("--device", choices=("cpu", "cuda"), help="default: cuda when present, else cpu")
@@ -57,11 +69,11 @@ def _add_fit_options(parser) -> None:
 def _config_and_prior(args):
     """The FitConfig and prior (None: the shipped one) that --steps, --device, ... ask for."""
     from coin_warp.fit.fitter import FitConfig
-    from coin_warp.warp_runtime import cuda_available
+    from coin_warp.warp_runtime import resolve_device
 
     if args.steps is not None and args.steps < 0:
         raise InputError(f"--steps: expected >= 0, got {args.steps}")
-    device = args.device or ("cuda" if cuda_available() else "cpu")
+    device = resolve_device(args.device)
     config = FitConfig(device=device, seed=args.seed, init_denoise=args.init_denoise, cuda_graphs=not args.eager_sds)
     if args.steps is not None:
         config.steps = (args.steps,) * 3
@@ -76,13 +88,52 @@ def _config_and_prior(args):
 
 
 def run_dataset(args) -> int:
-    from coin_warp.fit.dataset import fit_dataset, print_summary
+    from coin_warp.run.dataset import failed_rows, fit_dataset, print_summary
 
     config, prior = _config_and_prior(args)
-    rows = fit_dataset(args.root, args.out, config, prior=prior)
+    check_out_folder(args.out)
+    rows = fit_dataset(args.root, args.out, config, prior=prior, retry_failed=args.retry_failed)
     print_summary(rows)
     print(f"wrote {os.path.join(args.out, 'summary.json')} and summary.csv")
-    return 1 if any(r["status"] == "failed" for r in rows) else 0
+    failed = failed_rows(rows)
+    if failed:
+        retry = "" if args.retry_failed else "; --retry-failed fits them again"
+        print(f"{len(failed)} of {len(rows)} sequences failed (their errors are in summary.json{retry})")
+    return 1 if failed else 0
+
+
+def check_out_folder(out: str) -> None:
+    """Refuse, before any work, an ``--out`` that is a file or a folder that cannot be written
+    (or created: the nearest existing folder above it must be writable)."""
+    if os.path.exists(out) and not os.path.isdir(out):
+        raise InputError(f"--out: expected a folder, {out} is a file")
+    existing = out
+    while not os.path.exists(existing):
+        existing = os.path.dirname(os.path.abspath(existing))
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise PermissionError(f"--out: cannot write into {existing}")
+
+
+def check_fit_out(out: str, *, resume: bool, force: bool) -> None:
+    """``fit --out`` onto an earlier fit needs ``--resume`` (continue it) or ``--force`` (replace
+    it: ``clear_fit_outputs``). Checked before any work."""
+    check_out_folder(out)
+    if resume and force:
+        raise InputError("--resume and --force: expected one of them (continue the earlier fit, or replace it)")
+    earlier = [name for name in ("result.npz", "checkpoint.safetensors") if os.path.isfile(os.path.join(out, name))]
+    if earlier and not (resume or force):
+        what = "a result" if "result.npz" in earlier else "an interrupted fit's checkpoint"
+        raise InputError(f"--out: {out} already holds {what} ({', '.join(earlier)}); "
+                         "pass --resume to continue that fit or --force to replace it")  # fmt: skip
+
+
+def clear_fit_outputs(out: str) -> None:
+    """Remove an earlier fit's files from ``out`` (``--force``), so that the folder never mixes them
+    with the new run's: an old checkpoint would otherwise be resumed by a later ``--resume``."""
+    for name in FIT_OUTPUTS:
+        path = os.path.join(out, name)
+        if os.path.isfile(path):
+            os.remove(path)
 
 
 def fit_and_write(obs, out_dir, config, *, prior=None, body=None, resume=False, truth=None, progress=True):
@@ -96,6 +147,10 @@ def fit_and_write(obs, out_dir, config, *, prior=None, body=None, resume=False, 
     if truth is not None and truth.joints.shape[0] != obs.num_frames:
         raise InputError(f"--truth: {truth.joints.shape[0]} frames, the observations have {obs.num_frames}")
     result = fit(obs, config, out_dir=out_dir, resume=resume, prior=prior, body=body, progress=progress)
+    # An earlier fit's metrics describe its result, not this one: gone before the new result lands.
+    metrics_path = os.path.join(out_dir, "metrics.json")
+    if os.path.isfile(metrics_path):
+        os.remove(metrics_path)
     result.save(os.path.join(out_dir, "result.npz"))
     plot_losses(result.history, os.path.join(out_dir, "losses.png"))
     if truth is None:
@@ -104,7 +159,7 @@ def fit_and_write(obs, out_dir, config, *, prior=None, body=None, resume=False, 
         "init": fit_metrics(result.init["joints"], result.init["cam_to_world"], result.init["scale"], truth),
         "result": fit_metrics(result.joints, result.cam_to_world, result.scale, truth),
     }
-    with open(os.path.join(out_dir, "metrics.json"), "w") as f:
+    with atomic_path(metrics_path) as tmp, open(tmp, "w") as f:
         json.dump(metrics, f, indent=1)
     return result, metrics
 
@@ -113,6 +168,7 @@ def run(args) -> int:
     from coin_warp.data.observations import Observations
 
     config, prior = _config_and_prior(args)
+    check_fit_out(args.out, resume=args.resume, force=args.force)
     truth = None
     if args.truth:
         from coin_warp.data.synth.simulate import GroundTruth
@@ -121,6 +177,8 @@ def run(args) -> int:
             raise FileNotFoundError(f"ground truth file not found: {args.truth}")
         truth = GroundTruth.load(args.truth)
     obs = Observations.load(args.observations)
+    if args.force:
+        clear_fit_outputs(args.out)
     result, metrics = fit_and_write(obs, args.out, config, prior=prior, resume=args.resume, truth=truth)
     print(f"wrote {os.path.join(args.out, 'result.npz')} and losses.png; scale s = {result.scale:.4f}")
     if metrics is not None:

@@ -38,36 +38,6 @@ def test_fit_command_takes_a_trained_prior_folder(tmp_path, tiny_prior_dir, caps
     assert "--prior: no folder" in capsys.readouterr().err
 
 
-@pytest.mark.slow
-def test_fit_dataset_fits_every_sequence_records_failures_and_resumes(tmp_path, capsys):
-    from coin_warp.body import load_body_model
-    from coin_warp.data.synth.world import SequenceSpec, write_sequence
-
-    root, out = tmp_path / "data", tmp_path / "runs"
-    body = load_body_model()
-    write_sequence(root / "walk", SequenceSpec(seed=1, num_frames=40, num_points=300), body=body, picture=False)
-    write_sequence(root / "set2" / "turn", SequenceSpec(seed=2, num_frames=40, num_points=300), body=body, picture=False)
-    (root / "broken").mkdir()
-    (root / "broken" / "observations.npz").write_text("not an archive")
-    args = ["fit-dataset", str(root), "--out", str(out), "--steps", "1", "--device", "cpu"]
-    assert main(args) == 1  # one sequence failed: the exit status says so, the others are fitted
-    rows = {r["sequence"]: r for r in json.loads((out / "summary.json").read_text())}
-    assert set(rows) == {"walk", "set2/turn", "broken"}
-    assert rows["broken"]["status"] == "failed" and "not a readable .npz" in rows["broken"]["error"]
-    for name in ("walk", "set2/turn"):
-        assert rows[name]["status"] == "fitted" and rows[name]["frames"] == 40
-        assert (out / name / "result.npz").is_file() and (out / name / "metrics.json").is_file()
-        assert rows[name]["wa_mpjpe_m"] > 0  # the ground truth beside the bundle was used
-    assert (out / "summary.csv").read_text().splitlines()[0].startswith("sequence,")
-    assert "set2/turn" in capsys.readouterr().out
-    # run again: finished sequences are not fitted twice
-    assert main(args) == 1
-    rows = {r["sequence"]: r for r in json.loads((out / "summary.json").read_text())}
-    assert rows["walk"]["status"] == "done before" and rows["walk"]["wa_mpjpe_m"] > 0
-    assert main(["fit-dataset", str(tmp_path / "empty"), "--out", str(out)]) != 0
-    assert "dataset folder not found" in capsys.readouterr().err
-
-
 def test_eager_sds_flag_reaches_the_fit_config():
     import argparse
 

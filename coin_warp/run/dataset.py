@@ -4,10 +4,17 @@
 it into ``OUT/<its folder relative to ROOT>/`` (result.npz, losses.png, checkpoints, and
 metrics.json where a ``ground_truth.npz`` lies beside it, as ``coin-warp synth`` and
 ``scripts/make_benchmark.py`` write them).  The body model and the prior are loaded once.
+
+No one sequence ends the run: any exception while fitting it (a corrupt file, a loss that
+turned non-finite, out of memory, an OS error) is recorded -- its type and message in the
+sequence's summary row, and with the traceback in ``OUT/<sequence>/error.json`` -- and the
+next sequence starts.  Only an interrupt (Ctrl-C) stops the run.
+
 The run can be stopped and started again at will: a sequence with a result is skipped, one
-with a checkpoint resumes from it.  A sequence that fails (bad input, a missing file) is
-recorded with its error and the others go on.  ``OUT/summary.json`` and ``summary.csv``
-list every sequence's status, time, scale and metrics, rewritten after each sequence.
+with a checkpoint resumes from it, and one whose ``error.json`` records a failure is skipped
+too (``retry_failed`` / ``--retry-failed`` fits it again).  ``OUT/summary.json`` and
+``summary.csv`` list every sequence's status (``fitted``, ``done before``, ``failed``,
+``failed before``), time, scale and metrics, rewritten after each sequence.
 """
 from __future__ import annotations
 
@@ -16,6 +23,7 @@ import json
 import logging
 import os
 import time
+import traceback
 from pathlib import Path
 
 from tqdm.auto import tqdm
@@ -30,11 +38,14 @@ GROUND_TRUTH = "ground_truth.npz"
 RESULT = "result.npz"
 SUMMARY_JSON = "summary.json"
 SUMMARY_CSV = "summary.csv"
+FAILURE = "error.json"  # in a sequence's folder: why it failed
 
 
 def find_sequences(root: str | os.PathLike, name: str = OBSERVATIONS) -> list[Path]:
     """Every file called ``name`` below ``root`` (recursively), sorted."""
     root = Path(root)
+    if root.exists() and not root.is_dir():
+        raise NotADirectoryError(f"dataset folder expected, {root} is a file")
     if not root.is_dir():
         raise FileNotFoundError(f"dataset folder not found: {root}")
     found = sorted(root.rglob(name))
@@ -66,8 +77,18 @@ def fit_sequence(observations_path: Path, out_dir: Path, config, *, prior, body,
     return row
 
 
-def fit_dataset(root, out, config, *, prior=None, body=None, progress: bool = True) -> list[dict]:
-    """Fit every sequence below ``root`` into ``out`` (see the module doc); returns the summary rows."""
+def fit_dataset(root, out, config, *, prior=None, body=None, progress: bool = True, retry_failed: bool = False) -> list[dict]:
+    """Fit every sequence below ``root`` into ``out`` (see the module doc); returns the summary rows.
+
+    Args:
+        root: folder searched (recursively) for observations.npz files.
+        out: folder for one result folder per sequence and summary.json / summary.csv.
+        config: the FitConfig of every sequence.
+        prior, body: loaded once here when None (the shipped prior, the built-in body).
+        progress: show a progress bar over the sequences.
+        retry_failed: fit again the sequences whose earlier failure is recorded (error.json);
+            without it they are skipped like finished ones.
+    """
     from coin_warp.body import load_body_model
     from coin_warp.prior import load_default_prior
 
@@ -83,18 +104,77 @@ def fit_dataset(root, out, config, *, prior=None, body=None, progress: bool = Tr
         bar.set_postfix_str(name)
         target = out / name
         row = {"sequence": name, "observations": str(path)}
-        if (target / RESULT).is_file():
-            row.update(status="done before", **_previous(target))
-        else:
-            target.mkdir(parents=True, exist_ok=True)
-            try:
+        earlier = read_failure(target)
+        try:
+            if (target / RESULT).is_file():
+                row.update(status="done before", **_previous(target))
+            elif earlier is not None and not retry_failed:
+                row.update(status="failed before", error_type=earlier["type"], error=earlier["message"])
+            else:
+                target.mkdir(parents=True, exist_ok=True)
                 row.update(status="fitted", **fit_sequence(path, target, config, prior=prior, body=body))
-            except (InputError, FileNotFoundError, ValueError, KeyError) as error:  # bad input: record, go on
-                log.error("%s: %s", name, error)
-                row.update(status="failed", error=f"{type(error).__name__}: {error}")
+                (target / FAILURE).unlink(missing_ok=True)  # an earlier failure is now fixed
+        except Exception as error:  # noqa: BLE001 -- any one sequence's failure must not end the run
+            row = {"sequence": name, "observations": str(path), "status": "failed", **_describe(error)}
+            log.error("%s: %s: %s", name, row["error_type"], row["error"])
+            record_failure(target, error)
+            del error  # its traceback holds the failed fit's tensors
+            _release_memory()
         rows.append(row)
         write_summary(rows, out)
     return rows
+
+
+def failed_rows(rows: list[dict]) -> list[dict]:
+    """The rows of sequences that failed, in this run or (skipped now) in an earlier one."""
+    return [r for r in rows if r["status"] in ("failed", "failed before")]
+
+
+def _describe(error: BaseException) -> dict:
+    """An exception as one summary line: its type and its message (never empty)."""
+    message = " ".join(str(error).split()) or "(no message)"
+    if isinstance(error, MemoryError) or type(error).__name__ == "OutOfMemoryError":
+        message = f"out of memory: {message}"
+    return {"error_type": type(error).__name__, "error": message}
+
+
+def record_failure(target: Path, error: BaseException) -> None:
+    """Write ``target/error.json``: the failure's type, message and traceback (best effort:
+    a folder that cannot be written, e.g. the cause of the failure, only loses this record)."""
+    described = _describe(error)
+    record = {
+        "type": described["error_type"], "message": described["error"],
+        "traceback": "".join(traceback.format_exception(type(error), error, error.__traceback__)),
+    }  # fmt: skip
+    try:
+        target.mkdir(parents=True, exist_ok=True)
+        with atomic_path(target / FAILURE) as tmp:
+            tmp.write_text(json.dumps(record, indent=1))
+    except OSError as write_error:
+        log.warning("%s: could not record the failure (%s)", target, write_error)
+
+
+def read_failure(target: Path) -> dict | None:
+    """The failure ``record_failure`` wrote into ``target`` ({type, message, traceback}), or None."""
+    path = target / FAILURE
+    if not path.is_file():
+        return None
+    try:
+        record = json.loads(path.read_text())
+        return {"type": str(record["type"]), "message": str(record["message"])}
+    except (OSError, ValueError, KeyError, TypeError):
+        return {"type": "unknown", "message": f"{path} records a failure but cannot be read"}
+
+
+def _release_memory() -> None:
+    """Free what a failed fit left behind, so that an out-of-memory sequence does not starve the next."""
+    import gc
+
+    import torch
+
+    gc.collect()
+    if torch.cuda.is_available():
+        torch.cuda.empty_cache()
 
 
 def _previous(target: Path) -> dict:
@@ -129,8 +209,8 @@ def print_summary(rows: list[dict]) -> None:
         values = "".join(f"{row[m]:>14.4f}" if m in row else f"{'-':>14}" for m in metrics)
         seconds = f"{row['seconds']:>9.1f}" if "seconds" in row else f"{'-':>9}"
         print(f"{row['sequence']:<28}{row['status']:<13}{seconds}{values}")
-        if row["status"] == "failed":
-            print(f"    {row['error']}")
+        if row["status"] in ("failed", "failed before"):
+            print(f"    {row['error_type']}: {row['error']}")
     scored = [r for r in rows if all(m in r for m in metrics)]
     if len(scored) > 1:
         means = "".join(f"{sum(r[m] for r in scored) / len(scored):>14.4f}" for m in metrics)
