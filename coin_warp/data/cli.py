@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import logging
 
+from coin_warp.validate import InputError
+
 log = logging.getLogger(__name__)
 
 
@@ -32,6 +34,8 @@ def _run_synth(args) -> int:
     from coin_warp.data.synth.simulate import NoiseConfig
     from coin_warp.data.synth.world import SequenceSpec, write_sequence
 
+    if args.frames < 2:
+        raise InputError(f"--frames: expected at least 2 frames, got {args.frames}")
     body = load_body_model(args.body)
     motion = None
     if args.amass:
@@ -48,6 +52,22 @@ def _run_synth(args) -> int:
         if path:
             print(f"{name}: {path}")
     return 0
+
+
+def check_bundle_path(out: str, flag: str = "--out") -> None:
+    """Refuse, before any work, a bundle path that cannot be written: not ``.npz`` (numpy would
+    add the suffix itself and write elsewhere), a folder, or in a folder missing or not writable."""
+    import os
+
+    if not out.endswith(".npz"):
+        raise InputError(f"{flag}: expected a file name ending in .npz, got {out!r}")
+    if os.path.isdir(out):
+        raise InputError(f"{flag}: expected a .npz file to write, {out} is a folder")
+    parent = os.path.dirname(os.path.abspath(out))
+    if not os.path.isdir(parent):
+        raise FileNotFoundError(f"{flag}: no folder {parent} to write {os.path.basename(out)} into")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise PermissionError(f"{flag}: cannot write into {parent}")
 
 
 def register_import(sub) -> None:
@@ -77,8 +97,8 @@ def _run_import(args) -> int:
 
     from coin_warp.body import load_body_model
     from coin_warp.data import adapters
-    from coin_warp.validate import InputError
 
+    check_bundle_path(args.out)
     smpl_format = args.smpl_format or ("hybrik" if args.smpl.endswith(".pk") else "wham")
     traj_format = args.trajectory_format or ("slahmr" if args.trajectory.endswith(".npz") else "tum")
     poses = adapters.read_slahmr_cameras(args.trajectory) if traj_format == "slahmr" else adapters.read_tum(args.trajectory)

@@ -114,6 +114,14 @@ def check_out_folder(out: str) -> None:
         raise PermissionError(f"--out: cannot write into {existing}")
 
 
+def check_input_file(path: str, what: str) -> None:
+    """A file to read must be one: a folder is named as a folder, not as missing."""
+    if os.path.isdir(path):
+        raise IsADirectoryError(f"{what}: {path} is a folder, expected a .npz file")
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"{what}: file not found: {path}")
+
+
 def check_fit_out(out: str, *, resume: bool, force: bool) -> None:
     """``fit --out`` onto an earlier fit needs ``--resume`` (continue it) or ``--force`` (replace
     it: ``clear_fit_outputs``). Checked before any work."""
@@ -173,9 +181,9 @@ def run(args) -> int:
     if args.truth:
         from coin_warp.data.synth.simulate import GroundTruth
 
-        if not os.path.isfile(args.truth):
-            raise FileNotFoundError(f"ground truth file not found: {args.truth}")
+        check_input_file(args.truth, "--truth")
         truth = GroundTruth.load(args.truth)
+    check_input_file(args.observations, "observations")
     obs = Observations.load(args.observations)
     if args.force:
         clear_fit_outputs(args.out)

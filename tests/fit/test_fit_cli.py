@@ -49,3 +49,80 @@ def test_eager_sds_flag_reaches_the_fit_config():
     assert cli._config_and_prior(parser.parse_args(base))[0].cuda_graphs is True
     assert cli._config_and_prior(parser.parse_args(base + ["--eager-sds"]))[0].cuda_graphs is False
 
+
+
+class _FakeResult:
+    """What fit_and_write needs of a FitResult: save() and a loss history."""
+
+    history = {"stage1": [{"total": 1.0}, {"total": 0.5}]}
+    scale = 1.0
+
+    def save(self, path):
+        with open(path, "w") as f:
+            f.write("result")
+
+
+@pytest.fixture
+def no_fit(monkeypatch):
+    """``fit`` with the observations loading and the fitter faked: the CLI's own checks only.
+    Returns the list of the --out folders' contents seen when the fit started."""
+    import coin_warp.fit.fitter
+    from coin_warp.data.observations import Observations
+
+    seen = []
+
+    def fake_fit(obs, config, *, out_dir, **_):
+        seen.append(sorted(p for p in __import__("os").listdir(out_dir)))
+        return _FakeResult()
+
+    monkeypatch.setattr(Observations, "load", staticmethod(lambda path: "observations"))
+    monkeypatch.setattr(coin_warp.fit.fitter, "fit", fake_fit)
+    return seen
+
+
+def test_fit_onto_an_earlier_result_needs_force_or_resume(tmp_path, no_fit, capsys):
+    obs, out = tmp_path / "obs.npz", tmp_path / "run"
+    obs.write_bytes(b"faked")
+    out.mkdir()
+    for name in ("result.npz", "metrics.json", "checkpoint.safetensors", "checkpoint.json"):
+        (out / name).write_text("old")
+    args = ["fit", str(obs), "--out", str(out), "--device", "cpu"]
+    assert main(args) == 2 and no_fit == []
+    err = capsys.readouterr().err
+    assert "already holds a result" in err and "--force" in err and "--resume" in err
+    assert main(args + ["--force", "--resume"]) == 2
+    assert main(args + ["--force"]) == 0
+    assert no_fit == [[]]  # the old result, metrics and checkpoint were gone before the new fit began
+    assert (out / "result.npz").read_text() == "result" and not (out / "metrics.json").exists()
+    (out / "result.npz").unlink()
+    (out / "checkpoint.safetensors").write_text("an interrupted fit")
+    assert main(args) == 2 and "interrupted fit's checkpoint" in capsys.readouterr().err
+
+
+def test_a_refit_without_truth_removes_a_stale_metrics_file(tmp_path, no_fit):
+    from coin_warp.fit.cli import fit_and_write
+    from coin_warp.fit.fitter import FitConfig
+
+    (tmp_path / "metrics.json").write_text('{"result": {"wa_mpjpe_m": 0.1}}')  # of an earlier fit
+    result, metrics = fit_and_write("observations", tmp_path, FitConfig(device="cpu"), resume=True)
+    assert metrics is None and not (tmp_path / "metrics.json").exists() and (tmp_path / "result.npz").is_file()
+
+
+def test_fit_out_and_inputs_of_the_wrong_kind_are_refused_before_the_work(tmp_path, no_fit, capsys):
+    obs = tmp_path / "obs.npz"
+    obs.write_bytes(b"faked")
+    (tmp_path / "file").write_text("x")
+    assert main(["fit", str(obs), "--out", str(tmp_path / "file"), "--device", "cpu"]) == 2
+    assert "--out: expected a folder" in capsys.readouterr().err
+    assert main(["fit", str(tmp_path), "--out", str(tmp_path / "run"), "--device", "cpu"]) == 3
+    err = capsys.readouterr().err
+    assert "is a folder" in err and "not found" not in err
+    assert main(["fit", str(tmp_path / "none.npz"), "--out", str(tmp_path / "run"), "--device", "cpu"]) == 3
+    assert "file not found" in capsys.readouterr().err
+    assert main(["fit", str(obs), "--out", str(tmp_path / "run"), "--device", "cpu", "--truth", str(tmp_path)]) == 3
+    assert no_fit == []
+
+
+def test_fit_steps_must_not_be_negative(capsys):
+    assert main(["fit", "obs.npz", "--out", "run", "--steps", "-1", "--device", "cpu"]) == 2
+    assert "--steps: expected >= 0, got -1" in capsys.readouterr().err
