@@ -93,3 +93,15 @@ def test_import_refuses_an_out_folder_it_cannot_write(tmp_path, monkeypatch, cap
     monkeypatch.setattr(os, "access", lambda path, mode: False if os.fspath(path) == str(tmp_path) else real(path, mode))
     assert main(IMPORT + ["--out", str(tmp_path / "bundle.npz")]) == 3
     assert f"cannot write into {tmp_path}" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv", [["train-prior", "--out", "p", "--device", "cuda"],
+                                  ["prior", "sample", "--out", "s", "--device", "cuda"],
+                                  ["bench", "body", "--device", "cuda"]])  # fmt: skip
+def test_every_command_with_a_device_names_an_absent_gpu(monkeypatch, capsys, argv):
+    import coin_warp.warp_runtime
+
+    monkeypatch.setattr(coin_warp.warp_runtime, "cuda_available", lambda: False)
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    assert main(argv) == 2
+    assert "CUDA was asked for, but torch sees no GPU" in capsys.readouterr().err

@@ -36,11 +36,12 @@ def device_name(device: str) -> str:
 def wanted_devices(args) -> list[str]:
     """The devices ``--device`` names (default: every one present), each checked to be here."""
     from coin_warp.validate import InputError
-    from coin_warp.warp_runtime import available_devices
+    from coin_warp.warp_runtime import available_devices, resolve_device
 
     present = available_devices()
     wanted = args.device or present
     for dev in wanted:
+        resolve_device(dev)  # names an absent GPU as such
         if dev not in present:
             raise InputError(f"--device: {dev!r} is not available here (present: {', '.join(present)})")
     return wanted

@@ -131,6 +131,18 @@ def check_fit_memory(num_frames: int, device: str | torch.device = "cpu", **size
     return need
 
 
+def prior_sizes(prior) -> dict:
+    """The sizes of a MotionPrior that ``estimate_fit_memory`` takes (window, feature_dim, width,
+    heads, ff_width, control_blocks), for ``check_fit_memory(T, device, **prior_sizes(prior))``."""
+    config = prior.denoiser.config
+    control = prior.denoiser.control
+    return {
+        "window": int(prior.window), "feature_dim": int(config.feature_dim), "width": int(config.width),
+        "heads": int(config.heads), "ff_width": int(config.ff_width),
+        "control_blocks": 0 if control is None else int(control.copied_blocks),
+    }  # fmt: skip
+
+
 def _gib(n: int) -> str:
     return f"{n / 2**30:.1f}"
 

@@ -74,22 +74,25 @@ def _train(args) -> int:
 
     from coin_warp.prior.train import amass_corpus, train_prior
     from coin_warp.prior.train_config import preset
+    from coin_warp.warp_runtime import resolve_device
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     if args.threads:
         torch.set_num_threads(args.threads)
     config = preset(args.preset, **_overrides(args.set))
     clips = amass_corpus(args.amass) if args.amass else None
-    train_prior(config, args.out, clips=clips, resume=args.resume, device=args.device)
+    train_prior(config, args.out, clips=clips, resume=args.resume, device=resolve_device(args.device))
     return 0
 
 
 def _sample(args) -> int:
     from coin_warp.prior.model import load_default_prior, load_prior
     from coin_warp.prior.samples import write_prior_samples
+    from coin_warp.warp_runtime import resolve_device
 
     if args.num < 1:
         raise InputError(f"--num: expected at least 1, got {args.num}")
+    args.device = resolve_device(args.device)
     prior = load_prior(args.weights, device=args.device) if args.weights else load_default_prior(device=args.device)
     write_prior_samples(
         prior, args.out, num=args.num, frames=args.frames, steps=args.steps, method=args.method, seed=args.seed,

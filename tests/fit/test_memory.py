@@ -61,3 +61,11 @@ def test_the_gpu_memory_is_what_torch_reports_free():
     assert 0 < memory.available_memory("cuda") <= total
     with pytest.raises(InputError, match="frames need about"):
         memory.check_fit_memory(10**9, "cuda")
+
+
+def test_the_shipped_priors_sizes_are_the_defaults():
+    from coin_warp.prior import load_default_prior
+
+    sizes = memory.prior_sizes(load_default_prior())
+    assert sizes == {"window": 128, "feature_dim": 151, "width": 256, "heads": 4, "ff_width": 1024, "control_blocks": 4}
+    assert memory.estimate_fit_memory(5000, "cpu", **sizes) == memory.estimate_fit_memory(5000, "cpu")
