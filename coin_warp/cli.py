@@ -101,7 +101,7 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as err:
         print(f"{prefix}: error: {_file_error_text(err)}", file=sys.stderr)
         return EXIT_FILE
-    except Exception as err:  # noqa: BLE001 -- out of memory only; anything else is a bug: re-raised
+    except Exception as err:  # out of memory only; anything else is a bug: re-raised
         if not _is_out_of_memory(err):
             raise
         where = "GPU" if type(err).__name__ == "OutOfMemoryError" else "host"

@@ -114,11 +114,13 @@ def fit_dataset(root, out, config, *, prior=None, body=None, progress: bool = Tr
                 target.mkdir(parents=True, exist_ok=True)
                 row.update(status="fitted", **fit_sequence(path, target, config, prior=prior, body=body))
                 (target / FAILURE).unlink(missing_ok=True)  # an earlier failure is now fixed
-        except Exception as error:  # noqa: BLE001 -- any one sequence's failure must not end the run
+        except Exception as error:  # any one sequence's failure must not end the run
             row = {"sequence": name, "observations": str(path), "status": "failed", **_describe(error)}
             log.error("%s: %s: %s", name, row["error_type"], row["error"])
             record_failure(target, error)
-            del error  # its traceback holds the failed fit's tensors
+        if row["status"] == "failed":
+            # Only now, out of the except block, are the failed fit's tensors (held by the
+            # exception's traceback) unreferenced: free them before the next sequence.
             _release_memory()
         rows.append(row)
         write_summary(rows, out)

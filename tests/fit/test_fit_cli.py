@@ -104,7 +104,7 @@ def test_a_refit_without_truth_removes_a_stale_metrics_file(tmp_path, no_fit):
     from coin_warp.fit.fitter import FitConfig
 
     (tmp_path / "metrics.json").write_text('{"result": {"wa_mpjpe_m": 0.1}}')  # of an earlier fit
-    result, metrics = fit_and_write("observations", tmp_path, FitConfig(device="cpu"), resume=True)
+    _, metrics = fit_and_write("observations", tmp_path, FitConfig(device="cpu"), resume=True)
     assert metrics is None and not (tmp_path / "metrics.json").exists() and (tmp_path / "result.npz").is_file()
 
 

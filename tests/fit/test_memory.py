@@ -57,7 +57,7 @@ def test_a_container_limit_caps_the_host_memory(tmp_path, monkeypatch):
 
 @pytest.mark.skipif(not cuda_available(), reason="no CUDA device")
 def test_the_gpu_memory_is_what_torch_reports_free():
-    free, total = torch.cuda.mem_get_info()
+    _free, total = torch.cuda.mem_get_info()
     assert 0 < memory.available_memory("cuda") <= total
     with pytest.raises(InputError, match="frames need about"):
         memory.check_fit_memory(10**9, "cuda")

@@ -90,6 +90,25 @@ def test_a_failing_first_sequence_still_gets_a_summary(tmp_path, monkeypatch, no
     assert _rows(out)["a"]["error_type"] == "IndexError" and _rows(out)["b"]["status"] == "fitted"
 
 
+def test_a_failed_fits_tensors_are_freed_before_the_next_sequence(tmp_path, monkeypatch, no_models):
+    import weakref
+
+    root, out = _dataset(tmp_path / "data", ["a", "b"]), tmp_path / "runs"
+    held = []
+
+    def fit_sequence(path, target, config, **_):
+        if path.parent.name == "a":
+            variables = torch.zeros(1000)  # what a fit that ran out of memory leaves in its frames
+            held.append(weakref.ref(variables))
+            raise MemoryError()
+        assert held[0]() is None, "the failed fit's tensors are still alive"
+        return {"frames": 1}
+
+    monkeypatch.setattr(dataset, "fit_sequence", fit_sequence)
+    rows = dataset.fit_dataset(root, out, _config(), progress=False)
+    assert [r["status"] for r in rows] == ["failed", "fitted"]
+
+
 def test_recorded_failures_are_skipped_on_a_rerun_and_retried_on_request(tmp_path, monkeypatch, no_models, capsys):
     root, out = _dataset(tmp_path / "data", ["a", "b"]), tmp_path / "runs"
     args = ["fit-dataset", str(root), "--out", str(out), "--device", "cpu"]
