@@ -92,7 +92,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{prefix}: error: {err}", file=sys.stderr)
         return EXIT_INPUT
     except FloatingPointError as err:
-        print(f"{prefix}: error: the loss became non-finite: {_first_line(err)}", file=sys.stderr)
+        print(f"{prefix}: error: non-finite loss: {_first_line(err)}", file=sys.stderr)
         return EXIT_NON_FINITE
     except KeyboardInterrupt:
         hint = _resume_hint(args)

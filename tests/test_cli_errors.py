@@ -18,7 +18,7 @@ FIT = ["fit", "obs.npz", "--out", "run", "--device", "cpu"]
         (IsADirectoryError(21, "Is a directory", "/data"), 3, "/data: is a folder, expected a file"),
         (PermissionError(13, "Permission denied", "/data/run"), 3, "/data/run: permission denied"),
         (OSError(28, "No space left on device", "/data/run/result.npz"), 3, "No space left on device"),
-        (FloatingPointError("stage2 step 3: the loss became nan"), 4, "the loss became non-finite: stage2 step 3"),
+        (FloatingPointError("stage2 step 3: the loss became nan"), 4, "non-finite loss: stage2 step 3"),
         (MemoryError(), 5, "out of host memory"),
         (torch.cuda.OutOfMemoryError("CUDA out of memory. Tried to allocate 2.00 GiB.\nGPU 0 has 80 GiB"), 5, "out of GPU memory"),
         (KeyboardInterrupt(), 130, "interrupted; to continue, run the same command with --resume and the same --out (run)"),
