@@ -122,6 +122,19 @@ def check_input_file(path: str, what: str) -> None:
         raise FileNotFoundError(f"{what}: file not found: {path}")
 
 
+def load_bundle(path, what: str, loader):
+    """``loader(path)`` (Observations.load, GroundTruth.load) with a truncated or bit-flipped
+    archive named as such: zipfile's and zlib's own errors say neither which file nor what to do."""
+    import zipfile
+    import zlib
+
+    check_input_file(os.fspath(path), what)
+    try:
+        return loader(path)
+    except (zipfile.BadZipFile, zlib.error, EOFError) as err:
+        raise InputError(f"{what}: {path} is truncated or corrupt, not a readable .npz archive ({err})") from None
+
+
 def check_fit_out(out: str, *, resume: bool, force: bool) -> None:
     """``fit --out`` onto an earlier fit needs ``--resume`` (continue it) or ``--force`` (replace
     it: ``clear_fit_outputs``). Checked before any work."""
@@ -181,10 +194,8 @@ def run(args) -> int:
     if args.truth:
         from coin_warp.data.synth.simulate import GroundTruth
 
-        check_input_file(args.truth, "--truth")
-        truth = GroundTruth.load(args.truth)
-    check_input_file(args.observations, "observations")
-    obs = Observations.load(args.observations)
+        truth = load_bundle(args.truth, "--truth", GroundTruth.load)
+    obs = load_bundle(args.observations, "observations", Observations.load)
     if args.force:
         clear_fit_outputs(args.out)
     result, metrics = fit_and_write(obs, args.out, config, prior=prior, resume=args.resume, truth=truth)

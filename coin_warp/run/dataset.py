@@ -58,16 +58,16 @@ def fit_sequence(observations_path: Path, out_dir: Path, config, *, prior, body,
     """Fit one bundle into ``out_dir`` (resuming a checkpoint there); returns its summary row."""
     from coin_warp.data.observations import Observations
     from coin_warp.fit.checkpoint import CHECKPOINT_FILE
-    from coin_warp.fit.cli import fit_and_write
+    from coin_warp.fit.cli import fit_and_write, load_bundle
 
     start = time.perf_counter()
-    obs = Observations.load(observations_path)
+    obs = load_bundle(observations_path, "observations", Observations.load)
     truth_path = observations_path.parent / GROUND_TRUTH
     truth = None
     if truth_path.is_file():
         from coin_warp.data.synth.simulate import GroundTruth
 
-        truth = GroundTruth.load(truth_path)
+        truth = load_bundle(truth_path, "ground truth", GroundTruth.load)
     resume = (out_dir / CHECKPOINT_FILE).is_file()  # an interrupted run of this sequence
     result, metrics = fit_and_write(obs, out_dir, config, prior=prior, body=body, resume=resume, truth=truth, progress=progress)
     row = {"frames": obs.num_frames, "scale": float(result.scale)}

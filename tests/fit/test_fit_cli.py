@@ -126,3 +126,20 @@ def test_fit_out_and_inputs_of_the_wrong_kind_are_refused_before_the_work(tmp_pa
 def test_fit_steps_must_not_be_negative(capsys):
     assert main(["fit", "obs.npz", "--out", "run", "--steps", "-1", "--device", "cpu"]) == 2
     assert "--steps: expected >= 0, got -1" in capsys.readouterr().err
+
+
+def test_a_truncated_or_bit_flipped_bundle_is_named_not_a_traceback(tmp_path, capsys):
+    # Before: zipfile.BadZipFile ("File is not a zip file", "Bad CRC-32 ...") as a traceback.
+    from coin_warp.body import load_body_model
+    from coin_warp.data.synth.world import SequenceSpec, write_sequence
+
+    paths = write_sequence(tmp_path / "seq", SequenceSpec(seed=3, num_frames=10, num_points=0), body=load_body_model(), picture=False)
+    data = open(paths["observations"], "rb").read()
+    (tmp_path / "truncated.npz").write_bytes(data[: len(data) // 2])
+    flipped = bytearray(data)
+    flipped[len(data) // 3] ^= 0xFF  # inside an array: its CRC no longer matches
+    (tmp_path / "flipped.npz").write_bytes(bytes(flipped))
+    for name in ("truncated.npz", "flipped.npz"):
+        assert main(["fit", str(tmp_path / name), "--out", str(tmp_path / "run"), "--device", "cpu"]) == 2
+        err = capsys.readouterr().err
+        assert f"{tmp_path / name} is truncated or corrupt" in err and len(err.strip().splitlines()) == 1, err
