@@ -19,6 +19,9 @@ def test_fit_command_writes_result_and_metrics(tmp_path, capsys):
         assert (out / name).is_file(), name
     metrics = json.loads((out / "metrics.json").read_text())
     assert set(metrics) == {"init", "result"} and metrics["init"].keys() == metrics["result"].keys()
+    from coin_warp.eval import METRIC_LABELS
+
+    assert list(metrics["result"]) == list(METRIC_LABELS)  # every metric of coin_warp.eval, in its units
     assert "scale" in capsys.readouterr().out
     assert main(args[:-4] + ["--steps", "-1"]) != 0  # the CLI reports the InputError and fails
     assert "--steps: expected >= 0" in capsys.readouterr().err
@@ -46,9 +49,8 @@ def test_eager_sds_flag_reaches_the_fit_config():
     parser = argparse.ArgumentParser()
     cli.register(parser.add_subparsers(dest="command"))
     base = ["fit", "obs.npz", "--out", "run", "--device", "cpu"]
-    assert cli._config_and_prior(parser.parse_args(base))[0].cuda_graphs is True
-    assert cli._config_and_prior(parser.parse_args(base + ["--eager-sds"]))[0].cuda_graphs is False
-
+    assert cli._config_and_prior(parser.parse_args(base))[0].sds.cuda_graphs is True
+    assert cli._config_and_prior(parser.parse_args(base + ["--eager-sds"]))[0].sds.cuda_graphs is False
 
 
 class _FakeResult:

@@ -1,14 +1,13 @@
-"""The fitter: variables and cameras, init, a short three-stage fit, resume, metrics, bad input."""
+"""The fitter: variables and cameras, init, a short three-stage fit, resume, bad input (its metrics: tests/eval)."""
 import numpy as np
 import pytest
 import torch
 
 from coin_warp.data.synth.world import SequenceSpec, synthesize
 from coin_warp.fit import init as fit_init
+from coin_warp.fit.config import InitConfig, SDSConfig
 from coin_warp.fit.fitter import FitConfig, FitResult, fit
-from coin_warp.fit.metrics import camera_ate, umeyama, w_mpjpe, wa_mpjpe
 from coin_warp.fit.windows import plan_windows
-from coin_warp.geometry.rotations import axis_angle_to_matrix
 from coin_warp.validate import InputError
 
 
@@ -31,10 +30,12 @@ def prior(tiny_prior_dir):
     return load_prior(tiny_prior_dir, device="cpu")  # 32-frame windows: a 48-frame video has 2
 
 
-def small_config(**kw):
-    values = dict(steps=(4, 4, 4), ddim_steps=2, init_steps=4, checkpoint_every=3)
+def small_config(*, steps=(4, 4, 4), lrs=(0.01, 0.01, 0.001), weights=None, init_denoise=False, cuda_graphs=True,
+                 **kw):  # fmt: skip
+    values = dict(checkpoint_every=3, sds=SDSConfig(ddim_steps=2, cuda_graphs=cuda_graphs),
+                  init=InitConfig(denoise=init_denoise, steps=4))  # fmt: skip
     values.update(kw)
-    return FitConfig(**values)
+    return FitConfig.paper(steps=steps, lrs=lrs, weights=weights, **values)
 
 
 def test_world_cameras_round_trip_a_point(sequence, body):
@@ -60,7 +61,8 @@ def test_lift_reproduces_the_camera_space_init_and_a_plausible_gauge(sequence, b
     v = fit_init.lift(obs, body)
     T = obs.num_frames
     with torch.no_grad():
-        joints = body.joints(v.betas[None].expand(T, -1), v.global_orient, v.body_pose.reshape(T, 69), v.transl)
+        m = v.motion()
+        joints = body.joints(v.betas[None].expand(T, -1), m.global_orient, m.body_pose.reshape(T, 69), m.transl)
         R_w2c, t_w2c = v.world_to_camera()
         cam = torch.einsum("tij,tkj->tki", R_w2c, joints) + t_w2c[:, None]
         expected = body.joints(v.betas[None].expand(T, -1), torch.as_tensor(obs.smpl_global_orient),
@@ -113,7 +115,7 @@ def test_denoised_init_is_finite(sequence, body, prior):
     assert motion.transl.shape == (48, 3) and motion.body_pose.shape == (48, 23, 3)
     for x in (motion.global_orient, motion.body_pose, motion.transl, motion.contacts):
         assert torch.isfinite(x).all()
-    assert not torch.allclose(motion.transl, v.transl)  # the denoiser did something
+    assert not torch.allclose(motion.transl, v.motion().transl)  # the denoiser did something
 
 
 @pytest.mark.slow
@@ -190,10 +192,14 @@ def test_bad_inputs_name_the_field(sequence, body, prior):
         fit({"valid": 1}, small_config(), prior=prior, body=body)
     with pytest.raises(InputError, match="steps"):
         fit(obs, small_config(steps=(1, 2)), prior=prior, body=body)
-    with pytest.raises(InputError, match="lrs"):
+    with pytest.raises(InputError, match=r"stages.1.lr"):
         fit(obs, small_config(lrs=(0.01, -1.0, 0.1)), prior=prior, body=body)
     with pytest.raises(InputError, match="weights"):
         fit(obs, small_config(weights={"2D": 1.0}), prior=prior, body=body)
+    config = small_config()
+    config.stages[2].terms["2D"] = 1.0
+    with pytest.raises(InputError, match=r"stages.2.terms: unknown terms \['2D'\]"):
+        fit(obs, config, prior=prior, body=body)
     with pytest.raises(InputError, match="overlap"):
         fit(obs, small_config(overlap=32), prior=prior, body=body)
     with pytest.raises(InputError, match="resume"):
@@ -202,27 +208,6 @@ def test_bad_inputs_name_the_field(sequence, body, prior):
 
     with pytest.raises(InputError, match="valid"):
         fit(replace(obs, valid=np.zeros(obs.num_frames, bool)), small_config(), prior=prior, body=body)
-
-
-def test_umeyama_recovers_a_similarity_and_metrics_vanish_on_the_truth():
-    rng = np.random.default_rng(0)
-    x = rng.normal(size=(50, 3))
-    R = axis_angle_to_matrix(torch.tensor([0.3, -1.0, 0.5], dtype=torch.float64)).numpy()
-    y = 2.5 * x @ R.T + [1.0, -2.0, 0.5]
-    c, R_est, t = umeyama(x, y)
-    assert abs(c - 2.5) < 1e-9 and np.allclose(R_est, R) and np.allclose(t, [1.0, -2.0, 0.5])
-    joints = rng.normal(size=(20, 24, 3))
-    moved = joints @ R.T + [3.0, 0.0, 1.0]
-    assert w_mpjpe(moved, joints) < 1e-9 and wa_mpjpe(2 * moved, joints) < 1e-9
-    drifted = moved.copy()
-    drifted[1:] += [0.0, 0.1, 0.0]  # frame 0 aligns exactly; the other 19 are 0.1 m off
-    assert w_mpjpe(drifted, moved) == pytest.approx(0.1 * 19 / 20)
-    cams = np.tile(np.eye(4), (20, 1, 1))
-    cams[:, :3, 3] = rng.normal(size=(20, 3))
-    scaled = cams.copy()
-    scaled[:, :3, 3] *= 0.3
-    assert camera_ate(scaled, cams) < 1e-9 and camera_ate(scaled + 0.0, cams[::-1].copy()) > 0.1
-
 
 
 def test_a_prior_on_another_device_is_refused(sequence, body, prior):
@@ -267,6 +252,8 @@ def test_the_scale_stays_put_when_the_camera_only_rotates(body, prior):
     assert result.scale == pytest.approx(float(result.init["scale"]), rel=1e-6)
     with pytest.raises(InputError, match="min_camera_parallax"):
         FitConfig(min_camera_parallax=-1.0).check()
+    # the decision is taken once, at the initial scale, and saved for a resumed fit
+    assert result.init["scale"] > 0
 
 
 @pytest.mark.slow

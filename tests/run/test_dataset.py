@@ -165,13 +165,20 @@ def test_fit_dataset_fits_every_sequence_records_failures_and_resumes(tmp_path, 
     for name in ("walk", "set2/turn"):
         assert rows[name]["status"] == "fitted" and rows[name]["frames"] == 40
         assert (out / name / "result.npz").is_file() and (out / name / "metrics.json").is_file()
-        assert rows[name]["wa_mpjpe_m"] > 0  # the ground truth beside the bundle was used
+        assert rows[name]["wa_mpjpe_mm"] > 0  # the ground truth beside the bundle was used
     assert (out / "summary.csv").read_text().splitlines()[0].startswith("sequence,")
     assert "set2/turn" in capsys.readouterr().out
     # run again: finished sequences are not fitted twice
     assert main(args) == 1
     rows = {r["sequence"]: r for r in json.loads((out / "summary.json").read_text())}
-    assert rows["walk"]["status"] == "done before" and rows["walk"]["wa_mpjpe_m"] > 0
+    assert rows["walk"]["status"] == "done before" and rows["walk"]["wa_mpjpe_mm"] > 0
     assert rows["broken"]["status"] == "failed before"
     assert main(["fit-dataset", str(tmp_path / "empty"), "--out", str(out)]) != 0
     assert "dataset folder not found" in capsys.readouterr().err
+
+
+def test_the_printed_summary_shows_an_undefined_metric_as_a_dash(capsys):
+    rows = [{"sequence": "a", "status": "done before", "wa_mpjpe_mm": 10.0, "w_mpjpe_mm": None, "camera_ate_mm": 1.0,
+             "scale_error_percent": 2.0}]  # fmt: skip
+    dataset.print_summary(rows)  # before: TypeError on None (metrics.json writes an undefined metric as null)
+    assert "10.00" in capsys.readouterr().out
