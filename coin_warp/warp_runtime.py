@@ -4,6 +4,7 @@ Warp prints a banner and compiles kernels into a cache on first use; both are se
 that every caller (library, tests, benchmarks, CLI) gets the same quiet, cached start.
 The cache folder follows ``WARP_CACHE_PATH`` when set (CI keeps it in a known place).
 """
+
 from __future__ import annotations
 
 import functools
@@ -13,7 +14,7 @@ import torch
 import warp as wp
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def init_warp() -> None:
     """Initialise Warp once: quiet log, the kernel cache where WARP_CACHE_PATH says."""
     wp.config.log_level = wp.LOG_WARNING
@@ -42,7 +43,6 @@ def available_devices() -> list[str]:
     return ["cpu"] + (["cuda"] if cuda_available() else [])
 
 
-
 def resolve_device(requested: str | None, flag: str = "--device") -> str:
     """The device a ``--device`` flag asks for: ``cpu``, ``cuda`` or ``cuda:i`` checked to be
     here; None picks cuda when present, else cpu. An absent GPU is an InputError naming ``flag``."""
@@ -60,5 +60,6 @@ def resolve_device(requested: str | None, flag: str = "--device") -> str:
         seen_by = "torch sees no GPU" if not torch.cuda.is_available() else "Warp sees no CUDA device"
         raise InputError(f"{flag} {requested}: CUDA was asked for, but {seen_by} (use {flag} cpu)")
     if device.type == "cuda" and device.index is not None and device.index >= torch.cuda.device_count():
-        raise InputError(f"{flag} {requested}: there are {torch.cuda.device_count()} GPUs here (cuda:0 to cuda:{torch.cuda.device_count() - 1})")
+        count = torch.cuda.device_count()
+        raise InputError(f"{flag} {requested}: there are {count} GPUs here (cuda:0 to cuda:{count - 1})")
     return requested
