@@ -14,9 +14,9 @@ from __future__ import annotations
 
 import os
 import secrets
+from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Iterator
 
 
 @contextmanager
@@ -36,7 +36,7 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     try:
         yield tmp
         if not tmp.exists():
-            raise FileNotFoundError(f"{path}: nothing was written under its temporary name (did the writer add a suffix?)")
+            raise FileNotFoundError(f"{path}: nothing was written under its temporary name (a writer's own suffix?)")
         os.replace(tmp, path)
     except BaseException:
         for leftover in _leftovers(folder, stem):

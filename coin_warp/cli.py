@@ -24,6 +24,7 @@ COMMAND_MODULES = (
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The ``coin-warp`` parser with every module's subcommands."""
     parser = argparse.ArgumentParser(
         prog="coin-warp",
         description="Global human and camera motion from video observations (COIN) on Warp kernels.",

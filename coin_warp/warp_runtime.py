@@ -44,8 +44,10 @@ def available_devices() -> list[str]:
 
 
 def resolve_device(requested: str | None, flag: str = "--device") -> str:
-    """The device a ``--device`` flag asks for: ``cpu``, ``cuda`` or ``cuda:i`` checked to be
-    here; None picks cuda when present, else cpu. An absent GPU is an InputError naming ``flag``."""
+    """The device a ``--device`` flag asks for: ``cpu``, ``cuda`` or ``cuda:i``, checked to be here.
+
+    None picks cuda when present, else cpu. An absent GPU is an InputError naming ``flag``.
+    """
     from coin_warp.validate import InputError
 
     if requested is None:

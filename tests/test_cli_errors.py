@@ -1,5 +1,8 @@
-"""coin_warp.cli.main: each kind of failure is one clear line on stderr and its own exit status
-(docs/errors.md); checks that refuse bad arguments before any work."""
+"""coin_warp.cli.main: each kind of failure is one clear line on stderr and its own exit status.
+
+See docs/errors.md; also the checks that refuse bad arguments before any work.
+"""
+
 import pytest
 import torch
 
@@ -13,15 +16,31 @@ FIT = ["fit", "obs.npz", "--out", "run", "--device", "cpu"]
 @pytest.mark.parametrize(
     "error, status, words",
     [
-        (InputError("keypoints_2d: expected finite values, found nan at index (3, 1)"), 2, "keypoints_2d: expected finite"),
-        (FileNotFoundError(2, "No such file or directory", "/data/obs.npz"), 3, "/data/obs.npz: no such file or folder"),
+        (
+            InputError("keypoints_2d: expected finite values, found nan at index (3, 1)"),
+            2,
+            "keypoints_2d: expected finite",
+        ),
+        (
+            FileNotFoundError(2, "No such file or directory", "/data/obs.npz"),
+            3,
+            "/data/obs.npz: no such file or folder",
+        ),
         (IsADirectoryError(21, "Is a directory", "/data"), 3, "/data: is a folder, expected a file"),
         (PermissionError(13, "Permission denied", "/data/run"), 3, "/data/run: permission denied"),
         (OSError(28, "No space left on device", "/data/run/result.npz"), 3, "No space left on device"),
         (FloatingPointError("stage2 step 3: the loss became nan"), 4, "non-finite loss: stage2 step 3"),
         (MemoryError(), 5, "out of host memory"),
-        (torch.cuda.OutOfMemoryError("CUDA out of memory. Tried to allocate 2.00 GiB.\nGPU 0 has 80 GiB"), 5, "out of GPU memory"),
-        (KeyboardInterrupt(), 130, "interrupted; to continue, run the same command with --resume and the same --out (run)"),
+        (
+            torch.cuda.OutOfMemoryError("CUDA out of memory. Tried to allocate 2.00 GiB.\nGPU 0 has 80 GiB"),
+            5,
+            "out of GPU memory",
+        ),
+        (
+            KeyboardInterrupt(),
+            130,
+            "interrupted; to continue, run the same command with --resume and the same --out (run)",
+        ),
     ],
 )
 def test_each_error_class_is_one_line_and_its_own_exit_status(monkeypatch, capsys, error, status, words):
@@ -90,7 +109,9 @@ def test_import_refuses_an_out_folder_it_cannot_write(tmp_path, monkeypatch, cap
     import os
 
     real = os.access
-    monkeypatch.setattr(os, "access", lambda path, mode: False if os.fspath(path) == str(tmp_path) else real(path, mode))
+    monkeypatch.setattr(
+        os, "access", lambda path, mode: False if os.fspath(path) == str(tmp_path) else real(path, mode)
+    )
     assert main(IMPORT + ["--out", str(tmp_path / "bundle.npz")]) == 3
     assert f"cannot write into {tmp_path}" in capsys.readouterr().err
 

@@ -55,8 +55,11 @@ def _run_synth(args) -> int:
 
 
 def check_bundle_path(out: str, flag: str = "--out") -> None:
-    """Refuse, before any work, a bundle path that cannot be written: not ``.npz`` (numpy would
-    add the suffix itself and write elsewhere), a folder, or in a folder missing or not writable."""
+    """Refuse, before any work, a bundle path that cannot be written.
+
+    That is one not ending in ``.npz`` (numpy would add the suffix itself and write elsewhere), a
+    folder, or one in a folder that is missing or not writable.
+    """
     import os
 
     if not out.endswith(".npz"):

@@ -23,6 +23,7 @@ So, within ``state``:
 ``load_checkpoint`` puts every value back as it was given: lists as lists (of Python
 numbers), records as dicts of Python floats (float64 keeps them exact), arrays as arrays.
 """
+
 from __future__ import annotations
 
 import json
@@ -63,8 +64,7 @@ def save_checkpoint(out_dir, tensors: dict[str, torch.Tensor], state: dict) -> s
 
 
 def load_checkpoint(out_dir, device="cpu") -> tuple[dict[str, torch.Tensor], dict] | None:
-    """(tensors on ``device``, state as it was saved) of the checkpoint in ``out_dir``, or None
-    when there is none.
+    """The checkpoint in ``out_dir``: (tensors on ``device``, state as saved), or None without one.
 
     Raises:
         InputError: the file is truncated, corrupt or not a checkpoint (naming the file).
@@ -134,8 +134,10 @@ def _move(tensor: torch.Tensor, where: str, kind: str, moved: dict[str, torch.Te
 
 
 def _as_records(value) -> tuple[list[str], np.ndarray, np.ndarray | None] | None:
-    """A long list of {str: float} dicts as (keys, (N, K) float64 table, (N, K) bool presence or
-    None when every record has every key); None for anything else."""
+    """A long list of {str: float} dicts as (keys, table, presence); None for anything else.
+
+    The table is (N, K) float64; the presence (N, K) bool, or None when every record has every key.
+    """
     if not value or not all(isinstance(r, dict) for r in value):
         return None
     keys = list(dict.fromkeys(k for r in value for k in r))
@@ -183,9 +185,12 @@ def _unpack(value, moved: dict[str, torch.Tensor], path: str):
     if kind == "records":
         keys, rows = value["keys"], tensor.numpy().tolist()
         if not value.get("masked"):
-            return [dict(zip(keys, row)) for row in rows]
+            return [dict(zip(keys, row, strict=True)) for row in rows]
         present = moved[f"{name}:present"].numpy().tolist()
-        return [{k: v for k, v, here in zip(keys, row, mask) if here} for row, mask in zip(rows, present)]
+        return [
+            {k: v for k, v, here in zip(keys, row, mask, strict=True) if here}
+            for row, mask in zip(rows, present, strict=True)
+        ]
     raise InputError(f"{path}: unknown kind {kind!r} of the stored state value {name!r}")
 
 

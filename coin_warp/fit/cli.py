@@ -134,6 +134,7 @@ def _config_and_prior(args):
 
 
 def run_dataset(args) -> int:
+    """``coin-warp fit-dataset``: fit every bundle below ROOT; exit 1 when any sequence failed."""
     from coin_warp.run.dataset import failed_rows, fit_dataset, print_summary
 
     config, prior = _config_and_prior(args)
@@ -149,8 +150,10 @@ def run_dataset(args) -> int:
 
 
 def check_out_folder(out: str) -> None:
-    """Refuse, before any work, an ``--out`` that is a file or a folder that cannot be written
-    (or created: the nearest existing folder above it must be writable)."""
+    """Refuse, before any work, an ``--out`` that is a file or a folder that cannot be written.
+
+    A folder that does not exist yet must be creatable: the nearest existing folder above it writable.
+    """
     if os.path.exists(out) and not os.path.isdir(out):
         raise InputError(f"--out: expected a folder, {out} is a file")
     existing = out
@@ -169,8 +172,10 @@ def check_input_file(path: str, what: str) -> None:
 
 
 def load_bundle(path, what: str, loader):
-    """``loader(path)`` (Observations.load, GroundTruth.load) with a truncated or bit-flipped
-    archive named as such: zipfile's and zlib's own errors say neither which file nor what to do."""
+    """``loader(path)`` (Observations.load, GroundTruth.load), naming a truncated or bit-flipped archive.
+
+    zipfile's and zlib's own errors say neither which file it is nor what is wrong with it.
+    """
     import zipfile
     import zlib
 
@@ -182,8 +187,10 @@ def load_bundle(path, what: str, loader):
 
 
 def check_fit_out(out: str, *, resume: bool, force: bool) -> None:
-    """``fit --out`` onto an earlier fit needs ``--resume`` (continue it) or ``--force`` (replace
-    it: ``clear_fit_outputs``). Checked before any work."""
+    """``fit --out`` onto an earlier fit needs ``--resume`` (continue it) or ``--force`` (replace it).
+
+    Checked before any work; ``clear_fit_outputs`` does the replacing.
+    """
     check_out_folder(out)
     if resume and force:
         raise InputError("--resume and --force: expected one of them (continue the earlier fit, or replace it)")
@@ -195,8 +202,11 @@ def check_fit_out(out: str, *, resume: bool, force: bool) -> None:
 
 
 def clear_fit_outputs(out: str) -> None:
-    """Remove an earlier fit's files from ``out`` (``--force``), so that the folder never mixes them
-    with the new run's: an old checkpoint would otherwise be resumed by a later ``--resume``."""
+    """Remove an earlier fit's files from ``out`` (``--force``).
+
+    The folder then never mixes them with the new run's: an old checkpoint would otherwise be
+    resumed by a later ``--resume``.
+    """
     for name in FIT_OUTPUTS:
         path = os.path.join(out, name)
         if os.path.isfile(path):

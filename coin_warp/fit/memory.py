@@ -29,6 +29,7 @@ The sum is multiplied by ``HEADROOM`` for the allocator's fragmentation and the 
 the model leaves out. Before the headroom the model gives ~46 KB a frame; a CPU fit measured
 ~44 KB (docs/errors.md says how). GPU fits are not calibrated yet.
 """
+
 from __future__ import annotations
 
 import os
@@ -60,8 +61,9 @@ def estimate_fit_memory(
     ff_width: int = 1024,
     control_blocks: int = 4,
 ) -> int:
-    """Estimated peak memory [bytes] of fitting ``num_frames`` frames on ``device`` (the model is
-    in the module doc; the defaults are the shipped prior's sizes).
+    """Estimated peak memory [bytes] of fitting ``num_frames`` frames on ``device``.
+
+    The model is in the module doc; the defaults are the shipped prior's sizes.
 
     Args:
         num_frames: T, the observations' frames.
@@ -114,8 +116,9 @@ def available_memory(device: str | torch.device = "cpu") -> int | None:
 
 
 def check_fit_memory(num_frames: int, device: str | torch.device = "cpu", **sizes) -> int:
-    """Refuse a fit whose estimate (``estimate_fit_memory(num_frames, device, **sizes)``) exceeds
-    the memory available on ``device``; returns the estimate [bytes].
+    """Refuse a fit larger than the memory available on ``device``; returns its estimate [bytes].
+
+    The estimate is ``estimate_fit_memory(num_frames, device, **sizes)``.
 
     Raises:
         InputError: naming the frame count, the estimate and what is available.
@@ -132,8 +135,11 @@ def check_fit_memory(num_frames: int, device: str | torch.device = "cpu", **size
 
 
 def prior_sizes(prior) -> dict:
-    """The sizes of a MotionPrior that ``estimate_fit_memory`` takes (window, feature_dim, width,
-    heads, ff_width, control_blocks), for ``check_fit_memory(T, device, **prior_sizes(prior))``."""
+    """The sizes of a MotionPrior that ``estimate_fit_memory`` takes.
+
+    (window, feature_dim, width, heads, ff_width, control_blocks), for
+    ``check_fit_memory(T, device, **prior_sizes(prior))``.
+    """
     config = prior.denoiser.config
     control = prior.denoiser.control
     return {

@@ -1,2 +1,5 @@
-"""Runs of the fitter over many inputs: ``dataset`` fits every observations bundle below a
-folder, surviving any one bad sequence and resuming where a previous run stopped."""
+"""Runs of the fitter over many inputs.
+
+``dataset`` fits every observations bundle below a folder, surviving any one bad sequence and
+resuming where a previous run stopped.
+"""

@@ -16,6 +16,7 @@ too (``retry_failed`` / ``--retry-failed`` fits it again).  ``OUT/summary.json``
 ``summary.csv`` list every sequence's status (``fitted``, ``done before``, ``failed``,
 ``failed before``), time, scale and metrics, rewritten after each sequence.
 """
+
 from __future__ import annotations
 
 import csv
@@ -69,7 +70,9 @@ def fit_sequence(observations_path: Path, out_dir: Path, config, *, prior, body,
 
         truth = load_bundle(truth_path, "ground truth", GroundTruth.load)
     resume = (out_dir / CHECKPOINT_FILE).is_file()  # an interrupted run of this sequence
-    result, metrics = fit_and_write(obs, out_dir, config, prior=prior, body=body, resume=resume, truth=truth, progress=progress)
+    result, metrics = fit_and_write(
+        obs, out_dir, config, prior=prior, body=body, resume=resume, truth=truth, progress=progress
+    )
     row = {"frames": obs.num_frames, "scale": float(result.scale)}
     if metrics is not None:
         row.update(metrics["result"])
@@ -77,7 +80,9 @@ def fit_sequence(observations_path: Path, out_dir: Path, config, *, prior, body,
     return row
 
 
-def fit_dataset(root, out, config, *, prior=None, body=None, progress: bool = True, retry_failed: bool = False) -> list[dict]:
+def fit_dataset(
+    root, out, config, *, prior=None, body=None, progress: bool = True, retry_failed: bool = False
+) -> list[dict]:
     """Fit every sequence below ``root`` into ``out`` (see the module doc); returns the summary rows.
 
     Args:
@@ -141,8 +146,10 @@ def _describe(error: BaseException) -> dict:
 
 
 def record_failure(target: Path, error: BaseException) -> None:
-    """Write ``target/error.json``: the failure's type, message and traceback (best effort:
-    a folder that cannot be written, e.g. the cause of the failure, only loses this record)."""
+    """Write ``target/error.json``: the failure's type, message and traceback.
+
+    Best effort: a folder that cannot be written (perhaps the cause of the failure) only loses this record.
+    """
     described = _describe(error)
     record = {
         "type": described["error_type"], "message": described["error"],
@@ -205,6 +212,7 @@ def write_summary(rows: list[dict], out: Path) -> None:
 
 
 def print_summary(rows: list[dict]) -> None:
+    """One line per sequence (status, seconds, the main metrics; errors below), then the means."""
     metrics = ("wa_mpjpe_mm", "w_mpjpe_mm", "camera_ate_mm", "scale_error_percent")  # coin_warp.eval's keys
     print(f"{'sequence':<28}{'status':<13}{'seconds':>9}" + "".join(f"{m:>21}" for m in metrics))
     for row in rows:

@@ -1,5 +1,8 @@
-"""coin_warp.fit.checkpoint: long fits' state in tensors (a small header), exact round trips,
-and a clear InputError for a corrupt or truncated checkpoint file."""
+"""coin_warp.fit.checkpoint: long fits' state in tensors (a small header), exact round trips.
+
+And a clear InputError for a corrupt or truncated checkpoint file.
+"""
+
 import json
 import struct
 
@@ -19,11 +22,14 @@ def _header_bytes(path) -> int:
 
 def _history(records_per_stage: int, rng) -> dict:
     terms = ("l2d", "l3d", "contact", "joint_smooth", "beta", "hsr", "coin_sds")
-    return {
-        f"stage{i + 1}": [{**{t: float(v) for t, v in zip(terms, rng.random(len(terms)))}, "total": float(rng.random())}
-                          for _ in range(records_per_stage)]
-        for i in range(3)
-    }  # fmt: skip
+
+    def record() -> dict:
+        return {
+            **{t: float(v) for t, v in zip(terms, rng.random(len(terms)), strict=True)},
+            "total": float(rng.random()),
+        }
+
+    return {f"stage{i + 1}": [record() for _ in range(records_per_stage)] for i in range(3)}
 
 
 def test_a_100000_frame_init_and_1500_history_records_save_and_load(tmp_path):
@@ -46,7 +52,9 @@ def test_a_100000_frame_init_and_1500_history_records_save_and_load(tmp_path):
     assert back["init"]["joints"].dtype == np.float32 and np.array_equal(back["init"]["joints"], init["joints"])
     assert np.array_equal(back["init"]["cam_to_world"], init["cam_to_world"]) and back["init"]["scale"] == 1.25
     assert back["history"] == history  # every float exact, every record a dict again
-    assert {k: back[k] for k in ("stage", "step", "num_frames", "config")} == {k: state[k] for k in ("stage", "step", "num_frames", "config")}
+    assert {k: back[k] for k in ("stage", "step", "num_frames", "config")} == {
+        k: state[k] for k in ("stage", "step", "num_frames", "config")
+    }
     readable = json.loads((tmp_path / STATE_FILE).read_text())
     assert readable["step"] == 100 and readable["init"]["joints"]["shape"] == [T, 24, 3]
     assert (tmp_path / STATE_FILE).stat().st_size < 64_000
@@ -61,18 +69,30 @@ def test_the_fitters_lists_come_back_as_the_same_lists(tmp_path):
             "cam_to_world": np.tile(np.eye(4), (T, 1, 1)).tolist(), "scale": 0.5}  # fmt: skip
     history = _history(40, rng)
     history["stage3"] = history["stage3"][:3]  # short: stays JSON in the header
-    state = {"stage": 1, "step": 0, "num_frames": T, "history": history, "init": init, "frames": list(range(100)), "flags": [True] * 70}
+    state = {
+        "stage": 1,
+        "step": 0,
+        "num_frames": T,
+        "history": history,
+        "init": init,
+        "frames": list(range(100)),
+        "flags": [True] * 70,
+    }
     path = save_checkpoint(tmp_path, {}, state)
     assert _header_bytes(path) < 16_000  # before: ~3 MB of JSON numbers
     _, back = load_checkpoint(tmp_path)
     assert back == state
-    assert type(back["init"]["joints"][0][0][0]) is float and type(back["frames"][5]) is int and back["flags"][0] is True
+    assert (
+        type(back["init"]["joints"][0][0][0]) is float and type(back["frames"][5]) is int and back["flags"][0] is True
+    )
     readable = json.loads((tmp_path / STATE_FILE).read_text())
     assert readable["history"]["stage3"] == history["stage3"]
 
 
 def test_records_with_different_keys_and_tensor_values_round_trip(tmp_path):
-    records = [{"l2d": 0.5 + i, "total": float(i)} if i % 3 else {"total": float(i), "coin_sds": -1.0} for i in range(60)]
+    records = [
+        {"l2d": 0.5 + i, "total": float(i)} if i % 3 else {"total": float(i), "coin_sds": -1.0} for i in range(60)
+    ]
     records[7]["nan"] = float("nan")
     state = {"history": {"stage1": records}, "weights": torch.arange(100, dtype=torch.float64), "count": np.int64(3)}
     save_checkpoint(tmp_path, {}, state)
@@ -94,7 +114,9 @@ def test_state_tensor_names_and_the_marker_key_are_reserved(tmp_path):
 
 
 def _good_checkpoint(folder):
-    save_checkpoint(folder, {"var.transl": torch.ones(500, 3)}, {"stage": 0, "init": {"joints": np.zeros((500, 24, 3))}})
+    save_checkpoint(
+        folder, {"var.transl": torch.ones(500, 3)}, {"stage": 0, "init": {"joints": np.zeros((500, 24, 3))}}
+    )
     return folder / CHECKPOINT_FILE
 
 

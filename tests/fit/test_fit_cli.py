@@ -67,7 +67,9 @@ class _FakeResult:
 @pytest.fixture
 def no_fit(monkeypatch):
     """``fit`` with the observations loading and the fitter faked: the CLI's own checks only.
-    Returns the list of the --out folders' contents seen when the fit started."""
+
+    Returns the list of the --out folders' contents seen when the fit started.
+    """
     import coin_warp.fit.fitter
     from coin_warp.data.observations import Observations
 
@@ -135,8 +137,10 @@ def test_a_truncated_or_bit_flipped_bundle_is_named_not_a_traceback(tmp_path, ca
     from coin_warp.body import load_body_model
     from coin_warp.data.synth.world import SequenceSpec, write_sequence
 
-    paths = write_sequence(tmp_path / "seq", SequenceSpec(seed=3, num_frames=10, num_points=0), body=load_body_model(), picture=False)
-    data = open(paths["observations"], "rb").read()
+    spec = SequenceSpec(seed=3, num_frames=10, num_points=0)
+    paths = write_sequence(tmp_path / "seq", spec, body=load_body_model(), picture=False)
+    with open(paths["observations"], "rb") as f:
+        data = f.read()
     (tmp_path / "truncated.npz").write_bytes(data[: len(data) // 2])
     flipped = bytearray(data)
     flipped[len(data) // 3] ^= 0xFF  # inside an array: its CRC no longer matches

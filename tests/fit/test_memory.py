@@ -1,4 +1,5 @@
 """coin_warp.fit.memory: the up-front estimate of a fit's memory and the refusal of what cannot fit."""
+
 import pytest
 import torch
 
@@ -14,9 +15,13 @@ def test_the_estimate_grows_with_frames_points_and_windows():
     # about 45 KB a frame before the headroom (a CPU fit measured 44 KB: docs/errors.md)
     assert 30e3 < per_frame / memory.HEADROOM < 60e3
     with_points = memory.estimate_fit_memory(100_000, "cuda", num_points=20_000)
-    assert with_points - memory.estimate_fit_memory(100_000, "cuda") == pytest.approx(memory.HEADROOM * 100_000 * 20_000, rel=1e-6)
+    assert with_points - memory.estimate_fit_memory(100_000, "cuda") == pytest.approx(
+        memory.HEADROOM * 100_000 * 20_000, rel=1e-6
+    )
     # a host fit keeps the visibility matrix twice (numpy and torch)
-    assert memory.estimate_fit_memory(10, "cpu", num_points=1000) > memory.estimate_fit_memory(10, "cuda", num_points=1000)
+    assert memory.estimate_fit_memory(10, "cpu", num_points=1000) > memory.estimate_fit_memory(
+        10, "cuda", num_points=1000
+    )
     assert memory.estimate_fit_memory(100_000, "cpu", overlap=64) > long  # more windows for the same frames
     with pytest.raises(InputError, match="num_frames"):
         memory.estimate_fit_memory(0, "cpu")
@@ -25,7 +30,9 @@ def test_the_estimate_grows_with_frames_points_and_windows():
 def test_a_fit_larger_than_the_free_memory_is_refused_naming_frames_and_estimate(monkeypatch):
     monkeypatch.setattr(memory, "available_memory", lambda device: 2 * 2**30)
     need = memory.estimate_fit_memory(100_000, "cpu")
-    with pytest.raises(InputError, match=r"100000 frames need about [\d.]+ GiB to fit on cpu .* but 2.0 GiB are available"):
+    with pytest.raises(
+        InputError, match=r"100000 frames need about [\d.]+ GiB to fit on cpu .* but 2.0 GiB are available"
+    ):
         memory.check_fit_memory(100_000, "cpu")
     assert memory.check_fit_memory(1_000, "cpu") == memory.estimate_fit_memory(1_000, "cpu") < need
     monkeypatch.setattr(memory, "available_memory", lambda device: None)  # unknown: not refused

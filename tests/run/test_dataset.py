@@ -1,5 +1,8 @@
-"""coin_warp.run.dataset (``coin-warp fit-dataset``): every sequence fitted or its failure recorded,
-whatever the failure; reruns skip what is done or recorded; ``--retry-failed``; the exit status."""
+"""coin_warp.run.dataset (``coin-warp fit-dataset``): every sequence fitted or its failure recorded.
+
+Whatever the failure; reruns skip what is done or recorded; ``--retry-failed``; the exit status.
+"""
+
 import json
 
 import numpy as np
@@ -29,8 +32,10 @@ def _dataset(root, names):
 
 
 def _fake_fit(failures: dict, calls: list):
-    """A fit_sequence that raises ``failures[name]`` for those sequences and 'fits' the others
-    (a result.npz with a scale, as the real one leaves)."""
+    """A fit_sequence that raises ``failures[name]`` for those sequences and 'fits' the others.
+
+    A 'fit' leaves a result.npz with a scale, as the real one does.
+    """
 
     def fit_sequence(path, target, config, *, prior, body, progress=False):
         name = path.parent.name
@@ -62,8 +67,11 @@ def test_every_kind_of_failure_is_recorded_in_its_row_and_the_run_goes_on(tmp_pa
     whole = (root / "g_truncated" / "observations.npz").read_bytes()
     (root / "g_truncated" / "observations.npz").write_bytes(whole[: len(whole) // 2])  # a real truncated npz
     fake = _fake_fit(kinds, [])
-    monkeypatch.setattr(dataset, "fit_sequence",
-                        lambda path, *a, **k: (real if path.parent.name == "g_truncated" else fake)(path, *a, **k))  # fmt: skip
+
+    def some_real_fit(path, *args, **kwargs):
+        return (real if path.parent.name == "g_truncated" else fake)(path, *args, **kwargs)
+
+    monkeypatch.setattr(dataset, "fit_sequence", some_real_fit)
     assert main(["fit-dataset", str(root), "--out", str(out), "--device", "cpu"]) == 1
     rows = _rows(out)
     assert list(rows) == [*kinds, "f_fine", "g_truncated"]
@@ -72,7 +80,9 @@ def test_every_kind_of_failure_is_recorded_in_its_row_and_the_run_goes_on(tmp_pa
                 "c_disk": ("OSError", "No space left"), "d_gpu": ("OutOfMemoryError", "Tried to allocate"),
                 "e_bug": ("RuntimeError", "something over two lines")}  # fmt: skip
     for name, (kind, words) in expected.items():
-        assert rows[name]["status"] == "failed" and rows[name]["error_type"] == kind and words in rows[name]["error"], rows[name]
+        assert rows[name]["status"] == "failed" and rows[name]["error_type"] == kind and words in rows[name]["error"], (
+            rows[name]
+        )
         record = json.loads((out / name / "error.json").read_text())
         assert record["type"] == kind and "Traceback" in record["traceback"]
     assert rows["g_truncated"]["status"] == "failed" and rows["g_truncated"]["error_type"] == "InputError"
@@ -114,11 +124,17 @@ def test_recorded_failures_are_skipped_on_a_rerun_and_retried_on_request(tmp_pat
     root, out = _dataset(tmp_path / "data", ["a", "b"]), tmp_path / "runs"
     args = ["fit-dataset", str(root), "--out", str(out), "--device", "cpu"]
     calls: list = []
-    monkeypatch.setattr(dataset, "fit_sequence", _fake_fit({"a": InputError("keypoints_2d: expected finite values")}, calls))
+    monkeypatch.setattr(
+        dataset, "fit_sequence", _fake_fit({"a": InputError("keypoints_2d: expected finite values")}, calls)
+    )
     assert main(args) == 1 and calls == ["a", "b"]
     assert main(args) == 1 and calls == ["a", "b"]  # a rerun fits neither: one is done, one failed before
     rows = _rows(out)
-    assert rows["a"]["status"] == "failed before" and "finite" in rows["a"]["error"] and rows["b"]["status"] == "done before"
+    assert (
+        rows["a"]["status"] == "failed before"
+        and "finite" in rows["a"]["error"]
+        and rows["b"]["status"] == "done before"
+    )
     assert "1 of 2 sequences failed" in capsys.readouterr().out
     monkeypatch.setattr(dataset, "fit_sequence", _fake_fit({}, calls))  # the cause is fixed
     assert main(args + ["--retry-failed"]) == 0 and calls == ["a", "b", "a"]
@@ -154,7 +170,9 @@ def test_fit_dataset_fits_every_sequence_records_failures_and_resumes(tmp_path, 
     root, out = tmp_path / "data", tmp_path / "runs"
     body = load_body_model()
     write_sequence(root / "walk", SequenceSpec(seed=1, num_frames=40, num_points=300), body=body, picture=False)
-    write_sequence(root / "set2" / "turn", SequenceSpec(seed=2, num_frames=40, num_points=300), body=body, picture=False)
+    write_sequence(
+        root / "set2" / "turn", SequenceSpec(seed=2, num_frames=40, num_points=300), body=body, picture=False
+    )
     (root / "broken").mkdir()
     (root / "broken" / "observations.npz").write_text("not an archive")
     args = ["fit-dataset", str(root), "--out", str(out), "--steps", "1", "--device", "cpu"]
