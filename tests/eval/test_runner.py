@@ -34,6 +34,6 @@ def test_eval_fits_each_method_and_writes_the_tables(tmp_path, tiny_prior_dir, c
     # a second run keeps the finished fits
     assert main(args) == 1
     again = json.loads((out / "runs.json").read_text())
-    assert all(r["status"] in ("done before", "failed") for r in again)
+    assert all(r["status"] in ("done before", "failed before") for r in again)  # recorded failures are not refitted
     assert main(args[:6] + ["--methods", "coin,nope"]) == 2
     assert "'nope' is not a method" in capsys.readouterr().err
