@@ -20,6 +20,7 @@ COMMAND_MODULES = (
     "coin_warp.prior.cli",
     "coin_warp.fit.cli",
     "coin_warp.eval.cli",
+    "coin_warp.export.cli",
 )
 
 

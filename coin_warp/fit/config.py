@@ -19,7 +19,9 @@ from coin_warp.validate import InputError
 # Variable groups (coin_warp.fit.variables.GROUPS) in the order the paper's stages add them.
 GROUP_NAMES = ("gauge", "shape", "motion", "cameras")
 # Loss terms the objective knows (coin_warp.fit.objective.TERMS).
-TERM_NAMES = ("2d", "3d", "contact", "smooth", "beta", "coin_sds", "hsr", "camera_smooth", "camera_anchor")
+TERM_NAMES = (
+    "2d", "3d", "contact", "smooth", "beta", "coin_sds", "hsr", "hsr_front", "camera_smooth", "camera_anchor",
+)  # fmt: skip
 # Default weights (the paper gives none). Chosen so that at a typical init each weighted term
 # is O(0.1..1): L2D sums a Geman-McClure (sigma 100 px) over keypoints, ~1e3 per frame at
 # ~10 px errors; L3D and Lcontact are squared metres per frame; Lsmooth squared joint
@@ -32,15 +34,16 @@ DEFAULT_WEIGHTS = {
     "beta": 1e-2,
     "coin_sds": 1.0,
     "hsr": 1.0,
+    "hsr_front": 0.0,  # not in the paper: L_HSR's mirror for seen points (coin_warp.fit.scene_front)
     "camera_smooth": 100.0,
     "camera_anchor": 100.0,
 }
 # The terms of each paper stage: COIN-SDS depends only on H, which stage 1 does not optimise;
 # the camera terms only on the corrections, which only stage 3 optimises.
 _STAGE_TERMS = (
-    ("2d", "3d", "contact", "smooth", "beta", "hsr"),
-    ("2d", "3d", "contact", "smooth", "beta", "hsr", "coin_sds"),
-    ("2d", "3d", "contact", "smooth", "beta", "hsr", "coin_sds", "camera_smooth", "camera_anchor"),
+    ("2d", "3d", "contact", "smooth", "beta", "hsr", "hsr_front"),
+    ("2d", "3d", "contact", "smooth", "beta", "hsr", "hsr_front", "coin_sds"),
+    ("2d", "3d", "contact", "smooth", "beta", "hsr", "hsr_front", "coin_sds", "camera_smooth", "camera_anchor"),
 )
 _STAGE_GROUPS = (("gauge", "shape"), ("gauge", "shape", "motion"), ("gauge", "shape", "motion", "cameras"))
 
@@ -143,7 +146,8 @@ class SDSConfig:
 class InitConfig:
     """The starting point: the lifted motion, optionally denoised by the controlled denoiser
     (the paper's init; off by default, docs/fit.md says why) with ``sampling`` ("ddim" with
-    ``steps`` steps, or "ddpm")."""
+    ``steps`` steps, or "ddpm").
+    """
 
     denoise: bool = False
     sampling: str = "ddim"
@@ -159,10 +163,12 @@ class FitConfig:
         stages: the stages, run in order.
         body, hsr, sds, init: the terms' and the init's settings.
         overlap: frames shared by neighbouring windows (paper: 16); the window is the prior's.
-        parametrization: "camera": the person's root pose is optimised relative to its SLAM
-            camera (scaled by s and placed by R0, h0), so s, R0 and h0 move the person with the
-            cameras and the image terms do not hold them; "world": the root pose is a free world
-            variable (docs/fit.md compares them).
+        parametrization: "world" (default): the root pose is a free world variable, and the
+            image terms hold s, R0, h0 near where the init put them; "camera": the root pose is
+            optimised relative to its SLAM camera (scaled by s, placed by R0, h0), so the gauge
+            carries the person with the cameras. docs/fit.md compares them: with "camera" the
+            one-sided L_HSR has no counterweight and pushes s past the truth where unseen
+            points lie in front of the person.
         device: "cpu" or "cuda"; seed: fixes the denoiser's init noise and COIN-SDS's draws.
         checkpoint_every: steps between checkpoints (0: only at the end of each stage).
         min_camera_parallax: s is optimised only when the SLAM camera moves, at the initial
@@ -177,14 +183,16 @@ class FitConfig:
     sds: SDSConfig = field(default_factory=SDSConfig)
     init: InitConfig = field(default_factory=InitConfig)
     overlap: int = 16
-    parametrization: str = "camera"
+    parametrization: str = "world"
     device: str = "cpu"
     seed: int = 0
     checkpoint_every: int = 100
     min_camera_parallax: float = 0.03
 
     @classmethod
-    def paper(cls, *, steps=(500, 500, 500), lrs=(0.01, 0.01, 0.001), weights: dict | None = None, **values) -> FitConfig:
+    def paper(
+        cls, *, steps=(500, 500, 500), lrs=(0.01, 0.01, 0.001), weights: dict | None = None, **values
+    ) -> FitConfig:
         """The paper's three stages with other step counts, rates or weights, plus any field."""
         return cls(stages=paper_stages(steps, lrs, weights), **values)
 
@@ -234,13 +242,16 @@ class FitConfig:
         if self.checkpoint_every < 0:
             raise InputError(f"checkpoint_every: expected >= 0, got {self.checkpoint_every}")
         if not float(self.min_camera_parallax) >= 0:
-            raise InputError(f"min_camera_parallax: expected >= 0 (a fraction of the distance), got {self.min_camera_parallax}")
+            raise InputError(
+                f"min_camera_parallax: expected >= 0 (a fraction of the distance), got {self.min_camera_parallax}"
+            )
         if not 0 < self.hsr.init_tolerance < 1:
             raise InputError(f"hsr.init_tolerance: expected a fraction in (0, 1), got {self.hsr.init_tolerance}")
 
     def fingerprint(self) -> dict:
         """What must match for a checkpoint to be resumed: everything but the device, the
-        checkpoint cadence and the CUDA-graph switch (they change how, not what, is computed)."""
+        checkpoint cadence and the CUDA-graph switch (they change how, not what, is computed).
+        """
         from coin_warp.config import to_data
 
         data = to_data(self)

@@ -23,10 +23,19 @@ import torch
 from coin_warp.body import keypoints as kp
 from coin_warp.fit import init as fit_init
 from coin_warp.fit.config import FitConfig, Stage
+from coin_warp.fit.scene_front import seen_on_body
 from coin_warp.fit.sds_term import SDSTerm
 from coin_warp.fit.terms import (
-    BODY_TERMS, BetaTerm, BodyTerms, CameraAnchorTerm, CameraSmoothnessTerm, HSRTerm, JointSmoothnessTerm, LossInputs,
-)  # fmt: skip
+    BODY_TERMS,
+    BetaTerm,
+    BodyTerms,
+    CameraAnchorTerm,
+    CameraSmoothnessTerm,
+    HSRFrontTerm,
+    HSRTerm,
+    JointSmoothnessTerm,
+    LossInputs,
+)
 from coin_warp.fit.variables import FitVariables
 from coin_warp.fit.windows import WindowPlan
 from coin_warp.geometry.rigid import invert_rigid, transform_points
@@ -89,7 +98,8 @@ class Objective:
         initial_motion: MotionParams | None = None,
     ) -> None:
         """``sds``: the configured ``coin_warp.prior.sds.CoinSDS`` (None when no stage weighs it);
-        ``initial_motion``: the init's world motion (the fixed control of "w/o dynamic control")."""
+        ``initial_motion``: the init's world motion (the fixed control of "w/o dynamic control").
+        """
         dev = config.device
 
         def as_t(a):
@@ -120,9 +130,14 @@ class Objective:
         self.points = self.seen = None
         if obs.has_scene and len(obs.scene_points) and config.uses("hsr"):
             image_size = tuple(float(v) for v in obs.image_size)
-            self.terms["hsr"] = HSRTerm(weight=1.0, box_margin=config.hsr.box_margin, near=config.hsr.near, image_size=image_size)
+            self.terms["hsr"] = HSRTerm(
+                weight=1.0, box_margin=config.hsr.box_margin, near=config.hsr.near, image_size=image_size
+            )
             self.points = as_t(obs.scene_points)
             self.seen = torch.as_tensor(obs.visibility_dense(), device=dev)
+        if obs.has_scene and len(obs.scene_points) and config.uses("hsr_front"):
+            self.points = as_t(obs.scene_points)
+            self.terms["hsr_front"] = HSRFrontTerm(weight=1.0, pairs=seen_on_body(obs, _camera_joints(obs, body), device=dev))
         self.sds = None
         if sds is not None and config.uses("coin_sds"):
             confidence, mask = fit_init.evidence(obs, plan, device=dev)
@@ -143,7 +158,9 @@ class Objective:
         if not self.smooth_scale and "smooth" in active:
             smooth = {k: w for k, w in active.items() if k != "smooth"}
             losses.update(self.body_losses(smooth, inputs))
-            losses["smooth"] = active["smooth"] * self.smoothness.evaluate(replace(inputs, joints_world=self._fixed_scale(joints)))
+            losses["smooth"] = active["smooth"] * self.smoothness.evaluate(
+                replace(inputs, joints_world=self._fixed_scale(joints))
+            )
         else:
             losses.update(self.body_losses(active, inputs))
         for name, term in self.terms.items():
@@ -153,7 +170,8 @@ class Objective:
 
     def _fixed_scale(self, joints: torch.Tensor) -> torch.Tensor:
         """The world joints with s a constant (the same values): in the camera parametrisation
-        s enters them only as s R0 c_slam, so that part's gradient is removed."""
+        s enters them only as s R0 c_slam, so that part's gradient is removed.
+        """
         v = self.variables
         if v.parametrization == "world":
             return joints
@@ -168,7 +186,9 @@ class Objective:
         pose = motion.body_pose.reshape(T, 69)
         if self.face is None:
             return self.body.joints(betas, motion.global_orient, pose, motion.transl, check_values=False), None
-        out = self.body.forward(betas, motion.global_orient, pose, motion.transl, vertex_ids=self.face, check_values=False)
+        out = self.body.forward(
+            betas, motion.global_orient, pose, motion.transl, vertex_ids=self.face, check_values=False
+        )
         return out.joints, self.keypoint_map.combine(out.joints, out.vertices)
 
     def inputs(self, joints, keypoints, view: CameraView, contact: torch.Tensor) -> LossInputs:
@@ -178,7 +198,7 @@ class Objective:
             keypoints2d=self.keypoints2d, keypoints_conf=self.keypoints_conf, joints3d=self.joints3d,
             joints3d_conf=self.joints3d_conf, contact=contact, betas=v.betas, points_slam=self.points, seen=self.seen,
             R_c2w_slam=view.R_slam, t_c2w_slam=view.c_slam, scale=v.scale(), person_box=self.boxes,
-            joints_cam=view.to_camera(joints) if "hsr" in self.terms else None, R_c2w=view.R_c2w,
+            joints_cam=view.to_camera(joints) if {"hsr", "hsr_front"} & set(self.terms) else None, R_c2w=view.R_c2w,
             centre=view.centre_fixed_scale, cam_rotation=v.cam_rotation, cam_translation=v.cam_translation,
         )  # fmt: skip
 
@@ -193,6 +213,21 @@ class Objective:
         terms = self._body_terms[key]
         values = terms.values(inputs)
         return {name: weights[name] * values[i] for i, name in enumerate(BODY_TERMS) if name in weights}
+
+
+@torch.no_grad()
+def _camera_joints(obs, body) -> np.ndarray:
+    """(T, 24, 3) the camera-space estimate's joints [m], with the median shape (as the lift uses)."""
+    valid = np.asarray(obs.valid, dtype=bool)
+    dev = body.v_template.device
+
+    def as_t(a):
+        return torch.as_tensor(np.asarray(a), dtype=torch.float32, device=dev)
+
+    T = obs.num_frames
+    betas = as_t(np.median(obs.smpl_betas[valid], axis=0))[None].expand(T, -1)
+    joints = body.joints(betas, as_t(obs.smpl_global_orient), as_t(obs.smpl_body_pose).reshape(T, 69), as_t(obs.smpl_transl))
+    return joints.double().cpu().numpy()
 
 
 __all__ = ["CameraView", "Objective", "camera_view"]

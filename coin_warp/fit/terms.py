@@ -14,6 +14,7 @@ the launches (what a GPU step is bound by).
 Every term reads what it needs from one ``LossInputs`` per step, which the fitter fills
 from its variables (body model output, cameras) and the observations.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -21,6 +22,7 @@ from dataclasses import dataclass, field
 import torch
 
 from coin_warp.body.skeleton import CONTACT_JOINTS
+from coin_warp.fit.scene_front import FrontPairs, front_loss
 from coin_warp.geometry.rigid import invert_rigid, transform_points
 from coin_warp.kernels.body_losses import BODY_TERMS, body_losses
 from coin_warp.kernels.contact import contact_loss
@@ -77,7 +79,7 @@ class LossInputs:
 
 def _need(inputs: LossInputs, term: str, *names: str) -> list[torch.Tensor]:
     values = [getattr(inputs, n) for n in names]
-    missing = [n for n, v in zip(names, values) if v is None]
+    missing = [n for n, v in zip(names, values, strict=False) if v is None]
     if missing:
         raise InputError(f"{term}: needs LossInputs.{', '.join(missing)}, got None")
     return values
@@ -125,7 +127,9 @@ class Joints3DTerm(LossTerm):
 
     def evaluate(self, inputs: LossInputs) -> torch.Tensor:
         R, target, conf = _need(inputs, self.name, "R_w2c", "joints3d", "joints3d_conf")
-        return joints3d_loss(inputs.joints_world, target, conf, rotation=R, root=self.root, check_values=self.check_values)
+        return joints3d_loss(
+            inputs.joints_world, target, conf, rotation=R, root=self.root, check_values=self.check_values
+        )
 
 
 @dataclass
@@ -162,7 +166,9 @@ class CameraSmoothnessTerm(LossTerm):
             R_c2w, centre = inputs.R_c2w, inputs.centre
         else:
             R_c2w, centre = invert_rigid(*_need(inputs, self.name, "R_w2c", "t_w2c"))
-        return camera_smoothness_loss(R_c2w, centre, rotation_weight=self.rotation_weight, check_values=self.check_values)
+        return camera_smoothness_loss(
+            R_c2w, centre, rotation_weight=self.rotation_weight, check_values=self.check_values
+        )
 
 
 @dataclass
@@ -215,6 +221,22 @@ class HSRTerm(LossTerm):
             points, R_slam, t_slam, scale, joints_cam, K, seen, person_box=inputs.person_box,
             box_margin=self.box_margin, image_size=self.image_size, near=self.near, check_values=self.check_values,
         )  # fmt: skip
+
+
+@dataclass
+class HSRFrontTerm(LossTerm):
+    """L_HSR's mirror: scene points seen on the body lie in front of it (``fit.scene_front``)."""
+
+    name: str = "hsr_front"
+    pairs: FrontPairs | None = None
+
+    def evaluate(self, inputs: LossInputs) -> torch.Tensor:
+        points, R_slam, t_slam, scale, K, joints_cam = _need(
+            inputs, self.name, "points_slam", "R_c2w_slam", "t_c2w_slam", "scale", "K", "joints_cam"
+        )
+        if self.pairs is None:
+            raise InputError(f"{self.name}: needs the (frame, point) pairs seen on the body (scene_front.seen_on_body)")
+        return front_loss(self.pairs, points, R_slam, t_slam, scale, joints_cam, K, points.shape[0])
 
 
 @dataclass
