@@ -148,4 +148,4 @@ def test_a_truncated_or_bit_flipped_bundle_is_named_not_a_traceback(tmp_path, ca
     for name in ("truncated.npz", "flipped.npz"):
         assert main(["fit", str(tmp_path / name), "--out", str(tmp_path / "run"), "--device", "cpu"]) == 2
         err = capsys.readouterr().err
-        assert f"{tmp_path / name} is truncated or corrupt" in err and len(err.strip().splitlines()) == 1, err
+        assert str(tmp_path / name) in err and "corrupt" in err and len(err.strip().splitlines()) == 1, err

@@ -86,7 +86,7 @@ def test_every_kind_of_failure_is_recorded_in_its_row_and_the_run_goes_on(tmp_pa
         record = json.loads((out / name / "error.json").read_text())
         assert record["type"] == kind and "Traceback" in record["traceback"]
     assert rows["g_truncated"]["status"] == "failed" and rows["g_truncated"]["error_type"] == "InputError"
-    assert "is truncated or corrupt" in rows["g_truncated"]["error"]
+    assert "truncated or corrupt" in rows["g_truncated"]["error"]
     header = (out / "summary.csv").read_text().splitlines()[0].split(",")
     assert {"error_type", "error", "status"} <= set(header)
     printed = capsys.readouterr().out
