@@ -32,7 +32,7 @@ def run(args) -> int:
     methods = parse_methods(args.methods)
     config, prior = _config_and_prior(args)
     rows, files = evaluate_methods(args.root, args.out, methods, config, prior=prior, charts=not args.no_charts)
-    failed = [r for r in rows if r.get("status") == "failed"]
+    failed = [r for r in rows if r.get("status") in ("failed", "failed before")]
     tables = os.path.join(args.out, "tables.md")
     if files:
         print(open(tables).read())

@@ -33,7 +33,7 @@ def evaluate_methods(root, out, methods: list[str], base: FitConfig, *, prior=No
     """
     from coin_warp.body import load_body_model
     from coin_warp.eval.tables import write_tables
-    from coin_warp.fit.dataset import fit_dataset
+    from coin_warp.run.dataset import fit_dataset
     from coin_warp.prior import load_default_prior
 
     out = Path(out)
@@ -48,7 +48,7 @@ def evaluate_methods(root, out, methods: list[str], base: FitConfig, *, prior=No
         for row in fit_dataset(root, out / method, config, prior=prior, body=body, progress=progress):
             rows.append({"method": method, **row})
         _write_runs(rows, out)
-    scored = [r for r in rows if r.get("status") != "failed" and "w_mpjpe_mm" in r]
+    scored = [r for r in rows if r.get("status") not in ("failed", "failed before") and "w_mpjpe_mm" in r]
     files = write_tables(scored, out, charts=charts) if scored else []
     return rows, files
 

@@ -1,5 +1,5 @@
 """``coin-warp fit OBS.npz --out DIR``: run the three-stage fitter on one observations bundle;
-``coin-warp fit-dataset ROOT --out DIR``: on every bundle below a folder (coin_warp.fit.dataset);
+``coin-warp fit-dataset ROOT --out DIR``: on every bundle below a folder (coin_warp.run.dataset);
 ``coin-warp export RESULT.npz --out DIR``: its motion, cameras, meshes, video, glTF and Rerun recording
 (coin_warp.export)."""
 from __future__ import annotations
@@ -8,6 +8,7 @@ import json
 import math
 import os
 
+from coin_warp.atomic import atomic_path
 from coin_warp.validate import InputError
 
 
@@ -16,6 +17,7 @@ def register(sub) -> None:
     parser.add_argument("observations", help="an observations .npz (coin_warp.data.observations)")
     parser.add_argument("--out", required=True, help="folder for result.npz, losses.png, checkpoints, metrics.json")
     parser.add_argument("--resume", action="store_true", help="continue from the checkpoint in --out")
+    parser.add_argument("--force", action="store_true", help="start afresh in an --out that holds a result or a checkpoint (replacing them)")
     parser.add_argument("--truth", help="a synthetic sequence's ground_truth.npz: writes metrics.json")
     _add_fit_options(parser)
     parser.set_defaults(run=run)
@@ -23,8 +25,9 @@ def register(sub) -> None:
     many = sub.add_parser("fit-dataset", help="fit every observations bundle below a folder (resumable, with a summary)")
     many.add_argument("root", help="a folder with one observations.npz per sequence folder (any depth)")
     many.add_argument("--out", required=True, help="folder for one result folder per sequence and summary.json/.csv")
+    many.add_argument("--retry-failed", action="store_true", help="fit again the sequences an earlier run recorded as failed")
     _add_fit_options(many)
-    many.set_defaults(run=run_dataset)
+    many.set_defaults(run=run_dataset, resume_hint=DATASET_RESUME_HINT)
 
     export = sub.add_parser("export", help="write a fit's SMPL motion, TUM cameras, meshes, video, glTF, Rerun recording (coin_warp.export)")
     export.add_argument("result", help="a fit's result.npz")
@@ -57,6 +60,15 @@ def run_export(args) -> int:
     return 0
 
 
+# What an interrupted fit-dataset should do next (coin_warp.cli prints it on Ctrl-C).
+DATASET_RESUME_HINT = (
+    "run the same command again with the same --out: finished sequences are skipped and the "
+    "interrupted one resumes from its checkpoint"
+)
+# Files of one fit in its --out folder that a fresh start (--force) replaces.
+FIT_OUTPUTS = ("result.npz", "metrics.json", "losses.png", "checkpoint.safetensors", "checkpoint.json")
+
+
 def _add_fit_options(parser, *, with_method: bool = True) -> None:
     from coin_warp.fit.methods import METHODS
 
@@ -84,7 +96,7 @@ def fit_config(args, method: str | None = None):
     from coin_warp.config import apply_overrides, from_data, read_file, to_data
     from coin_warp.fit.config import FitConfig
     from coin_warp.fit.methods import method_config
-    from coin_warp.warp_runtime import cuda_available
+    from coin_warp.warp_runtime import resolve_device
 
     if args.steps is not None and args.steps < 0:
         raise InputError(f"--steps: expected >= 0, got {args.steps}")
@@ -100,7 +112,7 @@ def fit_config(args, method: str | None = None):
         config = config.with_steps(args.steps)
     changes = {}
     if args.device or not args.config:
-        changes["device"] = args.device or ("cuda" if cuda_available() else "cpu")
+        changes["device"] = resolve_device(args.device)
     if args.seed is not None:
         changes["seed"] = args.seed
     if args.init_denoise:
@@ -127,13 +139,83 @@ def _config_and_prior(args):
 
 
 def run_dataset(args) -> int:
-    from coin_warp.fit.dataset import fit_dataset, print_summary
+    """``coin-warp fit-dataset``: fit every bundle below ROOT; exit 1 when any sequence failed."""
+    from coin_warp.run.dataset import failed_rows, fit_dataset, print_summary
 
     config, prior = _config_and_prior(args)
-    rows = fit_dataset(args.root, args.out, config, prior=prior)
+    check_out_folder(args.out)
+    rows = fit_dataset(args.root, args.out, config, prior=prior, retry_failed=args.retry_failed)
     print_summary(rows)
     print(f"wrote {os.path.join(args.out, 'summary.json')} and summary.csv")
-    return 1 if any(r["status"] == "failed" for r in rows) else 0
+    failed = failed_rows(rows)
+    if failed:
+        retry = "" if args.retry_failed else "; --retry-failed fits them again"
+        print(f"{len(failed)} of {len(rows)} sequences failed (their errors are in summary.json{retry})")
+    return 1 if failed else 0
+
+
+def check_out_folder(out: str) -> None:
+    """Refuse, before any work, an ``--out`` that is a file or a folder that cannot be written.
+
+    A folder that does not exist yet must be creatable: the nearest existing folder above it writable.
+    """
+    if os.path.exists(out) and not os.path.isdir(out):
+        raise InputError(f"--out: expected a folder, {out} is a file")
+    existing = out
+    while not os.path.exists(existing):
+        existing = os.path.dirname(os.path.abspath(existing))
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise PermissionError(f"--out: cannot write into {existing}")
+
+
+def check_input_file(path: str, what: str) -> None:
+    """A file to read must be one: a folder is named as a folder, not as missing."""
+    if os.path.isdir(path):
+        raise IsADirectoryError(f"{what}: {path} is a folder, expected a .npz file")
+    if not os.path.isfile(path):
+        raise FileNotFoundError(f"{what}: file not found: {path}")
+
+
+def load_bundle(path, what: str, loader):
+    """``loader(path)`` (Observations.load, GroundTruth.load), naming a truncated or bit-flipped archive.
+
+    zipfile's and zlib's own errors say neither which file it is nor what is wrong with it.
+    """
+    import zipfile
+    import zlib
+
+    check_input_file(os.fspath(path), what)
+    try:
+        return loader(path)
+    except (zipfile.BadZipFile, zlib.error, EOFError) as err:
+        raise InputError(f"{what}: {path} is truncated or corrupt, not a readable .npz archive ({err})") from None
+
+
+def check_fit_out(out: str, *, resume: bool, force: bool) -> None:
+    """``fit --out`` onto an earlier fit needs ``--resume`` (continue it) or ``--force`` (replace it).
+
+    Checked before any work; ``clear_fit_outputs`` does the replacing.
+    """
+    check_out_folder(out)
+    if resume and force:
+        raise InputError("--resume and --force: expected one of them (continue the earlier fit, or replace it)")
+    earlier = [name for name in ("result.npz", "checkpoint.safetensors") if os.path.isfile(os.path.join(out, name))]
+    if earlier and not (resume or force):
+        what = "a result" if "result.npz" in earlier else "an interrupted fit's checkpoint"
+        raise InputError(f"--out: {out} already holds {what} ({', '.join(earlier)}); "
+                         "pass --resume to continue that fit or --force to replace it")  # fmt: skip
+
+
+def clear_fit_outputs(out: str) -> None:
+    """Remove an earlier fit's files from ``out`` (``--force``).
+
+    The folder then never mixes them with the new run's: an old checkpoint would otherwise be
+    resumed by a later ``--resume``.
+    """
+    for name in FIT_OUTPUTS:
+        path = os.path.join(out, name)
+        if os.path.isfile(path):
+            os.remove(path)
 
 
 def fit_and_write(
@@ -153,13 +235,17 @@ def fit_and_write(
         obs, config, out_dir=out_dir, resume=resume, prior=prior, body=body, progress=progress,
         observations_path=observations_path, prior_path=prior_path,
     )  # fmt: skip
+    # An earlier fit's metrics describe its result, not this one: gone before the new result lands.
+    metrics_path = os.path.join(out_dir, "metrics.json")
+    if os.path.isfile(metrics_path):
+        os.remove(metrics_path)
     result.save(os.path.join(out_dir, "result.npz"))
     plot_losses(result.history, os.path.join(out_dir, "losses.png"))
     if truth is None:
         return result, None
     metrics = {"init": evaluate(result.init, truth), "result": evaluate(result, truth)}  # coin_warp.eval's keys
     strict = {part: {k: (None if math.isnan(v) else v) for k, v in values.items()} for part, values in metrics.items()}
-    with open(os.path.join(out_dir, "metrics.json"), "w") as f:
+    with atomic_path(metrics_path) as tmp, open(tmp, "w") as f:
         json.dump(strict, f, indent=1, allow_nan=False)  # an undefined metric (NaN) is null
     return result, metrics
 
@@ -168,14 +254,15 @@ def run(args) -> int:
     from coin_warp.data.observations import Observations
 
     config, prior = _config_and_prior(args)
+    check_fit_out(args.out, resume=args.resume, force=args.force)
     truth = None
     if args.truth:
         from coin_warp.data.synth.simulate import GroundTruth
 
-        if not os.path.isfile(args.truth):
-            raise FileNotFoundError(f"ground truth file not found: {args.truth}")
-        truth = GroundTruth.load(args.truth)
-    obs = Observations.load(args.observations)
+        truth = load_bundle(args.truth, "--truth", GroundTruth.load)
+    obs = load_bundle(args.observations, "observations", Observations.load)
+    if args.force:
+        clear_fit_outputs(args.out)
     result, metrics = fit_and_write(
         obs, args.out, config, prior=prior, resume=args.resume, truth=truth, observations_path=args.observations,
         prior_path=args.prior,

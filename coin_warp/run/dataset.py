@@ -1,0 +1,228 @@
+"""Fitting a whole dataset: every observations bundle under a folder, one after another.
+
+``coin-warp fit-dataset ROOT --out OUT`` finds each ``observations.npz`` below ROOT and fits
+it into ``OUT/<its folder relative to ROOT>/`` (result.npz, losses.png, checkpoints, and
+metrics.json where a ``ground_truth.npz`` lies beside it, as ``coin-warp synth`` and
+``scripts/make_benchmark.py`` write them).  The body model and the prior are loaded once.
+
+No one sequence ends the run: any exception while fitting it (a corrupt file, a loss that
+turned non-finite, out of memory, an OS error) is recorded -- its type and message in the
+sequence's summary row, and with the traceback in ``OUT/<sequence>/error.json`` -- and the
+next sequence starts.  Only an interrupt (Ctrl-C) stops the run.
+
+The run can be stopped and started again at will: a sequence with a result is skipped, one
+with a checkpoint resumes from it, and one whose ``error.json`` records a failure is skipped
+too (``retry_failed`` / ``--retry-failed`` fits it again).  ``OUT/summary.json`` and
+``summary.csv`` list every sequence's status (``fitted``, ``done before``, ``failed``,
+``failed before``), time, scale and metrics, rewritten after each sequence.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import logging
+import os
+import time
+import traceback
+from pathlib import Path
+
+from tqdm.auto import tqdm
+
+from coin_warp.atomic import atomic_path
+from coin_warp.validate import InputError
+
+log = logging.getLogger(__name__)
+
+OBSERVATIONS = "observations.npz"
+GROUND_TRUTH = "ground_truth.npz"
+RESULT = "result.npz"
+SUMMARY_JSON = "summary.json"
+SUMMARY_CSV = "summary.csv"
+FAILURE = "error.json"  # in a sequence's folder: why it failed
+
+
+def find_sequences(root: str | os.PathLike, name: str = OBSERVATIONS) -> list[Path]:
+    """Every file called ``name`` below ``root`` (recursively), sorted."""
+    root = Path(root)
+    if root.exists() and not root.is_dir():
+        raise NotADirectoryError(f"dataset folder expected, {root} is a file")
+    if not root.is_dir():
+        raise FileNotFoundError(f"dataset folder not found: {root}")
+    found = sorted(root.rglob(name))
+    if not found:
+        raise InputError(f"{root}: no {name} below it (expected one observations bundle per sequence folder)")
+    return found
+
+
+def fit_sequence(observations_path: Path, out_dir: Path, config, *, prior, body, progress: bool = False) -> dict:
+    """Fit one bundle into ``out_dir`` (resuming a checkpoint there); returns its summary row."""
+    from coin_warp.data.observations import Observations
+    from coin_warp.fit.checkpoint import CHECKPOINT_FILE
+    from coin_warp.fit.cli import fit_and_write, load_bundle
+
+    start = time.perf_counter()
+    obs = load_bundle(observations_path, "observations", Observations.load)
+    truth_path = observations_path.parent / GROUND_TRUTH
+    truth = None
+    if truth_path.is_file():
+        from coin_warp.data.synth.simulate import GroundTruth
+
+        truth = load_bundle(truth_path, "ground truth", GroundTruth.load)
+    resume = (out_dir / CHECKPOINT_FILE).is_file()  # an interrupted run of this sequence
+    result, metrics = fit_and_write(
+        obs, out_dir, config, prior=prior, body=body, resume=resume, truth=truth, progress=progress
+    )
+    row = {"frames": obs.num_frames, "scale": float(result.scale)}
+    if metrics is not None:
+        row.update(metrics["result"])
+    row["seconds"] = round(time.perf_counter() - start, 2)
+    return row
+
+
+def fit_dataset(
+    root, out, config, *, prior=None, body=None, progress: bool = True, retry_failed: bool = False
+) -> list[dict]:
+    """Fit every sequence below ``root`` into ``out`` (see the module doc); returns the summary rows.
+
+    Args:
+        root: folder searched (recursively) for observations.npz files.
+        out: folder for one result folder per sequence and summary.json / summary.csv.
+        config: the FitConfig of every sequence.
+        prior, body: loaded once here when None (the shipped prior, the built-in body).
+        progress: show a progress bar over the sequences.
+        retry_failed: fit again the sequences whose earlier failure is recorded (error.json);
+            without it they are skipped like finished ones.
+    """
+    from coin_warp.body import load_body_model
+    from coin_warp.prior import load_default_prior
+
+    root, out = Path(root), Path(out)
+    sequences = find_sequences(root)
+    out.mkdir(parents=True, exist_ok=True)
+    body = body if body is not None else load_body_model(device=config.device)
+    prior = prior if prior is not None else load_default_prior(device=config.device)
+    rows = []
+    bar = tqdm(sequences, desc="fit dataset", unit="sequence", disable=not progress)
+    for path in bar:
+        name = path.parent.relative_to(root).as_posix() or "."
+        bar.set_postfix_str(name)
+        target = out / name
+        row = {"sequence": name, "observations": str(path)}
+        earlier = read_failure(target)
+        try:
+            if (target / RESULT).is_file():
+                row.update(status="done before", **_previous(target))
+            elif earlier is not None and not retry_failed:
+                row.update(status="failed before", error_type=earlier["type"], error=earlier["message"])
+            else:
+                target.mkdir(parents=True, exist_ok=True)
+                row.update(status="fitted", **fit_sequence(path, target, config, prior=prior, body=body))
+                (target / FAILURE).unlink(missing_ok=True)  # an earlier failure is now fixed
+        except Exception as error:  # any one sequence's failure must not end the run
+            row = {"sequence": name, "observations": str(path), "status": "failed", **_describe(error)}
+            log.error("%s: %s: %s", name, row["error_type"], row["error"])
+            record_failure(target, error)
+        if row["status"] == "failed":
+            # Only now, out of the except block, are the failed fit's tensors (held by the
+            # exception's traceback) unreferenced: free them before the next sequence.
+            _release_memory()
+        rows.append(row)
+        write_summary(rows, out)
+    return rows
+
+
+def failed_rows(rows: list[dict]) -> list[dict]:
+    """The rows of sequences that failed, in this run or (skipped now) in an earlier one."""
+    return [r for r in rows if r["status"] in ("failed", "failed before")]
+
+
+def _describe(error: BaseException) -> dict:
+    """An exception as one summary line: its type and its message (never empty)."""
+    message = " ".join(str(error).split()) or "(no message)"
+    if isinstance(error, MemoryError) or type(error).__name__ == "OutOfMemoryError":
+        message = f"out of memory: {message}"
+    return {"error_type": type(error).__name__, "error": message}
+
+
+def record_failure(target: Path, error: BaseException) -> None:
+    """Write ``target/error.json``: the failure's type, message and traceback.
+
+    Best effort: a folder that cannot be written (perhaps the cause of the failure) only loses this record.
+    """
+    described = _describe(error)
+    record = {
+        "type": described["error_type"], "message": described["error"],
+        "traceback": "".join(traceback.format_exception(type(error), error, error.__traceback__)),
+    }  # fmt: skip
+    try:
+        target.mkdir(parents=True, exist_ok=True)
+        with atomic_path(target / FAILURE) as tmp:
+            tmp.write_text(json.dumps(record, indent=1))
+    except OSError as write_error:
+        log.warning("%s: could not record the failure (%s)", target, write_error)
+
+
+def read_failure(target: Path) -> dict | None:
+    """The failure ``record_failure`` wrote into ``target`` ({type, message, traceback}), or None."""
+    path = target / FAILURE
+    if not path.is_file():
+        return None
+    try:
+        record = json.loads(path.read_text())
+        return {"type": str(record["type"]), "message": str(record["message"])}
+    except (OSError, ValueError, KeyError, TypeError):
+        return {"type": "unknown", "message": f"{path} records a failure but cannot be read"}
+
+
+def _release_memory() -> None:
+    """Free what a failed fit left behind, so that an out-of-memory sequence does not starve the next."""
+    import gc
+
+    import torch
+
+    gc.collect()
+    if torch.cuda.is_available():
+        torch.cuda.empty_cache()
+
+
+def _previous(target: Path) -> dict:
+    """What a finished sequence's folder says of it: its scale and, if any, its metrics."""
+    import numpy as np
+
+    row = {}
+    with np.load(target / RESULT) as result:
+        if "scale" in result:
+            row["scale"] = float(result["scale"])
+    metrics = target / "metrics.json"
+    if metrics.is_file():
+        row.update(json.loads(metrics.read_text())["result"])
+    return row
+
+
+def write_summary(rows: list[dict], out: Path) -> None:
+    """summary.json (the rows) and summary.csv (one line a sequence), each written whole then renamed."""
+    with atomic_path(out / SUMMARY_JSON) as tmp:
+        tmp.write_text(json.dumps(rows, indent=1))
+    columns = list(dict.fromkeys(k for row in rows for k in row))
+    with atomic_path(out / SUMMARY_CSV) as tmp, open(tmp, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=columns)
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def print_summary(rows: list[dict]) -> None:
+    """One line per sequence (status, seconds, the main metrics; errors below), then the means."""
+    metrics = ("wa_mpjpe_mm", "w_mpjpe_mm", "camera_ate_mm", "scale_error_percent")  # coin_warp.eval's keys
+    print(f"{'sequence':<28}{'status':<13}{'seconds':>9}" + "".join(f"{m:>21}" for m in metrics))
+    for row in rows:
+        # a metric may be missing (no ground truth) or null (undefined: metrics.json writes NaN so)
+        values = "".join(f"{row[m]:>21.2f}" if row.get(m) is not None else f"{'-':>21}" for m in metrics)
+        seconds = f"{row['seconds']:>9.1f}" if "seconds" in row else f"{'-':>9}"
+        print(f"{row['sequence']:<28}{row['status']:<13}{seconds}{values}")
+        if row["status"] in ("failed", "failed before"):
+            print(f"    {row['error_type']}: {row['error']}")
+    scored = [r for r in rows if all(r.get(m) is not None for m in metrics)]
+    if len(scored) > 1:
+        means = "".join(f"{sum(r[m] for r in scored) / len(scored):>21.2f}" for m in metrics)
+        print(f"{f'mean of {len(scored)}':<28}{'':<13}{'':>9}{means}")
