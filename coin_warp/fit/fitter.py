@@ -226,6 +226,12 @@ def _models(config: FitConfig, body, prior):
 
 def prepare(observations, config: FitConfig, body, prior, out_dir=None, observations_path=None, prior_path=None) -> Run:
     """The windows, the random draws and the lifted variables of a fit."""
+    from coin_warp.fit.memory import check_fit_memory, prior_sizes
+
+    num_points = len(observations.scene_points) if observations.has_scene else 0
+    check_fit_memory(
+        observations.num_frames, config.device, num_points=num_points, overlap=config.overlap, **prior_sizes(prior)
+    )
     plan = plan_windows(observations.num_frames, prior.window, config.overlap)
     if plan.padded:
         log.info("%d frames: one window of %d, padded (the padded slots carry no weight)", plan.num_frames, plan.length)
@@ -372,7 +378,7 @@ def save(run: Run, state: Progress, stage: int, step: int, optimizer) -> None:
         tensors.update(ckpt.optimizer_tensors(optimizer))
     ckpt.save_checkpoint(run.out_dir, tensors, {
         "stage": stage, "step": step, "num_frames": run.observations.num_frames, "history": state.history,
-        "init": {k: np.asarray(t).tolist() for k, t in state.init.items()}, "scale_fixed": state.scale_fixed,
+        "init": {k: np.asarray(t) for k, t in state.init.items()}, "scale_fixed": state.scale_fixed,
         "identity": _identity(run),
     })  # fmt: skip
 
