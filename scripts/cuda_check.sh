@@ -3,8 +3,7 @@
 # skip on CPU-only machines) and the body, loss and COIN-SDS benchmarks on the GPU, with logs and JSON
 # written into the folder given (default: bench-results).  Usage: bash scripts/cuda_check.sh [OUT] [losses]
 # "losses": only the loss kernels' part (their CUDA tests, the fit's, bench losses and a
-# profile of each fused layout), for a short device call.
-# Through the device tool: stage Warp with scripts/gpu_stage_pieces.sh (its header has the calls).
+# profile of each fused layout), when only a few minutes of the GPU are to be had.
 set -uo pipefail
 out=${1:-bench-results}
 mkdir -p "$out"

@@ -4,7 +4,7 @@
 # the ground truth; then the same fit with COIN-SDS's loop eager (--eager-sds), timed on the
 # same machine (the CUDA graph's gain).  Usage: bash scripts/gpu_fit_check.sh OUT [STEPS]
 # (COMPARE_EAGER=0 skips the eager fit).
-# Needs Warp on the machine (scripts/gpu_stage_pieces.sh has the device calls).
+# Needs the project and Warp installed on the machine.
 set -euo pipefail
 out=${1:-fit-cuda}
 steps=${2:-500}

@@ -1,9 +1,8 @@
 #!/usr/bin/env bash
 # Train the shipped prior on a GPU machine and pack what ships into OUT (default: prior-run):
 # prior.json, loss_curves.png, extra.tgz (train_log.json, train_config.json, quality/), and
-# prior.safetensors (weights at
-# half size, as shipped) split into 15 MiB parts with its sha256 (the device tool returns
-# files of at most 16 MiB).
+# prior.safetensors (weights at half size, as shipped) split into 15 MiB parts with its sha256,
+# so that a machine that hands back only a few small files can return it.
 # Usage: bash scripts/gpu_train_prior.sh OUT [train-prior options]
 # Unpack here: cat OUT/prior.safetensors.part-* > coin_warp/prior/weights/prior.safetensors
 set -euo pipefail
@@ -18,6 +17,6 @@ cp "$run/ship/prior.json" "$out/"
 cp "$run/loss_curves.png" "$out/"
 split -b 15M -d "$run/ship/prior.safetensors" "$out/prior.safetensors.part-"
 (cd "$run/ship" && sha256sum prior.safetensors) > "$out/prior.safetensors.sha256"
-# the device tool returns a handful of files: the rest travel as one archive
+# the rest travel as one archive (few files to copy back)
 (cd "$run" && tar czf "$out/extra.tgz" train_config.json train_log.json quality)
 ls -la "$out"

@@ -4,8 +4,8 @@
 # 0.02 m instead of the appendix's 0.1 m (a diagnostic, not for shipping), and with RUN_A=1
 # also A, B without the foot-contact loss.  Packs what comes back into OUT: A's and B's weights
 # as 15 MiB parts (a/, b/) and one archive of the rest.  Each run's log is written into OUT as
-# it goes, so it comes back even from a call cut off at its time limit (this session's first
-# try, two runs of 120 s + 160 s side by side on an H100, did not finish in a 500 s call).
+# it goes, so it comes back even from a run cut off at a time limit (two runs of 120 s + 160 s
+# side by side on an H100 did not finish within 500 s).
 # Usage: bash scripts/gpu_train_prior_ab.sh OUT [train-prior options for all three, e.g. shorter budgets]
 set -uo pipefail
 out=${1:-prior-ab}

@@ -64,7 +64,7 @@ def test_every_method_is_a_valid_config_and_says_its_name():
     assert method_config("init").total_steps == 0
     assert not method_config("no-prior").uses("coin_sds") and method_config("coin").uses("coin_sds")
     no_hsr = method_config("coin-no-hsr")
-    assert not no_hsr.uses("hsr") and no_hsr.hsr.init_scale is False
+    assert not no_hsr.uses("hsr") and not no_hsr.uses("hsr_front") and no_hsr.hsr.init_scale is False
     assert method_config("vanilla-sds").sds.variant == "vanilla"
     assert method_config("coin-no-dynamic-control").sds.dynamic_control is False
     assert parse_methods("coin, init") == ["coin", "init"]

@@ -71,6 +71,7 @@ def lift(
 
     # the scene's bound where the scene hides points behind the person, else the feet
     scale = scene_scale(joints_cam, slam, valid, obs, device=device, tolerance=scene_tolerance) if use_scene else None
+    source = "feet" if scale is None else "scene"
     scale = initial_scale(joints_cam, slam, valid) if scale is None else scale
     R0 = initial_up_rotation(obs.smpl_global_orient, slam, valid)
     R_w = R0 @ slam.R.double().cpu().numpy()  # (T, 3, 3) world camera-to-world
@@ -100,7 +101,9 @@ def lift(
         "h0": as_t(h0), "r0": as_t(matrix_to_axis_angle(torch.as_tensor(R0)).numpy()),
         "cam_rotation": torch.zeros(T, 3, device=device), "cam_translation": torch.zeros(T, 3, device=device),
     }  # fmt: skip
-    return FitVariables(slam, values, parametrization=parametrization, pelvis=as_t(pelvis_rest))
+    variables = FitVariables(slam, values, parametrization=parametrization, pelvis=as_t(pelvis_rest))
+    variables.scale_source = source  # the front term trusts the scene's visibility only where it hid points
+    return variables
 
 
 def evidence(obs, plan: WindowPlan, *, device="cpu") -> tuple[torch.Tensor, torch.Tensor]:

@@ -8,7 +8,7 @@
 | ``coin-no-controlled-sampling`` | COIN-SDS with the backbone alone (no control branch)              |
 | ``coin-no-dynamic-control``     | the control fixed to the initial motion instead of c = H           |
 | ``coin-no-soft-inpainting``     | no blending of the observations into x0                           |
-| ``coin-no-hsr``                 | no L_HSR: not in the loss and not in the initial scale            |
+| ``coin-no-hsr``                 | no L_HSR (nor its mirror): not in the loss, not in the initial scale |
 | ``coin``                        | the full method                                                   |
 
 The guided-sampling and noise-optimisation baselines of Sec. 4.3 change the optimiser, not
@@ -53,7 +53,7 @@ def _no_inpainting(c: FitConfig) -> FitConfig:
 
 
 def _no_hsr(c: FitConfig) -> FitConfig:
-    return replace(_without(c, "hsr"), hsr=replace(c.hsr, init_scale=False))
+    return replace(_without(c, "hsr", "hsr_front"), hsr=replace(c.hsr, init_scale=False))
 
 
 METHODS = {

@@ -17,6 +17,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
+import logging
+
 import numpy as np
 import torch
 
@@ -40,6 +42,8 @@ from coin_warp.fit.variables import FitVariables
 from coin_warp.fit.windows import WindowPlan
 from coin_warp.geometry.rigid import invert_rigid, transform_points
 from coin_warp.motion.representation import MotionParams
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -136,8 +140,15 @@ class Objective:
             self.points = as_t(obs.scene_points)
             self.seen = torch.as_tensor(obs.visibility_dense(), device=dev)
         if obs.has_scene and len(obs.scene_points) and config.uses("hsr_front"):
-            self.points = as_t(obs.scene_points)
-            self.terms["hsr_front"] = HSRFrontTerm(weight=1.0, pairs=seen_on_body(obs, _camera_joints(obs, body), device=dev))
+            if variables.scale_source == "feet":
+                # The scene hid nothing behind the person at any scale: its visibility is not
+                # occlusion-aware (every point in view marked seen), so "seen on the body" would
+                # include points behind it. L_front would then only shrink s.
+                log.info("hsr_front: the scene's visibility hides nothing behind the person; the term is off")
+            else:
+                self.points = as_t(obs.scene_points)
+                pairs = seen_on_body(obs, _camera_joints(obs, body), device=dev)
+                self.terms["hsr_front"] = HSRFrontTerm(weight=1.0, pairs=pairs)
         self.sds = None
         if sds is not None and config.uses("coin_sds"):
             confidence, mask = fit_init.evidence(obs, plan, device=dev)

@@ -41,11 +41,11 @@ class TrainConfig:
     velocity_weight: float = 4.0  # weight of the x0 loss on frame-to-frame differences (against jitter)
     root_weight: float = 5.0  # loss weight of the 9 root dims (translation, orientation): they move every joint
     # The trajectory's horizontal dims spread ~2 m over a window, so a normalised error the
-    # network makes on every dim (~0.05) is ~0.1 m there.  Two levers (issue 5): cap their
+    # network makes on every dim (~0.05) is ~0.1 m there.  Two levers: cap their
     # normaliser std (the same normalised precision then means fewer metres) and weigh them more.
     max_transl_std: float | None = None  # [m] cap on the translation dims' normaliser std (None: as fitted)
     trajectory_weight: float = 1.0  # extra factor on the translation dims' loss weight (on top of root_weight)
-    # MDM-style foot-contact loss (issue 5: feet labelled in contact slid 0.2 m/s in samples):
+    # MDM-style foot-contact loss (without it, feet labelled in contact slid 0.2 m/s in samples):
     # the predicted x0's contact joints, posed by forward kinematics, should not move between
     # two frames the data labels in contact.  0 turns it off.
     foot_contact_weight: float = 0.0
