@@ -74,6 +74,7 @@ EXCEPTIONS = {
     # them explicitly, so the default (and this edge) can go once every caller does.
     ("coin_warp.kernels.contact", "coin_warp.body.skeleton"),
     ("coin_warp.kernels.body_losses", "coin_warp.body.skeleton"),
+    ("coin_warp.kernels.reference_losses", "coin_warp.body.skeleton"),  # the torch references share that default
     # The initial scene scale is a sweep of L_HSR's violation count over candidate scales
     # (kernels.scene.hsr_violations and visibility_from_pairs), run before any loss term exists.
     ("coin_warp.fit.variables", "coin_warp.kernels.scene"),

@@ -17,7 +17,7 @@ from __future__ import annotations
 import torch
 
 from coin_warp.bench.common import BenchReport, BenchRow, median_time, wanted_devices
-from coin_warp.fit import reference_losses as ref
+from coin_warp.kernels import reference_losses as ref
 from coin_warp.geometry.rotations import axis_angle_to_matrix
 from coin_warp.kernels.body_losses import STRATEGIES, body_losses
 from coin_warp.kernels.contact import contact_loss
@@ -27,7 +27,7 @@ from coin_warp.kernels.scene import hsr_loss
 from coin_warp.kernels.smoothness import camera_smoothness_loss, smoothness_loss
 
 WINDOW = 128
-REFERENCE = "torch reference (coin_warp.fit.reference_losses)"
+REFERENCE = "torch reference (coin_warp.kernels.reference_losses)"
 
 
 def _frames_shape(frames: int) -> tuple[int, int]:

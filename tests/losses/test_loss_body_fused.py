@@ -7,7 +7,7 @@ import torch
 from loss_helpers import matches_reference
 
 from coin_warp.bench.losses import body_problem
-from coin_warp.fit import reference_losses as ref
+from coin_warp.kernels import reference_losses as ref
 from coin_warp.kernels.body_losses import BODY_TERMS, STRATEGIES, body_losses
 from coin_warp.validate import InputError
 

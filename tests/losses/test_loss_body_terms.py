@@ -6,7 +6,7 @@ import pytest
 import torch
 from loss_helpers import matches_reference, random_cameras
 
-from coin_warp.fit import reference_losses as ref
+from coin_warp.kernels import reference_losses as ref
 from coin_warp.kernels.contact import contact_loss
 from coin_warp.kernels.joints3d import joints3d_loss
 from coin_warp.kernels.smoothness import camera_smoothness_loss, smoothness_loss

@@ -6,7 +6,7 @@ import pytest
 import torch
 from loss_helpers import INTRINSICS, matches_reference, random_cameras
 
-from coin_warp.fit import reference_losses as ref
+from coin_warp.kernels import reference_losses as ref
 from coin_warp.kernels.reprojection import reprojection_loss
 from coin_warp.validate import InputError
 
