@@ -51,6 +51,7 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 CONFIG_FILE = "config.json"
+PRIOR_FPS = 30.0  # the frame rate the priors are trained at (coin_warp.prior.train), unless their info says
 
 
 @dataclass
@@ -163,7 +164,7 @@ def fit(
         observations_path, prior_path: recorded in config.json's provenance.
     """
     config = _checked(observations, config or FitConfig(), out_dir, resume)
-    body, prior = _models(config, body, prior)
+    body, prior = _models(config, body, prior, fps=observations.fps)
     run = prepare(observations, config, body, prior, out_dir, observations_path, prior_path)
     state = resume_from_checkpoint(run) if resume else None
     if state is None:
@@ -196,7 +197,7 @@ def _checked(observations, config: FitConfig, out_dir, resume: bool) -> FitConfi
     return config
 
 
-def _models(config: FitConfig, body, prior):
+def _models(config: FitConfig, body, prior, fps: float | None = None):
     """The body and prior on the fit's device (loaded when not given), checked."""
     device = config.device
     if body is None:
@@ -217,6 +218,13 @@ def _models(config: FitConfig, body, prior):
             raise InputError(
                 f"{name}: expected it on the fit's device {device!r}, got one on {where} (load it with device={device!r})"
             )
+    prior_fps = float((prior.info or {}).get("fps", PRIOR_FPS)) if hasattr(prior, "info") else PRIOR_FPS
+    if fps is not None and abs(float(fps) - prior_fps) > 0.01 * prior_fps:
+        # The prior's windows, Lsmooth's accelerations and the contact speeds are all per frame.
+        raise InputError(
+            f"fps: the observations are at {float(fps):g} fps, the prior was trained at {prior_fps:g} fps; "
+            f"resample the observations to {prior_fps:g} fps first (the fitter does not resample)"
+        )
     if config.overlap >= prior.window:
         raise InputError(
             f"overlap: expected fewer than the prior's window ({prior.window}) frames, got {config.overlap}"

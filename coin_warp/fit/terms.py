@@ -236,7 +236,9 @@ class HSRFrontTerm(LossTerm):
         )
         if self.pairs is None:
             raise InputError(f"{self.name}: needs the (frame, point) pairs seen on the body (scene_front.seen_on_body)")
-        return front_loss(self.pairs, points, R_slam, t_slam, scale, joints_cam, K, points.shape[0])
+        # The pairs are chosen coarsely (a limb radius around the bones), so the term bounds the
+        # scale and the cameras but must not bend the body: the joints are constants here.
+        return front_loss(self.pairs, points, R_slam, t_slam, scale, joints_cam.detach(), K, points.shape[0])
 
 
 @dataclass
