@@ -11,6 +11,7 @@ Conventions: OpenCV cameras (x right, y down, z forward); the SLAM frame is the 
 frame up to an unknown scale; pixels have their origin at the top-left image corner, at the
 corner (not the centre) of the first pixel.
 """
+
 from __future__ import annotations
 
 import os
@@ -172,7 +173,10 @@ class Observations:
         _check_physical(self)
         if self.has_scene:
             _check_csr(self.scene_visibility_indptr, self.scene_visibility_indices, self.scene_points.shape[0])
-        if self.boxes is not None and ((self.boxes[:, 2] < self.boxes[:, 0]) | (self.boxes[:, 3] < self.boxes[:, 1])).any():
+        if (
+            self.boxes is not None
+            and ((self.boxes[:, 2] < self.boxes[:, 0]) | (self.boxes[:, 3] < self.boxes[:, 1])).any()
+        ):
             t = int(np.argmax((self.boxes[:, 2] < self.boxes[:, 0]) | (self.boxes[:, 3] < self.boxes[:, 1])))
             raise InputError(f"boxes: expected x0 <= x1 and y0 <= y1, got {self.boxes[t].tolist()} at frame {t}")
 
@@ -204,7 +208,7 @@ class Observations:
             np.savez(tmp, **arrays)
 
     @classmethod
-    def load(cls, path: str | os.PathLike) -> "Observations":
+    def load(cls, path: str | os.PathLike) -> Observations:
         """Read and validate a bundle written by ``save`` (or by anything following the schema)."""
         check_file(path, "observations")
         data = read_npz(path, what="observations")
@@ -212,7 +216,9 @@ class Observations:
         try:
             version = int(data["format_version"]) if "format_version" in keys else FORMAT_VERSION
         except (TypeError, ValueError):
-            raise InputError(f"{path}: format_version: expected an integer, got {data['format_version']!r:.40}") from None
+            raise InputError(
+                f"{path}: format_version: expected an integer, got {data['format_version']!r:.40}"
+            ) from None
         if version > FORMAT_VERSION:
             raise InputError(f"{path}: format_version {version} is newer than this coin-warp reads ({FORMAT_VERSION})")
         missing = [name for name, (_, _, req) in SCHEMA.items() if req and name not in keys]
@@ -228,7 +234,7 @@ class Observations:
             raise InputError(f"{path}: {err}") from None
 
     @classmethod
-    def from_dict(cls, values: dict) -> "Observations":
+    def from_dict(cls, values: dict) -> Observations:
         """Build from a dict of schema names (extra keys refused, as ``load`` does)."""
         unknown = sorted(set(values) - set(SCHEMA))
         if unknown:
@@ -272,7 +278,9 @@ def _as_dtype(name: str, value, dtype: str) -> np.ndarray:
         if kind in "iu" or (kind == "f" and np.all(np.isfinite(arr)) and np.all(arr == np.round(arr))):
             info = np.iinfo(dtype)
             if arr.size and (arr.min() < info.min or arr.max() > info.max):  # astype would wrap them around
-                raise InputError(f"{name}: expected values that fit {dtype} ([{info.min}, {info.max}]), got [{arr.min()}, {arr.max()}]")
+                raise InputError(
+                    f"{name}: expected values that fit {dtype} ([{info.min}, {info.max}]), got [{arr.min()}, {arr.max()}]"
+                )
             return arr.astype(dtype)
         raise InputError(f"{name}: expected integers, got dtype {arr.dtype}")
     if kind not in "iuf":
@@ -282,10 +290,12 @@ def _as_dtype(name: str, value, dtype: str) -> np.ndarray:
 
 def _check_intrinsics(K: np.ndarray) -> None:
     if not (K[0, 0] > 0 and K[1, 1] > 0) or not np.allclose(K[2], [0, 0, 1]) or K[1, 0] != 0 or K[2, 0] != 0:
-        raise InputError(f"intrinsics: expected [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, got {K.tolist()}")
+        raise InputError(
+            f"intrinsics: expected [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, got {K.tolist()}"
+        )
 
 
-def _check_physical(obs: "Observations") -> None:
+def _check_physical(obs: Observations) -> None:
     """Refuse values no real person or tool gives (they would be fitted to, silently)."""
     big = np.abs(obs.smpl_betas)
     if big.size and big.max() > MAX_ABS_BETA:

@@ -16,6 +16,7 @@ From a ``result.npz`` (``FitResult``) into one folder, all files or none (docs/e
 ``export_result`` (coin_warp.export.outputs) checks every input before the first file is
 written (coin_warp.export.inputs).
 """
+
 from coin_warp.export.outputs import OUTPUTS, export_result
 
 __all__ = ["OUTPUTS", "export_result"]

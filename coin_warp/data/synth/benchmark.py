@@ -5,6 +5,7 @@ each with a different camera kind, every camera kind four times; fixed seeds.
 ``benchmark_specs("tiny")``: 8 sequences of 60 frames (one per motion kind) for tests.
 ``write_benchmark`` writes each sequence's folder and a ``manifest.json``.
 """
+
 from __future__ import annotations
 
 import json
@@ -32,7 +33,9 @@ def benchmark_specs(which: str = "full") -> list[tuple[str, SequenceSpec]]:
             motion = MOTION_KINDS[i % len(MOTION_KINDS)]
             # the three uses of a motion kind get cameras m, m + 4 and m + 2 (mod 6): all different
             camera = CAMERA_KINDS[(i + 2 * (i // len(MOTION_KINDS))) % len(CAMERA_KINDS)]
-            spec = SequenceSpec(seed=1000 + i, motion=motion, camera=camera, num_frames=_LENGTHS[(3 * i) % len(_LENGTHS)])
+            spec = SequenceSpec(
+                seed=1000 + i, motion=motion, camera=camera, num_frames=_LENGTHS[(3 * i) % len(_LENGTHS)]
+            )
             specs.append((f"{i:02d}_{motion}_{camera}", spec))
         return specs
     if which == "tiny":
@@ -44,7 +47,9 @@ def benchmark_specs(which: str = "full") -> list[tuple[str, SequenceSpec]]:
     raise InputError(f"benchmark set: expected 'full' or 'tiny', got {which!r}")
 
 
-def write_benchmark(out_dir, which: str = "full", *, body=None, pictures: bool = True, only: list[str] | None = None) -> str:
+def write_benchmark(
+    out_dir, which: str = "full", *, body=None, pictures: bool = True, only: list[str] | None = None
+) -> str:
     """Write the set's sequences under ``out_dir`` and its manifest; returns the manifest's path.
 
     Args:

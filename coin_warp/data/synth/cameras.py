@@ -11,6 +11,7 @@ world frame (Y-up). Kinds:
 * ``fast``: HCM-like moves: quick orbits that change direction, changes of distance and height,
   whip pans that throw the person off-centre, strong shake.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass

@@ -3,6 +3,7 @@
 Everything here is plain numpy on 1D arrays of frames; angles in radians, times in seconds,
 gait phases in cycles (1.0 = one full stride: left foot strike to left foot strike).
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -60,6 +61,7 @@ def cosine_keys(x: np.ndarray, keys_x, keys_y) -> np.ndarray:
         x: (T,) query points (times or phases), clamped to the first and last key.
         keys_x: (K,) increasing key positions.
         keys_y: (K,) or (K, C) key values.
+
     Returns:
         (T,) or (T, C) values.
     """

@@ -14,6 +14,7 @@ Frames: world Y-up, ground y = 0, the body faces +z at yaw 0 (SMPL's rest pose),
 Angles below are in radians; "flex" angles are anatomical (positive = forward for hips,
 bent for knees, toes down for feet) and converted to SMPL's axis signs in ``_Pose``.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -152,7 +153,7 @@ class _Style:
     shank: float = 0.41  # knee-to-ankle length [m]
 
     @staticmethod
-    def draw(rng: np.random.Generator) -> "_Style":
+    def draw(rng: np.random.Generator) -> _Style:
         d = np.deg2rad
         return _Style(
             lean=d(rng.uniform(1, 8)), spine_lean=d(rng.uniform(-2, 6)), step_abd=d(rng.uniform(1.5, 5)),
@@ -262,7 +263,9 @@ def _gait_plan(T, fps, rng, style, gait, cadence, heading, envelope) -> _Plan:
     for side in (0, 1):
         ph = phase + 0.5 * side
         p = np.mod(ph, 1.0)
-        hip = np.where(p < d, stance_hip(np.minimum(p, d)), curves.swing_return(ph, d, leave, leave_slope, arrive, arrive_slope))
+        hip = np.where(
+            p < d, stance_hip(np.minimum(p, d)), curves.swing_return(ph, d, leave, leave_slope, arrive, arrive_slope)
+        )
         # a hip flexion overshoot late in swing lifts the foot past the standing leg (clearance)
         hip = hip + e * gait.hip_swing * curves.bump(ph, d + gait.hip_swing_at * (1 - d), 0.07)
         knee = knee_at(ph)
@@ -380,7 +383,12 @@ def _plan_crouch(T, fps, rng, style) -> _Plan:
     now = rng.uniform(0.3, 1.0)
     while now < T / fps:
         depth = np.deg2rad(rng.uniform(55, 120))
-        down, hold, up, rest = rng.uniform(0.6, 1.2), rng.uniform(0.3, 1.5), rng.uniform(0.6, 1.2), rng.uniform(0.3, 1.2)
+        down, hold, up, rest = (
+            rng.uniform(0.6, 1.2),
+            rng.uniform(0.3, 1.5),
+            rng.uniform(0.6, 1.2),
+            rng.uniform(0.3, 1.2),
+        )
         bottom = (depth, 0.35 * depth, rng.uniform(0.3, 1.2) * depth / np.deg2rad(120))
         for dt, key in ((down, bottom), (hold, bottom), (up, keys[0]), (rest, keys[0])):
             now += dt
@@ -521,7 +529,9 @@ def _solve_root(joints_local: np.ndarray, sole_height: np.ndarray, plan: _Plan, 
             transl[t, [0, 2]] = transl[t - 1, [0, 2]] + velocity - (pelvis[t] - pelvis[t - 1])
             continue
         # the planted joint is the lowest one of a foot that may bear weight now
-        candidates = np.where(np.ones(4, bool) if plan.support is None else plan.support[t, _FOOT_OF_CONTACT], ground_height[t], np.inf)
+        candidates = np.where(
+            np.ones(4, bool) if plan.support is None else plan.support[t, _FOOT_OF_CONTACT], ground_height[t], np.inf
+        )
         if not np.isfinite(candidates).any():
             candidates = ground_height[t]
         lowest = int(np.argmin(candidates))
@@ -561,9 +571,16 @@ def sole_heights(body, betas: torch.Tensor) -> np.ndarray:
 def _with_legs(style: _Style, body, betas: np.ndarray) -> _Style:
     """The style with this body's thigh and shank lengths (rest skeleton at ``betas``)."""
     t = lambda a: torch.as_tensor(a, dtype=body.v_template.dtype, device=body.v_template.device)  # noqa: E731
-    rest = body.joints(t(betas[None]), t(np.zeros((1, 3))), t(np.zeros((1, 69))), backend="torch")[0].double().cpu().numpy()
+    rest = (
+        body.joints(t(betas[None]), t(np.zeros((1, 3))), t(np.zeros((1, 69))), backend="torch")[0]
+        .double()
+        .cpu()
+        .numpy()
+    )
     hip, knee, ankle = rest[_HIP[0]], rest[_KNEE[0]], rest[_ANKLE[0]]
-    return _Style(**{**style.__dict__, "thigh": float(np.linalg.norm(knee - hip)), "shank": float(np.linalg.norm(ankle - knee))})
+    return _Style(
+        **{**style.__dict__, "thigh": float(np.linalg.norm(knee - hip)), "shank": float(np.linalg.norm(ankle - knee))}
+    )
 
 
 def draw_betas(rng: np.random.Generator, num_betas: int = skeleton.NUM_BETAS) -> np.ndarray:
@@ -584,6 +601,7 @@ def generate_motion(
         body: a coin_warp BodyModel; None loads the built-in body.
         fps: frame rate of the clip [1/s].
         betas: (10,) shape coefficients; None draws them from ``rng``.
+
     Returns:
         A MotionClip in the world frame (Y-up, lowest foot at y = 0 when on the ground).
     """

@@ -4,6 +4,7 @@ Top: the world from above (scene points, the person's path with planted feet, th
 and where they look). Bottom: a few frames as the camera saw them, with the clean keypoint
 projections, the simulated detections (faded by confidence) and the visible scene points.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -37,7 +38,15 @@ def save_preview(path, obs: Observations, gt: GroundTruth, *, num_views: int = 4
     centres, forward = gt.cam_to_world[:, :3, 3], gt.cam_to_world[:, :3, 2]
     top.plot(centres[:, 0], centres[:, 2], color="tab:red", lw=1.2, label=f"camera ({gt.camera_kind})")
     step = max(1, len(centres) // 12)
-    top.quiver(centres[::step, 0], centres[::step, 2], forward[::step, 0], forward[::step, 2], color="tab:red", width=0.002, scale=25)
+    top.quiver(
+        centres[::step, 0],
+        centres[::step, 2],
+        forward[::step, 0],
+        forward[::step, 2],
+        color="tab:red",
+        width=0.002,
+        scale=25,
+    )
     top.set_aspect("equal", adjustable="datalim")
     top.set_xlabel("x [m]")
     top.set_ylabel("z [m]")

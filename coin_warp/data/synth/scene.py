@@ -4,6 +4,7 @@ What a SLAM system would reconstruct: points on surfaces, denser on the ground. 
 stand outside everything the person and the cameras visit; objects stand off the person's
 path and away from the cameras, so nobody walks or films through them.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -93,7 +94,16 @@ def _objects(rng, n_points: int, bounds, path, cameras) -> np.ndarray:
     pts = []
     for (centre, size), n in zip(boxes, counts):
         # uniform on the box surface: pick a face by area, then a point on it
-        face_area = np.array([size[1] * size[2], size[1] * size[2], size[0] * size[2], size[0] * size[2], size[0] * size[1], size[0] * size[1]])
+        face_area = np.array(
+            [
+                size[1] * size[2],
+                size[1] * size[2],
+                size[0] * size[2],
+                size[0] * size[2],
+                size[0] * size[1],
+                size[0] * size[1],
+            ]
+        )
         face = rng.choice(6, size=n, p=face_area / face_area.sum())
         u = rng.uniform(-0.5, 0.5, size=(n, 3)) * size
         axis = face // 2

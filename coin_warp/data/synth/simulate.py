@@ -17,6 +17,7 @@ Given the ground truth (a world motion, its cameras and a scene) it produces an
 The world must have the first camera above the origin (``recenter``), so that
 X_world = R0 (s X_slam) + h0 * up holds with R0 the first camera's rotation and h0 its height.
 """
+
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, fields
@@ -63,7 +64,7 @@ class NoiseConfig:
     person_radius_m: float = 0.12  # bones' capsule radius for hiding scene points
 
     @staticmethod
-    def clean() -> "NoiseConfig":
+    def clean() -> NoiseConfig:
         """No errors at all (the scale stays unknown and random): for consistency checks."""
         errors = [f.name for f in fields(NoiseConfig) if f.name not in _NOT_ERRORS]
         return NoiseConfig(**{name: 0.0 for name in errors}, max_points_per_frame=10**9)
@@ -111,7 +112,7 @@ class GroundTruth:
         np.savez(path, **{k: np.asarray(v) for k, v in asdict(self).items()})
 
     @classmethod
-    def load(cls, path) -> "GroundTruth":
+    def load(cls, path) -> GroundTruth:
         with np.load(path, allow_pickle=False) as data:
             values = {f.name: data[f.name] for f in fields(cls)}
         for name in ("slam_scale", "slam_height", "fps"):
@@ -179,29 +180,60 @@ def simulate_observations(
     pelvis_world = clip.transl.astype(np.float64) + pelvis_rest
     pelvis_cam = np.einsum("tij,tj->ti", R_w2c, pelvis_world - c2w[:, :3, 3])
     cam_transl = pelvis_cam - pelvis_rest
-    keypoints_world = to_np(kmap.from_body(body, as_t(betas[None]), as_t(clip.global_orient), as_t(clip.body_pose.reshape(T, -1)), as_t(clip.transl), backend="torch"))
+    keypoints_world = to_np(
+        kmap.from_body(
+            body,
+            as_t(betas[None]),
+            as_t(clip.global_orient),
+            as_t(clip.body_pose.reshape(T, -1)),
+            as_t(clip.transl),
+            backend="torch",
+        )
+    )
     keypoints_cam = to_camera(keypoints_world, c2w)
     uv_clean = project(keypoints_cam, K)
-    in_view = (keypoints_cam[..., 2] > 0.1) & (uv_clean[..., 0] >= 0) & (uv_clean[..., 0] < W) & (uv_clean[..., 1] >= 0) & (uv_clean[..., 1] < H)
+    in_view = (
+        (keypoints_cam[..., 2] > 0.1)
+        & (uv_clean[..., 0] >= 0)
+        & (uv_clean[..., 0] < W)
+        & (uv_clean[..., 1] >= 0)
+        & (uv_clean[..., 1] < H)
+    )
     uv_clean = np.where(keypoints_cam[..., 2:] > 0.1, uv_clean, 0.0)
 
     # ---- HybrIK-like camera-space SMPL
     bad = rng.random(T) < noise.bad_frame_rate
     bad_kind = rng.integers(0, 3, T)  # 0: front/back flip, 1: gross pose error, 2: depth jump
     d2r = np.deg2rad
-    pose_err = _slow_vectors(rng, (T, 23, 3), fps, 1.5) * d2r(noise.pose_error_deg) + rng.normal(size=(T, 23, 3)) * d2r(noise.pose_jitter_deg)
+    pose_err = _slow_vectors(rng, (T, 23, 3), fps, 1.5) * d2r(noise.pose_error_deg) + rng.normal(size=(T, 23, 3)) * d2r(
+        noise.pose_jitter_deg
+    )
     pose_err[bad & (bad_kind == 1)] += rng.normal(size=(int((bad & (bad_kind == 1)).sum()), 23, 3)) * d2r(25)
     body_pose = clip.body_pose.astype(np.float64) + pose_err
-    orient_err = _slow_vectors(rng, (T, 3), fps, 1.5) * d2r(noise.orient_error_deg) + rng.normal(size=(T, 3)) * d2r(noise.orient_jitter_deg)
+    orient_err = _slow_vectors(rng, (T, 3), fps, 1.5) * d2r(noise.orient_error_deg) + rng.normal(size=(T, 3)) * d2r(
+        noise.orient_jitter_deg
+    )
     flip = np.where((bad & (bad_kind == 0))[:, None], [0.0, np.pi, 0.0], 0.0)  # turned around the camera's vertical
     R_obs = axis_angle_matrices(flip) @ axis_angle_matrices(orient_err) @ axis_angle_matrices(cam_go)
     global_orient = to_np(matrix_to_axis_angle(torch.from_numpy(R_obs)))
-    depth_scale = 1 + noise.depth_error_per_m * pelvis_cam[:, 2] * curves.slow_noise(rng, T, fps, 2.0) + noise.depth_jitter * rng.normal(size=T)
+    depth_scale = (
+        1
+        + noise.depth_error_per_m * pelvis_cam[:, 2] * curves.slow_noise(rng, T, fps, 2.0)
+        + noise.depth_jitter * rng.normal(size=T)
+    )
     depth_scale = np.where(bad & (bad_kind == 2), depth_scale * rng.uniform(0.6, 1.4, T), depth_scale)
-    pelvis_obs = pelvis_cam * np.maximum(depth_scale, 0.2)[:, None] + rng.normal(size=(T, 3)) * noise.transl_jitter_m * [1, 1, 0]
+    pelvis_obs = pelvis_cam * np.maximum(depth_scale, 0.2)[:, None] + rng.normal(
+        size=(T, 3)
+    ) * noise.transl_jitter_m * [1, 1, 0]
     transl = pelvis_obs - pelvis_rest
-    smpl_betas = betas + rng.normal(size=betas.shape) * noise.betas_error + rng.normal(size=(T, betas.shape[0])) * noise.betas_jitter
-    joints_obs = to_np(body.joints(as_t(smpl_betas), as_t(global_orient), as_t(body_pose.reshape(T, -1)), backend="torch"))
+    smpl_betas = (
+        betas
+        + rng.normal(size=betas.shape) * noise.betas_error
+        + rng.normal(size=(T, betas.shape[0])) * noise.betas_jitter
+    )
+    joints_obs = to_np(
+        body.joints(as_t(smpl_betas), as_t(global_orient), as_t(body_pose.reshape(T, -1)), backend="torch")
+    )
     joints_3d = joints_obs - joints_obs[:, :1] + rng.normal(size=joints_obs.shape) * noise.joints_3d_noise_m
     joints_3d[:, 0] = 0.0
 
@@ -238,10 +270,28 @@ def simulate_observations(
     scene_points = np.zeros((0, 3)) if scene is None else scene.points
     if scene is not None:
         noisy_points = scene.points + rng.normal(size=scene.points.shape) * noise.point_noise_m
-        visible = _point_visibility(scene.points, c2w, K, (W, H), to_np(body.joints(as_t(betas[None]), as_t(clip.global_orient), as_t(clip.body_pose.reshape(T, -1)), as_t(clip.transl), backend="torch")), noise, rng)
+        visible = _point_visibility(
+            scene.points,
+            c2w,
+            K,
+            (W, H),
+            to_np(
+                body.joints(
+                    as_t(betas[None]),
+                    as_t(clip.global_orient),
+                    as_t(clip.body_pose.reshape(T, -1)),
+                    as_t(clip.transl),
+                    backend="torch",
+                )
+            ),
+            noise,
+            rng,
+        )
         indptr, indices = visibility_to_csr(visible)
         obs_fields.update(
-            scene_points=(noisy_points - c0) @ R0 / scale, scene_visibility_indptr=indptr, scene_visibility_indices=indices
+            scene_points=(noisy_points - c0) @ R0 / scale,
+            scene_visibility_indptr=indptr,
+            scene_visibility_indices=indices,
         )
     gt = GroundTruth(
         global_orient=clip.global_orient, body_pose=clip.body_pose, transl=clip.transl, betas=clip.betas,

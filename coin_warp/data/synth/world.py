@@ -1,4 +1,5 @@
 """One synthetic sequence end to end: motion, camera, scene, simulated observations, ground truth, files."""
+
 from __future__ import annotations
 
 import json
@@ -60,16 +61,22 @@ def synthesize(
 
         body = load_body_model()
     # independent streams: changing the camera kind does not change the motion, and so on
-    motion_rng, camera_rng, scene_rng, sim_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(spec.seed).spawn(4))
+    motion_rng, camera_rng, scene_rng, sim_rng = (
+        np.random.default_rng(s) for s in np.random.SeedSequence(spec.seed).spawn(4)
+    )
     clip = motion or generate_motion(spec.motion, spec.num_frames, motion_rng, body=body, fps=spec.fps)
     if clip.joints is None:
         raise InputError("motion: expected a MotionClip with world joints")
-    camera = make_camera(spec.camera, clip.joints[:, 0].astype(np.float64), camera_rng, fps=clip.fps, image_size=spec.image_size)
+    camera = make_camera(
+        spec.camera, clip.joints[:, 0].astype(np.float64), camera_rng, fps=clip.fps, image_size=spec.image_size
+    )
     centres = camera.cam_to_world[:, :3, 3]
     scene = None
     if spec.num_points > 0:
         pelvis = clip.joints[:, 0].astype(np.float64)
-        scene = make_scene(scene_rng, np.concatenate([pelvis, centres]), spec.num_points, person_path=pelvis, cameras=centres)
+        scene = make_scene(
+            scene_rng, np.concatenate([pelvis, centres]), spec.num_points, person_path=pelvis, cameras=centres
+        )
     clip, camera, scene = recenter(clip, camera, scene)
     return simulate_observations(clip, camera, scene, body, sim_rng, noise=noise, keypoint_format=spec.keypoint_format)
 
@@ -90,7 +97,10 @@ def write_sequence(
     """
     obs, gt = synthesize(spec, body=body, noise=noise, motion=motion)
     os.makedirs(out_dir, exist_ok=True)
-    paths = {name: os.path.join(out_dir, f) for name, f in (("observations", OBSERVATIONS_FILE), ("ground_truth", GROUND_TRUTH_FILE), ("spec", SPEC_FILE))}
+    paths = {
+        name: os.path.join(out_dir, f)
+        for name, f in (("observations", OBSERVATIONS_FILE), ("ground_truth", GROUND_TRUTH_FILE), ("spec", SPEC_FILE))
+    }
     paths["video"] = None
     if video:  # before the observations, so that they never name a video that is not there
         from coin_warp.data.synth.video import VIDEO_FILE, render_video
@@ -104,7 +114,9 @@ def write_sequence(
     obs.save(paths["observations"])
     gt.save(paths["ground_truth"])
     with open(paths["spec"], "w") as f:
-        json.dump({"spec": asdict(spec), "noise": asdict(noise or NoiseConfig()), "slam_scale": gt.slam_scale}, f, indent=2)
+        json.dump(
+            {"spec": asdict(spec), "noise": asdict(noise or NoiseConfig()), "slam_scale": gt.slam_scale}, f, indent=2
+        )
     paths["preview"] = None
     if picture:
         from coin_warp.data.synth.preview import save_preview
