@@ -91,7 +91,8 @@ def run(args) -> int:
     _done(
         t,
         f"vertices agree to {vertex_gap:.1e} m, gradients to {grad_gap:.1e} (relative); "
-        f"joints match the clip's to {joint_gap:.1e} m; forward+backward warp {tw * 1e3:.1f} ms, torch {tt * 1e3:.1f} ms",
+        f"joints match the clip's to {joint_gap:.1e} m; forward+backward warp {tw * 1e3:.1f} ms, torch {tt * 1e3:.1f} "
+        "ms",
     )
     np.savez(
         os.path.join(args.out, "walk.npz"),
@@ -116,7 +117,8 @@ def run(args) -> int:
     _done(t, f"L_HSR is large for small scales and vanishes from {low:.2f} x the true scale up; {picture}")
 
     t = _step(
-        "7. Motions sampled from the shipped diffusion prior (DDPM, every one of its 1000 steps: ~1 min on a 2-core CPU)"
+        "7. Motions sampled from the shipped diffusion prior (DDPM, every one of its 1000 steps: ~1 min on a 2-core "
+        "CPU)"
     )
     prior = load_default_prior(device=device)
     # A continued prior lists its earlier runs: show the whole lineage of presets.

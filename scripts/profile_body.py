@@ -1,6 +1,7 @@
-"""Where a hot-loop step spends its time: torch.profiler's table.
+r"""Where a hot-loop step spends its time: torch.profiler's table.
 
-    python scripts/profile_body.py [--case joints|losses] [--strategy S] [--device cuda] [--frames 1024] [--out FILE.txt]
+    python scripts/profile_body.py [--case joints|losses] [--strategy S] [--device cuda] \
+        [--frames 1024] [--out FILE.txt]
 
 joints: the body's joints-only forward+backward; losses: the four fused body loss terms (in
 the thread layout --strategy names; default: the device's).  The table's GPU times are the

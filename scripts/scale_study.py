@@ -1,11 +1,11 @@
-"""How well does a fit recover the SLAM scale? Synthetic sequences x fit variants, in parallel.
+r"""How well does a fit recover the SLAM scale? Synthetic sequences x fit variants, in parallel.
 
 Each job synthesises one sequence (seeds, motions and cameras of your choosing: keep them
 away from the benchmark you report), optionally biases the initial scale (``--scale-bias
 0.75`` starts every fit 25 % low, as real SLAM + HybrIK data was seen to), fits it with each
 variant, and records the scale along the way and the metrics at the end.
 
-    python scripts/scale_study.py --out study --seeds 101,102 --cameras tracking,handheld \\
+    python scripts/scale_study.py --out study --seeds 101,102 --cameras tracking,handheld \
         --motions walk,run --variants camera,world --steps 300 --device cuda --jobs 8
 
 Variants: "camera" / "world" (FitConfig.parametrization), "no-hsr" (the camera parametrisation
@@ -90,8 +90,14 @@ def run_job(job: dict) -> dict:
     seconds = time.time() - start
     row = {k: job[k] for k in ("seed", "motion", "camera", "variant", "scale_bias", "steps")}
     init = dict(joints=result.init["joints"], cam_to_world=result.init["cam_to_world"], scale=result.init["scale"])
-    row.update(seconds=round(seconds, 1), true_scale=truth.slam_scale, init_scale=result.init["scale"], scale=result.scale,
-               init=evaluate(init, truth), result=evaluate(result, truth))  # fmt: skip
+    row.update(
+        seconds=round(seconds, 1),
+        true_scale=truth.slam_scale,
+        init_scale=result.init["scale"],
+        scale=result.scale,
+        init=evaluate(init, truth),
+        result=evaluate(result, truth),
+    )
     row["stage_totals"] = {k: (v[0]["total"], v[-1]["total"]) for k, v in result.history.items() if v}
     return row
 
@@ -123,10 +129,14 @@ def main(argv=None) -> int:
     with mp.get_context("spawn").Pool(max(1, args.jobs)) as pool:
         for row in pool.imap_unordered(run_job, jobs):
             rows.append(row)
-            print(f"{row['seed']:>5} {row['motion']:<8} {row['camera']:<9} {row['variant']:<24} bias {row['scale_bias']:.2f}  "
-                  f"scale err {row['init']['scale_error_percent']:.1f} -> {row['result']['scale_error_percent']:.1f} %  "
-                  f"W-MPJPE {row['init']['w_mpjpe_mm']:.0f} -> {row['result']['w_mpjpe_mm']:.0f}  "
-                  f"WA {row['init']['wa_mpjpe_mm']:.0f} -> {row['result']['wa_mpjpe_mm']:.0f} mm  {row['seconds']:.0f} s", flush=True)  # fmt: skip
+            print(
+                f"{row['seed']:>5} {row['motion']:<8} {row['camera']:<9} {row['variant']:<24} bias "
+                f"{row['scale_bias']:.2f}  "
+                f"scale err {row['init']['scale_error_percent']:.1f} -> {row['result']['scale_error_percent']:.1f} %  "
+                f"W-MPJPE {row['init']['w_mpjpe_mm']:.0f} -> {row['result']['w_mpjpe_mm']:.0f}  "
+                f"WA {row['init']['wa_mpjpe_mm']:.0f} -> {row['result']['wa_mpjpe_mm']:.0f} mm  {row['seconds']:.0f} s",
+                flush=True,
+            )
             with open(os.path.join(args.out, "results.json"), "w") as f:
                 json.dump(rows, f, indent=1)
     return 0

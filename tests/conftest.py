@@ -1,4 +1,7 @@
-"""Shared fixtures: the devices kernels run on, the built-in body, and the priors (a tiny one trained here, the shipped one)."""
+"""Shared fixtures: the devices kernels run on, the built-in body, and the priors.
+
+The priors are a tiny one trained here and the shipped one.
+"""
 
 from __future__ import annotations
 

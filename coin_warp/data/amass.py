@@ -53,7 +53,8 @@ def load_amass_motion(
         rate_key = next((k for k in ("mocap_framerate", "mocap_frame_rate") if k in data.files), None)
         if missing or rate_key is None:
             raise InputError(
-                f"{path}: missing {missing + ([] if rate_key else ['mocap_framerate'])} (an AMASS .npz has poses, trans, betas, mocap_framerate)"
+                f"{path}: missing {missing + ([] if rate_key else ['mocap_framerate'])} (an AMASS .npz has poses, "
+                "trans, betas, mocap_framerate)"
             )
         poses = np.asarray(data["poses"], dtype=np.float64)
         trans = np.asarray(data["trans"], dtype=np.float64)

@@ -279,7 +279,8 @@ def _as_dtype(name: str, value, dtype: str) -> np.ndarray:
             info = np.iinfo(dtype)
             if arr.size and (arr.min() < info.min or arr.max() > info.max):  # astype would wrap them around
                 raise InputError(
-                    f"{name}: expected values that fit {dtype} ([{info.min}, {info.max}]), got [{arr.min()}, {arr.max()}]"
+                    f"{name}: expected values that fit {dtype} ([{info.min}, {info.max}]), got [{arr.min()}, "
+                    f"{arr.max()}]"
                 )
             return arr.astype(dtype)
         raise InputError(f"{name}: expected integers, got dtype {arr.dtype}")
@@ -301,14 +302,16 @@ def _check_physical(obs: Observations) -> None:
     if big.size and big.max() > MAX_ABS_BETA:
         t, k = (int(i) for i in np.unravel_index(np.argmax(big), big.shape))
         raise InputError(
-            f"smpl_betas: expected |beta| <= {MAX_ABS_BETA} (SMPL shapes span a few units), got {obs.smpl_betas[t, k]:.4g} "
+            f"smpl_betas: expected |beta| <= {MAX_ABS_BETA} (SMPL shapes span a few units), got "
+            f"{obs.smpl_betas[t, k]:.4g} "
             f"at frame {t}, coefficient {k}"
         )
     depth = np.where(obs.valid, obs.smpl_transl[:, 2], np.inf)
     if depth.size and depth.min() < MIN_ROOT_DEPTH_M:
         t = int(np.argmin(depth))
         raise InputError(
-            f"smpl_transl: valid frame {t} puts the person's root at depth {depth[t]:.3g} m, below {MIN_ROOT_DEPTH_M} m "
+            f"smpl_transl: valid frame {t} puts the person's root at depth {depth[t]:.3g} m, below {MIN_ROOT_DEPTH_M} "
+            "m "
             f"(at or behind the camera centre); mark such frames invalid"
         )
     if obs.valid.any() and not (obs.keypoints_2d_conf[obs.valid] > 0).any():
@@ -353,5 +356,6 @@ def _check_csr(indptr: np.ndarray, indices: np.ndarray, num_points: int) -> None
         )
     if len(indices) and (indices.min() < 0 or indices.max() >= num_points):
         raise InputError(
-            f"scene_visibility_indices: expected point indices in [0, {num_points}), got [{indices.min()}, {indices.max()}]"
+            f"scene_visibility_indices: expected point indices in [0, {num_points}), got [{indices.min()}, "
+            f"{indices.max()}]"
         )

@@ -75,7 +75,8 @@ def _joints_pair(pred, gt, *, min_frames: int = 1) -> tuple[np.ndarray, np.ndarr
     pred, gt = np.asarray(pred, np.float64), np.asarray(gt, np.float64)
     if gt.ndim != 3 or gt.shape[-1] != 3 or pred.shape != gt.shape:
         raise InputError(
-            f"joints: expected the estimate and the truth as (T, J, 3) arrays of one shape, got {pred.shape} and {gt.shape}"
+            f"joints: expected the estimate and the truth as (T, J, 3) arrays of one shape, got {pred.shape} and "
+            f"{gt.shape}"
         )
     if len(gt) < min_frames:
         raise InputError(f"joints: expected at least {min_frames} frames, got {len(gt)}")

@@ -124,7 +124,10 @@ def _mean_cell(stats: dict, key: str, sequences: int, best: bool) -> str:
 
 def _markdown(rows: list[dict], summary: dict) -> str:
     methods, sequences = list(summary), list(dict.fromkeys(r["sequence"] for r in rows))
-    legend = "Means over sequences ± sample standard deviation; lowest mean in bold; '-': missing. Definitions: docs/eval.md."
+    legend = (
+        "Means over sequences ± sample standard deviation; lowest mean in bold; '-': missing. "
+        "Definitions: docs/eval.md."
+    )
     lines = [f"# Evaluation: {len(methods)} methods on {len(sequences)} sequences", "", legend, ""]
     for title, keys in TABLES.values():
         lines += [f"## {title}", "", "| method | " + " | ".join(METRIC_LABELS[k] for k in keys) + " |",
@@ -139,8 +142,13 @@ def _markdown(rows: list[dict], summary: dict) -> str:
                 for k in keys
             ]
             lines.append(f"| {method} | " + " | ".join(cells) + " |")
-        lines += ["", f"### {title}: per sequence", "", "| sequence | method | " + " | ".join(METRIC_LABELS[k] for k in keys) + " |",
-                  "|---|---|" + "---:|" * len(keys)]  # fmt: skip
+        lines += [
+            "",
+            f"### {title}: per sequence",
+            "",
+            "| sequence | method | " + " | ".join(METRIC_LABELS[k] for k in keys) + " |",
+            "|---|---|" + "---:|" * len(keys),
+        ]
         for row in rows:
             lines.append(
                 f"| {row['sequence']} | {row['method']} | "
@@ -175,8 +183,14 @@ def _bar_charts(summary: dict, out: Path) -> list[Path]:
         if not methods:
             continue
         ax.clear()
-        ax.bar(range(len(methods)), [summary[m][key]["mean"] for m in methods], yerr=[summary[m][key]["std"] or 0.0 for m in methods],
-               capsize=3, color="tab:blue", alpha=0.85)  # fmt: skip
+        ax.bar(
+            range(len(methods)),
+            [summary[m][key]["mean"] for m in methods],
+            yerr=[summary[m][key]["std"] or 0.0 for m in methods],
+            capsize=3,
+            color="tab:blue",
+            alpha=0.85,
+        )
         ax.set_xticks(range(len(methods)), methods, rotation=30, ha="right", fontsize=8)
         ax.set_ylabel(METRIC_LABELS[key])
         ax.set_title(f"{METRIC_LABELS[key]}: mean over sequences (error bars: std)", fontsize=9)
@@ -220,7 +234,8 @@ def write_tables(rows, out_dir, *, charts: bool = True) -> list[Path]:
         "methods": list(summary), "sequences": list(dict.fromkeys(r["sequence"] for r in rows)),
         "labels": METRIC_LABELS, "tables": {name: list(keys) for name, (_, keys) in TABLES.items()},
         "summary": summary,
-        "rows": [{"sequence": r["sequence"], "method": r["method"], **{k: _value(r, k) for k in METRIC_LABELS if k in r}} for r in rows],
+        "rows": [{"sequence": r["sequence"], "method": r["method"],
+                  **{k: _value(r, k) for k in METRIC_LABELS if k in r}} for r in rows],
     }  # fmt: skip
     with atomic_path(path) as tmp:
         Path(tmp).write_text(json.dumps(document, indent=1))

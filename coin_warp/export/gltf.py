@@ -264,15 +264,19 @@ def build_gltf(inputs):
     for node, path, values, kind in tracks:
         output = binary.accessor(values.astype(np.float32), kind)
         animation.samplers.append(g.AnimationSampler(input=times, output=output, interpolation="LINEAR"))
-        animation.channels.append(g.AnimationChannel(sampler=len(animation.samplers) - 1,
-                                                     target=g.AnimationChannelTarget(node=node, path=path)))  # fmt: skip
+        animation.channels.append(
+            g.AnimationChannel(
+                sampler=len(animation.samplers) - 1, target=g.AnimationChannelTarget(node=node, path=path)
+            )
+        )
     gltf.animations.append(animation)
 
     gltf.scenes.append(g.Scene(name="coin-warp fit", nodes=[0, body_node, ground_node, camera_node]))
     gltf.scene = 0
     gltf.extras = {
         "fps": inputs.fps, "frames": T, "up_axis": "y", "units": "metres", "camera_intrinsics": source,
-        "skin_influences": INFLUENCES, "pose_correctives": "not included (linear blend skinning of the shaped rest mesh)",
+        "skin_influences": INFLUENCES,
+        "pose_correctives": "not included (linear blend skinning of the shaped rest mesh)",
     }  # fmt: skip
     gltf.buffers[0].byteLength = len(binary.blob)
     gltf.set_binary_blob(bytes(binary.blob))

@@ -249,7 +249,8 @@ def check_video(inputs: ExportInputs) -> None:
     want_size = tuple(int(v) for v in inputs.observations.image_size)
     if size != want_size:
         raise InputError(
-            f"video_path: {path} has frames of {size[0]} x {size[1]} px, the observations' image_size is {want_size[0]} x {want_size[1]}"
+            f"video_path: {path} has frames of {size[0]} x {size[1]} px, the observations' image_size is "
+            f"{want_size[0]} x {want_size[1]}"
         )
     if frames != inputs.num_frames:
         raise InputError(f"video_path: {path} has {frames} frames, the observations have {inputs.num_frames}")

@@ -146,8 +146,13 @@ def write_recording(inputs, folder: Path, *, chunk: int = 64) -> list[Path]:
         rr.Mesh3D.from_fields(triangle_indices=faces, albedo_factor=[190, 160, 135, 255]),
         static=True,
     )
-    rec.log("world/camera/image", rr.Pinhole(image_from_camera=K, resolution=[width, height],
-                                              camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=0.3), static=True)  # fmt: skip
+    rec.log(
+        "world/camera/image",
+        rr.Pinhole(
+            image_from_camera=K, resolution=[width, height], camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=0.3
+        ),
+        static=True,
+    )
 
     bones = [(int(parents[j]), j) for j in range(1, skeleton.NUM_JOINTS)]
     feet = np.array(skeleton.CONTACT_JOINTS)
@@ -160,8 +165,10 @@ def write_recording(inputs, folder: Path, *, chunk: int = 64) -> list[Path]:
             rec.set_time("time", duration=float(t / inputs.fps))
             vertices = posed.vertices[i].numpy().astype(np.float64)
             joints = posed.joints[i].numpy()
-            rec.log("world/body/mesh", rr.Mesh3D.from_fields(vertex_positions=vertices,
-                                                             vertex_normals=_vertex_normals(vertices, faces)))  # fmt: skip
+            rec.log(
+                "world/body/mesh",
+                rr.Mesh3D.from_fields(vertex_positions=vertices, vertex_normals=_vertex_normals(vertices, faces)),
+            )
             rec.log(
                 "world/body/skeleton",
                 rr.LineStrips3D([joints[[a, b]] for a, b in bones], colors=[[40, 40, 40]], radii=0.012),

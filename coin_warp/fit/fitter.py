@@ -215,7 +215,8 @@ def _models(config: FitConfig, body, prior):
     for name, where in (("body", body.v_template.device), ("prior", prior.device)):
         if where.type != wanted.type or (wanted.index is not None and where != wanted):
             raise InputError(
-                f"{name}: expected it on the fit's device {device!r}, got one on {where} (load it with device={device!r})"
+                f"{name}: expected it on the fit's device {device!r}, got one on {where} (load it with "
+                f"device={device!r})"
             )
     if config.overlap >= prior.window:
         raise InputError(
@@ -269,8 +270,13 @@ def initialise(run: Run) -> Progress:
     parallax = camera_parallax(v, run.observations)
     fixed = parallax < config.min_camera_parallax
     if fixed:
-        log.info("the SLAM camera moves %.1f %% of its distance to the person (< %.1f %%): the scale is unobservable "
-                 "and stays at %.3f", 100 * parallax, 100 * config.min_camera_parallax, float(v.scale().detach()))  # fmt: skip
+        log.info(
+            "the SLAM camera moves %.1f %% of its distance to the person (< %.1f %%): the scale is unobservable "
+            "and stays at %.3f",
+            100 * parallax,
+            100 * config.min_camera_parallax,
+            float(v.scale().detach()),
+        )
     history = {stage.name: [] for stage in config.stages}
     return Progress(0, 0, history, _snapshot(v, run.body), scale_fixed=bool(fixed))
 

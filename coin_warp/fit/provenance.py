@@ -105,8 +105,10 @@ def check_same_run(saved: dict | None, current: dict, where) -> None:
     }
     for key, what in names.items():
         if saved.get(key) != current[key]:
-            raise InputError(f"resume: the checkpoint in {where} was made with {what} "
-                             f"({key} {str(saved.get(key))[:16]} vs {str(current[key])[:16]}); start afresh with --force")  # fmt: skip
+            raise InputError(
+                f"resume: the checkpoint in {where} was made with {what} "
+                f"({key} {str(saved.get(key))[:16]} vs {str(current[key])[:16]}); start afresh with --force"
+            )
     differences = _differences(saved.get("config"), current["config"])
     if differences:
         shown = "; ".join(differences[:5]) + (" ..." if len(differences) > 5 else "")

@@ -260,7 +260,8 @@ class _ArrayWrapper:
         count = int(np.prod(shape, dtype=object)) if shape else 1
         if count * dtype.itemsize > budget:  # before reading: the header may claim any size
             raise InputError(
-                f"joblib array of shape {shape} ({count * dtype.itemsize} bytes) exceeds the limit of {budget} bytes left "
+                f"joblib array of shape {shape} ({count * dtype.itemsize} bytes) exceeds the limit of {budget} bytes "
+                "left "
                 f"of max_bytes"
             )
         if state.get("numpy_array_alignment_bytes") is not None:

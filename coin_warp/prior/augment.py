@@ -21,6 +21,8 @@ from coin_warp.motion.normalize import FeatureNormalizer
 
 @dataclass
 class AugmentationConfig:
+    """Noise stds (feature units) and mask probabilities of the control branch's training augmentation."""
+
     noise_root_orient: float = 0.05
     noise_body_pose: float = 0.01
     noise_transl: float = 0.1  # [m]

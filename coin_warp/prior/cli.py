@@ -19,8 +19,14 @@ def register(sub) -> None:
     train.add_argument("--resume", action="store_true", help="continue the run saved in --out")
     train.add_argument("--device", help="cpu or cuda (default: cuda when present)")
     train.add_argument("--amass", help="train on an AMASS folder instead of the procedural corpus")
-    train.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                       help="override a training setting, e.g. --set backbone_steps=2000 or --set augmentation.noise_transl=0.05 (repeatable)")  # fmt: skip
+    train.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a training setting, e.g. --set backbone_steps=2000 "
+        "or --set augmentation.noise_transl=0.05 (repeatable)",
+    )
     train.add_argument("--threads", type=int, help="torch CPU threads")
     train.set_defaults(run=_train)
 
@@ -32,9 +38,13 @@ def register(sub) -> None:
     smp.add_argument("--weights", help="a trained prior's folder (default: the shipped prior)")
     smp.add_argument("--num", type=int, default=4, help="number of motions")
     smp.add_argument("--frames", type=int, help="frames per motion (default: the prior's window, 128)")
-    smp.add_argument("--method", default="ddpm", choices=("ddpm", "ddim"),
-                     help="ddpm (default): every diffusion step, motions at the data's pace; ddim: --steps deterministic "
-                          "steps, ~20x faster but slow, averaged-looking motions")  # fmt: skip
+    smp.add_argument(
+        "--method",
+        default="ddpm",
+        choices=("ddpm", "ddim"),
+        help="ddpm (default): every diffusion step, motions at the data's pace; "
+        "ddim: --steps deterministic steps, ~20x faster but slow, averaged-looking motions",
+    )
     smp.add_argument("--steps", type=int, default=50, help="DDIM steps (ddpm uses every step)")
     smp.add_argument("--seed", type=int, default=0)
     smp.add_argument("--device", default="cpu")

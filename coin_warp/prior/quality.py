@@ -1,9 +1,9 @@
 """Evidence that the prior is good: motion statistics of samples against the training data,
 and how closely controlled denoising follows the visible control.
 
-1. Unconditional samples (DDPM through every step, by default) vs training windows: foot skating (horizontal speed of foot joints
-   while on the ground), joint speeds, joint accelerations and root height; distributions
-   compared by their 1-Wasserstein distance.
+1. Unconditional samples (DDPM through every step, by default) vs training windows: foot
+   skating (horizontal speed of foot joints while on the ground), joint speeds, joint
+   accelerations and root height; distributions compared by their 1-Wasserstein distance.
 2. Control: held-out windows noised to t = 0.5, then denoised with 10 DDIM steps (COIN-SDS's
    setting) with the clean window as control under several masks, and without control.
    Error on the visible dims (normalised RMSE, joint rotation angle, root position) should be
@@ -43,6 +43,8 @@ SKATE_SPEED = 0.3  # [m/s] a foot on the ground moving faster than this skates
 
 @dataclass
 class QualityConfig:
+    """Sample counts, sampler settings and seed of the prior's quality report."""
+
     num_samples: int = 64
     # Unconditional samples: DDPM through every step. 50 deterministic DDIM steps (or 50-100
     # stochastic ones) gave the shipped prior's samples a third of the data's joint speed
@@ -225,8 +227,11 @@ def evaluate_control(
         mask = mask.to(prior.device)
         controlled = run(control=x0, mask=mask)
         outputs[name] = controlled
-        metrics[name] = {"controlled": _errors(prior, controlled, x0, mask), "unconditioned": _errors(prior, free, x0, mask),
-                         "controlled_motion": _motion_summary(prior.decode(controlled), floor)}  # fmt: skip
+        metrics[name] = {
+            "controlled": _errors(prior, controlled, x0, mask),
+            "unconditioned": _errors(prior, free, x0, mask),
+            "controlled_motion": _motion_summary(prior.decode(controlled), floor),
+        }
     return metrics, outputs
 
 
@@ -331,9 +336,15 @@ def _plot_control(metrics: dict, path: Path) -> None:
     names = list(metrics)
     x = np.arange(len(names))
     fig, axes = plt.subplots(1, 3, figsize=(15, 3.8))
-    for ax, (key, label) in zip(axes, (("visible_rmse_normalised", "error on visible dims (normalised RMSE)"),
-                                       ("visible_joint_angle_deg", "visible joints: rotation error [deg]"),
-                                       ("hidden_rmse_normalised", "error on hidden dims (normalised RMSE)")), strict=False):  # fmt: skip
+    for ax, (key, label) in zip(
+        axes,
+        (
+            ("visible_rmse_normalised", "error on visible dims (normalised RMSE)"),
+            ("visible_joint_angle_deg", "visible joints: rotation error [deg]"),
+            ("hidden_rmse_normalised", "error on hidden dims (normalised RMSE)"),
+        ),
+        strict=False,
+    ):
         for offset, which in ((-0.2, "controlled"), (0.2, "unconditioned")):
             ax.bar(x + offset, [metrics[n][which][key] for n in names], 0.4, label=which)
         ax.set_xticks(x, names, rotation=20, ha="right", fontsize=8)
@@ -388,8 +399,12 @@ def main(argv: list[str] | None = None) -> int:
             corpus_clips=args.heldout_clips, corpus_frames=args.frames, corpus_seed=train_cfg.corpus_seed + 7919
         )
     )
-    config = QualityConfig(num_samples=args.num_samples, sample_method=args.sample_method, sample_steps=args.sample_steps,
-                           control_windows=args.control_windows)  # fmt: skip
+    config = QualityConfig(
+        num_samples=args.num_samples,
+        sample_method=args.sample_method,
+        sample_steps=args.sample_steps,
+        control_windows=args.control_windows,
+    )
     report = evaluate_prior(prior, data, held, args.out, config)
     log.info("samples vs data: %s", report["samples_vs_data"])
     for name, m in report["control"].items():

@@ -98,9 +98,11 @@ def amass_corpus(folder: str | Path, *, progress: bool = True) -> list[MotionCli
 
 
 def _clips_to_tensors(clips) -> dict[str, torch.Tensor]:
-    cat = lambda name: torch.as_tensor(
-        np.ascontiguousarray(np.concatenate([np.asarray(getattr(c, name), np.float32) for c in clips]))
-    )  # noqa: E731
+    def cat(name: str) -> torch.Tensor:
+        return torch.as_tensor(
+            np.ascontiguousarray(np.concatenate([np.asarray(getattr(c, name), np.float32) for c in clips]))
+        )
+
     return {
         "global_orient": cat("global_orient"), "body_pose": cat("body_pose"), "transl": cat("transl"),
         "contacts": cat("contacts"), "lengths": torch.tensor([len(c.transl) for c in clips]),

@@ -90,7 +90,10 @@ def test_ply_points(tmp_path):
     pts = np.random.default_rng(0).normal(size=(50, 3))
     trimesh.PointCloud(pts).export(tmp_path / "map.ply")
     np.testing.assert_allclose(adapters.read_ply_points(tmp_path / "map.ply"), pts, atol=1e-6)
-    ascii_ply = "ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\nend_header\n0 1 2\n3 4 5\n"
+    ascii_ply = (
+        "ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\nend_header\n"
+        "0 1 2\n3 4 5\n"
+    )
     (tmp_path / "a.ply").write_text(ascii_ply)
     np.testing.assert_allclose(adapters.read_ply_points(tmp_path / "a.ply"), [[0, 1, 2], [3, 4, 5]])
     (tmp_path / "bad.ply").write_text("not a ply")
@@ -164,10 +167,12 @@ def test_mmpose_predictions(tmp_path):
 def _wham_dict(N=6, seed=0):
     rng = np.random.default_rng(seed)
     return {
-        0: {"pose": rng.normal(scale=0.2, size=(N, 72)).astype(np.float32), "trans": rng.normal(size=(N, 3)).astype(np.float32),
+        0: {"pose": rng.normal(scale=0.2, size=(N, 72)).astype(np.float32),
+            "trans": rng.normal(size=(N, 3)).astype(np.float32),
             "pose_world": np.zeros((N, 72), np.float32), "trans_world": np.zeros((N, 3), np.float32),
             "betas": rng.normal(size=(N, 10)).astype(np.float32), "frame_ids": np.arange(2, 2 + N)},
-        3: {"pose": np.zeros((2, 72)), "trans": np.zeros((2, 3)), "betas": np.zeros((2, 10)), "frame_ids": np.array([0, 1])},
+        3: {"pose": np.zeros((2, 72)), "trans": np.zeros((2, 3)), "betas": np.zeros((2, 10)),
+            "frame_ids": np.array([0, 1])},
     }  # fmt: skip
 
 
@@ -242,7 +247,8 @@ def test_hybrik_res_pk(tmp_path):
         "pred_thetas": R.reshape(N, 216).astype(np.float32), "pred_betas": rng.normal(size=(N, 10)).astype(np.float32),
         "pred_cam_root": np.tile([0.1, 0.2, 5.0], (N, 1)).astype(np.float32), "bbox": bbox,
         "pred_scores": np.full((N, 29), 0.8), "transl": np.zeros((N, 3)),
-        "img_path": np.array([f"out/raw_images/clip-{i:06d}.png" for i in (4, 1, 2, 3)]),  # first frame had no box... order shuffled
+        # the first frame had no box, and the order is shuffled
+        "img_path": np.array([f"out/raw_images/clip-{i:06d}.png" for i in (4, 1, 2, 3)]),
     }  # fmt: skip
     with open(tmp_path / "res.pk", "wb") as f:
         pickle.dump(res, f)
@@ -277,10 +283,26 @@ def test_import_from_tool_files_reproduces_the_bundle(tmp_path, joint_body, monk
 
     monkeypatch.setattr(coin_warp.body, "load_body_model", lambda path=None, **kw: joint_body)
     K = obs.intrinsics
-    argv = ["import", "--out", str(tmp_path / "bundle.npz"), "--smpl", str(tmp_path / "wham_output.pkl"),
-            "--keypoints", str(tmp_path / "vitpose.json"), "--trajectory", str(tmp_path / "traj.txt"),
-            "--points", str(tmp_path / "map.ply"), "--intrinsics", str(K[0, 0]), str(K[1, 1]), str(K[0, 2]), str(K[1, 2]),
-            "--image-size", *map(str, obs.image_size)]  # fmt: skip
+    argv = [
+        "import",
+        "--out",
+        str(tmp_path / "bundle.npz"),
+        "--smpl",
+        str(tmp_path / "wham_output.pkl"),
+        "--keypoints",
+        str(tmp_path / "vitpose.json"),
+        "--trajectory",
+        str(tmp_path / "traj.txt"),
+        "--points",
+        str(tmp_path / "map.ply"),
+        "--intrinsics",
+        str(K[0, 0]),
+        str(K[1, 1]),
+        str(K[0, 2]),
+        str(K[1, 2]),
+        "--image-size",
+        *map(str, obs.image_size),
+    ]
     assert run_command(argv) == 0
     back = type(obs).load(tmp_path / "bundle.npz")
     np.testing.assert_allclose(back.slam_cam_to_world, obs.slam_cam_to_world, atol=1e-4)

@@ -117,12 +117,16 @@ def test_damaged_bundle_files_load_or_are_refused(patch, where, mode):
 
 # ---------------------------------------------------------------- adapter files
 tokens = st.one_of(
-    st.floats(allow_nan=True, allow_infinity=True).map(repr), st.integers(-5, 10**7).map(str), st.sampled_from(["#", "x", ",", ""])
-)  # fmt: skip
+    st.floats(allow_nan=True, allow_infinity=True).map(repr),
+    st.integers(-5, 10**7).map(str),
+    st.sampled_from(["#", "x", ",", ""]),
+)
 tum_lines = st.one_of(
-    st.lists(st.floats(-10, 10), min_size=8, max_size=8).map(lambda v: " ".join(map(str, v[:4] + [0.0, 0.0, 0.0, 1.0]))),
+    st.lists(st.floats(-10, 10), min_size=8, max_size=8).map(
+        lambda v: " ".join(map(str, v[:4] + [0.0, 0.0, 0.0, 1.0]))
+    ),
     st.lists(tokens, max_size=9).map(" ".join),
-)  # fmt: skip
+)
 
 
 @FUZZ
@@ -148,8 +152,12 @@ json_values = st.recursive(
 )  # fmt: skip
 detection = st.fixed_dictionaries(
     {"image_id": st.integers(0, 40), "keypoints": st.lists(st.floats(0, 500), min_size=51, max_size=51)},
-    optional={"score": st.floats(0, 1), "bbox": st.lists(st.floats(0, 100), min_size=4, max_size=4), "track_id": st.integers(0, 2)},
-)  # fmt: skip
+    optional={
+        "score": st.floats(0, 1),
+        "bbox": st.lists(st.floats(0, 100), min_size=4, max_size=4),
+        "track_id": st.integers(0, 2),
+    },
+)
 
 
 @FUZZ
@@ -163,9 +171,14 @@ def test_coco_files(content):
 
 wham_entries = st.dictionaries(
     st.sampled_from(["pose", "trans", "betas", "frame_ids", "verts"]),
-    st.one_of(arrays, st.integers(0, 3).map(lambda n: np.zeros((n, 72))), st.text(max_size=3), st.lists(st.floats(), max_size=3)),
+    st.one_of(
+        arrays,
+        st.integers(0, 3).map(lambda n: np.zeros((n, 72))),
+        st.text(max_size=3),
+        st.lists(st.floats(), max_size=3),
+    ),
     max_size=5,
-)  # fmt: skip
+)
 
 
 @FUZZ
@@ -191,7 +204,10 @@ def test_slahmr_files(content):
 def test_ply_files(count, body, encoding):
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "map.ply"
-        header = f"ply\nformat {encoding} 1.0\nelement vertex {count}\nproperty float x\nproperty float y\nproperty float z\nend_header\n"
+        header = (
+            f"ply\nformat {encoding} 1.0\nelement vertex {count}\n"
+            "property float x\nproperty float y\nproperty float z\nend_header\n"
+        )
         path.write_bytes(header.encode() + body)
         _check(lambda: adapters.read_ply_points(path), names=[str(path)])
 

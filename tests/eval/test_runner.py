@@ -14,8 +14,12 @@ def test_eval_fits_each_method_and_writes_the_tables(tmp_path, tiny_prior_dir, c
 
     body = load_body_model()
     for seed in (1, 2):
-        write_sequence(tmp_path / "data" / f"seq{seed}", SequenceSpec(seed=seed, num_frames=36, num_points=300), body=body,
-                       picture=False)  # fmt: skip
+        write_sequence(
+            tmp_path / "data" / f"seq{seed}",
+            SequenceSpec(seed=seed, num_frames=36, num_points=300),
+            body=body,
+            picture=False,
+        )
     (tmp_path / "data" / "broken").mkdir()
     (tmp_path / "data" / "broken" / "observations.npz").write_bytes(b"not an npz")
     out = tmp_path / "eval"

@@ -31,7 +31,7 @@ def make_rows():
 def means_row(markdown: str, title: str, method: str) -> list[str]:
     """The cells of ``method``'s row in the means table under ``## title``."""
     section = markdown.split(f"## {title}\n", 1)[1]
-    line = next(l for l in section.splitlines() if l.startswith(f"| {method} |"))
+    line = next(row for row in section.splitlines() if row.startswith(f"| {method} |"))
     return [c.strip() for c in line.strip("|").split("|")][1:]
 
 
@@ -64,7 +64,7 @@ def test_tables_are_written_and_the_markdown_shows_the_means(tmp_path):
     assert means_row(markdown, TABLES["feet"][0], "init") == ["-"]
     assert "| seq0 | coin | " in markdown and "| seq0 | init |" in markdown
     per_sequence = next(
-        l for l in markdown.split("### " + TABLES["camera"][0])[1].splitlines() if l.startswith("| seq0 | init |")
+        row for row in markdown.split("### " + TABLES["camera"][0])[1].splitlines() if row.startswith("| seq0 | init |")
     )
     assert per_sequence.strip().endswith("| - |")  # its NaN scale error
 

@@ -18,8 +18,17 @@ def test_export_writes_motion_cameras_meshes_and_pictures(result_path, body, tmp
     result = FitResult.load(result_path)
     written = export_result(result_path, tmp_path, fps=25.0, mesh_every=5)
     names = sorted(p.name for p in written)
-    assert names == sorted(["smpl_world.npz", "cameras_world.tum", "frame_00000.obj", "frame_00005.obj", "frame_00010.obj",
-                            "motion.mp4", "motion.png"])  # fmt: skip
+    assert names == sorted(
+        [
+            "smpl_world.npz",
+            "cameras_world.tum",
+            "frame_00000.obj",
+            "frame_00005.obj",
+            "frame_00010.obj",
+            "motion.mp4",
+            "motion.png",
+        ]
+    )
     with np.load(tmp_path / "smpl_world.npz") as smpl:
         np.testing.assert_array_equal(smpl["poses"][:, :3], result.global_orient)
         np.testing.assert_array_equal(smpl["poses"][:, 3:], result.body_pose.reshape(12, 69))
@@ -31,8 +40,16 @@ def test_export_writes_motion_cameras_meshes_and_pictures(result_path, body, tmp
     # the mesh of frame 5 is the body posed as the fit says, in the world frame
     mesh = trimesh.load(tmp_path / "meshes" / "frame_00005.obj", process=False)
     with torch.no_grad():
-        expected = body(torch.as_tensor(result.betas)[None], torch.as_tensor(result.global_orient[5:6]),
-                        torch.as_tensor(result.body_pose[5:6]), torch.as_tensor(result.transl[5:6])).vertices[0].numpy()  # fmt: skip
+        expected = (
+            body(
+                torch.as_tensor(result.betas)[None],
+                torch.as_tensor(result.global_orient[5:6]),
+                torch.as_tensor(result.body_pose[5:6]),
+                torch.as_tensor(result.transl[5:6]),
+            )
+            .vertices[0]
+            .numpy()
+        )
     np.testing.assert_allclose(np.asarray(mesh.vertices), expected, atol=1e-5)
     assert len(mesh.faces) == 13776
     picture = cv2.imread(str(tmp_path / "motion.png"))

@@ -69,8 +69,16 @@ def test_recording_entities_frames_and_values(result_path, video_observations, b
     frames, positions = column(entities["/world/body/mesh"], "Mesh3D:vertex_positions")
     assert frames.tolist() == list(range(T))  # one mesh per frame
     with torch.no_grad():
-        expected = body(torch.as_tensor(result.betas)[None], torch.as_tensor(result.global_orient[7:8]),
-                        torch.as_tensor(result.body_pose[7:8]), torch.as_tensor(result.transl[7:8])).vertices[0].numpy()  # fmt: skip
+        expected = (
+            body(
+                torch.as_tensor(result.betas)[None],
+                torch.as_tensor(result.global_orient[7:8]),
+                torch.as_tensor(result.body_pose[7:8]),
+                torch.as_tensor(result.transl[7:8]),
+            )
+            .vertices[0]
+            .numpy()
+        )
     np.testing.assert_allclose(np.asarray(positions[7], np.float64), expected, atol=1e-5)
     frames, translations = column(entities["/world/camera"], "Transform3D:translation")
     assert frames.tolist() == list(range(T))

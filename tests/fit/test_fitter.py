@@ -94,7 +94,10 @@ def test_initial_scale_from_the_scene_beats_the_feet(body):
         (16, "orbiting"),
     ):
         obs, truth = synthesize(SequenceSpec(seed=seed, num_frames=96, num_points=3000, camera=camera), body=body)
-        error = lambda v: abs(float(v.scale().detach()) / truth.slam_scale - 1)  # noqa: E731
+
+        def error(v, truth=truth):
+            return abs(float(v.scale().detach()) / truth.slam_scale - 1)
+
         errors.append((error(fit_init.lift(obs, body)), error(fit_init.lift(obs, body, use_scene=False))))
     scene, feet = np.median(errors, axis=0)
     assert scene < 0.15 and np.max(errors, axis=0)[0] < 0.6 and scene < feet, errors
@@ -265,8 +268,13 @@ def test_short_fit_on_cuda(sequence, tiny_prior_dir):
     assert np.isfinite(result.joints).all() and result.scale > 0
     assert result.history["stage3"][-1]["2d"] < result.history["stage1"][0]["2d"]
     # COIN-SDS replayed as a CUDA graph (the default) and run eagerly: the same fit
-    eager = fit(obs, small_config(device="cuda", steps=(8, 8, 4), cuda_graphs=False),
-                prior=load_prior(tiny_prior_dir, device="cuda"), body=load_body_model(device="cuda"), progress=False)  # fmt: skip
+    eager = fit(
+        obs,
+        small_config(device="cuda", steps=(8, 8, 4), cuda_graphs=False),
+        prior=load_prior(tiny_prior_dir, device="cuda"),
+        body=load_body_model(device="cuda"),
+        progress=False,
+    )
     np.testing.assert_allclose(result.joints, eager.joints, atol=1e-2)
     np.testing.assert_allclose(result.history["stage3"][-1]["total"], eager.history["stage3"][-1]["total"], rtol=1e-2)
 

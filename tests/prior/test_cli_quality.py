@@ -114,8 +114,13 @@ def test_amass_folder_becomes_clips(tmp_path, monkeypatch):
     rng = np.random.default_rng(0)
     (tmp_path / "subject").mkdir()
     for name, frames in (("walk.npz", 90), ("jog.npz", 60)):
-        np.savez(tmp_path / "subject" / name, poses=rng.normal(size=(frames, 156)) * 0.1, trans=rng.normal(size=(frames, 3)),
-                 betas=np.zeros(16), mocap_framerate=60.0)  # fmt: skip
+        np.savez(
+            tmp_path / "subject" / name,
+            poses=rng.normal(size=(frames, 156)) * 0.1,
+            trans=rng.normal(size=(frames, 3)),
+            betas=np.zeros(16),
+            mocap_framerate=60.0,
+        )
     np.savez(tmp_path / "subject" / "shape.npz", betas=np.zeros(16))
     clips = train_module.amass_corpus(tmp_path, progress=False)
     assert [len(c.transl) for c in clips] == [30, 45]  # jog, walk: sorted, resampled to 30 fps

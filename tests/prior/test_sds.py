@@ -297,7 +297,8 @@ def test_bad_input_is_named(tiny_prior):
         CoinSDS(backbone_only)
     CoinSDS(backbone_only, use_control=False, ddim_steps=2)(H, ones, ones)  # inpainting alone needs no branch
     for kwargs, match in [
-        (dict(t_min=0.0), "t_min, t_max"), (dict(t_min=0.8, t_max=0.5), "t_min, t_max"), (dict(t_max=1.5), "t_min, t_max"),
+        (dict(t_min=0.0), "t_min, t_max"), (dict(t_min=0.8, t_max=0.5), "t_min, t_max"),
+        (dict(t_max=1.5), "t_min, t_max"),
         (dict(ddim_steps=0), "ddim_steps"), (dict(ddim_steps=10, t_min=0.05), "too few for 10 DDIM steps"),
         (dict(ddim_steps=2, weighting="snr"), "weighting"), (dict(ddim_steps=2, max_weight=0.0), "max_weight"),
     ]:  # fmt: skip

@@ -114,9 +114,10 @@ def test_resume_refuses_a_different_model(trained, clips):
 
 def test_samples_have_the_right_shape_and_are_reproducible(trained):
     _, prior = trained
-    draw = lambda: sample(
-        prior.denoiser, prior.schedule, (2, 32, 151), steps=5, generator=torch.Generator().manual_seed(3)
-    )  # noqa: E731
+
+    def draw():
+        return sample(prior.denoiser, prior.schedule, (2, 32, 151), steps=5, generator=torch.Generator().manual_seed(3))
+
     a, b = draw(), draw()
     assert a.shape == (2, 32, 151) and torch.equal(a, b) and torch.isfinite(a).all()
     ddpm = sample(
@@ -135,8 +136,12 @@ def test_split_clips_holds_out_every_kth():
 def test_world_motion_round_trips_through_the_prior_features(trained):
     _, prior = trained
     g = torch.Generator().manual_seed(5)
-    motion = MotionParams(torch.randn(2, 32, 3, generator=g), torch.randn(2, 32, 23, 3, generator=g) * 0.3,
-                          torch.randn(2, 32, 3, generator=g), (torch.rand(2, 32, 4, generator=g) > 0.5).float())  # fmt: skip
+    motion = MotionParams(
+        torch.randn(2, 32, 3, generator=g),
+        torch.randn(2, 32, 23, 3, generator=g) * 0.3,
+        torch.randn(2, 32, 3, generator=g),
+        (torch.rand(2, 32, 4, generator=g) > 0.5).float(),
+    )
     features, frame = prior.encode_world(motion)
     assert features.shape == (2, 32, 151)
     back = prior.decode_world(features, frame)

@@ -13,6 +13,6 @@ from coin_warp.data.adapters.visibility import estimate_visibility, read_observe
 
 __all__ = [
     "CameraPoses", "SmplTrack", "assemble_observations", "estimate_visibility", "read_coco_keypoints", "read_hybrik",
-    "read_observed_points", "read_ply_points", "read_slahmr_cameras", "read_tum", "read_wham", "visibility_by_projection",
-    "write_tum",
+    "read_observed_points", "read_ply_points", "read_slahmr_cameras", "read_tum", "read_wham",
+    "visibility_by_projection", "write_tum",
 ]  # fmt: skip

@@ -65,7 +65,8 @@ def assemble_observations(
     T = int(num_frames) if num_frames is not None else int(max(smpl.frames.max() + 1, len(keypoints.conf)))
     if T > max_frames:
         raise InputError(
-            f"num_frames: {T} frames (SMPL frame ids up to {int(smpl.frames.max())}) is more than max_frames = {max_frames} "
+            f"num_frames: {T} frames (SMPL frame ids up to {int(smpl.frames.max())}) is more than max_frames = "
+            f"{max_frames} "
             f"(--max-frames)"
         )
     if T < 1:
@@ -112,7 +113,8 @@ def assemble_observations(
     if inside_camera.any():
         warnings.warn(
             f"smpl: {int(inside_camera.sum())} frames put the person's root within {MIN_ROOT_DEPTH_M} m of the camera "
-            f"centre (first: frame {int(np.argmax(inside_camera))}, depth {near[inside_camera][0]:.3g} m); marked invalid",
+            f"centre (first: frame {int(np.argmax(inside_camera))}, depth {near[inside_camera][0]:.3g} m); marked "
+            "invalid",
             stacklevel=2,
         )
         valid &= ~inside_camera
@@ -139,14 +141,21 @@ def assemble_observations(
             else:
                 person = np.where((detected | (smpl.boxes is not None))[:, None], _ordered(boxes), [1.0, 1.0, 0.0, 0.0])
                 visibility = estimate_visibility(
-                    points_first, slam, intrinsics, image_size, person_boxes=person, joints_cam=joints + transl[:, None],
-                    region=person_region, max_per_frame=max_points_per_frame,
-                )  # fmt: skip
+                    points_first,
+                    slam,
+                    intrinsics,
+                    image_size,
+                    person_boxes=person,
+                    joints_cam=joints + transl[:, None],
+                    region=person_region,
+                    max_per_frame=max_points_per_frame,
+                )
             if observed is not None:
                 seen, covered = observed
                 if seen.shape != visibility.shape or covered.shape != (T,):
                     raise InputError(
-                        f"observed: expected ({T}, {len(points)}) seen and ({T},) covered, got {seen.shape}, {covered.shape}"
+                        f"observed: expected ({T}, {len(points)}) seen and ({T},) covered, got {seen.shape}, "
+                        f"{covered.shape}"
                     )
                 visibility = np.where(covered[:, None], seen, visibility)
         indptr, indices = visibility_to_csr(visibility)

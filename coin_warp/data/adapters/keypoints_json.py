@@ -121,7 +121,8 @@ def _check_frame_range(
         at = int(np.argmax(gaps))
         kind = "frame" if numbered else "image/frame id"
         raise InputError(
-            f"{path}: detections jump from {kind} {inside[at]} to {inside[at + 1]} ({int(gaps[at]) - 1} frames without one, "
+            f"{path}: detections jump from {kind} {inside[at]} to {inside[at + 1]} ({int(gaps[at]) - 1} frames "
+            "without one, "
             f"more than max_gap = {max_gap}); a stray detection? Pass --first-frame/--frames to select the range"
         )
     if T > max_frames:
@@ -145,7 +146,8 @@ def _detections(data, path):
                 frame_of[im["id"]] = rank
         if not isinstance(data["annotations"], list) or not isinstance(images, list):
             raise InputError(
-                f"{path}: 'annotations' and 'images': expected lists, got {type(data['annotations']).__name__} and {type(images).__name__}"
+                f"{path}: 'annotations' and 'images': expected lists, got {type(data['annotations']).__name__} and "
+                f"{type(images).__name__}"
             )
         people = [_coco_annotation(a, path, frame_of) for a in data["annotations"] if _category(a, path) == 1]
         return people, (len(images) if images else None)
@@ -174,7 +176,8 @@ def _coco_annotation(a, path, frame_of):
     kps = np.asarray(a.get("keypoints", []), dtype=np.float64)
     if kps.size != 3 * NUM_COCO:
         raise InputError(
-            f"{path}: annotation of image {a.get('image_id')}: expected 51 keypoint numbers (17 x [x, y, v]), got {kps.size}"
+            f"{path}: annotation of image {a.get('image_id')}: expected 51 keypoint numbers (17 x [x, y, v]), got "
+            f"{kps.size}"
         )
     kps = kps.reshape(NUM_COCO, 3)
     score = float(a.get("score", kps[:, 2].mean()))

@@ -92,7 +92,8 @@ def read_wham(path, *, subject=None) -> SmplTrack:
     for key, entry in data.items():
         if not isinstance(entry, dict):
             raise InputError(
-                f"{path}: subject {key}: expected a dict with 'pose', 'trans', 'betas', 'frame_ids', got {type(entry).__name__}"
+                f"{path}: subject {key}: expected a dict with 'pose', 'trans', 'betas', 'frame_ids', got "
+                f"{type(entry).__name__}"
             )
     if subject is None:
         subject = max(data, key=lambda k: _track_length(data[k]))

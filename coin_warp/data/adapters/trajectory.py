@@ -101,12 +101,18 @@ def _warn_on_stamp_order(path, stamps: np.ndarray) -> None:
     step = np.diff(stamps)
     if (step < 0).any():
         line = int(np.argmax(step < 0)) + 1
-        message = f"{path}: timestamps are not sorted (pose {line} at {stamps[line]:g} comes after {stamps[line - 1]:g}); poses are used in time order"
+        message = (
+            f"{path}: timestamps are not sorted (pose {line} at {stamps[line]:g} comes after {stamps[line - 1]:g}); "
+            "poses are used in time order"
+        )
         log.warning(message)
         warnings.warn(message, stacklevel=3)
     values, counts = np.unique(stamps, return_counts=True)
     if (counts > 1).any():
-        message = f"{path}: {int((counts > 1).sum())} timestamps repeat (first {values[counts > 1][0]:g}); the first pose of each is used"
+        message = (
+            f"{path}: {int((counts > 1).sum())} timestamps repeat (first {values[counts > 1][0]:g}); "
+            "the first pose of each is used"
+        )
         log.warning(message)
         warnings.warn(message, stacklevel=3)
 
@@ -148,7 +154,8 @@ def read_slahmr_cameras(path) -> CameraPoses:
     bottom = np.abs(w2c[:, 3] - [0, 0, 0, 1]).max(1)
     if (bottom > 1e-6).any():
         raise InputError(
-            f"{path}: w2c: expected a last row [0, 0, 0, 1], got {w2c[int(np.argmax(bottom)), 3].tolist()} at camera {int(np.argmax(bottom))}"
+            f"{path}: w2c: expected a last row [0, 0, 0, 1], got {w2c[int(np.argmax(bottom)), 3].tolist()} at camera "
+            f"{int(np.argmax(bottom))}"
         )
     try:
         check_rotations("w2c", w2c[:, :3, :3], unit="camera")
@@ -207,7 +214,8 @@ def poses_for_frames(
     inside = (frames >= 0) & (frames < num_frames)
     if not inside.any():
         raise InputError(
-            f"trajectory: no pose falls on frames 0..{num_frames - 1} (timestamps {t.min():g}..{t.max():g}, unit {time_unit})"
+            f"trajectory: no pose falls on frames 0..{num_frames - 1} (timestamps {t.min():g}..{t.max():g}, unit "
+            f"{time_unit})"
         )
     q = matrix_to_quaternion(M[:, :3, :3])
     q[1:] *= np.sign(np.sum(q[1:] * q[:-1], axis=1, keepdims=True) + 1e-12).cumprod(0)  # same hemisphere

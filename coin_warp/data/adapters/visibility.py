@@ -142,7 +142,8 @@ def estimate_visibility(
     W, H = (int(v) for v in image_size)
     if splat_px <= 0 or depth_tolerance < 0 or box_margin < 0:
         raise InputError(
-            f"splat_px, depth_tolerance, box_margin: expected > 0, >= 0, >= 0, got {splat_px}, {depth_tolerance}, {box_margin}"
+            f"splat_px, depth_tolerance, box_margin: expected > 0, >= 0, >= 0, got {splat_px}, {depth_tolerance}, "
+            f"{box_margin}"
         )
     if region not in ("box", "silhouette"):
         raise InputError(f"region: expected 'box' or 'silhouette', got {region!r}")

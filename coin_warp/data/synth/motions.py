@@ -213,7 +213,8 @@ def _walk_gait(rng) -> _Gait:
     d = np.deg2rad
     stride = rng.uniform(0.8, 1.25)
     return _Gait(
-        duty=rng.uniform(0.56, 0.62), hip_strike=d(25) * stride, hip_toe_off=-d(17) * stride, hip_swing=d(8), hip_swing_at=0.6, knee_swing_at=0.33, knee_swing_width=0.1,
+        duty=rng.uniform(0.56, 0.62), hip_strike=d(25) * stride, hip_toe_off=-d(17) * stride, hip_swing=d(8),
+        hip_swing_at=0.6, knee_swing_at=0.33, knee_swing_width=0.1,
         knee_base=d(rng.uniform(2, 6)), knee_load=d(rng.uniform(3, 7)), knee_swing=d(rng.uniform(45, 58)),
         foot_strike=-d(rng.uniform(4, 10)), foot_push=d(rng.uniform(10, 18)), heel_off=rng.uniform(0.38, 0.46),
         lean=0.0, elbow=None, arm_gain=1.0,
@@ -298,7 +299,7 @@ def _hip_for_reach(knee, reach, lean, thigh, shank):
 
 
 def _in_swing(phase: np.ndarray, duty: float, margin: float) -> np.ndarray:
-    """(T, 2) bool: each foot (left, then right half a cycle later) in swing, shortened by ``margin`` cycles at each end."""
+    """(T, 2) bool: each foot (left, then right half a cycle later) in swing, ``margin`` cycles short at each end."""
     p = np.mod(np.stack([phase, phase + 0.5], 1), 1.0)
     return (p >= duty + margin) & (p < 1.0 - margin)
 
@@ -544,7 +545,7 @@ def _solve_root(joints_local: np.ndarray, sole_height: np.ndarray, plan: _Plan, 
 
 
 def contact_labels(foot_joints: np.ndarray, sole_height: np.ndarray) -> np.ndarray:
-    """(T, 4) {0, 1}: foot joints on the ground (within CONTACT_HEIGHT) and still (both neighbour steps < CONTACT_SPEED).
+    """(T, 4) {0, 1}: foot joints on the ground (within CONTACT_HEIGHT) and still (neighbour steps < CONTACT_SPEED).
 
     Args:
         foot_joints: (T, 4) world positions of skeleton.CONTACT_JOINTS [m], (T, 4, 3).

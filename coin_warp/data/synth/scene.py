@@ -55,7 +55,7 @@ def make_scene(
     lengths = np.array([z1 - z0, z1 - z0, x1 - x0, x1 - x0])[sides]
     counts = rng.multinomial(n_wall, lengths / lengths.sum())
     walls = []
-    for side, n in zip(sides, counts):
+    for side, n in zip(sides, counts, strict=True):
         a, h = rng.random(n), rng.uniform(0, wall_h, n)
         if side < 2:
             x = np.full(n, x0 if side == 0 else x1)
@@ -92,7 +92,7 @@ def _objects(rng, n_points: int, bounds, path, cameras) -> np.ndarray:
     areas = np.array([2 * (s[0] * s[1] + s[1] * s[2] + s[0] * s[2]) for _, s in boxes])
     counts = rng.multinomial(n_points, areas / areas.sum())
     pts = []
-    for (centre, size), n in zip(boxes, counts):
+    for (centre, size), n in zip(boxes, counts, strict=True):
         # uniform on the box surface: pick a face by area, then a point on it
         face_area = np.array(
             [

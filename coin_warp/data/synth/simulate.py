@@ -129,8 +129,13 @@ class GroundTruth:
 def recenter(clip: MotionClip, camera: CameraTrack, scene: ScenePoints | None = None):
     """Shift the world horizontally so the first camera stands above the origin; returns new copies."""
     shift = np.array([camera.cam_to_world[0, 0, 3], 0.0, camera.cam_to_world[0, 2, 3]])
-    clip = MotionClip(**{**clip.__dict__, "transl": (clip.transl - shift).astype(np.float32),
-                         "joints": None if clip.joints is None else (clip.joints - shift).astype(np.float32)})  # fmt: skip
+    clip = MotionClip(
+        **{
+            **clip.__dict__,
+            "transl": (clip.transl - shift).astype(np.float32),
+            "joints": None if clip.joints is None else (clip.joints - shift).astype(np.float32),
+        }
+    )
     cam = camera.cam_to_world.copy()
     cam[:, :3, 3] -= shift
     camera = CameraTrack(cam_to_world=cam, intrinsics=camera.intrinsics, image_size=camera.image_size, kind=camera.kind)
