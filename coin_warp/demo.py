@@ -149,8 +149,9 @@ def run(args) -> int:
 
 
 def coin_sds_smoothing(prior, seed: int, picture: str, steps: int = 30) -> dict:
-    """Adam on a noisy copy of a procedural walk with COIN-SDS as the only loss (everything
-    observed, full confidence); the joints' acceleration before and after, and a plot.
+    """Adam on a noisy copy of a procedural walk with COIN-SDS as the only loss.
+
+    Everything observed, full confidence; the joints' acceleration before and after, and a plot.
     """
     import matplotlib
 

@@ -42,8 +42,10 @@ def builtin_data():
 
 @pytest.fixture(scope="session")
 def tiny_prior_dir(tmp_path_factory):
-    """A prior of the "tiny" preset (32-frame windows, 100 diffusion steps, control branch),
-    trained on a small procedural corpus; its folder, for ``load_prior(dir, device=...)``.
+    """The folder of a prior of the "tiny" preset, for ``load_prior(dir, device=...)``.
+
+    The preset has 32-frame windows, 100 diffusion steps and a control branch; it is trained on a
+    small procedural corpus.
     """
     from coin_warp.prior.train import train_prior
     from coin_warp.prior.train_config import preset

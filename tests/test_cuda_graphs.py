@@ -1,5 +1,7 @@
-"""GraphedFunction: eager on the CPU; on CUDA a replay equals the eager call, reads new input
-values, returns a fresh tensor, and captures anew for a new signature or key.
+"""GraphedFunction: eager on the CPU; on CUDA, replays that behave like the eager call.
+
+A replay equals the eager call, reads new input values, returns a fresh tensor, and captures
+anew for a new signature or key.
 """
 
 from __future__ import annotations

@@ -1,7 +1,9 @@
-"""Evaluation in the field's protocol: the metrics (``metrics``: W-MPJPE, WA-MPJPE, PA-MPJPE,
-W-RJE, ACCEL, the EMDB 100-frame chunks, RTE, ROE, camera ATE / ATE-S / CAM ACCEL, scale error,
-foot skating; one entry point ``evaluate``), the alignment they share (``align``: Umeyama) and
-the paper's tables (``tables``: markdown, CSV, JSON and bar charts). docs/eval.md defines each.
+"""Evaluation in the field's protocol: the metrics, the alignment they share and the paper's tables.
+
+The metrics (``metrics``: W-MPJPE, WA-MPJPE, PA-MPJPE, W-RJE, ACCEL, the EMDB 100-frame chunks,
+RTE, ROE, camera ATE / ATE-S / CAM ACCEL, scale error, foot skating; one entry point
+``evaluate``), the alignment (``align``: Umeyama) and the tables (``tables``: markdown, CSV,
+JSON and bar charts). docs/eval.md defines each.
 """
 
 from coin_warp.eval.metrics import METRIC_LABELS, evaluate

@@ -168,16 +168,18 @@ def _chunked(pred: np.ndarray, gt: np.ndarray, align, chunk: int) -> float:
 
 
 def w_mpjpe_chunked(pred, gt, chunk: int = CHUNK_FRAMES) -> float:
-    """W-MPJPE_100: W-MPJPE of each ``chunk``-frame piece (aligned on its own first two
-    frames), averaged over all frames [mm]. (T, J, 3) joints [m]; the EMDB protocol.
+    """W-MPJPE_100 [mm]: W-MPJPE of each ``chunk``-frame piece, averaged over all frames.
+
+    Each piece is aligned on its own first two frames. (T, J, 3) joints [m]; the EMDB protocol.
     """
     pred, gt = _joints_pair(pred, gt)
     return _chunked(pred, gt, _first_two_aligned, chunk)
 
 
 def wa_mpjpe_chunked(pred, gt, chunk: int = CHUNK_FRAMES) -> float:
-    """WA-MPJPE_100: WA-MPJPE of each ``chunk``-frame piece (its own similarity), averaged over
-    all frames [mm]. (T, J, 3) joints [m]; the EMDB protocol.
+    """WA-MPJPE_100 [mm]: WA-MPJPE of each ``chunk``-frame piece, averaged over all frames.
+
+    Each piece gets its own similarity. (T, J, 3) joints [m]; the EMDB protocol.
     """
     pred, gt = _joints_pair(pred, gt)
     return _chunked(pred, gt, _all_frames_aligned, chunk)
@@ -231,8 +233,10 @@ def root_translation_error(pred, gt) -> float:
 
 
 def root_frames(joints) -> np.ndarray:
-    """(T, 3, 3) orientation of the pelvis from (T, 24, 3) joints: columns left (left hip minus
-    right hip), up (pelvis to spine1, made orthogonal to left) and forward (left x up).
+    """(T, 3, 3) orientation of the pelvis from (T, 24, 3) joints.
+
+    Its columns are left (left hip minus right hip), up (pelvis to spine1, made orthogonal to
+    left) and forward (left x up).
 
     The hips and spine1 are the pelvis's children, so this frame turns exactly with SMPL's
     global orientation (it is that rotation times a fixed rest frame of the body's shape); a
@@ -255,8 +259,9 @@ def rotation_angle_deg(R) -> np.ndarray:
 
 
 def root_orientation_error(pred, gt) -> float:
-    """ROE: mean angle between the estimate's and the truth's root orientations [deg], after the
-    RTE alignment's rotation is applied to the estimate.
+    """ROE: mean angle between the estimate's and the truth's root orientations [deg].
+
+    The RTE alignment's rotation is applied to the estimate first.
 
     Args:
         pred, gt: (T, 24, 3) world joints [m]; orientations from ``root_frames``.

@@ -167,8 +167,10 @@ def _write_csv(path: Path, header: list[str], records: list[list]) -> None:
 
 
 def _bar_charts(summary: dict, out: Path) -> list[Path]:
-    """bar_<metric>.png for every metric some method has: one figure, redrawn per metric (the
-    figure's layout is fixed rather than fitted, which keeps a chart to a fraction of a second).
+    """bar_<metric>.png for every metric some method has.
+
+    One figure, redrawn per metric (the figure's layout is fixed rather than fitted, which keeps a
+    chart to a fraction of a second).
     """
     import matplotlib
 

@@ -88,8 +88,9 @@ def camera_intrinsics(inputs) -> tuple[float, float, str]:
 
 
 def _continuous(q: np.ndarray) -> np.ndarray:
-    """(T, ..., 4) quaternions with signs flipped so neighbours in time lie on one hemisphere
-    (q and -q are one rotation; interpolation between opposite signs takes the long way).
+    """(T, ..., 4) quaternions with signs flipped so neighbours in time lie on one hemisphere.
+
+    q and -q are one rotation; interpolation between opposite signs takes the long way.
     """
     q = q.copy()
     for t in range(1, q.shape[0]):
@@ -138,8 +139,9 @@ def local_rotations(result) -> np.ndarray:
 
 
 def opencv_to_gltf_camera(cam_to_world: np.ndarray) -> np.ndarray:
-    """(T, 4, 4) OpenCV camera-to-world -> (T, 3, 3) glTF camera node rotation (x right,
-    y up, looking down -z): flip the camera's y and z axes.
+    """(T, 4, 4) OpenCV camera-to-world -> (T, 3, 3) glTF camera node rotation.
+
+    glTF cameras have x right, y up and look down -z: flip the camera's y and z axes.
     """
     return cam_to_world[:, :3, :3].astype(np.float64) * np.array([1.0, -1.0, -1.0])
 

@@ -52,9 +52,10 @@ class ExportInputs:
         return int(self.result.transl.shape[0])
 
     def pose(self, frames=None, *, vertices: bool = True):
-        """The body posed at ``frames`` (default: all), on the CPU, in the world frame [m]:
-        ``BodyOutput`` with (N, V, 3) vertices (None without ``vertices``), (N, 24, 3) joints
-        and (N, 24, 3, 3) world joint rotations.
+        """The body posed at ``frames`` (default: all), on the CPU, in the world frame [m].
+
+        A ``BodyOutput`` with (N, V, 3) vertices (None without ``vertices``), (N, 24, 3) joints and
+        (N, 24, 3, 3) world joint rotations.
         """
         import torch
 
@@ -126,8 +127,9 @@ RESULT_FIELDS = {
 
 
 def load_result(path: str | os.PathLike):
-    """A ``FitResult`` read from ``path`` and checked to be complete: every field present,
-    of one frame count T >= 1, and finite.
+    """A ``FitResult`` read from ``path`` and checked to be complete.
+
+    Complete: every field present, of one frame count T >= 1, and finite.
     """
     from coin_warp.fit.fitter import FitResult
 
@@ -209,9 +211,10 @@ def check_out_dir(out_dir: str | os.PathLike) -> None:
 
 
 def video_file(inputs: ExportInputs) -> Path | None:
-    """The observations' video, or None where they name none.  A relative ``video_path`` is
-    taken from the observations file's folder (where ``coin-warp synth --video`` writes it, as
-    a bare file name) when it is there, else from the current folder.
+    """The observations' video, or None where they name none.
+
+    A relative ``video_path`` is taken from the observations file's folder (where ``coin-warp
+    synth --video`` writes it, as a bare file name) when it is there, else from the current folder.
     """
     obs = inputs.observations
     if obs is None or not obs.video_path:
@@ -225,8 +228,9 @@ def video_file(inputs: ExportInputs) -> Path | None:
 
 
 def check_video(inputs: ExportInputs) -> None:
-    """Raise InputError unless the observations' video (if they name one) can be read and has
-    their frame count and image size.
+    """Raise InputError unless the observations' video (if they name one) can be read.
+
+    It must also have their frame count and image size.
     """
     import cv2
 

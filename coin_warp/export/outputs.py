@@ -129,8 +129,9 @@ def export_result(
 
 
 def write_outputs(inputs: ExportInputs, out_dir, writers: dict[str, Callable]) -> list[Path]:
-    """Run ``writers`` (name -> ``write(inputs, folder)``) into a staging folder and move the
-    files into ``out_dir`` once all have finished; on failure nothing is left behind.
+    """Run ``writers`` (name -> ``write(inputs, folder)``) and move their files into ``out_dir``.
+
+    They write into a staging folder, moved once all have finished; on failure nothing is left behind.
     """
     out = Path(out_dir)
     written: list[Path] = []

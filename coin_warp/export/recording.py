@@ -51,8 +51,9 @@ def check_recording(inputs) -> None:
 
 
 def intrinsics_and_size(inputs) -> tuple[np.ndarray, tuple[int, int]]:
-    """(3, 3) K [px] and (width, height) of the camera: the result's, the observations', or a
-    default 1280 x 720 with a 60 degree horizontal field of view (coin_warp.export.gltf).
+    """(3, 3) K [px] and (width, height) of the camera: the result's, the observations', or a default.
+
+    The default is 1280 x 720 with a 60 degree horizontal field of view (coin_warp.export.gltf).
     """
     from coin_warp.export.gltf import DEFAULT_HFOV_DEG, DEFAULT_IMAGE_SIZE
 
@@ -66,8 +67,10 @@ def intrinsics_and_size(inputs) -> tuple[np.ndarray, tuple[int, int]]:
 
 
 def world_scene_points(inputs) -> np.ndarray | None:
-    """(P, 3) scene points in the world frame [m]: the result's, else the observations' SLAM
-    points mapped by the fit's ``X_world = R0 (s X_slam) + h0 up``; None without a scene.
+    """(P, 3) scene points in the world frame [m]; None without a scene.
+
+    The result's, else the observations' SLAM points mapped by the fit's
+    ``X_world = R0 (s X_slam) + h0 up``.
     """
     points = getattr(inputs.result, "scene_points", None)
     if points is not None:

@@ -144,9 +144,10 @@ class SDSConfig:
 
 @dataclass
 class InitConfig:
-    """The starting point: the lifted motion, optionally denoised by the controlled denoiser
-    (the paper's init; off by default, docs/fit.md says why) with ``sampling`` ("ddim" with
-    ``steps`` steps, or "ddpm").
+    """The starting point: the lifted motion, optionally denoised by the controlled denoiser.
+
+    Denoising is the paper's init (off by default, docs/fit.md says why), with ``sampling``
+    ("ddim" with ``steps`` steps, or "ddpm").
     """
 
     denoise: bool = False
@@ -249,8 +250,9 @@ class FitConfig:
             raise InputError(f"hsr.init_tolerance: expected a fraction in (0, 1), got {self.hsr.init_tolerance}")
 
     def fingerprint(self) -> dict:
-        """What must match for a checkpoint to be resumed: everything but the device, the
-        checkpoint cadence and the CUDA-graph switch (they change how, not what, is computed).
+        """What must match for a checkpoint to be resumed: everything but three settings.
+
+        The device, the checkpoint cadence and the CUDA-graph switch change how, not what, is computed.
         """
         from coin_warp.config import to_data
 

@@ -125,8 +125,9 @@ class Run:
 
 @dataclass
 class Progress:
-    """Where a fit stands: the next stage and step, the history so far, the init snapshot,
-    whether s is held fixed (decided once, at the initial scale), and Adam's saved state.
+    """Where a fit stands: the next stage and step, the history, the init snapshot and Adam's state.
+
+    Also whether s is held fixed (decided once, at the initial scale).
     """
 
     stage: int
@@ -422,8 +423,10 @@ def result(run: Run, state: Progress) -> FitResult:
 
 
 def camera_parallax(variables: FitVariables, observations: Observations) -> float:
-    """The farthest the SLAM camera gets from its first position, at the current scale, over
-    the median distance of the person (the camera-space estimate's root) from the camera.
+    """How far the SLAM camera moves relative to the person's distance from it.
+
+    The farthest the camera gets from its first position, at the current scale, over the median
+    distance of the person (the camera-space estimate's root) from the camera.
     """
     c = variables.slam.c.detach()
     baseline = float((c - c[0]).norm(dim=-1).max() * variables.scale().detach())

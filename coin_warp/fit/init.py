@@ -120,8 +120,10 @@ def evidence(obs, plan: WindowPlan, *, device="cpu") -> tuple[torch.Tensor, torc
 
 
 def blend_motion(plan: WindowPlan, windows: MotionParams) -> MotionParams:
-    """(B, window, ...) windows -> (T, ...): positions and contacts blended linearly, rotations
-    blended as matrices and projected back onto rotations (Gram-Schmidt of the 6D part).
+    """(B, window, ...) windows -> (T, ...): the windows blended into one motion.
+
+    Positions and contacts are blended linearly, rotations as matrices projected back onto
+    rotations (Gram-Schmidt of the 6D part).
     """
 
     def rotations(aa: torch.Tensor) -> torch.Tensor:

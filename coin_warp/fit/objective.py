@@ -101,7 +101,9 @@ class Objective:
         sds=None,
         initial_motion: MotionParams | None = None,
     ) -> None:
-        """``sds``: the configured ``coin_warp.prior.sds.CoinSDS`` (None when no stage weighs it);
+        """Move the observations onto the config's device as tensors and build the loss terms.
+
+        ``sds``: the configured ``coin_warp.prior.sds.CoinSDS`` (None when no stage weighs it);
         ``initial_motion``: the init's world motion (the fixed control of "w/o dynamic control").
         """
         dev = config.device
@@ -180,8 +182,10 @@ class Objective:
         return losses
 
     def _fixed_scale(self, joints: torch.Tensor) -> torch.Tensor:
-        """The world joints with s a constant (the same values): in the camera parametrisation
-        s enters them only as s R0 c_slam, so that part's gradient is removed.
+        """The world joints with s a constant (the same values).
+
+        In the camera parametrisation s enters them only as s R0 c_slam, so that part's gradient is
+        removed.
         """
         v = self.variables
         if v.parametrization == "world":

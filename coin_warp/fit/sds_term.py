@@ -22,8 +22,10 @@ from coin_warp.validate import InputError
 
 @dataclass
 class Distillation:
-    """One evaluation: ``loss`` () unweighted and differentiable in the motion; ``pseudo``
-    H~0 as world SMPL windows (B, window, ...), no gradient; ``result`` the raw SDSResult.
+    """One COIN-SDS evaluation: the loss, the pseudo-target H~0 and the raw result.
+
+    ``loss`` () unweighted and differentiable in the motion; ``pseudo`` H~0 as world SMPL windows
+    (B, window, ...), no gradient; ``result`` the raw SDSResult.
     """
 
     loss: torch.Tensor

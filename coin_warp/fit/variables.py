@@ -1,5 +1,7 @@
-"""The fitter's variables: world motion H, shape beta, the SLAM-to-world gauge (s, h0, R0) and
-per-frame camera corrections, as torch parameters, with the cameras they imply.
+"""The fitter's variables as torch parameters, with the cameras they imply.
+
+They are the world motion H, shape beta, the SLAM-to-world gauge (s, h0, R0) and per-frame
+camera corrections.
 
 World from SLAM (ARCHITECTURE.md): X_world = R0 (s X_slam) + h0 up. A SLAM camera-to-world
 pose (R_slam, c_slam) therefore becomes the world camera (R0 R_slam, R0 s c_slam + h0 up).
@@ -85,8 +87,10 @@ class FitVariables:
         parametrization: str = "world",
         pelvis: torch.Tensor | None = None,
     ) -> None:
-        """``values``: every parameter, with the root pose as world ``global_orient`` and
-        ``transl`` (T, 3); ``pelvis``: (3,) the rest pelvis [m] ("camera" needs it).
+        """Copy ``values`` into leaf parameters beside ``slam``, in ``parametrization`` ("world" or "camera").
+
+        ``values``: every parameter, with the root pose as world ``global_orient`` and ``transl``
+        (T, 3); ``pelvis``: (3,) the rest pelvis [m] ("camera" needs it).
         """
         if parametrization not in ("world", "camera"):
             raise ValueError(f"parametrization: expected 'world' or 'camera', got {parametrization!r}")
@@ -180,8 +184,9 @@ class FitVariables:
         return MotionParams(global_orient, self.body_pose, transl, contacts)
 
     def set_motion(self, motion: MotionParams) -> None:
-        """Make ``motion()`` the given world motion, in place (the same leaf tensors, so
-        optimisers stay valid); in "camera", at the current gauge.
+        """Make ``motion()`` the given world motion, in place; in "camera", at the current gauge.
+
+        The same leaf tensors are kept, so optimisers stay valid.
         """
         with torch.no_grad():
             if self.parametrization == "world":

@@ -62,8 +62,9 @@ class WindowPlan:
         return (slots < self.num_frames).to(device)
 
     def weights(self, device=None, dtype=torch.float32) -> torch.Tensor:
-        """(B, length) blending weights: linear ramps over each overlap, 0 on padded slots;
-        for every frame the weights of the windows holding it sum to 1.
+        """(B, length) blending weights: linear ramps over each overlap, 0 on padded slots.
+
+        For every frame the weights of the windows holding it sum to 1.
         """
         index = self.indices()
         raw = torch.ones(self.num_windows, self.length, dtype=torch.float64)

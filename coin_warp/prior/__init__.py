@@ -1,5 +1,6 @@
-"""The motion diffusion prior: schedule, MDM-style denoiser, ControlNet-style control branch,
-sampling loops, training and the shipped weights.
+"""The motion diffusion prior, with its shipped weights.
+
+Schedule, MDM-style denoiser, ControlNet-style control branch, sampling loops and training.
 """
 
 from coin_warp.prior.control import ControlBranch, ControlledDenoiser

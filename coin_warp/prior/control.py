@@ -62,7 +62,9 @@ class ControlBranch(nn.Module):
     def forward(
         self, x_t: torch.Tensor, n: torch.Tensor, control: torch.Tensor, mask: torch.Tensor
     ) -> list[torch.Tensor]:
-        """x_t, control, mask: (B, T, F) normalised features and 0/1 mask; n: (B,) step.
+        """The control branch's block residuals for the backbone.
+
+        x_t, control, mask: (B, T, F) normalised features and 0/1 mask; n: (B,) step.
         Returns ``copied_blocks + 1`` tensors (B, T + 1, width).
         """
         condition = self.condition_encoder(torch.cat([control * mask, mask], dim=-1))
@@ -98,13 +100,17 @@ class ControlledDenoiser(nn.Module):
         *,
         check_finite: bool = True,
     ) -> torch.Tensor:
-        """Args:
+        """Predict x0 from x_t at step n, steered by the control branch when ``control`` is given.
+
+        Args:
             x_t: (B, T, F) noisy normalised features.
             n: (B,) or scalar step index.
             control: (B, T, F) normalised control signal c (only c * M is used), or None.
             mask: (B, T, F) 1 where c is observed; required with ``control``.
             check_finite: False skips the NaN/inf scans (device syncs) in the training loop.
-        Returns: (B, T, F) predicted x0.
+
+        Returns:
+            (B, T, F) predicted x0.
         """
         n = self.backbone.check_inputs(x_t, n, check_finite)
         if control is None:

@@ -57,8 +57,9 @@ class TimestepEmbedding(nn.Module):
 
 
 def step_and_frame_tokens(frame_embedding: torch.Tensor, step_embedding: torch.Tensor) -> torch.Tensor:
-    """(B, T, W) frame embeddings and (B, W) step embedding -> (B, T + 1, W) sequence
-    (step token first) with sinusoidal positions added.
+    """(B, T, W) frame embeddings and (B, W) step embedding -> (B, T + 1, W) sequence.
+
+    The step token comes first; sinusoidal positions are added.
     """
     B, T, W = frame_embedding.shape
     sequence = torch.cat([step_embedding[:, None, :], frame_embedding], dim=1)
@@ -113,7 +114,9 @@ class MotionDenoiser(nn.Module):
         *,
         check_finite: bool = True,
     ) -> torch.Tensor:
-        """Args: x_t (B, T, F) noisy normalised features; n (B,) or scalar step index.
+        """Predict the clean features x0 from x_t at step n.
+
+        Args: x_t (B, T, F) noisy normalised features; n (B,) or scalar step index.
         Returns: (B, T, F) predicted clean features x0.
         """
         n = self.check_inputs(x_t, n, check_finite)

@@ -75,8 +75,9 @@ class MotionPrior(torch.nn.Module):
     def encode_world(
         self, motion: MotionParams, *, detach_frame: bool = False, frame: CanonicalFrame | None = None
     ) -> tuple[torch.Tensor, CanonicalFrame]:
-        """World-frame windows (..., T, ...) -> their normalised canonical features and the
-        canonical frames to come back with (differentiable in the motion).
+        """World-frame windows (..., T, ...) -> their normalised canonical features and canonical frames.
+
+        The frames are the ones to come back with; the features are differentiable in the motion.
 
         ``detach_frame``: the frames are constants (taken from the detached motion), so a
         feature's gradient reaches only its own frame. ``frame``: use these frames instead.
@@ -165,8 +166,9 @@ def load_prior(directory: str | os.PathLike, *, device="cpu") -> MotionPrior:
 
 
 def load_default_prior(*, device="cpu") -> MotionPrior:
-    """The prior shipped inside the package (coin_warp/prior/weights/), trained on a GPU
-    on the procedural motion corpus.
+    """The prior shipped inside the package (coin_warp/prior/weights/).
+
+    It was trained on a GPU on the procedural motion corpus.
     """
     if not (DEFAULT_WEIGHTS_DIR / WEIGHTS_FILE).is_file():
         raise FileNotFoundError(

@@ -1,5 +1,7 @@
-"""Evidence that the prior is good: motion statistics of samples against the training data,
-and how closely controlled denoising follows the visible control.
+"""Evidence that the prior is good: its samples' motion statistics and how well it follows control.
+
+The motion statistics of samples against the training data, and how closely controlled
+denoising follows the visible control.
 
 1. Unconditional samples (DDPM through every step, by default) vs training windows: foot
    skating (horizontal speed of foot joints while on the ground), joint speeds, joint
@@ -60,9 +62,11 @@ class QualityConfig:
 
 # ---------------------------------------------------------------------- statistics
 def foot_floor(joints: torch.Tensor) -> torch.Tensor:
-    """(4,) height [m] of each contact joint when its foot is planted: the 5th percentile of
-    its height over (N, T, 24, 3) joints (how low a foot joint sits depends on the body the
-    data was made with, so it is read off the training data, then applied to every motion).
+    """(4,) height [m] of each contact joint when its foot is planted.
+
+    The 5th percentile of its height over (N, T, 24, 3) joints (how low a foot joint sits depends
+    on the body the data was made with, so it is read off the training data, then applied to every
+    motion).
     """
     heights = joints[..., list(skeleton.CONTACT_JOINTS), 1].detach().double().cpu().reshape(-1, 4)
     return torch.quantile(heights, 0.05, dim=0)
@@ -192,9 +196,10 @@ def _errors(prior: MotionPrior, out: torch.Tensor, x0: torch.Tensor, mask: torch
 
 
 def _denoising_from_control_t(prior: MotionPrior, x0: torch.Tensor, config: QualityConfig, generator: torch.Generator):
-    """(x0 on the prior's device, run): x0 noised to t = control_t (the noise drawn first from
-    ``generator``), and ``run(control=..., mask=...)`` denoising that latent with
-    ``config.control_steps`` DDIM steps (no arguments: unconditioned).
+    """(x0 on the prior's device, run): x0 noised to t = control_t, and a denoiser of that latent.
+
+    The noise is drawn first from ``generator``; ``run(control=..., mask=...)`` denoises the latent
+    with ``config.control_steps`` DDIM steps (no arguments: unconditioned).
     """
     device = prior.device
     n = prior.schedule.index_at(config.control_t)
@@ -239,11 +244,13 @@ def evaluate_control(
 def evaluate_control_noise(
     prior: MotionPrior, x0: torch.Tensor, config: QualityConfig, augmentation: AugmentationConfig | None = None
 ) -> dict:
-    """How much the branch trusts its control: everything visible, denoised from t = control_t
-    with the clean window as control and with the same window carrying the training's
-    condition noise (the appendix's: 0.1 m on the translation ...), against that noisy control
-    itself.  Equal errors for clean and noisy control mean the branch treats every control as
-    carrying that noise, so its error on visible dims is the noise it learned to smooth away.
+    """How much the branch trusts its control, clean or carrying the training's condition noise.
+
+    Everything visible, denoised from t = control_t with the clean window as control and with the
+    same window carrying the training's condition noise (the appendix's: 0.1 m on the translation
+    ...), against that noisy control itself.  Equal errors for clean and noisy control mean the
+    branch treats every control as carrying that noise, so its error on visible dims is the noise
+    it learned to smooth away.
     """
     augmentation = augmentation or AugmentationConfig()
     g = torch.Generator().manual_seed(config.seed + 2)

@@ -69,8 +69,10 @@ def image_strip(
 
 
 def video(joints: np.ndarray, contacts: np.ndarray | None, path: Path, *, fps: float = 30.0, size: int = 320) -> None:
-    """mp4 of N motions side by side: top, the side view (z right, y up) over a fixed
-    ground; bottom, the top view (x, z) with the root's trail. joints: (N, T, 24, 3).
+    """mp4 of N motions side by side, from (N, T, 24, 3) joints.
+
+    Top, the side view (z right, y up) over a fixed ground; bottom, the top view (x, z) with the
+    root's trail.
     """
     N, T = joints.shape[:2]
     writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, (N * size, 2 * size))

@@ -48,8 +48,9 @@ class NoiseSchedule:
 
     # ------------------------------------------------------------------ lookup
     def alpha_bar_at(self, n: torch.Tensor | int, like: torch.Tensor) -> torch.Tensor:
-        """alpha_bar at indices ``n`` ((B,) or scalar; -1 gives 1.0), shaped to broadcast
-        against ``like`` (B, ...) and in its dtype and device.
+        """alpha_bar at indices ``n`` ((B,) or scalar; -1 gives 1.0), shaped to broadcast against ``like``.
+
+        ``like`` is (B, ...); the result is in its dtype and device.
         """
         n = torch.as_tensor(n, dtype=torch.int64, device=like.device)
         # (Checked on the CPU only: on an accelerator the check would stall the stream.)

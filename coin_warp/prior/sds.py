@@ -44,8 +44,9 @@ WEIGHTINGS = ("1-alpha_bar", "constant")
 
 
 def observation_weight(t: torch.Tensor) -> torch.Tensor:
-    """w(t) = max(0, (t - 0.5) / 0.5): the observations' share of x0, falling from 1 at t = 1
-    to 0 at t = 0.5 and below (Sec. 3.2, Soft Inpainting). t: normalised times in [0, 1].
+    """w(t) = max(0, (t - 0.5) / 0.5): the observations' share of x0, for normalised times t in [0, 1].
+
+    It falls from 1 at t = 1 to 0 at t = 0.5 and below (Sec. 3.2, Soft Inpainting).
     """
     return ((t - 0.5) / 0.5).clamp_min(0.0)
 
@@ -56,8 +57,9 @@ def soft_mask(confidence: torch.Tensor, mask: torch.Tensor, t: torch.Tensor) -> 
 
 
 def soft_inpaint(known: torch.Tensor, unknown: torch.Tensor, soft: torch.Tensor) -> torch.Tensor:
-    """x0 = M~ * known + (1 - M~) * unknown (Alg. 1): the observed motion where M~ = 1, the
-    denoiser's prediction where M~ = 0, blended in between.
+    """x0 = M~ * known + (1 - M~) * unknown (Alg. 1).
+
+    The observed motion where M~ = 1, the denoiser's prediction where M~ = 0, blended in between.
     """
     return soft * known + (1 - soft) * unknown
 
@@ -204,8 +206,9 @@ class CoinSDS:
         slot_weight: torch.Tensor | None = None,
         control: MotionParams | None = None,
     ) -> SDSResult:
-        """L_COIN-SDS of world-frame SMPL windows (B, T, ...): through ``prior.encode_world``,
-        so the gradient reaches translation, root orientation, body pose and contacts.
+        """L_COIN-SDS of world-frame SMPL windows (B, T, ...), through ``prior.encode_world``.
+
+        The gradient thus reaches translation, root orientation, body pose and contacts.
 
         The windows' canonical frames (origin and heading of each window's first frame) are
         taken as constants: H~0 is compared with H in the frame H is in now, so each frame's

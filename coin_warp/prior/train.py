@@ -52,8 +52,9 @@ _VAL_WINDOWS = 256
 
 # ---------------------------------------------------------------------- data
 def procedural_corpus(config: TrainConfig, cache_dir: Path | None = None) -> list[MotionClipLike]:
-    """The synthetic world's motion corpus (coin_warp.data.synth.motions), cached in
-    ``cache_dir`` so a resumed or repeated run does not regenerate it.
+    """The synthetic world's motion corpus (coin_warp.data.synth.motions), cached in ``cache_dir``.
+
+    The cache spares a resumed or repeated run from regenerating it.
     """
     key = f"{config.corpus_clips}-{config.corpus_frames}-{config.corpus_seed}"
     cache = None if cache_dir is None else cache_dir / CORPUS_CACHE
@@ -78,8 +79,10 @@ def procedural_corpus(config: TrainConfig, cache_dir: Path | None = None) -> lis
 
 
 def amass_corpus(folder: str | Path, *, progress: bool = True) -> list[MotionClipLike]:
-    """Every AMASS sequence under ``folder`` (recursively) as a 30 fps MotionClip, by the data
-    area's loader (coin_warp.data.amass: Z-up to Y-up, feet on the ground, contacts).
+    """Every AMASS sequence under ``folder`` (recursively) as a 30 fps MotionClip.
+
+    Loaded by the data area's loader (coin_warp.data.amass: Z-up to Y-up, feet on the ground,
+    contacts).
     """
     from coin_warp.body import load_body_model
     from coin_warp.data.amass import load_amass_motion
@@ -147,9 +150,10 @@ def fit_normalizer(bank: FrameBank, config: TrainConfig) -> FeatureNormalizer:
 
 # ---------------------------------------------------------------------- losses
 def loss_weights(config: TrainConfig) -> torch.Tensor:
-    """(F,) per-dim loss weights, mean 1: the root's translation and orientation move every
-    joint, so they weigh ``root_weight`` times a body joint's dims, and the translation
-    ``trajectory_weight`` times more again.
+    """(F,) per-dim loss weights, mean 1.
+
+    The root's translation and orientation move every joint, so they weigh ``root_weight`` times a
+    body joint's dims, and the translation ``trajectory_weight`` times more again.
     """
     weights = torch.ones(layout.FEATURE_DIM)
     weights[: layout.ROOT_ORIENT.stop] = config.root_weight
@@ -177,8 +181,10 @@ FOOT_STEP = 0.01  # [m] per frame (0.3 m/s at 30 fps): the foot-contact loss's u
 def foot_contact_loss(
     pred: torch.Tensor, target: torch.Tensor, normalizer: FeatureNormalizer, window_weights: torch.Tensor | None = None
 ) -> torch.Tensor:
-    """Mean squared displacement of the predicted contact joints between two consecutive
-    frames that the data labels in contact, in units of FOOT_STEP (MDM's foot-contact loss).
+    """MDM's foot-contact loss: motion of the predicted contact joints where the data says contact.
+
+    The mean squared displacement of those joints between two consecutive frames that the data
+    labels in contact, in units of FOOT_STEP.
 
     pred, target: (B, T, F) normalised features (the network's x0 and the clean window).
     window_weights: (B,) optional weight of each window's pairs.
@@ -433,9 +439,10 @@ def train_prior(
 
 
 def initial_prior(config: TrainConfig, device: torch.device) -> MotionPrior:
-    """The trained prior ``config.init_from`` names, checked to be the model ``config``
-    describes; its normaliser comes with it (the network was trained against it: this
-    config's ``max_transl_std`` and ``min_std`` do not refit it).
+    """The trained prior ``config.init_from`` names, checked to be the model ``config`` describes.
+
+    Its normaliser comes with it (the network was trained against it: this config's
+    ``max_transl_std`` and ``min_std`` do not refit it).
     """
     from coin_warp.prior.model import DEFAULT_WEIGHTS_DIR
 

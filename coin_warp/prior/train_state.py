@@ -1,5 +1,6 @@
-"""Resumable training state: trained weights, their moving average and the optimiser, as
-safetensors (tensors) plus JSON (everything else) -- no pickles.
+"""Resumable training state: trained weights, their moving average and the optimiser.
+
+Stored as safetensors (tensors) plus JSON (everything else) -- no pickles.
 """
 
 from __future__ import annotations
@@ -68,8 +69,9 @@ def save_train_state(
     extra: dict,
     rng: torch.Tensor | None = None,
 ) -> None:
-    """Write the state of the phase in progress (module: the part being trained; rng: the
-    batch generator's state).
+    """Write the state of the phase in progress.
+
+    module: the part being trained; rng: the batch generator's state.
     """
     tensors: dict[str, torch.Tensor] = {} if rng is None else {"train.rng": rng}
     meta = {"phase": phase, "step": step, **extra}

@@ -1,5 +1,7 @@
-"""No silently wrong import and no traceback for corrupt input: rotations that are not rotations,
-unsorted time stamps, size caps, physically absurd values, damaged files of every kind.
+"""No silently wrong import and no traceback for corrupt input.
+
+Rotations that are not rotations, unsorted time stamps, size caps, physically absurd values,
+damaged files of every kind.
 """
 
 from __future__ import annotations

@@ -1,5 +1,7 @@
-"""Scene visibility on import: the SLAM tool's observed points, and the occlusion-aware estimate
-checked against the simulator's true visibility (L_HSR must see points hidden by the person).
+"""Scene visibility on import: the SLAM tool's observed points, and the occlusion-aware estimate.
+
+The estimate is checked against the simulator's true visibility (L_HSR must see points hidden by
+the person).
 """
 
 from __future__ import annotations
@@ -114,8 +116,9 @@ def test_silhouette_marks_only_pixels_near_the_bones():
 
 
 def _geometric_sequence(body, seed=3):
-    """A synthetic sequence whose visibility is pure geometry (no dropout, no cap): in view and
-    not behind the person; the ground truth's camera-space joints.
+    """A synthetic sequence whose visibility is pure geometry, and the truth's camera-space joints.
+
+    Pure geometry: no dropout, no cap; in view and not behind the person.
     """
     spec = SequenceSpec(seed=seed, motion="walk", camera="tracking", num_frames=24, num_points=3000)
     obs, gt = synthesize(spec, body=body, noise=NoiseConfig(point_dropout=0.0, max_points_per_frame=10**9))
@@ -142,9 +145,11 @@ def _violations(obs, gt, joints_true, seen, factor=1.0):
 
 
 def test_occlusion_aware_estimate_agrees_with_the_simulator(joint_body):
-    """Projection counts every point behind the person as seen: no violating pair at the true
-    scale and none of the person-hidden pairs marked unseen. The estimate marks most of them
-    unseen, so L_HSR has pairs to push on below the true scale, and they vanish above it.
+    """Projection counts every point behind the person as seen; the estimate marks most unseen.
+
+    Projection gives no violating pair at the true scale and none of the person-hidden pairs marked
+    unseen. The estimate marks most of them unseen, so L_HSR has pairs to push on below the true
+    scale, and they vanish above it.
     """
     obs, gt, joints_true, joints_est = _geometric_sequence(joint_body)
     truth = obs.visibility_dense()
@@ -167,8 +172,10 @@ def test_occlusion_aware_estimate_agrees_with_the_simulator(joint_body):
 
 
 def test_import_estimates_occlusion_or_reads_observed_points(tmp_path, joint_body, monkeypatch):
-    """`coin-warp import`: by default nothing inside the person's box is seen; with
-    --observed-points the file's visibility is used as given; --visibility projection is the old rule.
+    """`coin-warp import`: by default nothing inside the person's box is seen.
+
+    With --observed-points the file's visibility is used as given; --visibility projection is the
+    old rule.
     """
     spec = SequenceSpec(seed=2, motion="walk", camera="tracking", num_frames=12, num_points=400)
     obs, _ = synthesize(spec, body=joint_body, noise=NoiseConfig.clean())

@@ -1,5 +1,7 @@
-"""``export --gltf``: the .glb read back with pygltflib, its node hierarchy evaluated against our
-forward kinematics, and imported into Blender where Blender is installed.
+"""``export --gltf``: the .glb read back with pygltflib and checked.
+
+Its node hierarchy is evaluated against our forward kinematics, and imported into Blender where
+Blender is installed.
 """
 
 from __future__ import annotations

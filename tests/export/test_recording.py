@@ -1,5 +1,6 @@
-"""``export --rerun``: the .rrd read back with Rerun's own reader (entities, frames, values);
-the message without rerun-sdk.
+"""``export --rerun``: the .rrd read back with Rerun's own reader; the message without rerun-sdk.
+
+The reader gives the entities, frames and values.
 """
 
 from __future__ import annotations

@@ -1,5 +1,7 @@
-"""The one restricted unpickler (coin_warp.io.safe_pickle): chumpy stand-ins, code refused,
-and the size and depth limits that stop a small pickle from describing a huge value.
+"""The one restricted unpickler (coin_warp.io.safe_pickle).
+
+Chumpy stand-ins, code refused, and the size and depth limits that stop a small pickle from
+describing a huge value.
 """
 
 from __future__ import annotations
@@ -22,8 +24,9 @@ from coin_warp.validate import InputError
 
 @contextlib.contextmanager
 def fake_modules(monkeypatch: pytest.MonkeyPatch, classes: dict[str, list[type]]):
-    """Register throwaway modules (e.g. 'chumpy.ch' holding a class Ch) so pickle writes
-    their classes under those names; they are gone again when the block ends.
+    """Register throwaway modules (e.g. 'chumpy.ch' holding a class Ch) for the block's duration.
+
+    Pickle then writes their classes under those names; they are gone again when the block ends.
     """
     with monkeypatch.context() as patch:
         for module_name, module_classes in classes.items():
@@ -97,8 +100,9 @@ def test_pickles_that_run_code_are_refused(tmp_path):
 
 
 def _laughs(levels: int, width: int = 10) -> bytes:
-    """A pickle of ``levels`` nested lists, each holding ``width`` references to the one below:
-    a few hundred bytes that expand to width ** levels numbers.
+    """A pickle of ``levels`` nested lists, each holding ``width`` references to the one below.
+
+    A few hundred bytes that expand to width ** levels numbers.
     """
     value: list = [0.0] * width
     for _ in range(levels - 1):

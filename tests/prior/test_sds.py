@@ -1,6 +1,7 @@
-"""COIN-SDS (Alg. 1): soft inpainting, the DDIM loop against plain controlled DDIM, the
-stop-gradient, the step count, determinism, bad input, and the shipped prior smoothing a
-noisy motion.
+"""COIN-SDS (Alg. 1), against plain controlled DDIM and on the shipped prior.
+
+Soft inpainting, the DDIM loop against plain controlled DDIM, the stop-gradient, the step
+count, determinism, bad input, and the shipped prior smoothing a noisy motion.
 """
 
 from __future__ import annotations
@@ -36,8 +37,9 @@ def random_evidence(shape, device, seed=1):
 
 
 class CountingDenoiser(nn.Module):
-    """The denoiser, recording each call's step indices and output (Python calls: the tests
-    that use it run the loop eagerly, ``cuda_graphs=False``).
+    """The denoiser, recording each call's step indices and output.
+
+    Python calls: the tests that use it run the loop eagerly, ``cuda_graphs=False``.
     """
 
     def __init__(self, inner: ControlledDenoiser) -> None:

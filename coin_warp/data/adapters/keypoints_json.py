@@ -36,7 +36,9 @@ MAX_GAP = 3_000  # frames without a detection between two detected frames (100 s
 
 @dataclass
 class KeypointTrack:
-    """keypoints: (T, 17, 2) [px]; conf: (T, 17) in [0, 1] (0 where a frame had no detection);
+    """One person's 2D keypoint track over T frames.
+
+    keypoints: (T, 17, 2) [px]; conf: (T, 17) in [0, 1] (0 where a frame had no detection);
     boxes: (T, 4) (x0, y0, x1, y1) [px]; detected: (T,) bool.
     """
 

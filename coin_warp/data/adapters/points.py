@@ -73,8 +73,10 @@ def visibility_by_projection(
     max_per_frame: int | None = 2000,
     seed: int = 0,
 ) -> np.ndarray:
-    """(T, P) bool: points in front of each camera and inside its image (a SLAM map's visibility
-    when the tool did not save it). Capped at ``max_per_frame`` random points per frame.
+    """(T, P) bool: points in front of each camera and inside its image.
+
+    A SLAM map's visibility when the tool did not save it. Capped at ``max_per_frame`` random
+    points per frame.
 
     Args:
         points: (P, 3) in the trajectory's frame; cam_to_world: (T, 4, 4); intrinsics: (3, 3) [px].

@@ -75,8 +75,9 @@ def _track_length(entry: dict) -> int:
 
 
 def read_wham(path, *, subject=None) -> SmplTrack:
-    """WHAM's ``wham_output.pkl`` (joblib): {subject id: {"pose" (N, 72), "trans" (N, 3), "betas" (N, 10),
-    "frame_ids" (N,), ...}}.
+    """WHAM's ``wham_output.pkl`` (joblib) as an SmplTrack.
+
+    The file holds {subject id: {"pose" (N, 72), "trans" (N, 3), "betas" (N, 10), "frame_ids" (N,), ...}}.
 
     "pose" holds the camera-frame root orientation then the 23 body joints (axis-angle);
     "trans" is the SMPL translation in the camera frame ("trans_cam" minus WHAM's offset).

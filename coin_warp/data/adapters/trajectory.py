@@ -127,8 +127,10 @@ def write_tum(path, timestamps: np.ndarray, cam_to_world: np.ndarray) -> None:
 
 
 def read_slahmr_cameras(path) -> CameraPoses:
-    """SLAHMR's ``cameras.npz``: ``w2c`` (N, 4, 4) world-to-camera, ``height``, ``width``, ``focal``,
-    and optionally ``intrins`` (N, 4) or (4,) as (fx, fy, cx, cy) (then ``focal`` is not used).
+    """SLAHMR's ``cameras.npz`` as CameraPoses.
+
+    The file holds ``w2c`` (N, 4, 4) world-to-camera, ``height``, ``width``, ``focal``, and optionally
+    ``intrins`` (N, 4) or (4,) as (fx, fy, cx, cy) (then ``focal`` is not used).
 
     Frames are numbered 0..N-1 (SLAHMR writes one camera per video frame).
     """

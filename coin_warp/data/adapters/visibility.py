@@ -213,9 +213,10 @@ def person_regions(
     num_frames: int, intrinsics: np.ndarray, *, person_boxes: np.ndarray | None, joints_cam: np.ndarray | None,
     box_margin: float = DEFAULT_BOX_MARGIN, near: float = 0.05,
 ) -> np.ndarray | None:  # fmt: skip
-    """(T, 4) person regions x0, y0, x1, y1 [px]: the detector box where non-empty, else the
-    projected joints' box grown as L_HSR grows it; empty (x1 < x0) where neither exists.
-    None when neither boxes nor joints are given.
+    """(T, 4) person regions x0, y0, x1, y1 [px]; None when neither boxes nor joints are given.
+
+    The detector box where non-empty, else the projected joints' box grown as L_HSR grows it;
+    empty (x1 < x0) where neither exists.
     """
     if person_boxes is None and joints_cam is None:
         return None
@@ -237,9 +238,10 @@ def person_regions(
 
 
 def visibility_agreement(estimate: np.ndarray, truth: np.ndarray, *, region: np.ndarray | None = None) -> dict:
-    """How an estimated (T, P) visibility matches a true one: the fraction of truly hidden
-    pairs it marks unseen (of those in ``region``, a (T, P) bool, when given) and the fraction
-    of pairs it marks seen that truly are seen.
+    """How an estimated (T, P) visibility matches a true one.
+
+    Two fractions: of the truly hidden pairs, those it marks unseen (of those in ``region``, a
+    (T, P) bool, when given), and of the pairs it marks seen, those that truly are seen.
     """
     estimate, truth = np.asarray(estimate, bool), np.asarray(truth, bool)
     hidden = ~truth if region is None else (~truth & region)
