@@ -44,6 +44,7 @@ class GraphedFunction:
         self.captures = 0  # how many graphs were recorded (tests and benchmarks read it)
 
     def __call__(self, *inputs: torch.Tensor, key: Hashable = None) -> torch.Tensor:
+        """``fn(*inputs)``: eager on the CPU; on CUDA, a replay of the graph captured for this signature and ``key``."""
         if not inputs or not all(isinstance(x, torch.Tensor) for x in inputs):
             raise InputError("inputs: expected one or more torch.Tensors")
         devices = {x.device for x in inputs}

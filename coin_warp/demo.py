@@ -17,6 +17,7 @@ from coin_warp.warp_runtime import cuda_available
 
 
 def register(sub) -> None:
+    """Add the ``demo`` command to the CLI's subparsers."""
     parser = sub.add_parser("demo", help="run what coin-warp does on its built-in body, data and prior")
     parser.add_argument("--out", default="coin-warp-demo", help="folder for the pictures and files it writes")
     parser.add_argument("--device", choices=("cpu", "cuda"), help="default: cuda when present, else cpu")
@@ -35,6 +36,7 @@ def _done(start: float, what: str = "") -> None:
 
 
 def run(args) -> int:
+    """Run the demo from parsed arguments; returns the exit status."""
     from coin_warp.body import load_body_model
     from coin_warp.body.render import render_body_sheet
     from coin_warp.data.observations import Observations

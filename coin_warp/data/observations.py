@@ -124,14 +124,17 @@ class Observations:
     # ------------------------------------------------------------------ sizes
     @property
     def num_frames(self) -> int:
+        """T, the number of frames."""
         return int(self.valid.shape[0])
 
     @property
     def num_keypoints(self) -> int:
+        """The number of 2D keypoints per frame."""
         return int(self.keypoints_2d.shape[1])
 
     @property
     def has_scene(self) -> bool:
+        """Whether the observations carry SLAM scene points."""
         return self.scene_points is not None
 
     # ------------------------------------------------------------------ checks

@@ -6,6 +6,7 @@ import os
 
 
 def register(sub) -> None:
+    """Add the ``eval`` command to the CLI's subparsers."""
     from coin_warp.fit.cli import _add_fit_options
     from coin_warp.fit.methods import METHODS
 
@@ -25,6 +26,7 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
+    """Fit every sequence under ``args.root`` with every method and write the tables; returns the exit status."""
     from coin_warp.eval.runner import evaluate_methods
     from coin_warp.fit.cli import _config_and_prior
     from coin_warp.fit.methods import parse_methods

@@ -49,6 +49,7 @@ class ExportInputs:
 
     @property
     def num_frames(self) -> int:
+        """T, the number of frames of the result."""
         return int(self.result.transl.shape[0])
 
     def pose(self, frames=None, *, vertices: bool = True):

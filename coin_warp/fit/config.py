@@ -203,6 +203,7 @@ class FitConfig:
 
     @property
     def total_steps(self) -> int:
+        """The number of optimisation steps over all stages."""
         return sum(s.steps for s in self.stages)
 
     def uses(self, term: str) -> bool:

@@ -80,6 +80,7 @@ class FitResult:
     init: dict
 
     def save(self, path) -> None:
+        """Write the result to the .npz file ``path`` (history as JSON, init fields prefixed ``init_``)."""
         arrays = {k: np.asarray(v) for k, v in dataclasses.asdict(self).items() if k not in ("history", "init")}
         arrays.update({f"init_{k}": np.asarray(v) for k, v in self.init.items()})
         arrays["history"] = np.asarray(json.dumps(self.history))
@@ -88,6 +89,7 @@ class FitResult:
 
     @classmethod
     def load(cls, path) -> FitResult:
+        """The result that ``save`` wrote to ``path``."""
         with np.load(path, allow_pickle=False) as data:
             values = {k: data[k] for k in data.files}
         init = {k[len("init_") :]: values.pop(k) for k in list(values) if k.startswith("init_")}

@@ -158,6 +158,7 @@ class Objective:
             self.sds = SDSTerm(sds, plan, confidence, mask, generator=generator, fixed_control=fixed)
 
     def __call__(self, stage: Stage) -> dict[str, torch.Tensor]:
+        """The stage's active loss terms, each weighted, as a dict of scalars."""
         active = stage.active_terms()
         motion = self.variables.motion()
         losses: dict[str, torch.Tensor] = {}
@@ -207,6 +208,7 @@ class Objective:
         return out.joints, self.keypoint_map.combine(out.joints, out.vertices)
 
     def inputs(self, joints, keypoints, view: CameraView, contact: torch.Tensor) -> LossInputs:
+        """The ``LossInputs`` of this step: the given estimate, its cameras and the observations."""
         v = self.variables
         return LossInputs(
             joints_world=joints, R_w2c=view.R_w2c, t_w2c=view.t_w2c, K=self.K, keypoints_world=keypoints,

@@ -94,9 +94,11 @@ class LossTerm:
     check_values: bool = False  # observations are validated once when loaded, not every step
 
     def evaluate(self, inputs: LossInputs) -> torch.Tensor:
+        """The unweighted loss () of ``inputs``."""
         raise NotImplementedError
 
     def __call__(self, inputs: LossInputs) -> torch.Tensor:
+        """The weighted loss (): ``weight`` times ``evaluate(inputs)``."""
         return self.weight * self.evaluate(inputs)
 
 
@@ -110,6 +112,7 @@ class ReprojectionTerm(LossTerm):
     near: float = 0.05
 
     def evaluate(self, inputs: LossInputs) -> torch.Tensor:
+        """Unweighted L2D () of the world keypoints (or joints) projected by each camera."""
         R, t, K, kp, conf = _need(inputs, self.name, "R_w2c", "t_w2c", "K", "keypoints2d", "keypoints_conf")
         points = inputs.keypoints_world if inputs.keypoints_world is not None else inputs.joints_world
         return reprojection_loss(
@@ -126,6 +129,7 @@ class Joints3DTerm(LossTerm):
     root: int = 0
 
     def evaluate(self, inputs: LossInputs) -> torch.Tensor:
+        """Unweighted L3D () of the world joints rotated into the camera."""
         R, target, conf = _need(inputs, self.name, "R_w2c", "joints3d", "joints3d_conf")
         return joints3d_loss(
             inputs.joints_world, target, conf, rotation=R, root=self.root, check_values=self.check_values
@@ -139,6 +143,7 @@ class ContactTerm(LossTerm):
     name: str = "contact"
 
     def evaluate(self, inputs: LossInputs) -> torch.Tensor:
+        """Unweighted Lcontact () of the world joints under the contact probabilities."""
         (contact,) = _need(inputs, self.name, "contact")
         return contact_loss(inputs.joints_world, contact, contact_joints=CONTACT_JOINTS, check_values=self.check_values)
 
@@ -150,6 +155,7 @@ class JointSmoothnessTerm(LossTerm):
     name: str = "smooth"
 
     def evaluate(self, inputs: LossInputs) -> torch.Tensor:
+        """Unweighted Lsmooth () of the world joints, (T, J, 3) or (B, T, J, 3) windows."""
         joints = inputs.joints_world
         return smoothness_loss(joints, batched=joints.dim() == 4, check_values=self.check_values)
 
@@ -162,6 +168,7 @@ class CameraSmoothnessTerm(LossTerm):
     rotation_weight: float = 1.0
 
     def evaluate(self, inputs: LossInputs) -> torch.Tensor:
+        """Unweighted camera Lsmooth () of the camera-to-world poses."""
         if inputs.R_c2w is not None and inputs.centre is not None:
             R_c2w, centre = inputs.R_c2w, inputs.centre
         else:
@@ -183,6 +190,7 @@ class CameraAnchorTerm(LossTerm):
     name: str = "camera_anchor"
 
     def evaluate(self, inputs: LossInputs) -> torch.Tensor:
+        """Unweighted anchor (): mean over frames of |rotation|^2 + |s x translation|^2 of the corrections."""
         rotation, translation, scale = _need(inputs, self.name, "cam_rotation", "cam_translation", "scale")
         return (rotation.square().sum(-1) + (scale.detach() * translation).square().sum(-1)).mean()
 
@@ -194,6 +202,7 @@ class BetaTerm(LossTerm):
     name: str = "beta"
 
     def evaluate(self, inputs: LossInputs) -> torch.Tensor:
+        """Unweighted Lbeta ()."""
         (betas,) = _need(inputs, self.name, "betas")
         return (betas**2).sum(-1).mean()
 
@@ -208,6 +217,7 @@ class HSRTerm(LossTerm):
     near: float = 0.05
 
     def evaluate(self, inputs: LossInputs) -> torch.Tensor:
+        """Unweighted L_HSR () of the hidden scene points against the camera-space joints."""
         points, seen, R_slam, t_slam, scale, K = _need(
             inputs, self.name, "points_slam", "seen", "R_c2w_slam", "t_c2w_slam", "scale", "K"
         )
@@ -274,6 +284,7 @@ class BodyTerms(LossTerm):
         )  # fmt: skip
 
     def evaluate(self, inputs: LossInputs) -> torch.Tensor:
+        """The four fused terms, each times its entry in ``weights``, summed ()."""
         values = self.values(inputs)
         key = (values.dtype, values.device)
         if key not in self._weight_vectors:  # built once: no host-to-device copy per step

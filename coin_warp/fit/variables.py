@@ -122,16 +122,20 @@ class FitVariables:
 
     @property
     def num_frames(self) -> int:
+        """T, the number of frames."""
         return int(self.slam.R.shape[0])
 
     def group(self, name: str) -> list[torch.Tensor]:
+        """The parameters of optimiser group ``name`` (``GROUPS``)."""
         return [self.params[n] for n in GROUPS[name]]
 
     # ------------------------------------------------------------------ the gauge
     def scale(self) -> torch.Tensor:
+        """() s, the SLAM-to-world scale."""
         return self.log_scale.exp()
 
     def R0(self) -> torch.Tensor:
+        """(3, 3) R0, the SLAM-to-world rotation."""
         return axis_angle_to_matrix(self.r0)
 
     def t0(self) -> torch.Tensor:
@@ -202,9 +206,11 @@ class FitVariables:
             self.contact_logits.copy_(torch.logit(motion.contacts.clamp(0.02, 0.98)))
 
     def state(self) -> dict[str, torch.Tensor]:
+        """A detached copy of every parameter, by name."""
         return {name: p.detach().clone() for name, p in self.params.items()}
 
     def load_state(self, values: dict[str, torch.Tensor]) -> None:
+        """Set every parameter, in place, to the values ``state`` returned."""
         with torch.no_grad():
             for name, p in self.params.items():
                 p.copy_(values[name])

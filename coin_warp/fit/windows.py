@@ -49,6 +49,7 @@ class WindowPlan:
 
     @property
     def num_windows(self) -> int:
+        """B, the number of windows."""
         return len(self.starts)
 
     def indices(self, device=None) -> torch.Tensor:

@@ -34,6 +34,7 @@ class AugmentationConfig:
     p_mask_each_joint: float = 0.3
 
     def to_dict(self) -> dict:
+        """The settings as a plain dict."""
         return asdict(self)
 
 

@@ -13,6 +13,7 @@ log = logging.getLogger(__name__)
 
 
 def register(sub) -> None:
+    """Add the ``train-prior`` and ``prior`` commands to the CLI's subparsers."""
     train = sub.add_parser("train-prior", help="train the motion diffusion prior and its control branch")
     train.add_argument("--preset", default="gpu", help="tiny (tests), cpu (a few minutes) or gpu (the shipped prior)")
     train.add_argument("--out", required=True, help="folder for the weights, config, log and loss curves")

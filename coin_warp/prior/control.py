@@ -21,6 +21,7 @@ from coin_warp.validate import InputError, check_tensor
 
 
 def zero_linear(width_in: int, width_out: int) -> nn.Linear:
+    """A ``width_in`` -> ``width_out`` linear layer whose weight and bias start at zero."""
     layer = nn.Linear(width_in, width_out)
     nn.init.zeros_(layer.weight)
     nn.init.zeros_(layer.bias)
@@ -89,6 +90,7 @@ class ControlledDenoiser(nn.Module):
 
     @property
     def config(self):
+        """The backbone's ``DenoiserConfig``."""
         return self.backbone.config
 
     def forward(

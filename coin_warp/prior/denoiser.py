@@ -33,6 +33,7 @@ class DenoiserConfig:
     dropout: float = 0.1
 
     def to_dict(self) -> dict:
+        """The settings as a plain dict."""
         return asdict(self)
 
 
@@ -53,6 +54,7 @@ class TimestepEmbedding(nn.Module):
         self.mlp = nn.Sequential(nn.Linear(width, width), nn.SiLU(), nn.Linear(width, width))
 
     def forward(self, n: torch.Tensor) -> torch.Tensor:
+        """(B,) step indices -> (B, width) step embeddings."""
         return self.mlp(sinusoidal_embedding(n, self.width))
 
 
@@ -68,6 +70,7 @@ def step_and_frame_tokens(frame_embedding: torch.Tensor, step_embedding: torch.T
 
 
 def encoder_block(config: DenoiserConfig) -> nn.TransformerEncoderLayer:
+    """One pre-norm GELU transformer encoder layer (batch first) of the config's sizes."""
     return nn.TransformerEncoderLayer(
         config.width, config.heads, config.ff_width, config.dropout,
         activation="gelu", batch_first=True, norm_first=True,

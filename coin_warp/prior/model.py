@@ -58,10 +58,12 @@ class MotionPrior(torch.nn.Module):
 
     @property
     def device(self) -> torch.device:
+        """The device the denoiser's parameters are on."""
         return next(self.denoiser.parameters()).device
 
     @property
     def has_control(self) -> bool:
+        """Whether the denoiser has a control branch."""
         return self.denoiser.control is not None
 
     def encode(self, motion: MotionParams) -> torch.Tensor:

@@ -102,6 +102,7 @@ def motion_statistics(
 
 
 def summarise(stats: dict[str, np.ndarray]) -> dict[str, float]:
+    """Means, 95th percentiles and ratios of ``motion_statistics``'s arrays (NaN where a foot set is empty)."""
     g, c = stats["ground_foot_speed"], stats["contact_foot_speed"]
     return {
         "joint_speed_mean": float(stats["joint_speed"].mean()),

@@ -134,6 +134,7 @@ def split_clips(clips: list, val_fraction: float) -> tuple[list, list]:
 
 
 def fit_normalizer(bank: FrameBank, config: TrainConfig) -> FeatureNormalizer:
+    """The feature normaliser fitted on (at most 20000) strided windows of ``bank``."""
     stride = max(1, bank.length // 4)
     starts = bank.strided_starts(stride)
     if len(starts) > 20000:  # statistics of a subset are as good and much cheaper

@@ -90,10 +90,12 @@ class TrainConfig:
              "'shipped', a trained prior's folder, or None")  # fmt: skip
 
     def to_dict(self) -> dict:
+        """The settings as a plain dict (nested configs as dicts)."""
         return asdict(self)
 
     @classmethod
     def from_dict(cls, values: dict) -> TrainConfig:
+        """The config of ``to_dict``'s dict; InputError on unknown keys."""
         values = dict(values)
         values["denoiser"] = DenoiserConfig(**values.get("denoiser", {}))
         values["augmentation"] = AugmentationConfig(**values.get("augmentation", {}))

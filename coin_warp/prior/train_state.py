@@ -26,10 +26,12 @@ class ExponentialMovingAverage:
 
     @torch.no_grad()
     def update(self) -> None:
+        """One step of the average: theta_ema <- decay theta_ema + (1 - decay) theta."""
         torch._foreach_lerp_(self.shadow, [p.detach() for p in self.params], 1.0 - self.decay)
 
     @torch.no_grad()
     def copy_to_module(self) -> None:
+        """Copy the averaged weights into the module's parameters."""
         for p, s in zip(self.params, self.shadow, strict=False):
             p.copy_(s)
 
@@ -50,9 +52,11 @@ class ExponentialMovingAverage:
         return _Swap()
 
     def tensors(self) -> dict[str, torch.Tensor]:
+        """The averaged weights by parameter name."""
         return {n: s for n, s in zip(self.names, self.shadow, strict=False)}
 
     def load_tensors(self, tensors: dict[str, torch.Tensor]) -> None:
+        """Set the averaged weights from ``tensors`` (by parameter name)."""
         with torch.no_grad():
             for n, s in zip(self.names, self.shadow, strict=False):
                 s.copy_(tensors[n])

@@ -69,6 +69,7 @@ class MotionClip:
 
     @property
     def num_frames(self) -> int:
+        """T, the number of frames."""
         return int(self.global_orient.shape[0])
 
 

@@ -109,10 +109,12 @@ class GroundTruth:
     fps: float
 
     def save(self, path) -> None:
+        """Write every field to the .npz file ``path``."""
         np.savez(path, **{k: np.asarray(v) for k, v in asdict(self).items()})
 
     @classmethod
     def load(cls, path) -> GroundTruth:
+        """The ground truth that ``save`` wrote to ``path``."""
         with np.load(path, allow_pickle=False) as data:
             values = {f.name: data[f.name] for f in fields(cls)}
         for name in ("slam_scale", "slam_height", "fps"):

@@ -35,6 +35,7 @@ class SequenceSpec:
     fps: float = 30.0
 
     def check(self, *, motion_given: bool = False) -> None:
+        """Raise InputError for an unknown motion (unless ``motion_given``) or camera kind, or impossible counts."""
         if not motion_given and self.motion not in MOTION_KINDS:
             raise InputError(f"motion: expected one of {MOTION_KINDS}, got {self.motion!r}")
         if self.camera not in CAMERA_KINDS:
