@@ -65,8 +65,9 @@ def run_job(job: dict) -> dict:
     device = job["device"]
     body = load_body_model(device=device)
     prior = load_default_prior(device=device)
-    spec = SequenceSpec(seed=job["seed"], motion=job["motion"], camera=job["camera"], num_frames=job["frames"],
-                        num_points=job["points"])  # fmt: skip
+    spec = SequenceSpec(
+        seed=job["seed"], motion=job["motion"], camera=job["camera"], num_frames=job["frames"], num_points=job["points"]
+    )
     obs, truth = synthesize(spec, body=load_body_model())
     overrides, method = _overrides(job["variant"])
     config = FitConfig.paper(steps=(job["steps"],) * 3, device=device, seed=0, checkpoint_every=0)
@@ -85,8 +86,7 @@ def run_job(job: dict) -> dict:
         fit_variables.FitVariables.__init__ = biased
     scales = []
     start = time.time()
-    result = F.fit(obs, config, prior=prior, body=body, progress=False,
-                   callback=lambda p: scales.append(None))  # fmt: skip
+    result = F.fit(obs, config, prior=prior, body=body, progress=False, callback=lambda p: scales.append(None))
     seconds = time.time() - start
     row = {k: job[k] for k in ("seed", "motion", "camera", "variant", "scale_bias", "steps")}
     init = dict(joints=result.init["joints"], cam_to_world=result.init["cam_to_world"], scale=result.init["scale"])
@@ -117,13 +117,25 @@ def main(argv=None) -> int:
     parser.add_argument("--jobs", type=int, default=1, help="fits run at once (processes)")
     args = parser.parse_args(argv)
     jobs = [
-        dict(seed=int(seed), motion=motion, camera=camera, variant=variant, scale_bias=float(bias), steps=args.steps,
-             frames=args.frames, points=args.points, device=args.device)
+        dict(
+            seed=int(seed),
+            motion=motion,
+            camera=camera,
+            variant=variant,
+            scale_bias=float(bias),
+            steps=args.steps,
+            frames=args.frames,
+            points=args.points,
+            device=args.device,
+        )
         for seed, motion, camera, bias, variant in itertools.product(
-            args.seeds.split(","), args.motions.split(","), args.cameras.split(","), args.scale_bias.split(","),
+            args.seeds.split(","),
+            args.motions.split(","),
+            args.cameras.split(","),
+            args.scale_bias.split(","),
             args.variants.split(","),
         )
-    ]  # fmt: skip
+    ]
     os.makedirs(args.out, exist_ok=True)
     rows = []
     with mp.get_context("spawn").Pool(max(1, args.jobs)) as pool:

@@ -112,9 +112,16 @@ def load_amass_motion(
     contacts = contact_labels(joints[:, list(skeleton.CONTACT_JOINTS)], soles)
     f32 = lambda a: np.ascontiguousarray(a, dtype=np.float32)  # noqa: E731
     return MotionClip(
-        global_orient=f32(go), body_pose=f32(bp), transl=f32(transl), betas=f32(shape), contacts=contacts,
-        fps=float(fps), kind="amass", joints=f32(joints), sole_heights=f32(soles),
-    )  # fmt: skip
+        global_orient=f32(go),
+        body_pose=f32(bp),
+        transl=f32(transl),
+        betas=f32(shape),
+        contacts=contacts,
+        fps=float(fps),
+        kind="amass",
+        joints=f32(joints),
+        sole_heights=f32(soles),
+    )
 
 
 def _resample(rot: np.ndarray, trans: np.ndarray, source_fps: float, fps: float):

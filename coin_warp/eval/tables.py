@@ -130,8 +130,12 @@ def _markdown(rows: list[dict], summary: dict) -> str:
     )
     lines = [f"# Evaluation: {len(methods)} methods on {len(sequences)} sequences", "", legend, ""]
     for title, keys in TABLES.values():
-        lines += [f"## {title}", "", "| method | " + " | ".join(METRIC_LABELS[k] for k in keys) + " |",
-                  "|---|" + "---:|" * len(keys)]  # fmt: skip
+        lines += [
+            f"## {title}",
+            "",
+            "| method | " + " | ".join(METRIC_LABELS[k] for k in keys) + " |",
+            "|---|" + "---:|" * len(keys),
+        ]
         best = {
             k: min((s[k]["mean"] for s in summary.values() if s[k]["mean"] is not None), default=None) for k in keys
         }

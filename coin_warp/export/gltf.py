@@ -169,9 +169,14 @@ class _Binary:
         flat = array.reshape(count, -1)
         extra = {"min": flat.min(0).tolist(), "max": flat.max(0).tolist()} if bounds else {}
         self.gltf.accessors.append(
-            g.Accessor(bufferView=len(self.gltf.bufferViews) - 1, componentType=component[array.dtype],
-                       count=count, type=kind, **extra)
-        )  # fmt: skip
+            g.Accessor(
+                bufferView=len(self.gltf.bufferViews) - 1,
+                componentType=component[array.dtype],
+                count=count,
+                type=kind,
+                **extra,
+            )
+        )
         return len(self.gltf.accessors) - 1
 
 
@@ -210,8 +215,14 @@ def build_gltf(inputs):
     gltf.skins.append(g.Skin(name="smpl_skeleton", joints=list(range(J)), skeleton=0, inverseBindMatrices=ibm))
 
     # ---- the body mesh
-    gltf.materials.append(g.Material(name="body", pbrMetallicRoughness=g.PbrMetallicRoughness(
-        baseColorFactor=[0.75, 0.62, 0.52, 1.0], metallicFactor=0.0, roughnessFactor=0.8)))  # fmt: skip
+    gltf.materials.append(
+        g.Material(
+            name="body",
+            pbrMetallicRoughness=g.PbrMetallicRoughness(
+                baseColorFactor=[0.75, 0.62, 0.52, 1.0], metallicFactor=0.0, roughnessFactor=0.8
+            ),
+        )
+    )
     attributes = g.Attributes(
         POSITION=binary.accessor(rest_vertices.astype(np.float32), "VEC3", target=ARRAY_BUFFER, bounds=True),
         NORMAL=binary.accessor(normals, "VEC3", target=ARRAY_BUFFER),
@@ -231,8 +242,15 @@ def build_gltf(inputs):
     corners = np.array(
         [[low[0], 0, low[1]], [high[0], 0, low[1]], [high[0], 0, high[1]], [low[0], 0, high[1]]], np.float32
     )
-    gltf.materials.append(g.Material(name="ground", doubleSided=True, pbrMetallicRoughness=g.PbrMetallicRoughness(
-        baseColorFactor=[0.55, 0.55, 0.55, 1.0], metallicFactor=0.0, roughnessFactor=1.0)))  # fmt: skip
+    gltf.materials.append(
+        g.Material(
+            name="ground",
+            doubleSided=True,
+            pbrMetallicRoughness=g.PbrMetallicRoughness(
+                baseColorFactor=[0.55, 0.55, 0.55, 1.0], metallicFactor=0.0, roughnessFactor=1.0
+            ),
+        )
+    )
     ground_attributes = g.Attributes(
         POSITION=binary.accessor(corners, "VEC3", target=ARRAY_BUFFER, bounds=True),
         NORMAL=binary.accessor(np.tile(np.float32([0, 1, 0]), (4, 1)), "VEC3", target=ARRAY_BUFFER),
@@ -248,12 +266,23 @@ def build_gltf(inputs):
 
     # ---- the camera
     yfov, aspect, source = camera_intrinsics(inputs)
-    gltf.cameras.append(g.Camera(name="camera", type="perspective", perspective=g.Perspective(
-        yfov=float(yfov), aspectRatio=float(aspect), znear=Z_NEAR, zfar=Z_FAR)))  # fmt: skip
+    gltf.cameras.append(
+        g.Camera(
+            name="camera",
+            type="perspective",
+            perspective=g.Perspective(yfov=float(yfov), aspectRatio=float(aspect), znear=Z_NEAR, zfar=Z_FAR),
+        )
+    )
     camera_rotation = _continuous(_quaternions(opencv_to_gltf_camera(result.cam_to_world)))
     camera_node = len(gltf.nodes)
-    gltf.nodes.append(g.Node(name="camera", camera=0, translation=result.cam_to_world[0, :3, 3].astype(float).tolist(),
-                             rotation=camera_rotation[0].tolist()))  # fmt: skip
+    gltf.nodes.append(
+        g.Node(
+            name="camera",
+            camera=0,
+            translation=result.cam_to_world[0, :3, 3].astype(float).tolist(),
+            rotation=camera_rotation[0].tolist(),
+        )
+    )
 
     # ---- one animation: every joint's rotation, the pelvis's and the camera's motion
     times = binary.accessor((np.arange(T) / inputs.fps).astype(np.float32), "SCALAR", bounds=True)

@@ -66,8 +66,11 @@ class ExportInputs:
         with torch.no_grad():
             return self.body_model(
                 torch.as_tensor(np.asarray(r.betas, dtype=np.float32))[None, : self.body_model.num_betas],
-                as_t(r.global_orient), as_t(r.body_pose), as_t(r.transl), vertices=vertices,
-            )  # fmt: skip
+                as_t(r.global_orient),
+                as_t(r.body_pose),
+                as_t(r.transl),
+                vertices=vertices,
+            )
 
 
 def prepare_inputs(
@@ -109,10 +112,14 @@ def prepare_inputs(
     body = _load_body(body_path)
     check_out_dir(out_dir)
     return ExportInputs(
-        result=result, result_path=Path(result_path), fps=rate,
-        body_path=None if body_path is None else os.fspath(body_path), observations=observations, body_model=body,
+        result=result,
+        result_path=Path(result_path),
+        fps=rate,
+        body_path=None if body_path is None else os.fspath(body_path),
+        observations=observations,
+        body_model=body,
         observations_path=None if observations_path is None else Path(observations_path),
-    )  # fmt: skip
+    )
 
 
 # (field, shape with "T" for the frame count) of a complete fit result

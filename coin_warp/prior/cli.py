@@ -106,8 +106,15 @@ def _sample(args) -> int:
     args.device = resolve_device(args.device)
     prior = load_prior(args.weights, device=args.device) if args.weights else load_default_prior(device=args.device)
     write_prior_samples(
-        prior, args.out, num=args.num, frames=args.frames, steps=args.steps, method=args.method, seed=args.seed,
-        device=args.device, with_video=not args.no_video,
-    )  # fmt: skip
+        prior,
+        args.out,
+        num=args.num,
+        frames=args.frames,
+        steps=args.steps,
+        method=args.method,
+        seed=args.seed,
+        device=args.device,
+        with_video=not args.no_video,
+    )
     print(f"wrote {args.num} motions of {args.frames or prior.window} frames to {args.out}")
     return 0

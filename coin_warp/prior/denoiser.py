@@ -72,9 +72,14 @@ def step_and_frame_tokens(frame_embedding: torch.Tensor, step_embedding: torch.T
 def encoder_block(config: DenoiserConfig) -> nn.TransformerEncoderLayer:
     """One pre-norm GELU transformer encoder layer (batch first) of the config's sizes."""
     return nn.TransformerEncoderLayer(
-        config.width, config.heads, config.ff_width, config.dropout,
-        activation="gelu", batch_first=True, norm_first=True,
-    )  # fmt: skip
+        config.width,
+        config.heads,
+        config.ff_width,
+        config.dropout,
+        activation="gelu",
+        batch_first=True,
+        norm_first=True,
+    )
 
 
 class MotionDenoiser(nn.Module):

@@ -185,8 +185,10 @@ def _errors(prior: MotionPrior, out: torch.Tensor, x0: torch.Tensor, mask: torch
             float((((out - x0) * mt) ** 2).sum() / count) ** 0.5 if count else float("nan")
         )
     a, b = prior.decode(out), prior.decode(x0)
-    angles = _rotation_angle_deg(torch.cat([a.global_orient[..., None, :], a.body_pose], -2),
-                                 torch.cat([b.global_orient[..., None, :], b.body_pose], -2))  # fmt: skip
+    angles = _rotation_angle_deg(
+        torch.cat([a.global_orient[..., None, :], a.body_pose], -2),
+        torch.cat([b.global_orient[..., None, :], b.body_pose], -2),
+    )
     joint_visible = torch.stack([mask[..., layout.joint_slice(j).start] for j in range(skeleton.NUM_JOINTS)], -1)
     traj_visible = mask[..., layout.TRANSL.start]
     root_err = (a.transl - b.transl).norm(dim=-1)
@@ -209,8 +211,16 @@ def _denoising_from_control_t(prior: MotionPrior, x0: torch.Tensor, config: Qual
     x_t = prior.schedule.q_sample(x0, n, noise)
 
     def run(**control):
-        return sample(prior.denoiser, prior.schedule, tuple(x0.shape), steps=config.control_steps, start=n, x_start=x_t,
-                      device=device, **control)  # fmt: skip
+        return sample(
+            prior.denoiser,
+            prior.schedule,
+            tuple(x0.shape),
+            steps=config.control_steps,
+            start=n,
+            x_start=x_t,
+            device=device,
+            **control,
+        )
 
     return x0, run
 
@@ -281,8 +291,16 @@ def evaluate_prior(
     floor = foot_floor(data_joints)
     data_stats = motion_statistics(data_joints, data_motion.contacts, floor)
     F = layout.FEATURE_DIM
-    samples = sample(prior.denoiser, prior.schedule, (config.num_samples, prior.window, F), method=config.sample_method,
-                     steps=config.sample_steps, generator=g, device=prior.device, progress=True)  # fmt: skip
+    samples = sample(
+        prior.denoiser,
+        prior.schedule,
+        (config.num_samples, prior.window, F),
+        method=config.sample_method,
+        steps=config.sample_steps,
+        generator=g,
+        device=prior.device,
+        progress=True,
+    )
     sample_motion = prior.decode(samples)
     sample_joints = joint_positions(sample_motion)
     sample_stats = motion_statistics(sample_joints, sample_motion.contacts, floor)

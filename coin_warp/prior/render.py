@@ -83,8 +83,11 @@ def video(joints: np.ndarray, contacts: np.ndarray | None, path: Path, *, fps: f
         for i in range(N):
             side = np.full((size, size, 3), 255, np.uint8)
             cv2.line(side, (0, int(size * 0.9)), (size, int(size * 0.9)), (190, 190, 190), 1)
-            draw_skeleton(side, side_view(joints[i, t], size, float(joints[i, t, 0, 2]), size / 2.4),
-                          None if contacts is None else contacts[i, t])  # fmt: skip
+            draw_skeleton(
+                side,
+                side_view(joints[i, t], size, float(joints[i, t, 0, 2]), size / 2.4),
+                None if contacts is None else contacts[i, t],
+            )
             top = np.full((size, size, 3), 245, np.uint8)
             trail = np.stack([joints[i, : t + 1, 0, 0], joints[i, : t + 1, 0, 2]], -1) * top_scale + size / 2
             cv2.polylines(top, [trail.astype(np.int32)], False, (150, 150, 150), 1, cv2.LINE_AA)

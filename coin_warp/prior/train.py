@@ -298,9 +298,15 @@ def _run_phase(
         with averaged():
             save_prior(prior, out)
         save_train_state(
-            out, phase=phase, step=step, module=module, optimizer=optimizer, ema=ema,
-            extra={"log": history, "phase_done": phase_done}, rng=batches.generator.get_state(),
-        )  # fmt: skip
+            out,
+            phase=phase,
+            step=step,
+            module=module,
+            optimizer=optimizer,
+            ema=ema,
+            extra={"log": history, "phase_done": phase_done},
+            rng=batches.generator.get_state(),
+        )
 
     def validate() -> float:
         module.eval()

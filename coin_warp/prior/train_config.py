@@ -86,8 +86,11 @@ class TrainConfig:
         for name in ("ema_decay", "control_ema_decay"):
             need(number(getattr(self, name)) and 0 <= getattr(self, name) < 1, name, "a number in [0, 1)")
         need(number(self.val_fraction) and 0 <= self.val_fraction < 1, "val_fraction", "a number in [0, 1)")
-        need(self.init_from is None or (isinstance(self.init_from, str) and self.init_from != ""), "init_from",
-             "'shipped', a trained prior's folder, or None")  # fmt: skip
+        need(
+            self.init_from is None or (isinstance(self.init_from, str) and self.init_from != ""),
+            "init_from",
+            "'shipped', a trained prior's folder, or None",
+        )
 
     def to_dict(self) -> dict:
         """The settings as a plain dict (nested configs as dicts)."""

@@ -50,8 +50,10 @@ def _check(read, *, names=()):
 
 # ---------------------------------------------------------------- bundles
 numbers = st.one_of(
-    st.floats(allow_nan=True, allow_infinity=True, width=32), st.integers(-(2**40), 2**40), st.booleans(),
-)  # fmt: skip
+    st.floats(allow_nan=True, allow_infinity=True, width=32),
+    st.integers(-(2**40), 2**40),
+    st.booleans(),
+)
 arrays = hnp.arrays(
     dtype=st.sampled_from([np.float32, np.float64, np.int64, np.int32, np.bool_, np.uint8]),
     shape=hnp.array_shapes(min_dims=0, max_dims=4, min_side=0, max_side=7),
@@ -145,11 +147,33 @@ def test_tum_files(lines, tail):
 
 json_values = st.recursive(
     st.one_of(st.none(), st.booleans(), st.integers(-3, 3 * 10**6), st.floats(allow_nan=True), st.text(max_size=4)),
-    lambda inner: st.one_of(st.lists(inner, max_size=4), st.dictionaries(st.sampled_from(
-        ["image_id", "keypoints", "score", "bbox", "track_id", "category_id", "annotations", "images", "id", "frame_id",
-         "instance_info", "instances", "keypoint_scores", "bbox_score"]), inner, max_size=5)),
+    lambda inner: st.one_of(
+        st.lists(inner, max_size=4),
+        st.dictionaries(
+            st.sampled_from(
+                [
+                    "image_id",
+                    "keypoints",
+                    "score",
+                    "bbox",
+                    "track_id",
+                    "category_id",
+                    "annotations",
+                    "images",
+                    "id",
+                    "frame_id",
+                    "instance_info",
+                    "instances",
+                    "keypoint_scores",
+                    "bbox_score",
+                ]
+            ),
+            inner,
+            max_size=5,
+        ),
+    ),
     max_leaves=20,
-)  # fmt: skip
+)
 detection = st.fixed_dictionaries(
     {"image_id": st.integers(0, 40), "keypoints": st.lists(st.floats(0, 500), min_size=51, max_size=51)},
     optional={

@@ -124,14 +124,28 @@ def _geometric_sequence(body, seed=3):
     obs, gt = synthesize(spec, body=body, noise=NoiseConfig(point_dropout=0.0, max_points_per_frame=10**9))
     T = obs.num_frames
     t32 = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32)  # noqa: E731
-    joints_true = body.joints(
-        t32(np.tile(gt.betas, (T, 1))), t32(gt.cam_global_orient), t32(gt.body_pose.reshape(T, -1)), t32(gt.cam_transl),
-        backend="torch",
-    ).detach().numpy()  # fmt: skip
-    joints_est = body.joints(
-        t32(obs.smpl_betas), t32(obs.smpl_global_orient), t32(obs.smpl_body_pose.reshape(T, -1)), t32(obs.smpl_transl),
-        backend="torch",
-    ).detach().numpy()  # fmt: skip
+    joints_true = (
+        body.joints(
+            t32(np.tile(gt.betas, (T, 1))),
+            t32(gt.cam_global_orient),
+            t32(gt.body_pose.reshape(T, -1)),
+            t32(gt.cam_transl),
+            backend="torch",
+        )
+        .detach()
+        .numpy()
+    )
+    joints_est = (
+        body.joints(
+            t32(obs.smpl_betas),
+            t32(obs.smpl_global_orient),
+            t32(obs.smpl_body_pose.reshape(T, -1)),
+            t32(obs.smpl_transl),
+            backend="torch",
+        )
+        .detach()
+        .numpy()
+    )
     return obs, gt, joints_true, joints_est
 
 
@@ -139,9 +153,15 @@ def _violations(obs, gt, joints_true, seen, factor=1.0):
     t32 = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32)  # noqa: E731
     c2w = obs.slam_cam_to_world
     return hsr_violations(
-        t32(obs.scene_points), t32(c2w[:, :3, :3]), t32(c2w[:, :3, 3]), factor * gt.slam_scale, t32(joints_true),
-        t32(obs.intrinsics), torch.as_tensor(seen), image_size=tuple(float(v) for v in obs.image_size),
-    )  # fmt: skip
+        t32(obs.scene_points),
+        t32(c2w[:, :3, :3]),
+        t32(c2w[:, :3, 3]),
+        factor * gt.slam_scale,
+        t32(joints_true),
+        t32(obs.intrinsics),
+        torch.as_tensor(seen),
+        image_size=tuple(float(v) for v in obs.image_size),
+    )
 
 
 def test_occlusion_aware_estimate_agrees_with_the_simulator(joint_body):

@@ -49,8 +49,13 @@ def read_accessor(gltf, index: int) -> np.ndarray:
 
 def node_trs_at(gltf, frame: int) -> list[np.ndarray]:
     """Every node's local 4x4 matrix at ``frame``: its TRS, overridden by the animation's keys."""
-    trs = [{"translation": np.array(n.translation or [0.0, 0, 0], np.float64),
-            "rotation": np.array(n.rotation or [0.0, 0, 0, 1], np.float64)} for n in gltf.nodes]  # fmt: skip
+    trs = [
+        {
+            "translation": np.array(n.translation or [0.0, 0, 0], np.float64),
+            "rotation": np.array(n.rotation or [0.0, 0, 0, 1], np.float64),
+        }
+        for n in gltf.nodes
+    ]
     animation = gltf.animations[0]
     for channel in animation.channels:
         values = read_accessor(gltf, animation.samplers[channel.sampler].output)
@@ -81,8 +86,12 @@ def world_matrices(gltf, frame: int) -> np.ndarray:
 
 def our_pose(body, result, frames):
     with torch.no_grad():
-        return body(torch.as_tensor(result.betas)[None], torch.as_tensor(result.global_orient[frames]),
-                    torch.as_tensor(result.body_pose[frames]), torch.as_tensor(result.transl[frames]))  # fmt: skip
+        return body(
+            torch.as_tensor(result.betas)[None],
+            torch.as_tensor(result.global_orient[frames]),
+            torch.as_tensor(result.body_pose[frames]),
+            torch.as_tensor(result.transl[frames]),
+        )
 
 
 def test_gltf_structure_and_joints_match_our_kinematics(glb, result_path, body):
@@ -209,10 +218,22 @@ def test_blender_imports_the_gltf(result_path, body, tmp_path):
     script = tmp_path / "check.py"
     script.write_text(BLENDER_SCRIPT)
     run = subprocess.run(
-        ["blender", "-b", "--factory-startup", "--python", str(script), "--",
-         str(tmp_path / "motion.glb"), str(int(FPS)), json.dumps(list(CHECK_FRAMES))],
-        capture_output=True, text=True, timeout=300, check=False,
-    )  # fmt: skip
+        [
+            "blender",
+            "-b",
+            "--factory-startup",
+            "--python",
+            str(script),
+            "--",
+            str(tmp_path / "motion.glb"),
+            str(int(FPS)),
+            json.dumps(list(CHECK_FRAMES)),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
     lines = [line for line in run.stdout.splitlines() if line.startswith("RESULT")]
     assert lines, f"Blender failed (exit {run.returncode}):\n{run.stdout[-3000:]}\n{run.stderr[-3000:]}"
     seen = json.loads(lines[-1][len("RESULT") :])

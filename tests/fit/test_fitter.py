@@ -32,10 +32,12 @@ def prior(tiny_prior_dir):
     return load_prior(tiny_prior_dir, device="cpu")  # 32-frame windows: a 48-frame video has 2
 
 
-def small_config(*, steps=(4, 4, 4), lrs=(0.01, 0.01, 0.001), weights=None, init_denoise=False, cuda_graphs=True,
-                 **kw):  # fmt: skip
-    values = dict(checkpoint_every=3, sds=SDSConfig(ddim_steps=2, cuda_graphs=cuda_graphs),
-                  init=InitConfig(denoise=init_denoise, steps=4))  # fmt: skip
+def small_config(*, steps=(4, 4, 4), lrs=(0.01, 0.01, 0.001), weights=None, init_denoise=False, cuda_graphs=True, **kw):
+    values = dict(
+        checkpoint_every=3,
+        sds=SDSConfig(ddim_steps=2, cuda_graphs=cuda_graphs),
+        init=InitConfig(denoise=init_denoise, steps=4),
+    )
     values.update(kw)
     return FitConfig.paper(steps=steps, lrs=lrs, weights=weights, **values)
 
@@ -119,8 +121,11 @@ def test_scene_scale_is_none_without_a_scene_that_hides_anything(sequence, body)
     assert scene_scale(joints, slam, valid, bare) is None
     # every point seen in every frame: nothing is hidden behind the person
     P = len(obs.scene_points)
-    all_seen = replace(obs, scene_visibility_indptr=np.arange(T + 1, dtype=np.int64) * P,
-                       scene_visibility_indices=np.tile(np.arange(P, dtype=np.int32), T))  # fmt: skip
+    all_seen = replace(
+        obs,
+        scene_visibility_indptr=np.arange(T + 1, dtype=np.int64) * P,
+        scene_visibility_indices=np.tile(np.arange(P, dtype=np.int32), T),
+    )
     assert scene_scale(joints, slam, valid, all_seen) is None
 
 
@@ -261,8 +266,13 @@ def test_short_fit_on_cuda(sequence, tiny_prior_dir):
     from coin_warp.prior import load_prior
 
     obs, _ = sequence
-    result = fit(obs, small_config(device="cuda", steps=(8, 8, 4)), prior=load_prior(tiny_prior_dir, device="cuda"),
-                 body=load_body_model(device="cuda"), progress=False)  # fmt: skip
+    result = fit(
+        obs,
+        small_config(device="cuda", steps=(8, 8, 4)),
+        prior=load_prior(tiny_prior_dir, device="cuda"),
+        body=load_body_model(device="cuda"),
+        progress=False,
+    )
     for stage in result.history.values():
         assert all(np.isfinite(r["total"]) for r in stage)
     assert np.isfinite(result.joints).all() and result.scale > 0
@@ -307,8 +317,15 @@ def test_resume_refuses_another_run_s_checkpoint_naming_what_differs(sequence, b
     with pytest.raises(InputError, match="other observations"):
         fit(other, config, out_dir=tmp_path, resume=True, prior=prior, body=body, progress=False)
     with pytest.raises(InputError, match=r"another config \(seed: 0 -> 5"):
-        fit(obs, small_config(steps=(2, 0, 0), checkpoint_every=1, seed=5), out_dir=tmp_path, resume=True, prior=prior,
-            body=body, progress=False)  # fmt: skip
+        fit(
+            obs,
+            small_config(steps=(2, 0, 0), checkpoint_every=1, seed=5),
+            out_dir=tmp_path,
+            resume=True,
+            prior=prior,
+            body=body,
+            progress=False,
+        )
     # the same run resumes (here: nothing left to do), and its config.json reproduces it
     again = fit(obs, config, out_dir=tmp_path, resume=True, prior=prior, body=body, progress=False)
     from coin_warp.config import load_config

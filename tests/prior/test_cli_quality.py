@@ -106,10 +106,14 @@ def test_amass_folder_becomes_clips(tmp_path, monkeypatch):
 
     rest = skeleton.REST_JOINTS.copy()
     joints_only = BodyModelData(
-        v_template=rest, faces=np.array([[0, 1, 2]]), shapedirs=np.zeros((24, 3, 10)),
-        posedirs=np.zeros((24, 3, skeleton.NUM_POSE_FEATURES)), J_regressor=np.eye(24), weights=np.eye(24),
+        v_template=rest,
+        faces=np.array([[0, 1, 2]]),
+        shapedirs=np.zeros((24, 3, 10)),
+        posedirs=np.zeros((24, 3, skeleton.NUM_POSE_FEATURES)),
+        J_regressor=np.eye(24),
+        weights=np.eye(24),
         parents=skeleton.PARENTS.copy(),
-    )  # fmt: skip
+    )
     monkeypatch.setattr(body_package, "load_body_model", lambda: BodyModel(joints_only))
     rng = np.random.default_rng(0)
     (tmp_path / "subject").mkdir()

@@ -216,8 +216,12 @@ def test_foot_contact_loss_is_zero_for_planted_feet_and_grows_with_sliding(clips
     motion = MotionParams(
         *(torch.as_tensor(getattr(clip, k))[None] for k in ("global_orient", "body_pose", "transl", "contacts"))
     )
-    still = MotionParams(motion.global_orient[:, :1].expand(1, 16, 3), motion.body_pose[:, :1].expand(1, 16, 23, 3),
-                         motion.transl[:, :1].expand(1, 16, 3), torch.ones(1, 16, 4))  # fmt: skip
+    still = MotionParams(
+        motion.global_orient[:, :1].expand(1, 16, 3),
+        motion.body_pose[:, :1].expand(1, 16, 23, 3),
+        motion.transl[:, :1].expand(1, 16, 3),
+        torch.ones(1, 16, 4),
+    )
     normalizer = FeatureNormalizer(torch.zeros(layout.FEATURE_DIM), torch.ones(layout.FEATURE_DIM))
     x = pack_motion(still)
     assert train_module.foot_contact_loss(x, x, normalizer).item() == pytest.approx(0.0, abs=1e-8)
@@ -239,8 +243,13 @@ def test_foot_contact_loss_is_zero_for_planted_feet_and_grows_with_sliding(clips
 
 def test_init_from_continues_a_trained_prior(trained, clips, tmp_path):
     out, prior = trained
-    same = train_prior(preset("tiny", init_from=str(out), backbone_steps=0, control_steps=0), tmp_path / "a",
-                       clips=clips, device="cpu", progress=False)  # fmt: skip
+    same = train_prior(
+        preset("tiny", init_from=str(out), backbone_steps=0, control_steps=0),
+        tmp_path / "a",
+        clips=clips,
+        device="cpu",
+        progress=False,
+    )
     for k, v in prior.denoiser.state_dict().items():
         assert torch.equal(same.denoiser.state_dict()[k], v), k
     assert torch.equal(same.normalizer.std, prior.normalizer.std)
@@ -273,8 +282,13 @@ def test_init_from_continues_a_trained_prior(trained, clips, tmp_path):
 
 def test_control_only_continuation_keeps_the_backbone_and_trains_the_branch(trained, clips, tmp_path):
     out, prior = trained  # what the gpu-control preset does: backbone_steps=0 from a trained prior
-    cont = train_prior(preset("tiny", init_from=str(out), backbone_steps=0, control_steps=5), tmp_path / "a",
-                       clips=clips, device="cpu", progress=False)  # fmt: skip
+    cont = train_prior(
+        preset("tiny", init_from=str(out), backbone_steps=0, control_steps=5),
+        tmp_path / "a",
+        clips=clips,
+        device="cpu",
+        progress=False,
+    )
     for k, v in prior.denoiser.backbone.state_dict().items():
         assert torch.equal(cont.denoiser.backbone.state_dict()[k], v), k
     changed = [

@@ -161,12 +161,24 @@ def assemble_observations(
         indptr, indices = visibility_to_csr(visibility)
         fields = dict(scene_points=points_first, scene_visibility_indptr=indptr, scene_visibility_indices=indices)
     return Observations(
-        fps=fps, image_size=np.asarray(image_size), intrinsics=intrinsics, valid=valid,
-        smpl_global_orient=go, smpl_body_pose=bp, smpl_betas=betas, smpl_transl=transl,
-        keypoints_2d=kp, keypoints_2d_conf=kp_conf, keypoints_2d_format="coco17",
-        joints_3d=joints_3d, joints_3d_conf=joints_conf, slam_cam_to_world=slam, boxes=_ordered(boxes),
-        video_path=video_path, **fields,
-    )  # fmt: skip
+        fps=fps,
+        image_size=np.asarray(image_size),
+        intrinsics=intrinsics,
+        valid=valid,
+        smpl_global_orient=go,
+        smpl_body_pose=bp,
+        smpl_betas=betas,
+        smpl_transl=transl,
+        keypoints_2d=kp,
+        keypoints_2d_conf=kp_conf,
+        keypoints_2d_format="coco17",
+        joints_3d=joints_3d,
+        joints_3d_conf=joints_conf,
+        slam_cam_to_world=slam,
+        boxes=_ordered(boxes),
+        video_path=video_path,
+        **fields,
+    )
 
 
 def _ordered(boxes: np.ndarray) -> np.ndarray:

@@ -49,9 +49,14 @@ class KeypointTrack:
 
 
 def read_coco_keypoints(
-    path, *, num_frames: int | None = None, track_id=None, first_frame: int | None = None, max_frames: int = MAX_FRAMES,
+    path,
+    *,
+    num_frames: int | None = None,
+    track_id=None,
+    first_frame: int | None = None,
+    max_frames: int = MAX_FRAMES,
     max_gap: int = MAX_GAP,
-) -> KeypointTrack:  # fmt: skip
+) -> KeypointTrack:
     """Read one person's COCO-17 keypoints per frame from a JSON file (see the module docstring).
 
     Args:

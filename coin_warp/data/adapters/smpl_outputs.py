@@ -119,9 +119,12 @@ def read_wham(path, *, subject=None) -> SmplTrack:
             raise InputError(f"{path}: betas: expected 10 shape coefficients, got {one.shape[1]}")
         betas = np.tile(one, (N, 1))
     return SmplTrack(
-        frames=frames, global_orient=pose[:, :3], body_pose=pose[:, 3:].reshape(N, 23, 3), betas=betas,
+        frames=frames,
+        global_orient=pose[:, :3],
+        body_pose=pose[:, 3:].reshape(N, 23, 3),
+        betas=betas,
         transl=_array(d, "trans", path, (3,)),
-    )  # fmt: skip
+    )
 
 
 def read_hybrik(
@@ -184,9 +187,14 @@ def read_hybrik(
         frames = _frame_numbers(names[order], N)
     take = lambda a: None if a is None else a[order]  # noqa: E731
     return SmplTrack(
-        frames=frames, global_orient=aa[order, 0], body_pose=aa[order, 1:], betas=betas[order], pelvis=pelvis[order],
-        joint_conf=take(conf), boxes=take(boxes),
-    )  # fmt: skip
+        frames=frames,
+        global_orient=aa[order, 0],
+        body_pose=aa[order, 1:],
+        betas=betas[order],
+        pelvis=pelvis[order],
+        joint_conf=take(conf),
+        boxes=take(boxes),
+    )
 
 
 def _frame_numbers(names: np.ndarray, N: int) -> np.ndarray:

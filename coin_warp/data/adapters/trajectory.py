@@ -176,9 +176,11 @@ def read_slahmr_cameras(path) -> CameraPoses:
         fx, fy, cx, cy = first[0]
     K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
     return CameraPoses(
-        timestamps=np.arange(len(w2c), dtype=np.float64), cam_to_world=invert_rigid(w2c), intrinsics=K,
+        timestamps=np.arange(len(w2c), dtype=np.float64),
+        cam_to_world=invert_rigid(w2c),
+        intrinsics=K,
         image_size=np.array([width, height]),
-    )  # fmt: skip
+    )
 
 
 def rebase_to_first_camera(cam_to_world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

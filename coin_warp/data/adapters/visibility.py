@@ -210,9 +210,14 @@ def on_silhouette(
 
 
 def person_regions(
-    num_frames: int, intrinsics: np.ndarray, *, person_boxes: np.ndarray | None, joints_cam: np.ndarray | None,
-    box_margin: float = DEFAULT_BOX_MARGIN, near: float = 0.05,
-) -> np.ndarray | None:  # fmt: skip
+    num_frames: int,
+    intrinsics: np.ndarray,
+    *,
+    person_boxes: np.ndarray | None,
+    joints_cam: np.ndarray | None,
+    box_margin: float = DEFAULT_BOX_MARGIN,
+    near: float = 0.05,
+) -> np.ndarray | None:
     """(T, 4) person regions x0, y0, x1, y1 [px]; None when neither boxes nor joints are given.
 
     The detector box where non-empty, else the projected joints' box grown as L_HSR grows it;

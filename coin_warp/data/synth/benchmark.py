@@ -40,10 +40,14 @@ def benchmark_specs(which: str = "full") -> list[tuple[str, SequenceSpec]]:
         return specs
     if which == "tiny":
         return [
-            (f"tiny{i}_{m}_{CAMERA_KINDS[i % len(CAMERA_KINDS)]}",
-             SequenceSpec(seed=i, motion=m, camera=CAMERA_KINDS[i % len(CAMERA_KINDS)], num_frames=60, num_points=2000))
+            (
+                f"tiny{i}_{m}_{CAMERA_KINDS[i % len(CAMERA_KINDS)]}",
+                SequenceSpec(
+                    seed=i, motion=m, camera=CAMERA_KINDS[i % len(CAMERA_KINDS)], num_frames=60, num_points=2000
+                ),
+            )
             for i, m in enumerate(MOTION_KINDS)
-        ]  # fmt: skip
+        ]
     raise InputError(f"benchmark set: expected 'full' or 'tiny', got {which!r}")
 
 

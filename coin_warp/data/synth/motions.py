@@ -641,9 +641,16 @@ def generate_motion(
     contacts = contact_labels(joints[:, list(skeleton.CONTACT_JOINTS)], soles)
     f32 = lambda a: np.ascontiguousarray(a, dtype=np.float32)  # noqa: E731
     return MotionClip(
-        global_orient=f32(axis_angles[:T, 0]), body_pose=f32(axis_angles[:T, 1:]), transl=f32(transl),
-        betas=f32(betas), contacts=contacts, fps=float(fps), kind=kind, joints=f32(joints), sole_heights=f32(soles),
-    )  # fmt: skip
+        global_orient=f32(axis_angles[:T, 0]),
+        body_pose=f32(axis_angles[:T, 1:]),
+        transl=f32(transl),
+        betas=f32(betas),
+        contacts=contacts,
+        fps=float(fps),
+        kind=kind,
+        joints=f32(joints),
+        sole_heights=f32(soles),
+    )
 
 
 def motion_corpus(num_clips: int, num_frames: int, seed: int, kinds=MOTION_KINDS, *, body=None, fps: float = 30.0):

@@ -269,11 +269,22 @@ def simulate_observations(
     slam = rigid(R0.T @ R_noisy, (c_noisy - c0) @ R0 / scale)
 
     obs_fields = dict(
-        fps=fps, image_size=np.array([W, H]), intrinsics=K, valid=valid,
-        smpl_global_orient=global_orient, smpl_body_pose=body_pose, smpl_betas=smpl_betas, smpl_transl=transl,
-        keypoints_2d=uv, keypoints_2d_conf=conf, keypoints_2d_format=kmap.fmt,
-        joints_3d=joints_3d, joints_3d_conf=np.full((T, 24), 0.9), slam_cam_to_world=slam, boxes=boxes,
-    )  # fmt: skip
+        fps=fps,
+        image_size=np.array([W, H]),
+        intrinsics=K,
+        valid=valid,
+        smpl_global_orient=global_orient,
+        smpl_body_pose=body_pose,
+        smpl_betas=smpl_betas,
+        smpl_transl=transl,
+        keypoints_2d=uv,
+        keypoints_2d_conf=conf,
+        keypoints_2d_format=kmap.fmt,
+        joints_3d=joints_3d,
+        joints_3d_conf=np.full((T, 24), 0.9),
+        slam_cam_to_world=slam,
+        boxes=boxes,
+    )
     scene_points = np.zeros((0, 3)) if scene is None else scene.points
     if scene is not None:
         noisy_points = scene.points + rng.normal(size=scene.points.shape) * noise.point_noise_m
@@ -301,13 +312,27 @@ def simulate_observations(
             scene_visibility_indices=indices,
         )
     gt = GroundTruth(
-        global_orient=clip.global_orient, body_pose=clip.body_pose, transl=clip.transl, betas=clip.betas,
-        joints=clip.joints, contacts=clip.contacts, cam_to_world=c2w, intrinsics=K, slam_scale=scale,
-        slam_rotation=R0, slam_height=float(c0[1]), cam_global_orient=cam_go, cam_transl=cam_transl,
-        keypoints_2d=uv_clean, keypoints_in_view=in_view, scene_points=scene_points,
-        scene_labels=np.zeros(0, np.int64) if scene is None else scene.labels, motion_kind=clip.kind,
-        camera_kind=camera.kind, fps=fps,
-    )  # fmt: skip
+        global_orient=clip.global_orient,
+        body_pose=clip.body_pose,
+        transl=clip.transl,
+        betas=clip.betas,
+        joints=clip.joints,
+        contacts=clip.contacts,
+        cam_to_world=c2w,
+        intrinsics=K,
+        slam_scale=scale,
+        slam_rotation=R0,
+        slam_height=float(c0[1]),
+        cam_global_orient=cam_go,
+        cam_transl=cam_transl,
+        keypoints_2d=uv_clean,
+        keypoints_in_view=in_view,
+        scene_points=scene_points,
+        scene_labels=np.zeros(0, np.int64) if scene is None else scene.labels,
+        motion_kind=clip.kind,
+        camera_kind=camera.kind,
+        fps=fps,
+    )
     return Observations(**obs_fields), gt
 
 

@@ -83,9 +83,15 @@ def synthesize(
 
 
 def write_sequence(
-    out_dir, spec: SequenceSpec, *, body=None, noise: NoiseConfig | None = None, motion=None, picture: bool = True,
+    out_dir,
+    spec: SequenceSpec,
+    *,
+    body=None,
+    noise: NoiseConfig | None = None,
+    motion=None,
+    picture: bool = True,
     video: bool = False,
-) -> dict:  # fmt: skip
+) -> dict:
     """Synthesize and write observations.npz, ground_truth.npz, sequence.json (and preview.png) to ``out_dir``.
 
     With ``video``, also video.mp4: the sequence filmed by its camera at ``spec.image_size``
