@@ -9,8 +9,8 @@ variant, and records the scale along the way and the metrics at the end.
         --motions walk,run --variants camera,world --steps 300 --device cuda --jobs 8
 
 Variants: "camera" / "world" (FitConfig.parametrization), "no-hsr" (the camera parametrisation
-without L_HSR), "camera-front" (with L_HSR's mirror, coin_warp.fit.scene_front), or any ``KEY=VALUE`` override list joined by "+" (e.g.
-"parametrization=world+stages.0.terms.hsr=10").
+without L_HSR), "camera-front" (with L_HSR's mirror, coin_warp.fit.scene_front), or any
+``KEY=VALUE`` override list joined by "+" (e.g. "parametrization=world+stages.0.terms.hsr=10").
 Writes study/results.json and prints a table (scale error, W-MPJPE, WA-MPJPE per job).
 """
 

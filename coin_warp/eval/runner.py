@@ -33,8 +33,8 @@ def evaluate_methods(root, out, methods: list[str], base: FitConfig, *, prior=No
     """
     from coin_warp.body import load_body_model
     from coin_warp.eval.tables import write_tables
-    from coin_warp.run.dataset import fit_dataset
     from coin_warp.prior import load_default_prior
+    from coin_warp.run.dataset import fit_dataset
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

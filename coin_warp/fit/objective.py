@@ -15,9 +15,8 @@ one fused kernel pair (``BodyTerms``) with the stage's weights.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
-
 import logging
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
@@ -243,7 +242,9 @@ def _camera_joints(obs, body) -> np.ndarray:
 
     T = obs.num_frames
     betas = as_t(np.median(obs.smpl_betas[valid], axis=0))[None].expand(T, -1)
-    joints = body.joints(betas, as_t(obs.smpl_global_orient), as_t(obs.smpl_body_pose).reshape(T, 69), as_t(obs.smpl_transl))
+    joints = body.joints(
+        betas, as_t(obs.smpl_global_orient), as_t(obs.smpl_body_pose).reshape(T, 69), as_t(obs.smpl_transl)
+    )
     return joints.double().cpu().numpy()
 
 

@@ -241,6 +241,7 @@ class HSRFrontTerm(LossTerm):
     pairs: FrontPairs | None = None
 
     def evaluate(self, inputs: LossInputs) -> torch.Tensor:
+        """Unweighted L_front () of ``pairs`` under the current cameras, scale and camera-space joints."""
         points, R_slam, t_slam, scale, K, joints_cam = _need(
             inputs, self.name, "points_slam", "R_c2w_slam", "t_c2w_slam", "scale", "K", "joints_cam"
         )

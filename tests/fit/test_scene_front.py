@@ -15,10 +15,11 @@ def _sequence():
     T = obs.num_frames
     with torch.no_grad():
         joints = body.joints(
-            torch.as_tensor(obs.smpl_betas, dtype=torch.float32), torch.as_tensor(obs.smpl_global_orient, dtype=torch.float32),
+            torch.as_tensor(obs.smpl_betas, dtype=torch.float32),
+            torch.as_tensor(obs.smpl_global_orient, dtype=torch.float32),
             torch.as_tensor(obs.smpl_body_pose, dtype=torch.float32).reshape(T, 69),
             torch.as_tensor(obs.smpl_transl, dtype=torch.float32),
-        )  # fmt: skip
+        )
     return obs, truth, joints
 
 

@@ -353,4 +353,4 @@ def test_the_vectorised_draws_and_step_tables_match_the_schedule_s_own(tiny_prio
     n, n_prev = sds._step_tables(steps, "cpu")
     for b in range(0, 200, 17):
         expected = tiny_prior.schedule.ddim_timesteps(3, int(steps[b]))
-        assert list(zip(n[:, b].tolist(), n_prev[:, b].tolist())) == expected
+        assert list(zip(n[:, b].tolist(), n_prev[:, b].tolist(), strict=True)) == expected
