@@ -17,8 +17,8 @@ from __future__ import annotations
 import torch
 
 from coin_warp.bench.common import BenchReport, BenchRow, median_time, wanted_devices
-from coin_warp.kernels import reference_losses as ref
 from coin_warp.geometry.rotations import axis_angle_to_matrix
+from coin_warp.kernels import reference_losses as ref
 from coin_warp.kernels.body_losses import STRATEGIES, body_losses
 from coin_warp.kernels.contact import contact_loss
 from coin_warp.kernels.joints3d import joints3d_loss

@@ -6,8 +6,8 @@ import pytest
 import torch
 from loss_helpers import INTRINSICS, matches_reference
 
-from coin_warp.kernels import reference_losses as ref
 from coin_warp.geometry.rotations import axis_angle_to_matrix
+from coin_warp.kernels import reference_losses as ref
 from coin_warp.kernels.scene import default_lanes, hsr_loss, keypoint_boxes, visibility_from_pairs
 from coin_warp.validate import InputError
 
