@@ -17,6 +17,7 @@ from coin_warp.warp_runtime import cuda_available
 
 
 def register(sub) -> None:
+    """Add the ``demo`` command to the CLI's subparsers."""
     parser = sub.add_parser("demo", help="run what coin-warp does on its built-in body, data and prior")
     parser.add_argument("--out", default="coin-warp-demo", help="folder for the pictures and files it writes")
     parser.add_argument("--device", choices=("cpu", "cuda"), help="default: cuda when present, else cpu")
@@ -35,6 +36,7 @@ def _done(start: float, what: str = "") -> None:
 
 
 def run(args) -> int:
+    """Run the demo from parsed arguments; returns the exit status."""
     from coin_warp.body import load_body_model
     from coin_warp.body.render import render_body_sheet
     from coin_warp.data.observations import Observations
@@ -91,7 +93,8 @@ def run(args) -> int:
     _done(
         t,
         f"vertices agree to {vertex_gap:.1e} m, gradients to {grad_gap:.1e} (relative); "
-        f"joints match the clip's to {joint_gap:.1e} m; forward+backward warp {tw * 1e3:.1f} ms, torch {tt * 1e3:.1f} ms",
+        f"joints match the clip's to {joint_gap:.1e} m; forward+backward warp {tw * 1e3:.1f} ms, torch {tt * 1e3:.1f} "
+        "ms",
     )
     np.savez(
         os.path.join(args.out, "walk.npz"),
@@ -116,7 +119,8 @@ def run(args) -> int:
     _done(t, f"L_HSR is large for small scales and vanishes from {low:.2f} x the true scale up; {picture}")
 
     t = _step(
-        "7. Motions sampled from the shipped diffusion prior (DDPM, every one of its 1000 steps: ~1 min on a 2-core CPU)"
+        "7. Motions sampled from the shipped diffusion prior (DDPM, every one of its 1000 steps: ~1 min on a 2-core "
+        "CPU)"
     )
     prior = load_default_prior(device=device)
     # A continued prior lists its earlier runs: show the whole lineage of presets.
@@ -147,8 +151,9 @@ def run(args) -> int:
 
 
 def coin_sds_smoothing(prior, seed: int, picture: str, steps: int = 30) -> dict:
-    """Adam on a noisy copy of a procedural walk with COIN-SDS as the only loss (everything
-    observed, full confidence); the joints' acceleration before and after, and a plot.
+    """Adam on a noisy copy of a procedural walk with COIN-SDS as the only loss.
+
+    Everything observed, full confidence; the joints' acceleration before and after, and a plot.
     """
     import matplotlib
 

@@ -1,16 +1,16 @@
-"""How well does a fit recover the SLAM scale? Synthetic sequences x fit variants, in parallel.
+r"""How well does a fit recover the SLAM scale? Synthetic sequences x fit variants, in parallel.
 
 Each job synthesises one sequence (seeds, motions and cameras of your choosing: keep them
 away from the benchmark you report), optionally biases the initial scale (``--scale-bias
 0.75`` starts every fit 25 % low, as real SLAM + HybrIK data was seen to), fits it with each
 variant, and records the scale along the way and the metrics at the end.
 
-    python scripts/scale_study.py --out study --seeds 101,102 --cameras tracking,handheld \\
+    python scripts/scale_study.py --out study --seeds 101,102 --cameras tracking,handheld \
         --motions walk,run --variants camera,world --steps 300 --device cuda --jobs 8
 
 Variants: "camera" / "world" (FitConfig.parametrization), "no-hsr" (the camera parametrisation
-without L_HSR), "camera-front" (with L_HSR's mirror, coin_warp.fit.scene_front), or any ``KEY=VALUE`` override list joined by "+" (e.g.
-"parametrization=world+stages.0.terms.hsr=10").
+without L_HSR), "camera-front" (with L_HSR's mirror, coin_warp.fit.scene_front), or any
+``KEY=VALUE`` override list joined by "+" (e.g. "parametrization=world+stages.0.terms.hsr=10").
 Writes study/results.json and prints a table (scale error, W-MPJPE, WA-MPJPE per job).
 """
 
@@ -65,8 +65,9 @@ def run_job(job: dict) -> dict:
     device = job["device"]
     body = load_body_model(device=device)
     prior = load_default_prior(device=device)
-    spec = SequenceSpec(seed=job["seed"], motion=job["motion"], camera=job["camera"], num_frames=job["frames"],
-                        num_points=job["points"])  # fmt: skip
+    spec = SequenceSpec(
+        seed=job["seed"], motion=job["motion"], camera=job["camera"], num_frames=job["frames"], num_points=job["points"]
+    )
     obs, truth = synthesize(spec, body=load_body_model())
     overrides, method = _overrides(job["variant"])
     config = FitConfig.paper(steps=(job["steps"],) * 3, device=device, seed=0, checkpoint_every=0)
@@ -85,13 +86,18 @@ def run_job(job: dict) -> dict:
         fit_variables.FitVariables.__init__ = biased
     scales = []
     start = time.time()
-    result = F.fit(obs, config, prior=prior, body=body, progress=False,
-                   callback=lambda p: scales.append(None))  # fmt: skip
+    result = F.fit(obs, config, prior=prior, body=body, progress=False, callback=lambda p: scales.append(None))
     seconds = time.time() - start
     row = {k: job[k] for k in ("seed", "motion", "camera", "variant", "scale_bias", "steps")}
     init = dict(joints=result.init["joints"], cam_to_world=result.init["cam_to_world"], scale=result.init["scale"])
-    row.update(seconds=round(seconds, 1), true_scale=truth.slam_scale, init_scale=result.init["scale"], scale=result.scale,
-               init=evaluate(init, truth), result=evaluate(result, truth))  # fmt: skip
+    row.update(
+        seconds=round(seconds, 1),
+        true_scale=truth.slam_scale,
+        init_scale=result.init["scale"],
+        scale=result.scale,
+        init=evaluate(init, truth),
+        result=evaluate(result, truth),
+    )
     row["stage_totals"] = {k: (v[0]["total"], v[-1]["total"]) for k, v in result.history.items() if v}
     return row
 
@@ -111,22 +117,38 @@ def main(argv=None) -> int:
     parser.add_argument("--jobs", type=int, default=1, help="fits run at once (processes)")
     args = parser.parse_args(argv)
     jobs = [
-        dict(seed=int(seed), motion=motion, camera=camera, variant=variant, scale_bias=float(bias), steps=args.steps,
-             frames=args.frames, points=args.points, device=args.device)
+        dict(
+            seed=int(seed),
+            motion=motion,
+            camera=camera,
+            variant=variant,
+            scale_bias=float(bias),
+            steps=args.steps,
+            frames=args.frames,
+            points=args.points,
+            device=args.device,
+        )
         for seed, motion, camera, bias, variant in itertools.product(
-            args.seeds.split(","), args.motions.split(","), args.cameras.split(","), args.scale_bias.split(","),
+            args.seeds.split(","),
+            args.motions.split(","),
+            args.cameras.split(","),
+            args.scale_bias.split(","),
             args.variants.split(","),
         )
-    ]  # fmt: skip
+    ]
     os.makedirs(args.out, exist_ok=True)
     rows = []
     with mp.get_context("spawn").Pool(max(1, args.jobs)) as pool:
         for row in pool.imap_unordered(run_job, jobs):
             rows.append(row)
-            print(f"{row['seed']:>5} {row['motion']:<8} {row['camera']:<9} {row['variant']:<24} bias {row['scale_bias']:.2f}  "
-                  f"scale err {row['init']['scale_error_percent']:.1f} -> {row['result']['scale_error_percent']:.1f} %  "
-                  f"W-MPJPE {row['init']['w_mpjpe_mm']:.0f} -> {row['result']['w_mpjpe_mm']:.0f}  "
-                  f"WA {row['init']['wa_mpjpe_mm']:.0f} -> {row['result']['wa_mpjpe_mm']:.0f} mm  {row['seconds']:.0f} s", flush=True)  # fmt: skip
+            print(
+                f"{row['seed']:>5} {row['motion']:<8} {row['camera']:<9} {row['variant']:<24} bias "
+                f"{row['scale_bias']:.2f}  "
+                f"scale err {row['init']['scale_error_percent']:.1f} -> {row['result']['scale_error_percent']:.1f} %  "
+                f"W-MPJPE {row['init']['w_mpjpe_mm']:.0f} -> {row['result']['w_mpjpe_mm']:.0f}  "
+                f"WA {row['init']['wa_mpjpe_mm']:.0f} -> {row['result']['wa_mpjpe_mm']:.0f} mm  {row['seconds']:.0f} s",
+                flush=True,
+            )
             with open(os.path.join(args.out, "results.json"), "w") as f:
                 json.dump(rows, f, indent=1)
     return 0

@@ -88,8 +88,9 @@ def camera_intrinsics(inputs) -> tuple[float, float, str]:
 
 
 def _continuous(q: np.ndarray) -> np.ndarray:
-    """(T, ..., 4) quaternions with signs flipped so neighbours in time lie on one hemisphere
-    (q and -q are one rotation; interpolation between opposite signs takes the long way).
+    """(T, ..., 4) quaternions with signs flipped so neighbours in time lie on one hemisphere.
+
+    q and -q are one rotation; interpolation between opposite signs takes the long way.
     """
     q = q.copy()
     for t in range(1, q.shape[0]):
@@ -138,8 +139,9 @@ def local_rotations(result) -> np.ndarray:
 
 
 def opencv_to_gltf_camera(cam_to_world: np.ndarray) -> np.ndarray:
-    """(T, 4, 4) OpenCV camera-to-world -> (T, 3, 3) glTF camera node rotation (x right,
-    y up, looking down -z): flip the camera's y and z axes.
+    """(T, 4, 4) OpenCV camera-to-world -> (T, 3, 3) glTF camera node rotation.
+
+    glTF cameras have x right, y up and look down -z: flip the camera's y and z axes.
     """
     return cam_to_world[:, :3, :3].astype(np.float64) * np.array([1.0, -1.0, -1.0])
 
@@ -167,9 +169,14 @@ class _Binary:
         flat = array.reshape(count, -1)
         extra = {"min": flat.min(0).tolist(), "max": flat.max(0).tolist()} if bounds else {}
         self.gltf.accessors.append(
-            g.Accessor(bufferView=len(self.gltf.bufferViews) - 1, componentType=component[array.dtype],
-                       count=count, type=kind, **extra)
-        )  # fmt: skip
+            g.Accessor(
+                bufferView=len(self.gltf.bufferViews) - 1,
+                componentType=component[array.dtype],
+                count=count,
+                type=kind,
+                **extra,
+            )
+        )
         return len(self.gltf.accessors) - 1
 
 
@@ -208,8 +215,14 @@ def build_gltf(inputs):
     gltf.skins.append(g.Skin(name="smpl_skeleton", joints=list(range(J)), skeleton=0, inverseBindMatrices=ibm))
 
     # ---- the body mesh
-    gltf.materials.append(g.Material(name="body", pbrMetallicRoughness=g.PbrMetallicRoughness(
-        baseColorFactor=[0.75, 0.62, 0.52, 1.0], metallicFactor=0.0, roughnessFactor=0.8)))  # fmt: skip
+    gltf.materials.append(
+        g.Material(
+            name="body",
+            pbrMetallicRoughness=g.PbrMetallicRoughness(
+                baseColorFactor=[0.75, 0.62, 0.52, 1.0], metallicFactor=0.0, roughnessFactor=0.8
+            ),
+        )
+    )
     attributes = g.Attributes(
         POSITION=binary.accessor(rest_vertices.astype(np.float32), "VEC3", target=ARRAY_BUFFER, bounds=True),
         NORMAL=binary.accessor(normals, "VEC3", target=ARRAY_BUFFER),
@@ -229,8 +242,15 @@ def build_gltf(inputs):
     corners = np.array(
         [[low[0], 0, low[1]], [high[0], 0, low[1]], [high[0], 0, high[1]], [low[0], 0, high[1]]], np.float32
     )
-    gltf.materials.append(g.Material(name="ground", doubleSided=True, pbrMetallicRoughness=g.PbrMetallicRoughness(
-        baseColorFactor=[0.55, 0.55, 0.55, 1.0], metallicFactor=0.0, roughnessFactor=1.0)))  # fmt: skip
+    gltf.materials.append(
+        g.Material(
+            name="ground",
+            doubleSided=True,
+            pbrMetallicRoughness=g.PbrMetallicRoughness(
+                baseColorFactor=[0.55, 0.55, 0.55, 1.0], metallicFactor=0.0, roughnessFactor=1.0
+            ),
+        )
+    )
     ground_attributes = g.Attributes(
         POSITION=binary.accessor(corners, "VEC3", target=ARRAY_BUFFER, bounds=True),
         NORMAL=binary.accessor(np.tile(np.float32([0, 1, 0]), (4, 1)), "VEC3", target=ARRAY_BUFFER),
@@ -246,12 +266,23 @@ def build_gltf(inputs):
 
     # ---- the camera
     yfov, aspect, source = camera_intrinsics(inputs)
-    gltf.cameras.append(g.Camera(name="camera", type="perspective", perspective=g.Perspective(
-        yfov=float(yfov), aspectRatio=float(aspect), znear=Z_NEAR, zfar=Z_FAR)))  # fmt: skip
+    gltf.cameras.append(
+        g.Camera(
+            name="camera",
+            type="perspective",
+            perspective=g.Perspective(yfov=float(yfov), aspectRatio=float(aspect), znear=Z_NEAR, zfar=Z_FAR),
+        )
+    )
     camera_rotation = _continuous(_quaternions(opencv_to_gltf_camera(result.cam_to_world)))
     camera_node = len(gltf.nodes)
-    gltf.nodes.append(g.Node(name="camera", camera=0, translation=result.cam_to_world[0, :3, 3].astype(float).tolist(),
-                             rotation=camera_rotation[0].tolist()))  # fmt: skip
+    gltf.nodes.append(
+        g.Node(
+            name="camera",
+            camera=0,
+            translation=result.cam_to_world[0, :3, 3].astype(float).tolist(),
+            rotation=camera_rotation[0].tolist(),
+        )
+    )
 
     # ---- one animation: every joint's rotation, the pelvis's and the camera's motion
     times = binary.accessor((np.arange(T) / inputs.fps).astype(np.float32), "SCALAR", bounds=True)
@@ -264,15 +295,19 @@ def build_gltf(inputs):
     for node, path, values, kind in tracks:
         output = binary.accessor(values.astype(np.float32), kind)
         animation.samplers.append(g.AnimationSampler(input=times, output=output, interpolation="LINEAR"))
-        animation.channels.append(g.AnimationChannel(sampler=len(animation.samplers) - 1,
-                                                     target=g.AnimationChannelTarget(node=node, path=path)))  # fmt: skip
+        animation.channels.append(
+            g.AnimationChannel(
+                sampler=len(animation.samplers) - 1, target=g.AnimationChannelTarget(node=node, path=path)
+            )
+        )
     gltf.animations.append(animation)
 
     gltf.scenes.append(g.Scene(name="coin-warp fit", nodes=[0, body_node, ground_node, camera_node]))
     gltf.scene = 0
     gltf.extras = {
         "fps": inputs.fps, "frames": T, "up_axis": "y", "units": "metres", "camera_intrinsics": source,
-        "skin_influences": INFLUENCES, "pose_correctives": "not included (linear blend skinning of the shaped rest mesh)",
+        "skin_influences": INFLUENCES,
+        "pose_correctives": "not included (linear blend skinning of the shaped rest mesh)",
     }  # fmt: skip
     gltf.buffers[0].byteLength = len(binary.blob)
     gltf.set_binary_blob(bytes(binary.blob))

@@ -49,12 +49,14 @@ class ExportInputs:
 
     @property
     def num_frames(self) -> int:
+        """T, the number of frames of the result."""
         return int(self.result.transl.shape[0])
 
     def pose(self, frames=None, *, vertices: bool = True):
-        """The body posed at ``frames`` (default: all), on the CPU, in the world frame [m]:
-        ``BodyOutput`` with (N, V, 3) vertices (None without ``vertices``), (N, 24, 3) joints
-        and (N, 24, 3, 3) world joint rotations.
+        """The body posed at ``frames`` (default: all), on the CPU, in the world frame [m].
+
+        A ``BodyOutput`` with (N, V, 3) vertices (None without ``vertices``), (N, 24, 3) joints and
+        (N, 24, 3, 3) world joint rotations.
         """
         import torch
 
@@ -64,8 +66,11 @@ class ExportInputs:
         with torch.no_grad():
             return self.body_model(
                 torch.as_tensor(np.asarray(r.betas, dtype=np.float32))[None, : self.body_model.num_betas],
-                as_t(r.global_orient), as_t(r.body_pose), as_t(r.transl), vertices=vertices,
-            )  # fmt: skip
+                as_t(r.global_orient),
+                as_t(r.body_pose),
+                as_t(r.transl),
+                vertices=vertices,
+            )
 
 
 def prepare_inputs(
@@ -107,10 +112,14 @@ def prepare_inputs(
     body = _load_body(body_path)
     check_out_dir(out_dir)
     return ExportInputs(
-        result=result, result_path=Path(result_path), fps=rate,
-        body_path=None if body_path is None else os.fspath(body_path), observations=observations, body_model=body,
+        result=result,
+        result_path=Path(result_path),
+        fps=rate,
+        body_path=None if body_path is None else os.fspath(body_path),
+        observations=observations,
+        body_model=body,
         observations_path=None if observations_path is None else Path(observations_path),
-    )  # fmt: skip
+    )
 
 
 # (field, shape with "T" for the frame count) of a complete fit result
@@ -126,8 +135,9 @@ RESULT_FIELDS = {
 
 
 def load_result(path: str | os.PathLike):
-    """A ``FitResult`` read from ``path`` and checked to be complete: every field present,
-    of one frame count T >= 1, and finite.
+    """A ``FitResult`` read from ``path`` and checked to be complete.
+
+    Complete: every field present, of one frame count T >= 1, and finite.
     """
     from coin_warp.fit.fitter import FitResult
 
@@ -209,9 +219,10 @@ def check_out_dir(out_dir: str | os.PathLike) -> None:
 
 
 def video_file(inputs: ExportInputs) -> Path | None:
-    """The observations' video, or None where they name none.  A relative ``video_path`` is
-    taken from the observations file's folder (where ``coin-warp synth --video`` writes it, as
-    a bare file name) when it is there, else from the current folder.
+    """The observations' video, or None where they name none.
+
+    A relative ``video_path`` is taken from the observations file's folder (where ``coin-warp
+    synth --video`` writes it, as a bare file name) when it is there, else from the current folder.
     """
     obs = inputs.observations
     if obs is None or not obs.video_path:
@@ -225,8 +236,9 @@ def video_file(inputs: ExportInputs) -> Path | None:
 
 
 def check_video(inputs: ExportInputs) -> None:
-    """Raise InputError unless the observations' video (if they name one) can be read and has
-    their frame count and image size.
+    """Raise InputError unless the observations' video (if they name one) can be read.
+
+    It must also have their frame count and image size.
     """
     import cv2
 
@@ -249,7 +261,8 @@ def check_video(inputs: ExportInputs) -> None:
     want_size = tuple(int(v) for v in inputs.observations.image_size)
     if size != want_size:
         raise InputError(
-            f"video_path: {path} has frames of {size[0]} x {size[1]} px, the observations' image_size is {want_size[0]} x {want_size[1]}"
+            f"video_path: {path} has frames of {size[0]} x {size[1]} px, the observations' image_size is "
+            f"{want_size[0]} x {want_size[1]}"
         )
     if frames != inputs.num_frames:
         raise InputError(f"video_path: {path} has {frames} frames, the observations have {inputs.num_frames}")

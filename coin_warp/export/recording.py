@@ -51,8 +51,9 @@ def check_recording(inputs) -> None:
 
 
 def intrinsics_and_size(inputs) -> tuple[np.ndarray, tuple[int, int]]:
-    """(3, 3) K [px] and (width, height) of the camera: the result's, the observations', or a
-    default 1280 x 720 with a 60 degree horizontal field of view (coin_warp.export.gltf).
+    """(3, 3) K [px] and (width, height) of the camera: the result's, the observations', or a default.
+
+    The default is 1280 x 720 with a 60 degree horizontal field of view (coin_warp.export.gltf).
     """
     from coin_warp.export.gltf import DEFAULT_HFOV_DEG, DEFAULT_IMAGE_SIZE
 
@@ -66,8 +67,10 @@ def intrinsics_and_size(inputs) -> tuple[np.ndarray, tuple[int, int]]:
 
 
 def world_scene_points(inputs) -> np.ndarray | None:
-    """(P, 3) scene points in the world frame [m]: the result's, else the observations' SLAM
-    points mapped by the fit's ``X_world = R0 (s X_slam) + h0 up``; None without a scene.
+    """(P, 3) scene points in the world frame [m]; None without a scene.
+
+    The result's, else the observations' SLAM points mapped by the fit's
+    ``X_world = R0 (s X_slam) + h0 up``.
     """
     points = getattr(inputs.result, "scene_points", None)
     if points is not None:
@@ -146,8 +149,13 @@ def write_recording(inputs, folder: Path, *, chunk: int = 64) -> list[Path]:
         rr.Mesh3D.from_fields(triangle_indices=faces, albedo_factor=[190, 160, 135, 255]),
         static=True,
     )
-    rec.log("world/camera/image", rr.Pinhole(image_from_camera=K, resolution=[width, height],
-                                              camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=0.3), static=True)  # fmt: skip
+    rec.log(
+        "world/camera/image",
+        rr.Pinhole(
+            image_from_camera=K, resolution=[width, height], camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=0.3
+        ),
+        static=True,
+    )
 
     bones = [(int(parents[j]), j) for j in range(1, skeleton.NUM_JOINTS)]
     feet = np.array(skeleton.CONTACT_JOINTS)
@@ -160,8 +168,10 @@ def write_recording(inputs, folder: Path, *, chunk: int = 64) -> list[Path]:
             rec.set_time("time", duration=float(t / inputs.fps))
             vertices = posed.vertices[i].numpy().astype(np.float64)
             joints = posed.joints[i].numpy()
-            rec.log("world/body/mesh", rr.Mesh3D.from_fields(vertex_positions=vertices,
-                                                             vertex_normals=_vertex_normals(vertices, faces)))  # fmt: skip
+            rec.log(
+                "world/body/mesh",
+                rr.Mesh3D.from_fields(vertex_positions=vertices, vertex_normals=_vertex_normals(vertices, faces)),
+            )
             rec.log(
                 "world/body/skeleton",
                 rr.LineStrips3D([joints[[a, b]] for a, b in bones], colors=[[40, 40, 40]], radii=0.012),

@@ -81,6 +81,7 @@ class FitResult:
     init: dict
 
     def save(self, path) -> None:
+        """Write the result to the .npz file ``path`` (history as JSON, init fields prefixed ``init_``)."""
         arrays = {k: np.asarray(v) for k, v in dataclasses.asdict(self).items() if k not in ("history", "init")}
         arrays.update({f"init_{k}": np.asarray(v) for k, v in self.init.items()})
         arrays["history"] = np.asarray(json.dumps(self.history))
@@ -89,6 +90,7 @@ class FitResult:
 
     @classmethod
     def load(cls, path) -> FitResult:
+        """The result that ``save`` wrote to ``path``."""
         with np.load(path, allow_pickle=False) as data:
             values = {k: data[k] for k in data.files}
         init = {k[len("init_") :]: values.pop(k) for k in list(values) if k.startswith("init_")}
@@ -126,8 +128,9 @@ class Run:
 
 @dataclass
 class Progress:
-    """Where a fit stands: the next stage and step, the history so far, the init snapshot,
-    whether s is held fixed (decided once, at the initial scale), and Adam's saved state.
+    """Where a fit stands: the next stage and step, the history, the init snapshot and Adam's state.
+
+    Also whether s is held fixed (decided once, at the initial scale).
     """
 
     stage: int
@@ -216,7 +219,8 @@ def _models(config: FitConfig, body, prior, fps: float | None = None):
     for name, where in (("body", body.v_template.device), ("prior", prior.device)):
         if where.type != wanted.type or (wanted.index is not None and where != wanted):
             raise InputError(
-                f"{name}: expected it on the fit's device {device!r}, got one on {where} (load it with device={device!r})"
+                f"{name}: expected it on the fit's device {device!r}, got one on {where} (load it with "
+                f"device={device!r})"
             )
     prior_fps = float((prior.info or {}).get("fps", PRIOR_FPS)) if hasattr(prior, "info") else PRIOR_FPS
     if fps is not None and abs(float(fps) - prior_fps) > 0.01 * prior_fps:
@@ -277,8 +281,13 @@ def initialise(run: Run) -> Progress:
     parallax = camera_parallax(v, run.observations)
     fixed = parallax < config.min_camera_parallax
     if fixed:
-        log.info("the SLAM camera moves %.1f %% of its distance to the person (< %.1f %%): the scale is unobservable "
-                 "and stays at %.3f", 100 * parallax, 100 * config.min_camera_parallax, float(v.scale().detach()))  # fmt: skip
+        log.info(
+            "the SLAM camera moves %.1f %% of its distance to the person (< %.1f %%): the scale is unobservable "
+            "and stays at %.3f",
+            100 * parallax,
+            100 * config.min_camera_parallax,
+            float(v.scale().detach()),
+        )
     history = {stage.name: [] for stage in config.stages}
     return Progress(0, 0, history, _snapshot(v, run.body), scale_fixed=bool(fixed))
 
@@ -424,8 +433,10 @@ def result(run: Run, state: Progress) -> FitResult:
 
 
 def camera_parallax(variables: FitVariables, observations: Observations) -> float:
-    """The farthest the SLAM camera gets from its first position, at the current scale, over
-    the median distance of the person (the camera-space estimate's root) from the camera.
+    """How far the SLAM camera moves relative to the person's distance from it.
+
+    The farthest the camera gets from its first position, at the current scale, over the median
+    distance of the person (the camera-space estimate's root) from the camera.
     """
     c = variables.slam.c.detach()
     baseline = float((c - c[0]).norm(dim=-1).max() * variables.scale().detach())

@@ -15,9 +15,8 @@ one fused kernel pair (``BodyTerms``) with the stage's weights.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
-
 import logging
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
@@ -101,7 +100,9 @@ class Objective:
         sds=None,
         initial_motion: MotionParams | None = None,
     ) -> None:
-        """``sds``: the configured ``coin_warp.prior.sds.CoinSDS`` (None when no stage weighs it);
+        """Move the observations onto the config's device as tensors and build the loss terms.
+
+        ``sds``: the configured ``coin_warp.prior.sds.CoinSDS`` (None when no stage weighs it);
         ``initial_motion``: the init's world motion (the fixed control of "w/o dynamic control").
         """
         dev = config.device
@@ -156,6 +157,7 @@ class Objective:
             self.sds = SDSTerm(sds, plan, confidence, mask, generator=generator, fixed_control=fixed)
 
     def __call__(self, stage: Stage) -> dict[str, torch.Tensor]:
+        """The stage's active loss terms, each weighted, as a dict of scalars."""
         active = stage.active_terms()
         motion = self.variables.motion()
         losses: dict[str, torch.Tensor] = {}
@@ -180,8 +182,10 @@ class Objective:
         return losses
 
     def _fixed_scale(self, joints: torch.Tensor) -> torch.Tensor:
-        """The world joints with s a constant (the same values): in the camera parametrisation
-        s enters them only as s R0 c_slam, so that part's gradient is removed.
+        """The world joints with s a constant (the same values).
+
+        In the camera parametrisation s enters them only as s R0 c_slam, so that part's gradient is
+        removed.
         """
         v = self.variables
         if v.parametrization == "world":
@@ -203,6 +207,7 @@ class Objective:
         return out.joints, self.keypoint_map.combine(out.joints, out.vertices)
 
     def inputs(self, joints, keypoints, view: CameraView, contact: torch.Tensor) -> LossInputs:
+        """The ``LossInputs`` of this step: the given estimate, its cameras and the observations."""
         v = self.variables
         return LossInputs(
             joints_world=joints, R_w2c=view.R_w2c, t_w2c=view.t_w2c, K=self.K, keypoints_world=keypoints,
@@ -237,7 +242,9 @@ def _camera_joints(obs, body) -> np.ndarray:
 
     T = obs.num_frames
     betas = as_t(np.median(obs.smpl_betas[valid], axis=0))[None].expand(T, -1)
-    joints = body.joints(betas, as_t(obs.smpl_global_orient), as_t(obs.smpl_body_pose).reshape(T, 69), as_t(obs.smpl_transl))
+    joints = body.joints(
+        betas, as_t(obs.smpl_global_orient), as_t(obs.smpl_body_pose).reshape(T, 69), as_t(obs.smpl_transl)
+    )
     return joints.double().cpu().numpy()
 
 

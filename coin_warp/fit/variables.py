@@ -1,5 +1,7 @@
-"""The fitter's variables: world motion H, shape beta, the SLAM-to-world gauge (s, h0, R0) and
-per-frame camera corrections, as torch parameters, with the cameras they imply.
+"""The fitter's variables as torch parameters, with the cameras they imply.
+
+They are the world motion H, shape beta, the SLAM-to-world gauge (s, h0, R0) and per-frame
+camera corrections.
 
 World from SLAM (ARCHITECTURE.md): X_world = R0 (s X_slam) + h0 up. A SLAM camera-to-world
 pose (R_slam, c_slam) therefore becomes the world camera (R0 R_slam, R0 s c_slam + h0 up).
@@ -85,8 +87,10 @@ class FitVariables:
         parametrization: str = "world",
         pelvis: torch.Tensor | None = None,
     ) -> None:
-        """``values``: every parameter, with the root pose as world ``global_orient`` and
-        ``transl`` (T, 3); ``pelvis``: (3,) the rest pelvis [m] ("camera" needs it).
+        """Copy ``values`` into leaf parameters beside ``slam``, in ``parametrization`` ("world" or "camera").
+
+        ``values``: every parameter, with the root pose as world ``global_orient`` and ``transl``
+        (T, 3); ``pelvis``: (3,) the rest pelvis [m] ("camera" needs it).
         """
         if parametrization not in ("world", "camera"):
             raise ValueError(f"parametrization: expected 'world' or 'camera', got {parametrization!r}")
@@ -118,16 +122,20 @@ class FitVariables:
 
     @property
     def num_frames(self) -> int:
+        """T, the number of frames."""
         return int(self.slam.R.shape[0])
 
     def group(self, name: str) -> list[torch.Tensor]:
+        """The parameters of optimiser group ``name`` (``GROUPS``)."""
         return [self.params[n] for n in GROUPS[name]]
 
     # ------------------------------------------------------------------ the gauge
     def scale(self) -> torch.Tensor:
+        """() s, the SLAM-to-world scale."""
         return self.log_scale.exp()
 
     def R0(self) -> torch.Tensor:
+        """(3, 3) R0, the SLAM-to-world rotation."""
         return axis_angle_to_matrix(self.r0)
 
     def t0(self) -> torch.Tensor:
@@ -180,8 +188,9 @@ class FitVariables:
         return MotionParams(global_orient, self.body_pose, transl, contacts)
 
     def set_motion(self, motion: MotionParams) -> None:
-        """Make ``motion()`` the given world motion, in place (the same leaf tensors, so
-        optimisers stay valid); in "camera", at the current gauge.
+        """Make ``motion()`` the given world motion, in place; in "camera", at the current gauge.
+
+        The same leaf tensors are kept, so optimisers stay valid.
         """
         with torch.no_grad():
             if self.parametrization == "world":
@@ -197,9 +206,11 @@ class FitVariables:
             self.contact_logits.copy_(torch.logit(motion.contacts.clamp(0.02, 0.98)))
 
     def state(self) -> dict[str, torch.Tensor]:
+        """A detached copy of every parameter, by name."""
         return {name: p.detach().clone() for name, p in self.params.items()}
 
     def load_state(self, values: dict[str, torch.Tensor]) -> None:
+        """Set every parameter, in place, to the values ``state`` returned."""
         with torch.no_grad():
             for name, p in self.params.items():
                 p.copy_(values[name])

@@ -21,6 +21,8 @@ from coin_warp.motion.normalize import FeatureNormalizer
 
 @dataclass
 class AugmentationConfig:
+    """Noise stds (feature units) and mask probabilities of the control branch's training augmentation."""
+
     noise_root_orient: float = 0.05
     noise_body_pose: float = 0.01
     noise_transl: float = 0.1  # [m]
@@ -32,6 +34,7 @@ class AugmentationConfig:
     p_mask_each_joint: float = 0.3
 
     def to_dict(self) -> dict:
+        """The settings as a plain dict."""
         return asdict(self)
 
 

@@ -13,14 +13,21 @@ log = logging.getLogger(__name__)
 
 
 def register(sub) -> None:
+    """Add the ``train-prior`` and ``prior`` commands to the CLI's subparsers."""
     train = sub.add_parser("train-prior", help="train the motion diffusion prior and its control branch")
     train.add_argument("--preset", default="gpu", help="tiny (tests), cpu (a few minutes) or gpu (the shipped prior)")
     train.add_argument("--out", required=True, help="folder for the weights, config, log and loss curves")
     train.add_argument("--resume", action="store_true", help="continue the run saved in --out")
     train.add_argument("--device", help="cpu or cuda (default: cuda when present)")
     train.add_argument("--amass", help="train on an AMASS folder instead of the procedural corpus")
-    train.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                       help="override a training setting, e.g. --set backbone_steps=2000 or --set augmentation.noise_transl=0.05 (repeatable)")  # fmt: skip
+    train.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a training setting, e.g. --set backbone_steps=2000 "
+        "or --set augmentation.noise_transl=0.05 (repeatable)",
+    )
     train.add_argument("--threads", type=int, help="torch CPU threads")
     train.set_defaults(run=_train)
 
@@ -32,9 +39,13 @@ def register(sub) -> None:
     smp.add_argument("--weights", help="a trained prior's folder (default: the shipped prior)")
     smp.add_argument("--num", type=int, default=4, help="number of motions")
     smp.add_argument("--frames", type=int, help="frames per motion (default: the prior's window, 128)")
-    smp.add_argument("--method", default="ddpm", choices=("ddpm", "ddim"),
-                     help="ddpm (default): every diffusion step, motions at the data's pace; ddim: --steps deterministic "
-                          "steps, ~20x faster but slow, averaged-looking motions")  # fmt: skip
+    smp.add_argument(
+        "--method",
+        default="ddpm",
+        choices=("ddpm", "ddim"),
+        help="ddpm (default): every diffusion step, motions at the data's pace; "
+        "ddim: --steps deterministic steps, ~20x faster but slow, averaged-looking motions",
+    )
     smp.add_argument("--steps", type=int, default=50, help="DDIM steps (ddpm uses every step)")
     smp.add_argument("--seed", type=int, default=0)
     smp.add_argument("--device", default="cpu")
@@ -95,8 +106,15 @@ def _sample(args) -> int:
     args.device = resolve_device(args.device)
     prior = load_prior(args.weights, device=args.device) if args.weights else load_default_prior(device=args.device)
     write_prior_samples(
-        prior, args.out, num=args.num, frames=args.frames, steps=args.steps, method=args.method, seed=args.seed,
-        device=args.device, with_video=not args.no_video,
-    )  # fmt: skip
+        prior,
+        args.out,
+        num=args.num,
+        frames=args.frames,
+        steps=args.steps,
+        method=args.method,
+        seed=args.seed,
+        device=args.device,
+        with_video=not args.no_video,
+    )
     print(f"wrote {args.num} motions of {args.frames or prior.window} frames to {args.out}")
     return 0

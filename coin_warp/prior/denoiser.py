@@ -33,6 +33,7 @@ class DenoiserConfig:
     dropout: float = 0.1
 
     def to_dict(self) -> dict:
+        """The settings as a plain dict."""
         return asdict(self)
 
 
@@ -53,12 +54,14 @@ class TimestepEmbedding(nn.Module):
         self.mlp = nn.Sequential(nn.Linear(width, width), nn.SiLU(), nn.Linear(width, width))
 
     def forward(self, n: torch.Tensor) -> torch.Tensor:
+        """(B,) step indices -> (B, width) step embeddings."""
         return self.mlp(sinusoidal_embedding(n, self.width))
 
 
 def step_and_frame_tokens(frame_embedding: torch.Tensor, step_embedding: torch.Tensor) -> torch.Tensor:
-    """(B, T, W) frame embeddings and (B, W) step embedding -> (B, T + 1, W) sequence
-    (step token first) with sinusoidal positions added.
+    """(B, T, W) frame embeddings and (B, W) step embedding -> (B, T + 1, W) sequence.
+
+    The step token comes first; sinusoidal positions are added.
     """
     B, T, W = frame_embedding.shape
     sequence = torch.cat([step_embedding[:, None, :], frame_embedding], dim=1)
@@ -67,10 +70,16 @@ def step_and_frame_tokens(frame_embedding: torch.Tensor, step_embedding: torch.T
 
 
 def encoder_block(config: DenoiserConfig) -> nn.TransformerEncoderLayer:
+    """One pre-norm GELU transformer encoder layer (batch first) of the config's sizes."""
     return nn.TransformerEncoderLayer(
-        config.width, config.heads, config.ff_width, config.dropout,
-        activation="gelu", batch_first=True, norm_first=True,
-    )  # fmt: skip
+        config.width,
+        config.heads,
+        config.ff_width,
+        config.dropout,
+        activation="gelu",
+        batch_first=True,
+        norm_first=True,
+    )
 
 
 class MotionDenoiser(nn.Module):
@@ -113,7 +122,9 @@ class MotionDenoiser(nn.Module):
         *,
         check_finite: bool = True,
     ) -> torch.Tensor:
-        """Args: x_t (B, T, F) noisy normalised features; n (B,) or scalar step index.
+        """Predict the clean features x0 from x_t at step n.
+
+        Args: x_t (B, T, F) noisy normalised features; n (B,) or scalar step index.
         Returns: (B, T, F) predicted clean features x0.
         """
         n = self.check_inputs(x_t, n, check_finite)

@@ -1,9 +1,11 @@
-"""Evidence that the prior is good: motion statistics of samples against the training data,
-and how closely controlled denoising follows the visible control.
+"""Evidence that the prior is good: its samples' motion statistics and how well it follows control.
 
-1. Unconditional samples (DDPM through every step, by default) vs training windows: foot skating (horizontal speed of foot joints
-   while on the ground), joint speeds, joint accelerations and root height; distributions
-   compared by their 1-Wasserstein distance.
+The motion statistics of samples against the training data, and how closely controlled
+denoising follows the visible control.
+
+1. Unconditional samples (DDPM through every step, by default) vs training windows: foot
+   skating (horizontal speed of foot joints while on the ground), joint speeds, joint
+   accelerations and root height; distributions compared by their 1-Wasserstein distance.
 2. Control: held-out windows noised to t = 0.5, then denoised with 10 DDIM steps (COIN-SDS's
    setting) with the clean window as control under several masks, and without control.
    Error on the visible dims (normalised RMSE, joint rotation angle, root position) should be
@@ -43,6 +45,8 @@ SKATE_SPEED = 0.3  # [m/s] a foot on the ground moving faster than this skates
 
 @dataclass
 class QualityConfig:
+    """Sample counts, sampler settings and seed of the prior's quality report."""
+
     num_samples: int = 64
     # Unconditional samples: DDPM through every step. 50 deterministic DDIM steps (or 50-100
     # stochastic ones) gave the shipped prior's samples a third of the data's joint speed
@@ -58,9 +62,11 @@ class QualityConfig:
 
 # ---------------------------------------------------------------------- statistics
 def foot_floor(joints: torch.Tensor) -> torch.Tensor:
-    """(4,) height [m] of each contact joint when its foot is planted: the 5th percentile of
-    its height over (N, T, 24, 3) joints (how low a foot joint sits depends on the body the
-    data was made with, so it is read off the training data, then applied to every motion).
+    """(4,) height [m] of each contact joint when its foot is planted.
+
+    The 5th percentile of its height over (N, T, 24, 3) joints (how low a foot joint sits depends
+    on the body the data was made with, so it is read off the training data, then applied to every
+    motion).
     """
     heights = joints[..., list(skeleton.CONTACT_JOINTS), 1].detach().double().cpu().reshape(-1, 4)
     return torch.quantile(heights, 0.05, dim=0)
@@ -96,6 +102,7 @@ def motion_statistics(
 
 
 def summarise(stats: dict[str, np.ndarray]) -> dict[str, float]:
+    """Means, 95th percentiles and ratios of ``motion_statistics``'s arrays (NaN where a foot set is empty)."""
     g, c = stats["ground_foot_speed"], stats["contact_foot_speed"]
     return {
         "joint_speed_mean": float(stats["joint_speed"].mean()),
@@ -178,8 +185,10 @@ def _errors(prior: MotionPrior, out: torch.Tensor, x0: torch.Tensor, mask: torch
             float((((out - x0) * mt) ** 2).sum() / count) ** 0.5 if count else float("nan")
         )
     a, b = prior.decode(out), prior.decode(x0)
-    angles = _rotation_angle_deg(torch.cat([a.global_orient[..., None, :], a.body_pose], -2),
-                                 torch.cat([b.global_orient[..., None, :], b.body_pose], -2))  # fmt: skip
+    angles = _rotation_angle_deg(
+        torch.cat([a.global_orient[..., None, :], a.body_pose], -2),
+        torch.cat([b.global_orient[..., None, :], b.body_pose], -2),
+    )
     joint_visible = torch.stack([mask[..., layout.joint_slice(j).start] for j in range(skeleton.NUM_JOINTS)], -1)
     traj_visible = mask[..., layout.TRANSL.start]
     root_err = (a.transl - b.transl).norm(dim=-1)
@@ -190,9 +199,10 @@ def _errors(prior: MotionPrior, out: torch.Tensor, x0: torch.Tensor, mask: torch
 
 
 def _denoising_from_control_t(prior: MotionPrior, x0: torch.Tensor, config: QualityConfig, generator: torch.Generator):
-    """(x0 on the prior's device, run): x0 noised to t = control_t (the noise drawn first from
-    ``generator``), and ``run(control=..., mask=...)`` denoising that latent with
-    ``config.control_steps`` DDIM steps (no arguments: unconditioned).
+    """(x0 on the prior's device, run): x0 noised to t = control_t, and a denoiser of that latent.
+
+    The noise is drawn first from ``generator``; ``run(control=..., mask=...)`` denoises the latent
+    with ``config.control_steps`` DDIM steps (no arguments: unconditioned).
     """
     device = prior.device
     n = prior.schedule.index_at(config.control_t)
@@ -201,8 +211,16 @@ def _denoising_from_control_t(prior: MotionPrior, x0: torch.Tensor, config: Qual
     x_t = prior.schedule.q_sample(x0, n, noise)
 
     def run(**control):
-        return sample(prior.denoiser, prior.schedule, tuple(x0.shape), steps=config.control_steps, start=n, x_start=x_t,
-                      device=device, **control)  # fmt: skip
+        return sample(
+            prior.denoiser,
+            prior.schedule,
+            tuple(x0.shape),
+            steps=config.control_steps,
+            start=n,
+            x_start=x_t,
+            device=device,
+            **control,
+        )
 
     return x0, run
 
@@ -225,8 +243,11 @@ def evaluate_control(
         mask = mask.to(prior.device)
         controlled = run(control=x0, mask=mask)
         outputs[name] = controlled
-        metrics[name] = {"controlled": _errors(prior, controlled, x0, mask), "unconditioned": _errors(prior, free, x0, mask),
-                         "controlled_motion": _motion_summary(prior.decode(controlled), floor)}  # fmt: skip
+        metrics[name] = {
+            "controlled": _errors(prior, controlled, x0, mask),
+            "unconditioned": _errors(prior, free, x0, mask),
+            "controlled_motion": _motion_summary(prior.decode(controlled), floor),
+        }
     return metrics, outputs
 
 
@@ -234,11 +255,13 @@ def evaluate_control(
 def evaluate_control_noise(
     prior: MotionPrior, x0: torch.Tensor, config: QualityConfig, augmentation: AugmentationConfig | None = None
 ) -> dict:
-    """How much the branch trusts its control: everything visible, denoised from t = control_t
-    with the clean window as control and with the same window carrying the training's
-    condition noise (the appendix's: 0.1 m on the translation ...), against that noisy control
-    itself.  Equal errors for clean and noisy control mean the branch treats every control as
-    carrying that noise, so its error on visible dims is the noise it learned to smooth away.
+    """How much the branch trusts its control, clean or carrying the training's condition noise.
+
+    Everything visible, denoised from t = control_t with the clean window as control and with the
+    same window carrying the training's condition noise (the appendix's: 0.1 m on the translation
+    ...), against that noisy control itself.  Equal errors for clean and noisy control mean the
+    branch treats every control as carrying that noise, so its error on visible dims is the noise
+    it learned to smooth away.
     """
     augmentation = augmentation or AugmentationConfig()
     g = torch.Generator().manual_seed(config.seed + 2)
@@ -268,8 +291,16 @@ def evaluate_prior(
     floor = foot_floor(data_joints)
     data_stats = motion_statistics(data_joints, data_motion.contacts, floor)
     F = layout.FEATURE_DIM
-    samples = sample(prior.denoiser, prior.schedule, (config.num_samples, prior.window, F), method=config.sample_method,
-                     steps=config.sample_steps, generator=g, device=prior.device, progress=True)  # fmt: skip
+    samples = sample(
+        prior.denoiser,
+        prior.schedule,
+        (config.num_samples, prior.window, F),
+        method=config.sample_method,
+        steps=config.sample_steps,
+        generator=g,
+        device=prior.device,
+        progress=True,
+    )
     sample_motion = prior.decode(samples)
     sample_joints = joint_positions(sample_motion)
     sample_stats = motion_statistics(sample_joints, sample_motion.contacts, floor)
@@ -331,9 +362,15 @@ def _plot_control(metrics: dict, path: Path) -> None:
     names = list(metrics)
     x = np.arange(len(names))
     fig, axes = plt.subplots(1, 3, figsize=(15, 3.8))
-    for ax, (key, label) in zip(axes, (("visible_rmse_normalised", "error on visible dims (normalised RMSE)"),
-                                       ("visible_joint_angle_deg", "visible joints: rotation error [deg]"),
-                                       ("hidden_rmse_normalised", "error on hidden dims (normalised RMSE)")), strict=False):  # fmt: skip
+    for ax, (key, label) in zip(
+        axes,
+        (
+            ("visible_rmse_normalised", "error on visible dims (normalised RMSE)"),
+            ("visible_joint_angle_deg", "visible joints: rotation error [deg]"),
+            ("hidden_rmse_normalised", "error on hidden dims (normalised RMSE)"),
+        ),
+        strict=False,
+    ):
         for offset, which in ((-0.2, "controlled"), (0.2, "unconditioned")):
             ax.bar(x + offset, [metrics[n][which][key] for n in names], 0.4, label=which)
         ax.set_xticks(x, names, rotation=20, ha="right", fontsize=8)
@@ -388,8 +425,12 @@ def main(argv: list[str] | None = None) -> int:
             corpus_clips=args.heldout_clips, corpus_frames=args.frames, corpus_seed=train_cfg.corpus_seed + 7919
         )
     )
-    config = QualityConfig(num_samples=args.num_samples, sample_method=args.sample_method, sample_steps=args.sample_steps,
-                           control_windows=args.control_windows)  # fmt: skip
+    config = QualityConfig(
+        num_samples=args.num_samples,
+        sample_method=args.sample_method,
+        sample_steps=args.sample_steps,
+        control_windows=args.control_windows,
+    )
     report = evaluate_prior(prior, data, held, args.out, config)
     log.info("samples vs data: %s", report["samples_vs_data"])
     for name, m in report["control"].items():

@@ -1,5 +1,6 @@
-"""Resumable training state: trained weights, their moving average and the optimiser, as
-safetensors (tensors) plus JSON (everything else) -- no pickles.
+"""Resumable training state: trained weights, their moving average and the optimiser.
+
+Stored as safetensors (tensors) plus JSON (everything else) -- no pickles.
 """
 
 from __future__ import annotations
@@ -25,10 +26,12 @@ class ExponentialMovingAverage:
 
     @torch.no_grad()
     def update(self) -> None:
+        """One step of the average: theta_ema <- decay theta_ema + (1 - decay) theta."""
         torch._foreach_lerp_(self.shadow, [p.detach() for p in self.params], 1.0 - self.decay)
 
     @torch.no_grad()
     def copy_to_module(self) -> None:
+        """Copy the averaged weights into the module's parameters."""
         for p, s in zip(self.params, self.shadow, strict=False):
             p.copy_(s)
 
@@ -49,9 +52,11 @@ class ExponentialMovingAverage:
         return _Swap()
 
     def tensors(self) -> dict[str, torch.Tensor]:
+        """The averaged weights by parameter name."""
         return {n: s for n, s in zip(self.names, self.shadow, strict=False)}
 
     def load_tensors(self, tensors: dict[str, torch.Tensor]) -> None:
+        """Set the averaged weights from ``tensors`` (by parameter name)."""
         with torch.no_grad():
             for n, s in zip(self.names, self.shadow, strict=False):
                 s.copy_(tensors[n])
@@ -68,8 +73,9 @@ def save_train_state(
     extra: dict,
     rng: torch.Tensor | None = None,
 ) -> None:
-    """Write the state of the phase in progress (module: the part being trained; rng: the
-    batch generator's state).
+    """Write the state of the phase in progress.
+
+    module: the part being trained; rng: the batch generator's state.
     """
     tensors: dict[str, torch.Tensor] = {} if rng is None else {"train.rng": rng}
     meta = {"phase": phase, "step": step, **extra}

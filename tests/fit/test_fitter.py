@@ -32,10 +32,12 @@ def prior(tiny_prior_dir):
     return load_prior(tiny_prior_dir, device="cpu")  # 32-frame windows: a 48-frame video has 2
 
 
-def small_config(*, steps=(4, 4, 4), lrs=(0.01, 0.01, 0.001), weights=None, init_denoise=False, cuda_graphs=True,
-                 **kw):  # fmt: skip
-    values = dict(checkpoint_every=3, sds=SDSConfig(ddim_steps=2, cuda_graphs=cuda_graphs),
-                  init=InitConfig(denoise=init_denoise, steps=4))  # fmt: skip
+def small_config(*, steps=(4, 4, 4), lrs=(0.01, 0.01, 0.001), weights=None, init_denoise=False, cuda_graphs=True, **kw):
+    values = dict(
+        checkpoint_every=3,
+        sds=SDSConfig(ddim_steps=2, cuda_graphs=cuda_graphs),
+        init=InitConfig(denoise=init_denoise, steps=4),
+    )
     values.update(kw)
     return FitConfig.paper(steps=steps, lrs=lrs, weights=weights, **values)
 
@@ -94,7 +96,10 @@ def test_initial_scale_from_the_scene_beats_the_feet(body):
         (16, "orbiting"),
     ):
         obs, truth = synthesize(SequenceSpec(seed=seed, num_frames=96, num_points=3000, camera=camera), body=body)
-        error = lambda v: abs(float(v.scale().detach()) / truth.slam_scale - 1)  # noqa: E731
+
+        def error(v, truth=truth):
+            return abs(float(v.scale().detach()) / truth.slam_scale - 1)
+
         errors.append((error(fit_init.lift(obs, body)), error(fit_init.lift(obs, body, use_scene=False))))
     scene, feet = np.median(errors, axis=0)
     assert scene < 0.15 and np.max(errors, axis=0)[0] < 0.6 and scene < feet, errors
@@ -116,8 +121,11 @@ def test_scene_scale_is_none_without_a_scene_that_hides_anything(sequence, body)
     assert scene_scale(joints, slam, valid, bare) is None
     # every point seen in every frame: nothing is hidden behind the person
     P = len(obs.scene_points)
-    all_seen = replace(obs, scene_visibility_indptr=np.arange(T + 1, dtype=np.int64) * P,
-                       scene_visibility_indices=np.tile(np.arange(P, dtype=np.int32), T))  # fmt: skip
+    all_seen = replace(
+        obs,
+        scene_visibility_indptr=np.arange(T + 1, dtype=np.int64) * P,
+        scene_visibility_indices=np.tile(np.arange(P, dtype=np.int32), T),
+    )
     assert scene_scale(joints, slam, valid, all_seen) is None
 
 
@@ -258,15 +266,25 @@ def test_short_fit_on_cuda(sequence, tiny_prior_dir):
     from coin_warp.prior import load_prior
 
     obs, _ = sequence
-    result = fit(obs, small_config(device="cuda", steps=(8, 8, 4)), prior=load_prior(tiny_prior_dir, device="cuda"),
-                 body=load_body_model(device="cuda"), progress=False)  # fmt: skip
+    result = fit(
+        obs,
+        small_config(device="cuda", steps=(8, 8, 4)),
+        prior=load_prior(tiny_prior_dir, device="cuda"),
+        body=load_body_model(device="cuda"),
+        progress=False,
+    )
     for stage in result.history.values():
         assert all(np.isfinite(r["total"]) for r in stage)
     assert np.isfinite(result.joints).all() and result.scale > 0
     assert result.history["stage3"][-1]["2d"] < result.history["stage1"][0]["2d"]
     # COIN-SDS replayed as a CUDA graph (the default) and run eagerly: the same fit
-    eager = fit(obs, small_config(device="cuda", steps=(8, 8, 4), cuda_graphs=False),
-                prior=load_prior(tiny_prior_dir, device="cuda"), body=load_body_model(device="cuda"), progress=False)  # fmt: skip
+    eager = fit(
+        obs,
+        small_config(device="cuda", steps=(8, 8, 4), cuda_graphs=False),
+        prior=load_prior(tiny_prior_dir, device="cuda"),
+        body=load_body_model(device="cuda"),
+        progress=False,
+    )
     np.testing.assert_allclose(result.joints, eager.joints, atol=1e-2)
     np.testing.assert_allclose(result.history["stage3"][-1]["total"], eager.history["stage3"][-1]["total"], rtol=1e-2)
 
@@ -299,8 +317,15 @@ def test_resume_refuses_another_run_s_checkpoint_naming_what_differs(sequence, b
     with pytest.raises(InputError, match="other observations"):
         fit(other, config, out_dir=tmp_path, resume=True, prior=prior, body=body, progress=False)
     with pytest.raises(InputError, match=r"another config \(seed: 0 -> 5"):
-        fit(obs, small_config(steps=(2, 0, 0), checkpoint_every=1, seed=5), out_dir=tmp_path, resume=True, prior=prior,
-            body=body, progress=False)  # fmt: skip
+        fit(
+            obs,
+            small_config(steps=(2, 0, 0), checkpoint_every=1, seed=5),
+            out_dir=tmp_path,
+            resume=True,
+            prior=prior,
+            body=body,
+            progress=False,
+        )
     # the same run resumes (here: nothing left to do), and its config.json reproduces it
     again = fit(obs, config, out_dir=tmp_path, resume=True, prior=prior, body=body, progress=False)
     from coin_warp.config import load_config

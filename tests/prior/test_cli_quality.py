@@ -106,16 +106,25 @@ def test_amass_folder_becomes_clips(tmp_path, monkeypatch):
 
     rest = skeleton.REST_JOINTS.copy()
     joints_only = BodyModelData(
-        v_template=rest, faces=np.array([[0, 1, 2]]), shapedirs=np.zeros((24, 3, 10)),
-        posedirs=np.zeros((24, 3, skeleton.NUM_POSE_FEATURES)), J_regressor=np.eye(24), weights=np.eye(24),
+        v_template=rest,
+        faces=np.array([[0, 1, 2]]),
+        shapedirs=np.zeros((24, 3, 10)),
+        posedirs=np.zeros((24, 3, skeleton.NUM_POSE_FEATURES)),
+        J_regressor=np.eye(24),
+        weights=np.eye(24),
         parents=skeleton.PARENTS.copy(),
-    )  # fmt: skip
+    )
     monkeypatch.setattr(body_package, "load_body_model", lambda: BodyModel(joints_only))
     rng = np.random.default_rng(0)
     (tmp_path / "subject").mkdir()
     for name, frames in (("walk.npz", 90), ("jog.npz", 60)):
-        np.savez(tmp_path / "subject" / name, poses=rng.normal(size=(frames, 156)) * 0.1, trans=rng.normal(size=(frames, 3)),
-                 betas=np.zeros(16), mocap_framerate=60.0)  # fmt: skip
+        np.savez(
+            tmp_path / "subject" / name,
+            poses=rng.normal(size=(frames, 156)) * 0.1,
+            trans=rng.normal(size=(frames, 3)),
+            betas=np.zeros(16),
+            mocap_framerate=60.0,
+        )
     np.savez(tmp_path / "subject" / "shape.npz", betas=np.zeros(16))
     clips = train_module.amass_corpus(tmp_path, progress=False)
     assert [len(c.transl) for c in clips] == [30, 45]  # jog, walk: sorted, resampled to 30 fps

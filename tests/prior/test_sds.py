@@ -1,6 +1,7 @@
-"""COIN-SDS (Alg. 1): soft inpainting, the DDIM loop against plain controlled DDIM, the
-stop-gradient, the step count, determinism, bad input, and the shipped prior smoothing a
-noisy motion.
+"""COIN-SDS (Alg. 1), against plain controlled DDIM and on the shipped prior.
+
+Soft inpainting, the DDIM loop against plain controlled DDIM, the stop-gradient, the step
+count, determinism, bad input, and the shipped prior smoothing a noisy motion.
 """
 
 from __future__ import annotations
@@ -36,8 +37,9 @@ def random_evidence(shape, device, seed=1):
 
 
 class CountingDenoiser(nn.Module):
-    """The denoiser, recording each call's step indices and output (Python calls: the tests
-    that use it run the loop eagerly, ``cuda_graphs=False``).
+    """The denoiser, recording each call's step indices and output.
+
+    Python calls: the tests that use it run the loop eagerly, ``cuda_graphs=False``.
     """
 
     def __init__(self, inner: ControlledDenoiser) -> None:
@@ -297,7 +299,8 @@ def test_bad_input_is_named(tiny_prior):
         CoinSDS(backbone_only)
     CoinSDS(backbone_only, use_control=False, ddim_steps=2)(H, ones, ones)  # inpainting alone needs no branch
     for kwargs, match in [
-        (dict(t_min=0.0), "t_min, t_max"), (dict(t_min=0.8, t_max=0.5), "t_min, t_max"), (dict(t_max=1.5), "t_min, t_max"),
+        (dict(t_min=0.0), "t_min, t_max"), (dict(t_min=0.8, t_max=0.5), "t_min, t_max"),
+        (dict(t_max=1.5), "t_min, t_max"),
         (dict(ddim_steps=0), "ddim_steps"), (dict(ddim_steps=10, t_min=0.05), "too few for 10 DDIM steps"),
         (dict(ddim_steps=2, weighting="snr"), "weighting"), (dict(ddim_steps=2, max_weight=0.0), "max_weight"),
     ]:  # fmt: skip
@@ -350,4 +353,4 @@ def test_the_vectorised_draws_and_step_tables_match_the_schedule_s_own(tiny_prio
     n, n_prev = sds._step_tables(steps, "cpu")
     for b in range(0, 200, 17):
         expected = tiny_prior.schedule.ddim_timesteps(3, int(steps[b]))
-        assert list(zip(n[:, b].tolist(), n_prev[:, b].tolist())) == expected
+        assert list(zip(n[:, b].tolist(), n_prev[:, b].tolist(), strict=True)) == expected

@@ -75,8 +75,9 @@ def _track_length(entry: dict) -> int:
 
 
 def read_wham(path, *, subject=None) -> SmplTrack:
-    """WHAM's ``wham_output.pkl`` (joblib): {subject id: {"pose" (N, 72), "trans" (N, 3), "betas" (N, 10),
-    "frame_ids" (N,), ...}}.
+    """WHAM's ``wham_output.pkl`` (joblib) as an SmplTrack.
+
+    The file holds {subject id: {"pose" (N, 72), "trans" (N, 3), "betas" (N, 10), "frame_ids" (N,), ...}}.
 
     "pose" holds the camera-frame root orientation then the 23 body joints (axis-angle);
     "trans" is the SMPL translation in the camera frame ("trans_cam" minus WHAM's offset).
@@ -92,7 +93,8 @@ def read_wham(path, *, subject=None) -> SmplTrack:
     for key, entry in data.items():
         if not isinstance(entry, dict):
             raise InputError(
-                f"{path}: subject {key}: expected a dict with 'pose', 'trans', 'betas', 'frame_ids', got {type(entry).__name__}"
+                f"{path}: subject {key}: expected a dict with 'pose', 'trans', 'betas', 'frame_ids', got "
+                f"{type(entry).__name__}"
             )
     if subject is None:
         subject = max(data, key=lambda k: _track_length(data[k]))
@@ -117,9 +119,12 @@ def read_wham(path, *, subject=None) -> SmplTrack:
             raise InputError(f"{path}: betas: expected 10 shape coefficients, got {one.shape[1]}")
         betas = np.tile(one, (N, 1))
     return SmplTrack(
-        frames=frames, global_orient=pose[:, :3], body_pose=pose[:, 3:].reshape(N, 23, 3), betas=betas,
+        frames=frames,
+        global_orient=pose[:, :3],
+        body_pose=pose[:, 3:].reshape(N, 23, 3),
+        betas=betas,
         transl=_array(d, "trans", path, (3,)),
-    )  # fmt: skip
+    )
 
 
 def read_hybrik(
@@ -182,9 +187,14 @@ def read_hybrik(
         frames = _frame_numbers(names[order], N)
     take = lambda a: None if a is None else a[order]  # noqa: E731
     return SmplTrack(
-        frames=frames, global_orient=aa[order, 0], body_pose=aa[order, 1:], betas=betas[order], pelvis=pelvis[order],
-        joint_conf=take(conf), boxes=take(boxes),
-    )  # fmt: skip
+        frames=frames,
+        global_orient=aa[order, 0],
+        body_pose=aa[order, 1:],
+        betas=betas[order],
+        pelvis=pelvis[order],
+        joint_conf=take(conf),
+        boxes=take(boxes),
+    )
 
 
 def _frame_numbers(names: np.ndarray, N: int) -> np.ndarray:

@@ -14,6 +14,7 @@ Frames: world Y-up, ground y = 0, the body faces +z at yaw 0 (SMPL's rest pose),
 Angles below are in radians; "flex" angles are anatomical (positive = forward for hips,
 bent for knees, toes down for feet) and converted to SMPL's axis signs in ``_Pose``.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -68,6 +69,7 @@ class MotionClip:
 
     @property
     def num_frames(self) -> int:
+        """T, the number of frames."""
         return int(self.global_orient.shape[0])
 
 
@@ -152,7 +154,7 @@ class _Style:
     shank: float = 0.41  # knee-to-ankle length [m]
 
     @staticmethod
-    def draw(rng: np.random.Generator) -> "_Style":
+    def draw(rng: np.random.Generator) -> _Style:
         d = np.deg2rad
         return _Style(
             lean=d(rng.uniform(1, 8)), spine_lean=d(rng.uniform(-2, 6)), step_abd=d(rng.uniform(1.5, 5)),
@@ -212,7 +214,8 @@ def _walk_gait(rng) -> _Gait:
     d = np.deg2rad
     stride = rng.uniform(0.8, 1.25)
     return _Gait(
-        duty=rng.uniform(0.56, 0.62), hip_strike=d(25) * stride, hip_toe_off=-d(17) * stride, hip_swing=d(8), hip_swing_at=0.6, knee_swing_at=0.33, knee_swing_width=0.1,
+        duty=rng.uniform(0.56, 0.62), hip_strike=d(25) * stride, hip_toe_off=-d(17) * stride, hip_swing=d(8),
+        hip_swing_at=0.6, knee_swing_at=0.33, knee_swing_width=0.1,
         knee_base=d(rng.uniform(2, 6)), knee_load=d(rng.uniform(3, 7)), knee_swing=d(rng.uniform(45, 58)),
         foot_strike=-d(rng.uniform(4, 10)), foot_push=d(rng.uniform(10, 18)), heel_off=rng.uniform(0.38, 0.46),
         lean=0.0, elbow=None, arm_gain=1.0,
@@ -262,7 +265,9 @@ def _gait_plan(T, fps, rng, style, gait, cadence, heading, envelope) -> _Plan:
     for side in (0, 1):
         ph = phase + 0.5 * side
         p = np.mod(ph, 1.0)
-        hip = np.where(p < d, stance_hip(np.minimum(p, d)), curves.swing_return(ph, d, leave, leave_slope, arrive, arrive_slope))
+        hip = np.where(
+            p < d, stance_hip(np.minimum(p, d)), curves.swing_return(ph, d, leave, leave_slope, arrive, arrive_slope)
+        )
         # a hip flexion overshoot late in swing lifts the foot past the standing leg (clearance)
         hip = hip + e * gait.hip_swing * curves.bump(ph, d + gait.hip_swing_at * (1 - d), 0.07)
         knee = knee_at(ph)
@@ -295,7 +300,7 @@ def _hip_for_reach(knee, reach, lean, thigh, shank):
 
 
 def _in_swing(phase: np.ndarray, duty: float, margin: float) -> np.ndarray:
-    """(T, 2) bool: each foot (left, then right half a cycle later) in swing, shortened by ``margin`` cycles at each end."""
+    """(T, 2) bool: each foot (left, then right half a cycle later) in swing, ``margin`` cycles short at each end."""
     p = np.mod(np.stack([phase, phase + 0.5], 1), 1.0)
     return (p >= duty + margin) & (p < 1.0 - margin)
 
@@ -380,7 +385,12 @@ def _plan_crouch(T, fps, rng, style) -> _Plan:
     now = rng.uniform(0.3, 1.0)
     while now < T / fps:
         depth = np.deg2rad(rng.uniform(55, 120))
-        down, hold, up, rest = rng.uniform(0.6, 1.2), rng.uniform(0.3, 1.5), rng.uniform(0.6, 1.2), rng.uniform(0.3, 1.2)
+        down, hold, up, rest = (
+            rng.uniform(0.6, 1.2),
+            rng.uniform(0.3, 1.5),
+            rng.uniform(0.6, 1.2),
+            rng.uniform(0.3, 1.2),
+        )
         bottom = (depth, 0.35 * depth, rng.uniform(0.3, 1.2) * depth / np.deg2rad(120))
         for dt, key in ((down, bottom), (hold, bottom), (up, keys[0]), (rest, keys[0])):
             now += dt
@@ -521,7 +531,9 @@ def _solve_root(joints_local: np.ndarray, sole_height: np.ndarray, plan: _Plan, 
             transl[t, [0, 2]] = transl[t - 1, [0, 2]] + velocity - (pelvis[t] - pelvis[t - 1])
             continue
         # the planted joint is the lowest one of a foot that may bear weight now
-        candidates = np.where(np.ones(4, bool) if plan.support is None else plan.support[t, _FOOT_OF_CONTACT], ground_height[t], np.inf)
+        candidates = np.where(
+            np.ones(4, bool) if plan.support is None else plan.support[t, _FOOT_OF_CONTACT], ground_height[t], np.inf
+        )
         if not np.isfinite(candidates).any():
             candidates = ground_height[t]
         lowest = int(np.argmin(candidates))
@@ -534,7 +546,7 @@ def _solve_root(joints_local: np.ndarray, sole_height: np.ndarray, plan: _Plan, 
 
 
 def contact_labels(foot_joints: np.ndarray, sole_height: np.ndarray) -> np.ndarray:
-    """(T, 4) {0, 1}: foot joints on the ground (within CONTACT_HEIGHT) and still (both neighbour steps < CONTACT_SPEED).
+    """(T, 4) {0, 1}: foot joints on the ground (within CONTACT_HEIGHT) and still (neighbour steps < CONTACT_SPEED).
 
     Args:
         foot_joints: (T, 4) world positions of skeleton.CONTACT_JOINTS [m], (T, 4, 3).
@@ -561,9 +573,16 @@ def sole_heights(body, betas: torch.Tensor) -> np.ndarray:
 def _with_legs(style: _Style, body, betas: np.ndarray) -> _Style:
     """The style with this body's thigh and shank lengths (rest skeleton at ``betas``)."""
     t = lambda a: torch.as_tensor(a, dtype=body.v_template.dtype, device=body.v_template.device)  # noqa: E731
-    rest = body.joints(t(betas[None]), t(np.zeros((1, 3))), t(np.zeros((1, 69))), backend="torch")[0].double().cpu().numpy()
+    rest = (
+        body.joints(t(betas[None]), t(np.zeros((1, 3))), t(np.zeros((1, 69))), backend="torch")[0]
+        .double()
+        .cpu()
+        .numpy()
+    )
     hip, knee, ankle = rest[_HIP[0]], rest[_KNEE[0]], rest[_ANKLE[0]]
-    return _Style(**{**style.__dict__, "thigh": float(np.linalg.norm(knee - hip)), "shank": float(np.linalg.norm(ankle - knee))})
+    return _Style(
+        **{**style.__dict__, "thigh": float(np.linalg.norm(knee - hip)), "shank": float(np.linalg.norm(ankle - knee))}
+    )
 
 
 def draw_betas(rng: np.random.Generator, num_betas: int = skeleton.NUM_BETAS) -> np.ndarray:
@@ -584,6 +603,7 @@ def generate_motion(
         body: a coin_warp BodyModel; None loads the built-in body.
         fps: frame rate of the clip [1/s].
         betas: (10,) shape coefficients; None draws them from ``rng``.
+
     Returns:
         A MotionClip in the world frame (Y-up, lowest foot at y = 0 when on the ground).
     """
@@ -621,9 +641,16 @@ def generate_motion(
     contacts = contact_labels(joints[:, list(skeleton.CONTACT_JOINTS)], soles)
     f32 = lambda a: np.ascontiguousarray(a, dtype=np.float32)  # noqa: E731
     return MotionClip(
-        global_orient=f32(axis_angles[:T, 0]), body_pose=f32(axis_angles[:T, 1:]), transl=f32(transl),
-        betas=f32(betas), contacts=contacts, fps=float(fps), kind=kind, joints=f32(joints), sole_heights=f32(soles),
-    )  # fmt: skip
+        global_orient=f32(axis_angles[:T, 0]),
+        body_pose=f32(axis_angles[:T, 1:]),
+        transl=f32(transl),
+        betas=f32(betas),
+        contacts=contacts,
+        fps=float(fps),
+        kind=kind,
+        joints=f32(joints),
+        sole_heights=f32(soles),
+    )
 
 
 def motion_corpus(num_clips: int, num_frames: int, seed: int, kinds=MOTION_KINDS, *, body=None, fps: float = 30.0):

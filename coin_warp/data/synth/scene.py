@@ -4,6 +4,7 @@ What a SLAM system would reconstruct: points on surfaces, denser on the ground. 
 stand outside everything the person and the cameras visit; objects stand off the person's
 path and away from the cameras, so nobody walks or films through them.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -54,7 +55,7 @@ def make_scene(
     lengths = np.array([z1 - z0, z1 - z0, x1 - x0, x1 - x0])[sides]
     counts = rng.multinomial(n_wall, lengths / lengths.sum())
     walls = []
-    for side, n in zip(sides, counts):
+    for side, n in zip(sides, counts, strict=True):
         a, h = rng.random(n), rng.uniform(0, wall_h, n)
         if side < 2:
             x = np.full(n, x0 if side == 0 else x1)
@@ -91,9 +92,18 @@ def _objects(rng, n_points: int, bounds, path, cameras) -> np.ndarray:
     areas = np.array([2 * (s[0] * s[1] + s[1] * s[2] + s[0] * s[2]) for _, s in boxes])
     counts = rng.multinomial(n_points, areas / areas.sum())
     pts = []
-    for (centre, size), n in zip(boxes, counts):
+    for (centre, size), n in zip(boxes, counts, strict=True):
         # uniform on the box surface: pick a face by area, then a point on it
-        face_area = np.array([size[1] * size[2], size[1] * size[2], size[0] * size[2], size[0] * size[2], size[0] * size[1], size[0] * size[1]])
+        face_area = np.array(
+            [
+                size[1] * size[2],
+                size[1] * size[2],
+                size[0] * size[2],
+                size[0] * size[2],
+                size[0] * size[1],
+                size[0] * size[1],
+            ]
+        )
         face = rng.choice(6, size=n, p=face_area / face_area.sum())
         u = rng.uniform(-0.5, 0.5, size=(n, 3)) * size
         axis = face // 2
