@@ -395,7 +395,7 @@ def save(run: Run, state: Progress, stage: int, step: int, optimizer) -> None:
         tensors.update(ckpt.optimizer_tensors(optimizer))
     ckpt.save_checkpoint(run.out_dir, tensors, {
         "stage": stage, "step": step, "num_frames": run.observations.num_frames, "history": state.history,
-        "init": {k: np.asarray(t) for k, t in state.init.items()}, "scale_fixed": state.scale_fixed,
+        "init": {k: np.asarray(t) if np.ndim(t) else float(t) for k, t in state.init.items()}, "scale_fixed": state.scale_fixed,
         "identity": _identity(run),
     })  # fmt: skip
 

@@ -51,8 +51,9 @@ def read_frames(path):
 
 def test_overlay_draws_the_fit_over_the_video(sequence, tmp_path):
     obs = Observations.load(sequence / "seq" / "observations.npz")
-    # no keypoint confident enough to be drawn: the mesh alone changes the picture
-    quiet = _observations_with(sequence, tmp_path, keypoints_2d_conf=np.zeros_like(obs.keypoints_2d_conf),
+    # no keypoint confident enough to be drawn (all below the 0.3 the overlay draws from; a
+    # bundle whose confidences are all 0 is refused): the mesh alone changes the picture
+    quiet = _observations_with(sequence, tmp_path, keypoints_2d_conf=np.full_like(obs.keypoints_2d_conf, 0.1),
                                video_path=str(sequence / "seq" / "video.mp4"))  # fmt: skip
     path = render_overlay(sequence / "result.npz", quiet, tmp_path / "out")
     assert path == tmp_path / "out" / OVERLAY_FILE
