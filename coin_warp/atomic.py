@@ -10,6 +10,7 @@ is unique to the call (process id and a random part, so two processes writing th
 never share one), and every file starting with it is removed, which also catches a writer
 that appended its own suffix (``np.savez("x.tmp")`` writes ``x.tmp.npz``).
 """
+
 from __future__ import annotations
 
 import os

@@ -3,6 +3,7 @@
 Each area of the library registers its own subcommands (a ``register(subparsers)``
 function in its ``cli`` module); this file only lists those modules and dispatches.
 """
+
 from __future__ import annotations
 
 import argparse

@@ -1,4 +1,5 @@
 """coin_warp.atomic: an output file appears whole or not at all."""
+
 import pytest
 
 from coin_warp.atomic import atomic_path

@@ -1,4 +1,5 @@
-"""``coin-warp synth`` (a synthetic sequence with ground truth) and ``coin-warp import`` (a bundle from tools' files)."""
+"""``coin-warp synth`` (a synthetic sequence with ground truth) and ``coin-warp import`` (a bundle from files)."""
+
 from __future__ import annotations
 
 import logging
@@ -9,6 +10,7 @@ log = logging.getLogger(__name__)
 
 
 def register(sub) -> None:
+    """Add the ``synth`` and ``import`` subcommands."""
     from coin_warp.body.keypoints import KEYPOINT_FORMATS
     from coin_warp.data.synth.cameras import CAMERA_KINDS
     from coin_warp.data.synth.motions import MOTION_KINDS
@@ -22,13 +24,23 @@ def register(sub) -> None:
     p.add_argument("--frames", type=int, default=300, help="sequence length T (30 fps)")
     p.add_argument("--keypoints", default="coco17", choices=tuple(KEYPOINT_FORMATS), help="2D keypoint format")
     p.add_argument("--points", type=int, default=20000, help="scene points (0: no point cloud)")
-    p.add_argument("--clean", action="store_true", help="simulate perfect tools (no noise; the SLAM scale stays unknown)")
+    p.add_argument(
+        "--clean", action="store_true", help="simulate perfect tools (no noise; the SLAM scale stays unknown)"
+    )
     p.add_argument("--body", help="SMPL model file or folder (default: the built-in body)")
     p.add_argument("--no-picture", action="store_true", help="skip preview.png")
     # --video: the sequence filmed by its camera (Warp rasterizer), named in the observations' video_path
-    p.add_argument("--video", action="store_true", help="also render video.mp4 (the person over a checkerboard and sky)")
-    p.add_argument("--video-size", type=int, nargs=2, metavar=("W", "H"), default=None,
-                   help="with --video: the image size [px], which the observations take too (default 480 270)")
+    p.add_argument(
+        "--video", action="store_true", help="also render video.mp4 (the person over a checkerboard and sky)"
+    )
+    p.add_argument(
+        "--video-size",
+        type=int,
+        nargs=2,
+        metavar=("W", "H"),
+        default=None,
+        help="with --video: the image size [px], which the observations take too (default 480 270)",
+    )
     p.set_defaults(run=_run_synth)
     register_import(sub)
 
@@ -91,21 +103,29 @@ def check_bundle_path(out: str, flag: str = "--out") -> None:
 
 
 def register_import(sub) -> None:
-    p = sub.add_parser("import", help="assemble an observations bundle from WHAM/HybrIK, ViTPose/mmpose and SLAM outputs")
+    """Add the ``import`` subcommand: observations from real tools' output files."""
+    p = sub.add_parser(
+        "import", help="assemble an observations bundle from WHAM/HybrIK, ViTPose/mmpose and SLAM outputs"
+    )
     p.add_argument("--out", required=True, help="bundle to write (.npz)")
     p.add_argument("--smpl", required=True, help="per-frame SMPL: WHAM wham_output.pkl or HybrIK res.pk")
     p.add_argument("--smpl-format", choices=("wham", "hybrik"), help="default: hybrik for .pk, wham otherwise")
     p.add_argument("--subject", help="WHAM subject id (default: the longest track)")
-    p.add_argument("--keypoints", required=True, help="COCO-17 keypoints JSON (COCO results list or mmpose predictions)")
+    p.add_argument(
+        "--keypoints", required=True, help="COCO-17 keypoints JSON (COCO results list or mmpose predictions)"
+    )
     p.add_argument("--track-id", help="keep the detections of this track id")
     p.add_argument("--first-frame", type=int, help="image/frame id of video frame 0 (default: the smallest)")
     p.add_argument("--trajectory", required=True, help="SLAM cameras: TUM text file or SLAHMR cameras.npz")
     p.add_argument("--trajectory-format", choices=("tum", "slahmr"), help="default: slahmr for .npz, tum otherwise")
-    p.add_argument("--time-unit", choices=("index", "seconds"), default="index", help="TUM timestamps: frame numbers or seconds")
+    p.add_argument(
+        "--time-unit", choices=("index", "seconds"), default="index", help="TUM timestamps: frame numbers or seconds"
+    )
     p.add_argument("--points", help="SLAM point cloud (.ply) in the trajectory's frame")
     p.add_argument(
         "--observed-points",
-        help="per-frame observed points of that cloud (.npz: indptr+indices, frame_ids+point_ids or visibility; docs/data.md)",
+        help="per-frame observed points of that cloud "
+        "(.npz: indptr+indices, frame_ids+point_ids or visibility; docs/data.md)",
     )
     p.add_argument(
         "--visibility", choices=("occlusion", "projection"), default="occlusion",
@@ -118,10 +138,22 @@ def register_import(sub) -> None:
         "or the SMPL estimate's bones drawn 15 cm thick (silhouette)",
     )  # fmt: skip
     p.add_argument("--max-frames", type=int, default=100_000, help="refuse inputs of more frames (default 100000)")
-    p.add_argument("--max-points", type=int, default=2_000_000, help="refuse point clouds of more points (default 2000000)")
-    p.add_argument("--max-gap", type=int, default=3000, help="refuse keypoint tracks with a larger gap between detected frames")
-    p.add_argument("--intrinsics", type=float, nargs=4, metavar=("FX", "FY", "CX", "CY"), help="camera [px] (SLAHMR files carry it)")
-    p.add_argument("--image-size", type=int, nargs=2, metavar=("W", "H"), help="image size [px] (SLAHMR files carry it)")
+    p.add_argument(
+        "--max-points", type=int, default=2_000_000, help="refuse point clouds of more points (default 2000000)"
+    )
+    p.add_argument(
+        "--max-gap", type=int, default=3000, help="refuse keypoint tracks with a larger gap between detected frames"
+    )
+    p.add_argument(
+        "--intrinsics",
+        type=float,
+        nargs=4,
+        metavar=("FX", "FY", "CX", "CY"),
+        help="camera [px] (SLAHMR files carry it)",
+    )
+    p.add_argument(
+        "--image-size", type=int, nargs=2, metavar=("W", "H"), help="image size [px] (SLAHMR files carry it)"
+    )
     p.add_argument("--fps", type=float, default=30.0)
     p.add_argument("--frames", type=int, help="number of frames T (default: what the files cover)")
     p.add_argument("--video", help="the source video's path, stored in the bundle")
@@ -138,7 +170,9 @@ def _run_import(args) -> int:
     check_bundle_path(args.out)
     smpl_format = args.smpl_format or ("hybrik" if args.smpl.endswith(".pk") else "wham")
     traj_format = args.trajectory_format or ("slahmr" if args.trajectory.endswith(".npz") else "tum")
-    poses = adapters.read_slahmr_cameras(args.trajectory) if traj_format == "slahmr" else adapters.read_tum(args.trajectory)
+    poses = (
+        adapters.read_slahmr_cameras(args.trajectory) if traj_format == "slahmr" else adapters.read_tum(args.trajectory)
+    )
     if args.intrinsics is not None:
         fx, fy, cx, cy = args.intrinsics
         K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
@@ -161,13 +195,19 @@ def _run_import(args) -> int:
     if args.observed_points and not args.points:
         raise InputError("--observed-points: needs --points (the cloud its indices refer to)")
     keypoints = adapters.read_coco_keypoints(
-        args.keypoints, num_frames=args.frames, track_id=args.track_id, first_frame=args.first_frame, max_frames=args.max_frames,
+        args.keypoints,
+        num_frames=args.frames,
+        track_id=args.track_id,
+        first_frame=args.first_frame,
+        max_frames=args.max_frames,
         max_gap=args.max_gap,
     )  # fmt: skip
     points = adapters.read_ply_points(args.points, max_points=args.max_points) if args.points else None
     T = args.frames if args.frames is not None else max(int(smpl.frames.max()) + 1, len(keypoints.conf))
     if T > args.max_frames:
-        raise InputError(f"{args.smpl}: frame ids reach {int(smpl.frames.max())}, more than --max-frames {args.max_frames}")
+        raise InputError(
+            f"{args.smpl}: frame ids reach {int(smpl.frames.max())}, more than --max-frames {args.max_frames}"
+        )
     observed = None
     if args.observed_points:
         observed = adapters.read_observed_points(args.observed_points, num_frames=T, num_points=len(points))

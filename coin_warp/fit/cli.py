@@ -1,7 +1,11 @@
-"""``coin-warp fit OBS.npz --out DIR``: run the three-stage fitter on one observations bundle;
+"""The ``fit``, ``fit-dataset`` and ``export`` commands.
+
+``coin-warp fit OBS.npz --out DIR``: run the three-stage fitter on one observations bundle;
 ``coin-warp fit-dataset ROOT --out DIR``: on every bundle below a folder (coin_warp.run.dataset);
 ``coin-warp export RESULT.npz --out DIR``: its motion, cameras, meshes, video, glTF and Rerun recording
-(coin_warp.export)."""
+(coin_warp.export).
+"""
+
 from __future__ import annotations
 
 import json
@@ -13,32 +17,61 @@ from coin_warp.validate import InputError
 
 
 def register(sub) -> None:
+    """Add the ``fit``, ``fit-dataset`` and ``export`` subcommands."""
     parser = sub.add_parser("fit", help="fit world motion and cameras to an observations bundle (COIN's 3 stages)")
     parser.add_argument("observations", help="an observations .npz (coin_warp.data.observations)")
     parser.add_argument("--out", required=True, help="folder for result.npz, losses.png, checkpoints, metrics.json")
     parser.add_argument("--resume", action="store_true", help="continue from the checkpoint in --out")
-    parser.add_argument("--force", action="store_true", help="start afresh in an --out that holds a result or a checkpoint (replacing them)")
+    parser.add_argument(
+        "--force",
+        action="store_true",
+        help="start afresh in an --out that holds a result or a checkpoint (replacing them)",
+    )
     parser.add_argument("--truth", help="a synthetic sequence's ground_truth.npz: writes metrics.json")
     _add_fit_options(parser)
     parser.set_defaults(run=run)
 
-    many = sub.add_parser("fit-dataset", help="fit every observations bundle below a folder (resumable, with a summary)")
+    many = sub.add_parser(
+        "fit-dataset", help="fit every observations bundle below a folder (resumable, with a summary)"
+    )
     many.add_argument("root", help="a folder with one observations.npz per sequence folder (any depth)")
     many.add_argument("--out", required=True, help="folder for one result folder per sequence and summary.json/.csv")
-    many.add_argument("--retry-failed", action="store_true", help="fit again the sequences an earlier run recorded as failed")
+    many.add_argument(
+        "--retry-failed", action="store_true", help="fit again the sequences an earlier run recorded as failed"
+    )
     _add_fit_options(many)
     many.set_defaults(run=run_dataset, resume_hint=DATASET_RESUME_HINT)
 
-    export = sub.add_parser("export", help="write a fit's SMPL motion, TUM cameras, meshes, video, glTF, Rerun recording (coin_warp.export)")
+    export = sub.add_parser(
+        "export", help="write a fit's SMPL motion, TUM cameras, meshes, video, glTF, Rerun recording (coin_warp.export)"
+    )
     export.add_argument("result", help="a fit's result.npz")
-    export.add_argument("--out", required=True, help="folder for smpl_world.npz, cameras_world.tum and the outputs asked for")
-    export.add_argument("--fps", type=float, help="frame rate of timestamps, videos and animations (default: the observations', else 30)")
-    export.add_argument("--observations", metavar="OBS.npz", help="the fit's observations: camera intrinsics, 2D keypoints, video, scene points")
+    export.add_argument(
+        "--out", required=True, help="folder for smpl_world.npz, cameras_world.tum and the outputs asked for"
+    )
+    export.add_argument(
+        "--fps",
+        type=float,
+        help="frame rate of timestamps, videos and animations (default: the observations', else 30)",
+    )
+    export.add_argument(
+        "--observations",
+        metavar="OBS.npz",
+        help="the fit's observations: camera intrinsics, 2D keypoints, video, scene points",
+    )
     export.add_argument("--body", help="an SMPL model file for the meshes and the glTF (default: the built-in body)")
-    export.add_argument("--meshes", type=int, default=0, metavar="EVERY", help="an OBJ mesh of every EVERY-th frame (0: none)")
+    export.add_argument(
+        "--meshes", type=int, default=0, metavar="EVERY", help="an OBJ mesh of every EVERY-th frame (0: none)"
+    )
     export.add_argument("--no-video", action="store_true", help="skip motion.mp4 and motion.png")
-    export.add_argument("--gltf", action="store_true", help="motion.glb: the animated, skinned body, ground and camera (Blender, ...)")
-    export.add_argument("--rerun", action="store_true", help="motion.rrd: a Rerun recording (needs rerun-sdk: pip install 'coin-warp[viz]')")
+    export.add_argument(
+        "--gltf", action="store_true", help="motion.glb: the animated, skinned body, ground and camera (Blender, ...)"
+    )
+    export.add_argument(
+        "--rerun",
+        action="store_true",
+        help="motion.rrd: a Rerun recording (needs rerun-sdk: pip install 'coin-warp[viz]')",
+    )
     export.add_argument(
         "--overlay", action="store_true",
         help="overlay.mp4: the fitted body over the observations' video, beside a world view (needs --observations)",
@@ -47,6 +80,7 @@ def register(sub) -> None:
 
 
 def run_export(args) -> int:
+    """``coin-warp export``: write the outputs its flags ask for."""
     from coin_warp.export import export_result
 
     written = export_result(
@@ -72,25 +106,45 @@ FIT_OUTPUTS = ("result.npz", "metrics.json", "losses.png", "checkpoint.safetenso
 def _add_fit_options(parser, *, with_method: bool = True) -> None:
     from coin_warp.fit.methods import METHODS
 
-    parser.add_argument("--config", metavar="FILE",
-                        help="a YAML/JSON fit config, or a run's config.json to reproduce it (default: the paper's schedule)")
-    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                        help="override one setting, e.g. --set stages.0.steps=10 --set stages.2.terms.hsr=0 (repeatable)")
+    parser.add_argument(
+        "--config",
+        metavar="FILE",
+        help="a YAML/JSON fit config, or a run's config.json to reproduce it (default: the paper's schedule)",
+    )
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override one setting, e.g. --set stages.0.steps=10 --set stages.2.terms.hsr=0 (repeatable)",
+    )
     if with_method:
-        parser.add_argument("--method", choices=sorted(METHODS),
-                            help="a row of the paper's tables (coin_warp.fit.methods; default: the config's, coin)")
+        parser.add_argument(
+            "--method",
+            choices=sorted(METHODS),
+            help="a row of the paper's tables (coin_warp.fit.methods; default: the config's, coin)",
+        )
     parser.add_argument("--steps", type=int, help="Adam steps of every stage (default 500 each)")
     parser.add_argument("--device", choices=("cpu", "cuda"), help="default: cuda when present, else cpu")
-    parser.add_argument("--init-denoise", action="store_true", help="initialise with the controlled denoiser (the paper's init)")
-    parser.add_argument("--prior", help="a trained prior's folder (coin-warp train-prior --out); default: the shipped prior")
+    parser.add_argument(
+        "--init-denoise", action="store_true", help="initialise with the controlled denoiser (the paper's init)"
+    )
+    parser.add_argument(
+        "--prior", help="a trained prior's folder (coin-warp train-prior --out); default: the shipped prior"
+    )
     parser.add_argument("--seed", type=int, help="the draws of COIN-SDS and the init (default 0)")
-    parser.add_argument("--eager-sds", action="store_true",
-                        help="on CUDA, run COIN-SDS's denoising loop eagerly instead of as a CUDA graph (for timing)")
+    parser.add_argument(
+        "--eager-sds",
+        action="store_true",
+        help="on CUDA, run COIN-SDS's denoising loop eagerly instead of as a CUDA graph (for timing)",
+    )
 
 
 def fit_config(args, method: str | None = None):
-    """The FitConfig that --config, --method, --set, --steps, --device, ... ask for: the file (or
-    the defaults), then the method's preset, then --set, then the single-purpose flags."""
+    """The FitConfig that --config, --method, --set, --steps, --device, ... ask for.
+
+    In order: the file (or the defaults), the method's preset, --set, the single-purpose flags.
+    """
     from dataclasses import replace
 
     from coin_warp.config import apply_overrides, from_data, read_file, to_data
@@ -222,9 +276,12 @@ def fit_and_write(
     obs, out_dir, config, *, prior=None, body=None, resume=False, truth=None, progress=True, observations_path=None,
     prior_path=None,
 ):  # fmt: skip
-    """Fit ``obs`` into ``out_dir``: result.npz, losses.png (and the fitter's checkpoints) and,
-    given a synthetic sequence's ground truth, metrics.json.  Returns (result, metrics or None).
-    The ground truth is checked against the observations before any step is taken."""
+    """Fit ``obs`` into ``out_dir``; returns (result, metrics or None).
+
+    Writes result.npz, losses.png (and the fitter's checkpoints) and, given a synthetic
+    sequence's ground truth, metrics.json. The ground truth is checked against the
+    observations before any step is taken.
+    """
     from coin_warp.eval import evaluate
     from coin_warp.fit.fitter import fit
 
@@ -251,6 +308,7 @@ def fit_and_write(
 
 
 def run(args) -> int:
+    """``coin-warp fit``: one bundle, with metrics when a ground truth is given."""
     from coin_warp.data.observations import Observations
 
     config, prior = _config_and_prior(args)
@@ -292,7 +350,9 @@ def plot_losses(history: dict, path: str) -> None:
     for stage in list(history.values())[:-1]:
         edge += len(stage)
         ax.axvline(edge, color="k", ls="--", lw=0.8)
-    ax.set(yscale="log", xlabel="step (all stages)", ylabel="weighted loss", title="fit losses (dashed: stage boundaries)")
+    ax.set(
+        yscale="log", xlabel="step (all stages)", ylabel="weighted loss", title="fit losses (dashed: stage boundaries)"
+    )
     ax.legend(fontsize=7, ncol=2)
     fig.tight_layout()
     fig.savefig(path)

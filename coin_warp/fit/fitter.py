@@ -393,10 +393,10 @@ def save(run: Run, state: Progress, stage: int, step: int, optimizer) -> None:
     tensors["rng"] = run.generator.get_state()
     if optimizer is not None:
         tensors.update(ckpt.optimizer_tensors(optimizer))
+    init = {k: np.asarray(t) if np.ndim(t) else float(t) for k, t in state.init.items()}
     ckpt.save_checkpoint(run.out_dir, tensors, {
         "stage": stage, "step": step, "num_frames": run.observations.num_frames, "history": state.history,
-        "init": {k: np.asarray(t) if np.ndim(t) else float(t) for k, t in state.init.items()}, "scale_fixed": state.scale_fixed,
-        "identity": _identity(run),
+        "init": init, "scale_fixed": state.scale_fixed, "identity": _identity(run),
     })  # fmt: skip
 
 

@@ -1,4 +1,5 @@
 """``coin-warp fit`` end to end on a short synthetic sequence with the shipped prior."""
+
 import json
 
 import pytest
@@ -11,7 +12,9 @@ def test_fit_command_writes_result_and_metrics(tmp_path, capsys):
     from coin_warp.body import load_body_model
     from coin_warp.data.synth.world import SequenceSpec, write_sequence
 
-    paths = write_sequence(tmp_path / "seq", SequenceSpec(seed=1, num_frames=40, num_points=500), body=load_body_model())
+    paths = write_sequence(
+        tmp_path / "seq", SequenceSpec(seed=1, num_frames=40, num_points=500), body=load_body_model()
+    )
     out = tmp_path / "run"
     args = ["fit", str(paths["observations"]), "--out", str(out), "--steps", "2", "--device", "cpu"]
     assert main(args + ["--truth", str(paths["ground_truth"])]) == 0
@@ -31,7 +34,9 @@ def test_fit_command_takes_a_trained_prior_folder(tmp_path, tiny_prior_dir, caps
     from coin_warp.body import load_body_model
     from coin_warp.data.synth.world import SequenceSpec, write_sequence
 
-    paths = write_sequence(tmp_path / "seq", SequenceSpec(seed=2, num_frames=40, num_points=300), body=load_body_model(), picture=False)
+    paths = write_sequence(
+        tmp_path / "seq", SequenceSpec(seed=2, num_frames=40, num_points=300), body=load_body_model(), picture=False
+    )
     args = ["fit", str(paths["observations"]), "--out", str(tmp_path / "run"), "--steps", "1", "--device", "cpu"]
     # the tiny prior's 100-step schedule is too short for the default 10 DDIM steps from
     # t_min = 0.02: the clear error shows the given prior (not the shipped one) was loaded
