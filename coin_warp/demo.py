@@ -23,6 +23,12 @@ def register(sub) -> None:
     parser.add_argument("--device", choices=("cpu", "cuda"), help="default: cuda when present, else cpu")
     parser.add_argument("--frames", type=int, default=90, help="length of the demo motion (frames at 30 fps)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--fit-steps",
+        type=int,
+        default=10,
+        help="Adam steps of each stage of the demo's short fit (the paper: 500; 0 skips the fit)",
+    )
     parser.set_defaults(run=run)
 
 
@@ -141,13 +147,47 @@ def run(args) -> int:
         f"{result['root_shift']:.2f} m on average; {picture}",
     )
 
+    if args.fit_steps > 0:
+        t = _step(f"9. The COIN fitter on a short synthetic video, {args.fit_steps} steps a stage (the paper: 500), "
+                  "drawn over the video and in a report")  # fmt: skip
+        page = short_fit(args, body, prior, device)
+        _done(t, f"{page} (open it in a browser)")
+
     print(
         "\nThe whole COIN fitter (three stages combining these terms over a video's windows) is its own\n"
         f"command, minutes on a CPU: coin-warp fit {paths_obs} --out fit-run --truth {paths_truth}\n"
-        "then coin-warp export fit-run/result.npz --out fit-run/export (SMPL motion, TUM cameras, meshes,\n"
-        "a video); coin-warp fit-dataset runs a folder of sequences. docs/fit.md says what they measured."
+        "then coin-warp export fit-run/result.npz --out fit-run/export --gltf --overlay --observations OBS\n"
+        "(SMPL motion, TUM cameras, a Blender-ready glTF, the fit over the video) and coin-warp report fit-run;\n"
+        "coin-warp fit-dataset and coin-warp eval run folders of sequences. docs/fit.md says what they measured."
     )
     return 0
+
+
+def short_fit(args, body, prior, device: str):
+    """Fit a short synthetic video with few steps, export it over the video and as glTF, write its report."""
+    from coin_warp.data.observations import Observations
+    from coin_warp.data.synth.simulate import GroundTruth
+    from coin_warp.data.synth.video import DEFAULT_VIDEO_SIZE
+    from coin_warp.data.synth.world import SequenceSpec, write_sequence
+    from coin_warp.export import export_result
+    from coin_warp.export.report import write_report
+    from coin_warp.fit.cli import fit_and_write
+    from coin_warp.fit.config import FitConfig
+
+    folder = os.path.join(args.out, "fit")
+    spec = SequenceSpec(seed=args.seed + 1, motion="walk", camera="tracking", num_frames=48, num_points=3000,
+                        image_size=DEFAULT_VIDEO_SIZE)  # fmt: skip
+    paths = write_sequence(os.path.join(folder, "video"), spec, body=body, video=True, picture=False)
+    obs, truth = Observations.load(paths["observations"]), GroundTruth.load(paths["ground_truth"])
+    config = FitConfig(device=device, checkpoint_every=0).with_steps(args.fit_steps)
+    run = os.path.join(folder, "run")
+    result, metrics = fit_and_write(obs, run, config, prior=prior, body=body, truth=truth, progress=False,
+                                    observations_path=paths["observations"])  # fmt: skip
+    export_result(os.path.join(run, "result.npz"), os.path.join(run, "export"), observations_path=paths["observations"],
+                  gltf=True, overlay=True)  # fmt: skip
+    before, after = metrics["init"]["w_mpjpe_mm"], metrics["result"]["w_mpjpe_mm"]
+    print(f"   W-MPJPE {before:.0f} -> {after:.0f} mm in {config.total_steps} steps (the paper runs 1500)", flush=True)
+    return write_report(run)
 
 
 def coin_sds_smoothing(prior, seed: int, picture: str, steps: int = 30) -> dict:

@@ -704,5 +704,5 @@ def test_cli_errors_are_reported_not_raised(tmp_path, monkeypatch, capsys):
     from coin_warp import cli
 
     monkeypatch.setattr(cli, "COMMAND_MODULES", ("coin_warp.body.cli",))
-    assert cli.main(["body", "info", "--model", str(tmp_path / "missing.pkl")]) == 2
+    assert cli.main(["body", "info", "--model", str(tmp_path / "missing.pkl")]) == 3  # a missing file (docs/errors.md)
     assert "missing.pkl: no such SMPL model file or folder" in capsys.readouterr().err
