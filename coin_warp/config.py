@@ -171,7 +171,7 @@ def _parse_value(raw: str) -> Any:
     return value
 
 
-def load_config(cls: type[C], path=None, overrides=(), *, base: C | None = None) -> C:
+def load_config(cls: type[C], path=None, overrides=(), *, base: C | None = None, name: str = "config") -> C:
     """``cls`` from ``base`` (or its defaults), then the file at ``path``, then ``overrides``.
 
     A file's settings replace the defaults key by key at the top level (a file that names
@@ -180,7 +180,7 @@ def load_config(cls: type[C], path=None, overrides=(), *, base: C | None = None)
     data = to_data(base if base is not None else cls())
     if path is not None:
         data.update(read_file(path))
-    return from_data(cls, apply_overrides(data, list(overrides)))
+    return from_data(cls, apply_overrides(data, list(overrides)), name)
 
 
 def write_resolved(config: Any, path: str | os.PathLike, provenance: dict | None = None) -> None:

@@ -2,10 +2,7 @@
 
 from __future__ import annotations
 
-import dataclasses
 import logging
-
-import yaml
 
 from coin_warp.validate import InputError
 
@@ -27,6 +24,11 @@ def register(sub) -> None:
         metavar="KEY=VALUE",
         help="override a training setting, e.g. --set backbone_steps=2000 "
         "or --set augmentation.noise_transl=0.05 (repeatable)",
+    )
+    train.add_argument(
+        "--config",
+        metavar="FILE",
+        help="a YAML/JSON training config (e.g. a run's train_config.json), on top of --preset",
     )
     train.add_argument("--threads", type=int, help="torch CPU threads")
     train.set_defaults(run=_train)
@@ -53,44 +55,30 @@ def register(sub) -> None:
     smp.set_defaults(run=_sample)
 
 
-def _overrides(pairs: list[str]) -> dict:
-    from coin_warp.prior.augment import AugmentationConfig
-    from coin_warp.prior.train_config import TrainConfig
+def train_config(preset_name: str, config_file=None, overrides=()):
+    """The TrainConfig of a preset, then a YAML/JSON file's settings, then ``--set`` overrides.
 
-    types = {f.name: str(f.type) for f in dataclasses.fields(TrainConfig)}
-    types.update({f"augmentation.{f.name}": str(f.type) for f in dataclasses.fields(AugmentationConfig)})
-    known = set(types) - {"denoiser", "augmentation", "preset"}
-    values, augmentation = {}, {}
-    for pair in pairs:
-        key, sep, text = pair.partition("=")
-        if not sep or key not in known:
-            raise InputError(f"--set: expected KEY=VALUE with KEY one of {sorted(known)}, got {pair!r}")
-        value = yaml.safe_load(text)
-        if isinstance(value, str) and "float" in types[key]:
-            try:  # YAML 1.1 reads "5e-4" (no dot) as a string
-                value = float(text)
-            except ValueError:
-                raise InputError(f"--set {key}: expected a number, got {text!r}") from None
-        if key.startswith("augmentation."):
-            augmentation[key.partition(".")[2]] = value
-        else:
-            values[key] = value
-    if augmentation:  # the appendix's settings, with these changed
-        values["augmentation"] = AugmentationConfig(**augmentation)
-    return values
+    The same loader as the fitter's (``coin_warp.config``): ``--set augmentation.noise_transl=0.05``
+    reaches nested settings, and an unknown key or a value of the wrong type names the key.
+    """
+    from coin_warp.config import load_config
+    from coin_warp.prior.train_config import TrainConfig, preset
+
+    config = load_config(TrainConfig, config_file, overrides, base=preset(preset_name), name="train config")
+    config.preset = preset_name
+    return config
 
 
 def _train(args) -> int:
     import torch
 
     from coin_warp.prior.train import amass_corpus, train_prior
-    from coin_warp.prior.train_config import preset
     from coin_warp.warp_runtime import resolve_device
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
     if args.threads:
         torch.set_num_threads(args.threads)
-    config = preset(args.preset, **_overrides(args.set))
+    config = train_config(args.preset, args.config, args.set)
     clips = amass_corpus(args.amass) if args.amass else None
     train_prior(config, args.out, clips=clips, resume=args.resume, device=resolve_device(args.device))
     return 0

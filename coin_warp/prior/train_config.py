@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import asdict, dataclass, field
 
 from coin_warp.prior.augment import AugmentationConfig
@@ -98,15 +97,12 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, values: dict) -> TrainConfig:
-        """The config of ``to_dict``'s dict; InputError on unknown keys."""
-        values = dict(values)
-        values["denoiser"] = DenoiserConfig(**values.get("denoiser", {}))
-        values["augmentation"] = AugmentationConfig(**values.get("augmentation", {}))
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = set(values) - known
-        if unknown:
-            raise InputError(f"train config: unknown keys {sorted(unknown)}")
-        return cls(**values)
+        """The config of ``to_dict``'s dict (coin_warp.config's strict loader: unknown keys and
+        wrong types are InputErrors naming the key).
+        """
+        from coin_warp.config import from_data
+
+        return from_data(cls, dict(values), "train config")
 
 
 PRESETS = {

@@ -31,7 +31,7 @@ def test_train_prior_and_prior_sample_commands(clips, tmp_path, monkeypatch):
     data = np.load(out / "samples.npz")
     assert data["body_pose"].shape == (2, 32, 23, 3) and data["joints"].shape == (2, 32, 24, 3)
     assert (out / "samples.png").stat().st_size > 0 and (out / "samples.mp4").stat().st_size > 0
-    with pytest.raises(Exception, match="--set"):
+    with pytest.raises(Exception, match="unknown keys"):
         run_cli(["train-prior", "--preset", "tiny", "--out", str(weights), "--set", "no_such_key=1"])
 
 
@@ -134,23 +134,22 @@ def test_amass_folder_becomes_clips(tmp_path, monkeypatch):
         train_module.amass_corpus(tmp_path / "empty")
 
 
-def test_set_overrides_read_numbers_as_their_fields_types():
-    from coin_warp.prior.cli import _overrides
+def test_set_overrides_read_numbers_as_their_fields_types(tmp_path):
+    from coin_warp.prior.cli import train_config
 
-    values = _overrides(
-        ["lr=5e-4", "backbone_steps=12", "init_from=shipped", "max_transl_std=null", "foot_contact_weight=1"]
-    )
-    assert values == {
-        "lr": 5e-4,
-        "backbone_steps": 12,
-        "init_from": "shipped",
-        "max_transl_std": None,
-        "foot_contact_weight": 1,
-    }
-    assert isinstance(values["lr"], float)
-    assert _overrides(["augmentation.noise_transl=0.02"])["augmentation"].noise_transl == 0.02
-    assert _overrides(["augmentation.noise_transl=0.02"])["augmentation"].p_mask_trajectory == 0.5  # the rest as before
-    with pytest.raises(InputError, match="--set lr: expected a number"):
-        _overrides(["lr=fast"])
+    sets = ["lr=5e-4", "backbone_steps=12", "init_from=shipped", "max_transl_std=null", "foot_contact_weight=1"]
+    config = train_config("tiny", None, sets)
+    assert (config.lr, config.backbone_steps, config.init_from, config.max_transl_std) == (5e-4, 12, "shipped", None)
+    assert isinstance(config.lr, float) and config.foot_contact_weight == 1.0 and config.preset == "tiny"
+    changed = train_config("tiny", None, ["augmentation.noise_transl=0.02"])
+    assert changed.augmentation.noise_transl == 0.02
+    assert changed.augmentation.p_mask_trajectory == 0.5  # the rest as before
+    with pytest.raises(InputError, match="train config.lr: expected a number, got 'fast'"):
+        train_config("tiny", None, ["lr=fast"])
+    with pytest.raises(InputError, match="unknown keys \\['no_such_key'\\]"):
+        train_config("tiny", None, ["no_such_key=1"])
     with pytest.raises(InputError, match="--set: expected KEY=VALUE"):
-        _overrides(["no_such_key=1"])
+        train_config("tiny", None, ["lr"])
+    # a run's train_config.json reproduces it
+    (tmp_path / "train_config.json").write_text(__import__("json").dumps(config.to_dict()))
+    assert train_config("tiny", tmp_path / "train_config.json") == config
