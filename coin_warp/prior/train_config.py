@@ -97,8 +97,10 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, values: dict) -> TrainConfig:
-        """The config of ``to_dict``'s dict (coin_warp.config's strict loader: unknown keys and
-        wrong types are InputErrors naming the key).
+        """The config of ``to_dict``'s dict.
+
+        Read by coin_warp.config's strict loader: an unknown key or a wrong type is an InputError
+        naming the key.
         """
         from coin_warp.config import from_data
 
