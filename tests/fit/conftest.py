@@ -9,3 +9,11 @@ import pytest
 def _single_thread(one_torch_thread):
     # The shipped prior's forward pass is ~30x slower on two oversubscribed threads than on one.
     yield
+
+
+@pytest.fixture(scope="session")
+def body():
+    """The built-in body on the CPU, built once for the fitting tests."""
+    from coin_warp.body import load_body_model
+
+    return load_body_model()

@@ -14,13 +14,6 @@ from coin_warp.validate import InputError
 
 
 @pytest.fixture(scope="module")
-def body():
-    from coin_warp.body import load_body_model
-
-    return load_body_model()
-
-
-@pytest.fixture(scope="module")
 def sequence(body):
     return synthesize(SequenceSpec(seed=3, num_frames=48, num_points=300), body=body)
 

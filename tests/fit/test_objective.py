@@ -13,13 +13,6 @@ from coin_warp.fit.windows import plan_windows
 
 
 @pytest.fixture(scope="module")
-def body():
-    from coin_warp.body import load_body_model
-
-    return load_body_model()
-
-
-@pytest.fixture(scope="module")
 def sequence(body):
     return synthesize(SequenceSpec(seed=8, num_frames=40, num_points=400), body=body)
 
