@@ -1,4 +1,4 @@
-"""Rigid transforms between world, SLAM and camera frames (plain torch).
+"""Rigid transforms between world, SLAM and camera frames (torch; the 4x4 helpers in numpy).
 
 Trajectories are stored camera-to-world (R_c2w, t_c2w: the camera's orientation and centre);
 projection needs world-to-camera (R_w2c = R_c2w^T, t_w2c = -R_c2w^T t_c2w). Rotations act on
@@ -7,6 +7,7 @@ column vectors; arrays are frames-first.
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 from coin_warp.validate import InputError
@@ -39,3 +40,17 @@ def scaled_camera(
     and metric units (apply the world-from-SLAM R0, h0 separately).
     """
     return invert_rigid(R_c2w, scale * t_c2w)
+
+
+def rigid(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) rotations and (..., 3) translations -> (..., 4, 4) transforms (numpy)."""
+    M = np.tile(np.eye(4), R.shape[:-2] + (1, 1))
+    M[..., :3, :3] = R
+    M[..., :3, 3] = t
+    return M
+
+
+def invert_rigid_matrix(M: np.ndarray) -> np.ndarray:
+    """Inverse of (..., 4, 4) rigid transforms (numpy): ``invert_rigid`` on the packed form."""
+    R = np.swapaxes(M[..., :3, :3], -1, -2)
+    return rigid(R, -np.einsum("...ij,...j->...i", R, M[..., :3, 3]))

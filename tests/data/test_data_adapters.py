@@ -15,9 +15,10 @@ from data_fixtures import run_command
 
 from coin_warp.data import adapters
 from coin_warp.data.adapters.trajectory import matrix_to_quaternion, poses_for_frames, quaternion_to_matrix
-from coin_warp.data.synth.cameras import axis_angle_matrices, invert_rigid, rigid
+from coin_warp.data.synth.cameras import axis_angle_matrices
 from coin_warp.data.synth.simulate import NoiseConfig
 from coin_warp.data.synth.world import SequenceSpec, synthesize
+from coin_warp.geometry.rigid import invert_rigid_matrix, rigid
 from coin_warp.geometry.rotations import axis_angle_to_matrix
 from coin_warp.validate import InputError
 
@@ -72,15 +73,17 @@ def test_poses_for_frames_interpolates_and_rebases():
 
 def test_slahmr_cameras(tmp_path):
     M = _poses()
-    np.savez(tmp_path / "cameras.npz", w2c=invert_rigid(M).astype(np.float32), height=480, width=640, focal=500.0)
+    np.savez(
+        tmp_path / "cameras.npz", w2c=invert_rigid_matrix(M).astype(np.float32), height=480, width=640, focal=500.0
+    )
     poses = adapters.read_slahmr_cameras(tmp_path / "cameras.npz")
     np.testing.assert_allclose(poses.cam_to_world, M, atol=1e-5)
     np.testing.assert_allclose(poses.intrinsics, [[500, 0, 320], [0, 500, 240], [0, 0, 1]])
     np.testing.assert_array_equal(poses.image_size, [640, 480])
     intrins = np.tile([510.0, 505.0, 330.0, 250.0], (5, 1))
-    np.savez(tmp_path / "c2.npz", w2c=invert_rigid(M), height=480, width=640, focal=500.0, intrins=intrins)
+    np.savez(tmp_path / "c2.npz", w2c=invert_rigid_matrix(M), height=480, width=640, focal=500.0, intrins=intrins)
     np.testing.assert_allclose(adapters.read_slahmr_cameras(tmp_path / "c2.npz").intrinsics[0], [510, 0, 330])
-    np.savez(tmp_path / "c3.npz", w2c=invert_rigid(M))
+    np.savez(tmp_path / "c3.npz", w2c=invert_rigid_matrix(M))
     with pytest.raises(InputError, match="missing keys"):
         adapters.read_slahmr_cameras(tmp_path / "c3.npz")
 

@@ -20,7 +20,8 @@ from data_fixtures import tiny_observation_fields
 from coin_warp.data import adapters
 from coin_warp.data.adapters.trajectory import matrix_to_quaternion, poses_for_frames
 from coin_warp.data.observations import Observations
-from coin_warp.data.synth.cameras import axis_angle_matrices, invert_rigid, rigid
+from coin_warp.data.synth.cameras import axis_angle_matrices
+from coin_warp.geometry.rigid import invert_rigid_matrix, rigid
 from coin_warp.geometry.rotations import axis_angle_to_matrix
 from coin_warp.validate import InputError
 
@@ -45,7 +46,7 @@ def _not_rotations(R: np.ndarray, kind: str) -> np.ndarray:
 # ---------------------------------------------------------------- rotations that are not rotations
 @pytest.mark.parametrize("kind", ["scaled", "reflected", "random"])
 def test_slahmr_w2c_that_is_not_a_rotation_is_refused(tmp_path, kind):
-    w2c = invert_rigid(_poses())
+    w2c = invert_rigid_matrix(_poses())
     w2c[:, :3, :3] = _not_rotations(w2c[:, :3, :3], kind)
     np.savez(tmp_path / "cameras.npz", w2c=w2c, height=480, width=640, focal=500.0)
     with pytest.raises(
@@ -55,7 +56,7 @@ def test_slahmr_w2c_that_is_not_a_rotation_is_refused(tmp_path, kind):
 
 
 def test_slahmr_w2c_within_the_tolerance_is_read(tmp_path):
-    w2c = invert_rigid(_poses())
+    w2c = invert_rigid_matrix(_poses())
     w2c[:, :3, :3] *= 1 + 1e-5  # float32 round-off of a real export
     np.savez(tmp_path / "cameras.npz", w2c=w2c, height=480, width=640, focal=500.0)
     assert adapters.read_slahmr_cameras(tmp_path / "cameras.npz").cam_to_world.shape == (6, 4, 4)

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from coin_warp.data.observations import check_rotations
-from coin_warp.data.synth.cameras import invert_rigid, rigid
+from coin_warp.geometry.rigid import invert_rigid_matrix, rigid
 from coin_warp.io.files import check_file
 from coin_warp.io.npz import read_npz
 from coin_warp.validate import InputError
@@ -177,7 +177,7 @@ def read_slahmr_cameras(path) -> CameraPoses:
     K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
     return CameraPoses(
         timestamps=np.arange(len(w2c), dtype=np.float64),
-        cam_to_world=invert_rigid(w2c),
+        cam_to_world=invert_rigid_matrix(w2c),
         intrinsics=K,
         image_size=np.array([width, height]),
     )
@@ -190,7 +190,7 @@ def rebase_to_first_camera(cam_to_world: np.ndarray) -> tuple[np.ndarray, np.nda
         (T, 4, 4) rebased poses (the first is the identity) and the (4, 4) transform applied
         on the left (apply it to the SLAM point cloud too).
     """
-    to_first = invert_rigid(cam_to_world[:1])[0]
+    to_first = invert_rigid_matrix(cam_to_world[:1])[0]
     return to_first @ cam_to_world, to_first
 
 

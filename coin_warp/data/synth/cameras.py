@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from coin_warp.data.synth import curves
+from coin_warp.geometry.rigid import rigid
 from coin_warp.validate import InputError
 
 CAMERA_KINDS = ("static", "panning", "orbiting", "tracking", "handheld", "fast")
@@ -48,20 +49,6 @@ def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = UP) -> np.ndar
     x = x / np.maximum(np.linalg.norm(x, axis=-1, keepdims=True), 1e-9)
     y = np.cross(z, x)  # image down = world down for a level camera
     return np.stack([x, y, z], axis=-1)
-
-
-def rigid(R: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """(T, 3, 3) rotations and (T, 3) translations -> (T, 4, 4) transforms."""
-    M = np.tile(np.eye(4), R.shape[:-2] + (1, 1))
-    M[..., :3, :3] = R
-    M[..., :3, 3] = t
-    return M
-
-
-def invert_rigid(M: np.ndarray) -> np.ndarray:
-    """Inverse of (..., 4, 4) rigid transforms."""
-    R = np.swapaxes(M[..., :3, :3], -1, -2)
-    return rigid(R, -np.einsum("...ij,...j->...i", R, M[..., :3, 3]))
 
 
 def to_camera(points_world: np.ndarray, cam_to_world: np.ndarray) -> np.ndarray:

@@ -29,9 +29,10 @@ from coin_warp.body import skeleton
 from coin_warp.body.keypoints import KeypointMap
 from coin_warp.data.observations import Observations, visibility_to_csr
 from coin_warp.data.synth import curves
-from coin_warp.data.synth.cameras import CameraTrack, axis_angle_matrices, project, rigid, to_camera
+from coin_warp.data.synth.cameras import CameraTrack, axis_angle_matrices, project, to_camera
 from coin_warp.data.synth.motions import MotionClip
 from coin_warp.data.synth.scene import ScenePoints
+from coin_warp.geometry.rigid import rigid
 from coin_warp.geometry.rotations import axis_angle_to_matrix, matrix_to_axis_angle
 
 
