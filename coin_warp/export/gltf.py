@@ -37,6 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from coin_warp.body import skeleton
+from coin_warp.geometry.rotations import matrix_to_quaternion_xyzw
 
 GLTF_FILE = "motion.glb"
 INFLUENCES = 4  # glTF's JOINTS_0 / WEIGHTS_0 hold four joints per vertex
@@ -97,34 +98,6 @@ def _continuous(q: np.ndarray) -> np.ndarray:
         flip = (q[t] * q[t - 1]).sum(-1) < 0
         q[t][flip] *= -1
     return q
-
-
-def _quaternions(R: np.ndarray) -> np.ndarray:
-    """(..., 3, 3) rotations -> (..., 4) unit quaternions (x, y, z, w), glTF's order.
-
-    Each is read off by the branch of its largest component (Shepperd's method), which stays
-    exact where w is 0: a camera turned half-way round, as a glTF camera facing a person
-    often is, has a rotation of 180 degrees about some axis after the axis flip.
-    """
-    m = R.reshape(-1, 3, 3).astype(np.float64)
-    m00, m01, m02 = m[:, 0, 0], m[:, 0, 1], m[:, 0, 2]
-    m10, m11, m12 = m[:, 1, 0], m[:, 1, 1], m[:, 1, 2]
-    m20, m21, m22 = m[:, 2, 0], m[:, 2, 1], m[:, 2, 2]
-    # candidate (x, y, z, w) * 4 * (its leading component), one per branch
-    candidates = np.stack(
-        [
-            np.stack([m21 - m12, m02 - m20, m10 - m01, 1 + m00 + m11 + m22], -1),  # w largest
-            np.stack([1 + m00 - m11 - m22, m01 + m10, m02 + m20, m21 - m12], -1),  # x largest
-            np.stack([m01 + m10, 1 - m00 + m11 - m22, m12 + m21, m02 - m20], -1),  # y largest
-            np.stack([m02 + m20, m12 + m21, 1 - m00 - m11 + m22, m10 - m01], -1),  # z largest
-        ],
-        1,
-    )
-    best = np.stack([m00 + m11 + m22, m00, m11, m22], -1).argmax(-1)
-    q = candidates[np.arange(len(m)), best]
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    q = q * np.where(q[:, 3:] < 0, -1.0, 1.0)  # w >= 0; _continuous then makes neighbours agree
-    return q.reshape(R.shape[:-2] + (4,))
 
 
 def local_rotations(result) -> np.ndarray:
@@ -273,7 +246,7 @@ def build_gltf(inputs):
             perspective=g.Perspective(yfov=float(yfov), aspectRatio=float(aspect), znear=Z_NEAR, zfar=Z_FAR),
         )
     )
-    camera_rotation = _continuous(_quaternions(opencv_to_gltf_camera(result.cam_to_world)))
+    camera_rotation = _continuous(matrix_to_quaternion_xyzw(opencv_to_gltf_camera(result.cam_to_world)))
     camera_node = len(gltf.nodes)
     gltf.nodes.append(
         g.Node(
@@ -286,7 +259,7 @@ def build_gltf(inputs):
 
     # ---- one animation: every joint's rotation, the pelvis's and the camera's motion
     times = binary.accessor((np.arange(T) / inputs.fps).astype(np.float32), "SCALAR", bounds=True)
-    rotations = _continuous(_quaternions(local_rotations(result)))  # (T, 24, 4)
+    rotations = _continuous(matrix_to_quaternion_xyzw(local_rotations(result)))  # (T, 24, 4)
     tracks = [(j, "rotation", rotations[:, j], "VEC4") for j in range(J)]
     tracks.append((0, "translation", rest_joints[0] + result.transl.astype(np.float64), "VEC3"))
     tracks.append((camera_node, "translation", result.cam_to_world[:, :3, 3].astype(np.float64), "VEC3"))

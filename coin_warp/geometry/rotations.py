@@ -7,6 +7,7 @@ stored as (..., 6) = [R[:, 0], R[:, 1]].
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 # Below this squared angle, Rodrigues' coefficients come from their Taylor series:
@@ -88,3 +89,31 @@ def rot6d_to_matrix(d6: torch.Tensor) -> torch.Tensor:
 def matrix_to_rot6d(R: torch.Tensor) -> torch.Tensor:
     """(..., 3, 3) -> (..., 6): the first two columns."""
     return torch.cat([R[..., :, 0], R[..., :, 1]], dim=-1)
+
+
+def matrix_to_quaternion_xyzw(R: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) rotations -> (..., 4) unit quaternions (x, y, z, w) with w >= 0 (numpy; glTF's and TUM's order).
+
+    Each is read off by the branch of its largest component (Shepperd's method), which stays
+    exact where w is 0: a camera turned half-way round, as a glTF camera facing a person
+    often is, has a rotation of 180 degrees about some axis after the axis flip.
+    """
+    m = R.reshape(-1, 3, 3).astype(np.float64)
+    m00, m01, m02 = m[:, 0, 0], m[:, 0, 1], m[:, 0, 2]
+    m10, m11, m12 = m[:, 1, 0], m[:, 1, 1], m[:, 1, 2]
+    m20, m21, m22 = m[:, 2, 0], m[:, 2, 1], m[:, 2, 2]
+    # candidate (x, y, z, w) * 4 * (its leading component), one per branch
+    candidates = np.stack(
+        [
+            np.stack([m21 - m12, m02 - m20, m10 - m01, 1 + m00 + m11 + m22], -1),  # w largest
+            np.stack([1 + m00 - m11 - m22, m01 + m10, m02 + m20, m21 - m12], -1),  # x largest
+            np.stack([m01 + m10, 1 - m00 + m11 - m22, m12 + m21, m02 - m20], -1),  # y largest
+            np.stack([m02 + m20, m12 + m21, 1 - m00 - m11 + m22, m10 - m01], -1),  # z largest
+        ],
+        1,
+    )
+    best = np.stack([m00 + m11 + m22, m00, m11, m22], -1).argmax(-1)
+    q = candidates[np.arange(len(m)), best]
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    q = q * np.where(q[:, 3:] < 0, -1.0, 1.0)  # w >= 0 (a caller may then make neighbours agree)
+    return q.reshape(R.shape[:-2] + (4,))

@@ -316,3 +316,12 @@ def test_import_from_tool_files_reproduces_the_bundle(tmp_path, joint_body, monk
     assert back.valid.all() and back.keypoints_2d_format == "coco17"
     # visibility by projection: every point it lists projects into the image
     assert all(len(back.visible_points(t)) > 0 for t in range(T))
+
+
+def test_tum_quaternions_survive_half_turns_about_tilted_axes():
+    from coin_warp.data.adapters.trajectory import matrix_to_quaternion, quaternion_to_matrix
+
+    axes = np.array([[1.0, 1.0, 0.0], [0.3, -0.8, 0.5], [0.0, 0.0, 1.0], [1.0, -1.0, 1.0]])
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+    R = axis_angle_matrices(np.pi * axes)  # w = 0: the signs of x, y, z must come from the off-diagonals
+    np.testing.assert_allclose(quaternion_to_matrix(matrix_to_quaternion(R)), R, atol=1e-9)

@@ -10,6 +10,7 @@ import numpy as np
 
 from coin_warp.data.observations import check_rotations
 from coin_warp.geometry.rigid import invert_rigid_matrix, rigid
+from coin_warp.geometry.rotations import matrix_to_quaternion_xyzw as matrix_to_quaternion
 from coin_warp.io.files import check_file
 from coin_warp.io.npz import read_npz
 from coin_warp.validate import InputError
@@ -42,20 +43,6 @@ def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:
         ],
         axis=1,
     ).reshape(-1, 3, 3)  # fmt: skip
-
-
-def matrix_to_quaternion(R: np.ndarray) -> np.ndarray:
-    """(N, 3, 3) rotations -> (N, 4) unit quaternions (x, y, z, w) with w >= 0."""
-    m = R.reshape(-1, 9)
-    w = np.sqrt(np.maximum(0.0, 1 + m[:, 0] + m[:, 4] + m[:, 8])) / 2
-    x = np.sqrt(np.maximum(0.0, 1 + m[:, 0] - m[:, 4] - m[:, 8])) / 2
-    y = np.sqrt(np.maximum(0.0, 1 - m[:, 0] + m[:, 4] - m[:, 8])) / 2
-    z = np.sqrt(np.maximum(0.0, 1 - m[:, 0] - m[:, 4] + m[:, 8])) / 2
-    x = np.copysign(x, m[:, 7] - m[:, 5])
-    y = np.copysign(y, m[:, 2] - m[:, 6])
-    z = np.copysign(z, m[:, 3] - m[:, 1])
-    q = np.stack([x, y, z, w], 1)
-    return q / np.linalg.norm(q, axis=1, keepdims=True)
 
 
 def read_tum(path) -> CameraPoses:
