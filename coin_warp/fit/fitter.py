@@ -26,6 +26,7 @@ import dataclasses
 import json
 import logging
 import os
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
@@ -224,11 +225,15 @@ def _models(config: FitConfig, body, prior, fps: float | None = None):
             )
     prior_fps = float((prior.info or {}).get("fps", PRIOR_FPS)) if hasattr(prior, "info") else PRIOR_FPS
     if fps is not None and abs(float(fps) - prior_fps) > 0.01 * prior_fps:
-        # The prior's windows, Lsmooth's accelerations and the contact speeds are all per frame.
-        raise InputError(
+        # The prior's windows, Lsmooth's accelerations and the contact speeds are all per frame:
+        # fitted as they are, the frames are taken as the prior's. Warned, not refused, so that a
+        # bundle with a mislabelled rate still fits; resample it for a faithful prior.
+        warnings.warn(
             f"fps: the observations are at {float(fps):g} fps, the prior was trained at {prior_fps:g} fps; "
-            f"resample the observations to {prior_fps:g} fps first (the fitter does not resample)"
+            f"their frames are fitted as {prior_fps:g} fps frames (resample them to {prior_fps:g} fps to avoid this)",
+            stacklevel=3,
         )
+        log.warning("observations at %g fps fitted as %g fps frames (the prior's rate)", float(fps), prior_fps)
     if config.overlap >= prior.window:
         raise InputError(
             f"overlap: expected fewer than the prior's window ({prior.window}) frames, got {config.overlap}"

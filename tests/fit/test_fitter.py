@@ -349,9 +349,9 @@ def test_the_two_parametrisations_start_from_the_same_world_motion(sequence, bod
     torch.testing.assert_close(moved.transl - b.transl, shift, atol=1e-4, rtol=1e-4)
 
 
-def test_observations_at_another_frame_rate_than_the_prior_s_are_refused(sequence, body, prior):
+def test_observations_at_another_frame_rate_than_the_prior_s_are_warned_about(sequence, body, prior):
     from dataclasses import replace
 
     obs, _ = sequence
-    with pytest.raises(InputError, match="fps: the observations are at 60 fps, the prior was trained at 30 fps"):
-        fit(replace(obs, fps=60.0), small_config(), prior=prior, body=body, progress=False)
+    with pytest.warns(UserWarning, match="fps: the observations are at 60 fps, the prior was trained at 30 fps"):
+        fit(replace(obs, fps=60.0), small_config(steps=(1, 0, 0)), prior=prior, body=body, progress=False)
