@@ -172,6 +172,8 @@ class FitConfig:
             points lie in front of the person.
         device: "cpu" or "cuda"; seed: fixes the denoiser's init noise and COIN-SDS's draws.
         checkpoint_every: steps between checkpoints (0: only at the end of each stage).
+        sync_every: steps between copies of the losses to the host (progress bar, history, the
+            finite check); on a GPU each copy waits for the device.
         min_camera_parallax: s is optimised only when the SLAM camera moves, at the initial
             scale, at least this fraction of its distance to the person (static or panning
             cameras leave s unobservable; it then stays at its initial value).
@@ -188,6 +190,7 @@ class FitConfig:
     device: str = "cpu"
     seed: int = 0
     checkpoint_every: int = 100
+    sync_every: int = 25
     min_camera_parallax: float = 0.03
 
     @classmethod
@@ -241,6 +244,8 @@ class FitConfig:
             raise InputError(f"init.sampling: expected 'ddim' or 'ddpm', got {self.init.sampling!r}")
         if self.device not in ("cpu", "cuda") and not str(self.device).startswith("cuda:"):
             raise InputError(f"device: expected 'cpu' or 'cuda', got {self.device!r}")
+        if self.sync_every < 1:
+            raise InputError(f"sync_every: expected >= 1 step, got {self.sync_every}")
         if self.checkpoint_every < 0:
             raise InputError(f"checkpoint_every: expected >= 0, got {self.checkpoint_every}")
         if not float(self.min_camera_parallax) >= 0:
@@ -251,14 +256,14 @@ class FitConfig:
             raise InputError(f"hsr.init_tolerance: expected a fraction in (0, 1), got {self.hsr.init_tolerance}")
 
     def fingerprint(self) -> dict:
-        """What must match for a checkpoint to be resumed: everything but three settings.
+        """What must match for a checkpoint to be resumed: everything but four settings.
 
-        The device, the checkpoint cadence and the CUDA-graph switch change how, not what, is computed.
+        The device, the checkpoint and host-copy cadences and the CUDA-graph switch change how, not what, is computed.
         """
         from coin_warp.config import to_data
 
         data = to_data(self)
-        for key in ("device", "checkpoint_every"):
+        for key in ("device", "checkpoint_every", "sync_every"):
             data.pop(key)
         data["sds"].pop("cuda_graphs")
         return data

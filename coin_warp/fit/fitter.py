@@ -350,16 +350,32 @@ def run_stage(run: Run, index: int, state: Progress, bar, callback) -> None:
     if first > 0 and optimizer is not None:
         ckpt.restore_optimizer(optimizer, state.optimizer_tensors)
     record = state.history.setdefault(stage.name, [])
-    for step in range(first, stage.steps):
-        losses = optimisation_step(run, stage, optimizer)
-        entry = _record(losses, stage, step)
-        record.append(entry)
-        bar.update(1)
-        bar.set_postfix_str(f"{stage.name} loss {entry['total']:.4g}")
-        if config.checkpoint_every and (step + 1) % config.checkpoint_every == 0 and step + 1 < stage.steps:
-            save(run, state, index, step + 1, optimizer)
+    # The losses stay on the device and come to the host every sync_every steps (one copy for
+    # all of them): the progress bar, the history and the finite check are updated then. A
+    # checkpoint is only written after its steps were found finite; a callback sees each step.
+    every = 1 if callback is not None else max(1, config.sync_every)
+    pending: list[tuple[int, dict[str, torch.Tensor]]] = []
+
+    def flush() -> None:
+        if not pending:
+            return
+        entries = _records(pending, stage)
+        record.extend(entries)
+        bar.update(len(entries))
+        bar.set_postfix_str(f"{stage.name} loss {entries[-1]['total']:.4g}")
         if callback is not None:
-            callback(FitProgress(index, step, entry))
+            for (step, _), entry in zip(pending, entries, strict=True):
+                callback(FitProgress(index, step, entry))
+        pending.clear()
+
+    for step in range(first, stage.steps):
+        pending.append((step, optimisation_step(run, stage, optimizer)))
+        checkpoint = config.checkpoint_every and (step + 1) % config.checkpoint_every == 0 and step + 1 < stage.steps
+        if checkpoint or len(pending) >= every:
+            flush()
+        if checkpoint:
+            save(run, state, index, step + 1, optimizer)
+    flush()
     state.stage, state.step = index + 1, 0
     save(run, state, index + 1, 0, None)  # the stage is done: the next one starts with a fresh Adam
 
@@ -377,17 +393,23 @@ def optimisation_step(run: Run, stage: Stage, optimizer) -> dict[str, torch.Tens
     return {k: t.detach() for k, t in losses.items()}
 
 
-def _record(losses: dict[str, torch.Tensor], stage: Stage, step: int) -> dict:
-    """The step's weighted terms and their total as floats; a non-finite one stops the fit."""
-    values = torch.stack(list(losses.values())).tolist() if losses else []  # one host copy per step
-    entry = dict(zip(losses, values, strict=False))
-    entry["total"] = float(sum(values))
-    bad = [k for k, x in entry.items() if not np.isfinite(x)]
-    if bad:
-        terms = ", ".join(f"{k} = {entry[k]}" for k in bad if k != "total")
-        raise FloatingPointError(f"{stage.name} step {step}: the loss became non-finite ({terms or 'total'}); "
-                                 "the last checkpoint is kept")  # fmt: skip
-    return entry
+def _records(pending: list[tuple[int, dict[str, torch.Tensor]]], stage: Stage) -> list[dict]:
+    """The steps' weighted terms and totals as floats (one host copy); a non-finite one stops the fit."""
+    names = list(pending[0][1])
+    if not names:
+        return [{"total": 0.0} for _ in pending]
+    values = torch.stack([torch.stack([losses[n] for n in names]) for _, losses in pending]).tolist()
+    entries = []
+    for (step, _), row in zip(pending, values, strict=True):
+        entry = dict(zip(names, row, strict=True))
+        entry["total"] = float(sum(row))
+        bad = [k for k in names if not np.isfinite(entry[k])]
+        if bad or not np.isfinite(entry["total"]):
+            terms = ", ".join(f"{k} = {entry[k]}" for k in bad)
+            raise FloatingPointError(f"{stage.name} step {step}: the loss became non-finite ({terms or 'total'}); "
+                                     "the last checkpoint is kept")  # fmt: skip
+        entries.append(entry)
+    return entries
 
 
 def save(run: Run, state: Progress, stage: int, step: int, optimizer) -> None:

@@ -355,3 +355,25 @@ def test_observations_at_another_frame_rate_than_the_prior_s_are_warned_about(se
     obs, _ = sequence
     with pytest.warns(UserWarning, match="fps: the observations are at 60 fps, the prior was trained at 30 fps"):
         fit(replace(obs, fps=60.0), small_config(steps=(1, 0, 0)), prior=prior, body=body, progress=False)
+
+
+def test_losses_copied_in_batches_give_the_same_history_and_a_non_finite_one_names_its_step(sequence, body, prior):
+    obs, _ = sequence
+    one = fit(obs, small_config(steps=(3, 3, 0), sync_every=1), prior=prior, body=body, progress=False)
+    batched = fit(obs, small_config(steps=(3, 3, 0), sync_every=25), prior=prior, body=body, progress=False)
+    assert one.history == batched.history and [len(batched.history[s]) for s in ("stage1", "stage2")] == [3, 3]
+    from coin_warp.fit import objective as objective_module
+
+    original = objective_module.Objective.__call__
+
+    def poisoned(self, stage):
+        losses = original(self, stage)
+        losses["beta"] = losses["beta"] * float("nan")
+        return losses
+
+    objective_module.Objective.__call__ = poisoned
+    try:
+        with pytest.raises(FloatingPointError, match=r"stage1 step 0: the loss became non-finite \(beta = nan\)"):
+            fit(obs, small_config(steps=(3, 0, 0)), prior=prior, body=body, progress=False)
+    finally:
+        objective_module.Objective.__call__ = original
