@@ -274,13 +274,13 @@ def clear_fit_outputs(out: str) -> None:
 
 def fit_and_write(
     obs, out_dir, config, *, prior=None, body=None, resume=False, truth=None, progress=True, observations_path=None,
-    prior_path=None,
+    prior_path=None, callback=None,
 ):  # fmt: skip
     """Fit ``obs`` into ``out_dir``; returns (result, metrics or None).
 
     Writes result.npz, losses.png (and the fitter's checkpoints) and, given a synthetic
     sequence's ground truth, metrics.json. The ground truth is checked against the
-    observations before any step is taken.
+    observations before any step is taken. ``callback``: the fitter's per-step callback.
     """
     from coin_warp.eval import evaluate
     from coin_warp.fit.fitter import fit
@@ -290,7 +290,7 @@ def fit_and_write(
         raise InputError(f"--truth: {truth.joints.shape[0]} frames, the observations have {obs.num_frames}")
     result = fit(
         obs, config, out_dir=out_dir, resume=resume, prior=prior, body=body, progress=progress,
-        observations_path=observations_path, prior_path=prior_path,
+        observations_path=observations_path, prior_path=prior_path, callback=callback,
     )  # fmt: skip
     # An earlier fit's metrics describe its result, not this one: gone before the new result lands.
     metrics_path = os.path.join(out_dir, "metrics.json")

@@ -55,8 +55,13 @@ def find_sequences(root: str | os.PathLike, name: str = OBSERVATIONS) -> list[Pa
     return found
 
 
-def fit_sequence(observations_path: Path, out_dir: Path, config, *, prior, body, progress: bool = False) -> dict:
-    """Fit one bundle into ``out_dir`` (resuming a checkpoint there); returns its summary row."""
+def fit_sequence(
+    observations_path: Path, out_dir: Path, config, *, prior, body, progress: bool = False, callback=None
+) -> dict:
+    """Fit one bundle into ``out_dir`` (resuming a checkpoint there); returns its summary row.
+
+    ``callback`` is the fitter's per-step callback (coin_warp.fit.fitter.fit), None for none.
+    """
     from coin_warp.data.observations import Observations
     from coin_warp.fit.checkpoint import CHECKPOINT_FILE
     from coin_warp.fit.cli import fit_and_write, load_bundle
@@ -71,7 +76,7 @@ def fit_sequence(observations_path: Path, out_dir: Path, config, *, prior, body,
         truth = load_bundle(truth_path, "ground truth", GroundTruth.load)
     resume = (out_dir / CHECKPOINT_FILE).is_file()  # an interrupted run of this sequence
     result, metrics = fit_and_write(
-        obs, out_dir, config, prior=prior, body=body, resume=resume, truth=truth, progress=progress
+        obs, out_dir, config, prior=prior, body=body, resume=resume, truth=truth, progress=progress, callback=callback
     )
     row = {"frames": obs.num_frames, "scale": float(result.scale)}
     if metrics is not None:
@@ -105,31 +110,68 @@ def fit_dataset(
     rows = []
     bar = tqdm(sequences, desc="fit dataset", unit="sequence", disable=not progress)
     for path in bar:
-        name = path.parent.relative_to(root).as_posix() or "."
+        name = sequence_name(root, path)
         bar.set_postfix_str(name)
         target = out / name
-        row = {"sequence": name, "observations": str(path)}
-        earlier = read_failure(target)
-        try:
-            if (target / RESULT).is_file():
-                row.update(status="done before", **_previous(target))
-            elif earlier is not None and not retry_failed:
-                row.update(status="failed before", error_type=earlier["type"], error=earlier["message"])
-            else:
-                target.mkdir(parents=True, exist_ok=True)
-                row.update(status="fitted", **fit_sequence(path, target, config, prior=prior, body=body))
-                (target / FAILURE).unlink(missing_ok=True)  # an earlier failure is now fixed
-        except Exception as error:  # any one sequence's failure must not end the run
-            row = {"sequence": name, "observations": str(path), "status": "failed", **_describe(error)}
-            log.error("%s: %s: %s", name, row["error_type"], row["error"])
-            record_failure(target, error)
-        if row["status"] == "failed":
-            # Only now, out of the except block, are the failed fit's tensors (held by the
-            # exception's traceback) unreferenced: free them before the next sequence.
-            _release_memory()
+        row = earlier_row(path, name, target, retry_failed=retry_failed)
+        if row is None:
+            row = fit_recorded(path, name, target, config, prior=prior, body=body)
         rows.append(row)
         write_summary(rows, out)
     return rows
+
+
+def sequence_name(root: Path, observations_path: Path) -> str:
+    """A sequence's name: its folder relative to the dataset's root (``.`` for the root itself)."""
+    return observations_path.parent.relative_to(root).as_posix() or "."
+
+
+def earlier_row(observations_path: Path, name: str, target: Path, *, retry_failed: bool = False) -> dict | None:
+    """The row of a sequence an earlier run settled, or None when it is to be fitted now.
+
+    A result in ``target`` makes it ``done before``; a recorded failure ``failed before``
+    (unless ``retry_failed``); a checkpoint without a result is an interrupted fit, to be
+    fitted (it resumes). A result that cannot be read is this run's failure, recorded.
+    Every runner (this module's loop, coin_warp.run.ray_backend) decides by this function.
+    """
+    row = {"sequence": name, "observations": str(observations_path)}
+    try:
+        if (target / RESULT).is_file():
+            return {**row, "status": "done before", **_previous(target)}
+        earlier = read_failure(target)
+        if earlier is not None and not retry_failed:
+            return {**row, "status": "failed before", "error_type": earlier["type"], "error": earlier["message"]}
+        return None
+    except Exception as error:  # a corrupt earlier result: this sequence fails, the run goes on
+        return failure_row(observations_path, name, target, error)
+
+
+def fit_recorded(observations_path: Path, name: str, target: Path, config, *, prior, body, callback=None) -> dict:
+    """Fit one sequence into ``target``; returns its row, ``fitted`` or ``failed`` (recorded in error.json).
+
+    Any exception is caught and recorded: no one sequence ends a run. Both runners fit a
+    sequence through this function, so their folders and rows are alike.
+    """
+    try:
+        target.mkdir(parents=True, exist_ok=True)
+        fitted = fit_sequence(observations_path, target, config, prior=prior, body=body, callback=callback)
+        (target / FAILURE).unlink(missing_ok=True)  # an earlier failure is now fixed
+        row = {"sequence": name, "observations": str(observations_path), "status": "fitted", **fitted}
+    except Exception as error:  # any one sequence's failure must not end the run
+        row = failure_row(observations_path, name, target, error)
+    if row["status"] == "failed":
+        # Only now, out of the except block, are the failed fit's tensors (held by the
+        # exception's traceback) unreferenced: free them before the next sequence.
+        _release_memory()
+    return row
+
+
+def failure_row(observations_path: Path, name: str, target: Path, error: BaseException) -> dict:
+    """The ``failed`` row of a sequence, its failure logged and recorded in ``target/error.json``."""
+    row = {"sequence": name, "observations": str(observations_path), "status": "failed", **_describe(error)}
+    log.error("%s: %s: %s", name, row["error_type"], row["error"])
+    record_failure(target, error)
+    return row
 
 
 def failed_rows(rows: list[dict]) -> list[dict]:

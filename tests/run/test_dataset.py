@@ -37,7 +37,7 @@ def _fake_fit(failures: dict, calls: list):
     A 'fit' leaves a result.npz with a scale, as the real one does.
     """
 
-    def fit_sequence(path, target, config, *, prior, body, progress=False):
+    def fit_sequence(path, target, config, *, prior, body, progress=False, callback=None):
         name = path.parent.name
         calls.append(name)
         if name in failures:
