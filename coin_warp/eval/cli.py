@@ -1,4 +1,4 @@
-"""``coin-warp eval ROOT --methods coin,init,... --out DIR``: the paper's tables (coin_warp.eval.runner)."""
+"""``coin-warp eval ROOT --methods coin,init,... --out DIR [--ray]``: the paper's tables (coin_warp.eval.runner)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import os
 
 def register(sub) -> None:
     """Add the ``eval`` command to the CLI's subparsers."""
-    from coin_warp.fit.cli import _add_fit_options
+    from coin_warp.fit.cli import _add_fit_options, add_ray_options
     from coin_warp.fit.methods import METHODS
 
     parser = sub.add_parser("eval", help="fit every sequence with every method and write the paper's tables")
@@ -22,18 +22,26 @@ def register(sub) -> None:
     )
     parser.add_argument("--no-charts", action="store_true", help="skip the bar charts")
     _add_fit_options(parser, with_method=False)
+    add_ray_options(parser)
     parser.set_defaults(run=run)
 
 
 def run(args) -> int:
     """Fit every sequence under ``args.root`` with every method and write the tables; returns the exit status."""
     from coin_warp.eval.runner import evaluate_methods
-    from coin_warp.fit.cli import _config_and_prior
+    from coin_warp.fit.cli import _config_and_prior, fit_config, ray_request
     from coin_warp.fit.methods import parse_methods
 
     methods = parse_methods(args.methods)
-    config, prior = _config_and_prior(args)
-    rows, files = evaluate_methods(args.root, args.out, methods, config, prior=prior, charts=not args.no_charts)
+    address, gpus_per_fit = ray_request(args)
+    if address is None:
+        config, prior = _config_and_prior(args)
+    else:  # each Ray worker loads the prior itself
+        config, prior = fit_config(args), None
+    rows, files = evaluate_methods(
+        args.root, args.out, methods, config, prior=prior, charts=not args.no_charts, ray=address,
+        prior_path=args.prior, gpus_per_fit=gpus_per_fit,
+    )  # fmt: skip
     failed = [r for r in rows if r.get("status") in ("failed", "failed before")]
     tables = os.path.join(args.out, "tables.md")
     if files:

@@ -4,7 +4,8 @@
 (``coin_warp.fit.methods``) over every sequence below ROOT with the dataset runner, into
 ``OUT/<method>/<sequence>/``: resumable (finished fits are kept, interrupted ones resume) and
 failure-isolated (a failing sequence is recorded and the others go on), as ``fit-dataset``
-is. The body and the prior are loaded once for all. Then ``OUT/tables.md``, the CSV and JSON
+is. The body and the prior are loaded once for all (with ``--ray``, the fits run on a Ray
+cluster: coin_warp.run.ray_backend, once per worker). Then ``OUT/tables.md``, the CSV and JSON
 tables and one bar chart per metric (``coin_warp.eval.tables``) compare the methods on the
 sequences that have a ground truth.
 """
@@ -25,19 +26,44 @@ RUNS_FILE = "runs.json"
 
 
 def evaluate_methods(root, out, methods: list[str], base: FitConfig, *, prior=None, body=None, progress: bool = True,
-                     charts: bool = True) -> tuple[list[dict], list[Path]]:  # fmt: skip
+                     charts: bool = True, ray: str | None = None, prior_path=None,
+                     gpus_per_fit: float | None = None) -> tuple[list[dict], list[Path]]:  # fmt: skip
     """Fit ``methods`` over the sequences below ``root`` into ``out``; returns (rows, table files).
 
     Each row is one (sequence, method) with its status and, where a ground truth was given,
     its metrics (``coin_warp.eval.evaluate``'s keys).
+
+    With ``ray`` (a cluster's address, or "" for ``RAY_ADDRESS`` or a local instance), the
+    (sequence, method) fits run on Ray workers (coin_warp.run.ray_backend), each loading the
+    prior of ``prior_path`` (None: the shipped one) and asking for ``gpus_per_fit`` GPUs on
+    CUDA; ``prior`` and ``body`` are then unused.
     """
-    from coin_warp.body import load_body_model
     from coin_warp.eval.tables import write_tables
-    from coin_warp.prior import load_default_prior
-    from coin_warp.run.dataset import fit_dataset
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    if ray is None:
+        rows = _fit_locally(root, out, methods, base, prior=prior, body=body, progress=progress)
+    else:
+        from coin_warp.run.ray_backend import Run, fit_runs
+
+        runs = [Run(out / method, method_config(method, base), method) for method in methods]
+        per_method = fit_runs(root, runs, address=ray, prior_path=prior_path, gpus_per_fit=gpus_per_fit,
+                              progress=progress)  # fmt: skip
+        rows = [{"method": method, **row} for method, method_rows in zip(methods, per_method, strict=True)
+                for row in method_rows]  # fmt: skip
+        _write_runs(rows, out)
+    scored = [r for r in rows if r.get("status") not in ("failed", "failed before") and "w_mpjpe_mm" in r]
+    files = write_tables(scored, out, charts=charts) if scored else []
+    return rows, files
+
+
+def _fit_locally(root, out: Path, methods, base: FitConfig, *, prior, body, progress: bool) -> list[dict]:
+    """Each method over the dataset in turn, in this process; runs.json rewritten after each method."""
+    from coin_warp.body import load_body_model
+    from coin_warp.prior import load_default_prior
+    from coin_warp.run.dataset import fit_dataset
+
     body = body if body is not None else load_body_model(device=base.device)
     prior = prior if prior is not None else load_default_prior(device=base.device)
     rows: list[dict] = []
@@ -48,9 +74,7 @@ def evaluate_methods(root, out, methods: list[str], base: FitConfig, *, prior=No
         for row in fit_dataset(root, out / method, config, prior=prior, body=body, progress=progress):
             rows.append({"method": method, **row})
         _write_runs(rows, out)
-    scored = [r for r in rows if r.get("status") not in ("failed", "failed before") and "w_mpjpe_mm" in r]
-    files = write_tables(scored, out, charts=charts) if scored else []
-    return rows, files
+    return rows
 
 
 def _write_runs(rows: list[dict], out: Path) -> None:

@@ -1,7 +1,8 @@
 """The ``fit``, ``fit-dataset`` and ``export`` commands.
 
 ``coin-warp fit OBS.npz --out DIR``: run the three-stage fitter on one observations bundle;
-``coin-warp fit-dataset ROOT --out DIR``: on every bundle below a folder (coin_warp.run.dataset);
+``coin-warp fit-dataset ROOT --out DIR``: on every bundle below a folder (coin_warp.run.dataset; with
+``--ray``, on a Ray cluster: coin_warp.run.ray_backend);
 ``coin-warp export RESULT.npz --out DIR``: its motion, cameras, meshes, video, glTF and Rerun recording
 (coin_warp.export).
 """
@@ -40,6 +41,7 @@ def register(sub) -> None:
         "--retry-failed", action="store_true", help="fit again the sequences an earlier run recorded as failed"
     )
     _add_fit_options(many)
+    add_ray_options(many)
     many.set_defaults(run=run_dataset, resume_hint=DATASET_RESUME_HINT)
 
     export = sub.add_parser(
@@ -140,6 +142,41 @@ def _add_fit_options(parser, *, with_method: bool = True) -> None:
     )
 
 
+def add_ray_options(parser) -> None:
+    """``--ray [ADDRESS]`` and ``--gpus-per-fit``: run the fits on a Ray cluster (coin_warp.run.ray_backend)."""
+    parser.add_argument(
+        "--ray",
+        nargs="?",
+        const="",
+        metavar="ADDRESS",
+        help="fit on a Ray cluster: join ADDRESS (or $RAY_ADDRESS), else start one on this machine "
+        '(needs pip install "coin-warp[ray]")',
+    )
+    parser.add_argument(
+        "--gpus-per-fit",
+        type=float,
+        metavar="N",
+        help="with --ray on CUDA: GPUs one fit asks for (default 1; 0.25 lets four fits share a GPU)",
+    )
+
+
+def ray_request(args):
+    """(address, gpus_per_fit) of ``--ray``/``--gpus-per-fit``; address None without ``--ray``.
+
+    Ray's absence is reported here, before any work.
+    """
+    if args.ray is None:
+        if args.gpus_per_fit is not None:
+            raise InputError(f"--gpus-per-fit: applies to fits on Ray (--ray), got {args.gpus_per_fit} without it")
+        return None, None
+    from coin_warp.run.ray_backend import import_ray
+
+    import_ray()
+    if args.prior and not os.path.isdir(args.prior):
+        raise FileNotFoundError(f"--prior: no folder {args.prior}")
+    return args.ray, args.gpus_per_fit
+
+
 def fit_config(args, method: str | None = None):
     """The FitConfig that --config, --method, --set, --steps, --device, ... ask for.
 
@@ -196,9 +233,22 @@ def run_dataset(args) -> int:
     """``coin-warp fit-dataset``: fit every bundle below ROOT; exit 1 when any sequence failed."""
     from coin_warp.run.dataset import failed_rows, fit_dataset, print_summary
 
-    config, prior = _config_and_prior(args)
-    check_out_folder(args.out)
-    rows = fit_dataset(args.root, args.out, config, prior=prior, retry_failed=args.retry_failed)
+    address, gpus_per_fit = ray_request(args)
+    if address is None:
+        config, prior = _config_and_prior(args)
+        check_out_folder(args.out)
+        rows = fit_dataset(args.root, args.out, config, prior=prior, retry_failed=args.retry_failed)
+    else:  # each Ray worker loads the prior itself
+        from pathlib import Path
+
+        from coin_warp.run.ray_backend import Run, fit_runs
+
+        config = fit_config(args)
+        check_out_folder(args.out)
+        (rows,) = fit_runs(
+            args.root, [Run(Path(args.out), config)], address=address, prior_path=args.prior,
+            gpus_per_fit=gpus_per_fit, retry_failed=args.retry_failed,
+        )  # fmt: skip
     print_summary(rows)
     print(f"wrote {os.path.join(args.out, 'summary.json')} and summary.csv")
     failed = failed_rows(rows)
