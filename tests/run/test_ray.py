@@ -7,6 +7,7 @@ checkpoint; Ray's absence named with the install command. The Ray cases skip wit
 
 import importlib.util
 import json
+import os
 import sys
 
 import numpy as np
@@ -17,6 +18,29 @@ from coin_warp.run.ray_backend import CRASH_TEST_ENV, fit_resources
 from coin_warp.validate import InputError
 
 needs_ray = pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="Ray is not installed (coin-warp[ray])")
+
+
+@pytest.fixture(scope="module")
+def ray_cluster(tmp_path_factory):
+    """One local Ray instance for the Ray cases, started and stopped as ``--ray`` does without an address.
+
+    A run finds it connected and uses it (starting one takes seconds). Its workers inherit the
+    environment of its start, so the crash test's variable is set here: the worker fitting a
+    sequence named seq2 dies once, logging to the returned file.
+    """
+    import ray
+
+    from coin_warp.run.ray_backend import _connected
+
+    crashes = tmp_path_factory.mktemp("ray") / "crash.log"
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv(CRASH_TEST_ENV, f"seq2={crashes}")
+        patch.delenv("RAY_ADDRESS", raising=False)
+        with _connected(ray, None):
+            patch.delenv(CRASH_TEST_ENV)  # the local runs of the tests must not crash
+            assert ray.cluster_resources()["CPU"] == os.cpu_count()
+            yield crashes
+    assert not ray.is_initialized()
 
 
 def _dataset(root, seeds=(1, 2)):
@@ -94,16 +118,13 @@ def test_gpus_per_fit_without_ray_is_refused(tmp_path, capsys):
 @needs_ray
 @pytest.mark.slow
 def test_a_ray_run_is_the_local_run_and_survives_a_broken_bundle_and_a_killed_worker(
-    tmp_path, tiny_prior_dir, monkeypatch, capsys
+    tmp_path, tiny_prior_dir, ray_cluster, capsys
 ):
     data = _dataset(tmp_path / "data")
     options = _options(tiny_prior_dir)
-    crashes = tmp_path / "crash.log"
-    # The worker fitting seq2 dies (os._exit) at the first step of stage 2, after stage 1's checkpoint.
-    monkeypatch.setenv(CRASH_TEST_ENV, f"seq2={crashes}")
+    crashes = ray_cluster  # the worker fitting seq2 dies (os._exit) at stage 2's first step, after stage 1's checkpoint
     on_ray = ["fit-dataset", str(data), "--out", str(tmp_path / "ray"), *options, "--ray"]
     assert main(on_ray) == 1  # the broken bundle failed; both sequences were fitted
-    monkeypatch.delenv(CRASH_TEST_ENV)
     assert main(["fit-dataset", str(data), "--out", str(tmp_path / "local"), *options]) == 1
     ray_rows, local_rows = _rows(tmp_path / "ray"), _rows(tmp_path / "local")
     assert list(ray_rows) == list(local_rows) == ["broken", "seq1", "seq2"]  # the local run's order
@@ -132,7 +153,7 @@ def test_a_ray_run_is_the_local_run_and_survives_a_broken_bundle_and_a_killed_wo
 
 @needs_ray
 @pytest.mark.slow
-def test_eval_on_ray_writes_the_local_runs_and_tables(tmp_path, tiny_prior_dir):
+def test_eval_on_ray_writes_the_local_runs_and_tables(tmp_path, tiny_prior_dir, ray_cluster):
     data = _dataset(tmp_path / "data", seeds=(1,))
     args = ["eval", str(data), "--methods", "init,no-prior", *_options(tiny_prior_dir), "--no-charts"]
     assert main([*args, "--out", str(tmp_path / "ray"), "--ray"]) == 1
