@@ -52,6 +52,9 @@ log = logging.getLogger(__name__)
 
 CONFIG_FILE = "config.json"
 PRIOR_FPS = 30.0  # the frame rate the priors are trained at (coin_warp.prior.train), unless their info says
+# The fewest frames a fit takes: the body terms (kernels/body_losses.py) take accelerations,
+# second differences over frames, which 1 or 2 frames do not have; nor do they show a motion.
+MIN_FRAMES = 3
 
 
 @dataclass
@@ -192,6 +195,11 @@ def _checked(observations, config: FitConfig, out_dir, resume: bool) -> FitConfi
 
     if not isinstance(observations, Observations):
         raise InputError(f"observations: expected an Observations, got {type(observations).__name__}")
+    if observations.num_frames < MIN_FRAMES:
+        raise InputError(
+            f"observations: expected at least {MIN_FRAMES} frames to fit (the motion's accelerations need 3), got "
+            f"{observations.num_frames}"
+        )
     if not isinstance(config, FitConfig):
         raise InputError(f"config: expected a FitConfig, got {type(config).__name__}")
     config.check()

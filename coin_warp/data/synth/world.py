@@ -40,8 +40,10 @@ class SequenceSpec:
             raise InputError(f"motion: expected one of {MOTION_KINDS}, got {self.motion!r}")
         if self.camera not in CAMERA_KINDS:
             raise InputError(f"camera: expected one of {CAMERA_KINDS}, got {self.camera!r}")
-        if self.num_frames < 2 or self.num_points < 0:
-            raise InputError(f"num_frames >= 2 and num_points >= 0 expected, got {self.num_frames}, {self.num_points}")
+        if self.num_frames < 2:
+            raise InputError(f"num_frames: expected at least 2 frames, got {self.num_frames}")
+        if self.num_points < 0:
+            raise InputError(f"num_points: expected >= 0 scene points, got {self.num_points}")
 
 
 def synthesize(
