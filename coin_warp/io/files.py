@@ -8,13 +8,16 @@ from coin_warp.validate import InputError
 
 
 def check_file(path, what: str) -> None:
-    """Raise FileNotFoundError when ``path`` does not exist, InputError when it is not a regular file.
+    """Raise FileNotFoundError when ``path`` does not exist, IsADirectoryError for a folder.
+
+    Anything else that is not a regular file is an InputError. (The CLI gives the first two
+    exit status 3, a file problem: docs/errors.md.)
 
     Args:
         what: what the file should hold ("trajectory", "keypoints"), for the message.
     """
     if os.path.isdir(path):
-        raise InputError(f"{what} file: {path} is a directory, expected a file")
+        raise IsADirectoryError(f"{what} file: {path} is a directory, expected a file")
     if not os.path.exists(path):
         raise FileNotFoundError(f"{what} file not found: {path}")
     if not os.path.isfile(path):

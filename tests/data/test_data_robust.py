@@ -136,7 +136,7 @@ def test_binary_tum_and_json_are_input_errors(tmp_path):
                adapters.read_hybrik, adapters.read_slahmr_cameras, Observations.load],
 )  # fmt: skip
 def test_a_directory_is_reported_as_a_directory(tmp_path, reader):
-    with pytest.raises(InputError, match="is a directory, expected a file"):
+    with pytest.raises(IsADirectoryError, match="is a directory, expected a file"):
         reader(tmp_path)
     with pytest.raises(FileNotFoundError):
         reader(tmp_path / "missing")

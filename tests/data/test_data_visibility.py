@@ -73,7 +73,7 @@ def test_observed_points_errors_name_the_field(tmp_path, arrays, message):
 
 
 def test_observed_points_file_errors(tmp_path):
-    with pytest.raises(InputError, match="is a directory"):
+    with pytest.raises(IsADirectoryError, match="is a directory"):
         adapters.read_observed_points(tmp_path, num_frames=3, num_points=5)
     (tmp_path / "cut.npz").write_bytes(b"PK\x03\x04" + b"\x00" * 20)
     with pytest.raises(InputError, match="cut.npz"):

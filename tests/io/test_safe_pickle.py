@@ -175,7 +175,7 @@ def test_truncated_and_empty_pickles_are_input_errors(tmp_path, content):
 
 
 def test_directory_is_reported_as_a_directory(tmp_path):
-    with pytest.raises(InputError, match="is a directory, expected a file"):
+    with pytest.raises(IsADirectoryError, match="is a directory, expected a file"):
         load_pickle_file(tmp_path)
     with pytest.raises(FileNotFoundError):
         load_pickle_file(tmp_path / "missing.pk")
