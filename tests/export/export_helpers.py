@@ -53,3 +53,16 @@ def observation_fields(seed: int = 0, P: int = 40) -> dict:
         slam_cam_to_world=cam, scene_points=rng.normal(size=(P, 3)), scene_visibility_indptr=indptr,
         scene_visibility_indices=indices,
     )  # fmt: skip
+
+
+def result_from_truth(truth, history: dict, init_offset=(0.0, 0.0, 0.0)):
+    """A FitResult that found a synthetic sequence's ground truth exactly (its init shifted by
+    ``init_offset`` [m]), with the given loss ``history``.
+    """
+    from coin_warp.fit.fitter import FitResult
+
+    return FitResult(
+        truth.global_orient, truth.body_pose, truth.transl, truth.contacts, truth.betas, truth.joints,
+        truth.cam_to_world.astype(np.float32), truth.slam_scale, truth.slam_rotation, truth.slam_height, history,
+        {"joints": truth.joints + np.float32(init_offset), "cam_to_world": truth.cam_to_world, "scale": 1.0},
+    )  # fmt: skip

@@ -7,6 +7,7 @@ the person the video shows (both are drawn from the same camera by the same rast
 import cv2
 import numpy as np
 import pytest
+from export_helpers import result_from_truth
 
 from coin_warp.cli import main
 from coin_warp.data.observations import Observations
@@ -27,13 +28,7 @@ def sequence(tmp_path_factory):
     spec = SequenceSpec(seed=3, motion="walk", camera="tracking", num_frames=T, num_points=400, image_size=(W, H))
     write_sequence(out / "seq", spec, picture=False, video=True)
     truth = GroundTruth.load(out / "seq" / "ground_truth.npz")
-    result = FitResult(
-        truth.global_orient, truth.body_pose, truth.transl, truth.contacts, truth.betas, truth.joints,
-        truth.cam_to_world.astype(np.float32), truth.slam_scale, truth.slam_rotation, truth.slam_height,
-        {"stage1": [{"total": 2.0}, {"total": 1.0}]},
-        {"joints": truth.joints, "cam_to_world": truth.cam_to_world, "scale": 1.0},
-    )  # fmt: skip
-    result.save(out / "result.npz")
+    result_from_truth(truth, {"stage1": [{"total": 2.0}, {"total": 1.0}]}).save(out / "result.npz")
     return out
 
 

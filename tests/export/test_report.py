@@ -15,13 +15,12 @@ import shutil
 import subprocess
 import threading
 
-import numpy as np
 import pytest
+from export_helpers import result_from_truth
 
 from coin_warp.cli import main
 from coin_warp.data.synth.simulate import GroundTruth
 from coin_warp.export.report import json_table, markdown_tables, write_report
-from coin_warp.fit.fitter import FitResult
 from coin_warp.validate import InputError
 
 W, H, T = 96, 64, 8
@@ -41,11 +40,7 @@ def fit_dir(tmp_path_factory):
         f"stage{s}": [{"total": 10.0 / (1 + i + 3 * s), "l2d": 5.0 / (1 + i), "smooth": 0.1} for i in range(6)]
         for s in (1, 2, 3)
     }
-    result = FitResult(
-        truth.global_orient, truth.body_pose, truth.transl, truth.contacts, truth.betas, truth.joints,
-        truth.cam_to_world.astype(np.float32), truth.slam_scale, truth.slam_rotation, truth.slam_height, history,
-        {"joints": truth.joints + np.float32([0.3, 0, 0]), "cam_to_world": truth.cam_to_world, "scale": 1.0},
-    )  # fmt: skip
+    result = result_from_truth(truth, history, init_offset=(0.3, 0.0, 0.0))
     run = root / "fit"
     run.mkdir()
     result.save(run / "result.npz")
