@@ -56,8 +56,9 @@ def observation_fields(seed: int = 0, P: int = 40) -> dict:
 
 
 def result_from_truth(truth, history: dict, init_offset=(0.0, 0.0, 0.0)):
-    """A FitResult that found a synthetic sequence's ground truth exactly (its init shifted by
-    ``init_offset`` [m]), with the given loss ``history``.
+    """A FitResult that found a synthetic sequence's ground truth exactly.
+
+    Its init is the truth shifted by ``init_offset`` [m]; ``history`` is its loss history.
     """
     from coin_warp.fit.fitter import FitResult
 
