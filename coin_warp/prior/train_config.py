@@ -131,7 +131,7 @@ PRESETS = {
     ),
 }  # fmt: skip
 # The shipped prior's second stage: the gpu run above, continued on the GPU from its weights
-# for one more device slot, with the foot-contact loss and a fresh batch stream.
+# for one more run of a few minutes, with the foot-contact loss and a fresh batch stream.
 PRESETS["gpu-continue"] = dict(
     PRESETS["gpu"], init_from="shipped", backbone_budget_s=170.0, control_budget_s=220.0, lr=1.5e-4,
     control_lr=2e-4, warmup_steps=200, foot_contact_weight=0.02, seed=1,
