@@ -147,9 +147,12 @@ class InitConfig:
     """The starting point: the lifted motion, optionally denoised by the controlled denoiser.
 
     Denoising is the paper's init (off by default, docs/fit.md says why), with ``sampling``
-    ("ddim" with ``steps`` steps, or "ddpm").
+    ("ddim" with ``steps`` steps, or "ddpm"). ``ground``: gravity (R0) and s from the floor
+    SLAM reconstructed, where it found one (``coin_warp.fit.ground``; not in the paper,
+    docs/fit.md); False: R0 from the body's mean up axis, s from L_HSR's bound or the feet.
     """
 
+    ground: bool = True
     denoise: bool = False
     sampling: str = "ddim"
     steps: int = 50

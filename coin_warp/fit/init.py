@@ -1,9 +1,11 @@
 """The fitter's starting point (paper Sec. 3.3 and appendix C).
 
 1. Lift the camera-space SMPL estimate to the world with the SLAM cameras at an initial
-   gauge: s from the scene points' bound (``variables.scene_scale``: hidden points on the
-   person lie behind it) or, without a scene, the stillest-stance-foot sweep
-   (``variables.initial_scale``); R0 from the person's mean up axis, h0 putting the feet on
+   gauge. Where SLAM reconstructed the floor (``fit.ground``): R0 takes its normal to +Y and
+   s is the camera's height above it in metres (from the body's soles) over its height in
+   SLAM units. Else R0 from the person's mean up axis, and s from the scene points' bound
+   (``variables.scene_scale``: hidden points on the person lie behind it) or, without a
+   scene, the stillest-stance-foot sweep (``variables.initial_scale``). h0 puts the feet on
    the ground (y = 0).
 2. Denoise the lifted motion once with the controlled denoiser: sample from Gaussian noise
    with control c = the lifted motion and mask M from the 2D keypoint confidences (> 0.3).
@@ -13,10 +15,13 @@
 
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 import torch
 
 from coin_warp.body.skeleton import CONTACT_JOINTS
+from coin_warp.fit.ground import fit_ground_plane, ground_scale
 from coin_warp.fit.variables import (
     SCENE_SCALE_TOLERANCE,
     UP,
@@ -26,6 +31,7 @@ from coin_warp.fit.variables import (
     initial_up_rotation,
     joint_confidences,
     nearest_valid,
+    rotation_between,
     scene_scale,
 )  # fmt: skip
 from coin_warp.fit.windows import WindowPlan, batch, blend, motion_windows
@@ -33,6 +39,8 @@ from coin_warp.geometry.rotations import axis_angle_to_matrix, matrix_to_axis_an
 from coin_warp.motion.representation import MotionParams
 from coin_warp.prior.sds_evidence import evidence_from_confidences
 from coin_warp.validate import InputError
+
+log = logging.getLogger(__name__)
 
 # The lifted motion's initial contact labels. Looser than the synthetic world's ground-truth
 # labels (coin_warp.data.synth.motions.CONTACT_SPEED / CONTACT_HEIGHT): a lifted foot carries
@@ -43,12 +51,14 @@ PLANTED_HEIGHT = 0.1  # [m] above its standing height
 
 def lift(
     obs, body, *, device="cpu", use_scene: bool = True, parametrization: str = "world",
-    scene_tolerance: float = SCENE_SCALE_TOLERANCE,
+    scene_tolerance: float = SCENE_SCALE_TOLERANCE, use_ground: bool = True,
 ) -> FitVariables:  # fmt: skip
     """FitVariables of ``obs`` lifted to the world (cameras uncorrected, no denoising).
 
-    ``use_scene``: the initial s from the scene points (``scene_scale``, with ``scene_tolerance``)
-    when there are any; False (or no scene): from the stillest stance foot (``initial_scale``).
+    ``use_ground``: R0 and s from the scene's floor where one is found (``fit.ground``).
+    ``use_scene``: else the initial s from the scene points (``scene_scale``, with
+    ``scene_tolerance``) when there are any; False (or no scene): from the stillest stance foot
+    (``initial_scale``).
     ``parametrization``: how the variables hold the root pose (``FitVariables``).
     """
     valid = np.asarray(obs.valid, dtype=bool)
@@ -69,11 +79,30 @@ def lift(
     # height of each contact joint above the sole when standing: the gap to keep from the ground
     clearance = (rest.joints[0, list(CONTACT_JOINTS), 1] - rest.vertices[0, :, 1].min()).double().cpu().numpy()
 
-    # the scene's bound where the scene hides points behind the person, else the feet
-    scale = scene_scale(joints_cam, slam, valid, obs, device=device, tolerance=scene_tolerance) if use_scene else None
-    source = "feet" if scale is None else "scene"
-    scale = initial_scale(joints_cam, slam, valid) if scale is None else scale
+    # the floor's gauge where SLAM reconstructed one; else the scene's bound where the scene
+    # hides points behind the person; else the feet
+    hidden = scene_scale(joints_cam, slam, valid, obs, device=device, tolerance=scene_tolerance) if use_scene else None
     R0 = initial_up_rotation(obs.smpl_global_orient, slam, valid)
+    plane = floor = None
+    if use_ground and obs.has_scene and len(obs.scene_points):
+        c_slam = obs.slam_cam_to_world[:, :3, 3]
+        plane = fit_ground_plane(obs.scene_points, c_slam, R0.T @ np.array(UP))
+    if plane is not None:
+        R0 = rotation_between(plane.normal, np.array(UP))
+        floor = ground_scale(
+            plane, joints_cam, obs.slam_cam_to_world[:, :3, :3], c_slam, valid, CONTACT_JOINTS, clearance
+        )
+        shown = lambda v: "n/a" if v is None else f"{v:.4g}"  # noqa: E731
+        log.info(
+            "floor: %d scene points (%.0f %%); s %s from it, %s from L_HSR's bound",
+            plane.inliers, 100 * plane.fraction, shown(floor), shown(hidden),
+        )  # fmt: skip
+    if floor is not None:
+        scale, source = floor, "ground"
+    elif hidden is not None:
+        scale, source = hidden, "scene"
+    else:
+        scale, source = initial_scale(joints_cam, slam, valid), "feet"
     R_w = R0 @ slam.R.double().cpu().numpy()  # (T, 3, 3) world camera-to-world
     c_w = scale * slam.c.double().cpu().numpy() @ R0.T
     joints_w = np.einsum("tij,tkj->tki", R_w, joints_cam) + c_w[:, None]
@@ -102,7 +131,8 @@ def lift(
         "cam_rotation": torch.zeros(T, 3, device=device), "cam_translation": torch.zeros(T, 3, device=device),
     }  # fmt: skip
     variables = FitVariables(slam, values, parametrization=parametrization, pelvis=as_t(pelvis_rest))
-    variables.scale_source = source  # the front term trusts the scene's visibility only where it hid points
+    variables.scale_source = source
+    variables.scene_hides = None if not use_scene else hidden is not None  # the front term trusts only such a scene
     return variables
 
 

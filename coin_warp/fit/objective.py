@@ -141,7 +141,7 @@ class Objective:
             self.points = as_t(obs.scene_points)
             self.seen = torch.as_tensor(obs.visibility_dense(), device=dev)
         if obs.has_scene and len(obs.scene_points) and config.uses("hsr_front"):
-            if variables.scale_source == "feet":
+            if variables.scene_hides is False:
                 # The scene hid nothing behind the person at any scale: its visibility is not
                 # occlusion-aware (every point in view marked seen), so "seen on the body" would
                 # include points behind it. L_front would then only shrink s.

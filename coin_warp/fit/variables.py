@@ -96,7 +96,9 @@ class FitVariables:
             raise ValueError(f"parametrization: expected 'world' or 'camera', got {parametrization!r}")
         self.slam = slam
         self.parametrization = parametrization
-        self.scale_source = "given"  # how the initial s was found: "scene", "feet" (fit.init.lift) or "given"
+        self.scale_source = "given"  # how the initial s was found: "ground", "scene", "feet" (fit.init.lift) or "given"
+        # whether the scene's visibility hid points behind the person at some scale (None: not asked)
+        self.scene_hides: bool | None = None
         self.pelvis = torch.zeros(3).to(slam.R) if pelvis is None else pelvis.detach().to(slam.R)
         self.params: dict[str, torch.Tensor] = {}
         world = {"root_orient": values["global_orient"], "root_transl": values["transl"]}

@@ -77,7 +77,7 @@ def test_lift_reproduces_the_camera_space_init_and_a_plausible_gauge(sequence, b
     assert -0.05 < float(foot) < 0.15  # feet on the ground
 
 
-def test_initial_scale_from_the_scene_beats_the_feet(body):
+def test_initial_scale_from_the_floor_beats_the_scene_which_beats_the_feet(body):
     # sequences outside the 25 that SCENE_SCALE_TOLERANCE was picked on
     errors = []
     for seed, camera in (
@@ -93,9 +93,15 @@ def test_initial_scale_from_the_scene_beats_the_feet(body):
         def error(v, truth=truth):
             return abs(float(v.scale().detach()) / truth.slam_scale - 1)
 
-        errors.append((error(fit_init.lift(obs, body)), error(fit_init.lift(obs, body, use_scene=False))))
-    scene, feet = np.median(errors, axis=0)
+        errors.append((
+            error(fit_init.lift(obs, body, use_ground=False)),
+            error(fit_init.lift(obs, body, use_scene=False, use_ground=False)),
+            error(fit_init.lift(obs, body)),
+        ))  # fmt: skip
+    scene, feet, floor = np.median(errors, axis=0)
     assert scene < 0.15 and np.max(errors, axis=0)[0] < 0.6 and scene < feet, errors
+    # the floor's gauge (fit.ground) beats both, in the median and in the worst case
+    assert floor < scene and np.max(errors, axis=0)[2] < np.max(errors, axis=0)[0], errors
 
 
 def test_scene_scale_is_none_without_a_scene_that_hides_anything(sequence, body):
