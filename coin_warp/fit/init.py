@@ -132,6 +132,7 @@ def lift(
     }  # fmt: skip
     variables = FitVariables(slam, values, parametrization=parametrization, pelvis=as_t(pelvis_rest))
     variables.scale_source = source
+    variables.joints_cam = joints_cam  # the front term's body region reads them
     variables.scene_hides = None if not use_scene else hidden is not None  # the front term trusts only such a scene
     return variables
 

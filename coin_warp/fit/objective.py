@@ -148,7 +148,8 @@ class Objective:
                 log.info("hsr_front: the scene's visibility hides nothing behind the person; the term is off")
             else:
                 self.points = as_t(obs.scene_points)
-                pairs = seen_on_body(obs, _camera_joints(obs, body), device=dev)
+                lifted = variables.joints_cam
+                pairs = seen_on_body(obs, _camera_joints(obs, body) if lifted is None else lifted, device=dev)
                 self.terms["hsr_front"] = HSRFrontTerm(weight=1.0, pairs=pairs)
         self.sds = None
         if sds is not None and config.uses("coin_sds"):

@@ -99,6 +99,8 @@ class FitVariables:
         self.scale_source = "given"  # how the initial s was found: "ground", "scene", "feet" (fit.init.lift) or "given"
         # whether the scene's visibility hid points behind the person at some scale (None: not asked)
         self.scene_hides: bool | None = None
+        # (T, 24, 3) the camera-space estimate's joints [m] with the lift's median shape (None: not lifted)
+        self.joints_cam: np.ndarray | None = None
         self.pelvis = torch.zeros(3).to(slam.R) if pelvis is None else pelvis.detach().to(slam.R)
         self.params: dict[str, torch.Tensor] = {}
         world = {"root_orient": values["global_orient"], "root_transl": values["transl"]}
