@@ -12,6 +12,7 @@ different tree (``coin_warp.fit.methods``), not a fork of the loop.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 
 from coin_warp.validate import InputError
@@ -48,15 +49,29 @@ _STAGE_TERMS = (
 _STAGE_GROUPS = (("gauge", "shape"), ("gauge", "shape", "motion"), ("gauge", "shape", "motion", "cameras"))
 
 
+# How a stage moves the motion (coin_warp.fit.baselines): "adam" optimises the motion variables
+# directly (COIN and its ablations); "guided" samples the motion with the controlled denoiser,
+# the objective's gradients guiding each denoising step; "noise" optimises each window's latent
+# noise through the DDIM sampler. In every kind the other groups take Adam steps.
+STAGE_KINDS = ("adam", "guided", "noise")
+NOISE_INITS = ("inversion", "random")  # noise optimisation's start (SamplerConfig.noise_init)
+
+
 @dataclass
 class Stage:
-    """One stage of Adam: ``steps`` steps at ``lr`` over ``groups``, minimising sum(weight x term)."""
+    """One stage: ``steps`` steps at ``lr`` over ``groups``, minimising sum(weight x term).
+
+    ``kind`` (STAGE_KINDS): "adam" steps every group's variables; "guided" and "noise" make the
+    motion with the prior's sampler (the "motion" group then stands for it) and step the other
+    groups with Adam from the same gradients. A guided stage's steps are its denoising steps.
+    """
 
     name: str
     groups: tuple[str, ...]
     lr: float
     steps: int
     terms: dict[str, float]
+    kind: str = "adam"
 
     def active_terms(self) -> dict[str, float]:
         """The terms that count: a weight of 0 drops a term entirely (it is not evaluated)."""
@@ -156,6 +171,24 @@ class InitConfig:
 
 
 @dataclass
+class SamplerConfig:
+    """The diffusion baselines of Sec. 4.3 (stages of kind "guided" or "noise", coin_warp.fit.baselines).
+
+    Attributes:
+        guidance_scale: guided sampling's step on the clean estimate x0 at each denoising step,
+            in the prior's normalised feature units: x0 <- x0 - scale g / rms(g), g the gradient
+            of the stage's data terms (0: unguided sampling; the cameras still follow the gradients).
+        ddim_steps: noise optimisation's DDIM steps from the latent noise z_T to the motion.
+        noise_init: z_T's start: "inversion" (DDIM inversion of the lifted motion) or "random"
+            (Gaussian noise from the fit's seed, the denoised init's start).
+    """
+
+    guidance_scale: float = 0.05
+    ddim_steps: int = 10
+    noise_init: str = "inversion"
+
+
+@dataclass
 class FitConfig:
     """Settings of a fit (saved resolved as config.json beside its outputs).
 
@@ -163,6 +196,8 @@ class FitConfig:
         method: the preset this tree came from (``coin_warp.fit.methods``); a label only.
         stages: the stages, run in order.
         body, hsr, sds, init: the terms' and the init's settings.
+        sampler: the guided-sampling and noise-optimisation baselines' settings (stages of
+            kind "guided" / "noise").
         overlap: frames shared by neighbouring windows (paper: 16); the window is the prior's.
         parametrization: "world" (default): the root pose is a free world variable, and the
             image terms hold s, R0, h0 near where the init put them; "camera": the root pose is
@@ -185,6 +220,7 @@ class FitConfig:
     hsr: HSRConfig = field(default_factory=HSRConfig)
     sds: SDSConfig = field(default_factory=SDSConfig)
     init: InitConfig = field(default_factory=InitConfig)
+    sampler: SamplerConfig = field(default_factory=SamplerConfig)
     overlap: int = 16
     parametrization: str = "world"
     device: str = "cpu"
@@ -232,6 +268,7 @@ class FitConfig:
             negative = {k: w for k, w in stage.terms.items() if not float(w) >= 0}
             if negative:
                 raise InputError(f"{where}.terms: expected weights >= 0, got {negative}")
+            _check_kind(stage, where)
         if self.overlap < 0:
             raise InputError(f"overlap: expected >= 0 frames, got {self.overlap}")
         if self.parametrization not in ("camera", "world"):
@@ -254,6 +291,7 @@ class FitConfig:
             )
         if not 0 < self.hsr.init_tolerance < 1:
             raise InputError(f"hsr.init_tolerance: expected a fraction in (0, 1), got {self.hsr.init_tolerance}")
+        _check_sampler(self.sampler)
 
     def fingerprint(self) -> dict:
         """What must match for a checkpoint to be resumed: everything but four settings.
@@ -269,8 +307,38 @@ class FitConfig:
         return data
 
 
+def _check_kind(stage: Stage, where: str) -> None:
+    if stage.kind not in STAGE_KINDS:
+        raise InputError(f"{where}.kind: expected one of {STAGE_KINDS}, got {stage.kind!r}")
+    if stage.kind == "adam":
+        return
+    if "motion" not in stage.groups:
+        raise InputError(
+            f"{where}.groups: a {stage.kind!r} stage makes the motion with the prior's sampler; expected 'motion' "
+            f"among its groups, got {list(stage.groups)}"
+        )
+    if float(stage.terms.get("coin_sds", 0.0)) > 0:
+        raise InputError(
+            f"{where}.terms: coin_sds is not a term of a {stage.kind!r} stage (the prior makes the motion there); "
+            f"expected weight 0, got {stage.terms['coin_sds']}"
+        )
+
+
+def _check_sampler(sampler: SamplerConfig) -> None:
+    scale = sampler.guidance_scale
+    if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not math.isfinite(scale) or scale < 0:
+        raise InputError(f"sampler.guidance_scale: expected a finite number >= 0, got {scale!r}")
+    if isinstance(sampler.ddim_steps, bool) or not isinstance(sampler.ddim_steps, int) or sampler.ddim_steps < 1:
+        raise InputError(f"sampler.ddim_steps: expected an integer >= 1, got {sampler.ddim_steps!r}")
+    if sampler.noise_init not in NOISE_INITS:
+        raise InputError(f"sampler.noise_init: expected one of {NOISE_INITS}, got {sampler.noise_init!r}")
+
+
 __all__ = [
     "DEFAULT_WEIGHTS",
+    "NOISE_INITS",
+    "STAGE_KINDS",
+    "SamplerConfig",
     "GROUP_NAMES",
     "TERM_NAMES",
     "BodyTermsConfig",

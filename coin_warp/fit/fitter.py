@@ -128,6 +128,7 @@ class Run:
     out_dir: str | None
     lifted: object  # MotionParams: the lifted world motion, before any step or denoising
     objective: Objective | None = None
+    latents: dict = field(default_factory=dict)  # the diffusion baselines' latents (fit.baselines), checkpointed
 
 
 @dataclass
@@ -224,6 +225,9 @@ def _models(config: FitConfig, body, prior, fps: float | None = None):
         raise InputError("prior: COIN-SDS with control needs a prior with a control branch; this one has none")
     if config.init.denoise and not prior.has_control:
         raise InputError("prior: the denoised init needs a prior with a control branch; this one has none")
+    sampled = sorted({s.kind for s in config.stages if s.kind != "adam"})
+    if sampled and not prior.has_control:
+        raise InputError(f"prior: {sampled} stages sample with the control branch; this prior has none")
     wanted = torch.device(device)
     for name, where in (("body", body.v_template.device), ("prior", prior.device)):
         if where.type != wanted.type or (wanted.index is not None and where != wanted):
@@ -315,6 +319,7 @@ def resume_from_checkpoint(run: Run) -> Progress | None:
     prov.check_same_run(state.get("identity"), _identity(run), run.out_dir)
     run.variables.load_state({k[len("var.") :]: v for k, v in tensors.items() if k.startswith("var.")})
     run.generator.set_state(tensors["rng"])
+    run.latents = {k[len("latent.") :]: v for k, v in tensors.items() if k.startswith("latent.")}
     init = {k: np.asarray(v) for k, v in state["init"].items()}
     init["scale"] = float(init["scale"])
     return Progress(state["stage"], state["step"], state["history"], init, bool(state["scale_fixed"]), tensors)
@@ -348,13 +353,23 @@ def _sds(config: FitConfig, prior):
 
 
 def run_stage(run: Run, index: int, state: Progress, bar, callback) -> None:
-    """Adam over the stage's groups for its steps, checkpointing on the way and at its end."""
+    """Adam over the stage's groups for its steps, checkpointing on the way and at its end.
+
+    A stage of kind "guided" or "noise" makes the motion with the prior's sampler instead
+    (coin_warp.fit.baselines); its other groups take the Adam steps.
+    """
     config, v = run.config, run.variables
     stage = config.stages[index]
     fixed = {id(v.params["log_scale"])} if state.scale_fixed else set()
     params = [p for group in stage.groups for p in v.group(group) if id(p) not in fixed]
-    optimizer = torch.optim.Adam(params, lr=float(stage.lr)) if params else None
     first = state.step if index == state.stage else 0
+    sampler = None
+    if stage.kind != "adam":
+        from coin_warp.fit.baselines import sampler_stage
+
+        sampler = sampler_stage(run, stage, index, resume=first > 0)
+        params = sampler.parameters(params)
+    optimizer = torch.optim.Adam(params, lr=float(stage.lr)) if params else None
     if first > 0 and optimizer is not None:
         ckpt.restore_optimizer(optimizer, state.optimizer_tensors)
     record = state.history.setdefault(stage.name, [])
@@ -377,13 +392,16 @@ def run_stage(run: Run, index: int, state: Progress, bar, callback) -> None:
         pending.clear()
 
     for step in range(first, stage.steps):
-        pending.append((step, optimisation_step(run, stage, optimizer)))
+        losses = optimisation_step(run, stage, optimizer) if sampler is None else sampler.step(step, optimizer)
+        pending.append((step, losses))
         checkpoint = config.checkpoint_every and (step + 1) % config.checkpoint_every == 0 and step + 1 < stage.steps
         if checkpoint or len(pending) >= every:
             flush()
         if checkpoint:
             save(run, state, index, step + 1, optimizer)
     flush()
+    if sampler is not None:
+        sampler.finish()
     state.stage, state.step = index + 1, 0
     save(run, state, index + 1, 0, None)  # the stage is done: the next one starts with a fresh Adam
 
@@ -426,6 +444,7 @@ def save(run: Run, state: Progress, stage: int, step: int, optimizer) -> None:
         return
     tensors = {f"var.{k}": t for k, t in run.variables.state().items()}
     tensors["rng"] = run.generator.get_state()
+    tensors.update({f"latent.{k}": t.detach() for k, t in run.latents.items()})
     if optimizer is not None:
         tensors.update(ckpt.optimizer_tensors(optimizer))
     init = {k: np.asarray(t) if np.ndim(t) else float(t) for k, t in state.init.items()}

@@ -5,21 +5,26 @@
 | ``init``                        | the lifted HybrIK + SLAM motion, no optimisation (Tab. 1's first row) |
 | ``no-prior``                    | the data terms alone: no score distillation                      |
 | ``vanilla-sds``                 | Eq. 3: one denoiser call from t, no control, no inpainting        |
+| ``guided-sampling``             | Sec. 4.3: the motion sampled by the controlled denoiser, the data terms' gradients guiding each denoising step and moving the cameras (Adam) |
+| ``noise-optimization``          | Sec. 4.3: the motion as each window's latent noise z_T, optimised through the DDIM sampler |
 | ``coin-no-controlled-sampling`` | COIN-SDS with the backbone alone (no control branch)              |
 | ``coin-no-dynamic-control``     | the control fixed to the initial motion instead of c = H           |
 | ``coin-no-soft-inpainting``     | no blending of the observations into x0                           |
 | ``coin-no-hsr``                 | no L_HSR (nor its mirror): not in the loss, not in the initial scale |
 | ``coin``                        | the full method                                                   |
 
-The guided-sampling and noise-optimisation baselines of Sec. 4.3 change the optimiser, not
-the objective; they are not methods here yet (docs/fit.md).
+The two diffusion baselines of Sec. 4.3 change how the motion moves, not the objective: their
+stages are of kind "guided" / "noise" (``Stage.kind``, run by ``coin_warp.fit.baselines``),
+after the same first stage (gauge and shape) as every other method. Guided sampling is one
+stage of the later stages' groups and data terms, its steps the denoising steps; noise
+optimisation keeps the later stages as they are, without COIN-SDS, with z_T for the motion.
 """
 
 from __future__ import annotations
 
 from dataclasses import replace
 
-from coin_warp.fit.config import FitConfig
+from coin_warp.fit.config import FitConfig, Stage
 from coin_warp.validate import InputError
 
 
@@ -34,6 +39,35 @@ def _init(c: FitConfig) -> FitConfig:
 
 def _no_prior(c: FitConfig) -> FitConfig:
     return _without(c, "coin_sds")
+
+
+def _moves_motion(stage: Stage) -> bool:
+    return "motion" in stage.groups
+
+
+def _guided(c: FitConfig) -> FitConfig:
+    """The stages before the motion's as they are, then one guided stage in place of the others.
+
+    It takes the groups and the terms of all of them (the last one's weights where they
+    overlap; COIN-SDS left out), the last one's rate (the paper's camera stage: 0.001) and the
+    first one's steps, each a denoising step.
+    """
+    c = _without(c, "coin_sds")
+    later = [s for s in c.stages if _moves_motion(s)]
+    if not later:
+        return c
+    groups = tuple(dict.fromkeys(g for s in later for g in s.groups))
+    terms: dict[str, float] = {}
+    for s in later:
+        terms.update(s.terms)
+    guided = Stage("guided", groups, later[-1].lr, later[0].steps, terms, kind="guided")
+    return replace(c, stages=[s for s in c.stages if not _moves_motion(s)] + [guided])
+
+
+def _noise(c: FitConfig) -> FitConfig:
+    """Every stage that moves the motion moves it through z_T instead; no COIN-SDS."""
+    c = _without(c, "coin_sds")
+    return replace(c, stages=[replace(s, kind="noise") if _moves_motion(s) else s for s in c.stages])
 
 
 def _vanilla(c: FitConfig) -> FitConfig:
@@ -60,6 +94,8 @@ METHODS = {
     "init": _init,
     "no-prior": _no_prior,
     "vanilla-sds": _vanilla,
+    "guided-sampling": _guided,
+    "noise-optimization": _noise,
     "coin-no-controlled-sampling": _no_control,
     "coin-no-dynamic-control": _no_dynamic,
     "coin-no-soft-inpainting": _no_inpainting,

@@ -156,10 +156,14 @@ class Objective:
             fixed = initial_motion if not config.sds.dynamic_control else None
             self.sds = SDSTerm(sds, plan, confidence, mask, generator=generator, fixed_control=fixed)
 
-    def __call__(self, stage: Stage) -> dict[str, torch.Tensor]:
-        """The stage's active loss terms, each weighted, as a dict of scalars."""
+    def __call__(self, stage: Stage, motion: MotionParams | None = None) -> dict[str, torch.Tensor]:
+        """The stage's active loss terms, each weighted, as a dict of scalars.
+
+        ``motion``: the (T, ...) world motion to score (the diffusion baselines' sampled motion,
+        coin_warp.fit.baselines); None: the variables' own.
+        """
         active = stage.active_terms()
-        motion = self.variables.motion()
+        motion = self.variables.motion() if motion is None else motion
         losses: dict[str, torch.Tensor] = {}
         contact = motion.contacts.detach()
         if self.sds is not None and "coin_sds" in active:
