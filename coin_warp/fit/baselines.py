@@ -13,14 +13,15 @@ cross-faded back to T frames (``init.blend_motion``) before the objective sees t
   with x0 = D(x_n, n, c * M) the clean estimate:
 
       g   = d(data terms of decode(x0), current cameras) / d x0
-      x0 <- x0 - guidance_scale * g / rms(g)            the guidance (rms over unpadded slots)
+      x0 <- x0 - guidance_scale * g                    the guidance (a gradient step on x0)
       Adam step on the gauge / shape / cameras from the same backward pass
       x_prev = DDIM step (x_n, x0, n -> n_prev)
 
   The last step lands on clean data: that sample is the motion H.
 - **Noise optimisation** (``Stage.kind = "noise"``): each window's motion is
   DDIM(z_T; c = the lifted motion, ``sampler.ddim_steps`` steps) and z_T (B, window, F) is
-  optimised with Adam, backpropagating through every denoiser call of the sampler. z_T starts
+  optimised with Adam (at ``sampler.noise_lr``), backpropagating through every denoiser call of
+  the sampler. z_T starts
   from a DDIM inversion of the lifted motion (``sampler.noise_init = "inversion"``) or from
   Gaussian noise ("random"), and carries over from one noise stage to the next.
 
@@ -61,7 +62,6 @@ class SamplerWindows:
     Attributes:
         control: (B, window, F) the lifted motion's normalised features (the control c).
         mask: (B, window, F) M, 1 where the keypoints observe a feature (0 on padded slots).
-        slots: (B, window) 1 on real frames, 0 on the padded slots of a short sequence.
     """
 
     def __init__(self, run) -> None:
@@ -70,7 +70,6 @@ class SamplerWindows:
             self.control, self.frame = self.prior.encode_world(motion_windows(run.plan, run.lifted))
         _, mask = fit_init.evidence(run.observations, run.plan, device=self.control.device)
         self.mask = mask.to(self.control)
-        self.slots = run.plan.slot_valid(self.control.device).to(self.control)
 
     def motion(self, features: torch.Tensor) -> MotionParams:
         """(B, window, F) normalised features -> the (T, ...) world motion (differentiable)."""
@@ -84,11 +83,6 @@ class SamplerWindows:
     def noise(self, generator: torch.Generator) -> torch.Tensor:
         """(B, window, F) Gaussian noise from the fit's generator (the same draws on every device)."""
         return torch.randn(tuple(self.control.shape), generator=generator, dtype=torch.float32).to(self.control)
-
-    def rms(self, gradient: torch.Tensor) -> torch.Tensor:
-        """() root mean square of ``gradient`` (B, window, F) over the unpadded slots."""
-        count = (self.slots.sum() * gradient.shape[-1]).clamp_min(1.0)
-        return ((gradient.square() * self.slots[..., None]).sum() / count).sqrt()
 
 
 def _step_adam(losses: dict[str, torch.Tensor], optimizer) -> bool:
@@ -145,8 +139,7 @@ class GuidedSampling:
         losses = self.run.objective(self.stage, motion=self.windows.motion(x0))
         guided = x0.detach()
         if _step_adam(losses, optimizer) and self.scale > 0 and x0.grad is not None:
-            gradient = x0.grad
-            guided = guided - self.scale * gradient / self.windows.rms(gradient).clamp_min(1e-12)
+            guided = guided - self.scale * x0.grad
         with torch.no_grad():
             self.run.latents[GUIDED_LATENT] = self.run.prior.schedule.ddim_step(x, guided, n, n_prev)
             self.run.variables.set_motion(self.windows.motion(guided))
@@ -174,10 +167,15 @@ class NoiseOptimization:
         run.latents[NOISE_LATENT] = self.z  # saved with each checkpoint, carried to the next noise stage
         self.stepped = False
 
-    def parameters(self, params: list[torch.Tensor]) -> list[torch.Tensor]:
-        """The Adam parameters: z_T first, then the stage's groups without the motion."""
+    def parameters(self, params: list[torch.Tensor]) -> list[dict]:
+        """Adam's parameter groups: z_T at ``sampler.noise_lr``, then the stage's groups without the motion.
+
+        (The other groups take the stage's rate, Adam's default for a group without its own.)
+        """
         motion = {id(p) for p in self.run.variables.group("motion")}
-        return [self.z] + [p for p in params if id(p) not in motion]
+        others = [p for p in params if id(p) not in motion]
+        groups = [{"params": [self.z], "lr": float(self.run.config.sampler.noise_lr)}]
+        return groups + ([{"params": others}] if others else [])
 
     def sample(self, z: torch.Tensor) -> torch.Tensor:
         """(B, window, F) DDIM(z_T) with the controlled denoiser, differentiable in z_T."""

@@ -175,16 +175,22 @@ class SamplerConfig:
     """The diffusion baselines of Sec. 4.3 (stages of kind "guided" or "noise", coin_warp.fit.baselines).
 
     Attributes:
-        guidance_scale: guided sampling's step on the clean estimate x0 at each denoising step,
-            in the prior's normalised feature units: x0 <- x0 - scale g / rms(g), g the gradient
-            of the stage's data terms (0: unguided sampling; the cameras still follow the gradients).
+        guidance_scale: guided sampling's gradient step on the clean estimate x0 at each
+            denoising step, x0 <- x0 - scale g, g the gradient of the stage's weighted data terms
+            with respect to x0 (the prior's normalised features; 0: unguided sampling, the cameras
+            still following the gradients). At 1, the first steps move x0 by ~0.05 rms on a
+            72-frame synthetic walk, less as the data terms fall.
         ddim_steps: noise optimisation's DDIM steps from the latent noise z_T to the motion.
+        noise_lr: z_T's Adam rate (the stage's ``lr`` moves its other groups). Through the
+            sampler the motion is sensitive to z_T: on a 72-frame synthetic walk the data terms
+            stalled at 0.01 and fell steadily at 0.001.
         noise_init: z_T's start: "inversion" (DDIM inversion of the lifted motion) or "random"
             (Gaussian noise from the fit's seed, the denoised init's start).
     """
 
-    guidance_scale: float = 0.05
+    guidance_scale: float = 1.0
     ddim_steps: int = 10
+    noise_lr: float = 0.001
     noise_init: str = "inversion"
 
 
@@ -330,6 +336,9 @@ def _check_sampler(sampler: SamplerConfig) -> None:
         raise InputError(f"sampler.guidance_scale: expected a finite number >= 0, got {scale!r}")
     if isinstance(sampler.ddim_steps, bool) or not isinstance(sampler.ddim_steps, int) or sampler.ddim_steps < 1:
         raise InputError(f"sampler.ddim_steps: expected an integer >= 1, got {sampler.ddim_steps!r}")
+    lr = sampler.noise_lr
+    if isinstance(lr, bool) or not isinstance(lr, (int, float)) or not math.isfinite(lr) or lr <= 0:
+        raise InputError(f"sampler.noise_lr: expected a finite learning rate > 0, got {lr!r}")
     if sampler.noise_init not in NOISE_INITS:
         raise InputError(f"sampler.noise_init: expected one of {NOISE_INITS}, got {sampler.noise_init!r}")
 

@@ -270,8 +270,10 @@ def prepare(observations, config: FitConfig, body, prior, out_dir=None, observat
     )  # fmt: skip
     record = prov.provenance(observations, prior, observations_path=observations_path, prior_path=prior_path)
     generator = torch.Generator().manual_seed(config.seed)
-    with torch.no_grad():
+    with torch.no_grad():  # a copy: in the "world" parametrisation motion() hands out the variables themselves
         lifted = variables.motion()
+        lifted = type(lifted)(*(x.clone() for x in (lifted.global_orient, lifted.body_pose, lifted.transl,
+                                                     lifted.contacts)))  # fmt: skip
     return Run(observations, config, body, prior, plan, generator, variables, record, _folder(out_dir), lifted)
 
 
