@@ -13,7 +13,9 @@ cross-faded back to T frames (``init.blend_motion``) before the objective sees t
   with x0 = D(x_n, n, c * M) the clean estimate:
 
       g   = d(data terms of decode(x0), current cameras) / d x0
-      x0 <- x0 - guidance_scale * g                    the guidance (a gradient step on x0)
+      x0 <- x0 - step * g                              the guidance: a gradient step on x0,
+                                                         step = guidance_scale, halved while it
+                                                         would raise the data terms
       Adam step on the gauge / shape / cameras from the same backward pass
       x_prev = DDIM step (x_n, x0, n -> n_prev)
 
@@ -32,6 +34,7 @@ checkpoints (``Run.latents``), so both kinds resume like the Adam stages.
 from __future__ import annotations
 
 import contextlib
+import math
 
 import torch
 
@@ -43,6 +46,7 @@ from coin_warp.validate import InputError
 
 GUIDED_LATENT = "guided_x"  # x_n of guided sampling, after the last step taken
 NOISE_LATENT = "noise_z"  # z_T of noise optimisation
+GUIDANCE_BACKTRACKS = 6  # halvings of a guidance step that would raise the data terms (down to 1/64)
 
 
 @contextlib.contextmanager
@@ -138,12 +142,33 @@ class GuidedSampling:
             optimizer.zero_grad(set_to_none=True)
         losses = self.run.objective(self.stage, motion=self.windows.motion(x0))
         guided = x0.detach()
-        if _step_adam(losses, optimizer) and self.scale > 0 and x0.grad is not None:
-            guided = guided - self.scale * x0.grad
+        total = sum(losses.values()) if losses else None
+        if total is not None and total.requires_grad:
+            total.backward()
+            if self.scale > 0 and x0.grad is not None:
+                guided = self.guide(guided, x0.grad, float(total.detach()))
+            if optimizer is not None:
+                optimizer.step()  # after the guidance's trials, which score the cameras it was given
         with torch.no_grad():
             self.run.latents[GUIDED_LATENT] = self.run.prior.schedule.ddim_step(x, guided, n, n_prev)
             self.run.variables.set_motion(self.windows.motion(guided))
         return _detached(losses)
+
+    @torch.no_grad()
+    def guide(self, x0: torch.Tensor, gradient: torch.Tensor, before: float) -> torch.Tensor:
+        """x0 - step g, step = guidance_scale halved until the data terms do not rise (backtracking).
+
+        The terms are steep in some feature directions (a full step can raise them a
+        hundredfold on the tiny test prior); after ``GUIDANCE_BACKTRACKS`` halvings x0 stays.
+        """
+        step = self.scale
+        for _ in range(GUIDANCE_BACKTRACKS + 1):
+            trial = x0 - step * gradient
+            after = float(sum(self.run.objective(self.stage, motion=self.windows.motion(trial)).values()))
+            if math.isfinite(after) and after <= before:
+                return trial
+            step *= 0.5
+        return x0
 
     def finish(self) -> None:
         """Nothing left to do: the last step's x0 is the sample, already the variables' motion."""
