@@ -181,7 +181,9 @@ class NoiseOptimization:
         schedule = run.prior.schedule
         steps = run.config.sampler.ddim_steps
         if steps > schedule.num_steps:
-            raise InputError(f"sampler.ddim_steps: expected at most the prior's {schedule.num_steps} steps, got {steps}")
+            raise InputError(
+                f"sampler.ddim_steps: expected at most the prior's {schedule.num_steps} steps, got {steps}"
+            )
         self.run, self.stage, self.windows = run, stage, SamplerWindows(run)
         self.pairs = schedule.ddim_timesteps(steps)
         z = run.latents.get(NOISE_LATENT)

@@ -5,8 +5,8 @@
 | ``init``                        | the lifted HybrIK + SLAM motion, no optimisation (Tab. 1's first row) |
 | ``no-prior``                    | the data terms alone: no score distillation                      |
 | ``vanilla-sds``                 | Eq. 3: one denoiser call from t, no control, no inpainting        |
-| ``guided-sampling``             | Sec. 4.3: the motion sampled by the controlled denoiser, the data terms' gradients guiding each denoising step and moving the cameras (Adam) |
-| ``noise-optimization``          | Sec. 4.3: the motion as each window's latent noise z_T, optimised through the DDIM sampler |
+| ``guided-sampling``             | Sec. 4.3: DDIM sampling, the data terms guiding x0 and moving the cameras |
+| ``noise-optimization``          | Sec. 4.3: each window's latent noise z_T optimised through the DDIM sampler |
 | ``coin-no-controlled-sampling`` | COIN-SDS with the backbone alone (no control branch)              |
 | ``coin-no-dynamic-control``     | the control fixed to the initial motion instead of c = H           |
 | ``coin-no-soft-inpainting``     | no blending of the observations into x0                           |
