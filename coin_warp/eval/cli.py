@@ -18,7 +18,9 @@ def register(sub) -> None:
     parser.add_argument(
         "--methods",
         default="init,no-prior,vanilla-sds,coin",
-        help=f"comma-separated methods among {', '.join(sorted(METHODS))} (default: %(default)s)",
+        help=f"comma-separated methods among {', '.join(sorted(METHODS))}: the rows of the paper's Tabs. 1 and 4 "
+        "(coin_warp.fit.methods; guided-sampling and noise-optimization sample the motion with the prior, "
+        "coin_warp.fit.baselines) (default: %(default)s)",
     )
     parser.add_argument("--no-charts", action="store_true", help="skip the bar charts")
     _add_fit_options(parser, with_method=False)
