@@ -154,3 +154,20 @@ def test_a_guided_fit_resumed_after_an_interruption_matches_an_uninterrupted_one
     resumed = fitter.fit(obs, config, out_dir=tmp_path, resume=True, prior=prior, body=body, progress=False)
     np.testing.assert_allclose(resumed.joints, full.joints, atol=1e-5)
     np.testing.assert_allclose(resumed.cam_to_world, full.cam_to_world, atol=1e-5)
+
+
+def test_the_fit_command_runs_a_baseline_method_and_refuses_a_bad_scale(tmp_path, tiny_prior_dir, body, capsys):
+    from coin_warp.cli import main
+    from coin_warp.data.synth.world import write_sequence
+
+    paths = write_sequence(tmp_path / "seq", SequenceSpec(seed=5, num_frames=24, num_points=100), body=body,
+                           picture=False)  # fmt: skip
+    out = tmp_path / "run"
+    args = ["fit", str(paths["observations"]), "--out", str(out), "--steps", "1", "--device", "cpu", "--prior",
+            str(tiny_prior_dir), "--method", "noise-optimization", "--set", "sampler.ddim_steps=2"]  # fmt: skip
+    assert main(args + ["--truth", str(paths["ground_truth"])]) == 0
+    assert (out / "result.npz").is_file() and (out / "metrics.json").is_file()
+    assert json.loads((out / "config.json").read_text())["config"]["method"] == "noise-optimization"
+    bad = args[:-4] + ["--method", "guided-sampling", "--set", "sampler.guidance_scale=-2", "--force"]
+    assert main(bad) == 2
+    assert "sampler.guidance_scale: expected a finite number >= 0, got -2" in capsys.readouterr().err
