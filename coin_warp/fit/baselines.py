@@ -113,7 +113,7 @@ class GuidedSampling:
         schedule = run.prior.schedule
         if stage.steps > schedule.num_steps:
             raise InputError(
-                f"stages.{index}.steps: a guided stage takes one denoising step a step, at most the prior's "
+                f"stages.{index}.steps: each step of a guided stage is a denoising step, so at most the prior's "
                 f"{schedule.num_steps}; got {stage.steps}"
             )
         self.run, self.stage, self.windows = run, stage, SamplerWindows(run)
@@ -132,7 +132,10 @@ class GuidedSampling:
         return [p for p in params if id(p) not in motion]
 
     def step(self, step: int, optimizer) -> dict[str, torch.Tensor]:
-        """Denoising step ``step``: x0, its data terms, the guidance, Adam on the cameras, x_prev."""
+        """Denoising step ``step``: x0, its data terms, the guidance, Adam on the cameras, x_prev.
+
+        Returns the weighted data terms of this step's x0 before its guidance (detached).
+        """
         n, n_prev = self.pairs[step]
         x = self.run.latents[GUIDED_LATENT]
         with torch.no_grad(), _eval_mode(self.run.prior.denoiser):
