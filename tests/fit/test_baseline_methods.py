@@ -11,6 +11,7 @@ import torch
 from coin_warp.config import apply_overrides, from_data, load_config, to_data, write_resolved
 from coin_warp.data.synth.world import SequenceSpec, synthesize
 from coin_warp.fit import fitter
+from coin_warp.fit import init as fit_init
 from coin_warp.fit.baselines import NOISE_LATENT, NoiseOptimization
 from coin_warp.fit.config import FitConfig, SamplerConfig, SDSConfig
 from coin_warp.fit.methods import method_config
@@ -94,6 +95,11 @@ def test_noise_optimisation_lowers_its_loss_and_its_gradient_reaches_the_latent(
     run, state = run_stages(obs, config, body, prior)
     totals = [r["total"] for r in state.history["stage2"]]
     assert totals[-1] < totals[0]
+    # the control (the lifted motion) stayed the lifted motion while the stages moved the variables
+    lifted = fit_init.lift(obs, body).motion()
+    assert torch.equal(run.lifted.transl, lifted.transl) and not torch.allclose(
+        run.variables.motion().transl, lifted.transl
+    )
     stage = config.stages[1]
     driver = NoiseOptimization(run, stage, 1, resume=False)
     assert driver.z is run.latents[NOISE_LATENT]  # carried over from the stages, not drawn anew
