@@ -17,6 +17,7 @@ COMMAND_MODULES = (
     "coin_warp.demo",
     "coin_warp.body.cli",
     "coin_warp.bench.cli",
+    "coin_warp.bench.profile_cli",
     "coin_warp.data.cli",
     "coin_warp.prior.cli",
     "coin_warp.fit.cli",

@@ -18,6 +18,7 @@ from collections.abc import Sequence
 from typing import Any
 
 import torch
+import torch.autograd.profiler as _profiler
 import warp as wp
 
 from coin_warp.validate import InputError
@@ -169,6 +170,12 @@ def launch(
         recorded = cache[key] = _RecordedLaunch(overload, dims, args, _folded_dims(kernel), _device(device), block)
     else:
         recorded.update(args)
+    if _profiler.__dict__.get("_is_profiler_enabled"):
+        # Under torch.profiler (coin-warp profile fit) each launch is a range named after its
+        # kernel, so Warp's work is named on the CPU too (on CUDA the kernel is also its own row).
+        with torch.profiler.record_function(f"warp:{kernel.key}"):
+            recorded.command.launch(stream)
+        return
     recorded.command.launch(stream)
 
 

@@ -44,6 +44,7 @@ from coin_warp.fit.config import DEFAULT_WEIGHTS, FitConfig, Stage
 from coin_warp.fit.objective import Objective
 from coin_warp.fit.variables import GROUPS, FitVariables
 from coin_warp.fit.windows import WindowPlan, plan_windows
+from coin_warp.phases import phase  # named ranges for profilers and bench fit's timers (free when off)
 from coin_warp.validate import InputError
 
 if TYPE_CHECKING:
@@ -185,7 +186,8 @@ def fit(
     bar.update(sum(s.steps for s in config.stages[: state.stage]) + state.step)
     try:
         for index in range(state.stage, len(config.stages)):
-            run_stage(run, index, state, bar, callback)
+            with phase("stage"):
+                run_stage(run, index, state, bar, callback)
     finally:
         bar.close()
     return result(run, state)
@@ -377,7 +379,8 @@ def run_stage(run: Run, index: int, state: Progress, bar, callback) -> None:
         pending.clear()
 
     for step in range(first, stage.steps):
-        pending.append((step, optimisation_step(run, stage, optimizer)))
+        with phase("step"):
+            pending.append((step, optimisation_step(run, stage, optimizer)))
         checkpoint = config.checkpoint_every and (step + 1) % config.checkpoint_every == 0 and step + 1 < stage.steps
         if checkpoint or len(pending) >= every:
             flush()
@@ -396,8 +399,10 @@ def optimisation_step(run: Run, stage: Stage, optimizer) -> dict[str, torch.Tens
     if losses and optimizer is not None:
         total = sum(losses.values())
         if total.requires_grad:
-            total.backward()
-            optimizer.step()
+            with phase("backward"):
+                total.backward()
+            with phase("optimizer"):
+                optimizer.step()
     return {k: t.detach() for k, t in losses.items()}
 
 

@@ -41,6 +41,7 @@ from coin_warp.fit.variables import FitVariables
 from coin_warp.fit.windows import WindowPlan
 from coin_warp.geometry.rigid import invert_rigid, transform_points
 from coin_warp.motion.representation import MotionParams
+from coin_warp.phases import phase  # named ranges for profilers and bench fit's timers (free when off)
 
 log = logging.getLogger(__name__)
 
@@ -159,26 +160,30 @@ class Objective:
     def __call__(self, stage: Stage) -> dict[str, torch.Tensor]:
         """The stage's active loss terms, each weighted, as a dict of scalars."""
         active = stage.active_terms()
-        motion = self.variables.motion()
+        with phase("variables"):
+            motion = self.variables.motion()
         losses: dict[str, torch.Tensor] = {}
         contact = motion.contacts.detach()
         if self.sds is not None and "coin_sds" in active:
-            distilled = self.sds.distill(motion)
-            losses["coin_sds"] = active["coin_sds"] * distilled.loss
-            contact = self.sds.contact_labels(distilled)  # Lcontact's labels: H~0's (Sec. 3.3)
-        joints, keypoints = self.pose(motion)
-        inputs = self.inputs(joints, keypoints, camera_view(self.variables), contact)
-        if not self.smooth_scale and "smooth" in active:
-            smooth = {k: w for k, w in active.items() if k != "smooth"}
-            losses.update(self.body_losses(smooth, inputs))
-            losses["smooth"] = active["smooth"] * self.smoothness.evaluate(
-                replace(inputs, joints_world=self._fixed_scale(joints))
-            )
-        else:
-            losses.update(self.body_losses(active, inputs))
-        for name, term in self.terms.items():
-            if name in active:
-                losses[name] = active[name] * term.evaluate(inputs)
+            with phase("coin_sds"):
+                distilled = self.sds.distill(motion)
+                losses["coin_sds"] = active["coin_sds"] * distilled.loss
+                contact = self.sds.contact_labels(distilled)  # Lcontact's labels: H~0's (Sec. 3.3)
+        with phase("body"):
+            joints, keypoints = self.pose(motion)
+        with phase("losses"):
+            inputs = self.inputs(joints, keypoints, camera_view(self.variables), contact)
+            if not self.smooth_scale and "smooth" in active:
+                smooth = {k: w for k, w in active.items() if k != "smooth"}
+                losses.update(self.body_losses(smooth, inputs))
+                losses["smooth"] = active["smooth"] * self.smoothness.evaluate(
+                    replace(inputs, joints_world=self._fixed_scale(joints))
+                )
+            else:
+                losses.update(self.body_losses(active, inputs))
+            for name, term in self.terms.items():
+                if name in active:
+                    losses[name] = active[name] * term.evaluate(inputs)
         return losses
 
     def _fixed_scale(self, joints: torch.Tensor) -> torch.Tensor:
