@@ -121,7 +121,7 @@ def measure_fit(obs, truth, config: FitConfig, body, prior, *, breakdown_steps: 
             torch.cuda.synchronize()
         fit_s = time.perf_counter() - start
     memory = peak_memory_mb(device)
-    stages = [{"name": s.name, **timing.summary()} for s, timing in zip(config.stages, timer.stages, strict=True)]
+    stages = [{"name": s.name, **timing.summary(cuda)} for s, timing in zip(config.stages, timer.stages, strict=True)]
     setup_s = (timer.first_step_wall - start) if timer.first_step_wall is not None else fit_s
     warmup_s = sum(
         max(0.0, s["first_step_ms"] - s["median_step_ms"]) / 1e3 for s in stages if s["steps"] > 1
@@ -144,11 +144,15 @@ def measure_fit(obs, truth, config: FitConfig, body, prior, *, breakdown_steps: 
     }
 
 
+# Counts, not measurements: left out of the ratios.
+_NOT_FIGURES = ("config", "steps", "sampled_steps")
+
+
 def flatten(figures: dict, prefix: str = "") -> dict[str, float]:
-    """Every numeric figure of a run as ``{"a.b.c": value}`` (stages by name; the config left out)."""
+    """Every numeric figure of a run as ``{"a.b.c": value}`` (stages by name; counts and the config left out)."""
     out: dict[str, float] = {}
     for key, value in figures.items():
-        if key == "config":
+        if key in _NOT_FIGURES:
             continue
         name = f"{prefix}{key}"
         if isinstance(value, dict):

@@ -61,8 +61,11 @@ class StageTiming:
     phase_ms: list[dict[str, float]] = field(default_factory=list)
     host_phase_ms: list[dict[str, float]] = field(default_factory=list)
 
-    def summary(self) -> dict:
-        """Median and mean step times, the first step's, and the median of each phase over the sampled steps."""
+    def summary(self, host_clock: bool = True) -> dict:
+        """Median and mean step times, the first step's, and the median of each phase over the sampled steps.
+
+        ``host_clock``: also the host's own times (on CUDA; on the CPU they are the same figures).
+        """
         steady = self.step_ms[1:] or self.step_ms
         host_steady = self.host_step_ms[1:] or self.host_step_ms
         out = {
@@ -71,11 +74,12 @@ class StageTiming:
             "first_step_ms": self.step_ms[0] if self.step_ms else None,
             "median_step_ms": statistics.median(steady) if steady else None,
             "mean_step_ms": 1e3 * self.wall_s / self.steps if self.steps else None,
-            "host_median_step_ms": statistics.median(host_steady) if host_steady else None,
             "sampled_steps": len(self.phase_ms),
             "breakdown_ms": _medians(self.phase_ms),
-            "host_breakdown_ms": _medians(self.host_phase_ms),
         }
+        if host_clock:
+            out["host_median_step_ms"] = statistics.median(host_steady) if host_steady else None
+            out["host_breakdown_ms"] = _medians(self.host_phase_ms)
         return out
 
 
