@@ -61,6 +61,10 @@ def _fit_options(p) -> None:
     p.add_argument("--seed", type=int, default=0, help="the sequences' and the fits' seed (default 0)")
     p.add_argument("--prior", help="a trained prior's folder (default: the shipped prior)")
     p.add_argument(
+        "--append", action="store_true",
+        help="add these lengths to the record already in --out (same machine, versions and schedule)",
+    )  # fmt: skip
+    p.add_argument(
         "--set", action="append", default=[], metavar="KEY=VALUE",
         help="change one fit setting of both runs, as coin-warp fit --set does (e.g. sds.ddim_steps=2; repeatable)",
     )  # fmt: skip

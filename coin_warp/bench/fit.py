@@ -23,7 +23,7 @@ What is timed (``TIMING_METHOD``; ``coin_warp.bench.fit_timing`` has the clock):
 - peak memory: the GPU allocator's peak (allocated and reserved) on CUDA, the process's peak
   resident set on the CPU, reset before each fit.
 
-Before the first length one small fit (40 frames, one step a stage) loads and compiles the
+Before the first length one small fit (40 frames or fewer, one step a stage) loads and compiles the
 kernels once for the whole process (``process_warmup_s``), so that neither fit of a length
 pays for it alone.
 """
@@ -121,7 +121,7 @@ def measure_fit(obs, truth, config: FitConfig, body, prior, *, breakdown_steps: 
             torch.cuda.synchronize()
         fit_s = time.perf_counter() - start
     memory = peak_memory_mb(device)
-    stages = [{"name": s.name, **timing.summary(cuda)} for s, timing in zip(config.stages, timer.stages, strict=True)]
+    stages = [{"name": s.name, **timing.summary()} for s, timing in zip(config.stages, timer.stages, strict=True)]
     setup_s = (timer.first_step_wall - start) if timer.first_step_wall is not None else fit_s
     warmup_s = sum(
         max(0.0, s["first_step_ms"] - s["median_step_ms"]) / 1e3 for s in stages if s["steps"] > 1
@@ -272,6 +272,27 @@ def _write(path: str, record: dict) -> None:
         json.dump(record, f, indent=1, allow_nan=False)
 
 
+def _earlier(path: str, record: dict) -> dict:
+    """The record at ``path`` (``--append``) to add this run's lengths to; it must be of the same benchmark.
+
+    Its machine, versions and schedule must match this run's, so that one JSON holds one comparison.
+    """
+    if not os.path.isfile(path):
+        return record  # nothing yet: this run starts it
+    with open(path) as f:
+        try:
+            earlier = json.load(f)
+        except json.JSONDecodeError as err:
+            raise InputError(f"--append: {path} is not a JSON record ({err})") from None
+    if not isinstance(earlier, dict) or earlier.get("benchmark") != "fit":
+        raise InputError(f"--append: {path} is not a bench fit record")
+    for key in ("torch", "warp", "schedule", "sequence", "eager"):
+        if earlier.get(key) != record[key]:
+            raise InputError(f"--append: {path} has another {key} ({earlier.get(key)!r}, this run {record[key]!r})")
+    earlier["date"] = f"{earlier.get('date')} .. {record['date']}"
+    return earlier
+
+
 def run(args) -> int:
     """Fit each length fast and (where allowed) eager on each device; print tables; write the JSON after each length."""
     from coin_warp.body import load_body_model
@@ -308,8 +329,13 @@ def run(args) -> int:
         },  # fmt: skip
         "runs": [],
     }
+    if args.append:
+        record = _earlier(args.out, record)
     for device in devices:
-        record["devices"][device] = device_name(device)
+        name = device_name(device)
+        if record["devices"].get(device, name) != name:
+            raise InputError(f"--append: {args.out} was measured on {record['devices'][device]}, this is {name}")
+        record["devices"][device] = name
         print(f"bench fit on {device}: {record['devices'][device]}; {steps} steps a stage (the paper: {PAPER_STEPS})")
         start = time.perf_counter()
         body = load_body_model(device=device)
@@ -319,10 +345,11 @@ def run(args) -> int:
         load_s = time.perf_counter() - start
         # One small fit first: the kernels load and compile once per process, before any timed fit.
         start = time.perf_counter()
-        obs, truth = synthetic_sequence(WARMUP_FRAMES, seed=args.seed, points=min(args.points, 500), body=synth_body)
+        small = min(WARMUP_FRAMES, *frames)
+        obs, truth = synthetic_sequence(small, seed=args.seed, points=min(args.points, 500), body=synth_body)
         measure_fit(obs, truth, fast_config(1, device, args.seed, args.set), body, prior, breakdown_steps=0)
         warmup = time.perf_counter() - start
-        print(f"body and prior loaded in {load_s:.2f} s; process warm-up fit ({WARMUP_FRAMES} frames) {warmup:.2f} s")
+        print(f"body and prior loaded in {load_s:.2f} s; process warm-up fit ({small} frames) {warmup:.2f} s")
         record.setdefault("load_s", {})[device] = load_s
         record.setdefault("process_warmup_s", {})[device] = warmup
         for T in frames:
@@ -342,7 +369,8 @@ def run(args) -> int:
             points = len(obs.scene_points) if obs.has_scene else 0
             entry = {
                 "device": device, "frames": T, "windows": windows, "points": points,
-                "steps_per_stage": steps, "synth_s": synth_s, "load_s": load_s, "fast": fast, "eager": eager,
+                "steps_per_stage": steps, "synth_s": synth_s, "load_s": load_s,
+                "process_warmup_s": warmup, "fast": fast, "eager": eager,
                 "eager_skipped": why, "fast_over_eager": ratios(fast, eager) if eager else None,
             }  # fmt: skip
             record["runs"].append(entry)

@@ -52,6 +52,7 @@ class StageTiming:
         phase_ms: per sampled step, {phase: time, "host": the rest, "step": the whole} [ms]
             (device timeline on CUDA).
         host_phase_ms: the same on the host's clock [ms].
+        two_clocks: whether the device's clock differs from the host's (CUDA).
     """
 
     steps: int = 0
@@ -60,11 +61,12 @@ class StageTiming:
     host_step_ms: list[float] = field(default_factory=list)
     phase_ms: list[dict[str, float]] = field(default_factory=list)
     host_phase_ms: list[dict[str, float]] = field(default_factory=list)
+    two_clocks: bool = False
 
-    def summary(self, host_clock: bool = True) -> dict:
+    def summary(self) -> dict:
         """Median and mean step times, the first step's, and the median of each phase over the sampled steps.
 
-        ``host_clock``: also the host's own times (on CUDA; on the CPU they are the same figures).
+        On CUDA also the host's own times (on the CPU they are the same figures).
         """
         steady = self.step_ms[1:] or self.step_ms
         host_steady = self.host_step_ms[1:] or self.host_step_ms
@@ -77,7 +79,7 @@ class StageTiming:
             "sampled_steps": len(self.phase_ms),
             "breakdown_ms": _medians(self.phase_ms),
         }
-        if host_clock:
+        if self.two_clocks:
             out["host_median_step_ms"] = statistics.median(host_steady) if host_steady else None
             out["host_breakdown_ms"] = _medians(self.host_phase_ms)
         return out
@@ -165,7 +167,7 @@ class StepTimer:
         if self.cuda:
             torch.cuda.synchronize()
         wall_end = time.perf_counter()
-        timing = StageTiming(steps=len(self._steps))
+        timing = StageTiming(steps=len(self._steps), two_clocks=self.cuda)
         timing.wall_s = wall_end - (self._steps[0].start.wall if self._steps else self._stage_start or wall_end)
         starts = [s.start for s in self._steps] + [end]
         for k, step in enumerate(self._steps):
@@ -199,9 +201,9 @@ class StepTimer:
 def reset_peak_memory(device: str) -> None:
     """Start a fresh peak: the GPU allocator's on CUDA, the process's resident set (VmHWM) on the CPU."""
     if str(device).startswith("cuda"):
-        torch.cuda.synchronize()
+        torch.cuda.synchronize(device)
         torch.cuda.empty_cache()
-        torch.cuda.reset_peak_memory_stats()
+        torch.cuda.reset_peak_memory_stats(device)
         return
     try:  # Linux: writing 5 resets the process's peak resident set size
         with open("/proc/self/clear_refs", "w") as f:
@@ -213,10 +215,10 @@ def reset_peak_memory(device: str) -> None:
 def peak_memory_mb(device: str) -> dict[str, float]:
     """The peak since ``reset_peak_memory`` [MiB]: GPU allocated and reserved on CUDA, resident set on the CPU."""
     if str(device).startswith("cuda"):
-        torch.cuda.synchronize()
+        torch.cuda.synchronize(device)
         return {
-            "gpu_allocated": torch.cuda.max_memory_allocated() / 2**20,
-            "gpu_reserved": torch.cuda.max_memory_reserved() / 2**20,
+            "gpu_allocated": torch.cuda.max_memory_allocated(device) / 2**20,
+            "gpu_reserved": torch.cuda.max_memory_reserved(device) / 2**20,
         }
     try:
         with open("/proc/self/status") as f:

@@ -124,7 +124,7 @@ def profile_fit(obs, config, body, prior, *, warmup: int, steps: int, out_dir: s
 def _tables(averages, cuda: bool) -> dict:
     by_name = {e.key: e for e in averages}
     step_events = [e for e in averages if e.key.startswith(STEP_RANGE)]
-    steps = len(step_events)
+    steps = sum(e.count for e in step_events)  # one averaged row, or one row per step
     step_total = sum(e.cpu_time_total for e in step_events) / 1e3  # ms, the steps' host wall, start to start
     phases = [Row(n, by_name[n].count, by_name[n].cpu_time_total / 1e3, _device_total(by_name[n]))
               for n in STEP_PHASES if n in by_name]  # fmt: skip
@@ -133,10 +133,11 @@ def _tables(averages, cuda: bool) -> dict:
                  for e in averages if e.key.startswith(WARP_PREFIX)]  # fmt: skip
     warp_host.sort(key=lambda r: -r.total_ms)
     gpu = []
-    if cuda:
-        gpu = [Row(e.key, e.count, _self_device(e)) for e in averages if _self_device(e) > 0 and e.cpu_time_total == 0]
-        if not gpu:  # older layouts give kernels a CPU-side total too
-            gpu = [Row(e.key, e.count, _self_device(e)) for e in averages if _self_device(e) > 0]
+    if cuda:  # the device's own events: kernels, memcpy and memset, with their GPU time
+        on_gpu = [e for e in averages if str(getattr(e, "device_type", "")).endswith("CUDA") and _self_device(e) > 0]
+        if not on_gpu:  # another layout: the events with GPU time and no host time of their own
+            on_gpu = [e for e in averages if _self_device(e) > 0 and e.self_cpu_time_total == 0]
+        gpu = [Row(e.key, e.count, _self_device(e)) for e in on_gpu]
         gpu.sort(key=lambda r: -r.total_ms)
     skip = set(STEP_PHASES) | {STEP, "stage"}
     ours = (STEP_RANGE, WARP_PREFIX)

@@ -1,0 +1,161 @@
+"""bench fit and profile fit: the records they write, the step's timer, the phases' ranges, bad input.
+
+The fits here are tiny (24-30 frames, the tiny prior's 32-frame windows, 2 DDIM steps, 2 steps a
+stage): what is checked is what is measured and written, not how fast it is.
+"""
+
+import json
+import math
+
+import pytest
+import torch
+
+from coin_warp import phases
+from coin_warp.bench.fit import eager_config, fast_config, ratios
+from coin_warp.bench.fit_timing import StepTimer
+from coin_warp.cli import main
+
+TINY = ["--set", "sds.ddim_steps=2", "--points", "300"]  # the tiny prior has 100 diffusion steps: 2 DDIM steps fit
+
+
+@pytest.fixture(autouse=True)
+def _one_thread(one_torch_thread):
+    yield
+
+
+def _fake_step(timer: StepTimer, spans: dict[str, float]) -> None:
+    import time
+
+    with phases.phase("step"):
+        for name, seconds in spans.items():
+            with phases.phase(name):
+                time.sleep(seconds)
+
+
+def test_the_timer_splits_a_step_into_its_phases_and_the_host_rest():
+    timer = StepTimer("cpu", [3], sample_steps=1)
+    with phases.listening(timer):
+        with phases.phase("stage"):
+            for _ in range(3):
+                _fake_step(timer, {"coin_sds": 0.02, "backward": 0.01})
+    (stage,) = timer.stages
+    summary = stage.summary()
+    assert summary["steps"] == 3 and summary["sampled_steps"] == 1  # the middle step's phases only
+    parts = summary["breakdown_ms"]
+    assert parts["coin_sds"] >= 20 and parts["backward"] >= 10 and "body" not in parts
+    assert parts["step"] == pytest.approx(parts["coin_sds"] + parts["backward"] + parts["host"])
+    assert summary["median_step_ms"] >= 30 and summary["wall_s"] >= 0.09
+    assert "host_breakdown_ms" not in summary  # the CPU's clock is the host's: one set of figures
+
+
+def test_a_phase_is_a_profiler_range_and_nothing_without_a_listener():
+    assert phases.phase("body") is phases.phase("losses")  # one shared no-op when nobody listens
+    with torch.profiler.profile(activities=[torch.profiler.ProfilerActivity.CPU]) as prof:
+        with phases.phase("body"):
+            torch.ones(4).sum()
+    assert "body" in {e.key for e in prof.key_averages()}
+
+
+def test_the_eager_config_copies_every_step_and_runs_coin_sds_eagerly():
+    fast = fast_config(7, "cpu", 3, ["stages.2.terms.hsr=0"])
+    eager = eager_config(fast)
+    assert (fast.sync_every, fast.sds.cuda_graphs) == (25, True)
+    assert (eager.sync_every, eager.sds.cuda_graphs) == (1, False)
+    assert [s.steps for s in eager.stages] == [7, 7, 7] and eager.stages[2].terms["hsr"] == 0
+    assert eager.fingerprint() == fast.fingerprint()  # the same fit, computed another way
+    assert ratios({"a_s": 1.0, "steps": 5, "m": {"x": 2.0}}, {"a_s": 4.0, "steps": 5, "m": {"x": 2.0}}) == {
+        "a_s": 0.25,
+        "m.x": 1.0,
+    }
+
+
+def test_bench_fit_writes_both_runs_with_ratios_and_metrics(tmp_path, tiny_prior_dir, capsys):
+    out = tmp_path / "fit.json"
+    args = ["bench", "fit", "--quick", "--device", "cpu", "--frames", "24", "--frames", "30", "--steps", "2"]
+    args += ["--eager-max-frames", "24", "--prior", str(tiny_prior_dir), "--out", str(out), *TINY]
+    assert main(args) == 0
+    record = json.loads(out.read_text())
+    assert record["benchmark"] == "fit" and record["devices"]["cpu"].endswith("torch threads 1)")
+    assert record["torch"] == torch.__version__ and record["warp"]
+    assert record["schedule"]["paper_steps_per_stage"] == 500 and record["schedule"]["steps_per_stage"] == 2
+    first, second = record["runs"]
+    assert (first["frames"], first["windows"], second["frames"]) == (24, 1, 30)
+    fast, eager = first["fast"], first["eager"]
+    for run in (fast, eager):
+        assert run["fit_s"] > 0 and run["setup_s"] > 0 and run["steps_s"] > 0 and run["median_step_ms"] > 0
+        # the stages, timed from inside the fit, lie within its end-to-end time after its set-up
+        assert 0 < sum(s["wall_s"] for s in run["stages"]) <= run["fit_s"] - run["setup_s"] + 1e-3
+        assert [s["name"] for s in run["stages"]] == ["stage1", "stage2", "stage3"]
+        assert all(s["steps"] == 2 and s["wall_s"] > 0 and s["median_step_ms"] > 0 for s in run["stages"])
+        breakdown = run["stages"][2]["breakdown_ms"]
+        assert set(breakdown) == {*phases.STEP_PHASES, "host", "step"}
+        assert breakdown["coin_sds"] > 0 and breakdown["backward"] > 0
+        assert "coin_sds" not in run["stages"][0]["breakdown_ms"]  # stage 1 does not weigh COIN-SDS
+        assert run["peak_memory_mb"]["rss"] > 0
+        for part in ("init", "result"):
+            for key in ("wa_mpjpe_mm", "w_mpjpe_mm", "pa_mpjpe_mm", "scale_error_percent"):
+                assert math.isfinite(run["metrics"][part][key])
+    assert (fast["config"], eager["config"]) == (
+        {"sync_every": 25, "sds.cuda_graphs": True},
+        {"sync_every": 1, "sds.cuda_graphs": False},
+    )
+    ratio = first["fast_over_eager"]
+    assert ratio["fit_s"] == pytest.approx(fast["fit_s"] / eager["fit_s"])
+    assert ratio["stages.stage3.breakdown_ms.coin_sds"] > 0 and "metrics.result.wa_mpjpe_mm" in ratio
+    # the same sequence and seed: on the CPU the two ways compute the same fit
+    assert eager["metrics"]["result"]["wa_mpjpe_mm"] == pytest.approx(fast["metrics"]["result"]["wa_mpjpe_mm"])
+    assert second["eager"] is None and "--eager-max-frames 24" in second["eager_skipped"]
+    assert second["fast_over_eager"] is None
+    screen = capsys.readouterr().out
+    assert "fast/eager" in screen and "stage3 step: coin_sds [ms]" in screen and "eager skipped" in screen
+
+
+def test_profile_fit_writes_a_table_a_trace_and_a_timeline(tmp_path, tiny_prior_dir, capsys):
+    seq = tmp_path / "seq"
+    assert main(["synth", "--out", str(seq), "--frames", "24", "--points", "300", "--no-picture"]) == 0
+    capsys.readouterr()
+    out = tmp_path / "profile"
+    args = ["profile", "fit", str(seq / "observations.npz"), "--out", str(out), "--steps", "1", "--warmup", "1"]
+    assert main([*args, "--device", "cpu", "--prior", str(tiny_prior_dir), "--set", "sds.ddim_steps=2"]) == 0
+    table = (out / "kernels.md").read_text()
+    for name in phases.STEP_PHASES:
+        assert f"| `{name}` | 1 |" in table  # one recorded step, each phase once
+    assert "## Warp kernels" in table and "| `body_losses_forward` |" in table  # Warp's kernels by their names
+    row = next(line for line in table.splitlines() if line.startswith("| `coin_sds` |")).split("|")
+    total_ms, share = float(row[3]), float(row[5].strip(" %"))
+    assert total_ms > 0 and 0 < share < 100  # a share of the recorded step's time
+    trace = json.loads((out / "trace.json").read_text())
+    names = {e.get("name") for e in trace["traceEvents"]}
+    assert {"coin_sds", "backward"} <= names and any(str(n).startswith("warp:") for n in names)
+    assert (out / "timeline.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_profile_fit_names_a_missing_or_corrupt_bundle(tmp_path, capsys):
+    missing = tmp_path / "nope.npz"
+    assert main(["profile", "fit", str(missing), "--out", str(tmp_path / "p")]) == 3
+    assert f"observations: file not found: {missing}" in capsys.readouterr().err
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"PK\x03\x04 not really a zip archive")
+    assert main(["profile", "fit", str(bad), "--out", str(tmp_path / "p")]) == 2
+    assert "truncated or corrupt" in capsys.readouterr().err
+    assert not (tmp_path / "p").exists()
+
+
+def test_bench_fit_refuses_impossible_sizes(tmp_path, capsys):
+    assert main(["bench", "fit", "--device", "cpu", "--frames", "2", "--out", str(tmp_path / "f.json")]) == 2
+    assert "--frames: expected at least 3 frames, got 2" in capsys.readouterr().err
+    assert main(["bench", "fit", "--device", "cpu", "--steps", "0", "--out", str(tmp_path / "f.json")]) == 2
+    assert "--steps: expected at least 1 step a stage, got 0" in capsys.readouterr().err
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
+def test_bench_fit_on_cuda_reports_gpu_memory_and_both_clocks(tmp_path, tiny_prior_dir):
+    out = tmp_path / "fit.json"
+    args = ["bench", "fit", "--quick", "--device", "cuda", "--frames", "40", "--steps", "3"]
+    assert main([*args, "--prior", str(tiny_prior_dir), "--out", str(out), *TINY]) == 0
+    (run,) = json.loads(out.read_text())["runs"]
+    for fit in (run["fast"], run["eager"]):
+        assert fit["peak_memory_mb"]["gpu_allocated"] > 0
+        stage = fit["stages"][2]
+        assert stage["breakdown_ms"]["coin_sds"] > 0 and stage["host_breakdown_ms"]["coin_sds"] > 0
+    assert run["fast_over_eager"]["steps_s"] > 0
