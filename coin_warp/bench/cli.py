@@ -60,6 +60,7 @@ def _fit_options(p) -> None:
     p.add_argument("--points", type=int, default=5000, help="scene points of the synthetic sequences (default 5000)")
     p.add_argument("--seed", type=int, default=0, help="the sequences' and the fits' seed (default 0)")
     p.add_argument("--prior", help="a trained prior's folder (default: the shipped prior)")
+    p.add_argument("--threads", type=int, help="torch's CPU threads (default: torch's choice; named in the JSON)")
     p.add_argument(
         "--append", action="store_true",
         help="add these lengths to the record already in --out (same machine, versions and schedule)",

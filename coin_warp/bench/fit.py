@@ -23,9 +23,10 @@ What is timed (``TIMING_METHOD``; ``coin_warp.bench.fit_timing`` has the clock):
 - peak memory: the GPU allocator's peak (allocated and reserved) on CUDA, the process's peak
   resident set on the CPU, reset before each fit.
 
-Before the first length one small fit (40 frames or fewer, one step a stage) loads and compiles the
-kernels once for the whole process (``process_warmup_s``), so that neither fit of a length
-pays for it alone.
+Before the two fits of a length, a short fit of the same sequence (``WARMUP_STEPS`` steps a
+stage, ``warmup_fit_s``) loads the kernels and makes the per-shape choices of the libraries
+below (oneDNN, cuDNN, cuBLAS, the allocator's pools) once, so that the first of the two timed
+fits does not pay for them alone; each timed fit still captures its own CUDA graphs.
 """
 
 from __future__ import annotations
@@ -51,7 +52,7 @@ DEFAULT_FRAMES = (160, 1000, 10000)
 QUICK_FRAMES = (40,)
 PAPER_STEPS = 500  # Adam steps per stage in the paper (appendix C)
 QUICK_STEPS = 3
-WARMUP_FRAMES = 40
+WARMUP_STEPS = 2  # steps a stage of the untimed fit before each length's two timed ones
 TIMING_METHOD = (
     "one fit per configuration and length, timed end to end with time.perf_counter (CUDA synchronised "
     "at the end); a step runs from its start to the next step's start (the host copy of the losses "
@@ -303,6 +304,10 @@ def run(args) -> int:
     frames = list(args.frames or (QUICK_FRAMES if quick else DEFAULT_FRAMES))
     steps = args.steps if args.steps is not None else (QUICK_STEPS if quick else PAPER_STEPS)
     _check(args, frames, steps)
+    if args.threads is not None:
+        if args.threads < 1:
+            raise InputError(f"--threads: expected at least 1, got {args.threads}")
+        torch.set_num_threads(args.threads)
     if args.prior and not os.path.isdir(args.prior):
         raise FileNotFoundError(f"--prior: no folder {args.prior}")
     devices = _devices(args)
@@ -343,19 +348,16 @@ def run(args) -> int:
         if device.startswith("cuda"):
             torch.cuda.synchronize()
         load_s = time.perf_counter() - start
-        # One small fit first: the kernels load and compile once per process, before any timed fit.
-        start = time.perf_counter()
-        small = min(WARMUP_FRAMES, *frames)
-        obs, truth = synthetic_sequence(small, seed=args.seed, points=min(args.points, 500), body=synth_body)
-        measure_fit(obs, truth, fast_config(1, device, args.seed, args.set), body, prior, breakdown_steps=0)
-        warmup = time.perf_counter() - start
-        print(f"body and prior loaded in {load_s:.2f} s; process warm-up fit ({small} frames) {warmup:.2f} s")
-        record.setdefault("load_s", {})[device] = load_s
-        record.setdefault("process_warmup_s", {})[device] = warmup
+        print(f"body and prior loaded in {load_s:.2f} s")
         for T in frames:
             start = time.perf_counter()
             obs, truth = synthetic_sequence(T, seed=args.seed, points=args.points, body=synth_body)
             synth_s = time.perf_counter() - start
+            # untimed: kernel loads and per-shape library choices, once before both timed fits
+            start = time.perf_counter()
+            short = min(WARMUP_STEPS, steps)
+            measure_fit(obs, truth, fast_config(short, device, args.seed, args.set), body, prior, breakdown_steps=0)
+            warmup = time.perf_counter() - start
             config = fast_config(steps, device, args.seed, args.set)
             windows = plan_windows(T, prior.window, config.overlap).num_windows
             fast = measure_fit(obs, truth, config, body, prior, breakdown_steps=args.breakdown_steps)
@@ -370,12 +372,13 @@ def run(args) -> int:
             entry = {
                 "device": device, "frames": T, "windows": windows, "points": points,
                 "steps_per_stage": steps, "synth_s": synth_s, "load_s": load_s,
-                "process_warmup_s": warmup, "fast": fast, "eager": eager,
+                "warmup_fit_s": warmup, "fast": fast, "eager": eager,
                 "eager_skipped": why, "fast_over_eager": ratios(fast, eager) if eager else None,
             }  # fmt: skip
             record["runs"].append(entry)
             title = (f"T={T} frames ({windows} windows, {entry['points']} scene points), {device}: "
                      f"{record['devices'][device]}; {steps} steps a stage")  # fmt: skip
+            title += f"; untimed warm-up fit ({short} steps a stage) {warmup:.1f} s"
             print_table(title + (f"; eager skipped: {why}" if why else ""), fast, eager)
             _write(args.out, record)
     if not record["runs"]:

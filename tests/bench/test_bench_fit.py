@@ -159,3 +159,15 @@ def test_bench_fit_on_cuda_reports_gpu_memory_and_both_clocks(tmp_path, tiny_pri
         stage = fit["stages"][2]
         assert stage["breakdown_ms"]["coin_sds"] > 0 and stage["host_breakdown_ms"]["coin_sds"] > 0
     assert run["fast_over_eager"]["steps_s"] > 0
+
+
+@pytest.mark.parametrize("argv", [["bench", "fit", "--device", "cuda"], ["profile", "fit", "o.npz", "--out", "p",
+                                                                        "--device", "cuda"]])  # fmt: skip
+def test_both_commands_name_an_absent_gpu(monkeypatch, tmp_path, capsys, argv):
+    import coin_warp.warp_runtime
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(coin_warp.warp_runtime, "cuda_available", lambda: False)
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    assert main(argv) == 2
+    assert "CUDA was asked for, but torch sees no GPU" in capsys.readouterr().err
