@@ -171,7 +171,7 @@ def _header(obs, config, label, warmup, steps, wall, step_ms) -> str:
         f"torch {torch.__version__}, Warp {warp.__version__}\n"
         f"- {stage.name} ({terms}); COIN-SDS with {config.sds.ddim_steps} DDIM steps, CUDA graphs "
         f"{'on' if config.sds.cuda_graphs else 'off'}; losses to the host every {config.sync_every} steps\n"
-        f"- {warmup} warm-up steps skipped, {steps} steps recorded; a recorded step took {step_ms:.2f} ms "
+        f"- steps skipped (warm-up): {warmup}, recorded: {steps}; a recorded step took {step_ms:.2f} ms "
         f"(host wall, from its start to the next step's, under the profiler); the whole run {wall:.1f} s\n"
     )
 
