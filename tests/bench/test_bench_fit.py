@@ -48,6 +48,41 @@ def test_the_timer_splits_a_step_into_its_phases_and_the_host_rest():
     assert "host_breakdown_ms" not in summary  # the CPU's clock is the host's: one set of figures
 
 
+class _ClockEvent:
+    """A stand-in for torch.cuda.Event: stamps the host clock, as a device that keeps up with the host would."""
+
+    def __init__(self, enable_timing=False):
+        self.at = None
+
+    def record(self):
+        import time
+
+        self.at = time.perf_counter()
+
+    def elapsed_time(self, end):
+        return 1e3 * (end.at - self.at)
+
+
+def test_on_cuda_the_timer_reads_events_and_keeps_the_host_clock_beside_them(monkeypatch):
+    # The CUDA path of the timer with its events played by the host clock: the logic, not a GPU.
+    monkeypatch.setattr(torch.cuda, "Event", _ClockEvent)
+    monkeypatch.setattr(torch.cuda, "synchronize", lambda *a: None)
+    capturing = {"now": False}
+    monkeypatch.setattr(torch.cuda, "is_current_stream_capturing", lambda: capturing["now"])
+    timer = StepTimer("cuda", [3], sample_steps=1)
+    with phases.listening(timer):
+        with phases.phase("stage"):
+            _fake_step(timer, {"body": 0.005})
+            _fake_step(timer, {"body": 0.01, "optimizer": 0.005})
+            capturing["now"] = True  # a step being captured as a CUDA graph: nothing is stamped
+            _fake_step(timer, {"body": 0.01})
+            capturing["now"] = False
+    summary = timer.stages[0].summary()
+    assert summary["steps"] == 2 and summary["sampled_steps"] == 1
+    assert summary["breakdown_ms"]["body"] >= 10 and summary["host_breakdown_ms"]["optimizer"] >= 5
+    assert summary["host_median_step_ms"] >= 15
+
+
 def test_a_phase_is_a_profiler_range_and_nothing_without_a_listener():
     assert phases.phase("body") is phases.phase("losses")  # one shared no-op when nobody listens
     with torch.profiler.profile(activities=[torch.profiler.ProfilerActivity.CPU]) as prof:
