@@ -273,7 +273,7 @@ def _write(path: str, record: dict) -> None:
         json.dump(record, f, indent=1, allow_nan=False)
 
 
-def _earlier(path: str, record: dict) -> dict:
+def continued_record(path: str, record: dict) -> dict:
     """The record at ``path`` (``--append``) to add this run's lengths to; it must be of the same benchmark.
 
     Its machine, versions and schedule must match this run's, so that one JSON holds one comparison.
@@ -335,7 +335,7 @@ def run(args) -> int:
         "runs": [],
     }
     if args.append:
-        record = _earlier(args.out, record)
+        record = continued_record(args.out, record)
     for device in devices:
         name = device_name(device)
         if record["devices"].get(device, name) != name:
@@ -376,7 +376,7 @@ def run(args) -> int:
                 "eager_skipped": why, "fast_over_eager": ratios(fast, eager) if eager else None,
             }  # fmt: skip
             record["runs"].append(entry)
-            title = (f"T={T} frames ({windows} windows, {entry['points']} scene points), {device}: "
+            title = (f"T={T} frames ({windows} window{'s' * (windows != 1)}, {points} scene points), {device}: "
                      f"{record['devices'][device]}; {steps} steps a stage")  # fmt: skip
             title += f"; untimed warm-up fit ({short} steps a stage) {warmup:.1f} s"
             print_table(title + (f"; eager skipped: {why}" if why else ""), fast, eager)
@@ -387,4 +387,13 @@ def run(args) -> int:
     return 0
 
 
-__all__ = ["eager_config", "fast_config", "flatten", "measure_fit", "ratios", "run", "synthetic_sequence"]
+__all__ = [
+    "continued_record",
+    "eager_config",
+    "fast_config",
+    "flatten",
+    "measure_fit",
+    "ratios",
+    "run",
+    "synthetic_sequence",
+]

@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from coin_warp import phases
-from coin_warp.bench.fit import eager_config, fast_config, ratios
+from coin_warp.bench.fit import continued_record, eager_config, fast_config, ratios
 from coin_warp.bench.fit_timing import StepTimer
 from coin_warp.cli import main
 
@@ -174,6 +174,25 @@ def test_profile_fit_names_a_missing_or_corrupt_bundle(tmp_path, capsys):
     assert main(["profile", "fit", str(bad), "--out", str(tmp_path / "p")]) == 2
     assert "truncated or corrupt" in capsys.readouterr().err
     assert not (tmp_path / "p").exists()
+
+
+def test_append_continues_a_record_of_the_same_comparison_only(tmp_path):
+    from coin_warp.validate import InputError
+
+    base = {"benchmark": "fit", "date": "d1", "torch": "t", "warp": "w", "schedule": {"steps_per_stage": 500},
+            "sequence": {"seed": 0}, "eager": {"max_frames": 1000}, "devices": {},
+            "runs": [{"frames": 160}]}  # fmt: skip
+    path = tmp_path / "fit.json"
+    this = {**base, "date": "d2", "runs": []}
+    assert continued_record(str(path), this) is this  # no record yet: this run starts one
+    path.write_text(json.dumps(base))
+    merged = continued_record(str(path), this)
+    assert merged["runs"] == [{"frames": 160}] and merged["date"] == "d1 .. d2"
+    with pytest.raises(InputError, match="has another schedule"):
+        continued_record(str(path), {**this, "schedule": {"steps_per_stage": 20}})
+    path.write_text("{not json")
+    with pytest.raises(InputError, match="is not a JSON record"):
+        continued_record(str(path), this)
 
 
 def test_bench_fit_refuses_impossible_sizes(tmp_path, capsys):
