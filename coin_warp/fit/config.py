@@ -159,16 +159,19 @@ class SDSConfig:
 
 @dataclass
 class InitConfig:
-    """The starting point: the lifted motion, optionally denoised by the controlled denoiser.
+    """The starting point: the lifted motion, denoised by the controlled denoiser.
 
-    Denoising is the paper's init (off by default, docs/fit.md says why), with ``sampling``
-    ("ddim" with ``steps`` steps, or "ddpm"). ``ground``: gravity (R0) and s from the floor
+    ``denoise``: the paper's init (Sec. 3.3), with ``sampling`` ("ddim" with ``steps`` steps,
+    or "ddpm"); False: the lifted motion as it is. ``ground``: gravity (R0) and s from the floor
     SLAM reconstructed, where it found one (``coin_warp.fit.ground``; not in the paper,
     docs/fit.md); False: R0 from the body's mean up axis, s from L_HSR's bound or the feet.
+    ``hold_floor_scale``: an s found from the floor stays fixed through the fit (not in the
+    paper; docs/fit.md measures why).
     """
 
     ground: bool = True
-    denoise: bool = False
+    hold_floor_scale: bool = True
+    denoise: bool = True
     sampling: str = "ddim"
     steps: int = 50
 

@@ -302,7 +302,10 @@ def initialise(run: Run) -> Progress:
         )  # fmt: skip
     parallax = camera_parallax(v, run.observations)
     fixed = parallax < config.min_camera_parallax
-    if fixed:
+    held = config.init.hold_floor_scale and v.scale_source == "ground"
+    if held:
+        log.info("the scale stays at the floor's %.4g (init.hold_floor_scale)", float(v.scale().detach()))
+    elif fixed:
         log.info(
             "the SLAM camera moves %.1f %% of its distance to the person (< %.1f %%): the scale is unobservable "
             "and stays at %.3f",
@@ -311,7 +314,7 @@ def initialise(run: Run) -> Progress:
             float(v.scale().detach()),
         )
     history = {stage.name: [] for stage in config.stages}
-    return Progress(0, 0, history, _snapshot(v, run.body), scale_fixed=bool(fixed))
+    return Progress(0, 0, history, _snapshot(v, run.body), scale_fixed=bool(fixed or held))
 
 
 def resume_from_checkpoint(run: Run) -> Progress | None:

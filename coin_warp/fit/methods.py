@@ -3,7 +3,7 @@
 | method                          | what it is (paper)                                              |
 |---------------------------------|------------------------------------------------------------------|
 | ``init``                        | the lifted HybrIK + SLAM motion, no optimisation (Tab. 1's first row) |
-| ``no-prior``                    | the data terms alone: no score distillation                      |
+| ``no-prior``                    | the data terms alone: no score distillation, no denoised init    |
 | ``vanilla-sds``                 | Eq. 3: one denoiser call from t, no control, no inpainting        |
 | ``guided-sampling``             | Sec. 4.3: DDIM sampling, the data terms guiding x0 and moving the cameras |
 | ``noise-optimization``          | Sec. 4.3: each window's latent noise z_T optimised through the DDIM sampler |
@@ -34,11 +34,13 @@ def _without(config: FitConfig, *terms: str) -> FitConfig:
 
 
 def _init(c: FitConfig) -> FitConfig:
-    return c.with_steps(0)
+    # HybrIK + SLAM as they come (Tab. 1's first row): the lifted motion, not the prior's denoising of it
+    return replace(c.with_steps(0), init=replace(c.init, denoise=False))
 
 
 def _no_prior(c: FitConfig) -> FitConfig:
-    return _without(c, "coin_sds")
+    # no prior anywhere: neither COIN-SDS nor the denoised init
+    return replace(_without(c, "coin_sds"), init=replace(c.init, denoise=False))
 
 
 def _moves_motion(stage: Stage) -> bool:

@@ -302,9 +302,12 @@ def test_the_scale_stays_put_when_the_camera_only_rotates(body, prior):
 
 
 @pytest.mark.slow
-def test_the_scale_is_fitted_when_the_camera_travels(sequence, body, prior):
+def test_the_scale_is_fitted_when_the_camera_travels_unless_the_floor_gave_it(sequence, body, prior):
     obs, _ = sequence
-    result = fit(obs, small_config(), prior=prior, body=body, progress=False)
+    held = fit(obs, small_config(), prior=prior, body=body, progress=False)
+    assert held.scale == pytest.approx(float(held.init["scale"]), rel=1e-6)  # the floor's s, held
+    free = small_config(init=InitConfig(denoise=False, steps=4, hold_floor_scale=False))
+    result = fit(obs, free, prior=prior, body=body, progress=False)
     assert result.scale != pytest.approx(float(result.init["scale"]), rel=1e-6)
 
 
