@@ -9,6 +9,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
 import os
@@ -129,7 +130,11 @@ def _add_fit_options(parser, *, with_method: bool = True) -> None:
     parser.add_argument("--steps", type=int, help="Adam steps of every stage (default 500 each)")
     parser.add_argument("--device", choices=("cpu", "cuda"), help="default: cuda when present, else cpu")
     parser.add_argument(
-        "--init-denoise", action="store_true", help="initialise with the controlled denoiser (the paper's init)"
+        "--init-denoise",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="start from the controlled denoiser's sample of the lifted motion (the paper's init; the "
+        "default) or, with --no-init-denoise, from the lifted motion itself",
     )
     parser.add_argument(
         "--prior", help="a trained prior's folder (coin-warp train-prior --out); default: the shipped prior"
@@ -206,8 +211,8 @@ def fit_config(args, method: str | None = None):
         changes["device"] = resolve_device(args.device)
     if args.seed is not None:
         changes["seed"] = args.seed
-    if args.init_denoise:
-        changes["init"] = replace(config.init, denoise=True)
+    if args.init_denoise is not None:
+        changes["init"] = replace(config.init, denoise=args.init_denoise)
     if args.eager_sds:
         changes["sds"] = replace(config.sds, cuda_graphs=False)
     config = replace(config, **changes)
