@@ -53,6 +53,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--work", help="folder for the data and the two runs' outputs (default: a temporary one)")
     parser.add_argument("--steps", type=int, default=10, help="Adam steps of every stage (default 10)")
     parser.add_argument("--cpus", type=int, default=os.cpu_count(), help="cores of both runs (default: all)")
+    parser.add_argument("--rounds", type=int, default=1, help="runs of each path, alternating which goes first")
     parser.add_argument("--prior", help="a trained prior's folder (default: the shipped prior)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a fit setting, both runs")
     parser.add_argument("--out", required=True, help="the JSON of the figures")
@@ -61,6 +62,8 @@ def parse_args(argv=None) -> argparse.Namespace:
 
     if not 1 <= args.cpus <= os.cpu_count():
         raise InputError(f"--cpus: expected 1 to {os.cpu_count()} (this machine's cores), got {args.cpus}")
+    if args.rounds < 1:
+        raise InputError(f"--rounds: expected >= 1, got {args.rounds}")
     if args.steps < 1:
         raise InputError(f"--steps: expected >= 1, got {args.steps}")
     return args
@@ -145,6 +148,11 @@ def compare(local: list[dict], ray: list[dict]) -> dict:
     }
 
 
+def _max_known(values):
+    """The largest of the values that are not None (None when none is)."""
+    return max((v for v in values if v is not None), default=None)
+
+
 def measure(args) -> dict:
     """Both runs over the data; the report (see the module doc)."""
     with tempfile.TemporaryDirectory(prefix="ray-throughput-") as scratch:
@@ -155,46 +163,62 @@ def measure(args) -> dict:
             from coin_warp.data.synth.benchmark import write_benchmark
 
             write_benchmark(data, "tiny", pictures=False, only=args.only)
-        runs = {}
-        for name, on_ray in (("local", False), ("ray", True)):
-            out = work / name
-            if out.exists() and any(out.iterdir()):
-                from coin_warp.validate import InputError
+        runs = {"local": [], "ray": []}
+        for round_ in range(args.rounds):
+            # alternate which goes first, so that neither always meets a cold file cache or the same neighbours
+            order = (("local", False), ("ray", True)) if round_ % 2 == 0 else (("ray", True), ("local", False))
+            for name, on_ray in order:
+                out = work / (name if args.rounds == 1 else f"{name}-{round_}")
+                if out.exists() and any(out.iterdir()):
+                    from coin_warp.validate import InputError
 
-                raise InputError(f"--work: {out} is not empty (expected a fresh folder: a rerun would skip fits)")
-            command, env = fit_command(data, out, args, ray=on_ray)
-            runs[name] = timed_run(command, env, out, work / f"{name}.log")
-        local, ray = runs["local"], runs["ray"]
+                    raise InputError(f"--work: {out} is not empty (expected a fresh folder: a rerun would skip fits)")
+                command, env = fit_command(data, out, args, ray=on_ray)
+                runs[name].append(timed_run(command, env, out, out.with_suffix(".log")))
+        # the headline: each path's fastest round (the one least slowed by other work on the machine)
+        local, ray = (min(runs[name], key=lambda r: r["wall_s"]) for name in ("local", "ray"))
+        agreement = [compare(a["rows"], b["rows"]) for a in runs["local"] for b in runs["ray"]]
         report = {
             "what": "coin-warp fit-dataset over the tiny benchmark set on the CPU: one local process vs --ray",
             "machine": machine(),
             "setup": {
-                "steps_per_stage": args.steps, "cpus": args.cpus, "sequences": len(local["rows"]),
+                "steps_per_stage": args.steps,
+                "cpus": args.cpus,
+                "sequences": len(local["rows"]),
                 "frames": sorted({r.get("frames") for r in local["rows"]} - {None}),
                 "data": str(args.data) if args.data else "write_benchmark('tiny', pictures=False)",
-                "prior": str(args.prior) if args.prior else "shipped", "set": args.set,
+                "prior": str(args.prior) if args.prior else "shipped",
+                "set": args.set,
                 "local": f"one process, one fit at a time, torch threads: "
                 f"{'default (all cores)' if args.cpus == os.cpu_count() else args.cpus}",
                 "ray": f"local Ray instance with {args.cpus} CPUs: {args.cpus} one-CPU workers, one fit each at a "
                 "time, one torch thread each (Ray sets OMP_NUM_THREADS to the worker's CPUs)",
             },  # fmt: skip
+            "headline": "each path's fastest of its rounds",
             "local": {k: v for k, v in local.items() if k != "rows"},
             "ray": {k: v for k, v in ray.items() if k != "rows"},
+            "rounds": {name: [{k: v for k, v in r.items() if k != "rows"} for r in runs[name]] for name in runs},
             "ray_over_local_throughput": round(ray["sequences_per_hour"] / local["sequences_per_hour"], 3),
             "ray_wall_minus_ideal_s": round(ray["wall_s"] - ray["fit_seconds_sum"] / args.cpus, 2),
-            "agreement": compare(local["rows"], ray["rows"]),
+            "agreement": {
+                "same_sequences": all(a["same_sequences"] for a in agreement),
+                "all_fitted": all(a["all_fitted"] for a in agreement),
+                **{f"max_abs_diff_{m}": _max_known(a[f"max_abs_diff_{m}"] for a in agreement) for m in METRICS},
+            },
         }
     return report
 
 
 def print_table(report: dict) -> None:
     keys = ("wall_s", "sequences_per_hour", "fit_seconds_sum", "fit_seconds_max", "first_result_s")
-    print(f"{'run':<8}" + "".join(f"{k:>20}" for k in keys))
+    print(f"{'run':<10}" + "".join(f"{k:>20}" for k in keys))
     for run in ("local", "ray"):
-        print(f"{run:<8}" + "".join(f"{report[run][k] if report[run][k] is not None else '-':>20}" for k in keys))
+        for i, figures in enumerate(report["rounds"][run]):
+            print(f"{f'{run} {i}':<10}" + "".join(f"{figures[k] if figures[k] is not None else '-':>20}" for k in keys))
     agreement = report["agreement"]
     print(
-        f"ray / local throughput: {report['ray_over_local_throughput']}; ray wall - summed fit s / cpus: "
+        f"{report['headline']}: ray / local throughput: {report['ray_over_local_throughput']}; "
+        f"ray wall - summed fit s / cpus: "
         f"{report['ray_wall_minus_ideal_s']} s; same sequences: {agreement['same_sequences']}, all fitted: "
         f"{agreement['all_fitted']}; max |diff| W-MPJPE {agreement['max_abs_diff_w_mpjpe_mm']}, "
         f"WA-MPJPE {agreement['max_abs_diff_wa_mpjpe_mm']} mm"
