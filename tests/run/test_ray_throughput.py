@@ -37,7 +37,7 @@ def test_the_benchmark_times_both_runs_and_finds_the_same_fits(tmp_path, tiny_pr
         assert figures["sequences_per_hour"] > 0 and figures["wall_s"] > 0 and figures["fit_seconds_sum"] > 0
         assert 0 < figures["first_result_s"] <= figures["wall_s"]
         summary = json.loads((tmp_path / "work" / run / "summary.json").read_text())
-        assert [r["sequence"] for r in summary] == ["tiny0_walk_static", "tiny1_run_tracking"]
+        assert [r["sequence"] for r in summary] == ["tiny0_walk_static", "tiny1_run_panning"]
     agreement = report["agreement"]
     assert agreement["same_sequences"] and agreement["all_fitted"]
     assert agreement["max_abs_diff_w_mpjpe_mm"] < 1e-2 and agreement["max_abs_diff_wa_mpjpe_mm"] < 1e-2
