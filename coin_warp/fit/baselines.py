@@ -33,7 +33,6 @@ checkpoints (``Run.latents``), so both kinds resume like the Adam stages.
 
 from __future__ import annotations
 
-import contextlib
 import math
 
 import torch
@@ -42,22 +41,12 @@ from coin_warp.fit import init as fit_init
 from coin_warp.fit.config import Stage
 from coin_warp.fit.windows import motion_windows
 from coin_warp.motion.representation import MotionParams
+from coin_warp.prior.sampling import ddim_control_step, denoise, eval_mode
 from coin_warp.validate import InputError
 
 GUIDED_LATENT = "guided_x"  # x_n of guided sampling, after the last step taken
 NOISE_LATENT = "noise_z"  # z_T of noise optimisation
 GUIDANCE_BACKTRACKS = 6  # halvings of a guidance step that would raise the data terms (down to 1/64)
-
-
-@contextlib.contextmanager
-def _eval_mode(module: torch.nn.Module):
-    """The denoiser in eval mode (no dropout) for the block, as it was after."""
-    was_training = module.training
-    module.eval()
-    try:
-        yield module
-    finally:
-        module.train(was_training)
 
 
 class SamplerWindows:
@@ -81,8 +70,15 @@ class SamplerWindows:
 
     def denoise(self, x: torch.Tensor, n: int) -> torch.Tensor:
         """x0 = D(x_n, n, c * M) for every window (differentiable in x)."""
-        steps = torch.full((x.shape[0],), int(n), dtype=torch.int64, device=x.device)
-        return self.prior.denoiser(x, steps, self.control, self.mask, check_finite=False)
+        return denoise(self.prior.denoiser, x, n, self.control, self.mask, check_finite=False)
+
+    def ddim_step(self, x: torch.Tensor, n: int, n_prev: int) -> torch.Tensor:
+        """DDIM's step n -> n_prev of x with the controlled denoiser (differentiable in x)."""
+        step, _ = ddim_control_step(
+            self.prior.denoiser, self.prior.schedule, x, n, n_prev, control=self.control, mask=self.mask,
+            check_finite=False,
+        )  # fmt: skip
+        return step
 
     def noise(self, generator: torch.Generator) -> torch.Tensor:
         """(B, window, F) Gaussian noise from the fit's generator (the same draws on every device)."""
@@ -138,7 +134,7 @@ class GuidedSampling:
         """
         n, n_prev = self.pairs[step]
         x = self.run.latents[GUIDED_LATENT]
-        with torch.no_grad(), _eval_mode(self.run.prior.denoiser):
+        with torch.no_grad(), eval_mode(self.run.prior.denoiser):
             x0 = self.windows.denoise(x, n)
         x0 = x0.detach().requires_grad_(True)
         if optimizer is not None:
@@ -209,11 +205,10 @@ class NoiseOptimization:
 
     def sample(self, z: torch.Tensor) -> torch.Tensor:
         """(B, window, F) DDIM(z_T) with the controlled denoiser, differentiable in z_T."""
-        schedule = self.run.prior.schedule
         x = z
-        with _eval_mode(self.run.prior.denoiser):
+        with eval_mode(self.run.prior.denoiser):
             for n, n_prev in self.pairs:
-                x = schedule.ddim_step(x, self.windows.denoise(x, n), n, n_prev)
+                x = self.windows.ddim_step(x, n, n_prev)
         return x  # the last step goes to index -1: its x0
 
     @torch.no_grad()
@@ -229,9 +224,9 @@ class NoiseOptimization:
         ladder = list(reversed(self.pairs))  # (lowest, -1), then upwards
         lowest = ladder[0][0]
         x = schedule.q_sample(self.windows.control, lowest, self.windows.noise(generator))
-        with _eval_mode(self.run.prior.denoiser):
+        with eval_mode(self.run.prior.denoiser):
             for upper, lower in ladder[1:]:
-                x = schedule.ddim_step(x, self.windows.denoise(x, lower), lower, upper)
+                x = self.windows.ddim_step(x, lower, upper)
         return x
 
     def step(self, step: int, optimizer) -> dict[str, torch.Tensor]:
@@ -260,9 +255,8 @@ def sampler_stage(run, stage: Stage, index: int, *, resume: bool):
     """The driver of a "guided" or "noise" stage (``Stage.kind``), built at the stage's start.
 
     ``resume``: the stage continues mid-way from a checkpoint (its latent in ``run.latents``).
+    The fit's model check (``fitter._models``) has refused a prior without a control branch.
     """
-    if not run.prior.has_control:
-        raise InputError(f"prior: a {stage.kind!r} stage samples with the control branch; this prior has none")
     return KINDS[stage.kind](run, stage, index, resume=resume)
 
 

@@ -8,6 +8,8 @@ and then ``NoiseSchedule.ddim_step``.
 
 from __future__ import annotations
 
+import contextlib
+
 import torch
 from tqdm.auto import tqdm
 
@@ -18,16 +20,32 @@ from coin_warp.validate import InputError
 SAMPLING_METHODS = ("ddim", "ddpm")
 
 
+@contextlib.contextmanager
+def eval_mode(module: torch.nn.Module):
+    """``module`` in eval mode (no dropout) inside the block, and in the mode it had after it."""
+    was_training = module.training
+    module.eval()
+    try:
+        yield module
+    finally:
+        module.train(was_training)
+
+
 def denoise(
     denoiser: ControlledDenoiser,
     x_t: torch.Tensor,
     n: int,
     control: torch.Tensor | None = None,
     mask: torch.Tensor | None = None,
+    *,
+    check_finite: bool = True,
 ) -> torch.Tensor:
-    """x0 = D_{phi, phi_c}(x_n, n, c * M) for a batch at one step index n: (B, T, F) -> (B, T, F)."""
-    steps = torch.full((x_t.shape[0],), n, dtype=torch.int64, device=x_t.device)
-    return denoiser(x_t, steps, control, mask)
+    """x0 = D_{phi, phi_c}(x_n, n, c * M) for a batch at one step index n: (B, T, F) -> (B, T, F).
+
+    ``check_finite``: False skips the denoiser's NaN/inf scans of its inputs (device syncs).
+    """
+    steps = torch.full((x_t.shape[0],), int(n), dtype=torch.int64, device=x_t.device)
+    return denoiser(x_t, steps, control, mask, check_finite=check_finite)
 
 
 def ddim_control_step(
@@ -41,6 +59,7 @@ def ddim_control_step(
     mask: torch.Tensor | None = None,
     eta: float = 0.0,
     noise: torch.Tensor | None = None,
+    check_finite: bool = True,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """One controlled denoising step n -> n_prev.
 
@@ -48,7 +67,7 @@ def ddim_control_step(
         x_prev: (B, T, F) latent at n_prev (the clean estimate when n_prev = -1).
         x0: (B, T, F) the denoiser's x0 prediction at n.
     """
-    x0 = denoise(denoiser, x_t, n, control, mask)
+    x0 = denoise(denoiser, x_t, n, control, mask, check_finite=check_finite)
     return schedule.ddim_step(x_t, x0, n, n_prev, eta=eta, noise=noise), x0
 
 
@@ -90,9 +109,7 @@ def sample(
         pairs, eta = schedule.ddim_timesteps(steps, start), 0.0
     else:
         pairs, eta = [(n, n - 1) for n in range(start, -1, -1)], 1.0
-    was_training = denoiser.training
-    denoiser.eval()
-    try:
+    with eval_mode(denoiser):
         for n, n_prev in tqdm(pairs, desc=f"{method} sampling", unit="step", disable=not progress, leave=False):
             noise = draw() if eta > 0 and n_prev >= 0 else None
             x, _ = ddim_control_step(
@@ -106,6 +123,4 @@ def sample(
                 eta=eta if noise is not None else 0.0,
                 noise=noise,
             )
-    finally:
-        denoiser.train(was_training)
     return x

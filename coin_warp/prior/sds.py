@@ -31,6 +31,7 @@ from coin_warp.motion.canonical import CanonicalFrame
 from coin_warp.motion.layout import FEATURE_DIM
 from coin_warp.motion.representation import MotionParams
 from coin_warp.prior.model import MotionPrior
+from coin_warp.prior.sampling import eval_mode
 from coin_warp.prior.sds_evidence import check_evidence
 from coin_warp.validate import InputError, check_finite, check_shape
 
@@ -266,9 +267,7 @@ class CoinSDS:
         confidence, mask = confidence.to(h), mask.to(h)
         n_table, prev_table = self._step_tables(steps, h.device)
         inputs = (h, c, confidence, mask, n_table, prev_table, noise.to(h))
-        was_training = denoiser.training
-        denoiser.eval()
-        try:
+        with eval_mode(denoiser):
             if self.cuda_graphs and h.is_cuda:
                 if self._graphed is None:
                     self._graphed = GraphedFunction(self._denoising_loop)
@@ -277,8 +276,6 @@ class CoinSDS:
                 weights = tuple(p.data_ptr() for p in denoiser.parameters())
                 return self._graphed(*inputs, key=(weights, self.use_control, self.soft_inpainting))
             return self._denoising_loop(*inputs)
-        finally:
-            denoiser.train(was_training)
 
     def _denoising_loop(
         self,
