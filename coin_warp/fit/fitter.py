@@ -269,7 +269,7 @@ def prepare(observations, config: FitConfig, body, prior, out_dir=None, observat
     variables = fit_init.lift(
         observations, body, device=config.device, use_scene=config.hsr.init_scale and config.uses("hsr"),
         parametrization=config.parametrization, scene_tolerance=config.hsr.init_tolerance,
-        use_ground=config.init.ground,
+        use_ground=config.init.ground, check_scene=config.uses("hsr_front"),
     )  # fmt: skip
     record = prov.provenance(observations, prior, observations_path=observations_path, prior_path=prior_path)
     generator = torch.Generator().manual_seed(config.seed)

@@ -75,8 +75,9 @@ def fit_ground_plane(points: np.ndarray, camera_centres: np.ndarray, up_hint: np
     normals *= np.sign(normals @ up)[:, None]  # up the body's way
     offsets = np.einsum("hi,hi->h", normals, triples[keep, 0])
     tilted = normals @ up < np.cos(np.deg2rad(MAX_TILT_DEG))
-    height = np.median(centres @ normals.T - offsets, axis=0)  # (H,) cameras' median height above each
-    below = (centres @ normals.T - offsets > 0).mean(0) >= 0.9  # a floor is under (nearly) every camera
+    above = centres @ normals.T - offsets  # (T, H) each camera's height above each plane
+    height = np.median(above, axis=0)
+    below = (above > 0).mean(0) >= 0.9  # a floor is under (nearly) every camera
     ok = ~tilted & below & (height > 0)
     if not ok.any():
         return None

@@ -51,14 +51,16 @@ PLANTED_HEIGHT = 0.1  # [m] above its standing height
 
 def lift(
     obs, body, *, device="cpu", use_scene: bool = True, parametrization: str = "world",
-    scene_tolerance: float = SCENE_SCALE_TOLERANCE, use_ground: bool = True,
+    scene_tolerance: float = SCENE_SCALE_TOLERANCE, use_ground: bool = True, check_scene: bool = True,
 ) -> FitVariables:  # fmt: skip
     """FitVariables of ``obs`` lifted to the world (cameras uncorrected, no denoising).
 
     ``use_ground``: R0 and s from the scene's floor where one is found (``fit.ground``).
     ``use_scene``: else the initial s from the scene points (``scene_scale``, with
     ``scene_tolerance``) when there are any; False (or no scene): from the stillest stance foot
-    (``initial_scale``).
+    (``initial_scale``). ``check_scene``: sweep that bound even when the floor gives s, to
+    record whether the scene's visibility hides anything (``scene_hides``, which only the
+    front term reads; else it stays None).
     ``parametrization``: how the variables hold the root pose (``FitVariables``).
     """
     valid = np.asarray(obs.valid, dtype=bool)
@@ -81,7 +83,6 @@ def lift(
 
     # the floor's gauge where SLAM reconstructed one; else the scene's bound where the scene
     # hides points behind the person; else the feet
-    hidden = scene_scale(joints_cam, slam, valid, obs, device=device, tolerance=scene_tolerance) if use_scene else None
     R0 = initial_up_rotation(obs.smpl_global_orient, slam, valid)
     plane = floor = None
     if use_ground and obs.has_scene and len(obs.scene_points):
@@ -92,10 +93,13 @@ def lift(
         floor = ground_scale(
             plane, joints_cam, obs.slam_cam_to_world[:, :3, :3], c_slam, valid, CONTACT_JOINTS, clearance
         )
+    swept = use_scene and (floor is None or check_scene)
+    hidden = scene_scale(joints_cam, slam, valid, obs, device=device, tolerance=scene_tolerance) if swept else None
+    if plane is not None:
         shown = lambda v: "n/a" if v is None else f"{v:.4g}"  # noqa: E731
         log.info(
             "floor: %d scene points (%.0f %%); s %s from it, %s from L_HSR's bound",
-            plane.inliers, 100 * plane.fraction, shown(floor), shown(hidden),
+            plane.inliers, 100 * plane.fraction, shown(floor), shown(hidden) if swept else "not swept",
         )  # fmt: skip
     if floor is not None:
         scale, source = floor, "ground"
@@ -133,7 +137,7 @@ def lift(
     variables = FitVariables(slam, values, parametrization=parametrization, pelvis=as_t(pelvis_rest))
     variables.scale_source = source
     variables.joints_cam = joints_cam  # the front term's body region reads them
-    variables.scene_hides = None if not use_scene else hidden is not None  # the front term trusts only such a scene
+    variables.scene_hides = hidden is not None if swept else None  # the front term trusts only such a scene
     return variables
 
 
