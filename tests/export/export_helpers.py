@@ -36,6 +36,17 @@ def make_result(body, seed: int = 0):
                      {"joints": joints, "cam_to_world": cams, "scale": np.float64(1.9)})  # fmt: skip
 
 
+def posed(body, result, frames):
+    """The body's output (joints, vertices) posed as ``result`` says at ``frames`` (a list or slice)."""
+    with torch.no_grad():
+        return body(
+            torch.as_tensor(result.betas)[None],
+            torch.as_tensor(result.global_orient[frames]),
+            torch.as_tensor(result.body_pose[frames]),
+            torch.as_tensor(result.transl[frames]),
+        )
+
+
 def observation_fields(seed: int = 0, P: int = 40) -> dict:
     """Valid Observations fields of T frames: 640 x 480 images, coco17 keypoints, a scene."""
     from coin_warp.data.observations import visibility_to_csr

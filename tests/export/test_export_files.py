@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-import torch
+from export_helpers import posed
 
 from coin_warp.cli import main
 from coin_warp.data.adapters.trajectory import read_tum
@@ -39,17 +39,7 @@ def test_export_writes_motion_cameras_meshes_and_pictures(result_path, body, tmp
     np.testing.assert_allclose(poses.cam_to_world, result.cam_to_world, atol=1e-5)  # float32 rotations
     # the mesh of frame 5 is the body posed as the fit says, in the world frame
     mesh = trimesh.load(tmp_path / "meshes" / "frame_00005.obj", process=False)
-    with torch.no_grad():
-        expected = (
-            body(
-                torch.as_tensor(result.betas)[None],
-                torch.as_tensor(result.global_orient[5:6]),
-                torch.as_tensor(result.body_pose[5:6]),
-                torch.as_tensor(result.transl[5:6]),
-            )
-            .vertices[0]
-            .numpy()
-        )
+    expected = posed(body, result, slice(5, 6)).vertices[0].numpy()
     np.testing.assert_allclose(np.asarray(mesh.vertices), expected, atol=1e-5)
     assert len(mesh.faces) == 13776
     picture = cv2.imread(str(tmp_path / "motion.png"))

@@ -14,6 +14,7 @@ import sys
 import numpy as np
 import pytest
 import torch
+from export_helpers import posed
 
 from coin_warp.body import skeleton
 from coin_warp.data.adapters.trajectory import quaternion_to_matrix
@@ -84,16 +85,6 @@ def world_matrices(gltf, frame: int) -> np.ndarray:
     return world
 
 
-def our_pose(body, result, frames):
-    with torch.no_grad():
-        return body(
-            torch.as_tensor(result.betas)[None],
-            torch.as_tensor(result.global_orient[frames]),
-            torch.as_tensor(result.body_pose[frames]),
-            torch.as_tensor(result.transl[frames]),
-        )
-
-
 def test_gltf_structure_and_joints_match_our_kinematics(glb, result_path, body):
     gltf = pygltflib.GLTF2().load(str(glb))
     result = FitResult.load(result_path)
@@ -106,7 +97,7 @@ def test_gltf_structure_and_joints_match_our_kinematics(glb, result_path, body):
     np.testing.assert_allclose(times, np.arange(T) / FPS, atol=1e-6)  # the observations' fps
     assert {c.target.path for c in gltf.animations[0].channels} == {"rotation", "translation"}
     # the joint nodes' world positions at three frames are our forward kinematics, to 1 mm
-    ours = our_pose(body, result, list(CHECK_FRAMES))
+    ours = posed(body, result, list(CHECK_FRAMES))
     for i, t in enumerate(CHECK_FRAMES):
         world = world_matrices(gltf, t)
         np.testing.assert_allclose(world[skin.joints, :3, 3], ours.joints[i].numpy(), atol=1e-3)
@@ -134,7 +125,7 @@ def test_gltf_mesh_skin_and_camera(glb, result_path, body):
     skinning = world_matrices(gltf, 5)[gltf.skins[0].joints] @ ibm  # (24, 4, 4)
     blended = np.einsum("vk,vkij->vij", weights, skinning[joints])
     skinned = np.einsum("vij,vj->vi", blended[:, :3, :3], positions) + blended[:, :3, 3]
-    theirs = our_pose(body, result, [5]).vertices[0].numpy()
+    theirs = posed(body, result, [5]).vertices[0].numpy()
     error = np.linalg.norm(skinned - theirs, axis=1)
     assert np.median(error) < 0.01 and error.max() < 0.08, (np.median(error), error.max())
     # the camera: centre and optical axis (glTF looks down -z) follow the fitted cameras
@@ -175,7 +166,7 @@ def test_gltf_poses_the_users_body_file(result_path, builtin_data, tmp_path):
     with torch.no_grad():
         rest = body(torch.as_tensor(result.betas)[None], torch.zeros(1, 3), torch.zeros(1, 69)).vertices[0].numpy()
     np.testing.assert_allclose(positions, rest, atol=1e-5)
-    ours = our_pose(body, result, [5]).joints[0].numpy()
+    ours = posed(body, result, [5]).joints[0].numpy()
     np.testing.assert_allclose(world_matrices(gltf, 5)[gltf.skins[0].joints, :3, 3], ours, atol=1e-3)
 
 
@@ -243,7 +234,7 @@ def test_blender_imports_the_gltf(result_path, body, tmp_path):
     gltf = pygltflib.GLTF2().load(str(tmp_path / "motion.glb"))
     np.testing.assert_allclose(seen["lens_fov"], gltf.cameras[0].perspective.yfov, rtol=1e-4)  # the field of view kept
     assert round(seen["end"] - seen["start"]) + 1 == T  # one key per frame, at the file's fps
-    ours = our_pose(body, result, list(CHECK_FRAMES)).joints.numpy()
+    ours = posed(body, result, list(CHECK_FRAMES)).joints.numpy()
     for i, t in enumerate(CHECK_FRAMES):
         heads = np.array([seen["heads"][str(t)][name] for name in skeleton.JOINT_NAMES])
         # Blender is Z-up: its (x, y, z) is glTF's (x, -z, y)

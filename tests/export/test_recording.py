@@ -9,8 +9,7 @@ import sys
 
 import numpy as np
 import pytest
-import torch
-from export_helpers import T, observation_fields
+from export_helpers import T, observation_fields, posed
 
 from coin_warp.export import export_result
 from coin_warp.export.recording import ENTITIES
@@ -69,17 +68,7 @@ def test_recording_entities_frames_and_values(result_path, video_observations, b
     result = FitResult.load(result_path)
     frames, positions = column(entities["/world/body/mesh"], "Mesh3D:vertex_positions")
     assert frames.tolist() == list(range(T))  # one mesh per frame
-    with torch.no_grad():
-        expected = (
-            body(
-                torch.as_tensor(result.betas)[None],
-                torch.as_tensor(result.global_orient[7:8]),
-                torch.as_tensor(result.body_pose[7:8]),
-                torch.as_tensor(result.transl[7:8]),
-            )
-            .vertices[0]
-            .numpy()
-        )
+    expected = posed(body, result, slice(7, 8)).vertices[0].numpy()
     np.testing.assert_allclose(np.asarray(positions[7], np.float64), expected, atol=1e-5)
     frames, translations = column(entities["/world/camera"], "Transform3D:translation")
     assert frames.tolist() == list(range(T))
