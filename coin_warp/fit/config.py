@@ -26,7 +26,9 @@ TERM_NAMES = (
 # Default weights (the paper gives none). Chosen so that at a typical init each weighted term
 # is O(0.1..1): L2D sums a Geman-McClure (sigma 100 px) over keypoints, ~1e3 per frame at
 # ~10 px errors; L3D and Lcontact are squared metres per frame; Lsmooth squared joint
-# accelerations [m/frame^2]^2; COIN-SDS is a mean over normalised features.
+# accelerations [m/frame^2]^2; COIN-SDS is a mean over normalised features. By gradient,
+# not value, COIN-SDS at 1 pulls a few thousandths as hard as the data terms at the denoised
+# init (scripts/term_gradients.py; docs/fit.md says what heavier weights did).
 DEFAULT_WEIGHTS = {
     "2d": 1e-3,
     "3d": 10.0,
@@ -103,12 +105,16 @@ class BodyTermsConfig:
             world joints carry s c_slam, so Lsmooth then also sees SLAM's frame-to-frame
             jitter times s, which only a smaller s makes smoother; False takes s as a
             constant inside Lsmooth (the person's motion is still smoothed).
+        joints3d_outlier: [m] frames whose detected 3D joints jump this far from their
+            neighbours' median (and 4x the sequence's typical jump) are dropped from L3D as the
+            detector's failures (``coin_warp.fit.outliers``; not in the paper); 0 keeps them.
     """
 
     sigma: float = 100.0
     conf_threshold: float = 0.3
     near: float = 0.05
     smooth_scale: bool = True
+    joints3d_outlier: float = 0.1
 
 
 @dataclass
@@ -285,6 +291,10 @@ class FitConfig:
             raise InputError(f"overlap: expected >= 0 frames, got {self.overlap}")
         if self.parametrization not in ("camera", "world"):
             raise InputError(f"parametrization: expected 'camera' or 'world', got {self.parametrization!r}")
+        if not float(self.body.joints3d_outlier) >= 0:
+            raise InputError(
+                f"body.joints3d_outlier: expected >= 0 metres (0: off), got {self.body.joints3d_outlier!r}"
+            )
         if self.sds.variant not in ("coin", "vanilla"):
             raise InputError(f"sds.variant: expected 'coin' or 'vanilla', got {self.sds.variant!r}")
         if self.sds.ddim_steps < 1 or self.init.steps < 1:

@@ -24,6 +24,7 @@ import torch
 from coin_warp.body import keypoints as kp
 from coin_warp.fit import init as fit_init
 from coin_warp.fit.config import FitConfig, Stage
+from coin_warp.fit.outliers import joints3d_outliers
 from coin_warp.fit.scene_front import seen_on_body
 from coin_warp.fit.sds_term import SDSTerm
 from coin_warp.fit.terms import (
@@ -118,6 +119,11 @@ class Objective:
         self.keypoints_conf = as_t(obs.keypoints_2d_conf) * valid[:, None]  # invalid frames do not count
         self.joints3d = as_t(obs.joints_3d)
         self.joints3d_conf = as_t(obs.joints_3d_conf) * valid[:, None]
+        if config.body.joints3d_outlier > 0:  # the detector's gross failures do not count in L3D
+            failed = joints3d_outliers(obs.joints_3d, obs.valid, config.body.joints3d_outlier)
+            if failed.any():
+                log.info("L3D: %d of %d frames dropped as 3D detection failures", int(failed.sum()), len(failed))
+                self.joints3d_conf = self.joints3d_conf * as_t(~failed)[:, None]
         self.boxes = as_t(obs.boxes) if obs.boxes is not None else None
         self.keypoint_map = kp.KeypointMap(obs.keypoints_2d_format, body)
         self.face = None
