@@ -1,0 +1,32 @@
+#!/usr/bin/env bash
+# The 24-sequence benchmark's table on one machine, several fits at a time: writes the benchmark
+# (scripts/make_benchmark.py) unless ROOT has it, runs `coin-warp eval` on SHARDS disjoint
+# subsets of its sequences at once into the same OUT (each (method, sequence) fit has its own
+# folder there, and finished fits are skipped), then one `coin-warp eval` over all of ROOT,
+# which finds every fit done and writes the tables.  Rerunning resumes.
+# Usage: bash scripts/eval_benchmark_sharded.sh ROOT OUT METHODS STEPS SHARDS DEVICE
+#   e.g. bash scripts/eval_benchmark_sharded.sh bench eval-out init,no-prior,coin 200 4 cuda
+set -euo pipefail
+root=$1 out=$2 methods=$3 steps=$4 shards=${5:-4} device=${6:-cuda}
+export PYTHONUNBUFFERED=1
+[ -f "$root/manifest.json" ] || python3 scripts/make_benchmark.py --out "$root" --no-pictures > /dev/null
+mkdir -p "$out/shards"
+names=$(cd "$root" && ls -d */ | tr -d / | sort)
+i=0
+for name in $names; do
+  k=$(( i % shards )); i=$(( i + 1 ))
+  mkdir -p "$out/shards/$k/$name"  # a folder of links to the sequence's files (folder links are not searched)
+  for f in "$(cd "$root" && pwd)/$name"/*; do ln -sfn "$f" "$out/shards/$k/$name/"; done
+done
+pids=()
+for k in $(seq 0 $(( shards - 1 ))); do
+  [ -d "$out/shards/$k" ] || continue
+  python3 -m coin_warp.cli eval "$out/shards/$k" --methods "$methods" --out "$out" --steps "$steps" \
+    --device "$device" --no-charts > "$out/shard-$k.log" 2>&1 &
+  pids+=($!)
+done
+status=0
+for pid in "${pids[@]}"; do wait "$pid" || status=1; done
+[ $status -eq 0 ] || echo "a shard failed: see $out/shard-*.log (rerun to resume)" >&2
+python3 -m coin_warp.cli eval "$root" --methods "$methods" --out "$out" --steps "$steps" --device "$device" \
+  2>&1 | tail -60
