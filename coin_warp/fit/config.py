@@ -27,15 +27,16 @@ TERM_NAMES = (
 # is O(0.1..1): L2D sums a Geman-McClure (sigma 100 px) over keypoints, ~1e3 per frame at
 # ~10 px errors; L3D and Lcontact are squared metres per frame; Lsmooth squared joint
 # accelerations [m/frame^2]^2; COIN-SDS is a mean over normalised features. By gradient,
-# not value, COIN-SDS at 1 pulls a few thousandths as hard as the data terms at the denoised
-# init (scripts/term_gradients.py; docs/fit.md says what heavier weights did).
+# not value, COIN-SDS at 1 pulled a few thousandths as hard as the data terms at the denoised
+# init (scripts/term_gradients.py), so it is 10: on eight own sequences that beat 1 and 100
+# (docs/fit.md, "The 3D detector's failures, and how hard each term pulls").
 DEFAULT_WEIGHTS = {
     "2d": 1e-3,
     "3d": 10.0,
     "contact": 100.0,
     "smooth": 10.0,
     "beta": 1e-2,
-    "coin_sds": 1.0,
+    "coin_sds": 10.0,
     "hsr": 1.0,
     "hsr_front": 0.0,  # not in the paper: L_HSR's mirror for seen points (coin_warp.fit.scene_front)
     "camera_smooth": 100.0,
