@@ -39,19 +39,15 @@ def main(argv=None) -> int:
     from coin_warp.data.synth.world import SequenceSpec, synthesize
     from coin_warp.fit import fitter
     from coin_warp.fit.config import FitConfig
-    from coin_warp.fit.objective import Objective
-    from coin_warp.prior import load_default_prior
 
     torch.set_num_threads(1)
-    body, prior = load_body_model(), load_default_prior()
     spec = SequenceSpec(seed=args.seed, motion=args.motion, camera=args.camera, num_frames=args.frames, num_points=5000)
-    obs, _ = synthesize(spec, body=body)
+    obs, _ = synthesize(spec, body=load_body_model())  # the simulator's body, on the CPU
     config = load_config(FitConfig, None, args.set, base=FitConfig(seed=0, checkpoint_every=0, device=args.device))
-    body, prior = fitter._models(config, body, prior, fps=obs.fps)
+    body, prior = fitter._models(config, None, None, fps=obs.fps)  # on the fit's device, checked
     run = fitter.prepare(obs, config, body, prior)
     fitter.initialise(run)
-    objective = Objective(obs, config, run.variables, body, prior, run.plan, run.generator,
-                          sds=fitter._sds(config, prior), initial_motion=run.lifted)  # fmt: skip
+    objective = fitter.build_objective(run)
     stage = config.stages[args.stage]
     v = run.variables
     wrt = {"body_pose": v.body_pose, "root_transl": v.root_transl, "root_orient": v.root_orient}

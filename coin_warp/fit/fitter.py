@@ -179,10 +179,7 @@ def fit(
     if state is None:
         state = initialise(run)
     _write_config(run)
-    run.objective = Objective(
-        observations, config, run.variables, body, prior, run.plan, run.generator, sds=_sds(config, prior),
-        initial_motion=run.lifted,
-    )  # fmt: skip
+    run.objective = build_objective(run)
     bar = tqdm(total=config.total_steps, desc="fit", unit="step", disable=not progress)
     bar.update(sum(s.steps for s in config.stages[: state.stage]) + state.step)
     try:
@@ -342,6 +339,14 @@ def _write_config(run: Run) -> None:
         return
     os.makedirs(run.out_dir, exist_ok=True)
     write_resolved(run.config, os.path.join(run.out_dir, CONFIG_FILE), provenance=run.record)
+
+
+def build_objective(run: Run) -> Objective:
+    """The fit's Objective over ``run``'s observations and variables, with COIN-SDS as configured."""
+    return Objective(
+        run.observations, run.config, run.variables, run.body, run.prior, run.plan, run.generator,
+        sds=_sds(run.config, run.prior), initial_motion=run.lifted,
+    )  # fmt: skip
 
 
 def _sds(config: FitConfig, prior):
