@@ -5,6 +5,7 @@ import pytest
 import torch
 
 from coin_warp.data.synth.world import SequenceSpec, synthesize
+from coin_warp.eval.align import apply, umeyama
 from coin_warp.fit import init as fit_init
 from coin_warp.fit.config import BodyTermsConfig, FitConfig
 from coin_warp.fit.objective import Objective
@@ -67,15 +68,11 @@ def test_on_a_synthetic_sequence_the_failures_are_the_frames_l3d_drops(body):
         SequenceSpec(seed=611, motion="walk", camera="handheld", num_frames=120, num_points=0), body=body
     )
     found = joints3d_outliers(obs.joints_3d, obs.valid)
-    # the simulated detector's error per frame, after aligning each frame's joints (PA)
-    local = obs.joints_3d - obs.joints_3d[:, :1]
-    truth = gt.joints - gt.joints[:, :1]
-    err = []
-    for a, b in zip(local, truth, strict=True):
-        u, _, vt = np.linalg.svd(b.T @ a)
-        R = u @ np.diag([1, 1, np.sign(np.linalg.det(u @ vt))]) @ vt
-        err.append(np.linalg.norm(a @ R.T - b, axis=-1).mean())
-    err = np.array(err)
+    # the simulated detector's error per frame, after aligning each frame's joints rigidly
+    err = np.array([
+        np.linalg.norm(apply(*umeyama(a, b, with_scale=False), a) - b, axis=-1).mean()
+        for a, b in zip(obs.joints_3d, gt.joints, strict=True)
+    ])  # fmt: skip
     assert found[err > 0.15].all()  # every gross failure is found
     assert found.sum() <= max(2, 2 * (err > 0.15).sum())  # and few ordinary frames with them
 
