@@ -649,74 +649,135 @@ def default_strategy(device: torch.device) -> str:
     return "per_joint" if device.type == "cuda" else "per_frame"
 
 
-class _PoseSkeleton(torch.autograd.Function):
-    @staticmethod
-    def forward(ctx, global_orient, body_pose, betas, joint_template, joint_shapedirs, tree: KinematicTree, strategy):
-        global_orient = global_orient.detach().contiguous()
-        body_pose = body_pose.detach().contiguous()
-        betas = betas.detach().contiguous()
-        N, J = global_orient.shape[0], tree.parents.shape[0]
-        rotation, world_rotation = (global_orient.new_empty(N, J, 3, 3) for _ in range(2))
-        joints, joints_rest, transform_translation = (global_orient.new_empty(N, J, 3) for _ in range(3))
-        outputs = [rotation, world_rotation, joints, joints_rest, transform_translation]
-        if strategy == "per_joint":
-            inputs = [global_orient, body_pose, betas, joint_template, joint_shapedirs, tree.ancestors, tree.depth]
-            launch(pose_skeleton_parallel_kernel, (N, J), inputs=inputs, outputs=outputs, like=global_orient)
-        else:
-            inputs = [global_orient, body_pose, betas, joint_template, joint_shapedirs, tree.parents]
-            launch(pose_skeleton_kernel, N, inputs=inputs, outputs=outputs, like=global_orient)
-        ctx.save_for_backward(global_orient, body_pose, joint_shapedirs, rotation, world_rotation, joints, joints_rest)
-        ctx.tree, ctx.strategy = tree, strategy
-        # Outputs nobody used get None, not autograd's materialised zeros: the backward makes
-        # what it needs itself, without a copy.
-        ctx.set_materialize_grads(False)
-        return rotation, world_rotation, joints, joints_rest, transform_translation
+# The skeleton kernels as PyTorch custom operators (torch.library), so that torch.compile
+# traces the body through them without a graph break; a fake implementation gives the
+# outputs' shapes. The kinematic tree's tables are tensor arguments.
+@torch.library.custom_op("coin_warp::pose_skeleton", mutates_args=())
+def pose_skeleton_op(
+    global_orient: torch.Tensor,
+    body_pose: torch.Tensor,
+    betas: torch.Tensor,
+    joint_template: torch.Tensor,
+    joint_shapedirs: torch.Tensor,
+    parents: torch.Tensor,
+    ancestors: torch.Tensor,
+    depth: torch.Tensor,
+    descendants: torch.Tensor,
+    num_descendants: torch.Tensor,
+    strategy: str,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """rotations, world_rotations, joints, joints_rest, transform_translation (see ``pose_skeleton``)."""
+    global_orient, body_pose, betas = (x.contiguous() for x in (global_orient, body_pose, betas))
+    N, J = global_orient.shape[0], parents.shape[0]
+    rotation, world_rotation = (global_orient.new_empty(N, J, 3, 3) for _ in range(2))
+    joints, joints_rest, transform_translation = (global_orient.new_empty(N, J, 3) for _ in range(3))
+    outputs = [rotation, world_rotation, joints, joints_rest, transform_translation]
+    if strategy == "per_joint":
+        inputs = [global_orient, body_pose, betas, joint_template, joint_shapedirs, ancestors, depth]
+        launch(pose_skeleton_parallel_kernel, (N, J), inputs=inputs, outputs=outputs, like=global_orient)
+    else:
+        inputs = [global_orient, body_pose, betas, joint_template, joint_shapedirs, parents]
+        launch(pose_skeleton_kernel, N, inputs=inputs, outputs=outputs, like=global_orient)
+    return rotation, world_rotation, joints, joints_rest, transform_translation
 
-    @staticmethod
-    def backward(ctx, *grads):
-        global_orient, body_pose, joint_shapedirs, rotation, world_rotation, joints, joints_rest = ctx.saved_tensors
-        tree: KinematicTree = ctx.tree
-        grad_global_orient = torch.empty_like(global_orient)
-        grad_body_pose = torch.empty_like(body_pose)
-        likes = (rotation, world_rotation, joints, joints_rest, joints_rest)
-        if ctx.strategy == "per_joint":
-            # Reads the gradients as they are; an absent one is flagged, never read.
-            given = [
-                g.contiguous() if g is not None else like.new_empty((1, 1) + like.shape[2:])
-                for g, like in zip(grads, likes, strict=True)
-            ]
-            flags = [int(g is not None) for g in grads]
-            grad_joints_rest = torch.empty_like(joints_rest)
-            N, J = joints.shape[:2]
-            tables = [tree.parents, tree.descendants, tree.num_descendants]
-            launch(
-                pose_skeleton_parallel_backward_kernel,
-                (N, J),
-                inputs=[global_orient, body_pose, *tables, world_rotation, joints, joints_rest, *given, *flags],
-                outputs=[grad_global_orient, grad_body_pose, grad_joints_rest],
-                like=global_orient,
-            )
-            # Jr = template + shapedirs betas: the betas' gradient is one small matmul.
-            grad_betas = grad_joints_rest.reshape(N, -1) @ joint_shapedirs.reshape(J * 3, -1)
-            return grad_global_orient, grad_body_pose, grad_betas, None, None, None, None
 
-        # The per-frame kernel accumulates into the output gradients: give it fresh contiguous
-        # copies (zeros where an output got no gradient).
-        def writable(grad, like):
-            return torch.zeros_like(like) if grad is None else grad.clone(memory_format=torch.contiguous_format)
+@pose_skeleton_op.register_fake
+def _(global_orient, body_pose, betas, joint_template, joint_shapedirs, parents, *rest):
+    N, J = global_orient.shape[0], parents.shape[0]
+    matrices = [global_orient.new_empty(N, J, 3, 3) for _ in range(2)]
+    return (*matrices, *(global_orient.new_empty(N, J, 3) for _ in range(3)))
 
-        g_rot, g_world, g_joints, g_rest, g_trans = (writable(g, like) for g, like in zip(grads, likes, strict=True))
-        grad_betas = global_orient.new_empty(global_orient.shape[0], joint_shapedirs.shape[2])
-        forward = [global_orient, body_pose, joint_shapedirs, tree.parents, rotation, world_rotation, joints_rest]
+
+@torch.library.custom_op("coin_warp::pose_skeleton_backward", mutates_args=())
+def pose_skeleton_backward_op(
+    global_orient: torch.Tensor,
+    body_pose: torch.Tensor,
+    joint_shapedirs: torch.Tensor,
+    rotation: torch.Tensor,
+    world_rotation: torch.Tensor,
+    joints: torch.Tensor,
+    joints_rest: torch.Tensor,
+    grad_rotation: torch.Tensor | None,
+    grad_world_rotation: torch.Tensor | None,
+    grad_joints: torch.Tensor | None,
+    grad_joints_rest: torch.Tensor | None,
+    grad_transform_translation: torch.Tensor | None,
+    parents: torch.Tensor,
+    descendants: torch.Tensor,
+    num_descendants: torch.Tensor,
+    strategy: str,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Gradients (global_orient, body_pose, betas) of the five outputs' (None: that output was unused)."""
+    grads = (grad_rotation, grad_world_rotation, grad_joints, grad_joints_rest, grad_transform_translation)
+    grad_global_orient = torch.empty_like(global_orient)
+    grad_body_pose = torch.empty_like(body_pose)
+    likes = (rotation, world_rotation, joints, joints_rest, joints_rest)
+    N, J = joints.shape[:2]
+    if strategy == "per_joint":
+        # Reads the gradients as they are; an absent one is flagged, never read.
+        given = [
+            g.contiguous() if g is not None else like.new_empty((1, 1) + like.shape[2:])
+            for g, like in zip(grads, likes, strict=True)
+        ]
+        flags = [int(g is not None) for g in grads]
+        grad_rest = torch.empty_like(joints_rest)
         launch(
-            pose_skeleton_backward_kernel,
-            global_orient.shape[0],
-            # the output gradients are inputs the kernel sums into in place (leaves first)
-            inputs=[*forward, g_trans, g_rot, g_world, g_joints, g_rest],
-            outputs=[grad_global_orient, grad_body_pose, grad_betas],
+            pose_skeleton_parallel_backward_kernel,
+            (N, J),
+            inputs=[global_orient, body_pose, parents, descendants, num_descendants, world_rotation, joints,
+                    joints_rest, *given, *flags],
+            outputs=[grad_global_orient, grad_body_pose, grad_rest],
             like=global_orient,
-        )
-        return grad_global_orient, grad_body_pose, grad_betas, None, None, None, None
+        )  # fmt: skip
+        # Jr = template + shapedirs betas: the betas' gradient is one small matmul.
+        grad_betas = grad_rest.reshape(N, -1) @ joint_shapedirs.reshape(J * 3, -1)
+        return grad_global_orient, grad_body_pose, grad_betas
+
+    # The per-frame kernel accumulates into the output gradients: give it fresh contiguous
+    # copies (zeros where an output got no gradient).
+    def writable(grad, like):
+        return torch.zeros_like(like) if grad is None else grad.clone(memory_format=torch.contiguous_format)
+
+    g_rot, g_world, g_joints, g_rest, g_trans = (writable(g, like) for g, like in zip(grads, likes, strict=True))
+    grad_betas = global_orient.new_empty(N, joint_shapedirs.shape[2])
+    forward = [global_orient, body_pose, joint_shapedirs, parents, rotation, world_rotation, joints_rest]
+    launch(
+        pose_skeleton_backward_kernel,
+        N,
+        # the output gradients are inputs the kernel sums into in place (leaves first)
+        inputs=[*forward, g_trans, g_rot, g_world, g_joints, g_rest],
+        outputs=[grad_global_orient, grad_body_pose, grad_betas],
+        like=global_orient,
+    )
+    return grad_global_orient, grad_body_pose, grad_betas
+
+
+@pose_skeleton_backward_op.register_fake
+def _(global_orient, body_pose, joint_shapedirs, *rest):
+    betas = global_orient.new_empty(global_orient.shape[0], joint_shapedirs.shape[2])
+    return torch.empty_like(global_orient), torch.empty_like(body_pose), betas
+
+
+def _setup_pose_skeleton(ctx, inputs, output) -> None:
+    global_orient, body_pose, _, _, joint_shapedirs, parents, _, _, descendants, num_descendants, strategy = inputs
+    rotation, world_rotation, joints, joints_rest, _ = output
+    ctx.save_for_backward(
+        global_orient, body_pose, joint_shapedirs, rotation, world_rotation, joints, joints_rest, parents,
+        descendants, num_descendants,
+    )  # fmt: skip
+    ctx.strategy = strategy
+    # Outputs nobody used get None, not autograd's materialised zeros: the backward makes
+    # what it needs itself, without a copy.
+    ctx.set_materialize_grads(False)
+
+
+def _pose_skeleton_grad(ctx, *grads):
+    *saved, parents, descendants, num_descendants = ctx.saved_tensors
+    g = pose_skeleton_backward_op(*saved, *grads, parents, descendants, num_descendants, ctx.strategy)
+    return (*g, None, None, None, None, None, None, None, None)
+
+
+pose_skeleton_op.register_autograd(_pose_skeleton_grad, setup_context=_setup_pose_skeleton)
 
 
 class _Skin(torch.autograd.Function):
@@ -800,8 +861,18 @@ def pose_skeleton(
     if strategy not in STRATEGIES:
         raise ValueError(f"strategy: expected one of {STRATEGIES}, got {strategy!r}")
     tree = kinematic_tree(parents, device)
-    return _PoseSkeleton.apply(
-        global_orient, body_pose, betas, joint_template.contiguous(), joint_shapedirs.contiguous(), tree, strategy
+    return pose_skeleton_op(
+        global_orient,
+        body_pose,
+        betas,
+        joint_template.contiguous(),
+        joint_shapedirs.contiguous(),
+        tree.parents,
+        tree.ancestors,
+        tree.depth,
+        tree.descendants,
+        tree.num_descendants,
+        strategy,
     )
 
 

@@ -456,117 +456,154 @@ for _kernel in (body_losses_backward, body_losses_tiled_backward):
     element_kinds(_kernel, **_GRAD_KINDS, **_KINDS)
 
 
-class _BodyLosses(torch.autograd.Function):
-    """Bridge: one forward launch and one backward launch.
+# The fused pair as PyTorch custom operators (torch.library): the dispatcher sees one opaque
+# op with a shape-only fake implementation and a registered backward, so torch.compile traces
+# a step through it without a graph break, and the eager path is the same code.
+# ``shared_points``: the 2D keypoints are the joints, passed as both ``keypoints_world`` and
+# ``joints``; the backward then adds both terms into the joints' gradient.
+_SCALARS = ("sigma", "conf_threshold", "near", "root", "window", "inv_frames", "inv_pairs", "inv_accels")
 
-    The forward gives per-frame terms and then one torch.sum, or (tiled) the summed terms.
-    """
 
-    @staticmethod
-    def forward(ctx, keypoints_world, rot, trans, joints, contact, constants, params):
-        intrinsics, keypoints2d, keypoints_conf, joints3d, joints3d_conf, contact_joints = constants
-        n = joints.shape[0]
-        args = [
-            keypoints_world,
-            rot,
-            trans,
-            intrinsics,
-            keypoints2d,
-            keypoints_conf,
-            params["sigma"],
-            params["conf_threshold"],
-            params["near"],
-            joints,
-            joints3d,
-            joints3d_conf,
-            params["root"],
-            contact,
-            contact_joints,
-            params["window"],
-            params["inv_frames"],
-            params["inv_pairs"],
-            params["inv_accels"],
-        ]
-        ctx.save_for_backward(keypoints_world, rot, trans, joints, contact, *constants)
-        ctx.params = params
-        lanes = max(keypoints_world.shape[1], joints.shape[1])
-        if params["strategy"] == "tiled":
-            terms = torch.zeros(4, dtype=joints.dtype, device=joints.device)
-            blocks = -(-n * lanes // TILED_FORWARD_BLOCK) if joints.is_cuda else n
-            launch(
-                body_losses_tiled_forward,
-                blocks,
-                inputs=[*args, lanes, blocks],
-                accumulators=[terms],  # one atomic add per block and term
-                like=joints,
-                tile_block=TILED_FORWARD_BLOCK,
-            )
-            return terms
-        frame_terms = torch.empty(n, 4, dtype=joints.dtype, device=joints.device)
-        launch(body_losses_forward, n, inputs=args, outputs=[frame_terms], like=joints)
-        return frame_terms.sum(dim=0)
+def _kernel_args(tensors, scalars) -> list:
+    """The kernels' leading arguments, in their signatures' order."""
+    keypoints_world, rot, trans, joints, contact, intrinsics, kp2d, kp_conf, j3d, j3d_conf, contact_joints = tensors
+    sigma, conf_threshold, near, root, window, inv_frames, inv_pairs, inv_accels = scalars
+    return [
+        keypoints_world, rot, trans, intrinsics, kp2d, kp_conf, sigma, conf_threshold, near,
+        joints, j3d, j3d_conf, root, contact, contact_joints, window, inv_frames, inv_pairs, inv_accels,
+    ]  # fmt: skip
 
-    @staticmethod
-    def backward(ctx, grad_out):
-        keypoints_world, rot, trans, joints, contact, *constants = ctx.saved_tensors
-        intrinsics, keypoints2d, keypoints_conf, joints3d, joints3d_conf, contact_joints = constants
-        p = ctx.params
-        shared = p["shared_points"]
-        # one buffer for every gradient: one allocation, and one memset launch (where the
-        # kernel accumulates) instead of five
-        grad_points, grad_rot, grad_trans, grad_joints, grad_contact = _buffers_like_all(
-            (rot if shared else keypoints_world, rot, trans, joints, contact), zero=p["strategy"] != "tiled"
+
+@torch.library.custom_op("coin_warp::body_losses", mutates_args=())
+def body_losses_op(
+    keypoints_world: torch.Tensor,
+    rot: torch.Tensor,
+    trans: torch.Tensor,
+    joints: torch.Tensor,
+    contact: torch.Tensor,
+    intrinsics: torch.Tensor,
+    keypoints2d: torch.Tensor,
+    keypoints_conf: torch.Tensor,
+    joints3d: torch.Tensor,
+    joints3d_conf: torch.Tensor,
+    contact_joints: torch.Tensor,
+    sigma: float,
+    conf_threshold: float,
+    near: float,
+    root: int,
+    window: int,
+    inv_frames: float,
+    inv_pairs: float,
+    inv_accels: float,
+    shared_points: bool,
+    strategy: str,
+) -> torch.Tensor:
+    """The (4,) terms of flattened (N, ...) inputs: one forward launch (and, per frame, one torch.sum)."""
+    tensors = (keypoints_world, rot, trans, joints, contact, intrinsics, keypoints2d, keypoints_conf, joints3d,
+               joints3d_conf, contact_joints)  # fmt: skip
+    args = _kernel_args(tensors, (sigma, conf_threshold, near, root, window, inv_frames, inv_pairs, inv_accels))
+    n = joints.shape[0]
+    lanes = max(keypoints_world.shape[1], joints.shape[1])
+    if strategy == "tiled":
+        terms = torch.zeros(4, dtype=joints.dtype, device=joints.device)
+        blocks = -(-n * lanes // TILED_FORWARD_BLOCK) if joints.is_cuda else n
+        launch(
+            body_losses_tiled_forward,
+            blocks,
+            inputs=[*args, lanes, blocks],
+            accumulators=[terms],  # one atomic add per block and term
+            like=joints,
+            tile_block=TILED_FORWARD_BLOCK,
         )
-        if shared:  # the 2D keypoints are the joints: both terms add into the joints' gradient
-            grad_points = grad_joints
-        args = [
-            keypoints_world,
-            rot,
-            trans,
-            intrinsics,
-            keypoints2d,
-            keypoints_conf,
-            p["sigma"],
-            p["conf_threshold"],
-            p["near"],
-            joints,
-            joints3d,
-            joints3d_conf,
-            p["root"],
-            contact,
-            contact_joints,
-            p["window"],
-            # strided as it comes (loss.sum() hands back a stride-0 expand): no copy kernel
-            p["inv_frames"],
-            p["inv_pairs"],
-            p["inv_accels"],
-            grad_out,
-        ]
-        grads = (grad_points, grad_rot, grad_trans, grad_joints, grad_contact)
-        lanes = max(keypoints_world.shape[1], joints.shape[1])
-        if p["strategy"] == "tiled":  # every gradient element written once
-            launch(
-                body_losses_tiled_backward,
-                joints.shape[0],
-                inputs=[*args, int(shared), lanes],
-                outputs=grads,
-                like=joints,
-                tile_block=TILED_BACKWARD_BLOCK,
-            )
-        else:  # each frame's thread adds its terms' shares into zeroed buffers
-            launch(body_losses_backward, joints.shape[0], inputs=args, accumulators=grads, like=joints)
-        return (None if shared else grad_points, grad_rot, grad_trans, grad_joints, grad_contact, None, None)
+        return terms
+    frame_terms = torch.empty(n, 4, dtype=joints.dtype, device=joints.device)
+    launch(body_losses_forward, n, inputs=args, outputs=[frame_terms], like=joints)
+    return frame_terms.sum(dim=0)
 
 
-def _buffers_like_all(tensors, zero: bool) -> list[torch.Tensor]:
-    """Tensors shaped like ``tensors`` (same dtype and device), views of one buffer.
+@body_losses_op.register_fake
+def _(keypoints_world, rot, trans, joints, *rest):
+    return joints.new_empty(4)
 
-    Zeroed or not: a kernel that writes every element needs no memset.
+
+@torch.library.custom_op("coin_warp::body_losses_backward", mutates_args=())
+def body_losses_backward_op(
+    grad_terms: torch.Tensor,
+    keypoints_world: torch.Tensor,
+    rot: torch.Tensor,
+    trans: torch.Tensor,
+    joints: torch.Tensor,
+    contact: torch.Tensor,
+    intrinsics: torch.Tensor,
+    keypoints2d: torch.Tensor,
+    keypoints_conf: torch.Tensor,
+    joints3d: torch.Tensor,
+    joints3d_conf: torch.Tensor,
+    contact_joints: torch.Tensor,
+    sigma: float,
+    conf_threshold: float,
+    near: float,
+    root: int,
+    window: int,
+    inv_frames: float,
+    inv_pairs: float,
+    inv_accels: float,
+    shared_points: bool,
+    strategy: str,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Gradients (keypoints_world, rot, trans, joints, contact) of the (4,) upstream ``grad_terms``.
+
+    With ``shared_points`` the keypoints' share is in the joints' gradient and the first is empty.
     """
-    sizes = [t.numel() for t in tensors]
-    make = torch.zeros if zero else torch.empty
-    flat = make(sum(sizes), dtype=tensors[0].dtype, device=tensors[0].device)
-    return [part.view(t.shape) for part, t in zip(flat.split(sizes), tensors, strict=True)]
+    tensors = (keypoints_world, rot, trans, joints, contact, intrinsics, keypoints2d, keypoints_conf, joints3d,
+               joints3d_conf, contact_joints)  # fmt: skip
+    scalars = (sigma, conf_threshold, near, root, window, inv_frames, inv_pairs, inv_accels)
+    # strided as it comes (loss.sum() hands back a stride-0 expand): no copy kernel
+    args = [*_kernel_args(tensors, scalars), grad_terms]
+    make = torch.empty if strategy == "tiled" else torch.zeros  # tiled writes every element once
+    like = dict(dtype=joints.dtype, device=joints.device)
+    grad_rot, grad_trans, grad_joints, grad_contact = (make(x.shape, **like) for x in (rot, trans, joints, contact))
+    grad_points = make((0, 3) if shared_points else keypoints_world.shape, **like)
+    # the kernels add the keypoints' share into the joints' gradient when they are shared
+    grads = (grad_joints if shared_points else grad_points, grad_rot, grad_trans, grad_joints, grad_contact)
+    lanes = max(keypoints_world.shape[1], joints.shape[1])
+    if strategy == "tiled":
+        launch(
+            body_losses_tiled_backward,
+            joints.shape[0],
+            inputs=[*args, int(shared_points), lanes],
+            outputs=grads,
+            like=joints,
+            tile_block=TILED_BACKWARD_BLOCK,
+        )
+    else:  # each frame's thread adds its terms' shares into zeroed buffers
+        launch(body_losses_backward, joints.shape[0], inputs=args, accumulators=grads, like=joints)
+    return grad_points, grad_rot, grad_trans, grad_joints, grad_contact
+
+
+@body_losses_backward_op.register_fake
+def _(grad_terms, keypoints_world, rot, trans, joints, contact, *rest):
+    shared_points = rest[-2]
+    points = joints.new_empty((0, 3)) if shared_points else torch.empty_like(keypoints_world)
+    return points, torch.empty_like(rot), torch.empty_like(trans), torch.empty_like(joints), torch.empty_like(contact)
+
+
+_DIFFERENTIABLE = 5  # keypoints_world, rot, trans, joints, contact lead the op's arguments
+
+
+def _setup_body_losses(ctx, inputs, output) -> None:
+    ctx.save_for_backward(*inputs[:11])
+    ctx.scalars = inputs[11:]
+
+
+def _body_losses_grad(ctx, grad_terms):
+    shared_points = ctx.scalars[-2]
+    grads = body_losses_backward_op(grad_terms, *ctx.saved_tensors, *ctx.scalars)
+    grad_points = None if shared_points else grads[0]
+    return (grad_points, *grads[1:], *([None] * (len(ctx.saved_tensors) + len(ctx.scalars) - _DIFFERENTIABLE)))
+
+
+body_losses_op.register_autograd(_body_losses_grad, setup_context=_setup_body_losses)
 
 
 def body_losses(
@@ -663,25 +700,22 @@ def body_losses(
         joints3d_conf.reshape(n, nj).detach().contiguous(),
         index,
     )
-    params = dict(
-        sigma=float(sigma),
-        conf_threshold=float(conf_threshold),
-        near=float(near),
-        root=int(root),
-        window=nt,
-        inv_frames=1.0 / n,
-        inv_pairs=1.0 / (nb * (nt - 1)),
-        inv_accels=1.0 / (nb * (nt - 2)),
-        shared_points=keypoints_world is None,
-        strategy=strategy,
-    )
     flat_joints = joints_world.reshape(n, nj, 3).contiguous()
-    return _BodyLosses.apply(
+    return body_losses_op(
         flat_joints if keypoints_world is None else points.reshape(n, nk, 3).contiguous(),
         R_w2c.reshape(n, 3, 3).contiguous(),
         t_w2c.reshape(n, 3).contiguous(),
         flat_joints,
         contact.reshape(n, nc).contiguous(),
-        constants,
-        params,
+        *constants,
+        float(sigma),
+        float(conf_threshold),
+        float(near),
+        int(root),
+        nt,
+        1.0 / n,
+        1.0 / (nb * (nt - 1)),
+        1.0 / (nb * (nt - 2)),
+        keypoints_world is None,
+        strategy,
     )
