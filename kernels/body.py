@@ -780,52 +780,111 @@ def _pose_skeleton_grad(ctx, *grads):
 pose_skeleton_op.register_autograd(_pose_skeleton_grad, setup_context=_setup_pose_skeleton)
 
 
-class _Skin(torch.autograd.Function):
-    @staticmethod
-    def forward(ctx, points_rest, transform_rotation, transform_translation, layout: SkinningLayout):
-        points_rest = points_rest.detach().contiguous()
-        transform_rotation = transform_rotation.detach().contiguous()
-        transform_translation = transform_translation.detach().contiguous()
-        points = torch.empty_like(points_rest)
-        launch(
-            skin_kernel,
-            points_rest.shape[:2],
-            inputs=[points_rest, layout.weight_joint, layout.weight, transform_rotation, transform_translation],
-            outputs=[points],
-            like=points_rest,
-        )
-        ctx.layout = layout
-        ctx.save_for_backward(points_rest, transform_rotation, transform_translation)
-        return points
+@torch.library.custom_op("coin_warp::skin", mutates_args=())
+def skin_op(
+    points_rest: torch.Tensor,
+    transform_rotation: torch.Tensor,
+    transform_translation: torch.Tensor,
+    weight_joint: torch.Tensor,
+    weight: torch.Tensor,
+    entry_vertex: torch.Tensor,
+    entry_weight: torch.Tensor,
+    chunk_joint: torch.Tensor,
+    chunk_start: torch.Tensor,
+    chunk_end: torch.Tensor,
+) -> torch.Tensor:
+    """Linear blend skinning of (N, K, 3) points by (N, J, 3, 3), (N, J, 3) transforms (``SkinningLayout``'s tables)."""
+    points_rest, rotation, translation = (
+        x.contiguous() for x in (points_rest, transform_rotation, transform_translation)
+    )
+    points = torch.empty_like(points_rest)
+    launch(
+        skin_kernel,
+        points_rest.shape[:2],
+        inputs=[points_rest, weight_joint, weight, rotation, translation],
+        outputs=[points],
+        like=points_rest,
+    )
+    return points
 
-    @staticmethod
-    def backward(ctx, grad_points):
-        points_rest, transform_rotation, transform_translation = ctx.saved_tensors
-        layout: SkinningLayout = ctx.layout
-        grad_points = grad_points.contiguous()
-        grad_points_rest = grad_rotation = grad_translation = None
-        if ctx.needs_input_grad[0]:
-            grad_points_rest = torch.empty_like(points_rest)
-            launch(
-                skin_backward_points_kernel,
-                points_rest.shape[:2],
-                inputs=[grad_points, layout.weight_joint, layout.weight, transform_rotation, transform_translation],
-                outputs=[grad_points_rest],
-                like=points_rest,
-            )
-        if ctx.needs_input_grad[1] or ctx.needs_input_grad[2]:
-            grad_rotation = torch.zeros_like(transform_rotation)
-            grad_translation = torch.zeros_like(transform_translation)
-            entries = [layout.entry_vertex, layout.entry_weight]
-            chunks = [layout.chunk_joint, layout.chunk_start, layout.chunk_end]
-            launch(
-                skin_backward_transforms_kernel,
-                (points_rest.shape[0], layout.chunk_joint.shape[0]),
-                inputs=[grad_points, points_rest, *entries, *chunks],
-                accumulators=[grad_rotation, grad_translation],  # one atomic add per chunk
-                like=points_rest,
-            )
-        return grad_points_rest, grad_rotation, grad_translation, None
+
+@skin_op.register_fake
+def _(points_rest, *rest):
+    return torch.empty_like(points_rest)
+
+
+@torch.library.custom_op("coin_warp::skin_backward_points", mutates_args=())
+def skin_backward_points_op(
+    grad_points: torch.Tensor,
+    weight_joint: torch.Tensor,
+    weight: torch.Tensor,
+    transform_rotation: torch.Tensor,
+    transform_translation: torch.Tensor,
+) -> torch.Tensor:
+    """The rest points' gradient of the skinned points' ``grad_points``."""
+    grad_points = grad_points.contiguous()
+    grad_points_rest = torch.empty_like(grad_points)
+    launch(
+        skin_backward_points_kernel,
+        grad_points.shape[:2],
+        inputs=[grad_points, weight_joint, weight, transform_rotation, transform_translation],
+        outputs=[grad_points_rest],
+        like=grad_points,
+    )
+    return grad_points_rest
+
+
+@skin_backward_points_op.register_fake
+def _(grad_points, *rest):
+    return torch.empty_like(grad_points)
+
+
+@torch.library.custom_op("coin_warp::skin_backward_transforms", mutates_args=())
+def skin_backward_transforms_op(
+    grad_points: torch.Tensor,
+    points_rest: torch.Tensor,
+    transform_rotation: torch.Tensor,
+    entry_vertex: torch.Tensor,
+    entry_weight: torch.Tensor,
+    chunk_joint: torch.Tensor,
+    chunk_start: torch.Tensor,
+    chunk_end: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The transforms' gradients (rotation, translation) of the skinned points' ``grad_points``."""
+    grad_points = grad_points.contiguous()
+    grad_rotation = torch.zeros_like(transform_rotation)
+    grad_translation = transform_rotation.new_zeros(transform_rotation.shape[:-1])
+    launch(
+        skin_backward_transforms_kernel,
+        (points_rest.shape[0], chunk_joint.shape[0]),
+        inputs=[grad_points, points_rest, entry_vertex, entry_weight, chunk_joint, chunk_start, chunk_end],
+        accumulators=[grad_rotation, grad_translation],  # one atomic add per chunk
+        like=points_rest,
+    )
+    return grad_rotation, grad_translation
+
+
+@skin_backward_transforms_op.register_fake
+def _(grad_points, points_rest, transform_rotation, *rest):
+    return torch.empty_like(transform_rotation), transform_rotation.new_empty(transform_rotation.shape[:-1])
+
+
+def _setup_skin(ctx, inputs, output) -> None:
+    points_rest, rotation, translation, *tables = inputs
+    ctx.save_for_backward(points_rest.contiguous(), rotation.contiguous(), translation.contiguous(), *tables)
+
+
+def _skin_grad(ctx, grad_points):
+    points_rest, rotation, translation, weight_joint, weight, *entries = ctx.saved_tensors
+    grad_points_rest = grad_rotation = grad_translation = None
+    if ctx.needs_input_grad[0]:
+        grad_points_rest = skin_backward_points_op(grad_points, weight_joint, weight, rotation, translation)
+    if ctx.needs_input_grad[1] or ctx.needs_input_grad[2]:
+        grad_rotation, grad_translation = skin_backward_transforms_op(grad_points, points_rest, rotation, *entries)
+    return grad_points_rest, grad_rotation, grad_translation, *([None] * 7)
+
+
+skin_op.register_autograd(_skin_grad, setup_context=_setup_skin)
 
 
 def axis_angle_to_matrix(axis_angle: torch.Tensor) -> torch.Tensor:
@@ -880,7 +939,18 @@ def skin_points(
     points_rest: torch.Tensor, rotations: torch.Tensor, translations: torch.Tensor, layout: SkinningLayout
 ) -> torch.Tensor:
     """Linear blend skinning of (N, K, 3) points by per-joint transforms (N, J, 3, 3), (N, J, 3)."""
-    return _Skin.apply(points_rest, rotations, translations, layout)
+    return skin_op(
+        points_rest,
+        rotations,
+        translations,
+        layout.weight_joint,
+        layout.weight,
+        layout.entry_vertex,
+        layout.entry_weight,
+        layout.chunk_joint,
+        layout.chunk_start,
+        layout.chunk_end,
+    )
 
 
 def skin(source, v_posed, rotations, translations) -> torch.Tensor:

@@ -41,7 +41,7 @@ from coin_warp.fit import init as fit_init
 from coin_warp.fit.config import Stage
 from coin_warp.fit.windows import motion_windows
 from coin_warp.motion.representation import MotionParams
-from coin_warp.prior.sampling import ddim_control_step, denoise, eval_mode
+from coin_warp.prior.sampling import ddim_control_step, denoise, eval_mode, gaussian
 from coin_warp.validate import InputError
 
 GUIDED_LATENT = "guided_x"  # x_n of guided sampling, after the last step taken
@@ -81,8 +81,8 @@ class SamplerWindows:
         return step
 
     def noise(self, generator: torch.Generator) -> torch.Tensor:
-        """(B, window, F) Gaussian noise from the fit's generator (the same draws on every device)."""
-        return torch.randn(tuple(self.control.shape), generator=generator, dtype=torch.float32).to(self.control)
+        """(B, window, F) Gaussian noise from the fit's generator (drawn on its device)."""
+        return gaussian(tuple(self.control.shape), generator, self.control.device).to(self.control)
 
 
 def _step_adam(losses: dict[str, torch.Tensor], optimizer) -> bool:

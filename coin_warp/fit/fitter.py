@@ -269,12 +269,39 @@ def prepare(observations, config: FitConfig, body, prior, out_dir=None, observat
         use_ground=config.init.ground, check_scene=config.uses("hsr_front"),
     )  # fmt: skip
     record = prov.provenance(observations, prior, observations_path=observations_path, prior_path=prior_path)
-    generator = torch.Generator().manual_seed(config.seed)
+    generator = fit_generator(config.device, config.seed)
     with torch.no_grad():  # a copy: in the "world" parametrisation motion() hands out the variables themselves
         lifted = variables.motion()
         lifted = type(lifted)(*(x.clone() for x in (lifted.global_orient, lifted.body_pose, lifted.transl,
                                                      lifted.contacts)))  # fmt: skip
     return Run(observations, config, body, prior, plan, generator, variables, record, _folder(out_dir), lifted)
+
+
+def fit_generator(device, seed: int) -> torch.Generator:
+    """The fit's random draws (COIN-SDS's t and noise, the samplers' noise), made on the fit's device.
+
+    On a GPU a step then draws without host work or a copy (what a captured step needs); the
+    CPU's and a GPU's streams of numbers differ for the same seed.
+    """
+    return torch.Generator(device=torch.device(device)).manual_seed(int(seed))
+
+
+def restore_generator(generator: torch.Generator, saved: torch.Tensor, seed: int, state: dict) -> None:
+    """Put a checkpoint's generator state back; one saved on another kind of device reseeds instead.
+
+    A CPU generator's state and a GPU's differ in kind and size, so a run moved between them
+    cannot continue its stream: it goes on with draws seeded from the seed and the step reached.
+    """
+    saved = saved.detach().to("cpu", torch.uint8)
+    if saved.numel() == generator.get_state().numel():
+        generator.set_state(saved)
+        return
+    moved = int(seed) + 1_000_003 * (int(state["stage"]) + 1) + int(state["step"])
+    log.warning(
+        "resume: the checkpoint's random draws were made on another kind of device; going on with draws "
+        "seeded from the seed and the step reached (stage %d, step %d)", state["stage"], state["step"],
+    )  # fmt: skip
+    generator.manual_seed(moved)
 
 
 def _folder(out_dir) -> str | None:
@@ -323,7 +350,7 @@ def resume_from_checkpoint(run: Run) -> Progress | None:
     tensors, state = saved
     prov.check_same_run(state.get("identity"), _identity(run), run.out_dir)
     run.variables.load_state({k[len("var.") :]: v for k, v in tensors.items() if k.startswith("var.")})
-    run.generator.set_state(tensors["rng"])
+    restore_generator(run.generator, tensors["rng"], run.config.seed, state)
     run.latents = {k[len("latent.") :]: v for k, v in tensors.items() if k.startswith("latent.")}
     init = {k: np.asarray(v) for k, v in state["init"].items()}
     init["scale"] = float(init["scale"])

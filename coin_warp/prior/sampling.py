@@ -72,6 +72,20 @@ def ddim_control_step(
 
 
 @torch.no_grad()
+def draw_device(generator: torch.Generator | None, device) -> torch.device:
+    """Where random draws are made: on the generator's device (None: torch's default generator of ``device``).
+
+    A CUDA generator draws on the GPU, so a step takes no host work and no copy for its noise;
+    a CPU generator draws on the host (the same numbers whichever device runs the fit).
+    """
+    return torch.device(device) if generator is None else generator.device
+
+
+def gaussian(shape, generator: torch.Generator | None, device, dtype=torch.float32) -> torch.Tensor:
+    """Standard normal draws of ``shape`` from ``generator``, on ``device``."""
+    return torch.randn(shape, generator=generator, dtype=dtype, device=draw_device(generator, device)).to(device)
+
+
 def sample(
     denoiser: ControlledDenoiser,
     schedule: NoiseSchedule,
@@ -96,12 +110,13 @@ def sample(
         start: first step index (default N - 1, pure noise); with ``x_start`` the latent
             x_start at that step (e.g. a noised motion, to denoise from t = 0.5).
         control, mask: (B, T, F) normalised control signal and 0/1 mask, or None.
-        generator: CPU generator for the noise (samples match across devices).
+        generator: the noise's generator (``gaussian``: a CPU one gives the same samples on every
+            device; one on the GPU draws there).
     """
     if method not in SAMPLING_METHODS:
         raise InputError(f"method: expected one of {SAMPLING_METHODS}, got {method!r}")
     start = schedule.num_steps - 1 if start is None else start
-    draw = lambda: torch.randn(shape, generator=generator).to(device)  # noqa: E731
+    draw = lambda: gaussian(shape, generator, device)  # noqa: E731
     x = draw() if x_start is None else x_start.to(device)
     if tuple(x.shape) != tuple(shape):
         raise InputError(f"x_start: expected shape {tuple(shape)}, got {tuple(x.shape)}")

@@ -31,7 +31,7 @@ from coin_warp.motion.canonical import CanonicalFrame
 from coin_warp.motion.layout import FEATURE_DIM
 from coin_warp.motion.representation import MotionParams
 from coin_warp.prior.model import MotionPrior
-from coin_warp.prior.sampling import eval_mode
+from coin_warp.prior.sampling import draw_device, eval_mode, gaussian
 from coin_warp.prior.sds_evidence import check_evidence
 from coin_warp.validate import InputError, check_finite, check_shape
 
@@ -166,8 +166,9 @@ class CoinSDS:
                 T = prior.window (differentiable).
             confidence: S in [0, 1], mask: M in {0, 1}; each (B, T, F) or broadcastable to it
                 (``sds_evidence.evidence_from_confidences`` builds them from observations).
-            generator: CPU generator for t and the noise (same draws on every device);
-                None uses torch's global generator.
+            generator: the generator of t and the noise: a CPU one gives the same draws on
+                every device; one on the features' GPU draws there (no host work, no copy: what
+                a captured step needs); None uses torch's default generator of that device.
             check_values: False skips the value scans (finite H, S's range, M's 0/1), each
                 a device sync; shapes are always checked.
             slot_weight: optional (B, T) weight of each window slot in the mean (0 on the
@@ -180,8 +181,8 @@ class CoinSDS:
         confidence, mask = check_evidence(confidence, mask, shape, values=check_values)
         if control is not None:
             check_shape("control", control, shape)
-        t, steps = self.sample_times(shape[0], generator)
-        noise = torch.randn(shape, generator=generator, dtype=torch.float32).to(features.device)
+        t, steps = self.sample_times(shape[0], generator, device=features.device)
+        noise = gaussian(shape, generator, features.device)
         pseudo_gt = self.pseudo_ground_truth(features, confidence, mask, steps, noise, control=control).to(
             features.dtype
         )
@@ -232,9 +233,15 @@ class CoinSDS:
         result.frame = frame
         return result
 
-    def sample_times(self, windows: int, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        """(B,) float64 times t ~ U(t_min, t_max) and (B,) int64 step indices, on the CPU."""
-        u = torch.rand(windows, generator=generator, dtype=torch.float64)
+    def sample_times(
+        self, windows: int, generator: torch.Generator | None = None, device=None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B,) float64 times t ~ U(t_min, t_max) and (B,) int64 step indices.
+
+        Drawn and returned on the generator's device (None: on ``device``, default the CPU).
+        """
+        where = draw_device(generator, "cpu" if device is None else device)
+        u = torch.rand(windows, generator=generator, dtype=torch.float64, device=where)
         t = self.t_min + (self.t_max - self.t_min) * u
         N = self.prior.schedule.num_steps
         # NoiseSchedule.index_at for every window at once (round half to even, as Python's round)

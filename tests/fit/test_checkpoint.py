@@ -143,3 +143,26 @@ def test_a_corrupt_checkpoint_is_an_input_error_naming_the_file(tmp_path, damage
 
 def test_no_checkpoint_is_none(tmp_path):
     assert load_checkpoint(tmp_path) is None
+
+
+def test_the_generator_state_comes_back_or_is_reseeded_from_another_device(caplog):
+    from coin_warp.fit.fitter import fit_generator, restore_generator
+
+    a = fit_generator("cpu", 3)
+    assert a.device.type == "cpu"
+    torch.rand(5, generator=a)
+    saved = a.get_state()
+    expected = torch.rand(5, generator=a)
+    b = fit_generator("cpu", 0)
+    restore_generator(b, saved, 0, {"stage": 1, "step": 7})
+    assert torch.equal(torch.rand(5, generator=b), expected)  # the same stream goes on
+    # a GPU generator's state (seed and offset, 16 bytes) cannot continue a CPU stream
+    c, d = fit_generator("cpu", 0), fit_generator("cpu", 0)
+    with caplog.at_level("WARNING"):
+        restore_generator(c, torch.zeros(16, dtype=torch.uint8), 3, {"stage": 1, "step": 7})
+        restore_generator(d, torch.zeros(16, dtype=torch.uint8), 3, {"stage": 1, "step": 7})
+    assert "another kind of device" in caplog.text
+    fresh = torch.rand(5, generator=fit_generator("cpu", 3))
+    draws = torch.rand(5, generator=c)
+    assert torch.equal(draws, torch.rand(5, generator=d))  # reseeded the same way each time
+    assert not torch.equal(draws, fresh)  # from the step reached, not the run's first draws again

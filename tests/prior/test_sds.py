@@ -249,6 +249,24 @@ def test_same_seed_same_loss_other_seed_other_draw(tiny_prior):
     assert ((a.t >= sds.t_min) & (a.t <= sds.t_max)).all()
 
 
+def test_a_generator_on_the_features_device_draws_there(tiny_prior):
+    # the fitter's generator lives on the fit's device: t, the step indices and the noise are
+    # drawn there (on a GPU: no host work and no copy in the step), reproducibly per seed
+    device = tiny_prior.device
+    sds = CoinSDS(tiny_prior, ddim_steps=3, t_min=0.1, cuda_graphs=False)
+    H = features(tiny_prior)
+    S, M = random_evidence(H.shape, H.device)
+    t, steps = sds.sample_times(4, torch.Generator(device=device).manual_seed(3))
+    assert t.device == steps.device == device
+    a, b = (sds(H, S, M, generator=torch.Generator(device=device).manual_seed(5)) for _ in range(2))
+    assert a.t.device == device and torch.equal(a.loss, b.loss) and torch.equal(a.pseudo_gt, b.pseudo_gt)
+    # a CPU generator still gives the same draws whatever device the features are on
+    cpu = sds.sample_times(4, torch.Generator().manual_seed(3))
+    assert cpu[0].device.type == "cpu"
+    if device.type == "cpu":
+        assert torch.equal(cpu[0], t) and torch.equal(cpu[1], steps)
+
+
 # ---------------------------------------------------------------------------- evidence
 def test_evidence_spreads_confidences_over_the_layout_and_thresholds_at_0_3():
     T = 4
