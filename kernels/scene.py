@@ -120,6 +120,47 @@ def hsr_statistics(
 element_kinds(hsr_statistics, points="v", rot_c2w="m", centre="v", offsets="v")
 
 
+# The statistics kernel as a PyTorch custom operator (torch.library): one opaque op with a
+# shape-only fake implementation, so torch.compile traces L_HSR without a graph break. Nothing
+# is differentiated through it (its inputs are constants of the loss's torch expression).
+@torch.library.custom_op("coin_warp::hsr_statistics", mutates_args=())
+def hsr_statistics_op(
+    points: torch.Tensor,
+    rot_c2w: torch.Tensor,
+    centre: torch.Tensor,
+    scale: torch.Tensor,
+    intrinsics: torch.Tensor,
+    joints_uv: torch.Tensor,
+    joints_z: torch.Tensor,
+    seen: torch.Tensor,
+    box: torch.Tensor,
+    mask: torch.Tensor,
+    use_mask: bool,
+    near: float,
+    lanes: int,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """(T, lanes, J) int32 counts of hiding points per nearest joint and (T, lanes, 3) sums of their offsets."""
+    n, nj = joints_z.shape
+    counts = torch.zeros(n, lanes, nj, dtype=torch.int32, device=points.device)
+    offsets = torch.empty(n, lanes, 3, dtype=points.dtype, device=points.device)
+    launch(
+        hsr_statistics,
+        (n, lanes),
+        inputs=[points, rot_c2w, centre, scale, intrinsics, joints_uv, joints_z, seen, box, mask, int(use_mask), near],
+        outputs=[offsets],
+        accumulators=[counts],  # a thread's own counts[i, lane, :]: read-modify-write
+        like=points,
+    )
+    return counts, offsets
+
+
+@hsr_statistics_op.register_fake
+def _(points, rot_c2w, centre, scale, intrinsics, joints_uv, joints_z, *rest):
+    lanes = rest[-1]
+    n, nj = joints_z.shape
+    return joints_z.new_empty(n, lanes, nj, dtype=torch.int32), points.new_empty(n, lanes, 3)
+
+
 def intrinsics_vector(K: torch.Tensor, frames: tuple[int, ...], *, finite: bool = True) -> torch.Tensor:
     """(N, 4) ``fx, fy, cx, cy`` from a shared (3, 3) or per-frame (*frames, 3, 3) zero-skew matrix."""
     n = math.prod(frames)
@@ -445,28 +486,20 @@ def _statistics(
         nl = lanes if lanes is not None else default_lanes(like.device, n, npts)
         if nl < 1:
             raise InputError(f"lanes: expected a positive thread count, got {nl}")
-        counts = torch.zeros(n, nl, nj, dtype=torch.int32, device=like.device)
-        offsets = torch.empty(n, nl, 3, dtype=like.dtype, device=like.device)
-        launch(
-            hsr_statistics,
-            (n, nl),
-            inputs=[
-                points_slam.detach().contiguous(),
-                rot.detach(),
-                centre.detach(),
-                s.detach().contiguous(),
-                intr,
-                uv.contiguous(),
-                zj.detach().contiguous(),
-                seen8,
-                box.contiguous(),
-                mask,
-                int(person_mask is not None),
-                float(near),
-            ],
-            outputs=[offsets],
-            accumulators=[counts],  # a thread's own counts[i, lane, :]: read-modify-write
-            like=like,
+        counts, offsets = hsr_statistics_op(
+            points_slam.detach().contiguous(),
+            rot.detach(),
+            centre.detach(),
+            s.detach().contiguous(),
+            intr,
+            uv.contiguous(),
+            zj.detach().contiguous(),
+            seen8,
+            box.contiguous(),
+            mask,
+            person_mask is not None,
+            float(near),
+            int(nl),
         )
         active = counts.sum(dim=1).to(like.dtype)  # (n, J)
         summed = offsets.sum(dim=1)  # (n, 3)
