@@ -111,30 +111,52 @@ def smoothness_backward(
     smoothness_frame_grad(x, n, n % window, window, grad_out[0] * inv_frames, grad_x)
 
 
-class _Smoothness(torch.autograd.Function):
-    """Bridge: one forward launch (per-frame terms, then torch.sum) and one backward launch."""
+# Lsmooth as a PyTorch custom operator (torch.library), so torch.compile traces it without a
+# graph break (the fitter's camera smoothness in stage 3 runs it); same launches eagerly.
+@torch.library.custom_op("coin_warp::smoothness", mutates_args=())
+def smoothness_op(x: torch.Tensor) -> torch.Tensor:
+    """Lsmooth of (B, T, A) windows: one forward launch (per-frame terms), then torch.sum."""
+    nb, nt, nd = x.shape
+    frame_loss = torch.empty(nb * nt, dtype=x.dtype, device=x.device)
+    launch(smoothness_forward, nb * nt, inputs=[x.reshape(nb * nt, nd), nt], outputs=[frame_loss], like=x)
+    return frame_loss.sum() / (nb * (nt - 2))
 
-    @staticmethod
-    def forward(ctx, x):
-        nb, nt, nd = x.shape
-        frame_loss = torch.empty(nb * nt, dtype=x.dtype, device=x.device)
-        launch(smoothness_forward, nb * nt, inputs=[x.reshape(nb * nt, nd), nt], outputs=[frame_loss], like=x)
-        ctx.save_for_backward(x)
-        return frame_loss.sum() / (nb * (nt - 2))
 
-    @staticmethod
-    def backward(ctx, grad_out):
-        (x,) = ctx.saved_tensors
-        nb, nt, nd = x.shape
-        grad_x = torch.zeros_like(x)
-        launch(
-            smoothness_backward,
-            nb * nt,
-            inputs=[x.reshape(nb * nt, nd), nt, grad_out.reshape(1).contiguous(), 1.0 / (nb * (nt - 2))],
-            accumulators=[grad_x.reshape(nb * nt, nd)],
-            like=x,
-        )
-        return grad_x
+@smoothness_op.register_fake
+def _(x):
+    return x.new_empty(())
+
+
+@torch.library.custom_op("coin_warp::smoothness_backward", mutates_args=())
+def smoothness_backward_op(x: torch.Tensor, grad_out: torch.Tensor) -> torch.Tensor:
+    """The (B, T, A) gradient of Lsmooth for the scalar upstream ``grad_out``."""
+    nb, nt, nd = x.shape
+    grad_x = torch.zeros_like(x)
+    launch(
+        smoothness_backward,
+        nb * nt,
+        inputs=[x.reshape(nb * nt, nd), nt, grad_out.reshape(1).contiguous(), 1.0 / (nb * (nt - 2))],
+        accumulators=[grad_x.reshape(nb * nt, nd)],
+        like=x,
+    )
+    return grad_x
+
+
+@smoothness_backward_op.register_fake
+def _(x, grad_out):
+    return torch.empty_like(x)
+
+
+def _setup_smoothness(ctx, inputs, output) -> None:
+    ctx.save_for_backward(inputs[0])
+
+
+def _smoothness_grad(ctx, grad_out):
+    (x,) = ctx.saved_tensors
+    return smoothness_backward_op(x, grad_out)
+
+
+smoothness_op.register_autograd(_smoothness_grad, setup_context=_setup_smoothness)
 
 
 def smoothness_loss(x: torch.Tensor, *, batched: bool = False, check_values: bool = True) -> torch.Tensor:
@@ -160,7 +182,7 @@ def smoothness_loss(x: torch.Tensor, *, batched: bool = False, check_values: boo
         raise InputError(f"x: expected at least 3 frames for an acceleration, got {flat.shape[1]}")
     if flat.shape[2] == 0:
         raise InputError(f"x: expected at least one feature per frame, got shape {tuple(x.shape)}")
-    return _Smoothness.apply(flat.contiguous())
+    return smoothness_op(flat.contiguous())
 
 
 def camera_smoothness_loss(

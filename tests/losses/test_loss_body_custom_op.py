@@ -103,3 +103,30 @@ def test_compiles_whole_with_the_eager_values_and_gradients(device, strategy):
     torch.testing.assert_close(value, value_eager, rtol=1e-12, atol=0)
     for g, g_eager in zip(grads, grads_eager, strict=True):
         torch.testing.assert_close(g, g_eager, rtol=1e-12, atol=1e-15)
+
+
+def test_smoothness_op_and_the_camera_smoothness_compile_whole(device):
+    from coin_warp.kernels.smoothness import camera_smoothness_loss, smoothness_op
+
+    g = torch.Generator().manual_seed(3)
+    x = torch.randn(2, 7, 5, generator=g, dtype=torch.float64).to(device).requires_grad_()
+    checks = ("test_schema", "test_faketensor", "test_autograd_registration")
+    torch.library.opcheck(smoothness_op, (x,), test_utils=checks)
+    R = torch.linalg.qr(torch.randn(9, 3, 3, generator=g, dtype=torch.float64))[0].to(device)
+    t = torch.randn(9, 3, generator=g, dtype=torch.float64).to(device)
+
+    def loss(R, t):
+        return camera_smoothness_loss(R, t, rotation_weight=0.5, check_values=False)
+
+    def run(fn):
+        leaves = [R.clone().requires_grad_(), t.clone().requires_grad_()]
+        value = fn(*leaves)
+        value.backward()
+        return value.detach(), [v.grad for v in leaves]
+
+    torch._dynamo.reset()
+    value, grads = run(torch.compile(loss, fullgraph=True, backend="aot_eager"))
+    value_eager, grads_eager = run(loss)
+    torch.testing.assert_close(value, value_eager, rtol=1e-12, atol=0)
+    for a, b in zip(grads, grads_eager, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-15)
