@@ -71,7 +71,6 @@ def ddim_control_step(
     return schedule.ddim_step(x_t, x0, n, n_prev, eta=eta, noise=noise), x0
 
 
-@torch.no_grad()
 def draw_device(generator: torch.Generator | None, device) -> torch.device:
     """Where random draws are made: on the generator's device (None: torch's default generator of ``device``).
 
@@ -86,6 +85,7 @@ def gaussian(shape, generator: torch.Generator | None, device, dtype=torch.float
     return torch.randn(shape, generator=generator, dtype=dtype, device=draw_device(generator, device)).to(device)
 
 
+@torch.no_grad()
 def sample(
     denoiser: ControlledDenoiser,
     schedule: NoiseSchedule,

@@ -372,3 +372,13 @@ def test_the_vectorised_draws_and_step_tables_match_the_schedule_s_own(tiny_prio
     for b in range(0, 200, 17):
         expected = tiny_prior.schedule.ddim_timesteps(3, int(steps[b]))
         assert list(zip(n[:, b].tolist(), n_prev[:, b].tolist(), strict=True)) == expected
+
+
+def test_sampling_builds_no_autograd_graph(tiny_prior):
+    from coin_warp.prior.sampling import sample
+
+    control = features(tiny_prior).requires_grad_()
+    mask = torch.ones_like(control)
+    x = sample(tiny_prior.denoiser, tiny_prior.schedule, tuple(control.shape), steps=2, control=control, mask=mask,
+               generator=torch.Generator().manual_seed(0), device=control.device)  # fmt: skip
+    assert not x.requires_grad and x.grad_fn is None
