@@ -780,6 +780,19 @@ def _pose_skeleton_grad(ctx, *grads):
 pose_skeleton_op.register_autograd(_pose_skeleton_grad, setup_context=_setup_pose_skeleton)
 
 
+def _by_vertex(kernel, points, weight_joint, weight, rotation, translation) -> torch.Tensor:
+    """(N, K, 3) from (N, K, 3) points: a thread per (frame, point) over that point's weights.
+
+    The skinning kernel and its points' backward (the transposed blend) share this layout.
+    """
+    points = points.contiguous()
+    out = torch.empty_like(points)
+    rotation, translation = rotation.contiguous(), translation.contiguous()
+    inputs = [points, weight_joint, weight, rotation, translation]
+    launch(kernel, points.shape[:2], inputs=inputs, outputs=[out], like=points)
+    return out
+
+
 @torch.library.custom_op("coin_warp::skin", mutates_args=())
 def skin_op(
     points_rest: torch.Tensor,
@@ -794,18 +807,7 @@ def skin_op(
     chunk_end: torch.Tensor,
 ) -> torch.Tensor:
     """Linear blend skinning of (N, K, 3) points by (N, J, 3, 3), (N, J, 3) transforms (``SkinningLayout``'s tables)."""
-    points_rest, rotation, translation = (
-        x.contiguous() for x in (points_rest, transform_rotation, transform_translation)
-    )
-    points = torch.empty_like(points_rest)
-    launch(
-        skin_kernel,
-        points_rest.shape[:2],
-        inputs=[points_rest, weight_joint, weight, rotation, translation],
-        outputs=[points],
-        like=points_rest,
-    )
-    return points
+    return _by_vertex(skin_kernel, points_rest, weight_joint, weight, transform_rotation, transform_translation)
 
 
 @skin_op.register_fake
@@ -822,16 +824,9 @@ def skin_backward_points_op(
     transform_translation: torch.Tensor,
 ) -> torch.Tensor:
     """The rest points' gradient of the skinned points' ``grad_points``."""
-    grad_points = grad_points.contiguous()
-    grad_points_rest = torch.empty_like(grad_points)
-    launch(
-        skin_backward_points_kernel,
-        grad_points.shape[:2],
-        inputs=[grad_points, weight_joint, weight, transform_rotation, transform_translation],
-        outputs=[grad_points_rest],
-        like=grad_points,
+    return _by_vertex(
+        skin_backward_points_kernel, grad_points, weight_joint, weight, transform_rotation, transform_translation
     )
-    return grad_points_rest
 
 
 @skin_backward_points_op.register_fake

@@ -459,15 +459,18 @@ for _kernel in (body_losses_backward, body_losses_tiled_backward):
 # The fused pair as PyTorch custom operators (torch.library): the dispatcher sees one opaque
 # op with a shape-only fake implementation and a registered backward, so torch.compile traces
 # a step through it without a graph break, and the eager path is the same code.
-# ``shared_points``: the 2D keypoints are the joints, passed as both ``keypoints_world`` and
-# ``joints``; the backward then adds both terms into the joints' gradient.
-_SCALARS = ("sigma", "conf_threshold", "near", "root", "window", "inv_frames", "inv_pairs", "inv_accels")
+# ``constants``: intrinsics, keypoints2d, keypoints_conf, joints3d, joints3d_conf, contact_joints;
+# ``floats``: sigma, conf_threshold, near, inv_frames, inv_pairs, inv_accels; ``ints``: root,
+# window. ``shared_points``: the 2D keypoints are the joints, passed as both ``keypoints_world``
+# and ``joints``; the backward then adds both terms into the joints' gradient.
 
 
-def _kernel_args(tensors, scalars) -> list:
+def _kernel_args(variables, constants, floats, ints) -> list:
     """The kernels' leading arguments, in their signatures' order."""
-    keypoints_world, rot, trans, joints, contact, intrinsics, kp2d, kp_conf, j3d, j3d_conf, contact_joints = tensors
-    sigma, conf_threshold, near, root, window, inv_frames, inv_pairs, inv_accels = scalars
+    keypoints_world, rot, trans, joints, contact = variables
+    intrinsics, kp2d, kp_conf, j3d, j3d_conf, contact_joints = constants
+    sigma, conf_threshold, near, inv_frames, inv_pairs, inv_accels = floats
+    root, window = ints
     return [
         keypoints_world, rot, trans, intrinsics, kp2d, kp_conf, sigma, conf_threshold, near,
         joints, j3d, j3d_conf, root, contact, contact_joints, window, inv_frames, inv_pairs, inv_accels,
@@ -481,27 +484,14 @@ def body_losses_op(
     trans: torch.Tensor,
     joints: torch.Tensor,
     contact: torch.Tensor,
-    intrinsics: torch.Tensor,
-    keypoints2d: torch.Tensor,
-    keypoints_conf: torch.Tensor,
-    joints3d: torch.Tensor,
-    joints3d_conf: torch.Tensor,
-    contact_joints: torch.Tensor,
-    sigma: float,
-    conf_threshold: float,
-    near: float,
-    root: int,
-    window: int,
-    inv_frames: float,
-    inv_pairs: float,
-    inv_accels: float,
+    constants: list[torch.Tensor],
+    floats: list[float],
+    ints: list[int],
     shared_points: bool,
     strategy: str,
 ) -> torch.Tensor:
     """The (4,) terms of flattened (N, ...) inputs: one forward launch (and, per frame, one torch.sum)."""
-    tensors = (keypoints_world, rot, trans, joints, contact, intrinsics, keypoints2d, keypoints_conf, joints3d,
-               joints3d_conf, contact_joints)  # fmt: skip
-    args = _kernel_args(tensors, (sigma, conf_threshold, near, root, window, inv_frames, inv_pairs, inv_accels))
+    args = _kernel_args((keypoints_world, rot, trans, joints, contact), constants, floats, ints)
     n = joints.shape[0]
     lanes = max(keypoints_world.shape[1], joints.shape[1])
     if strategy == "tiled":
@@ -534,20 +524,9 @@ def body_losses_backward_op(
     trans: torch.Tensor,
     joints: torch.Tensor,
     contact: torch.Tensor,
-    intrinsics: torch.Tensor,
-    keypoints2d: torch.Tensor,
-    keypoints_conf: torch.Tensor,
-    joints3d: torch.Tensor,
-    joints3d_conf: torch.Tensor,
-    contact_joints: torch.Tensor,
-    sigma: float,
-    conf_threshold: float,
-    near: float,
-    root: int,
-    window: int,
-    inv_frames: float,
-    inv_pairs: float,
-    inv_accels: float,
+    constants: list[torch.Tensor],
+    floats: list[float],
+    ints: list[int],
     shared_points: bool,
     strategy: str,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -555,14 +534,12 @@ def body_losses_backward_op(
 
     With ``shared_points`` the keypoints' share is in the joints' gradient and the first is empty.
     """
-    tensors = (keypoints_world, rot, trans, joints, contact, intrinsics, keypoints2d, keypoints_conf, joints3d,
-               joints3d_conf, contact_joints)  # fmt: skip
-    scalars = (sigma, conf_threshold, near, root, window, inv_frames, inv_pairs, inv_accels)
+    variables = (keypoints_world, rot, trans, joints, contact)
     # strided as it comes (loss.sum() hands back a stride-0 expand): no copy kernel
-    args = [*_kernel_args(tensors, scalars), grad_terms]
+    args = [*_kernel_args(variables, constants, floats, ints), grad_terms]
     make = torch.empty if strategy == "tiled" else torch.zeros  # tiled writes every element once
     like = dict(dtype=joints.dtype, device=joints.device)
-    grad_rot, grad_trans, grad_joints, grad_contact = (make(x.shape, **like) for x in (rot, trans, joints, contact))
+    grad_rot, grad_trans, grad_joints, grad_contact = (make(x.shape, **like) for x in variables[1:])
     grad_points = make((0, 3) if shared_points else keypoints_world.shape, **like)
     # the kernels add the keypoints' share into the joints' gradient when they are shared
     grads = (grad_joints if shared_points else grad_points, grad_rot, grad_trans, grad_joints, grad_contact)
@@ -582,25 +559,23 @@ def body_losses_backward_op(
 
 
 @body_losses_backward_op.register_fake
-def _(grad_terms, keypoints_world, rot, trans, joints, contact, *rest):
-    shared_points = rest[-2]
+def _(grad_terms, keypoints_world, rot, trans, joints, contact, constants, floats, ints, shared_points, strategy):
     points = joints.new_empty((0, 3)) if shared_points else torch.empty_like(keypoints_world)
     return points, torch.empty_like(rot), torch.empty_like(trans), torch.empty_like(joints), torch.empty_like(contact)
 
 
-_DIFFERENTIABLE = 5  # keypoints_world, rot, trans, joints, contact lead the op's arguments
-
-
 def _setup_body_losses(ctx, inputs, output) -> None:
-    ctx.save_for_backward(*inputs[:11])
-    ctx.scalars = inputs[11:]
+    variables, (constants, *rest) = inputs[:5], inputs[5:]
+    ctx.save_for_backward(*variables, *constants)
+    ctx.rest = rest  # floats, ints, shared_points, strategy
 
 
 def _body_losses_grad(ctx, grad_terms):
-    shared_points = ctx.scalars[-2]
-    grads = body_losses_backward_op(grad_terms, *ctx.saved_tensors, *ctx.scalars)
-    grad_points = None if shared_points else grads[0]
-    return (grad_points, *grads[1:], *([None] * (len(ctx.saved_tensors) + len(ctx.scalars) - _DIFFERENTIABLE)))
+    variables, constants = ctx.saved_tensors[:5], list(ctx.saved_tensors[5:])
+    floats, ints, shared_points, strategy = ctx.rest
+    grads = body_losses_backward_op(grad_terms, *variables, constants, floats, ints, shared_points, strategy)
+    # the same structure as the inputs: one None per constant tensor, one per non-tensor argument
+    return (None if shared_points else grads[0], *grads[1:], [None] * len(constants), None, None, None, None)
 
 
 body_losses_op.register_autograd(_body_losses_grad, setup_context=_setup_body_losses)
@@ -701,21 +676,16 @@ def body_losses(
         index,
     )
     flat_joints = joints_world.reshape(n, nj, 3).contiguous()
+    floats = [float(sigma), float(conf_threshold), float(near), 1.0 / n, 1.0 / (nb * (nt - 1)), 1.0 / (nb * (nt - 2))]
     return body_losses_op(
         flat_joints if keypoints_world is None else points.reshape(n, nk, 3).contiguous(),
         R_w2c.reshape(n, 3, 3).contiguous(),
         t_w2c.reshape(n, 3).contiguous(),
         flat_joints,
         contact.reshape(n, nc).contiguous(),
-        *constants,
-        float(sigma),
-        float(conf_threshold),
-        float(near),
-        int(root),
-        nt,
-        1.0 / n,
-        1.0 / (nb * (nt - 1)),
-        1.0 / (nb * (nt - 2)),
+        list(constants),
+        floats,
+        [int(root), nt],
         keypoints_world is None,
         strategy,
     )

@@ -1,4 +1,4 @@
-"""Helpers shared by the loss-kernel tests: a kernel-vs-reference comparison, cameras."""
+"""Helpers shared by the loss-kernel tests: a kernel-vs-reference comparison, a compiled-vs-eager one, cameras."""
 
 from __future__ import annotations
 
@@ -26,6 +26,29 @@ def matches_reference(kernel_fn, reference_fn, wrt, dtype):
         scale = max(1.0, float(rg.abs().max())) if rg.numel() else 1.0
         torch.testing.assert_close(g / scale, rg / scale, **tol)
     return value.detach(), grads
+
+
+def compiles_like_eager(loss_fn, leaves, *, rtol=1e-12, atol=1e-14):
+    """Assert that ``torch.compile(loss_fn, fullgraph=True)`` runs and equals eager in value and gradients.
+
+    ``fullgraph``: a graph break (an op dynamo cannot trace, e.g. a bare Warp launch) is an
+    error, not a silent fallback. ``aot_eager`` traces forward and backward without a C++
+    compiler. Returns the eager value.
+    """
+
+    def run(fn):
+        inputs = [x.detach().clone().requires_grad_() for x in leaves]
+        value = fn(*inputs)
+        value.backward()
+        return value.detach(), [x.grad for x in inputs]
+
+    torch._dynamo.reset()
+    value, grads = run(torch.compile(loss_fn, fullgraph=True, backend="aot_eager"))
+    value_eager, grads_eager = run(loss_fn)
+    torch.testing.assert_close(value, value_eager, rtol=rtol, atol=0)
+    for g, g_eager in zip(grads, grads_eager, strict=True):
+        torch.testing.assert_close(g, g_eager, rtol=rtol, atol=atol)
+    return value_eager
 
 
 def random_cameras(frames: tuple[int, ...], dtype, device, *, distance: float = 4.0, seed: int = 0):

@@ -8,6 +8,7 @@ the eager ones.
 from __future__ import annotations
 
 import torch
+from loss_helpers import compiles_like_eager
 
 from coin_warp.bench.losses import scene_problem
 from coin_warp.kernels.scene import hsr_loss, hsr_statistics_op
@@ -34,16 +35,5 @@ def test_compiles_whole_with_the_eager_value_and_gradients(device):
     def loss(joints, scale):
         return hsr_loss(d["points"], d["R"], d["c"], scale, joints, d["K"], d["seen"], check_values=False)
 
-    def run(fn):
-        leaves = [d["joints"].clone().requires_grad_(), d["scale"].clone().requires_grad_()]
-        value = fn(*leaves)
-        value.backward()
-        return value.detach(), [x.grad for x in leaves]
-
-    torch._dynamo.reset()
-    value, grads = run(torch.compile(loss, fullgraph=True, backend="aot_eager"))
-    value_eager, grads_eager = run(loss)
-    assert value_eager > 0  # some hidden points lie in front of the joints: the test has a signal
-    torch.testing.assert_close(value, value_eager, rtol=1e-12, atol=0)
-    for g, g_eager in zip(grads, grads_eager, strict=True):
-        torch.testing.assert_close(g, g_eager, rtol=1e-10, atol=1e-14)
+    value = compiles_like_eager(loss, [d["joints"], d["scale"]], rtol=1e-10)
+    assert value > 0  # some hidden points lie in front of the joints: the test has a signal
