@@ -709,6 +709,7 @@ def pose_skeleton_backward_op(
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Gradients (global_orient, body_pose, betas) of the five outputs' (None: that output was unused)."""
     grads = (grad_rotation, grad_world_rotation, grad_joints, grad_joints_rest, grad_transform_translation)
+    global_orient, body_pose = global_orient.contiguous(), body_pose.contiguous()  # the kernels read them dense
     grad_global_orient = torch.empty_like(global_orient)
     grad_body_pose = torch.empty_like(body_pose)
     likes = (rotation, world_rotation, joints, joints_rest, joints_rest)

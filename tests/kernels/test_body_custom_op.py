@@ -63,3 +63,18 @@ def test_unused_outputs_get_no_gradient(device, strategy):
     (joints_ref.square().sum() + 0 * (rotation.sum() + world.sum() + rest.sum() + trans.sum())).backward()
     for x, x_ref in zip(args[:3], reference, strict=True):
         torch.testing.assert_close(x.grad, x_ref.grad, rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize("strategy", wb.STRATEGIES)
+def test_strided_pose_inputs_give_the_dense_results(device, strategy):
+    # the op takes its pose as it comes (a column slice here) and gives the same values and gradients
+    args = _skeleton_inputs(device, strategy)
+    wide = torch.cat([args[1].detach(), torch.zeros_like(args[1])], dim=-1)[..., :3].requires_grad_()
+    assert not wide.is_contiguous()
+    dense = args[1].detach().clone().requires_grad_()
+    out_strided = wb.pose_skeleton_op(args[0], wide, *args[2:])
+    out_dense = wb.pose_skeleton_op(args[0], dense, *args[2:])
+    torch.testing.assert_close(out_strided[2], out_dense[2], rtol=0, atol=0)
+    out_strided[2].square().sum().backward()
+    out_dense[2].square().sum().backward()
+    torch.testing.assert_close(wide.grad, dense.grad, rtol=1e-12, atol=1e-14)

@@ -257,9 +257,10 @@ def test_a_generator_on_the_features_device_draws_there(tiny_prior):
     H = features(tiny_prior)
     S, M = random_evidence(H.shape, H.device)
     t, steps = sds.sample_times(4, torch.Generator(device=device).manual_seed(3))
-    assert t.device == steps.device == device
+    assert t.device.type == steps.device.type == device.type
     a, b = (sds(H, S, M, generator=torch.Generator(device=device).manual_seed(5)) for _ in range(2))
-    assert a.t.device == device and torch.equal(a.loss, b.loss) and torch.equal(a.pseudo_gt, b.pseudo_gt)
+    assert a.t.device.type == device.type
+    assert torch.equal(a.loss, b.loss) and torch.equal(a.pseudo_gt, b.pseudo_gt)
     # a CPU generator still gives the same draws whatever device the features are on
     cpu = sds.sample_times(4, torch.Generator().manual_seed(3))
     assert cpu[0].device.type == "cpu"
