@@ -537,6 +537,7 @@ def body_losses_backward_op(
     variables = (keypoints_world, rot, trans, joints, contact)
     # strided as it comes (loss.sum() hands back a stride-0 expand): no copy kernel
     args = [*_kernel_args(variables, constants, floats, ints), grad_terms]
+    # Five buffers, not views of one: a custom operator's outputs may not alias each other.
     make = torch.empty if strategy == "tiled" else torch.zeros  # tiled writes every element once
     like = dict(dtype=joints.dtype, device=joints.device)
     grad_rot, grad_trans, grad_joints, grad_contact = (make(x.shape, **like) for x in variables[1:])
