@@ -12,7 +12,7 @@ signatures of the torch reference (coin_warp.body.reference), so BodyModel swaps
 from __future__ import annotations
 
 import weakref
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Any
 
 import torch
@@ -525,6 +525,10 @@ class SkinningLayout:
     chunk_start: torch.Tensor  # (C,) int32
     chunk_end: torch.Tensor  # (C,) int32
 
+    def tables(self) -> tuple[torch.Tensor, ...]:
+        """The seven tables in field order: the trailing arguments of ``skin_op``."""
+        return tuple(getattr(self, f.name) for f in fields(self))
+
     @staticmethod
     def from_dense(weights: torch.Tensor) -> SkinningLayout:
         """Build from dense (K, J) weights (exact: every nonzero weight is kept)."""
@@ -594,6 +598,10 @@ class KinematicTree:
     depth: torch.Tensor  # (J,)
     descendants: torch.Tensor  # (J, J)
     num_descendants: torch.Tensor  # (J,)
+
+    def tables(self) -> tuple[torch.Tensor, ...]:
+        """The five tables in field order: ``pose_skeleton_op``'s arguments after the shape's."""
+        return tuple(getattr(self, f.name) for f in fields(self))
 
     @staticmethod
     def from_parents(parents: list[int], device: torch.device) -> KinematicTree:
@@ -916,37 +924,15 @@ def pose_skeleton(
     if strategy not in STRATEGIES:
         raise ValueError(f"strategy: expected one of {STRATEGIES}, got {strategy!r}")
     tree = kinematic_tree(parents, device)
-    return pose_skeleton_op(
-        global_orient,
-        body_pose,
-        betas,
-        joint_template.contiguous(),
-        joint_shapedirs.contiguous(),
-        tree.parents,
-        tree.ancestors,
-        tree.depth,
-        tree.descendants,
-        tree.num_descendants,
-        strategy,
-    )
+    template, shapedirs = joint_template.contiguous(), joint_shapedirs.contiguous()
+    return pose_skeleton_op(global_orient, body_pose, betas, template, shapedirs, *tree.tables(), strategy)
 
 
 def skin_points(
     points_rest: torch.Tensor, rotations: torch.Tensor, translations: torch.Tensor, layout: SkinningLayout
 ) -> torch.Tensor:
     """Linear blend skinning of (N, K, 3) points by per-joint transforms (N, J, 3, 3), (N, J, 3)."""
-    return skin_op(
-        points_rest,
-        rotations,
-        translations,
-        layout.weight_joint,
-        layout.weight,
-        layout.entry_vertex,
-        layout.entry_weight,
-        layout.chunk_joint,
-        layout.chunk_start,
-        layout.chunk_end,
-    )
+    return skin_op(points_rest, rotations, translations, *layout.tables())
 
 
 def skin(source, v_posed, rotations, translations) -> torch.Tensor:

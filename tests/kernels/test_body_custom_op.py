@@ -23,8 +23,7 @@ def _skeleton_inputs(device, strategy, frames=5, seed=0):
     pose = [x.to(device=device, dtype=torch.float64).requires_grad_() for x in pose]
     betas = torch.randn(frames, body.joint_shapedirs.shape[2], generator=g, dtype=torch.float64).to(device)
     tree = wb.kinematic_tree(body.parents, torch.device(device))
-    tables = (tree.parents, tree.ancestors, tree.depth, tree.descendants, tree.num_descendants)
-    return (*pose, betas.requires_grad_(), body.joint_template, body.joint_shapedirs, *tables, strategy)
+    return (*pose, betas.requires_grad_(), body.joint_template, body.joint_shapedirs, *tree.tables(), strategy)
 
 
 @pytest.mark.parametrize("strategy", wb.STRATEGIES)
@@ -32,11 +31,6 @@ def test_opcheck(device, strategy):
     args = _skeleton_inputs(device, strategy)
     checks = ("test_schema", "test_faketensor", "test_autograd_registration")
     torch.library.opcheck(wb.pose_skeleton_op, args, test_utils=checks)
-
-
-def _layout_tables(layout: wb.SkinningLayout) -> tuple:
-    return (layout.weight_joint, layout.weight, layout.entry_vertex, layout.entry_weight, layout.chunk_joint,
-            layout.chunk_start, layout.chunk_end)  # fmt: skip
 
 
 def test_skin_opcheck(device):
@@ -49,7 +43,7 @@ def test_skin_opcheck(device):
     rotation = torch.randn(N, J, 3, 3, generator=g, dtype=torch.float64).to(device).requires_grad_()
     translation = torch.randn(N, J, 3, generator=g, dtype=torch.float64).to(device).requires_grad_()
     checks = ("test_schema", "test_faketensor", "test_autograd_registration")
-    torch.library.opcheck(wb.skin_op, (points, rotation, translation, *_layout_tables(layout)), test_utils=checks)
+    torch.library.opcheck(wb.skin_op, (points, rotation, translation, *layout.tables()), test_utils=checks)
 
 
 @pytest.mark.parametrize("strategy", wb.STRATEGIES)

@@ -103,19 +103,16 @@ def test_skeleton_skinning_and_losses_compile_whole(device, strategy):
     ]
     leaves = [x.to(device=device, dtype=torch.float64) for x in leaves]
     tree = body_kernels.kinematic_tree(body.parents, torch.device(device))
-    tables = (tree.parents, tree.ancestors, tree.depth, tree.descendants, tree.num_descendants)
     # 24 of the mesh's vertices stand for the 2D keypoints: the fitter skins its face keypoints so
     subset = body.vertex_subset(torch.arange(0, 6890, 287, device=device)[:24])
-    layout = body_kernels.skinning_layout(subset)
-    skin_tables = (layout.weight_joint, layout.weight, layout.entry_vertex, layout.entry_weight, layout.chunk_joint,
-                   layout.chunk_start, layout.chunk_end)  # fmt: skip
+    skin_tables = body_kernels.skinning_layout(subset).tables()
     d = body_problem(9, device, dtype=torch.float64)
     transl = torch.tensor([0.0, 0.0, 0.5], dtype=torch.float64, device=device)
     weights = torch.tensor([1e-3, 10.0, 100.0, 10.0], dtype=torch.float64, device=device)
 
     def loss(go, bp, b):
         rotation, world, joints, _, trans = body_kernels.pose_skeleton_op(
-            go, bp, b, body.joint_template, body.joint_shapedirs, *tables, strategy
+            go, bp, b, body.joint_template, body.joint_shapedirs, *tree.tables(), strategy
         )
         v_posed = subset.v_template + reference.shape_blend(b, subset.shapedirs)
         v_posed = v_posed + (reference.pose_features(rotation) @ subset.posedirs).reshape(v_posed.shape)
