@@ -41,6 +41,10 @@ def register(sub) -> None:
     many.add_argument(
         "--retry-failed", action="store_true", help="fit again the sequences an earlier run recorded as failed"
     )
+    many.add_argument(
+        "--batch", type=int, default=1, metavar="N",
+        help="fit N sequences at once in one optimisation (one COIN-SDS pass over all their windows; default 1)",
+    )  # fmt: skip
     _add_fit_options(many)
     add_ray_options(many)
     many.set_defaults(run=run_dataset, resume_hint=DATASET_RESUME_HINT)
@@ -239,10 +243,15 @@ def run_dataset(args) -> int:
     from coin_warp.run.dataset import failed_rows, fit_dataset, print_summary
 
     address, gpus_per_fit = ray_request(args)
+    if args.batch < 1:
+        raise InputError(f"--batch: expected a number of sequences >= 1, got {args.batch}")
+    if address is not None and args.batch > 1:
+        raise InputError("--batch: applies to a run on this machine; with --ray each fit is its own task "
+                         "(use --gpus-per-fit to share a GPU)")  # fmt: skip
     if address is None:
         config, prior = _config_and_prior(args)
         check_out_folder(args.out)
-        rows = fit_dataset(args.root, args.out, config, prior=prior, retry_failed=args.retry_failed)
+        rows = fit_dataset(args.root, args.out, config, prior=prior, retry_failed=args.retry_failed, batch=args.batch)
     else:  # each Ray worker loads the prior itself
         from pathlib import Path
 
@@ -337,16 +346,31 @@ def fit_and_write(
     sequence's ground truth, metrics.json. The ground truth is checked against the
     observations before any step is taken. ``callback``: the fitter's per-step callback.
     """
-    from coin_warp.eval import evaluate
     from coin_warp.fit.fitter import fit
 
     out_dir = os.fspath(out_dir)
-    if truth is not None and truth.joints.shape[0] != obs.num_frames:
-        raise InputError(f"--truth: {truth.joints.shape[0]} frames, the observations have {obs.num_frames}")
+    check_truth(truth, obs)
     result = fit(
         obs, config, out_dir=out_dir, resume=resume, prior=prior, body=body, progress=progress,
         observations_path=observations_path, prior_path=prior_path, callback=callback,
     )  # fmt: skip
+    return result, write_fit_outputs(result, out_dir, truth)
+
+
+def check_truth(truth, obs) -> None:
+    """A ground truth (or None) must describe the observations' frames."""
+    if truth is not None and truth.joints.shape[0] != obs.num_frames:
+        raise InputError(f"--truth: {truth.joints.shape[0]} frames, the observations have {obs.num_frames}")
+
+
+def write_fit_outputs(result, out_dir, truth=None):
+    """Write a finished fit's result.npz, losses.png and (given the ground truth) metrics.json.
+
+    Returns the metrics, None without a ground truth.
+    """
+    from coin_warp.eval import evaluate
+
+    out_dir = os.fspath(out_dir)
     # An earlier fit's metrics describe its result, not this one: gone before the new result lands.
     metrics_path = os.path.join(out_dir, "metrics.json")
     if os.path.isfile(metrics_path):
@@ -354,12 +378,12 @@ def fit_and_write(
     result.save(os.path.join(out_dir, "result.npz"))
     plot_losses(result.history, os.path.join(out_dir, "losses.png"))
     if truth is None:
-        return result, None
+        return None
     metrics = {"init": evaluate(result.init, truth), "result": evaluate(result, truth)}  # coin_warp.eval's keys
     strict = {part: {k: (None if math.isnan(v) else v) for k, v in values.items()} for part, values in metrics.items()}
     with atomic_path(metrics_path) as tmp, open(tmp, "w") as f:
         json.dump(strict, f, indent=1, allow_nan=False)  # an undefined metric (NaN) is null
-    return result, metrics
+    return metrics
 
 
 def run(args) -> int:

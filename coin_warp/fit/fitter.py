@@ -398,53 +398,84 @@ def run_stage(run: Run, index: int, state: Progress, bar, callback) -> None:
     A stage of kind "guided" or "noise" makes the motion with the prior's sampler instead
     (coin_warp.fit.baselines); its other groups take the Adam steps.
     """
-    config, v = run.config, run.variables
-    stage = config.stages[index]
-    fixed = {id(v.params["log_scale"])} if state.scale_fixed else set()
-    params = [p for group in stage.groups for p in v.group(group) if id(p) not in fixed]
-    first = state.step if index == state.stage else 0
-    sampler = None
-    if stage.kind != "adam":
-        from coin_warp.fit.baselines import sampler_stage
-
-        sampler = sampler_stage(run, stage, index, resume=first > 0)
-        params = sampler.parameters(params)
-    optimizer = torch.optim.Adam(params, lr=float(stage.lr)) if params else None
-    if first > 0 and optimizer is not None:
-        ckpt.restore_optimizer(optimizer, state.optimizer_tensors)
-    record = state.history.setdefault(stage.name, [])
-    # The losses stay on the device and come to the host every sync_every steps (one copy for
-    # all of them): the progress bar, the history and the finite check are updated then. A
-    # checkpoint is only written after its steps were found finite; a callback sees each step.
-    every = 1 if callback is not None else max(1, config.sync_every)
-    pending: list[tuple[int, dict[str, torch.Tensor]]] = []
-
-    def flush() -> None:
-        if not pending:
-            return
-        entries = _records(pending, stage)
-        record.extend(entries)
-        bar.update(len(entries))
-        bar.set_postfix_str(f"{stage.name} loss {entries[-1]['total']:.4g}")
-        if callback is not None:
-            for (step, _), entry in zip(pending, entries, strict=True):
-                callback(FitProgress(index, step, entry))
-        pending.clear()
-
-    for step in range(first, stage.steps):
+    loop = StageLoop(run, index, state, bar, callback)
+    for step in loop.remaining():
         with phase("step"):
-            losses = optimisation_step(run, stage, optimizer) if sampler is None else sampler.step(step, optimizer)
-        pending.append((step, losses))
-        checkpoint = config.checkpoint_every and (step + 1) % config.checkpoint_every == 0 and step + 1 < stage.steps
-        if checkpoint or len(pending) >= every:
-            flush()
+            losses = loop.take_step(step)
+        loop.done(step, losses)
+    loop.finish()
+
+
+class StageLoop:
+    """One stage of one fit, a step at a time: its optimiser, its records and its checkpoints.
+
+    ``run_stage`` drives one fit through it; a batch of fits (coin_warp.fit.batch) drives
+    several in lockstep, taking their steps together and handing each its own losses.
+    """
+
+    def __init__(self, run: Run, index: int, state: Progress, bar, callback) -> None:
+        config, v = run.config, run.variables
+        self.run, self.index, self.state, self.bar, self.callback = run, index, state, bar, callback
+        self.stage = stage = config.stages[index]
+        fixed = {id(v.params["log_scale"])} if state.scale_fixed else set()
+        params = [p for group in stage.groups for p in v.group(group) if id(p) not in fixed]
+        self.first = state.step if index == state.stage else 0
+        self.sampler = None
+        if stage.kind != "adam":
+            from coin_warp.fit.baselines import sampler_stage
+
+            self.sampler = sampler_stage(run, stage, index, resume=self.first > 0)
+            params = self.sampler.parameters(params)
+        self.optimizer = torch.optim.Adam(params, lr=float(stage.lr)) if params else None
+        if self.first > 0 and self.optimizer is not None:
+            ckpt.restore_optimizer(self.optimizer, state.optimizer_tensors)
+        self.record = state.history.setdefault(stage.name, [])
+        # The losses stay on the device and come to the host every sync_every steps (one copy for
+        # all of them): the progress bar, the history and the finite check are updated then. A
+        # checkpoint is only written after its steps were found finite; a callback sees each step.
+        self.every = 1 if callback is not None else max(1, config.sync_every)
+        self.pending: list[tuple[int, dict[str, torch.Tensor]]] = []
+
+    def remaining(self) -> range:
+        """The steps of this stage still to take."""
+        return range(self.first, self.stage.steps)
+
+    def take_step(self, step: int) -> dict[str, torch.Tensor]:
+        """One whole step of this fit alone (an Adam step, or the sampler's); its weighted terms, detached."""
+        if self.sampler is not None:
+            return self.sampler.step(step, self.optimizer)
+        return optimisation_step(self.run, self.stage, self.optimizer)
+
+    def done(self, step: int, losses: dict[str, torch.Tensor]) -> None:
+        """After step ``step``: keep its losses; flush and checkpoint when due."""
+        self.pending.append((step, losses))
+        every = self.run.config.checkpoint_every
+        checkpoint = every and (step + 1) % every == 0 and step + 1 < self.stage.steps
+        if checkpoint or len(self.pending) >= self.every:
+            self.flush()
         if checkpoint:
-            save(run, state, index, step + 1, optimizer)
-    flush()
-    if sampler is not None:
-        sampler.finish()
-    state.stage, state.step = index + 1, 0
-    save(run, state, index + 1, 0, None)  # the stage is done: the next one starts with a fresh Adam
+            save(self.run, self.state, self.index, step + 1, self.optimizer)
+
+    def flush(self) -> None:
+        """The pending steps' losses to the host: history, progress bar, callback, finite check."""
+        if not self.pending:
+            return
+        entries = _records(self.pending, self.stage)
+        self.record.extend(entries)
+        self.bar.update(len(entries))
+        self.bar.set_postfix_str(f"{self.stage.name} loss {entries[-1]['total']:.4g}")
+        if self.callback is not None:
+            for (step, _), entry in zip(self.pending, entries, strict=True):
+                self.callback(FitProgress(self.index, step, entry))
+        self.pending.clear()
+
+    def finish(self) -> None:
+        """The stage is done: the last losses flushed, the next stage's start checkpointed."""
+        self.flush()
+        if self.sampler is not None:
+            self.sampler.finish()
+        self.state.stage, self.state.step = self.index + 1, 0
+        save(self.run, self.state, self.index + 1, 0, None)  # the next stage starts with a fresh Adam
 
 
 def optimisation_step(run: Run, stage: Stage, optimizer) -> dict[str, torch.Tensor]:

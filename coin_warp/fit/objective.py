@@ -26,7 +26,7 @@ from coin_warp.fit import init as fit_init
 from coin_warp.fit.config import FitConfig, Stage
 from coin_warp.fit.outliers import joints3d_outliers
 from coin_warp.fit.scene_front import seen_on_body
-from coin_warp.fit.sds_term import SDSTerm
+from coin_warp.fit.sds_term import Distillation, SDSTerm
 from coin_warp.fit.terms import (
     BODY_TERMS,
     BetaTerm,
@@ -164,11 +164,15 @@ class Objective:
             fixed = initial_motion if not config.sds.dynamic_control else None
             self.sds = SDSTerm(sds, plan, confidence, mask, generator=generator, fixed_control=fixed)
 
-    def __call__(self, stage: Stage, motion: MotionParams | None = None) -> dict[str, torch.Tensor]:
+    def __call__(
+        self, stage: Stage, motion: MotionParams | None = None, distilled: Distillation | None = None
+    ) -> dict[str, torch.Tensor]:
         """The stage's active loss terms, each weighted, as a dict of scalars.
 
         ``motion``: the (T, ...) world motion to score (the diffusion baselines' sampled motion,
-        coin_warp.fit.baselines); None: the variables' own.
+        coin_warp.fit.baselines); None: the variables' own. ``distilled``: this step's COIN-SDS
+        of that motion when already evaluated (a batch of fits shares one denoising pass:
+        coin_warp.fit.batch); None: evaluated here.
         """
         active = stage.active_terms()
         if motion is None:
@@ -178,7 +182,7 @@ class Objective:
         contact = motion.contacts.detach()
         if self.sds is not None and "coin_sds" in active:
             with phase("coin_sds"):
-                distilled = self.sds.distill(motion)
+                distilled = self.sds.distill(motion) if distilled is None else distilled
                 losses["coin_sds"] = active["coin_sds"] * distilled.loss
                 contact = self.sds.contact_labels(distilled)  # Lcontact's labels: H~0's (Sec. 3.3)
         with phase("body"):

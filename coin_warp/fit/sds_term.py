@@ -33,6 +33,44 @@ class Distillation:
     result: SDSResult
 
 
+@dataclass
+class DenoisingInputs:
+    """What one fit hands the denoising loop in a step: its windows' features and draws.
+
+    ``features`` (B, window, F) H, differentiable; ``frame`` the windows' canonical frames;
+    ``control`` the fixed control's features (None: c = H); ``t``, ``steps`` (B,) and ``noise``
+    (B, window, F) the step's draws from the fit's generator.
+    """
+
+    features: torch.Tensor
+    frame: object
+    control: torch.Tensor | None
+    t: torch.Tensor
+    steps: torch.Tensor
+    noise: torch.Tensor
+
+
+def distill_together(terms: list[SDSTerm], motions: list[MotionParams]) -> list[Distillation]:
+    """Several fits' COIN-SDS with one denoising pass over all their windows.
+
+    Each fit draws from its own generator in its own order, and the denoiser treats every
+    window alone, so each fit's Distillation equals its own ``distill`` (up to float rounding
+    of the larger batch). The terms must share one CoinSDS configuration.
+    """
+    inputs = [term.inputs(motion) for term, motion in zip(terms, motions, strict=True)]
+    controls = [x.control for x in inputs]
+    if any(c is None for c in controls) and not all(c is None for c in controls):
+        raise InputError("terms: expected all with a fixed control or none (one COIN-SDS configuration)")
+    sds = terms[0].sds
+    pseudo_gt = sds.pseudo_ground_truth(
+        torch.cat([x.features for x in inputs]), torch.cat([t.confidence for t in terms]),
+        torch.cat([t.mask for t in terms]), torch.cat([x.steps for x in inputs]),
+        torch.cat([x.noise for x in inputs]), control=None if controls[0] is None else torch.cat(controls),
+    )  # fmt: skip
+    sizes = [x.features.shape[0] for x in inputs]
+    return [term.finish(x, part) for term, x, part in zip(terms, inputs, pseudo_gt.split(sizes), strict=True)]
+
+
 class SDSTerm:
     """COIN-SDS (or a variant, by its ``CoinSDS`` settings) over a fit's windows.
 
@@ -67,17 +105,32 @@ class SDSTerm:
 
     def distill(self, motion: MotionParams) -> Distillation:
         """The loss of the (T, ...) world ``motion`` and its pseudo ground truth."""
-        windows = motion_windows(self.plan, motion)
-        result = self.sds.world_motion(
-            windows, self.confidence, self.mask, generator=self.generator, check_values=False,
-            slot_weight=self.slot_weight, control=self.fixed_control,
-        )  # fmt: skip
-        pseudo = self.sds.prior.decode_world(result.pseudo_gt, result.frame)
-        return Distillation(result.loss, pseudo, result)
+        inputs = self.inputs(motion)
+        pseudo_gt = self.sds.pseudo_ground_truth(
+            inputs.features, self.confidence, self.mask, inputs.steps, inputs.noise, control=inputs.control
+        )
+        return self.finish(inputs, pseudo_gt)
+
+    def inputs(self, motion: MotionParams) -> DenoisingInputs:
+        """The windows of ``motion`` in the prior's features and this evaluation's draws of t and noise.
+
+        The canonical frames are constants (``CoinSDS.world_motion`` says why).
+        """
+        prior = self.sds.prior
+        features, frame = prior.encode_world(motion_windows(self.plan, motion), detach_frame=True)
+        control = None if self.fixed_control is None else prior.encode_world(self.fixed_control, frame=frame)[0]
+        t, steps, noise = self.sds.draw(tuple(features.shape), self.generator, features.device)
+        return DenoisingInputs(features, frame, control, t, steps, noise)
+
+    def finish(self, inputs: DenoisingInputs, pseudo_gt: torch.Tensor) -> Distillation:
+        """The Distillation of ``inputs`` given their pseudo ground truth (B, window, F)."""
+        result = self.sds.result(inputs.features, pseudo_gt, inputs.t, inputs.steps, self.slot_weight)
+        result.frame = inputs.frame
+        return Distillation(result.loss, self.sds.prior.decode_world(result.pseudo_gt, inputs.frame), result)
 
     def contact_labels(self, distillation: Distillation) -> torch.Tensor:
         """(T, 4) Lcontact's labels: H~0's contacts, windows blended (padded slots weigh 0)."""
         return blend(self.plan, distillation.pseudo.contacts.detach()).clamp(0.0, 1.0)
 
 
-__all__ = ["Distillation", "SDSTerm"]
+__all__ = ["DenoisingInputs", "Distillation", "SDSTerm", "distill_together"]

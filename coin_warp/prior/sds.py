@@ -181,20 +181,39 @@ class CoinSDS:
         confidence, mask = check_evidence(confidence, mask, shape, values=check_values)
         if control is not None:
             check_shape("control", control, shape)
-        t, steps = self.sample_times(shape[0], generator, device=features.device)
-        noise = gaussian(shape, generator, features.device)
-        pseudo_gt = self.pseudo_ground_truth(features, confidence, mask, steps, noise, control=control).to(
-            features.dtype
-        )
+        if slot_weight is not None:
+            check_shape("slot_weight", slot_weight, shape[:2])
+        t, steps, noise = self.draw(shape, generator, features.device)
+        pseudo_gt = self.pseudo_ground_truth(features, confidence, mask, steps, noise, control=control)
+        return self.result(features, pseudo_gt, t, steps, slot_weight)
+
+    def draw(self, shape: tuple[int, int, int], generator: torch.Generator | None, device):
+        """One evaluation's draws, in their fixed order: (B,) t, (B,) step indices, (B, T, F) noise."""
+        t, steps = self.sample_times(shape[0], generator, device=device)
+        return t, steps, gaussian(shape, generator, device)
+
+    def result(
+        self,
+        features: torch.Tensor,
+        pseudo_gt: torch.Tensor,
+        t: torch.Tensor,
+        steps: torch.Tensor,
+        slot_weight: torch.Tensor | None = None,
+    ) -> SDSResult:
+        """The SDSResult of H (differentiable) against its pseudo ground truth H~0 drawn at ``steps``.
+
+        Split from ``__call__`` so that several fits' windows can share one denoising pass
+        (coin_warp.fit.batch) and each still takes its own loss.
+        """
+        pseudo_gt = pseudo_gt.to(features.dtype)
         alpha_bar = self.prior.schedule.alpha_bar_at(steps, features).reshape(-1)
         weight = sds_weight(alpha_bar, self.weighting, self.max_weight)
         residual = weight.reshape(-1, 1, 1) * (features - pseudo_gt).square()
         if slot_weight is None:
             loss = residual.mean()
         else:
-            check_shape("slot_weight", slot_weight, shape[:2])
             slot = slot_weight.to(residual)[..., None]
-            loss = (slot * residual).sum() / (slot.sum() * shape[2]).clamp_min(1e-12)
+            loss = (slot * residual).sum() / (slot.sum() * features.shape[2]).clamp_min(1e-12)
         return SDSResult(loss=loss, pseudo_gt=pseudo_gt, t=t, step=steps, weight=weight)
 
     def world_motion(

@@ -62,11 +62,22 @@ def fit_sequence(
 
     ``callback`` is the fitter's per-step callback (coin_warp.fit.fitter.fit), None for none.
     """
-    from coin_warp.data.observations import Observations
-    from coin_warp.fit.checkpoint import CHECKPOINT_FILE
-    from coin_warp.fit.cli import fit_and_write, load_bundle
+    from coin_warp.fit.cli import fit_and_write
 
     start = time.perf_counter()
+    obs, truth = load_sequence(observations_path)
+    result, metrics = fit_and_write(
+        obs, out_dir, config, prior=prior, body=body, resume=interrupted(out_dir), truth=truth, progress=progress,
+        callback=callback,
+    )  # fmt: skip
+    return fitted_row(obs, result, metrics, time.perf_counter() - start)
+
+
+def load_sequence(observations_path: Path):
+    """A sequence's observations and, where a ground_truth.npz lies beside them, its ground truth (else None)."""
+    from coin_warp.data.observations import Observations
+    from coin_warp.fit.cli import load_bundle
+
     obs = load_bundle(observations_path, "observations", Observations.load)
     truth_path = observations_path.parent / GROUND_TRUTH
     truth = None
@@ -74,19 +85,27 @@ def fit_sequence(
         from coin_warp.data.synth.simulate import GroundTruth
 
         truth = load_bundle(truth_path, "ground truth", GroundTruth.load)
-    resume = (out_dir / CHECKPOINT_FILE).is_file()  # an interrupted run of this sequence
-    result, metrics = fit_and_write(
-        obs, out_dir, config, prior=prior, body=body, resume=resume, truth=truth, progress=progress, callback=callback
-    )
+    return obs, truth
+
+
+def interrupted(out_dir: Path) -> bool:
+    """Whether ``out_dir`` holds an interrupted fit's checkpoint (the fit resumes from it)."""
+    from coin_warp.fit.checkpoint import CHECKPOINT_FILE
+
+    return (out_dir / CHECKPOINT_FILE).is_file()
+
+
+def fitted_row(obs, result, metrics: dict | None, seconds: float) -> dict:
+    """The summary fields of a fitted sequence: frames, scale, its metrics, seconds."""
     row = {"frames": obs.num_frames, "scale": float(result.scale)}
     if metrics is not None:
         row.update(metrics["result"])
-    row["seconds"] = round(time.perf_counter() - start, 2)
+    row["seconds"] = round(seconds, 2)
     return row
 
 
 def fit_dataset(
-    root, out, config, *, prior=None, body=None, progress: bool = True, retry_failed: bool = False
+    root, out, config, *, prior=None, body=None, progress: bool = True, retry_failed: bool = False, batch: int = 1
 ) -> list[dict]:
     """Fit every sequence below ``root`` into ``out`` (see the module doc); returns the summary rows.
 
@@ -98,7 +117,12 @@ def fit_dataset(
         progress: show a progress bar over the sequences.
         retry_failed: fit again the sequences whose earlier failure is recorded (error.json);
             without it they are skipped like finished ones.
+        batch: fit this many sequences at once in one optimisation (coin_warp.fit.batch), in
+            the order found; 1 fits them one after another. Methods whose stages sample
+            (guided-sampling, noise-optimization) always fit one at a time.
     """
+    if not isinstance(batch, int) or batch < 1:
+        raise InputError(f"batch: expected a whole number of sequences >= 1, got {batch!r}")
     from coin_warp.body import load_body_model
     from coin_warp.prior import load_default_prior
 
@@ -107,6 +131,15 @@ def fit_dataset(
     out.mkdir(parents=True, exist_ok=True)
     body = body if body is not None else load_body_model(device=config.device)
     prior = prior if prior is not None else load_default_prior(device=config.device)
+    if batch > 1:
+        from coin_warp.fit.batch import sampled_stages
+
+        if sampled_stages(config):
+            log.warning("batch: stages %s sample with the prior; fitting one sequence at a time",
+                        sampled_stages(config))  # fmt: skip
+            batch = 1
+    if batch > 1:
+        return _fit_batched(root, out, sequences, config, prior, body, progress, retry_failed, batch)
     rows = []
     bar = tqdm(sequences, desc="fit dataset", unit="sequence", disable=not progress)
     for path in bar:
@@ -118,6 +151,71 @@ def fit_dataset(
             row = fit_recorded(path, name, target, config, prior=prior, body=body)
         rows.append(row)
         write_summary(rows, out)
+    return rows
+
+
+def _fit_batched(root, out, sequences, config, prior, body, progress, retry_failed, batch) -> list[dict]:
+    """``fit_dataset`` with ``batch`` sequences at a time: the rows in the sequences' order, as one at a time."""
+    rows: dict[int, dict] = {}
+    todo = []
+    for k, path in enumerate(sequences):
+        name = sequence_name(root, path)
+        row = earlier_row(path, name, out / name, retry_failed=retry_failed)
+        if row is None:
+            todo.append(k)
+        else:
+            rows[k] = row
+    write_summary([rows[k] for k in sorted(rows)], out)
+    bar = tqdm(total=len(sequences), initial=len(rows), desc="fit dataset", unit="sequence", disable=not progress)
+    for first in range(0, len(todo), batch):
+        group = todo[first : first + batch]
+        bar.set_postfix_str(f"{len(group)} at once")
+        for k, row in zip(group, fit_group(root, out, [sequences[k] for k in group], config, prior, body), strict=True):
+            rows[k] = row
+        bar.update(len(group))
+        write_summary([rows[k] for k in sorted(rows)], out)
+    bar.close()
+    return [rows[k] for k in sorted(rows)]
+
+
+def fit_group(root: Path, out: Path, paths: list[Path], config, prior, body) -> list[dict]:
+    """Fit ``paths`` together (coin_warp.fit.batch) into their folders; their rows, ``fitted`` or ``failed``.
+
+    Each sequence's folder ends as its own fit's would: result.npz, losses.png, metrics.json
+    and checkpoints, or error.json. ``seconds`` is the group's time, shared by its sequences.
+    """
+    from coin_warp.fit.batch import BatchItem, fit_batch
+    from coin_warp.fit.cli import check_truth, write_fit_outputs
+
+    start = time.perf_counter()
+    names = [sequence_name(root, p) for p in paths]
+    targets = [out / n for n in names]
+    rows: list[dict | None] = [None] * len(paths)
+    loaded, items = [], []
+    for k, (path, name, target) in enumerate(zip(paths, names, targets, strict=True)):
+        try:
+            obs, truth = load_sequence(path)
+            check_truth(truth, obs)
+            target.mkdir(parents=True, exist_ok=True)
+            items.append(BatchItem(obs, str(target), resume=interrupted(target), observations_path=str(path)))
+            loaded.append((k, obs, truth))
+        except Exception as error:  # this sequence cannot be read: the others still fit
+            rows[k] = failure_row(path, name, target, error)
+    outcomes = fit_batch(items, config, prior=prior, body=body, progress=False) if items else []
+    seconds = time.perf_counter() - start
+    for (k, obs, truth), outcome in zip(loaded, outcomes, strict=True):
+        path, name, target = paths[k], names[k], targets[k]
+        try:
+            if isinstance(outcome, BaseException):
+                raise outcome
+            metrics = write_fit_outputs(outcome, target, truth)
+            (target / FAILURE).unlink(missing_ok=True)  # an earlier failure is now fixed
+            rows[k] = {"sequence": name, "observations": str(path), "status": "fitted",
+                       **fitted_row(obs, outcome, metrics, seconds), "batch": len(paths)}  # fmt: skip
+        except Exception as error:
+            rows[k] = failure_row(path, name, target, error)
+    if any(r["status"] == "failed" for r in rows):
+        _release_memory()
     return rows
 
 

@@ -200,3 +200,37 @@ def test_the_printed_summary_shows_an_undefined_metric_as_a_dash(capsys):
              "scale_error_percent": 2.0}]  # fmt: skip
     dataset.print_summary(rows)  # before: TypeError on None (metrics.json writes an undefined metric as null)
     assert "10.00" in capsys.readouterr().out
+
+
+def test_fit_dataset_in_batches_writes_what_one_at_a_time_writes(tmp_path, capsys):
+    from coin_warp.body import load_body_model
+    from coin_warp.data.synth.world import SequenceSpec, write_sequence
+
+    root = tmp_path / "data"
+    body = load_body_model()
+    for k, (name, frames) in enumerate((("a", 40), ("b", 70), ("c", 40))):
+        write_sequence(root / name, SequenceSpec(seed=10 + k, num_frames=frames, num_points=300), body=body,
+                       picture=False)  # fmt: skip
+    (root / "broken").mkdir()
+    (root / "broken" / "observations.npz").write_text("not an archive")
+    common = ["--steps", "2", "--device", "cpu", "--set", "init.steps=3", "--set", "sds.ddim_steps=2"]
+    assert main(["fit-dataset", str(root), "--out", str(tmp_path / "one"), *common]) == 1
+    assert main(["fit-dataset", str(root), "--out", str(tmp_path / "two"), "--batch", "2", *common]) == 1
+    one, two = _rows(tmp_path / "one"), _rows(tmp_path / "two")
+    assert list(one) == list(two) == ["a", "b", "broken", "c"]  # the sequences' order, whatever the grouping
+    assert two["broken"]["status"] == "failed" and "not a readable .npz" in two["broken"]["error"]
+    for name in ("a", "b", "c"):
+        assert two[name]["status"] == "fitted" and two[name]["batch"] == 2
+        for metric in ("wa_mpjpe_mm", "w_mpjpe_mm", "scale_error_percent"):
+            assert two[name][metric] == pytest.approx(one[name][metric], rel=1e-4, abs=1e-3)
+        with np.load(tmp_path / "one" / name / "result.npz") as x, np.load(tmp_path / "two" / name / "result.npz") as y:
+            # Adam's normalised step turns float rounding of the batched denoiser on a near-zero
+            # gradient component (a foot's twist) into up to a step of lr: angles get that margin
+            for key, tol in (("transl", 1e-4), ("body_pose", 2e-3), ("cam_to_world", 1e-4), ("joints", 1e-3)):
+                np.testing.assert_allclose(x[key], y[key], atol=tol, err_msg=f"{name} {key}")
+        assert (tmp_path / "two" / name / "losses.png").is_file()
+    # a rerun finds them done
+    assert main(["fit-dataset", str(root), "--out", str(tmp_path / "two"), "--batch", "2", *common]) == 1
+    assert _rows(tmp_path / "two")["a"]["status"] == "done before"
+    assert main(["fit-dataset", str(root), "--out", str(tmp_path / "bad"), "--batch", "0", *common]) != 0
+    assert "--batch: expected a number of sequences >= 1" in capsys.readouterr().err
