@@ -150,6 +150,8 @@ class SDSConfig:
         dynamic_control: c = the current H (False: c = the initial motion, "w/o dynamic control").
         soft_inpainting: blend the observations into x0 (False: "w/o soft inpainting").
         cuda_graphs: on CUDA, replay the denoising loop as a CUDA graph.
+        bf16: run the denoiser's matrix products in bfloat16 (torch.autocast); H~0, the loss and
+            everything else stay float32. Off by default: docs/coin-sds.md measures what it changes.
     """
 
     variant: str = "coin"
@@ -162,6 +164,7 @@ class SDSConfig:
     dynamic_control: bool = True
     soft_inpainting: bool = True
     cuda_graphs: bool = True
+    bf16: bool = False
 
 
 @dataclass

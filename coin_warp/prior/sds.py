@@ -114,6 +114,8 @@ class CoinSDS:
         cuda_graphs: on CUDA, replay the denoising loop as a CUDA graph (one capture per
             window count): the same math without its ~2000 kernel launches from the host,
             which on a GPU are most of an evaluation's time. No effect on the CPU.
+        bf16: the denoiser's matrix products (linear layers, attention) in bfloat16 under
+            torch.autocast; the DDIM update, the inpainting and H~0 stay float32.
     """
 
     prior: MotionPrior
@@ -125,6 +127,7 @@ class CoinSDS:
     weighting: str = "1-alpha_bar"
     max_weight: float = 10.0
     cuda_graphs: bool = True
+    bf16: bool = False
     _graphed: GraphedFunction | None = field(default=None, init=False, repr=False, compare=False)
     _tables: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
@@ -300,7 +303,7 @@ class CoinSDS:
                 # The graph bakes in the weights' addresses: a moved or reloaded denoiser
                 # (new storage) must be captured afresh.
                 weights = tuple(p.data_ptr() for p in denoiser.parameters())
-                return self._graphed(*inputs, key=(weights, self.use_control, self.soft_inpainting))
+                return self._graphed(*inputs, key=(weights, self.use_control, self.soft_inpainting, self.bf16))
             return self._denoising_loop(*inputs)
 
     def _denoising_loop(
@@ -316,12 +319,17 @@ class CoinSDS:
         """Alg. 1's loop on device tensors only (no host syncs: CUDA graphs replay it)."""
         denoiser, schedule = self.prior.denoiser, self.prior.schedule
         x = schedule.q_sample(h, n_table[0], noise)
+        # bf16: the weights' casts are not cached, since a cache made inside a CUDA graph's capture
+        # would not be refreshed by its replays
+        low = torch.autocast(h.device.type, dtype=torch.bfloat16, enabled=self.bf16, cache_enabled=False)
         for n, n_prev in zip(n_table, prev_table, strict=False):
             # Inputs were checked once in __call__; the denoiser's own NaN scans would sync every call.
-            if self.use_control:
-                unknown = denoiser(x, n, control, mask, check_finite=False)  # c = H unless a fixed control is given
-            else:
-                unknown = denoiser(x, n, check_finite=False)
+            with low:
+                if self.use_control:
+                    unknown = denoiser(x, n, control, mask, check_finite=False)  # c = H unless a fixed control
+                else:
+                    unknown = denoiser(x, n, check_finite=False)
+            unknown = unknown.to(h.dtype)
             if self.soft_inpainting:
                 x0 = soft_inpaint(h, unknown, soft_mask(confidence, mask, (n + 1).to(h.dtype) / schedule.num_steps))
             else:

@@ -141,6 +141,21 @@ def test_the_cuda_graph_replay_gives_the_eager_loop_s_pseudo_ground_truth(tiny_p
     assert graphed._graphed.captures == 2
 
 
+def test_bf16_keeps_the_pseudo_ground_truth_float32_and_near_the_float32_one(shipped_prior):
+    # the shipped prior on its own device (the CPU here; CUDA where present, graphed there)
+    full = CoinSDS(shipped_prior, t_min=0.1)
+    low = CoinSDS(shipped_prior, t_min=0.1, bf16=True)
+    H = 0.5 * features(shipped_prior, B=2)
+    S, M = random_evidence(H.shape, H.device)
+    a = full(H, S, M, generator=torch.Generator().manual_seed(4))
+    b = low(H, S, M, generator=torch.Generator().manual_seed(4))
+    assert b.pseudo_gt.dtype == torch.float32 and b.loss.dtype == torch.float32
+    gap = (a.pseudo_gt - b.pseudo_gt).abs()
+    assert 0 < float(gap.max())  # bf16 did run: the result differs ...
+    assert float(gap.mean()) < 0.05 * float(a.pseudo_gt.abs().mean())  # ... by a few per cent at most
+    assert float(b.loss) == pytest.approx(float(a.loss), rel=0.1)
+
+
 # ---------------------------------------------------------------------------- (c) stop-gradient
 def test_gradient_is_twice_weight_times_the_residual_over_numel(tiny_prior):
     prior = tiny_prior
