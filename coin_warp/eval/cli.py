@@ -7,7 +7,7 @@ import os
 
 def register(sub) -> None:
     """Add the ``eval`` command to the CLI's subparsers."""
-    from coin_warp.fit.cli import _add_fit_options, add_ray_options
+    from coin_warp.fit.cli import _add_fit_options, add_batch_option, add_ray_options
     from coin_warp.fit.methods import METHODS
 
     parser = sub.add_parser("eval", help="fit every sequence with every method and write the paper's tables")
@@ -23,6 +23,7 @@ def register(sub) -> None:
         "coin_warp.fit.baselines) (default: %(default)s)",
     )
     parser.add_argument("--no-charts", action="store_true", help="skip the bar charts")
+    add_batch_option(parser)
     _add_fit_options(parser, with_method=False)
     add_ray_options(parser)
     parser.set_defaults(run=run)
@@ -31,18 +32,19 @@ def register(sub) -> None:
 def run(args) -> int:
     """Fit every sequence under ``args.root`` with every method and write the tables; returns the exit status."""
     from coin_warp.eval.runner import evaluate_methods
-    from coin_warp.fit.cli import _config_and_prior, fit_config, ray_request
+    from coin_warp.fit.cli import _config_and_prior, batch_request, fit_config, ray_request
     from coin_warp.fit.methods import parse_methods
 
     methods = parse_methods(args.methods)
     address, gpus_per_fit = ray_request(args)
+    batch = batch_request(args, address)
     if address is None:
         config, prior = _config_and_prior(args)
     else:  # each Ray worker loads the prior itself
         config, prior = fit_config(args), None
     rows, files = evaluate_methods(
         args.root, args.out, methods, config, prior=prior, charts=not args.no_charts, ray=address,
-        prior_path=args.prior, gpus_per_fit=gpus_per_fit,
+        prior_path=args.prior, gpus_per_fit=gpus_per_fit, batch=batch,
     )  # fmt: skip
     failed = [r for r in rows if r.get("status") in ("failed", "failed before")]
     tables = os.path.join(args.out, "tables.md")

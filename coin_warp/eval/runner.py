@@ -27,7 +27,7 @@ RUNS_FILE = "runs.json"
 
 def evaluate_methods(root, out, methods: list[str], base: FitConfig, *, prior=None, body=None, progress: bool = True,
                      charts: bool = True, ray: str | None = None, prior_path=None,
-                     gpus_per_fit: float | None = None) -> tuple[list[dict], list[Path]]:  # fmt: skip
+                     gpus_per_fit: float | None = None, batch: int = 1) -> tuple[list[dict], list[Path]]:  # fmt: skip
     """Fit ``methods`` over the sequences below ``root`` into ``out``; returns (rows, table files).
 
     Each row is one (sequence, method) with its status and, where a ground truth was given,
@@ -36,14 +36,15 @@ def evaluate_methods(root, out, methods: list[str], base: FitConfig, *, prior=No
     With ``ray`` (a cluster's address, or "" for ``RAY_ADDRESS`` or a local instance), the
     (sequence, method) fits run on Ray workers (coin_warp.run.ray_backend), each loading the
     prior of ``prior_path`` (None: the shipped one) and asking for ``gpus_per_fit`` GPUs on
-    CUDA; ``prior`` and ``body`` are then unused.
+    CUDA; ``prior`` and ``body`` are then unused. ``batch``: without Ray, each method fits that
+    many sequences at once (``coin_warp.run.dataset.fit_dataset``).
     """
     from coin_warp.eval.tables import write_tables
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     if ray is None:
-        rows = _fit_locally(root, out, methods, base, prior=prior, body=body, progress=progress)
+        rows = _fit_locally(root, out, methods, base, prior=prior, body=body, progress=progress, batch=batch)
     else:
         from coin_warp.run.ray_backend import Run, fit_runs
 
@@ -58,7 +59,9 @@ def evaluate_methods(root, out, methods: list[str], base: FitConfig, *, prior=No
     return rows, files
 
 
-def _fit_locally(root, out: Path, methods, base: FitConfig, *, prior, body, progress: bool) -> list[dict]:
+def _fit_locally(
+    root, out: Path, methods, base: FitConfig, *, prior, body, progress: bool, batch: int = 1
+) -> list[dict]:
     """Each method over the dataset in turn, in this process; runs.json rewritten after each method."""
     from coin_warp.body import load_body_model
     from coin_warp.prior import load_default_prior
@@ -71,7 +74,8 @@ def _fit_locally(root, out: Path, methods, base: FitConfig, *, prior, body, prog
         if progress:
             log.info("method %s", method)
         config = method_config(method, base)
-        for row in fit_dataset(root, out / method, config, prior=prior, body=body, progress=progress):
+        rows_of_method = fit_dataset(root, out / method, config, prior=prior, body=body, progress=progress, batch=batch)
+        for row in rows_of_method:
             rows.append({"method": method, **row})
         _write_runs(rows, out)
     return rows

@@ -41,10 +41,7 @@ def register(sub) -> None:
     many.add_argument(
         "--retry-failed", action="store_true", help="fit again the sequences an earlier run recorded as failed"
     )
-    many.add_argument(
-        "--batch", type=int, default=1, metavar="N",
-        help="fit N sequences at once in one optimisation (one COIN-SDS pass over all their windows; default 1)",
-    )  # fmt: skip
+    add_batch_option(many)
     _add_fit_options(many)
     add_ray_options(many)
     many.set_defaults(run=run_dataset, resume_hint=DATASET_RESUME_HINT)
@@ -169,6 +166,24 @@ def add_ray_options(parser) -> None:
     )
 
 
+def add_batch_option(parser) -> None:
+    """``--batch N``: N sequences fitted at once in one optimisation (coin_warp.fit.batch)."""
+    parser.add_argument(
+        "--batch", type=int, default=1, metavar="N",
+        help="fit N sequences at once in one optimisation (one COIN-SDS pass over all their windows; default 1)",
+    )  # fmt: skip
+
+
+def batch_request(args, address) -> int:
+    """The ``--batch`` asked for, checked against ``--ray``."""
+    if args.batch < 1:
+        raise InputError(f"--batch: expected a number of sequences >= 1, got {args.batch}")
+    if address is not None and args.batch > 1:
+        raise InputError("--batch: applies to a run on this machine; with --ray each fit is its own task "
+                         "(use --gpus-per-fit to share a GPU)")  # fmt: skip
+    return args.batch
+
+
 def ray_request(args):
     """(address, gpus_per_fit) of ``--ray``/``--gpus-per-fit``; address None without ``--ray``.
 
@@ -243,15 +258,11 @@ def run_dataset(args) -> int:
     from coin_warp.run.dataset import failed_rows, fit_dataset, print_summary
 
     address, gpus_per_fit = ray_request(args)
-    if args.batch < 1:
-        raise InputError(f"--batch: expected a number of sequences >= 1, got {args.batch}")
-    if address is not None and args.batch > 1:
-        raise InputError("--batch: applies to a run on this machine; with --ray each fit is its own task "
-                         "(use --gpus-per-fit to share a GPU)")  # fmt: skip
+    batch = batch_request(args, address)
     if address is None:
         config, prior = _config_and_prior(args)
         check_out_folder(args.out)
-        rows = fit_dataset(args.root, args.out, config, prior=prior, retry_failed=args.retry_failed, batch=args.batch)
+        rows = fit_dataset(args.root, args.out, config, prior=prior, retry_failed=args.retry_failed, batch=batch)
     else:  # each Ray worker loads the prior itself
         from pathlib import Path
 
