@@ -27,7 +27,11 @@ def init_warp() -> None:
 def warp_device(device: torch.device | str) -> wp.context.Device:
     """The Warp device for a torch device (``cpu`` or ``cuda[:i]``)."""
     init_warp()
-    return wp.device_from_torch(torch.device(device))
+    device = torch.device(device)
+    if device.type == "cuda" and device.index is None:
+        # a bare "cuda" is torch's current GPU; some Warp versions index their devices by it unchecked
+        device = torch.device("cuda", torch.cuda.current_device())
+    return wp.device_from_torch(device)
 
 
 def cuda_available() -> bool:
