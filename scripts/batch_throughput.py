@@ -15,8 +15,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import sys
 import tempfile
 import time
@@ -35,6 +33,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--batch", type=int, default=8, help="sequences fitted at once in the batched run (default 8)")
     parser.add_argument("--device", default=None, help="cpu or cuda (default: cuda when present)")
     parser.add_argument("--rounds", type=int, default=1, help="runs of each, alternating which goes first")
+    parser.add_argument("--prior", help="a trained prior's folder (default: the shipped prior)")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a fit setting, both runs")
     parser.add_argument("--work", help="folder for the data and the runs (default: a temporary one)")
     parser.add_argument("--out", required=True, help="the JSON of the figures")
     args = parser.parse_args(argv)
@@ -46,21 +46,12 @@ def parse_args(argv=None) -> argparse.Namespace:
     return args
 
 
-def device_name(device: str) -> str:
-    """The GPU's name, or the CPU's model and core count."""
-    import torch
+def fit_settings(config, settings: list[str]):
+    """``config`` with the ``--set KEY=VALUE`` changes, as ``coin-warp fit --set`` makes them."""
+    from coin_warp.config import apply_overrides, from_data, to_data
+    from coin_warp.fit.config import FitConfig
 
-    if device.startswith("cuda"):
-        return torch.cuda.get_device_name(torch.device(device))
-    model = platform.processor() or "unknown"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{model} ({os.cpu_count()} cores, torch threads {torch.get_num_threads()})"
+    return from_data(FitConfig, apply_overrides(to_data(config), settings), "config")
 
 
 def timed(data: Path, out: Path, config, prior, body, batch: int) -> dict:
@@ -97,6 +88,7 @@ def largest_differences(a: list[dict], b: list[dict]) -> dict:
 def measure(args) -> dict:
     import torch
 
+    from coin_warp.bench.common import device_name
     from coin_warp.body import load_body_model
     from coin_warp.fit.config import FitConfig
     from coin_warp.prior import load_default_prior
@@ -104,8 +96,14 @@ def measure(args) -> dict:
     from coin_warp.warp_runtime import resolve_device
 
     device = resolve_device(args.device)
-    config = FitConfig(device=device).with_steps(args.steps)
-    body, prior = load_body_model(device=device), load_default_prior(device=device)
+    config = fit_settings(FitConfig(device=device), args.set).with_steps(args.steps)
+    body = load_body_model(device=device)
+    if args.prior:
+        from coin_warp.prior import load_prior
+
+        prior = load_prior(args.prior, device=device)
+    else:
+        prior = load_default_prior(device=device)
     with tempfile.TemporaryDirectory(prefix="batch-throughput-") as scratch:
         work = Path(args.work or scratch)
         work.mkdir(parents=True, exist_ok=True)
@@ -123,7 +121,7 @@ def measure(args) -> dict:
                 target = warm / str(k) / f.name
                 if not target.exists():
                     target.symlink_to(f.resolve())
-        few = FitConfig(device=device).with_steps(2)
+        few = config.with_steps(2)
         fit_dataset(warm, work / "warmup-1", few, prior=prior, body=body, progress=False, batch=1)
         fit_dataset(warm, work / "warmup-2", few, prior=prior, body=body, progress=False, batch=2)
         runs = {1: [], args.batch: []}
@@ -136,12 +134,13 @@ def measure(args) -> dict:
         one, many = (min(runs[b], key=lambda r: r["wall_s"]) for b in (1, args.batch))
         return {
             "what": "coin-warp fit-dataset: --batch N (one optimisation, one COIN-SDS pass a step) vs one at a time",
-            "device": device_name(device),
+            "device": device_name(device),  # coin_warp.bench.common's
             "torch": torch.__version__,
             "setup": {"sequences": len(sequences), "frames": sorted({r.get("frames") for r in one["rows"]} - {None}),
                       "steps_per_stage": args.steps, "batch": args.batch, "rounds": args.rounds,
                       "data": str(args.data) if args.data else "write_benchmark('tiny', pictures=False)",
-                      "prior": "shipped", "warmup": "2 steps a stage, one sequence alone and two batched, untimed"},
+                      "prior": str(args.prior) if args.prior else "shipped", "set": args.set,
+                      "warmup": "2 steps a stage, one sequence alone and two batched, untimed"},
             "headline": "each run's fastest of its rounds",
             "one_at_a_time": {k: v for k, v in one.items() if k != "rows"},
             "batched": {k: v for k, v in many.items() if k != "rows"},
