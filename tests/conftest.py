@@ -67,3 +67,19 @@ def shipped_prior():
     from coin_warp.prior import load_default_prior
 
     return load_default_prior()
+
+
+@pytest.fixture(scope="session")
+def load_script():
+    """``load_script("name")``: the module of scripts/name.py, imported from its file (scripts/ is no package)."""
+    import importlib.util
+
+    scripts = os.path.join(os.path.dirname(__file__), "..", "scripts")
+
+    def load(name: str):
+        spec = importlib.util.spec_from_file_location(name, os.path.join(scripts, f"{name}.py"))
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        return module
+
+    return load

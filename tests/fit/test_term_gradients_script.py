@@ -1,19 +1,8 @@
 """scripts/term_gradients.py: each weighted term of a stage with its gradients, and the weights it is told."""
 
-import importlib.util
 import math
-import os
 
 import pytest
-
-SCRIPT = os.path.join(os.path.dirname(__file__), "..", "..", "scripts", "term_gradients.py")
-
-
-def _script():
-    spec = importlib.util.spec_from_file_location("term_gradients", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def _rows(text):
@@ -26,13 +15,13 @@ def _rows(text):
 
 
 @pytest.mark.slow
-def test_it_prints_every_term_of_the_stage_and_a_weight_scales_its_gradient(capsys):
+def test_it_prints_every_term_of_the_stage_and_a_weight_scales_its_gradient(load_script, capsys):
     args = ["--frames", "40", "--draws", "1", "--motion", "walk", "--seed", "901", "--set", "init.steps=5"]
-    assert _script().main(args) == 0
+    assert load_script("term_gradients").main(args) == 0
     base = _rows(capsys.readouterr().out)
     assert {"2d", "3d", "smooth", "coin_sds"} <= set(base)
     assert all(math.isfinite(v) for row in base.values() for v in row)
-    assert _script().main([*args, "--set", "stages.1.terms.smooth=20"]) == 0
+    assert load_script("term_gradients").main([*args, "--set", "stages.1.terms.smooth=20"]) == 0
     doubled = _rows(capsys.readouterr().out)
     assert doubled["smooth"][0] == pytest.approx(2 * base["smooth"][0], rel=1e-4)  # the loss
     assert doubled["smooth"][2] == pytest.approx(2 * base["smooth"][2], rel=1e-4)  # its pull on the root

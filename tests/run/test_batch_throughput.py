@@ -4,24 +4,13 @@ Runs the script's main on three short sequences with one step a stage and the te
 prior, and reads its JSON.
 """
 
-import importlib.util
 import json
-from pathlib import Path
 
 import pytest
 
-SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "batch_throughput.py"
-
-
-def _script():
-    spec = importlib.util.spec_from_file_location("batch_throughput", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
 
 @pytest.mark.slow
-def test_the_benchmark_times_both_runs_and_finds_the_same_fits(tmp_path, tiny_prior_dir, capsys):
+def test_the_benchmark_times_both_runs_and_finds_the_same_fits(load_script, tmp_path, tiny_prior_dir, capsys):
     from coin_warp.body import load_body_model
     from coin_warp.data.synth.world import SequenceSpec, write_sequence
 
@@ -33,7 +22,7 @@ def test_the_benchmark_times_both_runs_and_finds_the_same_fits(tmp_path, tiny_pr
     args = ["--data", str(tmp_path / "data"), "--steps", "1", "--batch", "2", "--device", "cpu",
             "--prior", str(tiny_prior_dir), "--set", "sds.ddim_steps=2", "--set", "init.steps=2",
             "--work", str(tmp_path / "work"), "--out", str(out)]  # fmt: skip
-    assert _script().main(args) == 0
+    assert load_script("batch_throughput").main(args) == 0
     report = json.loads(out.read_text())
     assert report["setup"]["sequences"] == 3 and report["setup"]["batch"] == 2
     assert report["all_fitted"]
@@ -44,4 +33,4 @@ def test_the_benchmark_times_both_runs_and_finds_the_same_fits(tmp_path, tiny_pr
     assert report["max_abs_metric_difference"]["w_mpjpe_mm"] < 0.5  # float rounding of the batched denoiser only
     assert "throughput ratio" in capsys.readouterr().out
     with pytest.raises(SystemExit):
-        _script().parse_args(["--out", str(out), "--batch"])
+        load_script("batch_throughput").parse_args(["--out", str(out), "--batch"])

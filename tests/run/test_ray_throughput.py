@@ -6,28 +6,21 @@ and reads its JSON. Skips without Ray.
 
 import importlib.util
 import json
-from pathlib import Path
 
 import pytest
 
 needs_ray = pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="Ray is not installed (coin-warp[ray])")
-SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "ray_throughput.py"
-
-
-def _script():
-    spec = importlib.util.spec_from_file_location("ray_throughput", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 @needs_ray
 @pytest.mark.slow
-def test_the_benchmark_times_both_runs_and_finds_the_same_fits(tmp_path, tiny_prior_dir, monkeypatch, capsys):
+def test_the_benchmark_times_both_runs_and_finds_the_same_fits(
+    load_script, tmp_path, tiny_prior_dir, monkeypatch, capsys
+):
     monkeypatch.delenv("RAY_ADDRESS", raising=False)
     out = tmp_path / "bench.json"
     args = ["--only", "tiny0", "tiny1", "--steps", "1", "--prior", str(tiny_prior_dir), "--set", "sds.ddim_steps=2"]
-    assert _script().main([*args, "--work", str(tmp_path / "work"), "--out", str(out)]) == 0
+    assert load_script("ray_throughput").main([*args, "--work", str(tmp_path / "work"), "--out", str(out)]) == 0
     report = json.loads(out.read_text())
     assert {"machine", "setup", "local", "ray", "ray_over_local_throughput", "agreement"} <= set(report)
     assert {"cpu", "cores", "ray", "torch_threads_default"} <= set(report["machine"])
@@ -44,10 +37,10 @@ def test_the_benchmark_times_both_runs_and_finds_the_same_fits(tmp_path, tiny_pr
     assert "sequences_per_hour" in capsys.readouterr().out
 
 
-def test_more_cpus_than_the_machine_has_are_refused():
+def test_more_cpus_than_the_machine_has_are_refused(load_script):
     import os
 
     from coin_warp.validate import InputError
 
     with pytest.raises(InputError, match="--cpus"):
-        _script().parse_args(["--cpus", str(os.cpu_count() + 1), "--out", "x.json"])
+        load_script("ray_throughput").parse_args(["--cpus", str(os.cpu_count() + 1), "--out", "x.json"])
