@@ -68,7 +68,8 @@ def fit_batch(
     """Fit every item's observations under one ``config`` in one optimisation.
 
     Returns, in the items' order, each fit's FitResult or the exception that ended it (the
-    others are not stopped by it). Interrupts (Ctrl-C) are not caught. ``prior``, ``body``:
+    others are not stopped by it). Interrupts (Ctrl-C) are not caught. Raises
+    ``memory.BatchTooLarge`` before any work when the device cannot hold the batch. ``prior``, ``body``:
     loaded once when None; ``progress``: one bar over the schedule's steps.
     """
     config = config or FitConfig()
@@ -83,6 +84,8 @@ def fit_batch(
         )
     if not items:
         return []
+    if len(items) > 1:  # one alone is checked as any fit is
+        _check_memory(items, config, prior)
     outcomes: list[FitResult | BaseException | None] = [None] * len(items)
     members = []
     for i, item in enumerate(items):
@@ -102,6 +105,25 @@ def fit_batch(
     for member in members:
         outcomes[member.index] = single.result(member.run, member.state)
     return outcomes
+
+
+def _check_memory(items: list[BatchItem], config: FitConfig, prior) -> None:
+    """Refuse, before any work, a batch the device cannot hold (``memory.BatchTooLarge``).
+
+    Each fit's own check (``fitter.prepare``) still runs; this one adds them up. Items whose
+    observations cannot be read are left to fail on their own.
+    """
+    from coin_warp.fit.memory import check_batch_memory, prior_sizes
+
+    fits = []
+    for item in items:
+        try:
+            obs = item.observations
+            fits.append((int(obs.num_frames), len(obs.scene_points) if obs.has_scene else 0))
+        except Exception:  # noqa: S112 (named when that item starts)
+            continue
+    sizes = prior_sizes(prior) if prior is not None else {}
+    check_batch_memory(fits, config.device, overlap=config.overlap, **sizes)
 
 
 def _start(i: int, item: BatchItem, config: FitConfig, body, prior, prior_path) -> _Member:

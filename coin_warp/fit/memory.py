@@ -134,6 +134,33 @@ def check_fit_memory(num_frames: int, device: str | torch.device = "cpu", **size
     return need
 
 
+def check_batch_memory(fits: list[tuple[int, int]], device: str | torch.device = "cpu", **sizes) -> int:
+    """Refuse a batch of fits (coin_warp.fit.batch) larger than ``device``'s memory; returns its estimate [bytes].
+
+    ``fits``: (frames, scene points) of each. The batch holds every fit's variables, graph and
+    COIN-SDS windows at once, with one prior and body: the sum of their estimates with the
+    fixed part counted once.
+
+    Raises:
+        BatchTooLarge: naming the batch's size, the estimate and what is available.
+    """
+    if not fits:
+        return 0
+    each = [estimate_fit_memory(T, device, num_points=P, **sizes) for T, P in fits]
+    need = int(sum(each) - (len(each) - 1) * FIXED_BYTES)
+    free = available_memory(device)
+    if free is not None and need > free:
+        raise BatchTooLarge(
+            f"batch: {len(fits)} fits of {sum(T for T, _ in fits)} frames in all need about {_gib(need)} GiB on "
+            f"{device} (estimated), but {_gib(free)} GiB are available; fit fewer sequences at once (--batch)"
+        )
+    return need
+
+
+class BatchTooLarge(InputError):
+    """A batch of fits that the device's memory cannot hold at once (a smaller one may fit)."""
+
+
 def prior_sizes(prior) -> dict:
     """The sizes of a MotionPrior that ``estimate_fit_memory`` takes.
 

@@ -186,6 +186,7 @@ def fit_group(root: Path, out: Path, paths: list[Path], config, prior, body) -> 
     """
     from coin_warp.fit.batch import BatchItem, fit_batch
     from coin_warp.fit.cli import check_truth, write_fit_outputs
+    from coin_warp.fit.memory import BatchTooLarge
 
     start = time.perf_counter()
     names = [sequence_name(root, p) for p in paths]
@@ -201,7 +202,14 @@ def fit_group(root: Path, out: Path, paths: list[Path], config, prior, body) -> 
             loaded.append((k, obs, truth))
         except Exception as error:  # this sequence cannot be read: the others still fit
             rows[k] = failure_row(path, name, target, error)
-    outcomes = fit_batch(items, config, prior=prior, body=body, progress=False) if items else []
+    try:
+        outcomes = fit_batch(items, config, prior=prior, body=body, progress=False) if items else []
+    except BatchTooLarge as error:  # before any work: the halves may fit (one alone is checked as usual)
+        half = (len(paths) + 1) // 2
+        log.warning("%s; fitting %d and %d at a time instead", error, half, len(paths) - half)
+        return fit_group(root, out, paths[:half], config, prior, body) + fit_group(
+            root, out, paths[half:], config, prior, body
+        )
     seconds = time.perf_counter() - start
     for (k, obs, truth), outcome in zip(loaded, outcomes, strict=True):
         path, name, target = paths[k], names[k], targets[k]

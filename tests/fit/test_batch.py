@@ -131,3 +131,42 @@ def test_sampling_methods_are_refused_in_a_batch(sequences, prior, body):
     cfg = method_config("guided-sampling", config())
     with pytest.raises(InputError, match="one sequence at a time"):
         fit_batch([BatchItem(sequences[0])], cfg, prior=prior, body=body, progress=False)
+
+
+def test_a_batch_larger_than_the_memory_is_refused_before_any_work(sequences, prior, body, monkeypatch):
+    from coin_warp.fit import memory
+    from coin_warp.fit.memory import BatchTooLarge
+
+    one = memory.estimate_fit_memory(64, "cpu", num_points=300, **memory.prior_sizes(prior))
+    monkeypatch.setattr(memory, "available_memory", lambda device="cpu": one + 1000)  # the longest alone fits
+    started = []
+    monkeypatch.setattr("coin_warp.fit.batch._start", lambda *a: started.append(a))
+    with pytest.raises(BatchTooLarge, match="3 fits of 136 frames in all need about .* fit fewer sequences"):
+        fit_batch([BatchItem(obs) for obs in sequences], config(), prior=prior, body=body, progress=False)
+    assert started == []
+
+
+def test_fit_dataset_halves_a_group_too_large_for_the_memory(tmp_path, prior, body, monkeypatch):
+    from coin_warp.data.synth.world import write_sequence
+    from coin_warp.fit.memory import BatchTooLarge
+    from coin_warp.run import dataset
+
+    for k in range(3):
+        write_sequence(tmp_path / "data" / f"s{k}", SequenceSpec(seed=20 + k, num_frames=24, num_points=200), body=body,
+                       picture=False)  # fmt: skip
+    sizes = []
+
+    def refuse_more_than_one(items, *args, **kwargs):
+        sizes.append(len(items))
+        if len(items) > 1:
+            raise BatchTooLarge("batch: too large (test)")
+        return real(items, *args, **kwargs)
+
+    import coin_warp.fit.batch as batch
+
+    real = batch.fit_batch
+    monkeypatch.setattr(batch, "fit_batch", refuse_more_than_one)
+    rows = dataset.fit_dataset(tmp_path / "data", tmp_path / "out", config(steps=(1, 1, 1)), prior=prior, body=body,
+                               progress=False, batch=3)  # fmt: skip
+    assert [r["status"] for r in rows] == ["fitted"] * 3
+    assert sizes == [3, 2, 1, 1, 1]  # 3 -> 2 + 1 -> (1 + 1) + 1
