@@ -96,7 +96,8 @@ def fit_batch(
         except Exception as error:  # this sequence cannot start: the others still fit
             log.warning("batch: sequence %d failed to start: %s: %s", i, type(error).__name__, error)
             outcomes[i] = error
-    bar = tqdm(total=config.total_steps, desc=f"fit {len(members)} sequences", unit="step", disable=not progress)
+    bar = tqdm(total=config.total_steps, desc=f"fit {len(members)} sequences", unit="step", disable=not progress,
+               leave=False)  # fmt: skip
     try:
         for index, stage in enumerate(config.stages):
             members = _run_stage(members, index, stage, outcomes, bar)

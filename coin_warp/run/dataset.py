@@ -170,7 +170,8 @@ def _fit_batched(root, out, sequences, config, prior, body, progress, retry_fail
     for first in range(0, len(todo), batch):
         group = todo[first : first + batch]
         bar.set_postfix_str(f"{len(group)} at once")
-        for k, row in zip(group, fit_group(root, out, [sequences[k] for k in group], config, prior, body), strict=True):
+        fitted = fit_group(root, out, [sequences[k] for k in group], config, prior, body, progress=progress)
+        for k, row in zip(group, fitted, strict=True):
             rows[k] = row
         bar.update(len(group))
         write_summary([rows[k] for k in sorted(rows)], out)
@@ -178,11 +179,12 @@ def _fit_batched(root, out, sequences, config, prior, body, progress, retry_fail
     return [rows[k] for k in sorted(rows)]
 
 
-def fit_group(root: Path, out: Path, paths: list[Path], config, prior, body) -> list[dict]:
+def fit_group(root: Path, out: Path, paths: list[Path], config, prior, body, *, progress: bool = False) -> list[dict]:
     """Fit ``paths`` together (coin_warp.fit.batch) into their folders; their rows, ``fitted`` or ``failed``.
 
     Each sequence's folder ends as its own fit's would: result.npz, losses.png, metrics.json
     and checkpoints, or error.json. ``seconds`` is the group's time, shared by its sequences.
+    ``progress``: a bar over the group's steps.
     """
     from coin_warp.fit.batch import BatchItem, fit_batch
     from coin_warp.fit.cli import check_truth, write_fit_outputs
@@ -203,12 +205,12 @@ def fit_group(root: Path, out: Path, paths: list[Path], config, prior, body) -> 
         except Exception as error:  # this sequence cannot be read: the others still fit
             rows[k] = failure_row(path, name, target, error)
     try:
-        outcomes = fit_batch(items, config, prior=prior, body=body, progress=False) if items else []
+        outcomes = fit_batch(items, config, prior=prior, body=body, progress=progress) if items else []
     except BatchTooLarge as error:  # before any work: the halves may fit (one alone is checked as usual)
         half = (len(paths) + 1) // 2
         log.warning("%s; fitting %d and %d at a time instead", error, half, len(paths) - half)
-        return fit_group(root, out, paths[:half], config, prior, body) + fit_group(
-            root, out, paths[half:], config, prior, body
+        return fit_group(root, out, paths[:half], config, prior, body, progress=progress) + fit_group(
+            root, out, paths[half:], config, prior, body, progress=progress
         )
     seconds = time.perf_counter() - start
     for (k, obs, truth), outcome in zip(loaded, outcomes, strict=True):
