@@ -1,0 +1,103 @@
+r"""The fit's metrics after each stage: where the local pose or the global motion is won or lost.
+
+For each synthetic sequence (our own seeds) it runs the fitter's stages one at a time
+(``coin_warp.fit.fitter``: prepare, initialise, run_stage) and evaluates the motion at the
+init and after every stage against the ground truth (PA-MPJPE, W-MPJPE, WA-MPJPE [mm]).
+``--set`` changes the fit as ``coin-warp fit --set`` does; one JSON line per sequence.
+
+    python scripts/stage_study.py --cases 806:walk:tracking,807:side_step:panning --steps 100 \
+        --set stages.1.lr=0.001 --out stage-study.jsonl
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+METRICS = ("pa_mpjpe_mm", "w_mpjpe_mm", "wa_mpjpe_mm")
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--cases", default="806:walk:tracking,807:side_step:panning",
+                        help="comma-separated SEED:MOTION:CAMERA (default: %(default)s)")  # fmt: skip
+    parser.add_argument("--frames", type=int, default=150)
+    parser.add_argument("--points", type=int, default=3000)
+    parser.add_argument("--steps", type=int, default=100, help="Adam steps of every stage (default 100)")
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--prior", help="a trained prior's folder (default: the shipped prior)")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a fit setting")
+    parser.add_argument("--out", required=True, help="JSON lines, one per sequence")
+    return parser.parse_args(argv)
+
+
+def cases(text: str) -> list[tuple[int, str, str]]:
+    from coin_warp.validate import InputError
+
+    out = []
+    for item in text.split(","):
+        parts = item.split(":")
+        if len(parts) != 3 or not parts[0].isdigit():
+            raise InputError(f"--cases: expected SEED:MOTION:CAMERA items, got {item!r}")
+        out.append((int(parts[0]), parts[1], parts[2]))
+    return out
+
+
+def study(seed: int, motion: str, camera: str, args, body, prior) -> dict:
+    """One sequence: the metrics at the init and after each stage."""
+    from coin_warp.config import apply_overrides, from_data, to_data
+    from coin_warp.data.synth.world import SequenceSpec, synthesize
+    from coin_warp.eval.metrics import evaluate
+    from coin_warp.fit import fitter
+    from coin_warp.fit.config import FitConfig
+
+    spec = SequenceSpec(seed=seed, motion=motion, camera=camera, num_frames=args.frames, num_points=args.points)
+    obs, truth = synthesize(spec, body=body)
+    base = FitConfig(device=args.device, seed=seed).with_steps(args.steps)
+    config = from_data(FitConfig, apply_overrides(to_data(base), args.set), "config")
+    run = fitter.prepare(obs, config, body, prior)
+    state = fitter.initialise(run)
+    run.objective = fitter.build_objective(run)
+
+    def metrics() -> dict:
+        values = evaluate(fitter.result(run, state), truth)
+        return {k: round(values[k], 2) for k in METRICS}
+
+    row = {"seed": seed, "motion": motion, "camera": camera, "set": args.set, "steps": args.steps, "init": metrics()}
+
+    class NoBar:
+        def update(self, n=1):
+            pass
+
+        def set_postfix_str(self, s):
+            pass
+
+    for index, stage in enumerate(config.stages):
+        fitter.run_stage(run, index, state, NoBar(), None)
+        row[stage.name] = metrics()
+    return row
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    from coin_warp.body import load_body_model
+    from coin_warp.prior import load_default_prior, load_prior
+
+    body = load_body_model(device=args.device)
+    prior = load_prior(args.prior, device=args.device) if args.prior else load_default_prior(device=args.device)
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    with open(args.out, "a") as f:
+        for seed, motion, camera in cases(args.cases):
+            row = study(seed, motion, camera, args, body, prior)
+            f.write(json.dumps(row) + "\n")
+            print(json.dumps(row), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
