@@ -50,6 +50,8 @@ def cases(text: str) -> list[tuple[int, str, str]]:
 
 def study(seed: int, motion: str, camera: str, args, body, prior) -> dict:
     """One sequence: the metrics at the init and after each stage."""
+    from tqdm.auto import tqdm
+
     from coin_warp.config import apply_overrides, from_data, to_data
     from coin_warp.data.synth.world import SequenceSpec, synthesize
     from coin_warp.eval.metrics import evaluate
@@ -70,15 +72,8 @@ def study(seed: int, motion: str, camera: str, args, body, prior) -> dict:
 
     row = {"seed": seed, "motion": motion, "camera": camera, "set": args.set, "steps": args.steps, "init": metrics()}
 
-    class NoBar:
-        def update(self, n=1):
-            pass
-
-        def set_postfix_str(self, s):
-            pass
-
     for index, stage in enumerate(config.stages):
-        fitter.run_stage(run, index, state, NoBar(), None)
+        fitter.run_stage(run, index, state, tqdm(disable=True), None)
         row[stage.name] = metrics()
     return row
 

@@ -111,18 +111,14 @@ def fit_batch(
 def _check_memory(items: list[BatchItem], config: FitConfig, prior) -> None:
     """Refuse, before any work, a batch the device cannot hold (``memory.BatchTooLarge``).
 
-    Each fit's own check (``fitter.prepare``) still runs; this one adds them up. Items whose
-    observations cannot be read are left to fail on their own.
+    Each fit's own check (``fitter.prepare``) still runs; this one adds them up. Items that hold
+    no Observations are left to fail on their own, when they start.
     """
+    from coin_warp.data.observations import Observations
     from coin_warp.fit.memory import check_batch_memory, prior_sizes
 
-    fits = []
-    for item in items:
-        try:
-            obs = item.observations
-            fits.append((int(obs.num_frames), len(obs.scene_points) if obs.has_scene else 0))
-        except Exception:  # noqa: S112 (named when that item starts)
-            continue
+    fits = [(obs.num_frames, len(obs.scene_points) if obs.has_scene else 0)
+            for obs in (item.observations for item in items) if isinstance(obs, Observations)]  # fmt: skip
     sizes = prior_sizes(prior) if prior is not None else {}
     check_batch_memory(fits, config.device, overlap=config.overlap, **sizes)
 
@@ -140,16 +136,6 @@ def _start(i: int, item: BatchItem, config: FitConfig, body, prior, prior_path) 
     return _Member(i, run, state)
 
 
-class _NoBar:
-    """Each fit's own progress bar, silenced: the batch has one."""
-
-    def update(self, n: int = 1) -> None:
-        pass
-
-    def set_postfix_str(self, s: str) -> None:
-        pass
-
-
 def _run_stage(members: list[_Member], index: int, stage: Stage, outcomes: list, bar) -> list[_Member]:
     """Stage ``index`` for every member at it; returns the members still fitting."""
     loops: dict[int, StageLoop] = {}
@@ -165,7 +151,7 @@ def _run_stage(members: list[_Member], index: int, stage: Stage, outcomes: list,
         if m.state.stage != index:
             continue  # resumed past this stage
         try:
-            loops[m.index] = StageLoop(m.run, index, m.state, _NoBar(), None)
+            loops[m.index] = StageLoop(m.run, index, m.state, tqdm(disable=True), None)  # the batch has the bar
         except Exception as error:
             fail(m.index, error)
     for step in range(stage.steps):

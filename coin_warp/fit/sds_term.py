@@ -61,11 +61,14 @@ def distill_together(terms: list[SDSTerm], motions: list[MotionParams]) -> list[
     controls = [x.control for x in inputs]
     if any(c is None for c in controls) and not all(c is None for c in controls):
         raise InputError("terms: expected all with a fixed control or none (one COIN-SDS configuration)")
-    sds = terms[0].sds
-    pseudo_gt = sds.pseudo_ground_truth(
-        torch.cat([x.features for x in inputs]), torch.cat([t.confidence for t in terms]),
-        torch.cat([t.mask for t in terms]), torch.cat([x.steps for x in inputs]),
-        torch.cat([x.noise for x in inputs]), control=None if controls[0] is None else torch.cat(controls),
+
+    def joined(parts: list[torch.Tensor]) -> torch.Tensor:
+        return parts[0] if len(parts) == 1 else torch.cat(parts)  # one fit alone: no copy
+
+    pseudo_gt = terms[0].sds.pseudo_ground_truth(
+        joined([x.features for x in inputs]), joined([t.confidence for t in terms]),
+        joined([t.mask for t in terms]), joined([x.steps for x in inputs]), joined([x.noise for x in inputs]),
+        control=None if controls[0] is None else joined(controls),
     )  # fmt: skip
     sizes = [x.features.shape[0] for x in inputs]
     return [term.finish(x, part) for term, x, part in zip(terms, inputs, pseudo_gt.split(sizes), strict=True)]
@@ -105,20 +108,14 @@ class SDSTerm:
 
     def distill(self, motion: MotionParams) -> Distillation:
         """The loss of the (T, ...) world ``motion`` and its pseudo ground truth."""
-        inputs = self.inputs(motion)
-        pseudo_gt = self.sds.pseudo_ground_truth(
-            inputs.features, self.confidence, self.mask, inputs.steps, inputs.noise, control=inputs.control
-        )
-        return self.finish(inputs, pseudo_gt)
+        return distill_together([self], [motion])[0]
 
     def inputs(self, motion: MotionParams) -> DenoisingInputs:
         """The windows of ``motion`` in the prior's features and this evaluation's draws of t and noise.
 
         The canonical frames are constants (``CoinSDS.world_motion`` says why).
         """
-        prior = self.sds.prior
-        features, frame = prior.encode_world(motion_windows(self.plan, motion), detach_frame=True)
-        control = None if self.fixed_control is None else prior.encode_world(self.fixed_control, frame=frame)[0]
+        features, frame, control = self.sds.world_features(motion_windows(self.plan, motion), self.fixed_control)
         t, steps, noise = self.sds.draw(tuple(features.shape), self.generator, features.device)
         return DenoisingInputs(features, frame, control, t, steps, noise)
 

@@ -241,8 +241,7 @@ class CoinSDS:
         ~100x the median frame's translation gradient), opening a step after it.
         ``control``: optional fixed world-frame control windows, put in the same frames.
         """
-        features, frame = self.prior.encode_world(motion, detach_frame=True)
-        fixed = None if control is None else self.prior.encode_world(control, frame=frame)[0]
+        features, frame, fixed = self.world_features(motion, control)
         result = self(
             features,
             confidence,
@@ -254,6 +253,18 @@ class CoinSDS:
         )
         result.frame = frame
         return result
+
+    def world_features(
+        self, motion: MotionParams, control: MotionParams | None = None
+    ) -> tuple[torch.Tensor, CanonicalFrame, torch.Tensor | None]:
+        """World-frame windows as (B, T, F) features, with their canonical frames and the control's.
+
+        The frames are constants (``world_motion`` says why); a fixed ``control``'s features are
+        taken in those frames (None without one).
+        """
+        features, frame = self.prior.encode_world(motion, detach_frame=True)
+        fixed = None if control is None else self.prior.encode_world(control, frame=frame)[0]
+        return features, frame, fixed
 
     def sample_times(
         self, windows: int, generator: torch.Generator | None = None, device=None

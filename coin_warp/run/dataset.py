@@ -134,9 +134,9 @@ def fit_dataset(
     if batch > 1:
         from coin_warp.fit.batch import sampled_stages
 
-        if sampled_stages(config):
-            log.warning("batch: stages %s sample with the prior; fitting one sequence at a time",
-                        sampled_stages(config))  # fmt: skip
+        sampled = sampled_stages(config)
+        if sampled:
+            log.warning("batch: stages %s sample with the prior; fitting one sequence at a time", sampled)
             batch = 1
     if batch > 1:
         return _fit_batched(root, out, sequences, config, prior, body, progress, retry_failed, batch)
@@ -186,46 +186,62 @@ def fit_group(root: Path, out: Path, paths: list[Path], config, prior, body, *, 
     and checkpoints, or error.json. ``seconds`` is the group's time, shared by its sequences.
     ``progress``: a bar over the group's steps.
     """
-    from coin_warp.fit.batch import BatchItem, fit_batch
-    from coin_warp.fit.cli import check_truth, write_fit_outputs
-    from coin_warp.fit.memory import BatchTooLarge
+    from coin_warp.fit.batch import BatchItem
+    from coin_warp.fit.cli import check_truth
 
-    start = time.perf_counter()
-    names = [sequence_name(root, p) for p in paths]
-    targets = [out / n for n in names]
     rows: list[dict | None] = [None] * len(paths)
-    loaded, items = [], []
-    for k, (path, name, target) in enumerate(zip(paths, names, targets, strict=True)):
+    loaded = []
+    for k, path in enumerate(paths):
+        name = sequence_name(root, path)
+        target = out / name
         try:
             obs, truth = load_sequence(path)
             check_truth(truth, obs)
             target.mkdir(parents=True, exist_ok=True)
-            items.append(BatchItem(obs, str(target), resume=interrupted(target), observations_path=str(path)))
-            loaded.append((k, obs, truth))
+            item = BatchItem(obs, str(target), resume=interrupted(target), observations_path=str(path))
+            loaded.append((k, path, name, target, truth, item))
         except Exception as error:  # this sequence cannot be read: the others still fit
             rows[k] = failure_row(path, name, target, error)
+    for k, row in _fit_loaded(loaded, len(paths), config, prior, body, progress):
+        rows[k] = row
+    if any(r["status"] == "failed" for r in rows):
+        _release_memory()
+    return rows
+
+
+def _fit_loaded(loaded: list, size: int, config, prior, body, progress: bool) -> list[tuple[int, dict]]:
+    """``fit_group``'s read sequences fitted as one batch (in halves where the device cannot hold it).
+
+    ``loaded``: (position, path, name, target, truth, BatchItem) each; ``size``: the group's size,
+    the rows' ``batch``. Returns (position, row) pairs.
+    """
+    from coin_warp.fit.batch import fit_batch
+    from coin_warp.fit.cli import write_fit_outputs
+    from coin_warp.fit.memory import BatchTooLarge
+
+    if not loaded:
+        return []
+    start = time.perf_counter()
     try:
-        outcomes = fit_batch(items, config, prior=prior, body=body, progress=progress) if items else []
+        outcomes = fit_batch([x[-1] for x in loaded], config, prior=prior, body=body, progress=progress)
     except BatchTooLarge as error:  # before any work: the halves may fit (one alone is checked as usual)
-        half = (len(paths) + 1) // 2
-        log.warning("%s; fitting %d and %d at a time instead", error, half, len(paths) - half)
-        return fit_group(root, out, paths[:half], config, prior, body, progress=progress) + fit_group(
-            root, out, paths[half:], config, prior, body, progress=progress
-        )
+        half = (len(loaded) + 1) // 2
+        log.warning("%s; fitting %d and %d at a time instead", error, half, len(loaded) - half)
+        return [pair for part in (loaded[:half], loaded[half:])
+                for pair in _fit_loaded(part, len(part), config, prior, body, progress)]  # fmt: skip
     seconds = time.perf_counter() - start
-    for (k, obs, truth), outcome in zip(loaded, outcomes, strict=True):
-        path, name, target = paths[k], names[k], targets[k]
+    rows = []
+    for (k, path, name, target, truth, item), outcome in zip(loaded, outcomes, strict=True):
         try:
             if isinstance(outcome, BaseException):
                 raise outcome
             metrics = write_fit_outputs(outcome, target, truth)
             (target / FAILURE).unlink(missing_ok=True)  # an earlier failure is now fixed
-            rows[k] = {"sequence": name, "observations": str(path), "status": "fitted",
-                       **fitted_row(obs, outcome, metrics, seconds), "batch": len(paths)}  # fmt: skip
+            row = {"sequence": name, "observations": str(path), "status": "fitted",
+                   **fitted_row(item.observations, outcome, metrics, seconds), "batch": size}  # fmt: skip
         except Exception as error:
-            rows[k] = failure_row(path, name, target, error)
-    if any(r["status"] == "failed" for r in rows):
-        _release_memory()
+            row = failure_row(path, name, target, error)
+        rows.append((k, row))
     return rows
 
 
