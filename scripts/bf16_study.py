@@ -132,7 +132,9 @@ def main(argv=None) -> int:
     for seed in seeds(args.seeds):
         rows.append(study_sequence(seed, args, body, prior, device))
         print(json.dumps(rows[-1]), flush=True)
-    name = torch.cuda.get_device_name() if device.startswith("cuda") else "cpu"
+    from coin_warp.bench.common import device_name
+
+    name = device_name(device)  # the GPU's name, or the CPU's model and cores
     report = {"what": "COIN-SDS's denoiser in bf16 against float32", "device": name, "torch": torch.__version__,
               "frames": args.frames, "steps_per_stage": args.steps, "rows": rows}  # fmt: skip
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
