@@ -4,11 +4,16 @@
 # subsets of its sequences at once into the same OUT (each (method, sequence) fit has its own
 # folder there, and finished fits are skipped), then one `coin-warp eval` over all of ROOT,
 # which finds every fit done and writes the tables.  Rerunning resumes.
-# Usage: bash scripts/eval_benchmark_sharded.sh ROOT OUT METHODS STEPS SHARDS DEVICE
+# BATCH > 1 makes each shard fit that many of its sequences at once (`eval --batch`). Each shard
+# gets an equal share of the CPU's threads (a GPU fit's host work is one thread; more shards
+# than cores only contend).
+# Usage: bash scripts/eval_benchmark_sharded.sh ROOT OUT METHODS STEPS SHARDS DEVICE [BATCH]
 #   e.g. bash scripts/eval_benchmark_sharded.sh bench eval-out init,no-prior,coin 200 4 cuda
+#        bash scripts/eval_benchmark_sharded.sh bench eval-out coin,init 500 8 cuda 3
 set -euo pipefail
-root=$1 out=$2 methods=$3 steps=$4 shards=${5:-4} device=${6:-cuda}
+root=$1 out=$2 methods=$3 steps=$4 shards=${5:-4} device=${6:-cuda} batch=${7:-1}
 export PYTHONUNBUFFERED=1
+threads=$(( $(nproc) / shards )); [ "$threads" -ge 1 ] || threads=1
 [ -f "$root/manifest.json" ] || python3 scripts/make_benchmark.py --out "$root" --no-pictures > /dev/null
 mkdir -p "$out/shards"
 names=$(cd "$root" && ls -d */ | tr -d / | sort)
@@ -21,8 +26,8 @@ done
 pids=()
 for k in $(seq 0 $(( shards - 1 ))); do
   [ -d "$out/shards/$k" ] || continue
-  python3 -m coin_warp.cli eval "$out/shards/$k" --methods "$methods" --out "$out" --steps "$steps" \
-    --device "$device" --no-charts > "$out/shard-$k.log" 2>&1 &
+  OMP_NUM_THREADS=$threads python3 -m coin_warp.cli eval "$out/shards/$k" --methods "$methods" --out "$out" \
+    --steps "$steps" --device "$device" --batch "$batch" --no-charts > "$out/shard-$k.log" 2>&1 &
   pids+=($!)
 done
 status=0
