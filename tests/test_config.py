@@ -46,6 +46,12 @@ def test_bad_overrides_name_the_setting(overrides, match):
         from_data(FitConfig, apply_overrides(to_data(FitConfig()), overrides), "config")
 
 
+def test_a_negative_floor_window_is_refused():
+    config = from_data(FitConfig, apply_overrides(to_data(FitConfig()), ["init.ground_seconds=-1"]), "config")
+    with pytest.raises(InputError, match=r"init.ground_seconds: expected >= 0 \(0: every frame\), got -1"):
+        config.check()
+
+
 def test_bad_config_files_are_named(tmp_path):
     with pytest.raises(InputError, match="no file"):
         read_file(tmp_path / "missing.yaml")

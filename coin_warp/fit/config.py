@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, replace
 
+from coin_warp.fit.ground import GROUND_SECONDS
 from coin_warp.validate import InputError
 
 # Variable groups (coin_warp.fit.variables.GROUPS) in the order the paper's stages add them.
@@ -176,11 +177,17 @@ class InitConfig:
     SLAM reconstructed, where it found one (``coin_warp.fit.ground``; not in the paper,
     docs/fit.md); False: R0 from the body's mean up axis, s from L_HSR's bound or the feet.
     ``hold_floor_scale``: an s found from the floor stays fixed through the fit (not in the
-    paper; docs/fit.md measures why).
+    paper; docs/fit.md measures why). ``ground_seconds``: the floor's s from the video's first
+    seconds only, before SLAM's rotation drift tilts the cameras (0: from every frame).
+    ``depth_from_keypoints``: each frame's camera-space body moved along its viewing ray to
+    where it fits the 2D keypoints best, before the lift (``coin_warp.fit.depth``; not in the
+    paper, docs/fit.md).
     """
 
     ground: bool = True
     hold_floor_scale: bool = True
+    ground_seconds: float = GROUND_SECONDS
+    depth_from_keypoints: bool = True
     denoise: bool = True
     sampling: str = "ddim"
     steps: int = 50
@@ -303,6 +310,8 @@ class FitConfig:
             raise InputError(f"sds.variant: expected 'coin' or 'vanilla', got {self.sds.variant!r}")
         if self.sds.ddim_steps < 1 or self.init.steps < 1:
             raise InputError(f"sds.ddim_steps, init.steps: expected >= 1, got {self.sds.ddim_steps}, {self.init.steps}")
+        if not self.init.ground_seconds >= 0:
+            raise InputError(f"init.ground_seconds: expected >= 0 (0: every frame), got {self.init.ground_seconds}")
         if self.init.sampling not in ("ddim", "ddpm"):
             raise InputError(f"init.sampling: expected 'ddim' or 'ddpm', got {self.init.sampling!r}")
         if self.device not in ("cpu", "cuda") and not str(self.device).startswith("cuda:"):

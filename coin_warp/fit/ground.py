@@ -17,6 +17,13 @@ pushed by L_HSR, a one-sided bound); docs/fit.md says why we start from it:
 The plane also gives gravity: its normal is a better up axis than the body's mean up axis
 (people lean, jump, crouch; measured 11 degrees off on a 300-frame jump).
 
+The ratio is taken over the first seconds of the video only (``ground_scale``'s ``frames``).
+SLAM's rotation drifts from its first frame on, and a camera tilted by an angle a against the
+floor's normal misjudges its height above the sole by about the person's distance times a: on
+24 own 60-second sequences under moving cameras, the first 10 seconds gave a median |scale
+error| of 4.0 % (worst 21 %) against 6.2 % (worst 51 %) from every frame, and on a 10,000-frame
+walk 1.5 % against 31 % (docs/fit.md).
+
 The plane is found by RANSAC among planes within ``MAX_TILT_DEG`` of the body's up axis that
 have every camera on one side, with an inlier band proportional to the cameras' height above
 the plane (SLAM units carry no scale), then refined by least squares on its inliers.
@@ -33,6 +40,8 @@ INLIER_BAND = 0.02  # inlier distance, as a fraction of the cameras' median heig
 MIN_INLIERS = 50  # fewer floor points: no floor
 MIN_FRACTION = 0.05  # of the scene's points
 MIN_CAMERA_HEIGHT = 0.2  # [m] below this, the camera's height is too small a lever for s
+MIN_RATIO_FRAMES = 3  # fewer usable frames: no scale from the floor
+GROUND_SECONDS = 10.0  # the scale from the video's first seconds, before SLAM's tilt drifts (the default)
 _HYPOTHESES = 512
 _REFINE = 3
 
@@ -116,6 +125,7 @@ def ground_scale(
     valid: np.ndarray,
     contact_joints,
     clearance: np.ndarray,
+    frames: int | None = None,
 ) -> float | None:
     """The scale from the camera's height above the floor: in metres from the body, in SLAM units from the scene.
 
@@ -129,6 +139,8 @@ def ground_scale(
     Args:
         joints_cam: (T, J, 3) camera-space joints [m]; R_slam (T, 3, 3), c_slam (T, 3): SLAM
             camera-to-world; valid: (T,) bool; clearance: (len(contact_joints),) [m].
+        frames: use only the first ``frames`` frames (None: all); where they give no usable
+            ratio, all frames are used.
 
     Returns:
         s [m per SLAM unit], or None when no frame gives a usable ratio.
@@ -138,7 +150,10 @@ def ground_scale(
     metres = (np.asarray(clearance)[None] - np.einsum("tkj,tj->tk", joints, normal_cam)).max(1)  # camera above sole
     slam_units = plane.heights(np.asarray(c_slam, dtype=np.float64))
     ok = np.asarray(valid, dtype=bool) & (metres > MIN_CAMERA_HEIGHT) & (slam_units > 0)
-    if ok.sum() < 3:
+    early = ok & (np.arange(len(ok)) < (len(ok) if frames is None else frames))
+    if early.sum() >= MIN_RATIO_FRAMES:
+        ok = early
+    if ok.sum() < MIN_RATIO_FRAMES:
         return None
     return float(np.median(metres[ok] / slam_units[ok]))
 

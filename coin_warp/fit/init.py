@@ -20,8 +20,10 @@ import logging
 import numpy as np
 import torch
 
+from coin_warp.body.keypoints import KeypointMap
 from coin_warp.body.skeleton import CONTACT_JOINTS
-from coin_warp.fit.ground import fit_ground_plane, ground_scale
+from coin_warp.fit.depth import depth_factors, smoothed_factors
+from coin_warp.fit.ground import GROUND_SECONDS, fit_ground_plane, ground_scale
 from coin_warp.fit.variables import (
     SCENE_SCALE_TOLERANCE,
     UP,
@@ -52,16 +54,20 @@ PLANTED_HEIGHT = 0.1  # [m] above its standing height
 def lift(
     obs, body, *, device="cpu", use_scene: bool = True, parametrization: str = "world",
     scene_tolerance: float = SCENE_SCALE_TOLERANCE, use_ground: bool = True, check_scene: bool = True,
+    ground_seconds: float | None = GROUND_SECONDS, depth_from_keypoints: bool = True,
 ) -> FitVariables:  # fmt: skip
     """FitVariables of ``obs`` lifted to the world (cameras uncorrected, no denoising).
 
-    ``use_ground``: R0 and s from the scene's floor where one is found (``fit.ground``).
+    ``use_ground``: R0 and s from the scene's floor where one is found (``fit.ground``), s from
+    the first ``ground_seconds`` of the video (None: all of it).
     ``use_scene``: else the initial s from the scene points (``scene_scale``, with
     ``scene_tolerance``) when there are any; False (or no scene): from the stillest stance foot
     (``initial_scale``). ``check_scene``: sweep that bound even when the floor gives s, to
     record whether the scene's visibility hides anything (``scene_hides``, which only the
     front term reads; else it stays None).
     ``parametrization``: how the variables hold the root pose (``FitVariables``).
+    ``depth_from_keypoints``: move the camera-space body along its viewing ray to the depth
+    where it fits the 2D keypoints best, frame by frame (``fit.depth``), before anything else.
     """
     valid = np.asarray(obs.valid, dtype=bool)
     if not valid.any():
@@ -70,11 +76,22 @@ def lift(
     T = obs.num_frames
     slam = SlamTrack(R=as_t(obs.slam_cam_to_world[:, :3, :3]), c=as_t(obs.slam_cam_to_world[:, :3, 3]))
     betas = as_t(np.median(obs.smpl_betas[valid], axis=0))
+    cam_transl = np.asarray(obs.smpl_transl, dtype=np.float64)
     with torch.no_grad():
-        joints_cam = body.joints(
-            betas[None].expand(T, -1), as_t(obs.smpl_global_orient), as_t(obs.smpl_body_pose).reshape(T, 69),
-            as_t(obs.smpl_transl),
-        ).double().cpu().numpy()  # fmt: skip
+        pose = (betas[None].expand(T, -1), as_t(obs.smpl_global_orient), as_t(obs.smpl_body_pose).reshape(T, 69))
+        joints_cam = body.joints(*pose, as_t(cam_transl)).double().cpu().numpy()
+        if depth_from_keypoints:
+            keypoints = KeypointMap(obs.keypoints_2d_format, body).from_body(body, *pose, as_t(cam_transl))
+            pelvis = joints_cam[:, 0]
+            keypoints = keypoints.double().cpu().numpy()
+            factors = depth_factors(keypoints, pelvis, obs.keypoints_2d, obs.keypoints_2d_conf, obs.intrinsics, valid)
+            factors = smoothed_factors(pelvis, factors, valid)
+            shift = (factors - 1.0)[:, None] * pelvis
+            cam_transl = cam_transl + shift
+            joints_cam = joints_cam + shift[:, None]
+            picked = factors[valid]
+            log.info("depth from the keypoints: the estimate's depth x %.3f median (%.3f-%.3f)",
+                     float(np.median(picked)), float(picked.min()), float(picked.max()))  # fmt: skip
         zeros = torch.zeros(1, 3, device=device)
         rest = body.forward(betas[None], zeros, zeros.new_zeros(1, 69), vertices=True)
     pelvis_rest = rest.joints[0, 0].double().cpu().numpy()
@@ -90,8 +107,9 @@ def lift(
         plane = fit_ground_plane(obs.scene_points, c_slam, R0.T @ np.array(UP))
     if plane is not None:
         R0 = rotation_between(plane.normal, np.array(UP))
+        early = None if ground_seconds is None else max(1, round(ground_seconds * obs.fps))
         floor = ground_scale(
-            plane, joints_cam, obs.slam_cam_to_world[:, :3, :3], c_slam, valid, CONTACT_JOINTS, clearance
+            plane, joints_cam, obs.slam_cam_to_world[:, :3, :3], c_slam, valid, CONTACT_JOINTS, clearance, early
         )
     swept = use_scene and (floor is None or check_scene)
     hidden = scene_scale(joints_cam, slam, valid, obs, device=device, tolerance=scene_tolerance) if swept else None
@@ -116,7 +134,7 @@ def lift(
 
     R_go = axis_angle_to_matrix(torch.as_tensor(obs.smpl_global_orient, dtype=torch.float64)).numpy()
     global_orient = matrix_to_axis_angle(torch.as_tensor(R_w @ R_go)).numpy()
-    transl = np.einsum("tij,tj->ti", R_w, obs.smpl_transl + pelvis_rest) + c_w - pelvis_rest + h0 * up
+    transl = np.einsum("tij,tj->ti", R_w, cam_transl + pelvis_rest) + c_w - pelvis_rest + h0 * up
     joints_w = joints_w + h0 * up
     fill = nearest_valid(valid)  # invalid frames hold their nearest valid frame (M = 0 there)
     global_orient, transl, joints_w = global_orient[fill], transl[fill], joints_w[fill]

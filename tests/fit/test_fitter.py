@@ -53,15 +53,21 @@ def test_world_cameras_round_trip_a_point(sequence, body):
         torch.testing.assert_close(R_c2w, v.R0() @ R_slam)
 
 
-def test_lift_reproduces_the_camera_space_init_and_a_plausible_gauge(sequence, body):
-    obs, truth = sequence
-    v = fit_init.lift(obs, body)
-    T = obs.num_frames
+def _lifted_camera_joints(v, body):
+    T = v.num_frames
     with torch.no_grad():
         m = v.motion()
         joints = body.joints(v.betas[None].expand(T, -1), m.global_orient, m.body_pose.reshape(T, 69), m.transl)
         R_w2c, t_w2c = v.world_to_camera()
-        cam = torch.einsum("tij,tkj->tki", R_w2c, joints) + t_w2c[:, None]
+        return joints, torch.einsum("tij,tkj->tki", R_w2c, joints) + t_w2c[:, None]
+
+
+def test_lift_reproduces_the_camera_space_init_and_a_plausible_gauge(sequence, body):
+    obs, truth = sequence
+    T = obs.num_frames
+    v = fit_init.lift(obs, body, depth_from_keypoints=False)
+    joints, cam = _lifted_camera_joints(v, body)
+    with torch.no_grad():
         expected = body.joints(
             v.betas[None].expand(T, -1),
             torch.as_tensor(obs.smpl_global_orient),
@@ -75,6 +81,13 @@ def test_lift_reproduces_the_camera_space_init_and_a_plausible_gauge(sequence, b
     assert 0.3 < float(v.scale().detach()) / truth.slam_scale < 3.0
     foot = joints[:, [10, 11], 1].min(1).values.median()
     assert -0.05 < float(foot) < 0.15  # feet on the ground
+    # with the depth from the keypoints (the default) the body only moves along its viewing ray
+    _, moved = _lifted_camera_joints(fit_init.lift(obs, body), body)
+    torch.testing.assert_close((moved - moved[:, :1])[valid], (expected - expected[:, :1])[valid], atol=1e-4, rtol=1e-4)
+    ray, new_ray = expected[valid, 0], moved[valid, 0]
+    torch.testing.assert_close(new_ray / new_ray.norm(dim=-1, keepdim=True), ray / ray.norm(dim=-1, keepdim=True),
+                               atol=1e-4, rtol=1e-4)  # fmt: skip
+    assert float((new_ray.norm(dim=-1) / ray.norm(dim=-1) - 1).abs().max()) > 1e-3  # and it did move
 
 
 def test_initial_scale_from_the_floor_beats_the_scene_which_beats_the_feet(body):

@@ -80,6 +80,39 @@ def test_ground_scale_recovers_s_and_outvotes_flight_frames():
     assert ground_scale(plane, joints_cam, R, c_world / s, np.arange(T) < 2, CONTACT_JOINTS, clearance) is None
 
 
+def test_ground_scale_from_the_first_frames_only():
+    # the SLAM heights of the later frames are off by a third (a drifted camera); ``frames``
+    # keeps them out, and falls back to every frame where the first ones give no ratio
+    T, s = 60, 2.0
+    plane = GroundPlane(normal=np.array([0.0, 1.0, 0.0]), offset=0.0, inliers=100, fraction=0.5)
+    R = np.tile(np.eye(3), (T, 1, 1))
+    c_world = np.tile([0.0, 1.5, 0.0], (T, 1))
+    clearance = np.zeros(4)
+    joints_cam = np.zeros((T, 24, 3))
+    joints_cam[:, list(CONTACT_JOINTS), 1] = -1.5  # the soles 1.5 m below the camera
+    c_slam = c_world / s
+    c_slam[20:, 1] *= 1.5
+    valid = np.ones(T, bool)
+    assert ground_scale(plane, joints_cam, R, c_slam, valid, CONTACT_JOINTS, clearance) == pytest.approx(s / 1.5)
+    assert ground_scale(plane, joints_cam, R, c_slam, valid, CONTACT_JOINTS, clearance, 20) == pytest.approx(s)
+    late = np.arange(T) >= 20
+    got = ground_scale(plane, joints_cam, R, c_slam, late, CONTACT_JOINTS, clearance, 20)
+    assert got == pytest.approx(s / 1.5)  # no valid frame among the first 20: all frames
+
+
+def test_lift_floor_scale_on_a_long_video_uses_its_start(body):
+    # 60 s under a handheld camera: SLAM's tilt drift biased the all-frames floor scale by
+    # 15 % (measured); its first 10 s give it within 2 %
+    obs, truth = synthesize(SequenceSpec(seed=2114, motion="turn", camera="handheld", num_frames=1800,
+                                         num_points=5000), body=body)  # fmt: skip
+    every = fit_init.lift(obs, body, ground_seconds=None, check_scene=False)
+    start = fit_init.lift(obs, body, check_scene=False)
+    assert every.scale_source == start.scale_source == "ground"
+    error = lambda v: abs(float(v.scale().detach()) / truth.slam_scale - 1)  # noqa: E731
+    assert error(every) > 0.1
+    assert error(start) < 0.02
+
+
 @pytest.fixture(scope="module")
 def leaning(body):
     # A crouching person leans: the body's mean up axis is ~18 degrees off gravity here
