@@ -22,7 +22,7 @@ import numpy as np
 MIN_CONFIDENCE = 0.3  # the paper's mask threshold: keypoints below it do not count
 MIN_KEYPOINTS = 6  # fewer confident keypoints in a frame: its depth is left as estimated
 MAX_FACTOR = 3.0  # the search covers depths from 1 / MAX_FACTOR to MAX_FACTOR times the estimate
-_GRID = 241  # log-spaced factors in the first search
+_GRID = 61  # log-spaced factors in the first search (3.7 % apart), then golden-section refinement
 SMOOTH_FRAMES = 15  # the corrected depth's running median (0.5 s at 30 fps): 2D noise and bad frames drop out
 
 
@@ -70,7 +70,7 @@ def depth_factors(keypoints_cam, pelvis_cam, keypoints_2d, confidences, intrinsi
         i = cost.argmin(1)
         # refine in log k around the grid's best by golden-section search over one grid step each side
         lo, hi = np.log(grid[i] / step), np.log(grid[i] * step)
-        for _ in range(30):
+        for _ in range(32):
             a, b = hi - 0.618 * (hi - lo), lo + 0.618 * (hi - lo)
             ca = _residuals(np.exp(a)[:, None], *args)[:, 0]
             cb = _residuals(np.exp(b)[:, None], *args)[:, 0]
