@@ -68,6 +68,9 @@ def test_every_method_is_a_valid_config_and_says_its_name():
         config.check()
         assert config.method == name
     assert method_config("init").total_steps == 0
+    # HybrIK + SLAM as they come: the fit's init additions are off in that row only
+    assert not method_config("init").init.denoise and not method_config("init").init.depth_from_keypoints
+    assert method_config("no-prior").init.depth_from_keypoints and method_config("coin").init.depth_from_keypoints
     assert not method_config("no-prior").uses("coin_sds") and method_config("coin").uses("coin_sds")
     no_hsr = method_config("coin-no-hsr")
     assert not no_hsr.uses("hsr") and not no_hsr.uses("hsr_front") and no_hsr.hsr.init_scale is False

@@ -34,8 +34,9 @@ def _without(config: FitConfig, *terms: str) -> FitConfig:
 
 
 def _init(c: FitConfig) -> FitConfig:
-    # HybrIK + SLAM as they come (Tab. 1's first row): the lifted motion, not the prior's denoising of it
-    return replace(c.with_steps(0), init=replace(c.init, denoise=False))
+    # HybrIK + SLAM as they come (Tab. 1's first row): the lifted motion, neither the prior's
+    # denoising of it nor its depth moved to the 2D keypoints (both are the fit's, not HybrIK's)
+    return replace(c.with_steps(0), init=replace(c.init, denoise=False, depth_from_keypoints=False))
 
 
 def _no_prior(c: FitConfig) -> FitConfig:
