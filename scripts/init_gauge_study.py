@@ -76,9 +76,9 @@ def main(argv=None) -> int:
         spec = SequenceSpec(seed=seed, motion=motion, camera=camera, num_frames=args.frames, num_points=args.points)
         obs, truth = synthesize(spec, body=body)
         start = time.time()
-        floor = fit_init.lift(obs, body, ground_seconds=seconds_window or None)
+        floor = fit_init.lift(obs, body, ground_seconds=seconds_window)
         seconds = time.time() - start
-        every = fit_init.lift(obs, body, ground_seconds=None, check_scene=False)
+        every = fit_init.lift(obs, body, ground_seconds=0, check_scene=False)
         without = fit_init.lift(obs, body, use_ground=False)
         row = dict(
             seed=seed, motion=motion, camera=camera, frames=args.frames, points=args.points,

@@ -118,11 +118,18 @@ class KeypointMap:
 
     def from_body(self, body, betas, global_orient, body_pose, transl=None, *, backend: str = "warp") -> torch.Tensor:
         """(N, K, 3) keypoints [m] of the posed body; only the face vertices are skinned."""
+        return self.joints_and_keypoints(body, betas, global_orient, body_pose, transl, backend=backend)[1]
+
+    def joints_and_keypoints(
+        self, body, betas, global_orient, body_pose, transl=None, *, backend: str = "warp"
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """(N, 24, 3) joints and (N, K, 3) keypoints [m] of the posed body, from one pass of it."""
         if self.vertex_ids is None:
-            return body.joints(betas, global_orient, body_pose, transl, backend=backend)
+            joints = body.joints(betas, global_orient, body_pose, transl, backend=backend)
+            return joints, joints
         ids = torch.as_tensor(self.vertex_ids, device=body.v_template.device)
         out = body.forward(betas, global_orient, body_pose, transl, backend=backend, vertex_ids=ids)
-        return self.combine(out.joints, out.vertices)
+        return out.joints, self.combine(out.joints, out.vertices)
 
     def combine(self, joints: torch.Tensor, face_vertices: torch.Tensor | None = None) -> torch.Tensor:
         """(N, K, 3) keypoints from (N, 24, 3) joints and (N, 5, 3) face vertices (COCO only)."""

@@ -267,7 +267,7 @@ def prepare(observations, config: FitConfig, body, prior, out_dir=None, observat
         observations, body, device=config.device, use_scene=config.hsr.init_scale and config.uses("hsr"),
         parametrization=config.parametrization, scene_tolerance=config.hsr.init_tolerance,
         use_ground=config.init.ground, check_scene=config.uses("hsr_front"),
-        ground_seconds=config.init.ground_seconds or None, depth_from_keypoints=config.init.depth_from_keypoints,
+        ground_seconds=config.init.ground_seconds, depth_from_keypoints=config.init.depth_from_keypoints,
     )  # fmt: skip
     record = prov.provenance(observations, prior, observations_path=observations_path, prior_path=prior_path)
     generator = fit_generator(config.device, config.seed)

@@ -150,9 +150,8 @@ def ground_scale(
     metres = (np.asarray(clearance)[None] - np.einsum("tkj,tj->tk", joints, normal_cam)).max(1)  # camera above sole
     slam_units = plane.heights(np.asarray(c_slam, dtype=np.float64))
     ok = np.asarray(valid, dtype=bool) & (metres > MIN_CAMERA_HEIGHT) & (slam_units > 0)
-    early = ok & (np.arange(len(ok)) < (len(ok) if frames is None else frames))
-    if early.sum() >= MIN_RATIO_FRAMES:
-        ok = early
+    if frames is not None and ok[:frames].sum() >= MIN_RATIO_FRAMES:
+        ok = ok & (np.arange(len(ok)) < frames)
     if ok.sum() < MIN_RATIO_FRAMES:
         return None
     return float(np.median(metres[ok] / slam_units[ok]))

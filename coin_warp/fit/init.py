@@ -54,12 +54,12 @@ PLANTED_HEIGHT = 0.1  # [m] above its standing height
 def lift(
     obs, body, *, device="cpu", use_scene: bool = True, parametrization: str = "world",
     scene_tolerance: float = SCENE_SCALE_TOLERANCE, use_ground: bool = True, check_scene: bool = True,
-    ground_seconds: float | None = GROUND_SECONDS, depth_from_keypoints: bool = True,
+    ground_seconds: float = GROUND_SECONDS, depth_from_keypoints: bool = True,
 ) -> FitVariables:  # fmt: skip
     """FitVariables of ``obs`` lifted to the world (cameras uncorrected, no denoising).
 
     ``use_ground``: R0 and s from the scene's floor where one is found (``fit.ground``), s from
-    the first ``ground_seconds`` of the video (None: all of it).
+    the first ``ground_seconds`` of the video (0: all of it).
     ``use_scene``: else the initial s from the scene points (``scene_scale``, with
     ``scene_tolerance``) when there are any; False (or no scene): from the stillest stance foot
     (``initial_scale``). ``check_scene``: sweep that bound even when the floor gives s, to
@@ -78,12 +78,14 @@ def lift(
     betas = as_t(np.median(obs.smpl_betas[valid], axis=0))
     cam_transl = np.asarray(obs.smpl_transl, dtype=np.float64)
     with torch.no_grad():
-        pose = (betas[None].expand(T, -1), as_t(obs.smpl_global_orient), as_t(obs.smpl_body_pose).reshape(T, 69))
-        joints_cam = body.joints(*pose, as_t(cam_transl)).double().cpu().numpy()
-        if depth_from_keypoints:
-            keypoints = KeypointMap(obs.keypoints_2d_format, body).from_body(body, *pose, as_t(cam_transl))
+        pose = (betas[None].expand(T, -1), as_t(obs.smpl_global_orient), as_t(obs.smpl_body_pose).reshape(T, 69),
+                as_t(cam_transl))  # fmt: skip
+        if not depth_from_keypoints:
+            joints_cam = body.joints(*pose).double().cpu().numpy()
+        else:
+            joints, keypoints = KeypointMap(obs.keypoints_2d_format, body).joints_and_keypoints(body, *pose)
+            joints_cam, keypoints = joints.double().cpu().numpy(), keypoints.double().cpu().numpy()
             pelvis = joints_cam[:, 0]
-            keypoints = keypoints.double().cpu().numpy()
             factors = depth_factors(keypoints, pelvis, obs.keypoints_2d, obs.keypoints_2d_conf, obs.intrinsics, valid)
             factors = smoothed_factors(pelvis, factors, valid)
             shift = (factors - 1.0)[:, None] * pelvis
@@ -107,7 +109,7 @@ def lift(
         plane = fit_ground_plane(obs.scene_points, c_slam, R0.T @ np.array(UP))
     if plane is not None:
         R0 = rotation_between(plane.normal, np.array(UP))
-        early = None if ground_seconds is None else max(1, round(ground_seconds * obs.fps))
+        early = max(1, round(ground_seconds * obs.fps)) if ground_seconds > 0 else None
         floor = ground_scale(
             plane, joints_cam, obs.slam_cam_to_world[:, :3, :3], c_slam, valid, CONTACT_JOINTS, clearance, early
         )

@@ -105,7 +105,7 @@ def test_lift_floor_scale_on_a_long_video_uses_its_start(body):
     # 15 % (measured); its first 10 s give it within 2 %
     obs, truth = synthesize(SequenceSpec(seed=2114, motion="turn", camera="handheld", num_frames=1800,
                                          num_points=5000), body=body)  # fmt: skip
-    every = fit_init.lift(obs, body, ground_seconds=None, check_scene=False)
+    every = fit_init.lift(obs, body, ground_seconds=0, check_scene=False)
     start = fit_init.lift(obs, body, check_scene=False)
     assert every.scale_source == start.scale_source == "ground"
     error = lambda v: abs(float(v.scale().detach()) / truth.slam_scale - 1)  # noqa: E731
