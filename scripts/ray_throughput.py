@@ -16,6 +16,11 @@ gets ``OMP_NUM_THREADS=K``.
 
     python scripts/ray_throughput.py --steps 10 --cpus 2 --out docs/bench/ray-throughput-cpu.json
 
+On a GPU machine, ``--device cuda --gpus-per-fit 0.25`` compares the local run (one fit at a
+time on the GPU) with Ray keeping four fits a GPU going, on all the machine's cores:
+
+    python scripts/ray_throughput.py --data BENCH --steps 30 --device cuda --gpus-per-fit 0.25 --out ray-cuda.json
+
 Each run is timed end to end (the command's wall time, Python start, model loading and, for
 Ray, the instance's start and stop included); the JSON also holds the summed per-sequence fit
 seconds of summary.json and the time until the first sequence's result was written. Both
@@ -53,6 +58,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--work", help="folder for the data and the two runs' outputs (default: a temporary one)")
     parser.add_argument("--steps", type=int, default=10, help="Adam steps of every stage (default 10)")
     parser.add_argument("--cpus", type=int, default=os.cpu_count(), help="cores of both runs (default: all)")
+    parser.add_argument("--device", default="cpu", help="the fits' device: cpu (default) or cuda")
+    parser.add_argument("--gpus-per-fit", type=float, help="with --device cuda: a Ray fit's GPUs (0.25: four a GPU)")
     parser.add_argument("--rounds", type=int, default=1, help="runs of each path, alternating which goes first")
     parser.add_argument("--prior", help="a trained prior's folder (default: the shipped prior)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a fit setting, both runs")
@@ -66,11 +73,17 @@ def parse_args(argv=None) -> argparse.Namespace:
         raise InputError(f"--rounds: expected >= 1, got {args.rounds}")
     if args.steps < 1:
         raise InputError(f"--steps: expected >= 1, got {args.steps}")
+    if args.device not in ("cpu", "cuda"):
+        raise InputError(f"--device: expected cpu or cuda, got {args.device!r}")
+    if args.gpus_per_fit is not None and args.device != "cuda":
+        raise InputError("--gpus-per-fit: only with --device cuda (a CPU fit asks for one CPU)")
+    if args.device == "cuda" and args.cpus != os.cpu_count():
+        raise InputError("--cpus: with --device cuda both runs use the whole machine (leave --cpus out)")
     return args
 
 
 def machine() -> dict:
-    """The CPU model and core count, the Ray and torch versions, torch's default thread count."""
+    """The CPU model and core count, the Ray and torch versions, torch's default thread count, the GPU."""
     import ray
     import torch
 
@@ -85,12 +98,35 @@ def machine() -> dict:
     return {
         "cpu": model, "cores": os.cpu_count(), "python": platform.python_version(), "ray": ray.__version__,
         "torch": torch.__version__, "torch_threads_default": torch.get_num_threads(),
+        "gpu": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None,
     }  # fmt: skip
+
+
+def parallel_fits(args) -> int:
+    """How many fits the Ray run keeps going at once: one a CPU, or 1 / gpus_per_fit a GPU."""
+    if args.device == "cpu":
+        return args.cpus
+    import torch
+
+    return max(1, int(torch.cuda.device_count() / (args.gpus_per_fit or 1.0) + 1e-9))
+
+
+def ray_setup(args) -> str:
+    """The Ray run's setup, in words."""
+    if args.device == "cpu":
+        return (
+            f"local Ray instance with {args.cpus} CPUs: {args.cpus} one-CPU workers, one fit each at a "
+            "time, one torch thread each (Ray sets OMP_NUM_THREADS to the worker's CPUs)"
+        )
+    return (
+        f"local Ray instance with all {os.cpu_count()} CPUs and the GPUs: workers of one CPU and "
+        f"{args.gpus_per_fit or 1} GPU, {parallel_fits(args)} fits at once"
+    )
 
 
 def fit_command(data: Path, out: Path, args, *, ray: bool) -> tuple[list[str], dict]:
     """The fit-dataset command line of one run and its environment."""
-    options = ["fit-dataset", str(data), "--out", str(out), "--steps", str(args.steps), "--device", "cpu"]
+    options = ["fit-dataset", str(data), "--out", str(out), "--steps", str(args.steps), "--device", args.device]
     if args.prior:
         options += ["--prior", str(args.prior)]
     for item in args.set:
@@ -102,6 +138,8 @@ def fit_command(data: Path, out: Path, args, *, ray: bool) -> tuple[list[str], d
         if not all_cores:
             env.update(OMP_NUM_THREADS=str(args.cpus), MKL_NUM_THREADS=str(args.cpus))
         return [sys.executable, "-m", "coin_warp.cli", *options], env
+    if args.gpus_per_fit is not None:
+        options += ["--gpus-per-fit", str(args.gpus_per_fit)]
     if all_cores:
         return [sys.executable, "-m", "coin_warp.cli", *options, "--ray"], env
     return [sys.executable, "-c", _RAY_WITH_CPUS, str(args.cpus), *options, "--ray"], env
@@ -179,10 +217,12 @@ def measure(args) -> dict:
         local, ray = (min(runs[name], key=lambda r: r["wall_s"]) for name in ("local", "ray"))
         agreement = [compare(a["rows"], b["rows"]) for a in runs["local"] for b in runs["ray"]]
         report = {
-            "what": "coin-warp fit-dataset over the tiny benchmark set on the CPU: one local process vs --ray",
+            "what": f"coin-warp fit-dataset on {args.device}: one local process vs --ray",
             "machine": machine(),
             "setup": {
                 "steps_per_stage": args.steps,
+                "device": args.device,
+                "gpus_per_fit": args.gpus_per_fit,
                 "cpus": args.cpus,
                 "sequences": len(local["rows"]),
                 "frames": sorted({r.get("frames") for r in local["rows"]} - {None}),
@@ -191,15 +231,14 @@ def measure(args) -> dict:
                 "set": args.set,
                 "local": f"one process, one fit at a time, torch threads: "
                 f"{'default (all cores)' if args.cpus == os.cpu_count() else args.cpus}",
-                "ray": f"local Ray instance with {args.cpus} CPUs: {args.cpus} one-CPU workers, one fit each at a "
-                "time, one torch thread each (Ray sets OMP_NUM_THREADS to the worker's CPUs)",
+                "ray": ray_setup(args),
             },  # fmt: skip
             "headline": "each path's fastest of its rounds",
             "local": {k: v for k, v in local.items() if k != "rows"},
             "ray": {k: v for k, v in ray.items() if k != "rows"},
             "rounds": {name: [{k: v for k, v in r.items() if k != "rows"} for r in runs[name]] for name in runs},
             "ray_over_local_throughput": round(ray["sequences_per_hour"] / local["sequences_per_hour"], 3),
-            "ray_wall_minus_ideal_s": round(ray["wall_s"] - ray["fit_seconds_sum"] / args.cpus, 2),
+            "ray_wall_minus_ideal_s": round(ray["wall_s"] - ray["fit_seconds_sum"] / parallel_fits(args), 2),
             "agreement": {
                 "same_sequences": all(a["same_sequences"] for a in agreement),
                 "all_fitted": all(a["all_fitted"] for a in agreement),

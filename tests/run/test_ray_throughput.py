@@ -6,6 +6,7 @@ and reads its JSON. Skips without Ray.
 
 import importlib.util
 import json
+import os
 
 import pytest
 
@@ -38,9 +39,22 @@ def test_the_benchmark_times_both_runs_and_finds_the_same_fits(
 
 
 def test_more_cpus_than_the_machine_has_are_refused(load_script):
-    import os
-
     from coin_warp.validate import InputError
 
     with pytest.raises(InputError, match="--cpus"):
         load_script("ray_throughput").parse_args(["--cpus", str(os.cpu_count() + 1), "--out", "x.json"])
+
+
+def test_gpu_options_are_checked(load_script):
+    from coin_warp.validate import InputError
+
+    parse = load_script("ray_throughput").parse_args
+    with pytest.raises(InputError, match="--gpus-per-fit"):
+        parse(["--gpus-per-fit", "0.25", "--out", "x.json"])
+    with pytest.raises(InputError, match="--device"):
+        parse(["--device", "tpu", "--out", "x.json"])
+    if os.cpu_count() > 1:  # a CUDA comparison takes the whole machine
+        with pytest.raises(InputError, match="--cpus"):
+            parse(["--device", "cuda", "--cpus", "1", "--out", "x.json"])
+    args = parse(["--device", "cuda", "--gpus-per-fit", "0.25", "--out", "x.json"])
+    assert args.device == "cuda" and args.gpus_per_fit == 0.25
