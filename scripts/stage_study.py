@@ -2,7 +2,10 @@ r"""The fit's metrics after each stage: where the local pose or the global motio
 
 For each synthetic sequence (our own seeds) it runs the fitter's stages one at a time
 (``coin_warp.fit.fitter``: prepare, initialise, run_stage) and evaluates the motion at the
-init and after every stage against the ground truth (PA-MPJPE, W-MPJPE, WA-MPJPE [mm]).
+init and after every stage against the ground truth (PA-MPJPE, W-MPJPE, WA-MPJPE [mm], ROE),
+with three figures of the first two frames, which W-MPJPE's alignment is fitted on
+(``first_frames``): how far that alignment turns from WA-MPJPE's, and the root's heading
+error at frames 0-1 against its median over the sequence.
 ``--set`` changes the fit as ``coin-warp fit --set`` does; one JSON line per sequence.
 
     python scripts/stage_study.py --cases 806:walk:tracking,807:side_step:panning --steps 100 \
@@ -19,7 +22,35 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-METRICS = ("pa_mpjpe_mm", "w_mpjpe_mm", "wa_mpjpe_mm")
+METRICS = ("pa_mpjpe_mm", "w_mpjpe_mm", "wa_mpjpe_mm", "roe_deg")
+
+
+def first_frames(pred, gt) -> dict:
+    """How the first two frames' orientation enters W-MPJPE, for (T, 24, 3) world joints [m].
+
+    - ``start_turn_deg``: the angle between the rotation of W-MPJPE's alignment (a similarity on
+      frames 0 and 1) and that of WA-MPJPE's (on all frames). A trajectory right in shape but
+      started turned shows as a large angle with a small WA-MPJPE.
+    - ``heading_f01_deg``, ``heading_median_deg``: the root's heading error (its forward axis
+      about the vertical, ``coin_warp.eval.metrics.root_frames``) after WA-MPJPE's alignment,
+      mean over frames 0-1 and median over all frames, in absolute value.
+    """
+    import numpy as np
+
+    from coin_warp.eval.align import apply, umeyama
+    from coin_warp.eval.metrics import root_frames, rotation_angle_deg
+
+    pred, gt = np.asarray(pred, np.float64), np.asarray(gt, np.float64)
+    c, R_all, t = umeyama(pred.reshape(-1, 3), gt.reshape(-1, 3))
+    _, R_start, _ = umeyama(pred[:2].reshape(-1, 3), gt[:2].reshape(-1, 3))
+    forward = lambda joints: root_frames(joints)[:, :, 2]  # noqa: E731
+    yaw = lambda f: np.degrees(np.arctan2(f[:, 0], f[:, 2]))  # noqa: E731
+    error = np.abs((yaw(forward(apply(c, R_all, t, pred))) - yaw(forward(gt)) + 180.0) % 360.0 - 180.0)
+    return {
+        "start_turn_deg": round(float(rotation_angle_deg(R_start @ R_all.T)), 2),
+        "heading_f01_deg": round(float(error[:2].mean()), 2),
+        "heading_median_deg": round(float(np.median(error)), 2),
+    }
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -67,8 +98,9 @@ def study(seed: int, motion: str, camera: str, args, body, prior) -> dict:
     run.objective = fitter.build_objective(run)
 
     def metrics() -> dict:
-        values = evaluate(fitter.result(run, state), truth)
-        return {k: round(values[k], 2) for k in METRICS}
+        result = fitter.result(run, state)
+        values = evaluate(result, truth)
+        return {**{k: round(values[k], 2) for k in METRICS}, **first_frames(result.joints, truth.joints)}
 
     row = {"seed": seed, "motion": motion, "camera": camera, "set": args.set, "steps": args.steps, "init": metrics()}
 

@@ -2,6 +2,7 @@
 
 import json
 
+import numpy as np
 import pytest
 
 from coin_warp.validate import InputError
@@ -17,7 +18,33 @@ def test_it_writes_the_metrics_after_every_stage(load_script, tmp_path, tiny_pri
     stages = [k for k in row if k.startswith("stage")]
     assert len(stages) == 3
     for key in ["init", *stages]:
-        assert set(row[key]) == {"pa_mpjpe_mm", "w_mpjpe_mm", "wa_mpjpe_mm"} and row[key]["pa_mpjpe_mm"] > 0
+        assert set(row[key]) == {
+            "pa_mpjpe_mm", "w_mpjpe_mm", "wa_mpjpe_mm", "roe_deg", "start_turn_deg", "heading_f01_deg",
+            "heading_median_deg",
+        } and row[key]["pa_mpjpe_mm"] > 0  # fmt: skip
     assert '"seed": 3' in capsys.readouterr().out
     with pytest.raises(InputError, match="SEED:MOTION:CAMERA"):
         load_script("stage_study").cases("3:walk")
+
+
+def _yaw(degrees: float) -> np.ndarray:
+    a = np.radians(degrees)
+    return np.array([[np.cos(a), 0.0, np.sin(a)], [0.0, 1.0, 0.0], [-np.sin(a), 0.0, np.cos(a)]])
+
+
+def test_first_frames_sees_a_start_turned_against_the_rest(load_script):
+    first_frames = load_script("stage_study").first_frames
+    rng = np.random.default_rng(0)
+    body = rng.normal(scale=0.3, size=(24, 3))
+    body[0], body[1], body[2], body[3] = [0, 0.9, 0], [0.1, 0.85, 0], [-0.1, 0.85, 0], [0, 1.0, 0.02]
+    path = np.stack([np.zeros(60), np.zeros(60), np.linspace(0.0, 3.0, 60)], -1)
+    truth = body[None] + path[:, None]
+    # the whole motion turned and shifted: a gauge, no error at the start
+    gauge = first_frames(truth @ _yaw(30.0).T + [1.0, 0.0, 2.0], truth)
+    assert gauge["start_turn_deg"] < 1e-3 and gauge["heading_f01_deg"] < 1e-3 and gauge["heading_median_deg"] < 1e-3
+    # frames 0 and 1 turned by 10 degrees about their pelvis: W-MPJPE's alignment turns with them
+    pred = truth.copy()
+    pred[:2] = (truth[:2] - truth[:2, :1]) @ _yaw(10.0).T + truth[:2, :1]
+    start = first_frames(pred, truth)
+    assert start["start_turn_deg"] == pytest.approx(10.0, abs=0.5)
+    assert start["heading_f01_deg"] == pytest.approx(10.0, abs=0.5) and start["heading_median_deg"] < 0.5
