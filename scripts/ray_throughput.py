@@ -103,12 +103,13 @@ def machine() -> dict:
 
 
 def parallel_fits(args) -> int:
-    """How many fits the Ray run keeps going at once: one a CPU, or 1 / gpus_per_fit a GPU."""
-    if args.device == "cpu":
-        return args.cpus
+    """How many fits the Ray run keeps going at once (``ray_backend.fit_slots`` of its instance)."""
     import torch
 
-    return max(1, int(torch.cuda.device_count() / (args.gpus_per_fit or 1.0) + 1e-9))
+    from coin_warp.run.ray_backend import fit_resources, fit_slots
+
+    gpus = torch.cuda.device_count() if args.device == "cuda" else 0
+    return fit_slots({"CPU": args.cpus, "GPU": gpus}, fit_resources(args.device, args.gpus_per_fit))
 
 
 def ray_setup(args) -> str:

@@ -36,16 +36,17 @@ def first_frames(pred, gt) -> dict:
       mean over frames 0-1 and median over all frames, in absolute value.
     """
     import numpy as np
+    import torch
 
     from coin_warp.eval.align import apply, umeyama
     from coin_warp.eval.metrics import root_frames, rotation_angle_deg
+    from coin_warp.motion.canonical import heading
 
     pred, gt = np.asarray(pred, np.float64), np.asarray(gt, np.float64)
     c, R_all, t = umeyama(pred.reshape(-1, 3), gt.reshape(-1, 3))
     _, R_start, _ = umeyama(pred[:2].reshape(-1, 3), gt[:2].reshape(-1, 3))
-    forward = lambda joints: root_frames(joints)[:, :, 2]  # noqa: E731
-    yaw = lambda f: np.degrees(np.arctan2(f[:, 0], f[:, 2]))  # noqa: E731
-    error = np.abs((yaw(forward(apply(c, R_all, t, pred))) - yaw(forward(gt)) + 180.0) % 360.0 - 180.0)
+    yaw = lambda joints: np.degrees(heading(torch.from_numpy(root_frames(joints))).numpy())  # noqa: E731
+    error = np.abs((yaw(apply(c, R_all, t, pred)) - yaw(gt) + 180.0) % 360.0 - 180.0)
     return {
         "start_turn_deg": round(float(rotation_angle_deg(R_start @ R_all.T)), 2),
         "heading_f01_deg": round(float(error[:2].mean()), 2),

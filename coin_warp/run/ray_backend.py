@@ -149,7 +149,7 @@ def _connected(ray, address: str | None):
 
 def _fit_on_workers(ray, jobs: deque, runs, rows, names, request: dict, prior_path, progress: bool) -> None:
     """Hand ``jobs`` to a pool of workers, one at a time each, recording each row as it comes back."""
-    slots = _slots(ray.cluster_resources(), request)
+    slots = fit_slots(ray.cluster_resources(), request)
     worker_class = ray.remote(max_restarts=MAX_RETRIES, max_task_retries=MAX_RETRIES)(FitWorker)
     device = str(runs[0].config.device)
     prior_path = None if prior_path is None else os.fspath(prior_path)
@@ -188,7 +188,7 @@ def _fit_on_workers(ray, jobs: deque, runs, rows, names, request: dict, prior_pa
         bar.close()
 
 
-def _slots(resources: dict, request: dict) -> int:
+def fit_slots(resources: dict, request: dict) -> int:
     """How many fits asking for ``request`` the cluster's ``resources`` hold at once."""
     slots = int(resources.get("CPU", 0) // request["num_cpus"])
     if request["num_gpus"]:
