@@ -2,6 +2,7 @@
 
 python scripts/make_benchmark.py --out benchmark/           # the full set, built-in body
 python scripts/make_benchmark.py --out tiny/ --set tiny     # 8 x 60 frames
+python scripts/make_benchmark.py --out dev/ --set dev       # 12 x 300-450 frames, own seeds, for tuning
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from coin_warp.data.synth.benchmark import write_benchmark
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", required=True, help="output folder")
-    parser.add_argument("--set", default="full", choices=("full", "tiny"))
+    parser.add_argument("--set", default="full", choices=("full", "tiny", "dev"))
     parser.add_argument("--body", help="SMPL model file or folder (default: the built-in body)")
     parser.add_argument("--only", nargs="*", help="write only these sequence names (or prefixes)")
     parser.add_argument("--no-pictures", action="store_true")

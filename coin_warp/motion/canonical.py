@@ -1,5 +1,10 @@
 """The canonical frame of a motion window: first frame at the origin, on the ground, facing +z.
 
+Which heading faces +z is the prior's choice (``heading_from``): the first frame's ("first",
+the original priors) or the window's mean heading ("mean").  With "first" every training
+window's first frame faces +z exactly, so the denoiser cannot turn that frame: it keeps
+whatever heading it was given.  With "mean" no single frame is pinned.
+
 World frame Y-up with the ground at y = 0 (ARCHITECTURE.md).  Canonicalising is a rotation
 about the vertical axis through the first frame's root plus a horizontal shift, so heights
 above the ground are unchanged and the whole window moves rigidly.  Rotating the translation
@@ -15,18 +20,22 @@ from dataclasses import dataclass
 import torch
 
 from coin_warp.geometry.rotations import axis_angle_to_matrix, matrix_to_axis_angle
-from coin_warp.validate import check_tensor
+from coin_warp.validate import InputError, check_tensor
 
 # Below this horizontal length the body's forward axis points (almost) straight up or down
 # and its heading is read from the left axis instead.
 _MIN_HORIZONTAL = 0.2
+# Below this length of the mean heading vector (a window that turns nearly full circle) the
+# mean heading is ill-defined and the first frame's heading is used instead.
+_MIN_MEAN_RESULTANT = 0.3
+HEADING_SOURCES = ("first", "mean")
 
 
 @dataclass
 class CanonicalFrame:
     """World -> canonical: x_c = R_y(-yaw) (x - origin).
 
-    yaw: (...,) heading of the first frame [rad] about +y (0: facing +z)
+    yaw: (...,) the heading [rad] about +y that faces +z (the first frame's or the window's mean)
     origin: (..., 3) the first frame's translation, dropped to the ground (y = 0) [m]
     """
 
@@ -53,14 +62,22 @@ def heading(root_rotation: torch.Tensor) -> torch.Tensor:
     return torch.atan2(direction[..., 0], direction[..., 1])
 
 
+def check_heading_source(heading_from: str, name: str = "heading_from") -> str:
+    """``heading_from`` if it is one of HEADING_SOURCES, else an InputError naming ``name``."""
+    if heading_from not in HEADING_SOURCES:
+        raise InputError(f"{name}: expected one of {HEADING_SOURCES}, got {heading_from!r}")
+    return heading_from
+
+
 def canonicalise(
-    global_orient: torch.Tensor, transl: torch.Tensor
+    global_orient: torch.Tensor, transl: torch.Tensor, heading_from: str = "first"
 ) -> tuple[torch.Tensor, torch.Tensor, CanonicalFrame]:
     """Move a window into its canonical frame.
 
     Args:
         global_orient: (..., T, 3) root axis-angle in the world [rad].
         transl: (..., T, 3) root translation in the world [m] (ground at y = 0).
+        heading_from: "first" or "mean" (see the module docstring).
 
     Returns:
         global_orient_c: (..., T, 3), transl_c: (..., T, 3) in the canonical frame, and the
@@ -68,12 +85,26 @@ def canonicalise(
     """
     check_tensor("global_orient", global_orient, (None,) * (global_orient.ndim - 1) + (3,))
     check_tensor("transl", transl, tuple(global_orient.shape))
-    return canonicalise_unchecked(global_orient, transl)
+    return canonicalise_unchecked(global_orient, transl, check_heading_source(heading_from))
 
 
-def canonical_frame(global_orient: torch.Tensor, transl: torch.Tensor) -> CanonicalFrame:
-    """The CanonicalFrame of (..., T, 3) world root poses: the first frame's heading and ground point."""
-    yaw = heading(axis_angle_to_matrix(global_orient[..., 0, :]))
+def mean_heading(yaw: torch.Tensor) -> torch.Tensor:
+    """(..., T) per-frame headings [rad] -> (...,) their circular mean.
+
+    Where the mean direction is too short to trust (the window turns nearly full circle) it is
+    the first frame's heading; a ``torch.where``, so no device sync.
+    """
+    direction = torch.stack([torch.sin(yaw).mean(-1), torch.cos(yaw).mean(-1)], -1)
+    mean = torch.atan2(direction[..., 0], direction[..., 1])
+    return torch.where(torch.linalg.norm(direction, dim=-1) > _MIN_MEAN_RESULTANT, mean, yaw[..., 0])
+
+
+def canonical_frame(global_orient: torch.Tensor, transl: torch.Tensor, heading_from: str = "first") -> CanonicalFrame:
+    """The CanonicalFrame of (..., T, 3) world root poses: its heading (``heading_from``) and the first ground point."""
+    if heading_from == "first":
+        yaw = heading(axis_angle_to_matrix(global_orient[..., 0, :]))
+    else:
+        yaw = mean_heading(heading(axis_angle_to_matrix(global_orient)))
     origin = transl[..., 0, :] * torch.tensor([1.0, 0.0, 1.0], dtype=transl.dtype, device=transl.device)
     return CanonicalFrame(yaw=yaw, origin=origin)
 
@@ -92,13 +123,13 @@ def to_frame(
 
 
 def canonicalise_unchecked(
-    global_orient: torch.Tensor, transl: torch.Tensor
+    global_orient: torch.Tensor, transl: torch.Tensor, heading_from: str = "first"
 ) -> tuple[torch.Tensor, torch.Tensor, CanonicalFrame]:
     """``canonicalise`` without the input checks (each a device sync on CUDA).
 
     For data validated once up front (coin_warp.motion.windows.FrameBank).
     """
-    frame = canonical_frame(global_orient, transl)
+    frame = canonical_frame(global_orient, transl, heading_from)
     return (*to_frame(global_orient, transl, frame), frame)
 
 

@@ -16,7 +16,7 @@ import torch
 from tqdm.auto import tqdm
 
 from coin_warp.body.skeleton import CONTACT_JOINTS, NUM_BODY_JOINTS
-from coin_warp.motion.canonical import canonicalise_unchecked
+from coin_warp.motion.canonical import canonicalise_unchecked, check_heading_source
 from coin_warp.motion.representation import MotionParams, pack_motion_unchecked
 from coin_warp.validate import InputError
 
@@ -55,12 +55,23 @@ class FrameBank:
         clips: iterable of MotionClipLike.
         length: window length in frames (the prior's 128).
         device: where the frames live and windows are cut.
+        heading_from: which heading of a window faces +z in its canonical frame ("first" or
+            "mean": coin_warp.motion.canonical).
     """
 
-    def __init__(self, clips: Iterable[MotionClipLike], length: int = 128, *, device="cpu", progress: bool = False):
+    def __init__(
+        self,
+        clips: Iterable[MotionClipLike],
+        length: int = 128,
+        *,
+        device="cpu",
+        progress: bool = False,
+        heading_from: str = "first",
+    ):
         if length < 2:
             raise InputError(f"length: expected at least 2 frames, got {length}")
         self.length = length
+        self.heading_from = check_heading_source(heading_from)
         parts = {"global_orient": [], "body_pose": [], "transl": [], "contacts": []}
         starts, offset, self.num_clips = [], 0, 0
         for i, clip in enumerate(tqdm(clips, desc="frames", unit="clip", disable=not progress)):
@@ -90,7 +101,9 @@ class FrameBank:
         """(W,) first-frame indices into the bank -> (W, length, FEATURE_DIM) canonical features."""
         frames = starts.to(self.starts.device)[:, None] + torch.arange(self.length, device=self.starts.device)
         # The frames were checked when the bank was built: no per-window checks (device syncs).
-        go_c, transl_c, _ = canonicalise_unchecked(self.frames["global_orient"][frames], self.frames["transl"][frames])
+        go_c, transl_c, _ = canonicalise_unchecked(
+            self.frames["global_orient"][frames], self.frames["transl"][frames], self.heading_from
+        )
         motion = MotionParams(go_c, self.frames["body_pose"][frames], transl_c, self.frames["contacts"][frames])
         return pack_motion_unchecked(motion)
 

@@ -15,7 +15,14 @@ from pathlib import Path
 import torch
 from safetensors.torch import load_file, save_file
 
-from coin_warp.motion.canonical import CanonicalFrame, canonical_frame, canonicalise, to_frame, uncanonicalise
+from coin_warp.motion.canonical import (
+    CanonicalFrame,
+    canonical_frame,
+    canonicalise,
+    check_heading_source,
+    to_frame,
+    uncanonicalise,
+)
 from coin_warp.motion.layout import FEATURE_DIM
 from coin_warp.motion.normalize import FeatureNormalizer
 from coin_warp.motion.representation import MotionParams, pack_motion, unpack_motion
@@ -38,6 +45,8 @@ class MotionPrior(torch.nn.Module):
         normalizer: feature statistics the network was trained with.
         schedule: the noise schedule it was trained with.
         window: frames per window the network was trained on (128).
+        canonical_heading: which heading of a window its canonical frame faces +z with, as in
+            training ("first": the first frame's, "mean": the window's mean; coin_warp.motion.canonical).
         info: free-form metadata saved in prior.json (training summary ...).
     """
 
@@ -48,12 +57,14 @@ class MotionPrior(torch.nn.Module):
         schedule: NoiseSchedule,
         window: int = 128,
         info: dict | None = None,
+        canonical_heading: str = "first",
     ) -> None:
         super().__init__()
         self.denoiser = denoiser
         self.normalizer = normalizer
         self.schedule = schedule
         self.window = window
+        self.canonical_heading = check_heading_source(canonical_heading, "canonical_heading")
         self.info = dict(info or {})
 
     @property
@@ -85,10 +96,12 @@ class MotionPrior(torch.nn.Module):
         feature's gradient reaches only its own frame. ``frame``: use these frames instead.
         """
         if frame is None and not detach_frame:
-            go_c, transl_c, frame = canonicalise(motion.global_orient, motion.transl)
+            go_c, transl_c, frame = canonicalise(motion.global_orient, motion.transl, self.canonical_heading)
         else:
             if frame is None:
-                frame = canonical_frame(motion.global_orient.detach(), motion.transl.detach())
+                frame = canonical_frame(
+                    motion.global_orient.detach(), motion.transl.detach(), self.canonical_heading
+                )
             go_c, transl_c = to_frame(motion.global_orient, motion.transl, frame)
         return self.encode(MotionParams(go_c, motion.body_pose, transl_c, motion.contacts)), frame
 
@@ -124,6 +137,7 @@ def save_prior(prior: MotionPrior, directory: str | os.PathLike, *, weights_dtyp
         "format_version": FORMAT_VERSION,
         "feature_dim": FEATURE_DIM,
         "window": prior.window,
+        "canonical_heading": prior.canonical_heading,
         "denoiser": prior.denoiser.config.to_dict(),
         "control": None if prior.denoiser.control is None else {"copied_blocks": prior.denoiser.control.copied_blocks},
         "schedule": {"num_steps": prior.schedule.num_steps, "kind": prior.schedule.kind},
@@ -161,7 +175,12 @@ def load_prior(directory: str | os.PathLike, *, device="cpu") -> MotionPrior:
     denoiser.load_state_dict({k[len("denoiser.") :]: v for k, v in tensors.items() if k.startswith("denoiser.")})
     normalizer = FeatureNormalizer(tensors["normalizer.mean"], tensors["normalizer.std"])
     schedule = NoiseSchedule(**config["schedule"])
-    prior = MotionPrior(denoiser, normalizer, schedule, window=config["window"], info=config.get("info"))
+    # Priors written before the choice existed were all trained in the first frame's heading.
+    heading_from = config.get("canonical_heading", "first")
+    check_heading_source(heading_from, f"{config_path}: canonical_heading")
+    prior = MotionPrior(
+        denoiser, normalizer, schedule, window=config["window"], info=config.get("info"), canonical_heading=heading_from
+    )
     # A loaded prior is used, not trained: no parameter needs gradients (COIN-SDS's
     # gradients flow to the motion, never into the network).
     return prior.to(device).eval().requires_grad_(False)

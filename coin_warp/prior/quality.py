@@ -284,7 +284,7 @@ def evaluate_prior(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     g = torch.Generator().manual_seed(config.seed)
-    data_bank = FrameBank(data_clips, prior.window)
+    data_bank = FrameBank(data_clips, prior.window, heading_from=prior.canonical_heading)
     pick = torch.randperm(len(data_bank.starts), generator=g)[: config.data_windows]
     data_motion = unpack_motion(data_bank.windows(data_bank.starts[pick]))
     data_joints = joint_positions(data_motion)
@@ -305,7 +305,7 @@ def evaluate_prior(
     sample_joints = joint_positions(sample_motion)
     sample_stats = motion_statistics(sample_joints, sample_motion.contacts, floor)
 
-    held_bank = FrameBank(heldout_clips, prior.window)
+    held_bank = FrameBank(heldout_clips, prior.window, heading_from=prior.canonical_heading)
     held_starts = held_bank.strided_starts(prior.window)[: config.control_windows]
     held = prior.normalizer.normalize(held_bank.windows(held_starts))
     control_metrics, _ = evaluate_control(prior, held, floor, config)

@@ -392,8 +392,10 @@ def train_prior(
     data_start = time.perf_counter()
     clips = procedural_corpus(config, out) if clips is None else list(clips)
     train_clips, val_clips = split_clips(list(clips), config.val_fraction)
-    bank = FrameBank(train_clips, config.window, device=device)
-    val_bank = FrameBank(val_clips, config.window, device=device) if val_clips else None
+    bank = FrameBank(train_clips, config.window, device=device, heading_from=config.canonical_heading)
+    val_bank = (
+        FrameBank(val_clips, config.window, device=device, heading_from=config.canonical_heading) if val_clips else None
+    )
     data_seconds = time.perf_counter() - data_start
     log.info(
         "data: %d training clips (%d frames), %d validation clips, %.1f s",
@@ -420,7 +422,10 @@ def train_prior(
         torch.manual_seed(config.seed)
         normalizer = fit_normalizer(bank, config)
         backbone = MotionDenoiser(config.denoiser).to(device)
-        prior = MotionPrior(ControlledDenoiser(backbone), normalizer, schedule, window=config.window)
+        prior = MotionPrior(
+            ControlledDenoiser(backbone), normalizer, schedule, window=config.window,
+            canonical_heading=config.canonical_heading,
+        )  # fmt: skip
 
     prior.info.update(
         preset=config.preset, device=str(device), training_clips=bank.num_clips, training_frames=bank.num_frames
@@ -470,6 +475,11 @@ def initial_prior(config: TrainConfig, device: torch.device) -> MotionPrior:
         raise InputError(
             f"init_from: the prior in {source} has a different {', '.join(changed)} than this configuration"
         )
+    if prior.canonical_heading != config.canonical_heading:
+        # Continuing is how a prior moves to the other canonical heading: the network relearns
+        # where the window faces, everything else carries over.
+        log.info("canonical heading: %s -> %s", prior.canonical_heading, config.canonical_heading)
+        prior.canonical_heading = config.canonical_heading
     earlier = {k: v for k, v in prior.info.items() if k != "continued_from"}
     prior.info = {"continued_from": [*prior.info.get("continued_from", []), earlier]}
     log.info("initialised from the trained prior in %s", source)
@@ -478,7 +488,8 @@ def initial_prior(config: TrainConfig, device: torch.device) -> MotionPrior:
 
 def _check_same_model(saved: TrainConfig, new: TrainConfig) -> None:
     """Resuming may change step counts, budgets and rates, not what the model is."""
-    fixed = ("denoiser", "copied_blocks", "diffusion_steps", "schedule_kind", "window", "min_std", "max_transl_std")
+    fixed = ("denoiser", "copied_blocks", "diffusion_steps", "schedule_kind", "window", "min_std", "max_transl_std",
+             "canonical_heading")  # fmt: skip
     changed = [k for k in fixed if getattr(saved, k) != getattr(new, k)]
     if changed:
         raise InputError(

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
 
+from coin_warp.motion.canonical import HEADING_SOURCES
 from coin_warp.prior.augment import AugmentationConfig
 from coin_warp.prior.denoiser import DenoiserConfig
 from coin_warp.validate import InputError
@@ -23,6 +24,9 @@ class TrainConfig:
     diffusion_steps: int = 1000
     schedule_kind: str = "cosine"
     window: int = 128  # frames per training window (paper: 128)
+    # Which heading of a training window faces +z ("first": its first frame's, which pins that
+    # frame in the denoiser; "mean": the window's mean heading; coin_warp.motion.canonical).
+    canonical_heading: str = "first"
     corpus_clips: int = 2000  # procedural corpus size when no clips are given
     corpus_frames: int = 300
     corpus_seed: int = 0
@@ -75,6 +79,7 @@ class TrainConfig:
         for name in ("batch_size", "diffusion_steps", "copied_blocks", "log_every", "eval_every", "checkpoint_every"):
             need(isinstance(getattr(self, name), int) and getattr(self, name) >= 1, name, "an integer >= 1")
         need(isinstance(self.window, int) and self.window >= 3, "window", "an integer >= 3 (frames)")
+        need(self.canonical_heading in HEADING_SOURCES, "canonical_heading", f"one of {HEADING_SOURCES}")
         for name in ("backbone_budget_s", "control_budget_s", "max_transl_std"):
             value = getattr(self, name)
             need(value is None or (number(value) and value > 0), name, "a positive number or None")
@@ -141,6 +146,13 @@ PRESETS["gpu-continue"] = dict(
 # with). Give the second stage's folder: --set init_from=DIR.
 PRESETS["gpu-control"] = dict(
     PRESETS["gpu-continue"], backbone_steps=0, control_budget_s=420.0, control_lr=3e-4, seed=2,
+)  # fmt: skip
+
+# The shipped prior moved to the window's mean heading: the three stages above, continued from
+# their weights (--set init_from=DIR, or "shipped" before it replaced them) for one run in which
+# every training window faces +z with its mean heading instead of its first frame's.
+PRESETS["gpu-mean-heading"] = dict(
+    PRESETS["gpu-continue"], canonical_heading="mean", backbone_budget_s=200.0, control_budget_s=220.0, seed=3,
 )  # fmt: skip
 
 

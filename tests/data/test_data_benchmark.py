@@ -30,3 +30,13 @@ def test_tiny_set_with_manifest(tmp_path, joint_body):
     for entry in manifest["sequences"]:
         obs = Observations.load(os.path.join(tmp_path, entry["files"]["observations"]))
         assert obs.num_frames == 60 and obs.scene_points.shape == (2000, 3)
+
+
+def test_dev_set_is_disjoint_from_the_reported_sets():
+    dev = benchmark_specs("dev")
+    assert len(dev) == 12 and all(n.startswith("dev") for n, _ in dev)
+    reported = {s.seed for which in ("full", "tiny") for _, s in benchmark_specs(which)}
+    assert not reported & {s.seed for _, s in dev}
+    assert set(s.motion for _, s in dev) == set(MOTION_KINDS)
+    assert set(s.camera for _, s in dev) == set(CAMERA_KINDS)
+    assert len({(s.motion, s.camera) for _, s in dev}) == 12

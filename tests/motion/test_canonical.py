@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 import torch
 
-from coin_warp.geometry.rotations import axis_angle_to_matrix
+from coin_warp.geometry.rotations import axis_angle_to_matrix, matrix_to_axis_angle
 from coin_warp.motion import FEATURE_DIM, FrameBank, canonicalise, corpus_windows, layout, uncanonicalise
-from coin_warp.motion.canonical import heading, yaw_matrix
+from coin_warp.motion.canonical import heading, mean_heading, yaw_matrix
 from coin_warp.validate import InputError
 
 
@@ -76,3 +76,33 @@ def test_windows_are_canonical_and_skip_short_clips():
     bad.body_pose = bad.body_pose[:, :22]
     with pytest.raises(InputError, match=r"clips\[0\].body_pose"):
         FrameBank([bad], length=20)
+
+
+def test_mean_heading_frame_faces_the_window_not_its_first_frame():
+    # a walk whose first frame is turned 0.4 rad off the heading every other frame keeps
+    frames = 12
+    yaw = torch.full((2, frames), 1.0, dtype=torch.float64)
+    yaw[:, 0] = 1.4
+    go = matrix_to_axis_angle(yaw_matrix(yaw))
+    transl = torch.randn(2, frames, 3, dtype=torch.float64)
+    go_c, transl_c, frame = canonicalise(go, transl, heading_from="mean")
+    yaw_c = heading(axis_angle_to_matrix(go_c))
+    expected_mean = math.atan2(math.sin(1.4) + 11 * math.sin(1.0), math.cos(1.4) + 11 * math.cos(1.0))
+    assert torch.allclose(frame.yaw, torch.full((2,), expected_mean, dtype=torch.float64), atol=1e-9)
+    assert torch.allclose(yaw_c.mean(-1), torch.zeros(2, dtype=torch.float64), atol=0.01)
+    assert yaw_c[0, 0].item() == pytest.approx(1.4 - expected_mean, abs=1e-9)  # the first frame is not pinned
+    # still a rigid motion with the first frame's ground point at the origin, and invertible
+    assert torch.allclose(transl_c[:, 0, [0, 2]], torch.zeros(2, 2, dtype=torch.float64), atol=1e-12)
+    go_back, transl_back = uncanonicalise(go_c, transl_c, frame)
+    assert torch.allclose(transl_back, transl, atol=1e-10)
+    assert torch.allclose(axis_angle_to_matrix(go_back), axis_angle_to_matrix(go), atol=1e-10)
+    # the first frame's heading decides the default frame
+    _, _, first = canonicalise(go, transl)
+    assert torch.allclose(first.yaw, torch.full((2,), 1.4, dtype=torch.float64), atol=1e-9)
+
+
+def test_mean_heading_of_a_full_turn_falls_back_to_the_first_frame():
+    yaw = torch.linspace(0.3, 0.3 + 2 * math.pi, 41, dtype=torch.float64)[:-1]  # headings all round
+    assert mean_heading(yaw).item() == pytest.approx(0.3, abs=1e-9)
+    with pytest.raises(InputError, match="heading_from"):
+        canonicalise(*world_root(), heading_from="last")

@@ -320,3 +320,34 @@ def test_the_continuation_presets_describe_the_shipped_model():
 def test_bad_training_settings_are_refused_naming_the_field(field, value):
     with pytest.raises(InputError, match=f"train config: {field} expected"):
         preset("tiny", **{field: value})
+
+
+def test_continuing_into_the_mean_heading_frame(trained, clips, tmp_path):
+    out, prior = trained
+    assert prior.canonical_heading == "first" and load_prior(out).canonical_heading == "first"
+    moved = train_prior(
+        preset("tiny", init_from=str(out), canonical_heading="mean", backbone_steps=2, control_steps=2),
+        tmp_path,
+        clips=clips,
+        device="cpu",
+        progress=False,
+    )
+    loaded = load_prior(tmp_path)
+    assert moved.canonical_heading == "mean" and loaded.canonical_heading == "mean"
+    assert json.loads((tmp_path / "prior.json").read_text())["canonical_heading"] == "mean"
+    # its windows are cut in the mean heading's frame: a window's first frame need not face +z
+    frames = 32
+    yaw = torch.full((1, frames), 0.5, dtype=torch.float32)
+    yaw[0, 0] = 0.9
+    go = torch.zeros(1, frames, 3)
+    go[..., 1] = yaw
+    motion = MotionParams(go, torch.zeros(1, frames, 23, 3), torch.zeros(1, frames, 3), torch.zeros(1, frames, 4))
+    _, frame = loaded.encode_world(motion)
+    assert frame.yaw.item() == pytest.approx(0.5125, abs=1e-3)  # the circular mean, not 0.9
+    with pytest.raises(InputError, match="resume: .*canonical_heading"):
+        train_prior(
+            preset("tiny", init_from=str(out), canonical_heading="first"), tmp_path, clips=clips, device="cpu",
+            progress=False, resume=True,
+        )  # fmt: skip
+    with pytest.raises(InputError, match="canonical_heading"):
+        preset("tiny", canonical_heading="last")

@@ -3,6 +3,8 @@
 ``benchmark_specs("full")``: 24 sequences of 300-900 frames; every motion kind three times,
 each with a different camera kind, every camera kind four times; fixed seeds.
 ``benchmark_specs("tiny")``: 8 sequences of 60 frames (one per motion kind) for tests.
+``benchmark_specs("dev")``: 12 sequences of 300-450 frames with seeds of their own, for tuning
+and diagnosis, so that the reported table is never the one a change was chosen on.
 ``write_benchmark`` writes each sequence's folder and a ``manifest.json``.
 """
 
@@ -26,7 +28,7 @@ _LENGTHS = (300, 450, 600, 750, 900)
 
 
 def benchmark_specs(which: str = "full") -> list[tuple[str, SequenceSpec]]:
-    """(name, spec) pairs of the named set ("full" or "tiny")."""
+    """(name, spec) pairs of the named set ("full", "tiny" or "dev")."""
     if which == "full":
         specs = []
         for i in range(24):
@@ -48,7 +50,15 @@ def benchmark_specs(which: str = "full") -> list[tuple[str, SequenceSpec]]:
             )
             for i, m in enumerate(MOTION_KINDS)
         ]
-    raise InputError(f"benchmark set: expected 'full' or 'tiny', got {which!r}")
+    if which == "dev":
+        specs = []
+        for i in range(12):
+            motion = MOTION_KINDS[(5 * i + 3) % len(MOTION_KINDS)]
+            camera = CAMERA_KINDS[(i + 3) % len(CAMERA_KINDS)]
+            spec = SequenceSpec(seed=5000 + i, motion=motion, camera=camera, num_frames=(300, 450)[i % 2])
+            specs.append((f"dev{i:02d}_{motion}_{camera}", spec))
+        return specs
+    raise InputError(f"benchmark set: expected 'full', 'tiny' or 'dev', got {which!r}")
 
 
 def write_benchmark(
