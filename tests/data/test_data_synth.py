@@ -161,3 +161,18 @@ def test_points_behind_the_person_are_hidden(clean):
         np.random.default_rng(0),
     )
     assert visible[0].tolist() == [False, True, True]
+
+
+def test_person_boxes_of_frames_with_nothing_seen_are_zero_and_quiet():
+    """A frame where the person is out of view gets a zero box, without numpy's all-NaN warning."""
+    import warnings
+
+    from coin_warp.data.synth.simulate import _boxes
+
+    uv = np.array([[[10.0, 20.0], [30.0, 60.0]], [[0.0, 0.0], [0.0, 0.0]]])
+    seen = np.array([[True, True], [False, False]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        box = _boxes(uv, seen, 640, 480)
+    np.testing.assert_allclose(box[0], [8.0, 16.0, 32.0, 64.0])
+    np.testing.assert_array_equal(box[1], 0.0)

@@ -20,6 +20,7 @@ X_world = R0 (s X_slam) + h0 * up holds with R0 the first camera's rotation and 
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import asdict, dataclass, fields
 
 import numpy as np
@@ -366,7 +367,8 @@ def _occlusion_gaps(rng, T, K, rate, length) -> np.ndarray:
 def _boxes(uv, seen, W, H) -> np.ndarray:
     """(T, 4) person boxes around the seen keypoints, 10 % margin, clipped to the image; zeros when none."""
     big = np.where(seen[..., None], uv, np.nan)
-    with np.errstate(all="ignore"):
+    with warnings.catch_warnings():  # frames with no seen keypoint give NaN, replaced below
+        warnings.simplefilter("ignore", RuntimeWarning)
         lo, hi = np.nanmin(big, 1), np.nanmax(big, 1)
     pad = 0.1 * (hi - lo)
     box = np.concatenate([lo - pad, hi + pad], 1)
