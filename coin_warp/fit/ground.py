@@ -22,7 +22,8 @@ SLAM's rotation drifts from its first frame on, and a camera tilted by an angle 
 floor's normal misjudges its height above the sole by about the person's distance times a: on
 24 own 60-second sequences under moving cameras, the first 10 seconds gave a median |scale
 error| of 4.0 % (worst 21 %) against 6.2 % (worst 51 %) from every frame, and on a 10,000-frame
-walk 1.5 % against 31 % (docs/fit.md).
+walk 1.5 % against 31 % (docs/fit.md). The first 3 seconds did better still on 40 held-out
+15-second sequences (median 2.3 % against 4.2 %, over 5 % on 6 of 34 moving cameras against 14).
 
 The plane is found by RANSAC among planes within ``MAX_TILT_DEG`` of the body's up axis that
 have every camera on one side, with an inlier band proportional to the cameras' height above
@@ -41,7 +42,7 @@ MIN_INLIERS = 50  # fewer floor points: no floor
 MIN_FRACTION = 0.05  # of the scene's points
 MIN_CAMERA_HEIGHT = 0.2  # [m] below this, the camera's height is too small a lever for s
 MIN_RATIO_FRAMES = 3  # fewer usable frames: no scale from the floor
-GROUND_SECONDS = 10.0  # the scale from the video's first seconds, before SLAM's tilt drifts (the default)
+GROUND_SECONDS = 3.0  # the scale from the video's first seconds, before SLAM's tilt drifts (the default)
 _HYPOTHESES = 512
 _REFINE = 3
 
