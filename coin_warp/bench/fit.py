@@ -23,6 +23,11 @@ What is timed (``TIMING_METHOD``; ``coin_warp.bench.fit_timing`` has the clock):
 - peak memory: the GPU allocator's peak (allocated and reserved) on CUDA, the process's peak
   resident set on the CPU, reset before each fit.
 
+- arithmetic: COIN-SDS's denoiser passes a step counted in FLOPs from the model's shape
+  (``coin_warp.prior.flops``), divided by the stage-3 step's ``coin_sds`` phase, beside the
+  rate of one large float32 matrix product on the same device (``matmul_gflops``): where the two
+  are close, the denoiser is compute-bound and only less arithmetic makes it faster.
+
 Before the two fits of a length, a short fit of the same sequence (``WARMUP_STEPS`` steps a
 stage, ``warmup_fit_s``) loads the kernels and makes the per-shape choices of the libraries
 below (oneDNN, cuDNN, cuBLAS, the allocator's pools) once, so that the first of the two timed
@@ -97,6 +102,48 @@ def synthetic_sequence(frames: int, *, seed: int = 0, points: int = 5000, body=N
     from coin_warp.data.synth.world import SequenceSpec, synthesize
 
     return synthesize(SequenceSpec(seed=seed, num_frames=frames, num_points=points), body=body)
+
+
+MATMUL_SIZE = 2048
+
+
+def matmul_gflops(device: str, size: int = MATMUL_SIZE, repeats: int = 5) -> float:
+    """The device's float32 rate [GFLOP/s] on one (size x size) @ (size x size) product (median of ``repeats``)."""
+    a = torch.randn(size, size, device=device)
+    b = torch.randn(size, size, device=device)
+    cuda = device.startswith("cuda")
+    times = []
+    for i in range(repeats + 1):
+        if cuda:
+            torch.cuda.synchronize()
+        start = time.perf_counter()
+        a @ b
+        if cuda:
+            torch.cuda.synchronize()
+        if i:  # the first is a warm-up
+            times.append(time.perf_counter() - start)
+    return 2 * size**3 / statistics.median(times) / 1e9
+
+
+def sds_gflop_per_step(config: FitConfig, prior, windows: int) -> float:
+    """COIN-SDS's denoiser arithmetic [GFLOP] in one step of the fit's windows (0 without the term)."""
+    from coin_warp.prior.flops import prior_pass_flops
+
+    if not any(stage.terms.get("coin_sds", 0) for stage in config.stages):
+        return 0.0
+    if config.sds.variant == "vanilla":  # Eq. 3: one unconditioned denoiser call
+        return prior_pass_flops(prior, windows, controlled=False) / 1e9
+    return config.sds.ddim_steps * prior_pass_flops(prior, windows, controlled=config.sds.use_control) / 1e9
+
+
+def arithmetic(gflop: float, run: dict | None, matmul: float) -> dict | None:
+    """The achieved rate of COIN-SDS's denoiser in a measured run's last stage, beside the matmul rate."""
+    if run is None:
+        return None
+    sds_ms = run["stages"][-1].get("breakdown_ms", {}).get("coin_sds")
+    rate = gflop / (sds_ms / 1e3) if gflop and sds_ms else None
+    return {"coin_sds_gflop_per_step": gflop, "coin_sds_gflops": rate, "matmul_gflops": matmul,
+            "share_of_matmul_rate": rate / matmul if rate else None}  # fmt: skip
 
 
 def _finite(values: dict) -> dict:
@@ -349,6 +396,8 @@ def run(args) -> int:
             torch.cuda.synchronize()
         load_s = time.perf_counter() - start
         print(f"body and prior loaded in {load_s:.2f} s")
+        matmul = matmul_gflops(device)
+        print(f"float32 matrix product ({MATMUL_SIZE}^2) on {device}: {matmul:.0f} GFLOP/s")
         for T in frames:
             start = time.perf_counter()
             obs, truth = synthetic_sequence(T, seed=args.seed, points=args.points, body=synth_body)
@@ -375,11 +424,18 @@ def run(args) -> int:
                 "warmup_fit_s": warmup, "fast": fast, "eager": eager,
                 "eager_skipped": why, "fast_over_eager": ratios(fast, eager) if eager else None,
             }  # fmt: skip
+            gflop = sds_gflop_per_step(config, prior, windows)
+            entry["arithmetic"] = {"fast": arithmetic(gflop, fast, matmul), "eager": arithmetic(gflop, eager, matmul)}
             record["runs"].append(entry)
             title = (f"T={T} frames ({windows} window{'s' * (windows != 1)}, {points} scene points), {device}: "
                      f"{record['devices'][device]}; {steps} steps a stage")  # fmt: skip
             title += f"; untimed warm-up fit ({short} steps a stage) {warmup:.1f} s"
             print_table(title + (f"; eager skipped: {why}" if why else ""), fast, eager)
+            for kind, figures in entry["arithmetic"].items():
+                if figures and figures["coin_sds_gflops"]:
+                    print(f"COIN-SDS's denoiser, {kind}: {gflop:.1f} GFLOP a step, {figures['coin_sds_gflops']:.0f} "
+                          f"GFLOP/s in the last stage ({100 * figures['share_of_matmul_rate']:.0f} % of the matrix "
+                          f"product's {matmul:.0f})")  # fmt: skip
             _write(args.out, record)
     if not record["runs"]:
         _write(args.out, record)
@@ -388,12 +444,15 @@ def run(args) -> int:
 
 
 __all__ = [
+    "arithmetic",
     "continued_record",
     "eager_config",
     "fast_config",
     "flatten",
+    "matmul_gflops",
     "measure_fit",
     "ratios",
     "run",
+    "sds_gflop_per_step",
     "synthetic_sequence",
 ]

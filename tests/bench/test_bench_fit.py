@@ -141,8 +141,38 @@ def test_bench_fit_writes_both_runs_with_ratios_and_metrics(tmp_path, tiny_prior
     assert eager["metrics"]["result"]["wa_mpjpe_mm"] == pytest.approx(fast["metrics"]["result"]["wa_mpjpe_mm"])
     assert second["eager"] is None and "--eager-max-frames 24" in second["eager_skipped"]
     assert second["fast_over_eager"] is None
+    # COIN-SDS's arithmetic: 10 controlled passes over the one window, counted from the tiny prior's shape
+    from coin_warp.prior import load_prior
+    from coin_warp.prior.flops import prior_pass_flops
+
+    prior = load_prior(tiny_prior_dir)
+    passes = record["schedule"]["ddim_steps"]
+    for kind in ("fast", "eager"):
+        figures = first["arithmetic"][kind]
+        assert figures["coin_sds_gflop_per_step"] == pytest.approx(passes * prior_pass_flops(prior, 1) / 1e9)
+        sds_s = first[kind]["stages"][2]["breakdown_ms"]["coin_sds"] / 1e3
+        assert figures["coin_sds_gflops"] == pytest.approx(figures["coin_sds_gflop_per_step"] / sds_s)
+        assert figures["matmul_gflops"] > 0
+    assert second["arithmetic"]["eager"] is None
     screen = capsys.readouterr().out
     assert "fast/eager" in screen and "stage3 step: coin_sds [ms]" in screen and "eager skipped" in screen
+    assert "COIN-SDS's denoiser, fast:" in screen and "float32 matrix product (2048^2) on cpu" in screen
+
+
+def test_the_counted_arithmetic_follows_the_sds_variant_and_the_terms(tiny_prior_dir):
+    from coin_warp.bench.fit import sds_gflop_per_step
+    from coin_warp.prior import load_prior
+    from coin_warp.prior.flops import prior_pass_flops
+
+    prior = load_prior(tiny_prior_dir)
+    coin = fast_config(2, "cpu")
+    assert sds_gflop_per_step(coin, prior, 3) == pytest.approx(coin.sds.ddim_steps * prior_pass_flops(prior, 3) / 1e9)
+    vanilla = fast_config(2, "cpu", overrides=["sds.variant=vanilla"])
+    assert sds_gflop_per_step(vanilla, prior, 3) == pytest.approx(prior_pass_flops(prior, 3, controlled=False) / 1e9)
+    backbone_only = fast_config(2, "cpu", overrides=["sds.use_control=false"])
+    assert sds_gflop_per_step(backbone_only, prior, 3) < sds_gflop_per_step(coin, prior, 3)
+    no_prior = fast_config(2, "cpu", overrides=["stages.1.terms.coin_sds=0", "stages.2.terms.coin_sds=0"])
+    assert sds_gflop_per_step(no_prior, prior, 3) == 0.0
 
 
 def test_profile_fit_writes_a_table_a_trace_and_a_timeline(tmp_path, tiny_prior_dir, capsys):
