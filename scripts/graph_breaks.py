@@ -1,0 +1,110 @@
+r"""Where one fitting step stops being one graph: torch.compile's graph breaks in a stage's objective.
+
+A whole-step CUDA graph or ``torch.compile(fullgraph=True)`` needs the step's forward to trace
+as one program. This runs ``torch._dynamo.explain`` on one evaluation of a stage's weighted loss
+(COIN-SDS, the body model and every loss term, as ``coin_warp.fit.objective.Objective`` computes
+them) of a synthetic sequence, twice: the first call also traces the one-time set-up (caches
+filled on first use); the second is the steady step. It prints, for the second, the number of
+graphs and breaks and each break's place and reason, most frequent first.
+
+    python scripts/graph_breaks.py --frames 40 --stage 3 --out study/graph_breaks_cpu.json
+    python scripts/graph_breaks.py --device cuda --frames 160
+
+Some breaks are device-specific: checks that run on the CPU only (a sync on a GPU) break there.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from collections import Counter
+from pathlib import Path
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+
+ROOT = str(Path(__file__).resolve().parent.parent) + os.sep
+
+
+def parse_args(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--frames", type=int, default=40, help="frames of the synthetic walk")
+    parser.add_argument("--points", type=int, default=300, help="scene points")
+    parser.add_argument("--stage", type=int, default=3, help="the stage whose objective is traced (1-3)")
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--prior", help="a trained prior's folder (default: the shipped prior)")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a fit setting")
+    parser.add_argument("--out", help="JSON file to write")
+    return parser.parse_args(argv)
+
+
+def _place(frame) -> str:
+    if frame is None:
+        return "?"
+    return f"{os.path.normpath(frame.filename).replace(ROOT, '')}:{frame.lineno} ({frame.name})"
+
+
+def breaks(explained) -> list[dict]:
+    """The reasons dynamo gives for the explanation's breaks, as [{place, reason, count}], most frequent first.
+
+    A reason can stand for several breaks (``graph_break_count`` counts every split).
+    """
+    counts = Counter()
+    for item in explained.break_reasons:
+        frame = item.user_stack[-1] if item.user_stack else None
+        counts[(_place(frame), item.reason.strip().split("\n")[0][:200])] += 1
+    return [{"place": p, "reason": r, "count": n} for (p, r), n in counts.most_common()]
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    import torch
+    import torch._dynamo as dynamo
+
+    from coin_warp.body import load_body_model
+    from coin_warp.config import apply_overrides, from_data, to_data
+    from coin_warp.data.synth.world import SequenceSpec, synthesize
+    from coin_warp.fit import fitter
+    from coin_warp.fit.config import FitConfig
+    from coin_warp.prior import load_default_prior, load_prior
+    from coin_warp.validate import InputError
+
+    base = FitConfig(device=args.device, seed=0).with_steps(1)
+    config = from_data(FitConfig, apply_overrides(to_data(base), args.set), "config")
+    if not 1 <= args.stage <= len(config.stages):
+        raise InputError(f"--stage: expected 1..{len(config.stages)}, got {args.stage}")
+    body = load_body_model(device=args.device)
+    prior = load_prior(args.prior, device=args.device) if args.prior else load_default_prior(device=args.device)
+    spec = SequenceSpec(seed=3, motion="walk", camera="tracking", num_frames=args.frames, num_points=args.points)
+    obs, _ = synthesize(spec, body=load_body_model())
+    run = fitter.prepare(obs, config, body, prior)
+    fitter.initialise(run)
+    run.objective = fitter.build_objective(run)
+    stage = config.stages[args.stage - 1]
+
+    def step() -> torch.Tensor:
+        return sum(run.objective(stage).values())
+
+    dynamo.reset()
+    first = dynamo.explain(step)()
+    steady = dynamo.explain(step)()
+    report = {
+        "device": args.device, "frames": args.frames, "stage": stage.name, "terms": sorted(stage.active_terms()),
+        "first_call": {"graphs": first.graph_count, "breaks": first.graph_break_count},
+        "steady": {"graphs": steady.graph_count, "breaks": steady.graph_break_count, "places": breaks(steady)},
+    }  # fmt: skip
+    print(f"{stage.name} on {args.device}, {args.frames} frames, terms {', '.join(report['terms'])}")
+    print(f"first call: {first.graph_count} graphs, {first.graph_break_count} breaks (one-time set-up included)")
+    print(f"steady step: {steady.graph_count} graphs, {steady.graph_break_count} breaks; where (count, place, reason):")
+    for item in report["steady"]["places"]:
+        print(f"{item['count']:4d}  {item['place']}  {item['reason']}")
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(json.dumps(report, indent=1) + "\n")
+        print("wrote", args.out)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
