@@ -13,6 +13,7 @@ that appended its own suffix (``np.savez("x.tmp")`` writes ``x.tmp.npz``).
 
 from __future__ import annotations
 
+import json
 import os
 import secrets
 from collections.abc import Iterator
@@ -43,6 +44,15 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
         for leftover in _leftovers(folder, stem):
             leftover.unlink(missing_ok=True)
         raise
+
+
+def write_json(path: str | os.PathLike, data) -> Path:
+    """Write ``data`` as indented JSON to ``path`` through ``atomic_path``, making its folder first."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(data, indent=1) + "\n")
+    return path
 
 
 def _leftovers(folder: Path, stem: str) -> list[Path]:

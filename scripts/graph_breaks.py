@@ -16,7 +16,6 @@ Some breaks are device-specific: checks that run on the CPU only (a sync on a GP
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 from collections import Counter
@@ -62,6 +61,7 @@ def main(argv=None) -> int:
     import torch
     import torch._dynamo as dynamo
 
+    from coin_warp.atomic import write_json
     from coin_warp.body import load_body_model
     from coin_warp.config import apply_overrides, from_data, to_data
     from coin_warp.data.synth.world import SequenceSpec, synthesize
@@ -100,9 +100,7 @@ def main(argv=None) -> int:
     for item in report["steady"]["places"]:
         print(f"{item['count']:4d}  {item['place']}  {item['reason']}")
     if args.out:
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.out).write_text(json.dumps(report, indent=1) + "\n")
-        print("wrote", args.out)
+        print("wrote", write_json(args.out, report))
     return 0
 
 

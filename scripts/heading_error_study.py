@@ -19,7 +19,6 @@ detector's gross failures) are left out of the autocorrelation and the line fits
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 from pathlib import Path
@@ -132,6 +131,7 @@ def main(argv=None) -> int:
 
     import numpy as np
 
+    from coin_warp.atomic import write_json
     from coin_warp.run.dataset import load_sequence
     from coin_warp.validate import InputError
 
@@ -168,9 +168,7 @@ def main(argv=None) -> int:
     for k, v in report["frame0_from_a_line_over_k_frames_deg"].items():
         print(f"frame 0 from a line over the first {k:>2s} frames: median {v['median']} deg, p90 {v['p90']}")
     if args.out:
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.out).write_text(json.dumps(report, indent=1) + "\n")
-        print("wrote", args.out)
+        print("wrote", write_json(args.out, report))
     return 0
 
 

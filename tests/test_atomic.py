@@ -1,8 +1,10 @@
 """coin_warp.atomic: an output file appears whole or not at all."""
 
+import json
+
 import pytest
 
-from coin_warp.atomic import atomic_path
+from coin_warp.atomic import atomic_path, write_json
 
 
 def test_written_files_replace_the_target_and_failed_ones_leave_it_alone(tmp_path):
@@ -60,3 +62,13 @@ def test_two_writers_of_one_file_get_different_temporary_names(tmp_path):
         second.write_text("2")
     assert (tmp_path / "a.csv").read_text() == "1"  # the outer block finishes last
     assert [p.name for p in tmp_path.iterdir()] == ["a.csv"]
+
+
+def test_write_json_makes_the_folder_and_leaves_no_temporary_file(tmp_path):
+    path = write_json(tmp_path / "new" / "report.json", {"a": [1, 2.5], "b": None})
+    assert json.loads(path.read_text()) == {"a": [1, 2.5], "b": None}
+    assert [p.name for p in path.parent.iterdir()] == ["report.json"]
+    # a value JSON cannot hold fails before anything replaces the old file
+    with pytest.raises(TypeError):
+        write_json(path, {"a": object()})
+    assert json.loads(path.read_text())["a"] == [1, 2.5] and len(list(path.parent.iterdir())) == 1
