@@ -113,9 +113,12 @@ class SDSTerm:
     def inputs(self, motion: MotionParams) -> DenoisingInputs:
         """The windows of ``motion`` in the prior's features and this evaluation's draws of t and noise.
 
-        The canonical frames are constants (``CoinSDS.world_motion`` says why).
+        The canonical frames are constants (``CoinSDS.world_motion`` says why). The motion is the
+        fit's own, so its values are not scanned (a device sync each): a NaN in it makes the loss
+        NaN, which the fitter's finiteness check of the losses names.
         """
-        features, frame, control = self.sds.world_features(motion_windows(self.plan, motion), self.fixed_control)
+        windows = motion_windows(self.plan, motion)
+        features, frame, control = self.sds.world_features(windows, self.fixed_control, check_values=False)
         t, steps, noise = self.sds.draw(tuple(features.shape), self.generator, features.device)
         return DenoisingInputs(features, frame, control, t, steps, noise)
 
@@ -123,7 +126,8 @@ class SDSTerm:
         """The Distillation of ``inputs`` given their pseudo ground truth (B, window, F)."""
         result = self.sds.result(inputs.features, pseudo_gt, inputs.t, inputs.steps, self.slot_weight)
         result.frame = inputs.frame
-        return Distillation(result.loss, self.sds.prior.decode_world(result.pseudo_gt, inputs.frame), result)
+        pseudo = self.sds.prior.decode_world(result.pseudo_gt, inputs.frame, finite=False)
+        return Distillation(result.loss, pseudo, result)
 
     def contact_labels(self, distillation: Distillation) -> torch.Tensor:
         """(T, 4) Lcontact's labels: H~0's contacts, windows blended (padded slots weigh 0)."""

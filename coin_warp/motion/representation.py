@@ -35,13 +35,19 @@ class MotionParams:
     contacts: torch.Tensor
 
 
-def pack_motion(motion: MotionParams) -> torch.Tensor:
-    """MotionParams -> (..., T, FEATURE_DIM) features (see coin_warp.motion.layout)."""
-    go = check_tensor("global_orient", motion.global_orient, (None,) * (motion.global_orient.ndim - 1) + (3,))
+def pack_motion(motion: MotionParams, *, finite: bool = True) -> torch.Tensor:
+    """MotionParams -> (..., T, FEATURE_DIM) features (see coin_warp.motion.layout).
+
+    ``finite=False`` skips the NaN/inf scans (each a device sync on CUDA) and keeps the shape
+    checks: for a fitting step's own motion, whose losses are checked for finiteness anyway.
+    """
+    go = check_tensor(
+        "global_orient", motion.global_orient, (None,) * (motion.global_orient.ndim - 1) + (3,), finite=finite
+    )
     lead = tuple(go.shape[:-1])
-    check_tensor("body_pose", motion.body_pose, lead + (NUM_BODY_JOINTS, 3))
-    check_tensor("transl", motion.transl, lead + (3,))
-    check_tensor("contacts", motion.contacts, lead + (len(CONTACT_JOINTS),))
+    check_tensor("body_pose", motion.body_pose, lead + (NUM_BODY_JOINTS, 3), finite=finite)
+    check_tensor("transl", motion.transl, lead + (3,), finite=finite)
+    check_tensor("contacts", motion.contacts, lead + (len(CONTACT_JOINTS),), finite=finite)
     return pack_motion_unchecked(motion)
 
 
@@ -55,9 +61,9 @@ def pack_motion_unchecked(motion: MotionParams) -> torch.Tensor:
     return torch.cat([motion.transl, root6d, body6d, motion.contacts.to(root6d.dtype)], dim=-1)
 
 
-def unpack_motion(features: torch.Tensor) -> MotionParams:
-    """(..., T, FEATURE_DIM) features -> MotionParams (the exact inverse of pack_motion)."""
-    check_tensor("features", features, (None,) * (features.ndim - 1) + (layout.FEATURE_DIM,))
+def unpack_motion(features: torch.Tensor, *, finite: bool = True) -> MotionParams:
+    """(..., T, FEATURE_DIM) features -> MotionParams (the exact inverse of pack_motion; ``finite`` as there)."""
+    check_tensor("features", features, (None,) * (features.ndim - 1) + (layout.FEATURE_DIM,), finite=finite)
     root_R = rot6d_to_matrix(features[..., layout.ROOT_ORIENT])
     body6d = features[..., layout.BODY_POSE].unflatten(-1, (NUM_BODY_JOINTS, 6))
     return MotionParams(

@@ -77,16 +77,24 @@ class MotionPrior(torch.nn.Module):
         """Whether the denoiser has a control branch."""
         return self.denoiser.control is not None
 
-    def encode(self, motion: MotionParams) -> torch.Tensor:
-        """SMPL motion (canonical frame) -> (..., T, F) normalised features on the prior's device."""
-        return self.normalizer.normalize(pack_motion(motion).to(self.device))
+    def encode(self, motion: MotionParams, *, finite: bool = True) -> torch.Tensor:
+        """SMPL motion (canonical frame) -> (..., T, F) normalised features on the prior's device.
 
-    def decode(self, features: torch.Tensor) -> MotionParams:
-        """(..., T, F) normalised features -> SMPL motion (canonical frame)."""
-        return unpack_motion(self.normalizer.denormalize(features))
+        ``finite=False`` skips the NaN/inf scans (device syncs), as ``pack_motion`` says.
+        """
+        return self.normalizer.normalize(pack_motion(motion, finite=finite).to(self.device))
+
+    def decode(self, features: torch.Tensor, *, finite: bool = True) -> MotionParams:
+        """(..., T, F) normalised features -> SMPL motion (canonical frame); ``finite`` as in ``encode``."""
+        return unpack_motion(self.normalizer.denormalize(features), finite=finite)
 
     def encode_world(
-        self, motion: MotionParams, *, detach_frame: bool = False, frame: CanonicalFrame | None = None
+        self,
+        motion: MotionParams,
+        *,
+        detach_frame: bool = False,
+        frame: CanonicalFrame | None = None,
+        finite: bool = True,
     ) -> tuple[torch.Tensor, CanonicalFrame]:
         """World-frame windows (..., T, ...) -> their normalised canonical features and canonical frames.
 
@@ -94,6 +102,7 @@ class MotionPrior(torch.nn.Module):
 
         ``detach_frame``: the frames are constants (taken from the detached motion), so a
         feature's gradient reaches only its own frame. ``frame``: use these frames instead.
+        ``finite``: as in ``encode``.
         """
         if frame is None and not detach_frame:
             go_c, transl_c, frame = canonicalise(motion.global_orient, motion.transl, self.canonical_heading)
@@ -103,11 +112,11 @@ class MotionPrior(torch.nn.Module):
                     motion.global_orient.detach(), motion.transl.detach(), self.canonical_heading
                 )
             go_c, transl_c = to_frame(motion.global_orient, motion.transl, frame)
-        return self.encode(MotionParams(go_c, motion.body_pose, transl_c, motion.contacts)), frame
+        return self.encode(MotionParams(go_c, motion.body_pose, transl_c, motion.contacts), finite=finite), frame
 
-    def decode_world(self, features: torch.Tensor, frame: CanonicalFrame) -> MotionParams:
+    def decode_world(self, features: torch.Tensor, frame: CanonicalFrame, *, finite: bool = True) -> MotionParams:
         """The inverse of ``encode_world``."""
-        motion = self.decode(features)
+        motion = self.decode(features, finite=finite)
         go, transl = uncanonicalise(motion.global_orient, motion.transl, frame)
         return MotionParams(go, motion.body_pose, transl, motion.contacts)
 

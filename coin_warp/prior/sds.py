@@ -241,7 +241,7 @@ class CoinSDS:
         ~100x the median frame's translation gradient), opening a step after it.
         ``control``: optional fixed world-frame control windows, put in the same frames.
         """
-        features, frame, fixed = self.world_features(motion, control)
+        features, frame, fixed = self.world_features(motion, control, check_values=check_values)
         result = self(
             features,
             confidence,
@@ -255,15 +255,16 @@ class CoinSDS:
         return result
 
     def world_features(
-        self, motion: MotionParams, control: MotionParams | None = None
+        self, motion: MotionParams, control: MotionParams | None = None, *, check_values: bool = True
     ) -> tuple[torch.Tensor, CanonicalFrame, torch.Tensor | None]:
         """World-frame windows as (B, T, F) features, with their canonical frames and the control's.
 
         The frames are constants (``world_motion`` says why); a fixed ``control``'s features are
-        taken in those frames (None without one).
+        taken in those frames (None without one). ``check_values=False`` skips the motion's
+        NaN/inf scans (device syncs).
         """
-        features, frame = self.prior.encode_world(motion, detach_frame=True)
-        fixed = None if control is None else self.prior.encode_world(control, frame=frame)[0]
+        features, frame = self.prior.encode_world(motion, detach_frame=True, finite=check_values)
+        fixed = None if control is None else self.prior.encode_world(control, frame=frame, finite=check_values)[0]
         return features, frame, fixed
 
     def sample_times(

@@ -75,3 +75,27 @@ def test_a_term_that_is_not_a_coin_sds_is_refused(tiny_prior):
     plan = plan_windows(32, tiny_prior.window, 16)
     with pytest.raises(InputError, match="sds"):
         SDSTerm(object(), plan, torch.ones(1, 32, 151), torch.ones(1, 32, 151))
+
+
+def test_a_step_scans_no_values_but_a_nan_in_the_motion_still_shows_in_the_loss(tiny_prior, monkeypatch):
+    # each NaN/inf scan is a device sync on CUDA; the step's motion is the fit's own, and the
+    # fitter checks the losses for finiteness instead
+    import coin_warp.validate as validate
+
+    scans = []
+    real = validate.check_finite
+    monkeypatch.setattr(validate, "check_finite", lambda name, x: scans.append(name) or real(name, x))
+    plan = plan_windows(48, tiny_prior.window, 16)
+    term = _term(tiny_prior, plan)
+    motion = _motion(48)
+    out = term.distill(motion)
+    assert scans == [] and torch.isfinite(out.loss)
+    with torch.no_grad():
+        motion.transl[5, 1] = float("nan")
+    assert not torch.isfinite(term.distill(motion).loss)
+    # the library's own entry points still scan what they are handed
+    from coin_warp.validate import InputError
+
+    with pytest.raises(InputError, match="transl"):
+        tiny_prior.encode(MotionParams(*(getattr(motion, k).detach()[:32] for k in PARAMS)))
+    assert "transl" in scans
