@@ -636,6 +636,12 @@ _TREES: dict[tuple, tuple] = {}
 
 def kinematic_tree(parents: torch.Tensor, device: torch.device) -> KinematicTree:
     """The tables of ``parents`` on ``device``, cached while that tensor lives unchanged."""
+    if torch.compiler.is_compiling():
+        # A traced step reads the tables an eager call built: the lookup below compares data
+        # pointers, which torch.compile cannot trace (a graph break in every step).
+        for ref, tree in _TREES.values():
+            if ref() is parents and tree.parents.device == device:
+                return tree
     key = (parents.data_ptr(), parents.device, parents._version, device)
     hit = _TREES.get(key)
     if hit is not None and hit[0]() is parents:
@@ -943,8 +949,10 @@ def skin(source, v_posed, rotations, translations) -> torch.Tensor:
 def skinning_layout(source) -> SkinningLayout:
     """The skinning layout of ``source.lbs_weights``, built once per source and device."""
     weights = source.lbs_weights
-    key = (weights.device, weights.dtype, weights.data_ptr())
     cached = getattr(source, "_warp_skinning_layout", None)
+    if cached is not None and torch.compiler.is_compiling() and cached[0][:2] == (weights.device, weights.dtype):
+        return cached[1]  # built by an eager call; its data-pointer check cannot be traced
+    key = (weights.device, weights.dtype, weights.data_ptr())
     if cached is None or cached[0] != key:
         cached = (key, SkinningLayout.from_dense(weights))
         source._warp_skinning_layout = cached

@@ -1,7 +1,8 @@
 r"""Where one fitting step stops being one graph: torch.compile's graph breaks in a stage's objective.
 
 A whole-step CUDA graph or ``torch.compile(fullgraph=True)`` needs the step's forward to trace
-as one program. This runs ``torch._dynamo.explain`` on one evaluation of a stage's weighted loss
+as one program. This runs ``torch._dynamo.explain`` (with dynamo's ``graph_breaks`` log recorded,
+which names each break's place and reason) on one evaluation of a stage's weighted loss
 (COIN-SDS, the body model and every loss term, as ``coin_warp.fit.objective.Objective`` computes
 them) of a synthetic sequence, twice: the first call also traces the one-time set-up (caches
 filled on first use); the second is the steady step. It prints, for the second, the number of
@@ -16,7 +17,9 @@ Some breaks are device-specific: checks that run on the CPU only (a sync on a GP
 from __future__ import annotations
 
 import argparse
+import logging
 import os
+import re
 import sys
 from collections import Counter
 from pathlib import Path
@@ -38,21 +41,50 @@ def parse_args(argv=None):
     return parser.parse_args(argv)
 
 
-def _place(frame) -> str:
-    if frame is None:
-        return "?"
-    return f"{os.path.normpath(frame.filename).replace(ROOT, '')}:{frame.lineno} ({frame.name})"
+BREAK_LOGGER = "torch._dynamo.symbolic_convert.__graph_breaks"
+_AT = re.compile(r"in user code at (\S+):(\d+)")
 
 
-def breaks(explained) -> list[dict]:
-    """The reasons dynamo gives for the explanation's breaks, as [{place, reason, count}], most frequent first.
+class BreakRecorder(logging.Handler):
+    """Collects the graph breaks dynamo logs (its ``graph_breaks`` artifact): place and reason of each."""
 
-    A reason can stand for several breaks (``graph_break_count`` counts every split).
-    """
-    counts = Counter()
-    for item in explained.break_reasons:
-        frame = item.user_stack[-1] if item.user_stack else None
-        counts[(_place(frame), item.reason.strip().split("\n")[0][:200])] += 1
+    def __init__(self) -> None:
+        super().__init__()
+        self.breaks: list[tuple[str, str]] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        """Keep the place and reason of a graph-break record (other records are ignored)."""
+        text = record.getMessage()
+        where = _AT.search(text)
+        if where is None:
+            return
+        path = os.path.normpath(where.group(1)).replace(ROOT, "")
+        lines = [line.strip() for line in text.split("Graph Break Reason:", 1)[-1].splitlines() if line.strip()]
+        # the first line names the kind ("... a function call ..."); the next says what broke
+        reason = " ".join(lines[1:2] or lines[:1])[:200]
+        self.breaks.append((f"{path}:{where.group(2)}", reason))
+
+
+def explain_recording(fn):
+    """``torch._dynamo.explain(fn)()`` with every graph break's place and reason recorded from dynamo's log."""
+    import torch._dynamo as dynamo
+    import torch._logging
+
+    recorder = BreakRecorder()
+    torch._logging.set_logs(graph_breaks=True)
+    logger = logging.getLogger(BREAK_LOGGER)
+    kept, logger.handlers = logger.handlers, [recorder]
+    try:
+        explained = dynamo.explain(fn)()
+    finally:
+        logger.handlers = kept
+        torch._logging.set_logs()
+    return explained, recorder.breaks
+
+
+def places(recorded: list[tuple[str, str]]) -> list[dict]:
+    """The recorded breaks as [{place, reason, count}], most frequent first."""
+    counts = Counter(recorded)
     return [{"place": p, "reason": r, "count": n} for (p, r), n in counts.most_common()]
 
 
@@ -87,12 +119,12 @@ def main(argv=None) -> int:
         return sum(run.objective(stage).values())
 
     dynamo.reset()
-    first = dynamo.explain(step)()
-    steady = dynamo.explain(step)()
+    first, _ = explain_recording(step)
+    steady, recorded = explain_recording(step)
     report = {
         "device": args.device, "frames": args.frames, "stage": stage.name, "terms": sorted(stage.active_terms()),
         "first_call": {"graphs": first.graph_count, "breaks": first.graph_break_count},
-        "steady": {"graphs": steady.graph_count, "breaks": steady.graph_break_count, "places": breaks(steady)},
+        "steady": {"graphs": steady.graph_count, "breaks": steady.graph_break_count, "places": places(recorded)},
     }  # fmt: skip
     print(f"{stage.name} on {args.device}, {args.frames} frames, terms {', '.join(report['terms'])}")
     print(f"first call: {first.graph_count} graphs, {first.graph_break_count} breaks (one-time set-up included)")

@@ -53,8 +53,10 @@ class NoiseSchedule:
         ``like`` is (B, ...); the result is in its dtype and device.
         """
         n = torch.as_tensor(n, dtype=torch.int64, device=like.device)
-        # (Checked on the CPU only: on an accelerator the check would stall the stream.)
-        if n.device.type == "cpu" and (bool((n < -1).any()) or bool((n >= self.num_steps).any())):
+        # (Checked on the CPU only: on an accelerator the check would stall the stream; and not
+        # in a traced step, where it would break the graph.)
+        checked = n.device.type == "cpu" and not torch.compiler.is_compiling()
+        if checked and (bool((n < -1).any()) or bool((n >= self.num_steps).any())):
             raise InputError(f"timestep: expected indices in [-1, {self.num_steps}), got {n.tolist()}")
         a = self._table(like)[n]
         return a.reshape(a.shape + (1,) * (like.ndim - a.ndim))

@@ -72,3 +72,27 @@ def test_strided_pose_inputs_give_the_dense_results(device, strategy):
     out_strided[2].square().sum().backward()
     out_dense[2].square().sum().backward()
     torch.testing.assert_close(wide.grad, dense.grad, rtol=1e-12, atol=1e-14)
+
+
+def test_the_posed_body_compiles_as_one_graph_once_its_tables_are_built(device):
+    # the kinematic tree's and the skinning layout's caches are looked up by data pointer, which
+    # torch.compile cannot trace: a traced call reads the tables an eager call built
+    body = _body(device)
+    subset = body.vertex_subset(torch.tensor([10, 200, 3000, 5000], device=device))
+    g = torch.Generator().manual_seed(3)
+    args = [0.3 * torch.randn(4, 3, generator=g), 0.3 * torch.randn(4, 23, 3, generator=g)]
+    args = [torch.zeros(4, body.joint_shapedirs.shape[2], dtype=torch.float64)] + args
+    args = [x.to(device=device, dtype=torch.float64).requires_grad_() for x in args]
+
+    def posed(betas, global_orient, body_pose):
+        out = body(betas, global_orient, body_pose, vertex_ids=subset, check_values=False)
+        return out.joints.square().sum() + out.vertices.square().sum()
+
+    eager = posed(*args)
+    eager_grads = torch.autograd.grad(eager, args)
+    torch._dynamo.reset()
+    compiled = torch.compile(posed, fullgraph=True, backend="aot_eager")(*args)
+    grads = torch.autograd.grad(compiled, args)
+    torch.testing.assert_close(compiled, eager)
+    for a, b in zip(grads, eager_grads, strict=True):
+        torch.testing.assert_close(a, b)
