@@ -109,7 +109,7 @@ def main(argv=None) -> int:
     body = load_body_model(device=args.device)
     prior = load_prior(args.prior, device=args.device) if args.prior else load_default_prior(device=args.device)
     spec = SequenceSpec(seed=3, motion="walk", camera="tracking", num_frames=args.frames, num_points=args.points)
-    obs, _ = synthesize(spec, body=load_body_model())
+    obs, _ = synthesize(spec, body=body if args.device == "cpu" else load_body_model())  # made on the CPU
     run = fitter.prepare(obs, config, body, prior)
     fitter.initialise(run)
     run.objective = fitter.build_objective(run)

@@ -47,7 +47,7 @@ from dataclasses import replace
 
 import torch
 
-from coin_warp.bench.common import device_name
+from coin_warp.bench.common import device_name, median_time
 from coin_warp.bench.fit_timing import StepTimer, peak_memory_mb, reset_peak_memory
 from coin_warp.fit.config import FitConfig
 from coin_warp.phases import STEP_PHASES, listening
@@ -111,25 +111,14 @@ def matmul_gflops(device: str, size: int = MATMUL_SIZE, repeats: int = 5) -> flo
     """The device's float32 rate [GFLOP/s] on one (size x size) @ (size x size) product (median of ``repeats``)."""
     a = torch.randn(size, size, device=device)
     b = torch.randn(size, size, device=device)
-    cuda = device.startswith("cuda")
-    times = []
-    for i in range(repeats + 1):
-        if cuda:
-            torch.cuda.synchronize()
-        start = time.perf_counter()
-        a @ b
-        if cuda:
-            torch.cuda.synchronize()
-        if i:  # the first is a warm-up
-            times.append(time.perf_counter() - start)
-    return 2 * size**3 / statistics.median(times) / 1e9
+    return 2 * size**3 / median_time(lambda: a @ b, device, warmup=1, repeats=repeats) / 1e9
 
 
 def sds_gflop_per_step(config: FitConfig, prior, windows: int) -> float:
     """COIN-SDS's denoiser arithmetic [GFLOP] in one step of the fit's windows (0 without the term)."""
     from coin_warp.prior.flops import prior_pass_flops
 
-    if not any(stage.terms.get("coin_sds", 0) for stage in config.stages):
+    if not config.uses("coin_sds"):
         return 0.0
     if config.sds.variant == "vanilla":  # Eq. 3: one unconditioned denoiser call
         return prior_pass_flops(prior, windows, controlled=False) / 1e9
