@@ -17,7 +17,7 @@ PA-MPJPE            similarity per frame (Procrustes)             mean joint err
 W-RJE               as W-MPJPE                                    root (pelvis) joint error [mm]
 ACCEL               as WA-MPJPE                                   joint acceleration error [mm/frame^2]
 RTE                 rigid, root positions of all frames           root error / path length [%]
-ROE                 the RTE alignment                             root orientation error [deg]
+ROE                 the first cameras' rotation (else RTE's)     root orientation error [deg]
 camera ATE          similarity, camera centres                    RMSE of centres [mm]
 camera ATE-S        rigid, camera centres                         RMSE of centres [mm]
 CAM ACCEL           as camera ATE                                 centre acceleration error [mm/frame^2]
@@ -258,16 +258,28 @@ def rotation_angle_deg(R) -> np.ndarray:
     return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
 
 
-def root_orientation_error(pred, gt) -> float:
+def root_orientation_error(pred, gt, pred_cam_to_world=None, gt_cam_to_world=None) -> float:
     """ROE: mean angle between the estimate's and the truth's root orientations [deg].
 
-    The RTE alignment's rotation is applied to the estimate first.
+    With the cameras (the COIN paper's "after aligning with the initial camera pose"): the
+    estimate's world is turned by the rotation that takes its first camera onto the truth's,
+    R_gt[0] R_est[0]^T, which is defined whatever the motion. Without them: the RTE
+    alignment's rotation, which a root path that stays put or runs along a line leaves
+    undetermined (its rotation about that line is free).
 
     Args:
         pred, gt: (T, 24, 3) world joints [m]; orientations from ``root_frames``.
+        pred_cam_to_world, gt_cam_to_world: (T, 4, 4) camera-to-world matrices, or both None.
     """
     pred, gt = _joints_pair(pred, gt, min_frames=2)
-    _, R, _ = _root_alignment(pred, gt)
+    if (pred_cam_to_world is None) != (gt_cam_to_world is None):
+        raise InputError("cam_to_world: expected the estimate's and the truth's cameras, or neither")
+    if pred_cam_to_world is None:
+        _, R, _ = _root_alignment(pred, gt)
+    else:
+        _cameras_pair(pred_cam_to_world, gt_cam_to_world, min_frames=1)
+        est0 = np.asarray(pred_cam_to_world, np.float64)[0, :3, :3]
+        R = np.asarray(gt_cam_to_world, np.float64)[0, :3, :3] @ est0.T
     relative = np.swapaxes(root_frames(gt), -1, -2) @ R @ root_frames(pred)
     return float(rotation_angle_deg(relative).mean())
 
@@ -388,7 +400,7 @@ def evaluate(result, truth, *, chunk: int = CHUNK_FRAMES) -> dict[str, float]:
         "w_mpjpe_100_mm": w_mpjpe_chunked(joints, gt, chunk),
         "wa_mpjpe_100_mm": wa_mpjpe_chunked(joints, gt, chunk),
         "rte_percent": root_translation_error(joints, gt),
-        "roe_deg": root_orientation_error(joints, gt),
+        "roe_deg": root_orientation_error(joints, gt, cams, gt_cams),
         "camera_ate_mm": camera_ate(cams, gt_cams),
         "camera_ate_s_mm": camera_ate_s(cams, gt_cams),
         "camera_accel_mm_per_frame2": camera_acceleration_error(cams, gt_cams),

@@ -36,6 +36,7 @@ def test_a_gauge_changed_estimate_with_a_wrong_scale(tmp_path):
     joints = similarity(truth["joints"], 1.0, [0.0, 1.1, 0.0], [3.0, 0.0, -2.0])  # another heading and origin
     cams = truth["cam_to_world"].copy()
     cams[:, :3, 3] = similarity(cams[:, :3, 3], 0.8, [0.0, 1.1, 0.0], [3.0, 0.0, -2.0])  # and 20 % too small
+    cams[:, :3, :3] = similarity(np.swapaxes(cams[:, :3, :3], -1, -2), 1.0, [0.0, 1.1, 0.0], [0.0] * 3).swapaxes(-1, -2)
     with np.load(tmp_path / "ground_truth.npz") as npz:
         metrics = evaluate({"joints": joints, "cam_to_world": cams, "scale": 1.36}, npz)
     assert metrics["scale_error_percent"] == pytest.approx(20.0)

@@ -97,6 +97,29 @@ def test_rte_divides_the_aligned_root_error_by_the_path_length():
     assert math.isnan(M.root_translation_error(gt[:, :] * 0 + gt[:1], gt[:, :] * 0 + gt[:1]))  # a root that stays put
 
 
+def test_roe_aligns_by_the_first_cameras_where_the_root_path_cannot():
+    # a root running along a straight line: the RTE fit may turn the estimate about that line
+    T = 40
+    rest = skeleton.REST_JOINTS - skeleton.REST_JOINTS[0]
+    gt = rest[None] + np.stack([np.zeros(T), np.full(T, 0.95), 0.1 * np.arange(T)], -1)[:, None]
+    gauge = Rotation.from_rotvec([0.0, 1.1, 0.0]).as_matrix()  # the estimate's world turned about the vertical
+    cams = camera_path(T)
+    moved_cams = cams.copy()
+    moved_cams[:, :3, :3] = gauge @ cams[:, :3, :3]
+    moved_cams[:, :3, 3] = cams[:, :3, 3] @ gauge.T
+    turn = Rotation.from_rotvec([0.0, np.radians(10.0), 0.0]).as_matrix()
+    root = gt[:, :1]
+    estimate = ((gt - root) @ turn.T + root) @ gauge.T  # each body turned 10 degrees, then the world
+    assert M.root_orientation_error(estimate, gt, moved_cams, cams) == pytest.approx(10.0, abs=1e-6)
+    assert M.root_orientation_error(gt @ gauge.T, gt, moved_cams, cams) < 1e-6
+    rolled = Rotation.from_rotvec([0.0, 0.0, np.pi]).as_matrix()  # about the root's line: RTE cannot tell
+    upside_down = gt @ rolled.T
+    assert M.root_translation_error(upside_down, gt) < 1e-6
+    assert M.root_orientation_error(upside_down, gt, cams, cams) == pytest.approx(180.0, abs=1e-4)
+    with pytest.raises(InputError, match="cam_to_world"):
+        M.root_orientation_error(gt, gt, cams, None)
+
+
 def test_roe_is_the_angle_each_frame_is_turned_about_its_own_root():
     gt = walking_body(T=45)
     turn = Rotation.from_rotvec([0.0, np.radians(25.0), 0.0]).as_matrix()
