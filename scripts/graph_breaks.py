@@ -119,15 +119,21 @@ def main(argv=None) -> int:
         return sum(run.objective(stage).values())
 
     dynamo.reset()
-    first, _ = explain_recording(step)
+    run.objective.draw_ahead(stage)  # the step's draws are made before the traced part (a generator breaks it)
+    first, first_recorded = explain_recording(step)
+    run.objective.draw_ahead(stage)
     steady, recorded = explain_recording(step)
     report = {
         "device": args.device, "frames": args.frames, "stage": stage.name, "terms": sorted(stage.active_terms()),
-        "first_call": {"graphs": first.graph_count, "breaks": first.graph_break_count},
+        "first_call": {
+            "graphs": first.graph_count, "breaks": first.graph_break_count, "places": places(first_recorded)
+        },
         "steady": {"graphs": steady.graph_count, "breaks": steady.graph_break_count, "places": places(recorded)},
     }  # fmt: skip
     print(f"{stage.name} on {args.device}, {args.frames} frames, terms {', '.join(report['terms'])}")
-    print(f"first call: {first.graph_count} graphs, {first.graph_break_count} breaks (one-time set-up included)")
+    print(f"first call: {first.graph_count} graphs, {first.graph_break_count} breaks (one-time set-up); where:")
+    for item in report["first_call"]["places"]:
+        print(f"{item['count']:4d}  {item['place']}  {item['reason']}")
     print(f"steady step: {steady.graph_count} graphs, {steady.graph_break_count} breaks; where (count, place, reason):")
     for item in report["steady"]["places"]:
         print(f"{item['count']:4d}  {item['place']}  {item['reason']}")

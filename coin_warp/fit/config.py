@@ -61,6 +61,8 @@ STAGE_KINDS = ("adam", "guided", "noise")
 NOISE_INITS = ("inversion", "random")  # noise optimisation's start (SamplerConfig.noise_init)
 
 
+COMPILE_MODES = ("off", "default", "reduce-overhead", "aot_eager")  # FitConfig.compile
+
 @dataclass
 class Stage:
     """One stage: ``steps`` steps at ``lr`` over ``groups``, minimising sum(weight x term).
@@ -241,6 +243,12 @@ class FitConfig:
         min_camera_parallax: s is optimised only when the SLAM camera moves, at the initial
             scale, at least this fraction of its distance to the person (static or panning
             cameras leave s unobservable; it then stays at its initial value).
+        compile: how an Adam step's objective runs (forward and backward; one fit alone: a
+            batch of fits and the sampling baselines stay eager): "off" (eager, the default),
+            "default" (``torch.compile``, inductor), "reduce-overhead" (inductor replaying
+            CUDA graphs; CUDA only) or "aot_eager" (traced whole by dynamo and AOTAutograd,
+            run by eager kernels: a check that the step is one program). A stage-3 step traces
+            as one graph (scripts/graph_breaks.py); docs/fit.md measures it.
     """
 
     method: str = "coin"
@@ -257,6 +265,7 @@ class FitConfig:
     checkpoint_every: int = 100
     sync_every: int = 25
     min_camera_parallax: float = 0.03
+    compile: str = "off"
 
     @classmethod
     def paper(
@@ -324,19 +333,26 @@ class FitConfig:
             raise InputError(
                 f"min_camera_parallax: expected >= 0 (a fraction of the distance), got {self.min_camera_parallax}"
             )
+        if self.compile not in COMPILE_MODES:
+            raise InputError(f"compile: expected one of {COMPILE_MODES}, got {self.compile!r}")
+        if self.compile == "reduce-overhead" and not str(self.device).startswith("cuda"):
+            raise InputError(
+                f"compile: 'reduce-overhead' replays CUDA graphs; expected device 'cuda', got {self.device!r}"
+            )
         if not 0 < self.hsr.init_tolerance < 1:
             raise InputError(f"hsr.init_tolerance: expected a fraction in (0, 1), got {self.hsr.init_tolerance}")
         _check_sampler(self.sampler)
 
     def fingerprint(self) -> dict:
-        """What must match for a checkpoint to be resumed: everything but four settings.
+        """What must match for a checkpoint to be resumed: everything but five settings.
 
-        The device, the checkpoint and host-copy cadences and the CUDA-graph switch change how, not what, is computed.
+        The device, the checkpoint and host-copy cadences, the CUDA-graph switch and ``compile``
+        change how, not what, is computed.
         """
         from coin_warp.config import to_data
 
         data = to_data(self)
-        for key in ("device", "checkpoint_every", "sync_every"):
+        for key in ("device", "checkpoint_every", "sync_every", "compile"):
             data.pop(key)
         data["sds"].pop("cuda_graphs")
         return data

@@ -40,6 +40,7 @@ from coin_warp.config import write_resolved
 from coin_warp.fit import checkpoint as ckpt
 from coin_warp.fit import init as fit_init
 from coin_warp.fit import provenance as prov
+from coin_warp.fit.compiled import compiled_objective
 from coin_warp.fit.config import DEFAULT_WEIGHTS, FitConfig, Stage
 from coin_warp.fit.objective import Objective
 from coin_warp.fit.variables import GROUPS, FitVariables
@@ -129,6 +130,7 @@ class Run:
     out_dir: str | None
     lifted: object  # MotionParams: the lifted world motion, before any step or denoising
     objective: Objective | None = None
+    compiled: object | None = None  # CompiledObjective of ``objective`` (FitConfig.compile), or None: eager
     latents: dict = field(default_factory=dict)  # the diffusion baselines' latents (fit.baselines), checkpointed
 
 
@@ -180,6 +182,7 @@ def fit(
         state = initialise(run)
     _write_config(run)
     run.objective = build_objective(run)
+    run.compiled = compiled_objective(run.objective, run.config.compile)
     bar = tqdm(total=config.total_steps, desc="fit", unit="step", disable=not progress)
     bar.update(sum(s.steps for s in config.stages[: state.stage]) + state.step)
     try:
@@ -485,7 +488,7 @@ def optimisation_step(run: Run, stage: Stage, optimizer) -> dict[str, torch.Tens
     """One Adam step on the stage's objective; returns its weighted terms (detached)."""
     if optimizer is not None:
         optimizer.zero_grad(set_to_none=True)
-    losses = run.objective(stage)
+    losses = run.objective(stage) if run.compiled is None else run.compiled(stage)
     if losses and optimizer is not None:
         total = sum(losses.values())
         if total.requires_grad:
@@ -493,6 +496,8 @@ def optimisation_step(run: Run, stage: Stage, optimizer) -> dict[str, torch.Tens
                 total.backward()
             with phase("optimizer"):
                 optimizer.step()
+    if run.compiled is not None and run.compiled.keeps_outputs:
+        return {k: t.detach().clone() for k, t in losses.items()}
     return {k: t.detach() for k, t in losses.items()}
 
 

@@ -164,6 +164,11 @@ class Objective:
             fixed = initial_motion if not config.sds.dynamic_control else None
             self.sds = SDSTerm(sds, plan, confidence, mask, generator=generator, fixed_control=fixed)
 
+    def draw_ahead(self, stage: Stage) -> None:
+        """Make this step's random draws now (``SDSTerm.draw_ahead``): the next call traces without a generator."""
+        if self.sds is not None and "coin_sds" in stage.active_terms():
+            self.sds.draw_ahead()
+
     def __call__(
         self, stage: Stage, motion: MotionParams | None = None, distilled: Distillation | None = None
     ) -> dict[str, torch.Tensor]:
@@ -249,7 +254,11 @@ class Objective:
             self._body_terms[key] = BodyTerms(weights=weights, **self._body_settings)
         terms = self._body_terms[key]
         values = terms.values(inputs)
-        return {name: weights[name] * values[i] for i, name in enumerate(BODY_TERMS) if name in weights}
+        losses = {}
+        for i in range(len(BODY_TERMS)):  # not enumerate() in a comprehension: dynamo cannot step through that
+            if BODY_TERMS[i] in weights:
+                losses[BODY_TERMS[i]] = weights[BODY_TERMS[i]] * values[i]
+        return losses
 
 
 @torch.no_grad()

@@ -105,6 +105,16 @@ class SDSTerm:
         # padded slots repeat the last frame: they must not pile their gradient onto it
         self.slot_weight = plan.slot_valid(confidence.device).to(torch.float32)
         self.fixed_control = None if fixed_control is None else motion_windows(plan, fixed_control)
+        self._ahead: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None
+
+    def draw_ahead(self) -> None:
+        """Make the next evaluation's draws of t and the noise now, from the same generator in the same order.
+
+        A step that is traced or captured whole (torch.compile, CUDA graphs) calls this before
+        it, so that the traced part holds no generator call (dynamo cannot trace one); the
+        numbers are those the evaluation would have drawn itself.
+        """
+        self._ahead = self.sds.draw(tuple(self.confidence.shape), self.generator, self.confidence.device)
 
     def distill(self, motion: MotionParams) -> Distillation:
         """The loss of the (T, ...) world ``motion`` and its pseudo ground truth."""
@@ -119,7 +129,10 @@ class SDSTerm:
         """
         windows = motion_windows(self.plan, motion)
         features, frame, control = self.sds.world_features(windows, self.fixed_control, check_values=False)
-        t, steps, noise = self.sds.draw(tuple(features.shape), self.generator, features.device)
+        if self._ahead is None:
+            t, steps, noise = self.sds.draw(tuple(features.shape), self.generator, features.device)
+        else:
+            (t, steps, noise), self._ahead = self._ahead, None
         return DenoisingInputs(features, frame, control, t, steps, noise)
 
     def finish(self, inputs: DenoisingInputs, pseudo_gt: torch.Tensor) -> Distillation:

@@ -309,7 +309,7 @@ class CoinSDS:
         n_table, prev_table = self._step_tables(steps, h.device)
         inputs = (h, c, confidence, mask, n_table, prev_table, noise.to(h))
         with eval_mode(denoiser):
-            if self.cuda_graphs and h.is_cuda:
+            if self.cuda_graphs and h.is_cuda and not torch.compiler.is_compiling():  # else the compiler's own
                 if self._graphed is None:
                     self._graphed = GraphedFunction(self._denoising_loop)
                 # The graph bakes in the weights' addresses: a moved or reloaded denoiser

@@ -14,11 +14,13 @@ def test_it_reports_the_steady_steps_breaks_with_their_places(load_script, tmp_p
     assert load_script("graph_breaks").main(args) == 0
     report = json.loads(out.read_text())
     assert report["stage"] == "stage3" and "coin_sds" in report["terms"]
-    steady = report["steady"]
-    # today's step is not one graph: the breaks split it, and each reason is placed in the code
-    assert steady["breaks"] > 0 and steady["graphs"] == steady["breaks"] + 1 and steady["places"]
-    assert all(":" in p["place"] and not p["place"].startswith("/") for p in steady["places"] if p["place"] != "?")
-    assert any(p["place"].startswith(("coin_warp/", "kernels/")) for p in steady["places"])
+    steady, first = report["steady"], report["first_call"]
+    # the step's draws are made ahead of it and nothing else breaks it: one graph
+    assert steady == {"graphs": 1, "breaks": 0, "places": []}
+    # the first call builds tables (kinematic tree, skinning layout, step tables) eagerly: placed breaks
+    assert first["breaks"] > 0 and first["places"]
+    assert all(":" in p["place"] and not p["place"].startswith("/") for p in first["places"] if p["place"] != "?")
+    assert any(p["place"].startswith(("coin_warp/", "kernels/")) for p in first["places"])
     assert "steady step:" in capsys.readouterr().out
 
 

@@ -1,0 +1,77 @@
+"""FitConfig.compile: the step's objective traced whole by torch.compile, the same fit as eager."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from coin_warp.data.synth.world import SequenceSpec, synthesize
+from coin_warp.fit.compiled import CompiledObjective
+from coin_warp.fit.config import FitConfig, InitConfig, SDSConfig
+from coin_warp.fit.fitter import fit
+from coin_warp.validate import InputError
+
+
+@pytest.fixture(scope="module")
+def sequence(body):
+    return synthesize(SequenceSpec(seed=3, num_frames=40, num_points=300), body=body)
+
+
+def config(compile: str = "off", device: str = "cpu", steps=(2, 2, 3)) -> FitConfig:
+    return FitConfig.paper(
+        steps=steps, compile=compile, device=device, checkpoint_every=0,
+        sds=SDSConfig(ddim_steps=2), init=InitConfig(denoise=True, steps=2),
+    )  # fmt: skip
+
+
+def test_a_traced_fit_takes_the_eager_fits_steps(sequence, body, tiny_prior_dir):
+    from coin_warp.prior import load_prior
+
+    obs, _ = sequence
+    prior = load_prior(tiny_prior_dir, device="cpu")
+    eager = fit(obs, config(), prior=prior, body=body, progress=False)
+    torch._dynamo.reset()
+    counters = torch._dynamo.utils.counters
+    counters.clear()
+    traced = fit(obs, config("aot_eager"), prior=prior, body=body, progress=False)
+    assert counters["stats"]["unique_graphs"] >= 1  # dynamo did trace the steps (else both fits are eager)
+    # the same draws (made ahead of the traced call) and the same kernels: the same numbers
+    for name in ("stage1", "stage2", "stage3"):
+        np.testing.assert_allclose(
+            [r["total"] for r in traced.history[name]], [r["total"] for r in eager.history[name]], rtol=1e-5
+        )
+    np.testing.assert_allclose(traced.joints, eager.joints, atol=1e-5)
+    np.testing.assert_allclose(traced.cam_to_world, eager.cam_to_world, atol=1e-5)
+    assert traced.scale == pytest.approx(eager.scale, rel=1e-6)
+
+
+def test_compile_settings_are_checked_and_left_out_of_the_fingerprint():
+    with pytest.raises(InputError, match="compile: expected one of"):
+        FitConfig(compile="fast").check()
+    with pytest.raises(InputError, match="compile: 'reduce-overhead' replays CUDA graphs"):
+        FitConfig(compile="reduce-overhead", device="cpu").check()
+    with pytest.raises(InputError, match="compile"):
+        CompiledObjective(object(), "off")
+    assert FitConfig(compile="default").fingerprint() == FitConfig().fingerprint()  # how, not what
+
+
+def test_a_captured_fit_on_cuda_follows_the_eager_one(sequence, tiny_prior_dir):
+    if not torch.cuda.is_available():
+        pytest.skip("no CUDA device")
+    from coin_warp.body import load_body_model
+    from coin_warp.prior import load_prior
+
+    obs, _ = sequence
+    body = load_body_model(device="cuda")
+    prior = load_prior(tiny_prior_dir, device="cuda")
+    steps = (4, 8, 8)  # 20 steps
+    eager = fit(obs, config(device="cuda", steps=steps), prior=prior, body=body, progress=False)
+    torch._dynamo.reset()
+    captured = fit(obs, config("reduce-overhead", "cuda", steps), prior=prior, body=body, progress=False)
+    for name in ("stage1", "stage2", "stage3"):
+        np.testing.assert_allclose(
+            [r["total"] for r in captured.history[name]], [r["total"] for r in eager.history[name]], rtol=1e-3
+        )
+    np.testing.assert_allclose(captured.joints, eager.joints, atol=1e-3)
+    np.testing.assert_allclose(captured.cam_to_world, eager.cam_to_world, atol=1e-3)
