@@ -94,7 +94,7 @@ def eager_config(config: FitConfig) -> FitConfig:
 
     Every switch that makes the fit fast is turned off here, so the eager run is the fitter before them.
     """
-    return replace(config, sync_every=1, compile="off", sds=replace(config.sds, cuda_graphs=False))
+    return replace(config, sync_every=1, compile="eager", sds=replace(config.sds, cuda_graphs=False))
 
 
 def synthetic_sequence(frames: int, *, seed: int = 0, points: int = 5000, body=None):

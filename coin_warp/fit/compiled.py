@@ -27,7 +27,7 @@ class CompiledObjective:
     """``objective(stage)`` compiled as ``how`` says ("default", "reduce-overhead" or "aot_eager")."""
 
     def __init__(self, objective, how: str) -> None:
-        if how not in COMPILE_MODES or how == "off":
+        if how not in COMPILE_MODES or how == "eager":
             raise InputError(f"compile: expected one of {COMPILE_MODES[1:]}, got {how!r}")
         self.objective, self.how = objective, how
         # Each fit traces its own objective (its shapes and tables differ). The code cache is
@@ -53,8 +53,8 @@ class CompiledObjective:
 
 
 def compiled_objective(objective, how: str) -> CompiledObjective | None:
-    """The compiled step objective, or None for ``how == "off"`` (eager)."""
-    return None if how == "off" else CompiledObjective(objective, how)
+    """The compiled step objective, or None for ``how == "eager"`` (eager)."""
+    return None if how == "eager" else CompiledObjective(objective, how)
 
 
 __all__ = ["CompiledObjective", "compiled_objective"]

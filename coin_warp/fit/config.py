@@ -61,7 +61,7 @@ STAGE_KINDS = ("adam", "guided", "noise")
 NOISE_INITS = ("inversion", "random")  # noise optimisation's start (SamplerConfig.noise_init)
 
 
-COMPILE_MODES = ("off", "default", "reduce-overhead", "aot_eager")  # FitConfig.compile
+COMPILE_MODES = ("eager", "default", "reduce-overhead", "aot_eager")  # FitConfig.compile
 
 @dataclass
 class Stage:
@@ -244,7 +244,7 @@ class FitConfig:
             scale, at least this fraction of its distance to the person (static or panning
             cameras leave s unobservable; it then stays at its initial value).
         compile: how an Adam step's objective runs (forward and backward; one fit alone: a
-            batch of fits and the sampling baselines stay eager): "off" (eager, the default),
+            batch of fits and the sampling baselines stay eager): "eager" (not compiled, the default),
             "default" (``torch.compile``, inductor), "reduce-overhead" (inductor replaying
             CUDA graphs; CUDA only) or "aot_eager" (traced whole by dynamo and AOTAutograd,
             run by eager kernels: a check that the step is one program). A stage-3 step traces
@@ -265,7 +265,7 @@ class FitConfig:
     checkpoint_every: int = 100
     sync_every: int = 25
     min_camera_parallax: float = 0.03
-    compile: str = "off"
+    compile: str = "eager"
 
     @classmethod
     def paper(

@@ -95,7 +95,7 @@ def test_the_eager_config_copies_every_step_and_runs_coin_sds_eagerly():
     fast = fast_config(7, "cpu", 3, ["stages.2.terms.hsr=0", "compile=aot_eager"])
     eager = eager_config(fast)
     assert (fast.sync_every, fast.sds.cuda_graphs, fast.compile) == (25, True, "aot_eager")
-    assert (eager.sync_every, eager.sds.cuda_graphs, eager.compile) == (1, False, "off")
+    assert (eager.sync_every, eager.sds.cuda_graphs, eager.compile) == (1, False, "eager")
     assert [s.steps for s in eager.stages] == [7, 7, 7] and eager.stages[2].terms["hsr"] == 0
     assert eager.fingerprint() == fast.fingerprint()  # the same fit, computed another way
     assert ratios({"a_s": 1.0, "steps": 5, "m": {"x": 2.0}}, {"a_s": 4.0, "steps": 5, "m": {"x": 2.0}}) == {

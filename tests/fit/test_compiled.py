@@ -18,7 +18,7 @@ def sequence(body):
     return synthesize(SequenceSpec(seed=3, num_frames=40, num_points=300), body=body)
 
 
-def config(compile: str = "off", device: str = "cpu", steps=(2, 2, 3)) -> FitConfig:
+def config(compile: str = "eager", device: str = "cpu", steps=(2, 2, 3)) -> FitConfig:
     return FitConfig.paper(
         steps=steps, compile=compile, device=device, checkpoint_every=0,
         sds=SDSConfig(ddim_steps=2), init=InitConfig(denoise=True, steps=2),
@@ -52,7 +52,7 @@ def test_compile_settings_are_checked_and_left_out_of_the_fingerprint():
     with pytest.raises(InputError, match="compile: 'reduce-overhead' replays CUDA graphs"):
         FitConfig(compile="reduce-overhead", device="cpu").check()
     with pytest.raises(InputError, match="compile"):
-        CompiledObjective(object(), "off")
+        CompiledObjective(object(), "eager")
     assert FitConfig(compile="default").fingerprint() == FitConfig().fingerprint()  # how, not what
 
 
