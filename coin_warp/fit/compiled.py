@@ -9,10 +9,11 @@ keep it so:
   which dynamo cannot trace; they are drawn before the compiled call, from the same generator
   in the same order (``Objective.draw_ahead``), so a compiled fit takes the numbers an eager
   one takes.
-- Under "reduce-overhead" inductor replays CUDA graphs, whose outputs the next replay
-  overwrites: the step's losses are copied out before they are kept (``keeps_outputs``), and
-  each step is marked as a new one for the graph trees. COIN-SDS's own captured denoising loop
-  (``SDSConfig.cuda_graphs``) steps aside while dynamo traces.
+- Under "reduce-overhead" (inductor) and "cudagraphs" (the eager kernels) the step replays
+  CUDA graphs, whose outputs the next replay overwrites: the step's losses are copied out
+  before they are kept (``keeps_outputs``), and each step is marked as a new one for the graph
+  trees. COIN-SDS's own captured denoising loop (``SDSConfig.cuda_graphs``) steps aside while
+  dynamo traces.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from coin_warp.validate import InputError
 
 
 class CompiledObjective:
-    """``objective(stage)`` compiled as ``how`` says ("default", "reduce-overhead" or "aot_eager")."""
+    """``objective(stage)`` compiled as ``how`` says (a ``COMPILE_MODES`` entry but "eager")."""
 
     def __init__(self, objective, how: str) -> None:
         if how not in COMPILE_MODES or how == "eager":
@@ -34,15 +35,15 @@ class CompiledObjective:
         # cleared first, or a process fitting many sequences would reach dynamo's recompile
         # limit and fall back to eager without saying so.
         torch._dynamo.reset()
-        if how == "aot_eager":
-            self._fn = torch.compile(objective.__call__, backend="aot_eager")
+        if how in ("aot_eager", "cudagraphs"):
+            self._fn = torch.compile(objective.__call__, backend=how)
         else:
             self._fn = torch.compile(objective.__call__, mode=how)
 
     @property
     def keeps_outputs(self) -> bool:
         """Whether the returned losses live in buffers the next step overwrites (copy them to keep them)."""
-        return self.how == "reduce-overhead"
+        return self.how in ("reduce-overhead", "cudagraphs")
 
     def __call__(self, stage) -> dict[str, torch.Tensor]:
         """The stage's weighted loss terms, as ``Objective.__call__`` returns them."""

@@ -61,7 +61,7 @@ STAGE_KINDS = ("adam", "guided", "noise")
 NOISE_INITS = ("inversion", "random")  # noise optimisation's start (SamplerConfig.noise_init)
 
 
-COMPILE_MODES = ("eager", "default", "reduce-overhead", "aot_eager")  # FitConfig.compile
+COMPILE_MODES = ("eager", "default", "reduce-overhead", "cudagraphs", "aot_eager")  # FitConfig.compile
 
 @dataclass
 class Stage:
@@ -246,8 +246,10 @@ class FitConfig:
         compile: how an Adam step's objective runs (forward and backward; one fit alone: a
             batch of fits and the sampling baselines stay eager): "eager" (not compiled, the default),
             "default" (``torch.compile``, inductor), "reduce-overhead" (inductor replaying
-            CUDA graphs; CUDA only) or "aot_eager" (traced whole by dynamo and AOTAutograd,
-            run by eager kernels: a check that the step is one program). A stage-3 step traces
+            CUDA graphs; CUDA only), "cudagraphs" (the traced forward and backward replayed
+            as CUDA graphs of the eager kernels, no code generation; CUDA only) or "aot_eager"
+            (traced whole by dynamo and AOTAutograd, run by eager kernels: a check that the
+            step is one program). A stage-3 step traces
             as one graph (scripts/graph_breaks.py); docs/fit.md measures it.
     """
 
@@ -335,9 +337,9 @@ class FitConfig:
             )
         if self.compile not in COMPILE_MODES:
             raise InputError(f"compile: expected one of {COMPILE_MODES}, got {self.compile!r}")
-        if self.compile == "reduce-overhead" and not str(self.device).startswith("cuda"):
+        if self.compile in ("reduce-overhead", "cudagraphs") and not str(self.device).startswith("cuda"):
             raise InputError(
-                f"compile: 'reduce-overhead' replays CUDA graphs; expected device 'cuda', got {self.device!r}"
+                f"compile: {self.compile!r} replays CUDA graphs; expected device 'cuda', got {self.device!r}"
             )
         if not 0 < self.hsr.init_tolerance < 1:
             raise InputError(f"hsr.init_tolerance: expected a fraction in (0, 1), got {self.hsr.init_tolerance}")

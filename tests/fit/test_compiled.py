@@ -49,14 +49,16 @@ def test_a_traced_fit_takes_the_eager_fits_steps(sequence, body, tiny_prior_dir)
 def test_compile_settings_are_checked_and_left_out_of_the_fingerprint():
     with pytest.raises(InputError, match="compile: expected one of"):
         FitConfig(compile="fast").check()
-    with pytest.raises(InputError, match="compile: 'reduce-overhead' replays CUDA graphs"):
-        FitConfig(compile="reduce-overhead", device="cpu").check()
+    for mode in ("reduce-overhead", "cudagraphs"):
+        with pytest.raises(InputError, match=f"compile: '{mode}' replays CUDA graphs"):
+            FitConfig(compile=mode, device="cpu").check()
     with pytest.raises(InputError, match="compile"):
         CompiledObjective(object(), "eager")
     assert FitConfig(compile="default").fingerprint() == FitConfig().fingerprint()  # how, not what
 
 
-def test_a_captured_fit_on_cuda_follows_the_eager_one(sequence, tiny_prior_dir):
+@pytest.mark.parametrize("mode", ["cudagraphs", "reduce-overhead"])
+def test_a_captured_fit_on_cuda_follows_the_eager_one(sequence, tiny_prior_dir, mode):
     if not torch.cuda.is_available():
         pytest.skip("no CUDA device")
     from coin_warp.body import load_body_model
@@ -68,7 +70,7 @@ def test_a_captured_fit_on_cuda_follows_the_eager_one(sequence, tiny_prior_dir):
     steps = (4, 8, 8)  # 20 steps
     eager = fit(obs, config(device="cuda", steps=steps), prior=prior, body=body, progress=False)
     torch._dynamo.reset()
-    captured = fit(obs, config("reduce-overhead", "cuda", steps), prior=prior, body=body, progress=False)
+    captured = fit(obs, config(mode, "cuda", steps), prior=prior, body=body, progress=False)
     for name in ("stage1", "stage2", "stage3"):
         np.testing.assert_allclose(
             [r["total"] for r in captured.history[name]], [r["total"] for r in eager.history[name]], rtol=1e-3
