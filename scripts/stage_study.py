@@ -31,9 +31,13 @@ def first_frames(pred, gt) -> dict:
     - ``start_turn_deg``: the angle between the rotation of W-MPJPE's alignment (a similarity on
       frames 0 and 1) and that of WA-MPJPE's (on all frames). A trajectory right in shape but
       started turned shows as a large angle with a small WA-MPJPE.
+    - ``start_tilt_deg``: how far that relative rotation tips the vertical (its part that is not
+      a turn about the vertical): a start leaning too far tilts the whole trajectory.
     - ``heading_f01_deg``, ``heading_median_deg``: the root's heading error (its forward axis
       about the vertical, ``coin_warp.eval.metrics.root_frames``) after WA-MPJPE's alignment,
       mean over frames 0-1 and median over all frames, in absolute value.
+    - ``lean_f01_deg``, ``lean_median_deg``: how far the root's rotation error (the same
+      alignment) tips the vertical, frames 0-1 and the median frame: a lean, not a turn.
     """
     import numpy as np
     import torch
@@ -46,9 +50,18 @@ def first_frames(pred, gt) -> dict:
     c, R_all, t = umeyama(pred.reshape(-1, 3), gt.reshape(-1, 3))
     _, R_start, _ = umeyama(pred[:2].reshape(-1, 3), gt[:2].reshape(-1, 3))
     yaw = lambda joints: np.degrees(heading(torch.from_numpy(root_frames(joints))).numpy())  # noqa: E731
-    error = np.abs((yaw(apply(c, R_all, t, pred)) - yaw(gt) + 180.0) % 360.0 - 180.0)
+    aligned = apply(c, R_all, t, pred)
+    error = np.abs((yaw(aligned) - yaw(gt) + 180.0) % 360.0 - 180.0)
+    up = np.array([0.0, 1.0, 0.0])
+    tipped = (R_start @ R_all.T) @ up
+    # the relative rotation of each root in the world, less its turn about the vertical
+    relative = root_frames(gt) @ np.swapaxes(root_frames(aligned), -1, -2)
+    lean = np.degrees(np.arccos(np.clip((relative @ up) @ up, -1.0, 1.0)))
     return {
         "start_turn_deg": round(float(rotation_angle_deg(R_start @ R_all.T)), 2),
+        "start_tilt_deg": round(float(np.degrees(np.arccos(np.clip(tipped @ up, -1.0, 1.0)))), 2),
+        "lean_f01_deg": round(float(lean[:2].mean()), 2),
+        "lean_median_deg": round(float(np.median(lean)), 2),
         "heading_f01_deg": round(float(error[:2].mean()), 2),
         "heading_median_deg": round(float(np.median(error)), 2),
     }

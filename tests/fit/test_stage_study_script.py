@@ -19,8 +19,8 @@ def test_it_writes_the_metrics_after_every_stage(load_script, tmp_path, tiny_pri
     assert len(stages) == 3
     for key in ["init", *stages]:
         assert set(row[key]) == {
-            "pa_mpjpe_mm", "w_mpjpe_mm", "wa_mpjpe_mm", "roe_deg", "start_turn_deg", "heading_f01_deg",
-            "heading_median_deg",
+            "pa_mpjpe_mm", "w_mpjpe_mm", "wa_mpjpe_mm", "roe_deg", "start_turn_deg", "start_tilt_deg",
+            "heading_f01_deg", "heading_median_deg", "lean_f01_deg", "lean_median_deg",
         } and row[key]["pa_mpjpe_mm"] > 0  # fmt: skip
     assert '"seed": 3' in capsys.readouterr().out
     with pytest.raises(InputError, match="SEED:MOTION:CAMERA"):
@@ -48,3 +48,13 @@ def test_first_frames_sees_a_start_turned_against_the_rest(load_script):
     start = first_frames(pred, truth)
     assert start["start_turn_deg"] == pytest.approx(10.0, abs=0.5)
     assert start["heading_f01_deg"] == pytest.approx(10.0, abs=0.5) and start["heading_median_deg"] < 0.5
+    assert start["start_tilt_deg"] < 0.5 and start["lean_f01_deg"] < 0.5  # a turn about the vertical tips nothing
+    # frames 0 and 1 leaning 8 degrees forward: the alignment tips the whole trajectory
+    pitch = np.radians(8.0)
+    lean = np.array([[1.0, 0.0, 0.0], [0.0, np.cos(pitch), -np.sin(pitch)], [0.0, np.sin(pitch), np.cos(pitch)]])
+    pred = truth.copy()
+    pred[:2] = (truth[:2] - truth[:2, :1]) @ lean.T + truth[:2, :1]
+    tipped = first_frames(pred, truth)
+    assert tipped["start_tilt_deg"] == pytest.approx(8.0, abs=0.8)
+    assert tipped["lean_f01_deg"] == pytest.approx(8.0, abs=0.8)
+    assert tipped["lean_median_deg"] < 0.5 and tipped["heading_f01_deg"] < 1.0
