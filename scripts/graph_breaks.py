@@ -88,6 +88,12 @@ def places(recorded: list[tuple[str, str]]) -> list[dict]:
     return [{"place": p, "reason": r, "count": n} for (p, r), n in counts.most_common()]
 
 
+def print_places(rows: list[dict]) -> None:
+    """One line per ``places`` row: count, place, reason."""
+    for item in rows:
+        print(f"{item['count']:4d}  {item['place']}  {item['reason']}")
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
     import torch
@@ -132,11 +138,9 @@ def main(argv=None) -> int:
     }  # fmt: skip
     print(f"{stage.name} on {args.device}, {args.frames} frames, terms {', '.join(report['terms'])}")
     print(f"first call: {first.graph_count} graphs, {first.graph_break_count} breaks (one-time set-up); where:")
-    for item in report["first_call"]["places"]:
-        print(f"{item['count']:4d}  {item['place']}  {item['reason']}")
+    print_places(report["first_call"]["places"])
     print(f"steady step: {steady.graph_count} graphs, {steady.graph_break_count} breaks; where (count, place, reason):")
-    for item in report["steady"]["places"]:
-        print(f"{item['count']:4d}  {item['place']}  {item['reason']}")
+    print_places(report["steady"]["places"])
     if args.out:
         print("wrote", write_json(args.out, report))
     return 0

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import torch
 
-from coin_warp.fit.config import COMPILE_MODES
+from coin_warp.fit.config import COMPILE_MODES, REPLAYING_MODES
 from coin_warp.validate import InputError
 
 
@@ -43,7 +43,7 @@ class CompiledObjective:
     @property
     def keeps_outputs(self) -> bool:
         """Whether the returned losses live in buffers the next step overwrites (copy them to keep them)."""
-        return self.how in ("reduce-overhead", "cudagraphs")
+        return self.how in REPLAYING_MODES
 
     def __call__(self, stage) -> dict[str, torch.Tensor]:
         """The stage's weighted loss terms, as ``Objective.__call__`` returns them."""

@@ -62,6 +62,8 @@ NOISE_INITS = ("inversion", "random")  # noise optimisation's start (SamplerConf
 
 
 COMPILE_MODES = ("eager", "default", "reduce-overhead", "cudagraphs", "aot_eager")  # FitConfig.compile
+REPLAYING_MODES = ("reduce-overhead", "cudagraphs")  # the COMPILE_MODES that replay CUDA graphs
+
 
 @dataclass
 class Stage:
@@ -249,8 +251,8 @@ class FitConfig:
             CUDA graphs; CUDA only), "cudagraphs" (the traced forward and backward replayed
             as CUDA graphs of the eager kernels, no code generation; CUDA only) or "aot_eager"
             (traced whole by dynamo and AOTAutograd, run by eager kernels: a check that the
-            step is one program). A stage-3 step traces
-            as one graph (scripts/graph_breaks.py); docs/fit.md measures it.
+            step is one program). A stage-3 step traces as one graph (scripts/graph_breaks.py);
+            docs/fit.md measures it.
     """
 
     method: str = "coin"
@@ -337,7 +339,7 @@ class FitConfig:
             )
         if self.compile not in COMPILE_MODES:
             raise InputError(f"compile: expected one of {COMPILE_MODES}, got {self.compile!r}")
-        if self.compile in ("reduce-overhead", "cudagraphs") and not str(self.device).startswith("cuda"):
+        if self.compile in REPLAYING_MODES and not str(self.device).startswith("cuda"):
             raise InputError(
                 f"compile: {self.compile!r} replays CUDA graphs; expected device 'cuda', got {self.device!r}"
             )
