@@ -3,9 +3,10 @@ r"""The fit's metrics after each stage: where the local pose or the global motio
 For each synthetic sequence (our own seeds) it runs the fitter's stages one at a time
 (``coin_warp.fit.fitter``: prepare, initialise, run_stage) and evaluates the motion at the
 init and after every stage against the ground truth (PA-MPJPE, W-MPJPE, WA-MPJPE [mm], ROE),
-with three figures of the first two frames, which W-MPJPE's alignment is fitted on
-(``first_frames``): how far that alignment turns from WA-MPJPE's, and the root's heading
-error at frames 0-1 against its median over the sequence.
+with figures of the first two frames, which W-MPJPE's alignment is fitted on
+(``first_frames``): how far that alignment turns and tips from WA-MPJPE's, and the root's
+heading, lean and trunk errors at frames 0-1 against their medians over the sequence; the 3D
+detector's own trunk error (``detector``) beside them.
 ``--set`` changes the fit as ``coin-warp fit --set`` does; one JSON line per sequence.
 
     python scripts/stage_study.py --cases 806:walk:tracking,807:side_step:panning --steps 100 \
@@ -38,6 +39,9 @@ def first_frames(pred, gt) -> dict:
       mean over frames 0-1 and median over all frames, in absolute value.
     - ``lean_f01_deg``, ``lean_median_deg``: how far the root's rotation error (the same
       alignment) tips the vertical, frames 0-1 and the median frame: a lean, not a turn.
+    - ``spine_f01_deg``, ``spine_median_deg``: the angle between the pelvis-to-neck vectors
+      (same alignment), frames 0-1 and the median frame: the trunk's error, root and spine pose
+      together, which is what W-MPJPE's alignment on the joints of frames 0-1 reads.
     """
     import numpy as np
     import torch
@@ -57,14 +61,37 @@ def first_frames(pred, gt) -> dict:
     # the relative rotation of each root in the world, less its turn about the vertical
     relative = root_frames(gt) @ np.swapaxes(root_frames(aligned), -1, -2)
     lean = np.degrees(np.arccos(np.clip((relative @ up) @ up, -1.0, 1.0)))
+    spine = trunk_angle_deg(aligned, gt)
     return {
         "start_turn_deg": round(float(rotation_angle_deg(R_start @ R_all.T)), 2),
         "start_tilt_deg": round(float(np.degrees(np.arccos(np.clip(tipped @ up, -1.0, 1.0)))), 2),
         "lean_f01_deg": round(float(lean[:2].mean()), 2),
         "lean_median_deg": round(float(np.median(lean)), 2),
+        "spine_f01_deg": round(float(spine[:2].mean()), 2),
+        "spine_median_deg": round(float(np.median(spine)), 2),
         "heading_f01_deg": round(float(error[:2].mean()), 2),
         "heading_median_deg": round(float(np.median(error)), 2),
     }
+
+
+def trunk_angle_deg(a, b):
+    """(T,) angle [deg] between the pelvis-to-neck vectors of two (T, 24, 3) joint sets."""
+    import numpy as np
+
+    u, v = a[:, 12] - a[:, 0], b[:, 12] - b[:, 0]
+    cos = (u * v).sum(-1) / (np.linalg.norm(u, axis=-1) * np.linalg.norm(v, axis=-1))
+    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+
+def detector_trunk(obs, truth) -> dict:
+    """The 3D detector's trunk error: its root-relative joints against the true ones in the true cameras."""
+    import numpy as np
+
+    c2w = np.asarray(truth.cam_to_world, np.float64)
+    joints = np.asarray(truth.joints, np.float64)
+    in_camera = np.einsum("tji,tkj->tki", c2w[:, :3, :3], joints - c2w[:, None, :3, 3])
+    angle = trunk_angle_deg(np.asarray(obs.joints_3d, np.float64), in_camera)
+    return {"spine_f01_deg": round(float(angle[:2].mean()), 2), "spine_median_deg": round(float(np.median(angle)), 2)}
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -116,7 +143,9 @@ def study(seed: int, motion: str, camera: str, args, body, prior) -> dict:
         values = evaluate(result, truth)
         return {**{k: round(values[k], 2) for k in METRICS}, **first_frames(result.joints, truth.joints)}
 
-    row = {"seed": seed, "motion": motion, "camera": camera, "set": args.set, "steps": args.steps, "init": metrics()}
+    row = {"seed": seed, "motion": motion, "camera": camera, "set": args.set, "steps": args.steps}
+    row["detector"] = detector_trunk(obs, truth)
+    row["init"] = metrics()
 
     for index, stage in enumerate(config.stages):
         fitter.run_stage(run, index, state, tqdm(disable=True), None)

@@ -20,8 +20,10 @@ def test_it_writes_the_metrics_after_every_stage(load_script, tmp_path, tiny_pri
     for key in ["init", *stages]:
         assert set(row[key]) == {
             "pa_mpjpe_mm", "w_mpjpe_mm", "wa_mpjpe_mm", "roe_deg", "start_turn_deg", "start_tilt_deg",
-            "heading_f01_deg", "heading_median_deg", "lean_f01_deg", "lean_median_deg",
+            "heading_f01_deg", "heading_median_deg", "lean_f01_deg", "lean_median_deg", "spine_f01_deg",
+            "spine_median_deg",
         } and row[key]["pa_mpjpe_mm"] > 0  # fmt: skip
+    assert set(row["detector"]) == {"spine_f01_deg", "spine_median_deg"} and row["detector"]["spine_median_deg"] > 0
     assert '"seed": 3' in capsys.readouterr().out
     with pytest.raises(InputError, match="SEED:MOTION:CAMERA"):
         load_script("stage_study").cases("3:walk")
@@ -58,3 +60,4 @@ def test_first_frames_sees_a_start_turned_against_the_rest(load_script):
     assert tipped["start_tilt_deg"] == pytest.approx(8.0, abs=0.8)
     assert tipped["lean_f01_deg"] == pytest.approx(8.0, abs=0.8)
     assert tipped["lean_median_deg"] < 0.5 and tipped["heading_f01_deg"] < 1.0
+    assert tipped["spine_f01_deg"] == pytest.approx(8.0, abs=0.8) and tipped["spine_median_deg"] < 0.5
