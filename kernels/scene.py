@@ -265,12 +265,13 @@ def visibility_from_pairs(frames: torch.Tensor, points: torch.Tensor, num_frames
 
 
 def _as_bytes(name: str, x: torch.Tensor, shape: tuple, device: torch.device) -> torch.Tensor:
-    """A bool/uint8 tensor on ``device`` as contiguous uint8 (bool is reinterpreted, not copied)."""
+    """A bool/uint8 tensor on ``device`` as contiguous uint8 (bool is reinterpreted, not copied, when eager)."""
     check_tensor(name, x, shape, finite=False, floating=False)
     if x.device != device:
         raise InputError(f"{name}: expected a tensor on {device} (like the other inputs), got {x.device}")
     if x.dtype == torch.bool:
-        return x.contiguous().view(torch.uint8)
+        # inductor cannot lower a bool tensor's view as uint8 (torch 2.13); traced, it copies
+        return x.contiguous().to(torch.uint8) if torch.compiler.is_compiling() else x.contiguous().view(torch.uint8)
     if x.dtype != torch.uint8:
         raise InputError(f"{name}: expected a bool or uint8 tensor, got {x.dtype}")
     return x.contiguous()

@@ -358,7 +358,7 @@ def run(args) -> int:
             "steps_per_stage": steps,
             "paper_steps_per_stage": PAPER_STEPS,
             "stages": 3,
-            "ddim_steps": fast_config(steps, "cpu", args.seed, args.set).sds.ddim_steps,
+            "ddim_steps": fast_config(steps, devices[0], args.seed, args.set).sds.ddim_steps,
             "terms": "every term of FitConfig.paper",
             "overrides": list(args.set),
         },  # fmt: skip

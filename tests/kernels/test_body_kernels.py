@@ -189,3 +189,27 @@ def test_skinning_layout_is_exact():
     sizes = layout.chunk_end - layout.chunk_start
     assert int(sizes.min()) >= 1 and int(sizes.max()) <= wb.CHUNK
     assert int(sizes.sum()) == layout.entry_vertex.numel()
+
+
+def test_a_traced_step_builds_the_skinning_layout_eagerly(monkeypatch):
+    # A layout built inside a compiled step would be a graph output, which a CUDA-graph replay
+    # overwrites at the next step: it must be built outside the trace, once, and then reused.
+    class Source:
+        lbs_weights = _random_weights(30, 24, 3, seed=8).float()
+
+    built_while_tracing = []
+    from_dense = wb.SkinningLayout.from_dense
+    monkeypatch.setattr(
+        wb.SkinningLayout, "from_dense",
+        staticmethod(lambda w: built_while_tracing.append(torch.compiler.is_compiling()) or from_dense(w)),
+    )  # fmt: skip
+    source = Source()
+    g = torch.Generator().manual_seed(9)
+    pts, transl = torch.randn(2, 30, 3, generator=g), torch.randn(2, 24, 3, generator=g)
+    rot = _rotations(2, torch.float32, "cpu", seed=10)
+    torch._dynamo.reset()
+    step = torch.compile(lambda p: wb.skin(source, p, rot, transl), backend="aot_eager")
+    for _ in range(2):
+        out = step(pts)
+    assert built_while_tracing == [False]
+    torch.testing.assert_close(out, reference.skin(Source.lbs_weights, pts, rot, transl))
