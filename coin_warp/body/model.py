@@ -172,6 +172,14 @@ class BodyModel(torch.nn.Module):
             betas, global_orient, body_pose, transl, backend=backend, vertices=False, check_values=check_values
         ).joints
 
+    def prepare_skinning(self, subset: VertexSubset | None = None) -> None:
+        """Build the Warp skinning layout of the mesh (or of ``subset``) now.
+
+        A step that ``torch.compile`` traces must find it built: built there, it breaks the
+        graph, and under CUDA-graph replay its tensors are outputs the next replay overwrites.
+        """
+        _warp_ops().skinning_layout(self if subset is None else subset)
+
     def vertex_subset(self, vertex_ids: torch.Tensor) -> VertexSubset:
         """Validate (K,) vertex indices once and prepare them for ``forward(vertex_ids=...)``."""
         return VertexSubset(self, self._check_vertex_ids(vertex_ids))

@@ -129,6 +129,7 @@ class Objective:
         self.face = None
         if self.keypoint_map.vertex_ids is not None:
             self.face = body.vertex_subset(torch.as_tensor(self.keypoint_map.vertex_ids, device=dev))
+            body.prepare_skinning(self.face)  # before any traced step (FitConfig.compile)
         settings = config.body
         self._body_settings = dict(sigma=settings.sigma, conf_threshold=settings.conf_threshold, near=settings.near)
         self.smooth_scale = settings.smooth_scale
