@@ -85,3 +85,21 @@ def test_the_fingerprint_ignores_how_but_not_what():
     a, b = FitConfig(), FitConfig(device="cuda", checkpoint_every=5)
     assert a.fingerprint() == b.fingerprint()
     assert a.fingerprint() != FitConfig(seed=1).fingerprint()
+
+
+def test_the_motion_stages_weigh_l2d_more_unless_a_weight_is_given():
+    from coin_warp.fit.config import DEFAULT_WEIGHTS, MOTION_STAGE_WEIGHTS
+
+    stages = FitConfig().stages
+    assert stages[0].terms["2d"] == DEFAULT_WEIGHTS["2d"]
+    assert [s.terms["2d"] for s in stages[1:]] == [MOTION_STAGE_WEIGHTS["2d"]] * 2
+    assert MOTION_STAGE_WEIGHTS["2d"] > DEFAULT_WEIGHTS["2d"]
+    assert all(s.terms["3d"] == DEFAULT_WEIGHTS["3d"] for s in stages)  # only the named terms differ
+    given = FitConfig.paper(weights={"2d": 5e-3}).stages
+    assert [s.terms["2d"] for s in given] == [5e-3] * 3
+    # an override reaches the one stage it names
+    config = from_data(FitConfig, apply_overrides(to_data(FitConfig()), ["stages.2.terms.2d=0.001"]), "config")
+    assert [s.terms["2d"] for s in config.stages] == [1e-3, 1e-2, 1e-3]
+    # guided sampling's guidance scale goes with the first stage's weights
+    assert method_config("guided-sampling").stages[-1].terms["2d"] == DEFAULT_WEIGHTS["2d"]
+    assert method_config("noise-optimization").stages[1].terms["2d"] == MOTION_STAGE_WEIGHTS["2d"]

@@ -43,6 +43,12 @@ DEFAULT_WEIGHTS = {
     "camera_smooth": 100.0,
     "camera_anchor": 100.0,
 }
+# Where the stages that move the motion (2 and 3) weigh a term otherwise. L2D is the evidence
+# that is not biased the way the 3D detector is (whose trunk errs most at the sequence's start,
+# and which L3D pulls the pose toward): at 1e-2 there, on six tuning and eight fresh sequences of
+# our own, W-MPJPE fell by a quarter and PA-MPJPE by 6 mm on the fresh ones' mean (docs/fit.md,
+# "L2D's weight in stages 2 and 3"). Stage 1 moves only the gauge and the shape and keeps 1e-3.
+MOTION_STAGE_WEIGHTS = {"2d": 1e-2}
 # The terms of each paper stage: COIN-SDS depends only on H, which stage 1 does not optimise;
 # the camera terms only on the corrections, which only stage 3 optimises.
 _STAGE_TERMS = (
@@ -87,15 +93,24 @@ class Stage:
 
 
 def paper_stages(steps=(500, 500, 500), lrs=(0.01, 0.01, 0.001), weights: dict | None = None) -> list[Stage]:
-    """The paper's three stages (appendix C) with ``weights`` (default DEFAULT_WEIGHTS)."""
-    weights = {**DEFAULT_WEIGHTS, **(weights or {})}
+    """The paper's three stages (appendix C) with ``weights`` for every stage.
+
+    The default is DEFAULT_WEIGHTS, with MOTION_STAGE_WEIGHTS in stages 2 and 3; a term named in
+    ``weights`` takes that weight in every stage.
+    """
+    given = dict(weights or {})
+    weights = {**DEFAULT_WEIGHTS, **given}
+    motion_weights = {**weights, **{n: w for n, w in MOTION_STAGE_WEIGHTS.items() if n not in given}}
     unknown = sorted(set(weights) - set(TERM_NAMES))
     if unknown:
         raise InputError(f"weights: unknown terms {unknown} (expected names among {sorted(TERM_NAMES)})")
     if len(tuple(steps)) != 3 or len(tuple(lrs)) != 3:
         raise InputError(f"steps, lrs: expected 3 values each (one per stage), got {steps!r}, {lrs!r}")
     return [
-        Stage(f"stage{i + 1}", _STAGE_GROUPS[i], float(lrs[i]), int(steps[i]), {n: weights[n] for n in _STAGE_TERMS[i]})
+        Stage(
+            f"stage{i + 1}", _STAGE_GROUPS[i], float(lrs[i]), int(steps[i]),
+            {n: (weights if i == 0 else motion_weights)[n] for n in _STAGE_TERMS[i]},
+        )  # fmt: skip
         for i in range(3)
     ]
 
@@ -394,6 +409,7 @@ def _check_sampler(sampler: SamplerConfig) -> None:
 
 __all__ = [
     "DEFAULT_WEIGHTS",
+    "MOTION_STAGE_WEIGHTS",
     "NOISE_INITS",
     "STAGE_KINDS",
     "SamplerConfig",

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-from coin_warp.fit.config import FitConfig, Stage
+from coin_warp.fit.config import MOTION_STAGE_WEIGHTS, FitConfig, Stage
 from coin_warp.validate import InputError
 
 
@@ -63,6 +63,13 @@ def _guided(c: FitConfig) -> FitConfig:
     terms: dict[str, float] = {}
     for s in later:
         terms.update(s.terms)
+    # The Adam stages' heavier default L2D (MOTION_STAGE_WEIGHTS) was chosen for Adam steps; the
+    # guidance scale for the first stage's weights: where a weight is that default, it is
+    # the first stage's here (at 10x L2D, 4 guided steps raised the data loss).
+    first = next((s for s in c.stages if not _moves_motion(s)), None)
+    for name, weight in MOTION_STAGE_WEIGHTS.items():
+        if first is not None and name in first.terms and terms.get(name) == weight:
+            terms[name] = first.terms[name]
     guided = Stage("guided", groups, later[-1].lr, later[0].steps, terms, kind="guided")
     return replace(c, stages=[s for s in c.stages if not _moves_motion(s)] + [guided])
 

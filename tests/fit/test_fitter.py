@@ -156,16 +156,17 @@ def test_denoised_init_is_finite(sequence, body, prior):
 @pytest.mark.slow
 def test_short_fit_runs_three_stages_and_lowers_the_2d_loss(sequence, body, prior, tmp_path):
     obs, _ = sequence
-    result = fit(
-        obs, small_config(steps=(8, 8, 4), init_denoise=True), out_dir=tmp_path, prior=prior, body=body, progress=False
-    )
+    config = small_config(steps=(8, 8, 4), init_denoise=True)
+    result = fit(obs, config, out_dir=tmp_path, prior=prior, body=body, progress=False)
     assert [len(result.history[f"stage{i}"]) for i in (1, 2, 3)] == [8, 8, 4]
     for stage in result.history.values():
         assert all(np.isfinite(r["total"]) for r in stage)
     assert "coin_sds" not in result.history["stage1"][0] and "coin_sds" in result.history["stage2"][0]
     assert "camera_smooth" in result.history["stage3"][0] and "hsr" in result.history["stage1"][0]
     assert "camera_anchor" in result.history["stage3"][0] and "camera_anchor" not in result.history["stage2"][0]
-    first, last = result.history["stage1"][0]["2d"], result.history["stage3"][-1]["2d"]
+    # the history holds weighted terms, and the stages weigh L2D differently
+    first = result.history["stage1"][0]["2d"] / config.stages[0].terms["2d"]
+    last = result.history["stage3"][-1]["2d"] / config.stages[2].terms["2d"]
     assert last < first
     T = obs.num_frames
     assert result.joints.shape == (T, 24, 3) and result.cam_to_world.shape == (T, 4, 4)
@@ -278,9 +279,10 @@ def test_short_fit_on_cuda(sequence, tiny_prior_dir):
     from coin_warp.prior import load_prior
 
     obs, _ = sequence
+    config = small_config(device="cuda", steps=(8, 8, 4))
     result = fit(
         obs,
-        small_config(device="cuda", steps=(8, 8, 4)),
+        config,
         prior=load_prior(tiny_prior_dir, device="cuda"),
         body=load_body_model(device="cuda"),
         progress=False,
@@ -288,7 +290,8 @@ def test_short_fit_on_cuda(sequence, tiny_prior_dir):
     for stage in result.history.values():
         assert all(np.isfinite(r["total"]) for r in stage)
     assert np.isfinite(result.joints).all() and result.scale > 0
-    assert result.history["stage3"][-1]["2d"] < result.history["stage1"][0]["2d"]
+    weights = [s.terms["2d"] for s in config.stages]
+    assert result.history["stage3"][-1]["2d"] / weights[2] < result.history["stage1"][0]["2d"] / weights[0]
     # COIN-SDS replayed as a CUDA graph (the default) and run eagerly: the same fit
     eager = fit(
         obs,
