@@ -7,7 +7,8 @@ with figures of the first two frames, which W-MPJPE's alignment is fitted on
 (``first_frames``): how far that alignment turns and tips from WA-MPJPE's, and the root's
 heading, lean and trunk errors at frames 0-1 against their medians over the sequence; the 3D
 detector's own trunk error (``detector``) beside them.
-``--set`` changes the fit as ``coin-warp fit --set`` does; one JSON line per sequence.
+``--set`` changes the fit as ``coin-warp fit --set`` does; ``--scale-error F`` gives the fit the
+true SLAM scale times 1 + F and holds it (``init.scale``); one JSON line per sequence.
 
     python scripts/stage_study.py --cases 806:walk:tracking,807:side_step:panning --steps 100 \
         --set stages.1.lr=0.001 --out stage-study.jsonl
@@ -18,6 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -104,6 +106,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--prior", help="a trained prior's folder (default: the shipped prior)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a fit setting")
+    parser.add_argument("--scale-error", type=float, default=None, metavar="F",
+                        help="give the fit s = (1 + F) x the true scale, held (init.scale), e.g. -0.25")  # fmt: skip
     parser.add_argument("--out", required=True, help="JSON lines, one per sequence")
     return parser.parse_args(argv)
 
@@ -129,10 +133,15 @@ def study(seed: int, motion: str, camera: str, args, body, prior) -> dict:
     from coin_warp.eval.metrics import evaluate
     from coin_warp.fit import fitter
     from coin_warp.fit.config import FitConfig
+    from coin_warp.validate import InputError
 
     spec = SequenceSpec(seed=seed, motion=motion, camera=camera, num_frames=args.frames, num_points=args.points)
     obs, truth = synthesize(spec, body=body)
     base = FitConfig(device=args.device, seed=seed).with_steps(args.steps)
+    if args.scale_error is not None:
+        if not args.scale_error > -1:
+            raise InputError(f"--scale-error: expected a fraction > -1, got {args.scale_error}")
+        base.init = replace(base.init, scale=float(truth.slam_scale) * (1.0 + args.scale_error))
     config = from_data(FitConfig, apply_overrides(to_data(base), args.set), "config")
     run = fitter.prepare(obs, config, body, prior)
     state = fitter.initialise(run)
@@ -144,6 +153,8 @@ def study(seed: int, motion: str, camera: str, args, body, prior) -> dict:
         return {**{k: round(values[k], 2) for k in METRICS}, **first_frames(result.joints, truth.joints)}
 
     row = {"seed": seed, "motion": motion, "camera": camera, "set": args.set, "steps": args.steps}
+    if args.scale_error is not None:
+        row["scale_error"] = args.scale_error
     row["detector"] = detector_trunk(obs, truth)
     row["init"] = metrics()
 

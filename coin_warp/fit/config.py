@@ -101,17 +101,15 @@ def paper_stages(steps=(500, 500, 500), lrs=(0.01, 0.01, 0.001), weights: dict |
     given = dict(weights or {})
     weights = {**DEFAULT_WEIGHTS, **given}
     motion_weights = {**weights, **{n: w for n, w in MOTION_STAGE_WEIGHTS.items() if n not in given}}
+    by_stage = (weights, motion_weights, motion_weights)
     unknown = sorted(set(weights) - set(TERM_NAMES))
     if unknown:
         raise InputError(f"weights: unknown terms {unknown} (expected names among {sorted(TERM_NAMES)})")
     if len(tuple(steps)) != 3 or len(tuple(lrs)) != 3:
         raise InputError(f"steps, lrs: expected 3 values each (one per stage), got {steps!r}, {lrs!r}")
     return [
-        Stage(
-            f"stage{i + 1}", _STAGE_GROUPS[i], float(lrs[i]), int(steps[i]),
-            {n: (weights if i == 0 else motion_weights)[n] for n in _STAGE_TERMS[i]},
-        )  # fmt: skip
-        for i in range(3)
+        Stage(f"stage{i + 1}", _STAGE_GROUPS[i], float(lrs[i]), int(steps[i]), {n: w[n] for n in _STAGE_TERMS[i]})
+        for i, w in enumerate(by_stage)
     ]
 
 
@@ -200,7 +198,9 @@ class InitConfig:
     seconds only, before SLAM's rotation drift tilts the cameras (0: from every frame).
     ``depth_from_keypoints``: each frame's camera-space body moved along its viewing ray to
     where it fits the 2D keypoints best, before the lift (``coin_warp.fit.depth``; not in the
-    paper, docs/fit.md).
+    paper, docs/fit.md). ``scale``: the SLAM scale s where it is known (a calibrated rig; or a
+    study of the fit under a chosen scale error, ``scripts/stage_study.py --scale-error``): the
+    lift uses it instead of an estimate and the fit holds it; the floor still gives gravity.
     """
 
     ground: bool = True
@@ -210,6 +210,7 @@ class InitConfig:
     denoise: bool = True
     sampling: str = "ddim"
     steps: int = 50
+    scale: float | None = None
 
 
 @dataclass
@@ -340,6 +341,10 @@ class FitConfig:
             raise InputError(f"sds.ddim_steps, init.steps: expected >= 1, got {self.sds.ddim_steps}, {self.init.steps}")
         if not self.init.ground_seconds >= 0:
             raise InputError(f"init.ground_seconds: expected >= 0 (0: every frame), got {self.init.ground_seconds}")
+        given = self.init.scale
+        if given is not None and (isinstance(given, bool) or not isinstance(given, (int, float)) or not given > 0
+                                  or not math.isfinite(given)):  # fmt: skip
+            raise InputError(f"init.scale: expected a finite SLAM scale > 0 or null (estimated), got {given!r}")
         if self.init.sampling not in ("ddim", "ddpm"):
             raise InputError(f"init.sampling: expected 'ddim' or 'ddpm', got {self.init.sampling!r}")
         if self.device not in ("cpu", "cuda") and not str(self.device).startswith("cuda:"):

@@ -271,6 +271,7 @@ def prepare(observations, config: FitConfig, body, prior, out_dir=None, observat
         parametrization=config.parametrization, scene_tolerance=config.hsr.init_tolerance,
         use_ground=config.init.ground, check_scene=config.uses("hsr_front"),
         ground_seconds=config.init.ground_seconds, depth_from_keypoints=config.init.depth_from_keypoints,
+        scale=config.init.scale,
     )  # fmt: skip
     record = prov.provenance(observations, prior, observations_path=observations_path, prior_path=prior_path)
     generator = fit_generator(config.device, config.seed)
@@ -330,9 +331,11 @@ def initialise(run: Run) -> Progress:
         )  # fmt: skip
     parallax = camera_parallax(v, run.observations)
     fixed = parallax < config.min_camera_parallax
-    held = config.init.hold_floor_scale and v.scale_source == "ground"
+    given = config.init.scale is not None
+    held = given or (config.init.hold_floor_scale and v.scale_source == "ground")
     if held:
-        log.info("the scale stays at the floor's %.4g (init.hold_floor_scale)", float(v.scale().detach()))
+        why = "the one given (init.scale)" if given else "the floor's (init.hold_floor_scale)"
+        log.info("the scale stays at %.4g, %s", float(v.scale().detach()), why)
     elif fixed:
         log.info(
             "the SLAM camera moves %.1f %% of its distance to the person (< %.1f %%): the scale is unobservable "

@@ -54,7 +54,7 @@ PLANTED_HEIGHT = 0.1  # [m] above its standing height
 def lift(
     obs, body, *, device="cpu", use_scene: bool = True, parametrization: str = "world",
     scene_tolerance: float = SCENE_SCALE_TOLERANCE, use_ground: bool = True, check_scene: bool = True,
-    ground_seconds: float = GROUND_SECONDS, depth_from_keypoints: bool = True,
+    ground_seconds: float = GROUND_SECONDS, depth_from_keypoints: bool = True, scale: float | None = None,
 ) -> FitVariables:  # fmt: skip
     """FitVariables of ``obs`` lifted to the world (cameras uncorrected, no denoising).
 
@@ -68,6 +68,7 @@ def lift(
     ``parametrization``: how the variables hold the root pose (``FitVariables``).
     ``depth_from_keypoints``: move the camera-space body along its viewing ray to the depth
     where it fits the 2D keypoints best, frame by frame (``fit.depth``), before anything else.
+    ``scale``: s given (source "given"), not estimated; the floor, where found, still gives R0.
     """
     valid = np.asarray(obs.valid, dtype=bool)
     if not valid.any():
@@ -113,7 +114,7 @@ def lift(
         floor = ground_scale(
             plane, joints_cam, obs.slam_cam_to_world[:, :3, :3], c_slam, valid, CONTACT_JOINTS, clearance, early
         )
-    swept = use_scene and (floor is None or check_scene)
+    swept = use_scene and ((floor is None and scale is None) or check_scene)
     hidden = scene_scale(joints_cam, slam, valid, obs, device=device, tolerance=scene_tolerance) if swept else None
     if plane is not None:
         shown = lambda v: "n/a" if v is None else f"{v:.4g}"  # noqa: E731
@@ -121,7 +122,9 @@ def lift(
             "floor: %d scene points (%.0f %%); s %s from it, %s from L_HSR's bound",
             plane.inliers, 100 * plane.fraction, shown(floor), shown(hidden) if swept else "not swept",
         )  # fmt: skip
-    if floor is not None:
+    if scale is not None:
+        scale, source = float(scale), "given"
+    elif floor is not None:
         scale, source = floor, "ground"
     elif hidden is not None:
         scale, source = hidden, "scene"

@@ -325,6 +325,15 @@ def test_the_scale_is_fitted_when_the_camera_travels_unless_the_floor_gave_it(se
     free = small_config(init=InitConfig(denoise=False, steps=4, hold_floor_scale=False))
     result = fit(obs, free, prior=prior, body=body, progress=False)
     assert result.scale != pytest.approx(float(result.init["scale"]), rel=1e-6)
+    # a scale given is the lift's and is held, even where the floor's would be free
+    given = small_config(init=InitConfig(denoise=False, steps=4, hold_floor_scale=False, scale=0.5))
+    result = fit(obs, given, prior=prior, body=body, progress=False)
+    assert result.scale == pytest.approx(0.5, rel=1e-6) and result.init["scale"] == pytest.approx(0.5, rel=1e-6)
+    v = fit_init.lift(obs, body, scale=0.5)
+    assert v.scale_source == "given" and float(v.scale()) == pytest.approx(0.5, rel=1e-6)
+    for bad in (0.0, -1.0, float("nan"), True):
+        with pytest.raises(InputError, match="init.scale: expected a finite SLAM scale > 0"):
+            FitConfig(init=InitConfig(scale=bad)).check()
 
 
 def test_resume_refuses_another_run_s_checkpoint_naming_what_differs(sequence, body, prior, tmp_path):
