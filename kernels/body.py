@@ -952,15 +952,13 @@ def skinning_layout(source) -> SkinningLayout:
     cached = getattr(source, "_warp_skinning_layout", None)
     if cached is not None and torch.compiler.is_compiling() and cached[0][:2] == (weights.device, weights.dtype):
         return cached[1]  # built by an eager call; its data-pointer check cannot be traced
-    return _build_skinning_layout(source)
+    return _build_skinning_layout(source, weights, cached)
 
 
 @torch.compiler.disable
-def _build_skinning_layout(source) -> SkinningLayout:
+def _build_skinning_layout(source, weights: torch.Tensor, cached) -> SkinningLayout:
     # Never traced: a layout built inside a compiled step would be that graph's output, which a
     # CUDA-graph replay (compile "cudagraphs", "reduce-overhead") overwrites at the next step.
-    weights = source.lbs_weights
-    cached = getattr(source, "_warp_skinning_layout", None)
     key = (weights.device, weights.dtype, weights.data_ptr())
     if cached is None or cached[0] != key:
         cached = (key, SkinningLayout.from_dense(weights))

@@ -133,14 +133,11 @@ def study(seed: int, motion: str, camera: str, args, body, prior) -> dict:
     from coin_warp.eval.metrics import evaluate
     from coin_warp.fit import fitter
     from coin_warp.fit.config import FitConfig
-    from coin_warp.validate import InputError
 
     spec = SequenceSpec(seed=seed, motion=motion, camera=camera, num_frames=args.frames, num_points=args.points)
     obs, truth = synthesize(spec, body=body)
     base = FitConfig(device=args.device, seed=seed).with_steps(args.steps)
     if args.scale_error is not None:
-        if not args.scale_error > -1:
-            raise InputError(f"--scale-error: expected a fraction > -1, got {args.scale_error}")
         base.init = replace(base.init, scale=float(truth.slam_scale) * (1.0 + args.scale_error))
     config = from_data(FitConfig, apply_overrides(to_data(base), args.set), "config")
     run = fitter.prepare(obs, config, body, prior)
@@ -168,12 +165,17 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     from coin_warp.body import load_body_model
     from coin_warp.prior import load_default_prior, load_prior
+    from coin_warp.validate import InputError
 
+    # the arguments checked before the models load
+    if args.scale_error is not None and not args.scale_error > -1:
+        raise InputError(f"--scale-error: expected a fraction > -1, got {args.scale_error}")
+    studied = cases(args.cases)
     body = load_body_model(device=args.device)
     prior = load_prior(args.prior, device=args.device) if args.prior else load_default_prior(device=args.device)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     with open(args.out, "a") as f:
-        for seed, motion, camera in cases(args.cases):
+        for seed, motion, camera in studied:
             row = study(seed, motion, camera, args, body, prior)
             f.write(json.dumps(row) + "\n")
             print(json.dumps(row), flush=True)

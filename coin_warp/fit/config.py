@@ -342,8 +342,7 @@ class FitConfig:
         if not self.init.ground_seconds >= 0:
             raise InputError(f"init.ground_seconds: expected >= 0 (0: every frame), got {self.init.ground_seconds}")
         given = self.init.scale
-        if given is not None and (isinstance(given, bool) or not isinstance(given, (int, float)) or not given > 0
-                                  or not math.isfinite(given)):  # fmt: skip
+        if given is not None and not (_finite_number(given) and given > 0):
             raise InputError(f"init.scale: expected a finite SLAM scale > 0 or null (estimated), got {given!r}")
         if self.init.sampling not in ("ddim", "ddpm"):
             raise InputError(f"init.sampling: expected 'ddim' or 'ddpm', got {self.init.sampling!r}")
@@ -399,14 +398,19 @@ def _check_kind(stage: Stage, where: str) -> None:
         )
 
 
+def _finite_number(x) -> bool:
+    """Whether ``x`` is a finite int or float (a bool is not a number here)."""
+    return not isinstance(x, bool) and isinstance(x, (int, float)) and math.isfinite(x)
+
+
 def _check_sampler(sampler: SamplerConfig) -> None:
     scale = sampler.guidance_scale
-    if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not math.isfinite(scale) or scale < 0:
+    if not (_finite_number(scale) and scale >= 0):
         raise InputError(f"sampler.guidance_scale: expected a finite number >= 0, got {scale!r}")
     if isinstance(sampler.ddim_steps, bool) or not isinstance(sampler.ddim_steps, int) or sampler.ddim_steps < 1:
         raise InputError(f"sampler.ddim_steps: expected an integer >= 1, got {sampler.ddim_steps!r}")
     lr = sampler.noise_lr
-    if isinstance(lr, bool) or not isinstance(lr, (int, float)) or not math.isfinite(lr) or lr <= 0:
+    if not (_finite_number(lr) and lr > 0):
         raise InputError(f"sampler.noise_lr: expected a finite learning rate > 0, got {lr!r}")
     if sampler.noise_init not in NOISE_INITS:
         raise InputError(f"sampler.noise_init: expected one of {NOISE_INITS}, got {sampler.noise_init!r}")

@@ -28,6 +28,8 @@ def test_it_writes_the_metrics_after_every_stage(load_script, tmp_path, tiny_pri
     assert '"seed": 3' in capsys.readouterr().out
     with pytest.raises(InputError, match="SEED:MOTION:CAMERA"):
         load_script("stage_study").cases("3:walk")
+    with pytest.raises(InputError, match="--scale-error: expected a fraction > -1"):  # before any model loads
+        load_script("stage_study").main(["--scale-error", "-1", "--out", str(tmp_path / "none.jsonl")])
 
 
 def _yaw(degrees: float) -> np.ndarray:
