@@ -52,6 +52,14 @@ def test_a_negative_floor_window_is_refused():
         config.check()
 
 
+@pytest.mark.parametrize("name", ["anchor_lateral_seconds", "anchor_depth_seconds"])
+@pytest.mark.parametrize("bad", ["-0.1", "nan"])
+def test_a_bad_anchor_window_is_refused(name, bad):
+    config = from_data(FitConfig, apply_overrides(to_data(FitConfig()), [f"init.{name}={bad}"]), "config")
+    with pytest.raises(InputError, match=rf"init.{name}: expected a finite number >= 0"):
+        config.check()
+
+
 def test_bad_config_files_are_named(tmp_path):
     with pytest.raises(InputError, match="no file"):
         read_file(tmp_path / "missing.yaml")

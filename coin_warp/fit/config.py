@@ -201,6 +201,11 @@ class InitConfig:
     paper, docs/fit.md). ``scale``: the SLAM scale s where it is known (a calibrated rig; or a
     study of the fit under a chosen scale error, ``scripts/stage_study.py --scale-error``): the
     lift uses it instead of an estimate and the fit holds it; the floor still gives gravity.
+    ``anchor_root``: the denoised init's root path moved back toward the lifted root, where the
+    cameras see the person: the slow part of their difference is added, across each camera's
+    image over ``anchor_lateral_seconds`` and along its viewing axis over the longer
+    ``anchor_depth_seconds`` (``coin_warp.fit.anchor``; not in the paper, docs/fit.md, "The
+    denoised init's root").
     """
 
     ground: bool = True
@@ -208,6 +213,9 @@ class InitConfig:
     ground_seconds: float = GROUND_SECONDS
     depth_from_keypoints: bool = True
     denoise: bool = True
+    anchor_root: bool = True
+    anchor_lateral_seconds: float = 0.2
+    anchor_depth_seconds: float = 1.0
     sampling: str = "ddim"
     steps: int = 50
     scale: float | None = None
@@ -341,6 +349,10 @@ class FitConfig:
             raise InputError(f"sds.ddim_steps, init.steps: expected >= 1, got {self.sds.ddim_steps}, {self.init.steps}")
         if not self.init.ground_seconds >= 0:
             raise InputError(f"init.ground_seconds: expected >= 0 (0: every frame), got {self.init.ground_seconds}")
+        for name in ("anchor_lateral_seconds", "anchor_depth_seconds"):
+            value = getattr(self.init, name)
+            if not (_finite_number(value) and value >= 0):
+                raise InputError(f"init.{name}: expected a finite number >= 0 (0: no smoothing), got {value}")
         given = self.init.scale
         if given is not None and not (_finite_number(given) and given > 0):
             raise InputError(f"init.scale: expected a finite SLAM scale > 0 or null (estimated), got {given!r}")

@@ -40,11 +40,13 @@ from coin_warp.config import write_resolved
 from coin_warp.fit import checkpoint as ckpt
 from coin_warp.fit import init as fit_init
 from coin_warp.fit import provenance as prov
+from coin_warp.fit.anchor import anchored_translation
 from coin_warp.fit.compiled import compiled_objective
 from coin_warp.fit.config import DEFAULT_WEIGHTS, FitConfig, Stage
 from coin_warp.fit.objective import Objective
 from coin_warp.fit.variables import GROUPS, FitVariables
 from coin_warp.fit.windows import WindowPlan, plan_windows
+from coin_warp.motion.representation import MotionParams
 from coin_warp.phases import phase  # named ranges for profilers and bench fit's timers (free when off)
 from coin_warp.validate import InputError
 
@@ -323,12 +325,20 @@ def initialise(run: Run) -> Progress:
     config, v = run.config, run.variables
     if config.init.denoise:
         _, mask = fit_init.evidence(run.observations, run.plan, device=config.device)
-        v.set_motion(
-            fit_init.denoise(
-                run.prior, run.plan, v.motion(), mask, method=config.init.sampling, steps=config.init.steps,
-                generator=run.generator,
-            )
+        lifted = v.motion()
+        denoised = fit_init.denoise(
+            run.prior, run.plan, lifted, mask, method=config.init.sampling, steps=config.init.steps,
+            generator=run.generator,
         )  # fmt: skip
+        if config.init.anchor_root:
+            R_w2c, _ = v.world_to_camera()
+            valid = torch.as_tensor(np.asarray(run.observations.valid), device=R_w2c.device)
+            transl = anchored_translation(
+                denoised.transl.to(R_w2c), lifted.transl.to(R_w2c), R_w2c, valid, float(run.observations.fps),
+                config.init.anchor_lateral_seconds, config.init.anchor_depth_seconds,
+            )  # fmt: skip
+            denoised = MotionParams(denoised.global_orient, denoised.body_pose, transl, denoised.contacts)
+        v.set_motion(denoised)
     parallax = camera_parallax(v, run.observations)
     fixed = parallax < config.min_camera_parallax
     given = config.init.scale is not None

@@ -411,3 +411,24 @@ def test_losses_copied_in_batches_give_the_same_history_and_a_non_finite_one_nam
             fit(obs, small_config(steps=(3, 0, 0)), prior=prior, body=body, progress=False)
     finally:
         objective_module.Objective.__call__ = original
+
+
+def test_the_anchored_init_keeps_the_lifted_root_in_view(sequence, body, prior):
+    """init.anchor_root: the denoised root moved back toward the lifted one across each camera's image."""
+    from coin_warp.fit import fitter
+
+    obs, _ = sequence
+    roots = {}
+    for anchor in (False, True):
+        config = small_config(init=InitConfig(denoise=True, steps=4, anchor_root=anchor, anchor_lateral_seconds=0.0))
+        run = fitter.prepare(obs, config, body, prior)
+        lifted = run.variables.motion().transl.clone()
+        fitter.initialise(run)
+        R_w2c, _ = run.variables.world_to_camera()
+        offset = torch.einsum("tij,tj->ti", R_w2c, run.variables.motion().transl - lifted)
+        roots[anchor] = offset
+    # the tiny prior's sample wanders; the anchor with no lateral smoothing takes each frame's
+    # lateral position from the lifted root exactly, and leaves a smoothed depth offset
+    assert roots[False][:, :2].abs().max() > 1e-3
+    torch.testing.assert_close(roots[True][:, :2], torch.zeros_like(roots[True][:, :2]), atol=1e-5, rtol=0)
+    assert roots[True][:, 2].abs().mean() < roots[False][:, 2].abs().mean() + 1e-6
