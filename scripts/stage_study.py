@@ -7,6 +7,7 @@ with figures of the first two frames, which W-MPJPE's alignment is fitted on
 (``first_frames``): how far that alignment turns and tips from WA-MPJPE's, and the root's
 heading, lean and trunk errors at frames 0-1 against their medians over the sequence; the 3D
 detector's own trunk error (``detector``) beside them.
+``--method`` picks a method preset (the paper's rows, ``coin_warp.fit.methods``; default coin),
 ``--set`` changes the fit as ``coin-warp fit --set`` does; ``--scale-error F`` gives the fit the
 true SLAM scale times 1 + F and holds it (``init.scale``); one JSON line per sequence.
 
@@ -105,6 +106,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--steps", type=int, default=100, help="Adam steps of every stage (default 100)")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--prior", help="a trained prior's folder (default: the shipped prior)")
+    parser.add_argument("--method", default="coin", help="a method preset (coin_warp.fit.methods), default coin")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a fit setting")
     parser.add_argument("--scale-error", type=float, default=None, metavar="F",
                         help="give the fit s = (1 + F) x the true scale, held (init.scale), e.g. -0.25")  # fmt: skip
@@ -133,10 +135,11 @@ def study(seed: int, motion: str, camera: str, args, body, prior) -> dict:
     from coin_warp.eval.metrics import evaluate
     from coin_warp.fit import fitter
     from coin_warp.fit.config import FitConfig
+    from coin_warp.fit.methods import method_config
 
     spec = SequenceSpec(seed=seed, motion=motion, camera=camera, num_frames=args.frames, num_points=args.points)
     obs, truth = synthesize(spec, body=body)
-    base = FitConfig(device=args.device, seed=seed).with_steps(args.steps)
+    base = method_config(args.method, FitConfig(device=args.device, seed=seed)).with_steps(args.steps)
     if args.scale_error is not None:
         base.init = replace(base.init, scale=float(truth.slam_scale) * (1.0 + args.scale_error))
     config = from_data(FitConfig, apply_overrides(to_data(base), args.set), "config")
@@ -149,7 +152,7 @@ def study(seed: int, motion: str, camera: str, args, body, prior) -> dict:
         values = evaluate(result, truth)
         return {**{k: round(values[k], 2) for k in METRICS}, **first_frames(result.joints, truth.joints)}
 
-    row = {"seed": seed, "motion": motion, "camera": camera, "set": args.set, "steps": args.steps}
+    row = {"seed": seed, "motion": motion, "camera": camera, "method": args.method, "set": args.set, "steps": args.steps}
     if args.scale_error is not None:
         row["scale_error"] = args.scale_error
     row["detector"] = detector_trunk(obs, truth)
@@ -164,6 +167,7 @@ def study(seed: int, motion: str, camera: str, args, body, prior) -> dict:
 def main(argv=None) -> int:
     args = parse_args(argv)
     from coin_warp.body import load_body_model
+    from coin_warp.fit.methods import parse_methods
     from coin_warp.prior import load_default_prior, load_prior
     from coin_warp.validate import InputError
 
@@ -171,6 +175,7 @@ def main(argv=None) -> int:
     if args.scale_error is not None and not args.scale_error > -1:
         raise InputError(f"--scale-error: expected a fraction > -1, got {args.scale_error}")
     studied = cases(args.cases)
+    parse_methods(args.method)  # a known name, or a clear error before the models load
     body = load_body_model(device=args.device)
     prior = load_prior(args.prior, device=args.device) if args.prior else load_default_prior(device=args.device)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
@@ -178,6 +183,7 @@ def main(argv=None) -> int:
         for seed, motion, camera in studied:
             row = study(seed, motion, camera, args, body, prior)
             f.write(json.dumps(row) + "\n")
+            f.flush()  # a long study's finished sequences are on disk as it goes
             print(json.dumps(row), flush=True)
     return 0
 

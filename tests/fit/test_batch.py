@@ -123,8 +123,11 @@ def test_one_failing_fit_leaves_the_batch_alone(sequences, prior, body):
     out = fit_batch(items, cfg, prior=prior, body=body, progress=False)
     assert isinstance(out[1], (FloatingPointError, InputError)), out[1]
     alone = [fit(obs, cfg, prior=prior, body=body, progress=False) for obs in (sequences[0], sequences[1])]
-    assert_same_fit(alone[0], out[0])
-    assert_same_fit(alone[1], out[2])
+    # The batched denoiser rounds differently from a lone one, and Adam turns a near-zero gradient's
+    # rounding into a step of up to its rate (0.01): with the anchored init (most keypoints already met)
+    # one pose entry of the 1656 moves by 3e-4 here. The broken fit leaking in would move them all.
+    assert_same_fit(alone[0], out[0], tol=1e-3)
+    assert_same_fit(alone[1], out[2], tol=1e-3)
 
 
 def test_sampling_methods_are_refused_in_a_batch(sequences, prior, body):

@@ -16,6 +16,7 @@ def test_it_writes_the_metrics_after_every_stage(load_script, tmp_path, tiny_pri
     assert load_script("stage_study").main(args) == 0
     (row,) = [json.loads(line) for line in out.read_text().splitlines()]
     assert row["seed"] == 3 and row["set"] == ["sds.ddim_steps=2", "init.steps=2"] and row["scale_error"] == -0.25
+    assert row["method"] == "coin"
     stages = [k for k in row if k.startswith("stage")]
     assert len(stages) == 3
     for key in ["init", *stages]:
@@ -30,6 +31,8 @@ def test_it_writes_the_metrics_after_every_stage(load_script, tmp_path, tiny_pri
         load_script("stage_study").cases("3:walk")
     with pytest.raises(InputError, match="--scale-error: expected a fraction > -1"):  # before any model loads
         load_script("stage_study").main(["--scale-error", "-1", "--out", str(tmp_path / "none.jsonl")])
+    with pytest.raises(InputError, match="vanilla"):  # an unknown method, named with the known ones
+        load_script("stage_study").main(["--method", "vanila-sds", "--out", str(tmp_path / "none.jsonl")])
 
 
 def _yaw(degrees: float) -> np.ndarray:

@@ -23,5 +23,8 @@ def test_it_prints_every_term_of_the_stage_and_a_weight_scales_its_gradient(load
     assert all(math.isfinite(v) for row in base.values() for v in row)
     assert load_script("term_gradients").main([*args, "--set", "stages.1.terms.smooth=20"]) == 0
     doubled = _rows(capsys.readouterr().out)
-    assert doubled["smooth"][0] == pytest.approx(2 * base["smooth"][0], rel=1e-4)  # the loss
-    assert doubled["smooth"][2] == pytest.approx(2 * base["smooth"][2], rel=1e-4)  # its pull on the root
+    # printed to four significant digits: each figure within 5e-4 of its value relatively, so the
+    # doubled figure and twice the base one within about 1e-3 of each other
+    printed = 1.5e-3
+    assert doubled["smooth"][0] == pytest.approx(2 * base["smooth"][0], rel=printed)  # the loss
+    assert doubled["smooth"][2] == pytest.approx(2 * base["smooth"][2], rel=printed)  # its pull on the root
