@@ -642,6 +642,13 @@ def kinematic_tree(parents: torch.Tensor, device: torch.device) -> KinematicTree
         for ref, tree in _TREES.values():
             if ref() is parents and tree.parents.device == device:
                 return tree
+    return _build_kinematic_tree(parents, device)
+
+
+@torch.compiler.disable
+def _build_kinematic_tree(parents: torch.Tensor, device: torch.device) -> KinematicTree:
+    # Never traced: tables built inside a compiled step would be that graph's outputs, which a
+    # CUDA-graph replay (compile "cudagraphs", "reduce-overhead") overwrites at the next step.
     key = (parents.data_ptr(), parents.device, parents._version, device)
     hit = _TREES.get(key)
     if hit is not None and hit[0]() is parents:

@@ -152,7 +152,8 @@ def study(seed: int, motion: str, camera: str, args, body, prior) -> dict:
         values = evaluate(result, truth)
         return {**{k: round(values[k], 2) for k in METRICS}, **first_frames(result.joints, truth.joints)}
 
-    row = {"seed": seed, "motion": motion, "camera": camera, "method": args.method, "set": args.set, "steps": args.steps}
+    row = {"seed": seed, "motion": motion, "camera": camera, "method": args.method, "set": args.set}
+    row["steps"] = args.steps
     if args.scale_error is not None:
         row["scale_error"] = args.scale_error
     row["detector"] = detector_trunk(obs, truth)

@@ -172,6 +172,13 @@ class BodyModel(torch.nn.Module):
             betas, global_orient, body_pose, transl, backend=backend, vertices=False, check_values=check_values
         ).joints
 
+    def prepare_skeleton(self) -> None:
+        """Build the Warp kinematic tree's tables now, on the model's device.
+
+        For the same reason as ``prepare_skinning``: a traced step must find them built.
+        """
+        _warp_ops().kinematic_tree(self.parents, self.joint_template.device)
+
     def prepare_skinning(self, subset: VertexSubset | None = None) -> None:
         """Build the Warp skinning layout of the mesh (or of ``subset``) now.
 

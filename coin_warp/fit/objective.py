@@ -127,6 +127,7 @@ class Objective:
         self.boxes = as_t(obs.boxes) if obs.boxes is not None else None
         self.keypoint_map = kp.KeypointMap(obs.keypoints_2d_format, body)
         self.face = None
+        body.prepare_skeleton()  # before any traced step (FitConfig.compile)
         if self.keypoint_map.vertex_ids is not None:
             self.face = body.vertex_subset(torch.as_tensor(self.keypoint_map.vertex_ids, device=dev))
             body.prepare_skinning(self.face)  # before any traced step (FitConfig.compile)
@@ -164,6 +165,7 @@ class Objective:
             confidence, mask = fit_init.evidence(obs, plan, device=dev)
             fixed = initial_motion if not config.sds.dynamic_control else None
             self.sds = SDSTerm(sds, plan, confidence, mask, generator=generator, fixed_control=fixed)
+            sds.prepare(dev)  # its step tables, before any traced step
 
     def draw_ahead(self, stage: Stage) -> None:
         """Make this step's random draws now (``SDSTerm.draw_ahead``): the next call traces without a generator."""

@@ -349,16 +349,32 @@ class CoinSDS:
             x = schedule.ddim_step(x, x0, n, n_prev)
         return x  # the last step goes to index -1 (alpha_bar = 1): x is that step's x0
 
+    def prepare(self, device) -> None:
+        """Build the DDIM step tables on ``device`` now.
+
+        A step that ``torch.compile`` traces must find them built: built there, they break the
+        graph, and under CUDA-graph replay they are outputs the next replay overwrites.
+        """
+        self._all_step_tables(torch.device(device))
+
     def _step_tables(self, steps: torch.Tensor, device) -> tuple[torch.Tensor, torch.Tensor]:
         """(K, B) step indices n and n_prev of each window's DDIM steps, K = ddim_steps."""
         key = torch.device(device)
-        if key not in self._tables:  # every start's steps, built once per device: a gather per call
+        tables = self._tables.get(key) if torch.compiler.is_compiling() else None
+        if tables is None:
+            tables = self._all_step_tables(key)
+        table = tables[steps.to(key)].permute(1, 2, 0)  # (K, 2, B)
+        return table[:, 0], table[:, 1]
+
+    @torch.compiler.disable
+    def _all_step_tables(self, key: torch.device) -> torch.Tensor:
+        """(N, K, 2) every start's steps on ``key``, built once per device (a gather per call after)."""
+        if key not in self._tables:
             schedule, K = self.prior.schedule, self.ddim_steps
             first = K - 1  # t_min keeps every drawn start at or above it (checked in __post_init__)
             rows = [schedule.ddim_timesteps(K, max(n, first)) for n in range(schedule.num_steps)]
-            self._tables[key] = torch.tensor(rows, dtype=torch.int64, device=key)  # (N, K, 2)
-        table = self._tables[key][steps.to(key)].permute(1, 2, 0)  # (K, 2, B)
-        return table[:, 0], table[:, 1]
+            self._tables[key] = torch.tensor(rows, dtype=torch.int64, device=key)
+        return self._tables[key]
 
     def _check_features(self, features: torch.Tensor, check_values: bool) -> tuple[int, int, int]:
         if not isinstance(features, torch.Tensor) or not features.is_floating_point():

@@ -77,3 +77,23 @@ def test_a_captured_fit_on_cuda_follows_the_eager_one(sequence, tiny_prior_dir, 
         )
     np.testing.assert_allclose(captured.joints, eager.joints, atol=1e-3)
     np.testing.assert_allclose(captured.cam_to_world, eager.cam_to_world, atol=1e-3)
+
+
+def test_the_objective_builds_every_cached_table_before_a_traced_step(sequence, body, tiny_prior_dir):
+    """Tables built lazily inside a traced step would be CUDA-graph outputs that the next replay overwrites."""
+    from coin_warp.fit import fitter
+    from coin_warp.kernels import body as warp_body
+    from coin_warp.prior import load_prior
+
+    obs, _ = sequence
+    prior = load_prior(tiny_prior_dir, device="cpu")
+    warp_body._TREES.clear()
+    run = fitter.prepare(obs, config(), body, prior)
+    fitter.initialise(run)
+    objective = fitter.build_objective(run)
+    assert any(ref() is body.parents for ref, _ in warp_body._TREES.values())  # the kinematic tree's
+    assert torch.device("cpu") in objective.sds.sds._tables  # COIN-SDS's DDIM step tables
+    # built by functions torch.compile never traces (they stay eager inside a compiled step)
+    builders = (warp_body._build_kinematic_tree, warp_body._build_skinning_layout, objective.sds.sds._all_step_tables)
+    for builder in builders:
+        assert getattr(builder, "_torchdynamo_disable", False), builder
