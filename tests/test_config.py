@@ -52,6 +52,12 @@ def test_a_negative_floor_window_is_refused():
         config.check()
 
 
+def test_an_unknown_anchor_mode_is_refused():
+    config = from_data(FitConfig, apply_overrides(to_data(FitConfig()), ["init.anchor_root=sometimes"]), "config")
+    with pytest.raises(InputError, match=r"init.anchor_root: expected one of \('held', 'always', 'never'\)"):
+        config.check()
+
+
 @pytest.mark.parametrize("name", ["anchor_lateral_seconds", "anchor_depth_seconds"])
 @pytest.mark.parametrize("bad", ["-0.1", "nan"])
 def test_a_bad_anchor_window_is_refused(name, bad):

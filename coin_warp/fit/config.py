@@ -185,6 +185,9 @@ class SDSConfig:
     bf16: bool = False
 
 
+ANCHOR_MODES = ("held", "always", "never")  # InitConfig.anchor_root
+
+
 @dataclass
 class InitConfig:
     """The starting point: the lifted motion, denoised by the controlled denoiser.
@@ -205,7 +208,8 @@ class InitConfig:
     cameras see the person: the slow part of their difference is added, across each camera's
     image over ``anchor_lateral_seconds`` and along its viewing axis over the longer
     ``anchor_depth_seconds`` (``coin_warp.fit.anchor``; not in the paper, docs/fit.md, "The
-    denoised init's root").
+    denoised init's root"). "held": where the scale is held (the floor's or ``scale``), since
+    the lifted root is only where the person is if the cameras' scale is; "always"; "never".
     """
 
     ground: bool = True
@@ -213,7 +217,7 @@ class InitConfig:
     ground_seconds: float = GROUND_SECONDS
     depth_from_keypoints: bool = True
     denoise: bool = True
-    anchor_root: bool = True
+    anchor_root: str = "held"
     anchor_lateral_seconds: float = 0.2
     anchor_depth_seconds: float = 1.0
     sampling: str = "ddim"
@@ -349,6 +353,8 @@ class FitConfig:
             raise InputError(f"sds.ddim_steps, init.steps: expected >= 1, got {self.sds.ddim_steps}, {self.init.steps}")
         if not self.init.ground_seconds >= 0:
             raise InputError(f"init.ground_seconds: expected >= 0 (0: every frame), got {self.init.ground_seconds}")
+        if self.init.anchor_root not in ANCHOR_MODES:
+            raise InputError(f"init.anchor_root: expected one of {ANCHOR_MODES}, got {self.init.anchor_root!r}")
         for name in ("anchor_lateral_seconds", "anchor_depth_seconds"):
             value = getattr(self.init, name)
             if not (_finite_number(value) and value >= 0):

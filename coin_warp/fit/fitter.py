@@ -323,6 +323,8 @@ def _folder(out_dir) -> str | None:
 def initialise(run: Run) -> Progress:
     """A fresh start: the optional denoised init, the init snapshot, the scale decision."""
     config, v = run.config, run.variables
+    given = config.init.scale is not None
+    held = given or (config.init.hold_floor_scale and v.scale_source == "ground")
     if config.init.denoise:
         _, mask = fit_init.evidence(run.observations, run.plan, device=config.device)
         lifted = v.motion()
@@ -330,7 +332,9 @@ def initialise(run: Run) -> Progress:
             run.prior, run.plan, lifted, mask, method=config.init.sampling, steps=config.init.steps,
             generator=run.generator,
         )  # fmt: skip
-        if config.init.anchor_root:
+        # the lifted root is only where the person is if the cameras' scale is: anchor to it
+        # where the scale is held (the floor's or a given one), not to a first estimate
+        if config.init.anchor_root == "always" or (config.init.anchor_root == "held" and held):
             R_w2c, _ = v.world_to_camera()
             valid = torch.as_tensor(np.asarray(run.observations.valid), device=R_w2c.device)
             transl = anchored_translation(
@@ -341,8 +345,6 @@ def initialise(run: Run) -> Progress:
         v.set_motion(denoised)
     parallax = camera_parallax(v, run.observations)
     fixed = parallax < config.min_camera_parallax
-    given = config.init.scale is not None
-    held = given or (config.init.hold_floor_scale and v.scale_source == "ground")
     if held:
         why = "the one given (init.scale)" if given else "the floor's (init.hold_floor_scale)"
         log.info("the scale stays at %.4g, %s", float(v.scale().detach()), why)

@@ -417,18 +417,25 @@ def test_the_anchored_init_keeps_the_lifted_root_in_view(sequence, body, prior):
     """init.anchor_root: the denoised root moved back toward the lifted one across each camera's image."""
     from coin_warp.fit import fitter
 
-    obs, _ = sequence
-    roots = {}
-    for anchor in (False, True):
-        config = small_config(init=InitConfig(denoise=True, steps=4, anchor_root=anchor, anchor_lateral_seconds=0.0))
-        run = fitter.prepare(obs, config, body, prior)
+    obs, truth = sequence
+
+    def offsets(**init):
+        init = dict(denoise=True, steps=4, anchor_lateral_seconds=0.0, **init)
+        run = fitter.prepare(obs, small_config(init=InitConfig(**init)), body, prior)
         lifted = run.variables.motion().transl.clone()
         fitter.initialise(run)
         R_w2c, _ = run.variables.world_to_camera()
-        offset = torch.einsum("tij,tj->ti", R_w2c, run.variables.motion().transl - lifted)
-        roots[anchor] = offset
+        return torch.einsum("tij,tj->ti", R_w2c, run.variables.motion().transl - lifted)
+
+    never, always = offsets(anchor_root="never"), offsets(anchor_root="always")
     # the tiny prior's sample wanders; the anchor with no lateral smoothing takes each frame's
     # lateral position from the lifted root exactly, and leaves a smoothed depth offset
-    assert roots[False][:, :2].abs().max() > 1e-3
-    torch.testing.assert_close(roots[True][:, :2], torch.zeros_like(roots[True][:, :2]), atol=1e-5, rtol=0)
-    assert roots[True][:, 2].abs().mean() < roots[False][:, 2].abs().mean() + 1e-6
+    assert never[:, :2].abs().max() > 1e-3
+    torch.testing.assert_close(always[:, :2], torch.zeros_like(always[:, :2]), atol=1e-5, rtol=0)
+    assert always[:, 2].abs().mean() < never[:, 2].abs().mean() + 1e-6
+    # "held" (the default) anchors only where the scale is held: a given one is, a free one is not
+    given = offsets(anchor_root="held", scale=float(truth.slam_scale))
+    free = offsets(anchor_root="held", hold_floor_scale=False)
+    torch.testing.assert_close(given[:, :2], torch.zeros_like(given[:, :2]), atol=1e-5, rtol=0)
+    assert free[:, :2].abs().max() > 1e-3
+    assert InitConfig().anchor_root == "held"
