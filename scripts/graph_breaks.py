@@ -4,9 +4,10 @@ A whole-step CUDA graph or ``torch.compile(fullgraph=True)`` needs the step's fo
 as one program. This runs ``torch._dynamo.explain`` (with dynamo's ``graph_breaks`` log recorded,
 which names each break's place and reason) on one evaluation of a stage's weighted loss
 (COIN-SDS, the body model and every loss term, as ``coin_warp.fit.objective.Objective`` computes
-them) of a synthetic sequence, twice: the first call also traces the one-time set-up (caches
-filled on first use); the second is the steady step. It prints, for the second, the number of
-graphs and breaks and each break's place and reason, most frequent first.
+them) of a synthetic sequence, twice: the first call would also trace any one-time set-up left
+(caches filled on first use; the objective builds its tables before it); the second is the
+steady step. It prints, for the second, the number of graphs and breaks and each break's place
+and reason, most frequent first.
 
     python scripts/graph_breaks.py --frames 40 --stage 3 --out study/graph_breaks_cpu.json
     python scripts/graph_breaks.py --device cuda --frames 160

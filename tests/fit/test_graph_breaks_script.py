@@ -17,11 +17,28 @@ def test_it_reports_the_steady_steps_breaks_with_their_places(load_script, tmp_p
     steady, first = report["steady"], report["first_call"]
     # the step's draws are made ahead of it and nothing else breaks it: one graph
     assert steady == {"graphs": 1, "breaks": 0, "places": []}
-    # the first call builds tables (kinematic tree, skinning layout, step tables) eagerly: placed breaks
-    assert first["breaks"] > 0 and first["places"]
-    assert all(":" in p["place"] and not p["place"].startswith("/") for p in first["places"] if p["place"] != "?")
-    assert any(p["place"].startswith(("coin_warp/", "kernels/")) for p in first["places"])
+    # the objective builds every table (kinematic tree, skinning layout, DDIM steps) before the
+    # first traced step, so that one traces whole as well
+    assert first == {"graphs": 1, "breaks": 0, "places": []}
     assert "steady step:" in capsys.readouterr().out
+
+
+def test_a_break_is_placed_in_its_file_with_its_reason(load_script):
+    import torch
+
+    graph_breaks = load_script("graph_breaks")
+
+    def broken() -> torch.Tensor:
+        x = torch.ones(3) * 2
+        torch._dynamo.graph_break()
+        return x + 1
+
+    torch._dynamo.reset()
+    explained, recorded = graph_breaks.explain_recording(broken)
+    assert explained.graph_break_count == 1
+    (row,) = graph_breaks.places(recorded)
+    assert row["place"].startswith("tests/fit/test_graph_breaks_script.py:") and row["count"] == 1
+    assert row["reason"]
 
 
 def test_a_stage_out_of_range_is_named(load_script, tiny_prior_dir):
