@@ -360,7 +360,7 @@ class CoinSDS:
     def _step_tables(self, steps: torch.Tensor, device) -> tuple[torch.Tensor, torch.Tensor]:
         """(K, B) step indices n and n_prev of each window's DDIM steps, K = ddim_steps."""
         key = torch.device(device)
-        tables = self._tables.get(key) if torch.compiler.is_compiling() else None
+        tables = self._tables.get(key)
         if tables is None:
             tables = self._all_step_tables(key)
         table = tables[steps.to(key)].permute(1, 2, 0)  # (K, 2, B)
