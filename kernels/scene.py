@@ -212,10 +212,13 @@ def clip_boxes(box: torch.Tensor, intrinsics: torch.Tensor, image_size: tuple[fl
     if image_size is not None:
         if len(image_size) != 2 or min(image_size) <= 0:
             raise InputError(f"image_size: expected (W, H) > 0, got {image_size}")
-        high = torch.tensor([float(image_size[0]), float(image_size[1])], dtype=box.dtype).to(box.device)
-        high = high.expand(box.shape[0], 2)
-    else:
-        high = 2.0 * intrinsics[:, 2:4]
+        # Clamped by Python numbers, not a tensor made here: a tensor built on the host inside
+        # a compiled step keeps CUDA graphs from capturing it (FitConfig.compile).
+        width, height = float(image_size[0]), float(image_size[1])
+        lo = box[:, 0:2].clamp(min=0.0)
+        hi = torch.stack([box[:, 2].clamp(max=width), box[:, 3].clamp(max=height)], dim=-1)
+        return torch.cat([lo, hi], dim=-1)
+    high = 2.0 * intrinsics[:, 2:4]
     lo = torch.maximum(box[:, 0:2], torch.zeros_like(high))
     hi = torch.minimum(box[:, 2:4], high)
     return torch.cat([lo, hi], dim=-1)

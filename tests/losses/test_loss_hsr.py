@@ -235,3 +235,16 @@ def test_violations_count_the_penalised_pairs(device):
     assert float(hsr_loss(points, R, c, 1.0, J, K, hidden)) == pytest.approx(1.5 / 3)
     empty = points[:0]
     assert hsr_violations(empty, R, c, 1.0, J, K, hidden[:, :0]) == 0
+
+
+@pytest.mark.parametrize("image_size", [(640.0, 480.0), None])
+def test_boxes_are_clipped_to_the_image(image_size):
+    from coin_warp.kernels.scene import clip_boxes
+
+    box = torch.tensor([[-5.0, 10.0, 700.0, 300.0], [20.0, -1.0, 100.0, 900.0]], dtype=torch.float64)
+    K = torch.tensor([[500.0, 500.0, 320.0, 240.0]] * 2, dtype=torch.float64)
+    clipped = clip_boxes(box, K, image_size)
+    expected = torch.tensor([[0.0, 10.0, 640.0, 300.0], [20.0, 0.0, 100.0, 480.0]], dtype=torch.float64)
+    assert torch.equal(clipped, expected)
+    with pytest.raises(InputError, match="image_size"):
+        clip_boxes(box, K, (640.0, 0.0))
