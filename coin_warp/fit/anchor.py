@@ -23,6 +23,8 @@ from __future__ import annotations
 
 import torch
 
+ROW_CHUNK = 2048  # rows of the smoothing kernel built at once (gaussian_smooth)
+
 
 def gaussian_smooth(values: torch.Tensor, weights: torch.Tensor, sigma_frames: float) -> torch.Tensor:
     """(T, C) values smoothed over time by a Gaussian of ``sigma_frames``, each frame weighted (T,).
@@ -32,13 +34,18 @@ def gaussian_smooth(values: torch.Tensor, weights: torch.Tensor, sigma_frames: f
     """
     if sigma_frames <= 0:
         return values.clone()
-    T = values.shape[0]
-    t = torch.arange(T, dtype=values.dtype, device=values.device)
-    kernel = torch.exp(-0.5 * ((t[:, None] - t[None, :]) / sigma_frames) ** 2) * weights[None, :]
-    mass = kernel.sum(1, keepdim=True)
-    smoothed = kernel @ values / mass.clamp_min(1e-12)
-    # a frame with no weighted frame within reach keeps its own value
-    return torch.where(mass > 1e-6, smoothed, values)
+    t = torch.arange(values.shape[0], dtype=values.dtype, device=values.device)
+    # The kernel is built ROW_CHUNK rows at a time: a 10,000-frame video's whole T x T kernel
+    # would take 400 MB (float32); a chunk of rows takes ROW_CHUNK x T.
+    parts = []
+    for start in range(0, len(t), ROW_CHUNK):
+        rows = t[start : start + ROW_CHUNK]
+        kernel = torch.exp(-0.5 * ((rows[:, None] - t[None, :]) / sigma_frames) ** 2) * weights[None, :]
+        mass = kernel.sum(1, keepdim=True)
+        smoothed = kernel @ values / mass.clamp_min(1e-12)
+        # a frame with no weighted frame within reach keeps its own value
+        parts.append(torch.where(mass > 1e-6, smoothed, values[start : start + ROW_CHUNK]))
+    return torch.cat(parts)
 
 
 def anchored_translation(

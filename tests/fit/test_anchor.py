@@ -34,6 +34,20 @@ def test_smoothing_ignores_weightless_frames_and_averages_noise():
     torch.testing.assert_close(gaussian_smooth(values, weights, 0.0), values)
 
 
+def test_smoothing_in_row_chunks_equals_the_whole_kernel(monkeypatch):
+    from coin_warp.fit import anchor
+
+    T = 70
+    generator = torch.Generator().manual_seed(2)
+    values = torch.randn(T, 3, generator=generator, dtype=torch.float64)
+    weights = (torch.rand(T, generator=generator) > 0.2).to(torch.float64)
+    t = torch.arange(T, dtype=torch.float64)
+    kernel = torch.exp(-0.5 * ((t[:, None] - t[None, :]) / 4.0) ** 2) * weights[None, :]
+    whole = kernel @ values / kernel.sum(1, keepdim=True)
+    monkeypatch.setattr(anchor, "ROW_CHUNK", 16)  # five chunks, the last one short
+    torch.testing.assert_close(gaussian_smooth(values, weights, 4.0), whole, atol=1e-12, rtol=0)
+
+
 def test_a_constant_offset_is_removed_under_turning_and_still_cameras():
     T = 50
     generator = torch.Generator().manual_seed(1)
