@@ -238,7 +238,7 @@ def test_violations_count_the_penalised_pairs(device):
 
 
 @pytest.mark.parametrize("image_size", [(640.0, 480.0), None])
-def test_boxes_are_clipped_to_the_image(image_size):
+def test_clip_boxes_by_the_image_size_or_the_principal_point(image_size):
     from coin_warp.kernels.scene import clip_boxes
 
     box = torch.tensor([[-5.0, 10.0, 700.0, 300.0], [20.0, -1.0, 100.0, 900.0]], dtype=torch.float64)
