@@ -126,6 +126,22 @@ def cases(text: str) -> list[tuple[int, str, str]]:
     return out
 
 
+def tempo_motion(kind: str, spec, tempo: float, body):
+    """The generator's motion of ``kind`` made at fps / tempo and played at fps: ``tempo`` times as fast."""
+    from dataclasses import replace as with_fields
+
+    import numpy as np
+
+    from coin_warp.data.synth.motions import generate_motion
+    from coin_warp.validate import InputError
+
+    if not tempo > 0:
+        raise InputError(f"--cases: expected a tempo > 0 after '@', got {tempo}")
+    rng = np.random.default_rng(np.random.SeedSequence(spec.seed).spawn(4)[0])  # synthesize's motion stream
+    clip = generate_motion(kind, spec.num_frames, rng, body=body, fps=spec.fps / tempo)
+    return with_fields(clip, fps=spec.fps)
+
+
 def study(seed: int, motion: str, camera: str, args, body, prior) -> dict:
     """One sequence: the metrics at the init and after each stage."""
     from tqdm.auto import tqdm
@@ -137,8 +153,14 @@ def study(seed: int, motion: str, camera: str, args, body, prior) -> dict:
     from coin_warp.fit.config import FitConfig
     from coin_warp.fit.methods import method_config
 
-    spec = SequenceSpec(seed=seed, motion=motion, camera=camera, num_frames=args.frames, num_points=args.points)
-    obs, truth = synthesize(spec, body=body)
+    kind, _, tempo = motion.partition("@")
+    spec = SequenceSpec(seed=seed, motion=kind, camera=camera, num_frames=args.frames, num_points=args.points)
+    if tempo:
+        # the motion played faster (or slower): cadence and speed out of the generator's (and the
+        # shipped prior's) range, a probe of how the fit does on motion the prior has not seen
+        obs, truth = synthesize(spec, body=body, motion=tempo_motion(kind, spec, float(tempo), body))
+    else:
+        obs, truth = synthesize(spec, body=body)
     base = method_config(args.method, FitConfig(device=args.device, seed=seed)).with_steps(args.steps)
     if args.scale_error is not None:
         base.init = replace(base.init, scale=float(truth.slam_scale) * (1.0 + args.scale_error))
