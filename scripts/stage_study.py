@@ -100,7 +100,8 @@ def detector_trunk(obs, truth) -> dict:
 def parse_args(argv=None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--cases", default="806:walk:tracking,807:side_step:panning",
-                        help="comma-separated SEED:MOTION:CAMERA (default: %(default)s)")  # fmt: skip
+                        help="comma-separated SEED:MOTION:CAMERA; MOTION@F plays the motion F times as fast "
+                        "(default: %(default)s)")  # fmt: skip
     parser.add_argument("--frames", type=int, default=150)
     parser.add_argument("--points", type=int, default=3000)
     parser.add_argument("--steps", type=int, default=100, help="Adam steps of every stage (default 100)")

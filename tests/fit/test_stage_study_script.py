@@ -67,3 +67,19 @@ def test_first_frames_sees_a_start_turned_against_the_rest(load_script):
     assert tipped["lean_f01_deg"] == pytest.approx(8.0, abs=0.8)
     assert tipped["lean_median_deg"] < 0.5 and tipped["heading_f01_deg"] < 1.0
     assert tipped["spine_f01_deg"] == pytest.approx(8.0, abs=0.8) and tipped["spine_median_deg"] < 0.5
+
+
+def test_a_tempo_plays_the_same_motion_faster(load_script, body):
+    from coin_warp.data.synth.world import SequenceSpec, synthesize
+
+    script = load_script("stage_study")
+    spec = SequenceSpec(seed=5, motion="walk", camera="static", num_frames=60, num_points=0)
+    _, truth = synthesize(spec, body=body)
+    same = script.tempo_motion("walk", spec, 1.0, body)
+    _, again = synthesize(spec, body=body, motion=same)
+    np.testing.assert_array_equal(again.joints, truth.joints)  # tempo 1 is synthesize's own motion
+    fast = script.tempo_motion("walk", spec, 1.5, body)
+    speed = lambda joints: np.linalg.norm(np.diff(joints[:, 0, [0, 2]], axis=0), axis=1).mean()  # noqa: E731
+    assert fast.fps == spec.fps and speed(fast.joints) == pytest.approx(1.5 * speed(truth.joints), rel=0.15)
+    with pytest.raises(InputError, match="tempo"):
+        script.tempo_motion("walk", spec, 0.0, body)
