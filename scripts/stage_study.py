@@ -26,7 +26,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-METRICS = ("pa_mpjpe_mm", "w_mpjpe_mm", "wa_mpjpe_mm", "roe_deg")
+METRICS = ("pa_mpjpe_mm", "w_mpjpe_mm", "wa_mpjpe_mm", "roe_deg", "accel_mm_per_frame2")
 
 
 def first_frames(pred, gt) -> dict:
