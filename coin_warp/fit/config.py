@@ -22,7 +22,8 @@ from coin_warp.validate import InputError
 GROUP_NAMES = ("gauge", "shape", "motion", "cameras")
 # Loss terms the objective knows (coin_warp.fit.objective.TERMS).
 TERM_NAMES = (
-    "2d", "3d", "contact", "smooth", "beta", "coin_sds", "hsr", "hsr_front", "camera_smooth", "camera_anchor",
+    "2d", "3d", "contact", "smooth", "smooth_local", "beta", "coin_sds", "hsr", "hsr_front", "camera_smooth",
+    "camera_anchor",
 )  # fmt: skip
 # Default weights (the paper gives none). Chosen so that at a typical init each weighted term
 # is O(0.1..1): L2D sums a Geman-McClure (sigma 100 px) over keypoints, ~1e3 per frame at
@@ -40,6 +41,7 @@ DEFAULT_WEIGHTS = {
     "coin_sds": 10.0,
     "hsr": 1.0,
     "hsr_front": 0.0,  # not in the paper: L_HSR's mirror for seen points (coin_warp.fit.scene_front)
+    "smooth_local": 0.0,  # not in the paper: Lsmooth of the root-relative joints (fit.terms.LocalSmoothnessTerm)
     "camera_smooth": 100.0,
     "camera_anchor": 100.0,
 }
@@ -53,9 +55,10 @@ MOTION_STAGE_WEIGHTS = {"2d": 1e-2}
 # the camera terms only on the corrections, which only stage 3 optimises.
 _STAGE_TERMS = (
     ("2d", "3d", "contact", "smooth", "beta", "hsr", "hsr_front"),
-    ("2d", "3d", "contact", "smooth", "beta", "hsr", "hsr_front", "coin_sds"),
-    ("2d", "3d", "contact", "smooth", "beta", "hsr", "hsr_front", "coin_sds", "camera_smooth", "camera_anchor"),
-)
+    ("2d", "3d", "contact", "smooth", "smooth_local", "beta", "hsr", "hsr_front", "coin_sds"),
+    ("2d", "3d", "contact", "smooth", "smooth_local", "beta", "hsr", "hsr_front", "coin_sds", "camera_smooth",
+     "camera_anchor"),
+)  # fmt: skip
 _STAGE_GROUPS = (("gauge", "shape"), ("gauge", "shape", "motion"), ("gauge", "shape", "motion", "cameras"))
 
 

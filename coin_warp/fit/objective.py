@@ -36,6 +36,7 @@ from coin_warp.fit.terms import (
     HSRFrontTerm,
     HSRTerm,
     JointSmoothnessTerm,
+    LocalSmoothnessTerm,
     LossInputs,
 )
 from coin_warp.fit.variables import FitVariables
@@ -140,6 +141,7 @@ class Objective:
             "beta": BetaTerm(weight=1.0),
             "camera_smooth": CameraSmoothnessTerm(weight=1.0),
             "camera_anchor": CameraAnchorTerm(weight=1.0),
+            "smooth_local": LocalSmoothnessTerm(weight=1.0),
         }
         self.points = self.seen = None
         if obs.has_scene and len(obs.scene_points) and config.uses("hsr"):

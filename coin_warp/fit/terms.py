@@ -161,6 +161,23 @@ class JointSmoothnessTerm(LossTerm):
 
 
 @dataclass
+class LocalSmoothnessTerm(LossTerm):
+    """Lsmooth of the joints relative to the root (not in the paper): smooths the local pose only.
+
+    Lsmooth of the world joints also holds back the root's path (a turn, a start); this one
+    leaves the path to the data terms and the prior.
+    """
+
+    name: str = "smooth_local"
+
+    def evaluate(self, inputs: LossInputs) -> torch.Tensor:
+        """Unweighted Lsmooth () of the root-relative joints 1..J-1, (T, J, 3) or (B, T, J, 3) windows."""
+        joints = inputs.joints_world
+        local = joints[..., 1:, :] - joints[..., :1, :]
+        return smoothness_loss(local.contiguous(), batched=joints.dim() == 4, check_values=self.check_values)
+
+
+@dataclass
 class CameraSmoothnessTerm(LossTerm):
     """Lsmooth of the camera trajectory: camera centres and orientations (camera-to-world)."""
 

@@ -65,3 +65,17 @@ def test_the_front_term_runs_when_a_stage_weighs_it(sequence, body):
     assert "hsr_front" in losses and float(losses["hsr_front"]) >= 0
     (grad,) = torch.autograd.grad(losses["hsr_front"] + losses["hsr"], v.log_scale)
     assert torch.isfinite(grad)
+
+
+def test_the_local_smoothness_term_is_off_by_default_and_moves_only_the_pose(sequence, body):
+    obs, _ = sequence
+    assert all("smooth_local" not in s.active_terms() for s in FitConfig().stages)
+    objective, v = _objective(obs, body, FitConfig())
+    stage = Stage("s", ("motion",), 0.01, 1, {"smooth_local": 5.0})
+    losses = objective(stage)
+    assert set(losses) == {"smooth_local"} and float(losses["smooth_local"]) > 0
+    transl, pose = v.params["root_transl"], v.params["body_pose"]
+    grad_transl, grad_pose = torch.autograd.grad(losses["smooth_local"], [transl, pose])
+    assert float(grad_pose.abs().max()) > 0
+    # the root's path is not its business (zero but for float rounding)
+    assert float(grad_transl.abs().max()) < 1e-4 * float(grad_pose.abs().max())

@@ -14,6 +14,7 @@ from coin_warp.fit.terms import (
     HSRTerm,
     Joints3DTerm,
     JointSmoothnessTerm,
+    LocalSmoothnessTerm,
     LossInputs,
     ReprojectionTerm,
 )
@@ -54,6 +55,35 @@ def test_terms_are_their_kernels_times_weight(device):
     for t in (ContactTerm(), JointSmoothnessTerm(), CameraSmoothnessTerm()):
         assert torch.isfinite(t(x)) and float(t(x)) >= 0
     assert [t.name for t in (ReprojectionTerm(), Joints3DTerm(), HSRTerm(), BodyTerms())] == ["2d", "3d", "hsr", "body"]
+
+
+def test_local_smoothness_ignores_the_root_path_and_matches_the_reference(device):
+    from dataclasses import replace
+
+    from coin_warp.kernels import reference_losses as ref
+
+    x = _inputs(device)
+    g = torch.Generator().manual_seed(0)
+    wobble = 0.02 * torch.randn(x.joints_world.shape, generator=g, dtype=x.joints_world.dtype)
+    x = replace(x, joints_world=x.joints_world + wobble.to(device))  # the local pose moves too
+    joints = x.joints_world.detach().clone().requires_grad_(True)
+    term = LocalSmoothnessTerm(weight=3.0)
+    value = term(replace(x, joints_world=joints))
+    local = joints[..., 1:, :] - joints[..., :1, :]  # (1, T, 23, 3): one window
+    expected = 3.0 * ref.smoothness_loss(local)
+    assert float(expected) > 0
+    assert float(value) == pytest.approx(float(expected), rel=1e-10)
+    (grad,) = torch.autograd.grad(value, joints)
+    (expected_grad,) = torch.autograd.grad(expected, joints)
+    torch.testing.assert_close(grad, expected_grad, rtol=1e-9, atol=1e-12)
+    # any root path added to every joint (a turn's, an acceleration's) leaves it unchanged
+    t = torch.arange(joints.shape[1], dtype=joints.dtype, device=device)
+    path = torch.stack([0.3 * t**2, torch.sin(t), 0.1 * t**3], -1)[None, :, None, :]
+    moved = term(replace(x, joints_world=x.joints_world + path))
+    assert float(moved) == pytest.approx(float(term(x)), rel=1e-9)
+    assert float(JointSmoothnessTerm()(replace(x, joints_world=x.joints_world + path))) > 10 * float(
+        JointSmoothnessTerm()(x)
+    )  # the world one is not
 
 
 @pytest.mark.parametrize("strategy", STRATEGIES)
