@@ -108,6 +108,8 @@ def test_the_motion_stages_weigh_l2d_more_unless_a_weight_is_given():
     assert stages[0].terms["2d"] == DEFAULT_WEIGHTS["2d"]
     assert [s.terms["2d"] for s in stages[1:]] == [MOTION_STAGE_WEIGHTS["2d"]] * 2
     assert MOTION_STAGE_WEIGHTS["2d"] > DEFAULT_WEIGHTS["2d"]
+    assert "smooth_local" not in stages[0].terms  # it moves only the motion, which stage 1 does not
+    assert [s.terms["smooth_local"] for s in stages[1:]] == [MOTION_STAGE_WEIGHTS["smooth_local"]] * 2
     assert all(s.terms["3d"] == DEFAULT_WEIGHTS["3d"] for s in stages)  # only the named terms differ
     given = FitConfig.paper(weights={"2d": 5e-3}).stages
     assert [s.terms["2d"] for s in given] == [5e-3] * 3
@@ -116,4 +118,5 @@ def test_the_motion_stages_weigh_l2d_more_unless_a_weight_is_given():
     assert [s.terms["2d"] for s in config.stages] == [1e-3, 1e-2, 1e-3]
     # guided sampling's guidance scale goes with the first stage's weights
     assert method_config("guided-sampling").stages[-1].terms["2d"] == DEFAULT_WEIGHTS["2d"]
+    assert "smooth_local" not in method_config("guided-sampling").stages[-1].terms
     assert method_config("noise-optimization").stages[1].terms["2d"] == MOTION_STAGE_WEIGHTS["2d"]

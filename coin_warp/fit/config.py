@@ -41,7 +41,7 @@ DEFAULT_WEIGHTS = {
     "coin_sds": 10.0,
     "hsr": 1.0,
     "hsr_front": 0.0,  # not in the paper: L_HSR's mirror for seen points (coin_warp.fit.scene_front)
-    "smooth_local": 0.0,  # not in the paper: Lsmooth of the root-relative joints (fit.terms.LocalSmoothnessTerm)
+    "smooth_local": 0.0,  # not in the paper: Lsmooth of the root-relative joints; 100 in stages 2-3 (below)
     "camera_smooth": 100.0,
     "camera_anchor": 100.0,
 }
@@ -50,7 +50,11 @@ DEFAULT_WEIGHTS = {
 # and which L3D pulls the pose toward): at 1e-2 there, on six tuning and eight fresh sequences of
 # our own, W-MPJPE fell by a quarter and PA-MPJPE by 6 mm on the fresh ones' mean (docs/fit.md,
 # "L2D's weight in stages 2 and 3"). Stage 1 moves only the gauge and the shape and keeps 1e-3.
-MOTION_STAGE_WEIGHTS = {"2d": 1e-2}
+# The heavier L2D also pulls each frame toward its own noisy keypoints (ACCEL doubled); Lsmooth
+# of the root-relative joints at 100 takes that back without slowing the root's path: on twelve
+# own sequences PA-MPJPE and ACCEL fell on all twelve, WA-MPJPE on all but none rose (docs/fit.md,
+# "Lsmooth of the local pose"). Not in the paper.
+MOTION_STAGE_WEIGHTS = {"2d": 1e-2, "smooth_local": 100.0}
 # The terms of each paper stage: COIN-SDS depends only on H, which stage 1 does not optimise;
 # the camera terms only on the corrections, which only stage 3 optimises.
 _STAGE_TERMS = (

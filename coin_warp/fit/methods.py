@@ -63,13 +63,17 @@ def _guided(c: FitConfig) -> FitConfig:
     terms: dict[str, float] = {}
     for s in later:
         terms.update(s.terms)
-    # The Adam stages' heavier default L2D (MOTION_STAGE_WEIGHTS) was chosen for Adam steps; the
-    # guidance scale for the first stage's weights: where a weight is that default, it is
-    # the first stage's here (at 10x L2D, 4 guided steps raised the data loss).
+    # The Adam stages' default weights (MOTION_STAGE_WEIGHTS) were chosen for Adam steps; the
+    # guidance scale for the first stage's weights: where a weight is that default, it is the
+    # first stage's here (at 10x L2D, 4 guided steps raised the data loss), or absent where the
+    # first stage has no such term (smooth_local).
     first = next((s for s in c.stages if not _moves_motion(s)), None)
     for name, weight in MOTION_STAGE_WEIGHTS.items():
-        if first is not None and name in first.terms and terms.get(name) == weight:
-            terms[name] = first.terms[name]
+        if first is not None and terms.get(name) == weight:
+            if name in first.terms:
+                terms[name] = first.terms[name]
+            else:
+                del terms[name]
     guided = Stage("guided", groups, later[-1].lr, later[0].steps, terms, kind="guided")
     return replace(c, stages=[s for s in c.stages if not _moves_motion(s)] + [guided])
 

@@ -67,9 +67,10 @@ def test_the_front_term_runs_when_a_stage_weighs_it(sequence, body):
     assert torch.isfinite(grad)
 
 
-def test_the_local_smoothness_term_is_off_by_default_and_moves_only_the_pose(sequence, body):
+def test_the_local_smoothness_term_weighs_in_the_motion_stages_and_moves_only_the_pose(sequence, body):
     obs, _ = sequence
-    assert all("smooth_local" not in s.active_terms() for s in FitConfig().stages)
+    assert [("smooth_local" in s.active_terms()) for s in FitConfig().stages] == [False, True, True]
+    assert all("smooth_local" not in s.active_terms() for s in FitConfig.paper(weights={"smooth_local": 0}).stages)
     objective, v = _objective(obs, body, FitConfig())
     stage = Stage("s", ("motion",), 0.01, 1, {"smooth_local": 5.0})
     losses = objective(stage)
