@@ -66,8 +66,8 @@ class BreakRecorder(logging.Handler):
         self.breaks.append((f"{path}:{where.group(2)}", reason))
 
 
-def explain_recording(fn):
-    """``torch._dynamo.explain(fn)()`` with every graph break's place and reason recorded from dynamo's log."""
+def explain_recording(fn, *args):
+    """``torch._dynamo.explain(fn)(*args)`` with every graph break's place and reason recorded from dynamo's log."""
     import torch._dynamo as dynamo
     import torch._logging
 
@@ -76,7 +76,7 @@ def explain_recording(fn):
     logger = logging.getLogger(BREAK_LOGGER)
     kept, logger.handlers = logger.handlers, [recorder]
     try:
-        explained = dynamo.explain(fn)()
+        explained = dynamo.explain(fn)(*args)
     finally:
         logger.handlers = kept
         torch._logging.set_logs()
@@ -122,14 +122,13 @@ def main(argv=None) -> int:
     run.objective = fitter.build_objective(run)
     stage = config.stages[args.stage - 1]
 
-    def step() -> torch.Tensor:
-        return sum(run.objective(stage).values())
+    def step(draws) -> torch.Tensor:
+        return sum(run.objective(stage, draws=draws).values())
 
     dynamo.reset()
-    run.objective.draw_ahead(stage)  # the step's draws are made before the traced part (a generator breaks it)
-    first, first_recorded = explain_recording(step)
-    run.objective.draw_ahead(stage)
-    steady, recorded = explain_recording(step)
+    # the step's draws are made before the traced part (a generator breaks it) and passed in
+    first, first_recorded = explain_recording(step, run.objective.draws(stage))
+    steady, recorded = explain_recording(step, run.objective.draws(stage))
     report = {
         "device": args.device, "frames": args.frames, "stage": stage.name, "terms": sorted(stage.active_terms()),
         "first_call": {

@@ -7,8 +7,9 @@ keep it so:
 
 - The step's random draws (COIN-SDS's t and noise) come from the fit's ``torch.Generator``,
   which dynamo cannot trace; they are drawn before the compiled call, from the same generator
-  in the same order (``Objective.draw_ahead``), so a compiled fit takes the numbers an eager
-  one takes.
+  in the same order (``Objective.draws``), and passed in as its arguments, so a compiled fit
+  takes the numbers an eager one takes. (Handed over through an attribute that the traced call
+  cleared, they died before dynamo built its guards on them: "reduce-overhead" on an H100.)
 - Under "reduce-overhead" (inductor) and "cudagraphs" (the eager kernels) the step replays
   CUDA graphs, whose outputs the next replay overwrites: the step's losses are copied out
   before they are kept (``keeps_outputs``), and each step is marked as a new one for the graph
@@ -47,10 +48,10 @@ class CompiledObjective:
 
     def __call__(self, stage) -> dict[str, torch.Tensor]:
         """The stage's weighted loss terms, as ``Objective.__call__`` returns them."""
-        self.objective.draw_ahead(stage)
+        draws = self.objective.draws(stage)
         if self.keeps_outputs:
             torch.compiler.cudagraph_mark_step_begin()
-        return self._fn(stage)
+        return self._fn(stage, draws=draws)
 
 
 def compiled_objective(objective, how: str) -> CompiledObjective | None:

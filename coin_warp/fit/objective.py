@@ -169,20 +169,25 @@ class Objective:
             self.sds = SDSTerm(sds, plan, confidence, mask, generator=generator, fixed_control=fixed)
             sds.prepare(dev)  # its step tables, before any traced step
 
-    def draw_ahead(self, stage: Stage) -> None:
-        """Make this step's random draws now (``SDSTerm.draw_ahead``): the next call traces without a generator."""
+    def draws(self, stage: Stage):
+        """This step's random draws, made now (``SDSTerm.draw``) for a call that traces without a generator.
+
+        None where the stage does not weigh COIN-SDS.
+        """
         if self.sds is not None and "coin_sds" in stage.active_terms():
-            self.sds.draw_ahead()
+            return self.sds.draw()
+        return None
 
     def __call__(
-        self, stage: Stage, motion: MotionParams | None = None, distilled: Distillation | None = None
+        self, stage: Stage, motion: MotionParams | None = None, distilled: Distillation | None = None, draws=None
     ) -> dict[str, torch.Tensor]:
         """The stage's active loss terms, each weighted, as a dict of scalars.
 
         ``motion``: the (T, ...) world motion to score (the diffusion baselines' sampled motion,
         coin_warp.fit.baselines); None: the variables' own. ``distilled``: this step's COIN-SDS
         of that motion when already evaluated (a batch of fits shares one denoising pass:
-        coin_warp.fit.batch); None: evaluated here.
+        coin_warp.fit.batch); None: evaluated here. ``draws``: COIN-SDS's draws made before the
+        call (``draws``; a compiled step passes them in), None to draw them here.
         """
         active = stage.active_terms()
         if motion is None:
@@ -192,7 +197,7 @@ class Objective:
         contact = motion.contacts.detach()
         if self.sds is not None and "coin_sds" in active:
             with phase("coin_sds"):
-                distilled = self.sds.distill(motion) if distilled is None else distilled
+                distilled = self.sds.distill(motion, draws) if distilled is None else distilled
                 losses["coin_sds"] = active["coin_sds"] * distilled.loss
                 contact = self.sds.contact_labels(distilled)  # Lcontact's labels: H~0's (Sec. 3.3)
         with phase("body"):

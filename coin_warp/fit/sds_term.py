@@ -50,14 +50,18 @@ class DenoisingInputs:
     noise: torch.Tensor
 
 
-def distill_together(terms: list[SDSTerm], motions: list[MotionParams]) -> list[Distillation]:
+def distill_together(
+    terms: list[SDSTerm], motions: list[MotionParams], draws: list | None = None
+) -> list[Distillation]:
     """Several fits' COIN-SDS with one denoising pass over all their windows.
 
     Each fit draws from its own generator in its own order, and the denoiser treats every
     window alone, so each fit's Distillation equals its own ``distill`` (up to float rounding
-    of the larger batch). The terms must share one CoinSDS configuration.
+    of the larger batch). The terms must share one CoinSDS configuration. ``draws``: each
+    fit's draws made beforehand (``SDSTerm.draw``), or None to draw them now.
     """
-    inputs = [term.inputs(motion) for term, motion in zip(terms, motions, strict=True)]
+    draws = [None] * len(terms) if draws is None else draws
+    inputs = [term.inputs(m, d) for term, m, d in zip(terms, motions, draws, strict=True)]
     controls = [x.control for x in inputs]
     if any(c is None for c in controls) and not all(c is None for c in controls):
         raise InputError("terms: expected all with a fixed control or none (one COIN-SDS configuration)")
@@ -105,34 +109,34 @@ class SDSTerm:
         # padded slots repeat the last frame: they must not pile their gradient onto it
         self.slot_weight = plan.slot_valid(confidence.device).to(torch.float32)
         self.fixed_control = None if fixed_control is None else motion_windows(plan, fixed_control)
-        self._ahead: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None
 
-    def draw_ahead(self) -> None:
-        """Make the next evaluation's draws of t and the noise now, from the same generator in the same order.
+    def draw(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The next evaluation's draws of t, its DDIM steps and the noise, from the generator in its order.
 
-        A step that is traced or captured whole (torch.compile, CUDA graphs) calls this before
-        it, so that the traced part holds no generator call (dynamo cannot trace one); the
-        numbers are those the evaluation would have drawn itself.
+        A step that is traced or captured whole (torch.compile, CUDA graphs) draws before it and
+        passes the draws in, so that the traced part holds no generator call (dynamo cannot
+        trace one) and the draws are inputs of the graph, alive for the whole call; the numbers
+        are those the evaluation would have drawn itself.
         """
-        self._ahead = self.sds.draw(tuple(self.confidence.shape), self.generator, self.confidence.device)
+        return self.sds.draw(tuple(self.confidence.shape), self.generator, self.confidence.device)
 
-    def distill(self, motion: MotionParams) -> Distillation:
-        """The loss of the (T, ...) world ``motion`` and its pseudo ground truth."""
-        return distill_together([self], [motion])[0]
+    def distill(self, motion: MotionParams, draws=None) -> Distillation:
+        """The loss of the (T, ...) world ``motion`` and its pseudo ground truth (``draws``: see ``draw``)."""
+        return distill_together([self], [motion], [draws])[0]
 
-    def inputs(self, motion: MotionParams) -> DenoisingInputs:
+    def inputs(self, motion: MotionParams, draws=None) -> DenoisingInputs:
         """The windows of ``motion`` in the prior's features and this evaluation's draws of t and noise.
 
         The canonical frames are constants (``CoinSDS.world_motion`` says why). The motion is the
         fit's own, so its values are not scanned (a device sync each): a NaN in it makes the loss
-        NaN, which the fitter's finiteness check of the losses names.
+        NaN, which the fitter's finiteness check of the losses names. ``draws``: made beforehand
+        (``draw``), or None to draw now.
         """
         windows = motion_windows(self.plan, motion)
         features, frame, control = self.sds.world_features(windows, self.fixed_control, check_values=False)
-        if self._ahead is None:
-            t, steps, noise = self.sds.draw(tuple(features.shape), self.generator, features.device)
-        else:
-            (t, steps, noise), self._ahead = self._ahead, None
+        if draws is None:
+            draws = self.sds.draw(tuple(features.shape), self.generator, features.device)
+        t, steps, noise = draws
         return DenoisingInputs(features, frame, control, t, steps, noise)
 
     def finish(self, inputs: DenoisingInputs, pseudo_gt: torch.Tensor) -> Distillation:

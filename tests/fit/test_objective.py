@@ -80,3 +80,27 @@ def test_the_local_smoothness_term_weighs_in_the_motion_stages_and_moves_only_th
     assert float(grad_pose.abs().max()) > 0
     # the root's path is not its business (zero but for float rounding)
     assert float(grad_transl.abs().max()) < 1e-4 * float(grad_pose.abs().max())
+
+
+def test_draws_made_before_the_call_are_the_ones_it_would_draw(sequence, body, tiny_prior_dir):
+    from coin_warp.fit.config import SDSConfig
+    from coin_warp.fit.fitter import _sds
+    from coin_warp.prior import load_prior
+
+    obs, _ = sequence
+    prior = load_prior(tiny_prior_dir, device="cpu")
+    config = FitConfig.paper(sds=SDSConfig(ddim_steps=2))
+    stage = config.stages[1]
+    losses = {}
+    for ahead in (False, True):
+        variables = fit_init.lift(obs, body, parametrization=config.parametrization)
+        plan = plan_windows(obs.num_frames, prior.window, 8)
+        generator = torch.Generator().manual_seed(0)
+        objective = Objective(obs, config, variables, body, prior, plan, generator, sds=_sds(config, prior))
+        draws = objective.draws(stage) if ahead else None
+        losses[ahead] = objective(stage, draws=draws)
+        if ahead:  # the draws are arguments, not state the call uses up: the same draws, the same loss
+            again = objective(stage, draws=draws)
+            assert float(again["coin_sds"]) == float(losses[ahead]["coin_sds"])
+    assert float(losses[True]["coin_sds"]) == float(losses[False]["coin_sds"])
+    assert objective.draws(Stage("s", ("gauge",), 0.01, 1, {"2d": 1e-3})) is None  # no COIN-SDS, no draws
