@@ -918,6 +918,7 @@ def pose_skeleton(
     parents: torch.Tensor,
     *,
     strategy: str | None = None,
+    tree: KinematicTree | None = None,
 ):
     """Shape and pose the skeleton in one Warp kernel (same contract as the torch backend's).
 
@@ -926,6 +927,9 @@ def pose_skeleton(
         betas: (N, B); joint_template: (J, 3) [m]; joint_shapedirs: (J, 3, B) [m];
         parents: (J,) parent indices, -1 at the root (joint 0), parents before children.
         strategy: "per_frame" or "per_joint" threads (see STRATEGIES); default by device.
+        tree: ``parents``' tables on this device, built beforehand (``kinematic_tree``); None:
+            looked up or built here. A traced step passes them (``BodyModel.prepare_skeleton``):
+            the cache's lookup would put guards on its weak references, some dead by then.
 
     Returns:
         rotations (N, J, 3, 3) local, world_rotations (N, J, 3, 3), joints (N, J, 3) [m],
@@ -936,7 +940,8 @@ def pose_skeleton(
     strategy = strategy or default_strategy(device)
     if strategy not in STRATEGIES:
         raise ValueError(f"strategy: expected one of {STRATEGIES}, got {strategy!r}")
-    tree = kinematic_tree(parents, device)
+    if tree is None:
+        tree = kinematic_tree(parents, device)
     template, shapedirs = joint_template.contiguous(), joint_shapedirs.contiguous()
     return pose_skeleton_op(global_orient, body_pose, betas, template, shapedirs, *tree.tables(), strategy)
 

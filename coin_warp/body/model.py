@@ -149,15 +149,21 @@ class BodyModel(torch.nn.Module):
             subset = vertex_ids if isinstance(vertex_ids, VertexSubset) else self.vertex_subset(vertex_ids)
             if subset.owner != id(self) or subset.v_template.device != self.v_template.device:
                 raise InputError("vertex_ids: this VertexSubset was made by another body model or before .to(device)")
-        ops = _warp_ops() if backend == "warp" else _TorchOps
-        rotations, world_rot, joints, _, transform_translation = ops.pose_skeleton(
-            global_orient, body_pose, betas, self.joint_template, self.joint_shapedirs, self.parents
-        )
+        if backend == "warp":
+            rotations, world_rot, joints, _, transform_translation = _warp_ops().pose_skeleton(
+                global_orient, body_pose, betas, self.joint_template, self.joint_shapedirs, self.parents,
+                tree=self._prepared_tree(global_orient.device),
+            )  # fmt: skip
+        else:
+            rotations, world_rot, joints, _, transform_translation = _TorchOps.pose_skeleton(
+                global_orient, body_pose, betas, self.joint_template, self.joint_shapedirs, self.parents
+            )
         verts = None
         if vertices:
             source = self if subset is None else subset  # whose template, blend shapes and weights
             v_posed = source.v_template + reference.shape_blend(betas, source.shapedirs)
             v_posed = v_posed + (reference.pose_features(rotations) @ source.posedirs).reshape(v_posed.shape)
+            ops = _warp_ops() if backend == "warp" else _TorchOps
             verts = ops.skin(source, v_posed, world_rot, transform_translation)
         if transl is not None:
             joints = joints + transl[:, None]
@@ -175,9 +181,18 @@ class BodyModel(torch.nn.Module):
     def prepare_skeleton(self) -> None:
         """Build the Warp kinematic tree's tables now, on the model's device.
 
-        For the same reason as ``prepare_skinning``: a traced step must find them built.
+        For the same reason as ``prepare_skinning``: a traced step must find them built. The
+        model keeps them and hands them to the kernel itself, so a traced step reads a plain
+        attribute, not the tables' cache (whose weak references dynamo would guard on).
         """
-        _warp_ops().kinematic_tree(self.parents, self.joint_template.device)
+        self._skeleton_tree = _warp_ops().kinematic_tree(self.parents, self.joint_template.device)
+
+    def _prepared_tree(self, device: torch.device):
+        """The tables ``prepare_skeleton`` built, where they are on ``device`` and still this model's parents'."""
+        tree = getattr(self, "_skeleton_tree", None)
+        if tree is None or tree.parents.device != device or tree.parents.shape != self.parents.shape:
+            return None
+        return tree
 
     def prepare_skinning(self, subset: VertexSubset | None = None) -> None:
         """Build the Warp skinning layout of the mesh (or of ``subset``) now.

@@ -92,6 +92,18 @@ def test_the_objective_builds_every_cached_table_before_a_traced_step(sequence, 
     fitter.initialise(run)
     objective = fitter.build_objective(run)
     assert any(ref() is body.parents for ref, _ in warp_body._TREES.values())  # the kinematic tree's
+    # ... which the model keeps and hands to the kernel: a traced step never reads the cache,
+    # whose weak references dynamo would guard on (some dead by then: "reduce-overhead" on an H100)
+    kept = body._prepared_tree(torch.device("cpu"))
+    assert kept is not None and kept is warp_body.kinematic_tree(body.parents, torch.device("cpu"))
+    calls = []
+    real = warp_body.kinematic_tree
+    try:
+        warp_body.kinematic_tree = lambda *a: calls.append(a) or real(*a)
+        body.joints(torch.zeros(2, 10), torch.zeros(2, 3), torch.zeros(2, 69))
+    finally:
+        warp_body.kinematic_tree = real
+    assert calls == []
     assert torch.device("cpu") in objective.sds.sds._tables  # COIN-SDS's DDIM step tables
     # built by functions torch.compile never traces (they stay eager inside a compiled step)
     builders = (warp_body._build_kinematic_tree, warp_body._build_skinning_layout, objective.sds.sds._all_step_tables)
