@@ -131,15 +131,14 @@ def tempo_motion(kind: str, spec, tempo: float, body):
     """The generator's motion of ``kind`` made at fps / tempo and played at fps: ``tempo`` times as fast."""
     from dataclasses import replace as with_fields
 
-    import numpy as np
-
     from coin_warp.data.synth.motions import generate_motion
+    from coin_warp.data.synth.world import random_streams
     from coin_warp.validate import InputError
 
     if not tempo > 0:
         raise InputError(f"--cases: expected a tempo > 0 after '@', got {tempo}")
-    rng = np.random.default_rng(np.random.SeedSequence(spec.seed).spawn(4)[0])  # synthesize's motion stream
-    clip = generate_motion(kind, spec.num_frames, rng, body=body, fps=spec.fps / tempo)
+    motion_rng = random_streams(spec.seed)[0]  # synthesize's own motion stream
+    clip = generate_motion(kind, spec.num_frames, motion_rng, body=body, fps=spec.fps / tempo)
     return with_fields(clip, fps=spec.fps)
 
 

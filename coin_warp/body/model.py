@@ -85,6 +85,7 @@ class BodyModel(torch.nn.Module):
         # directions once: the joints-only path then never touches the mesh.
         self.register_buffer("joint_template", as_t(data.J_regressor @ data.v_template))  # (24, 3)
         self.register_buffer("joint_shapedirs", as_t(np.einsum("jv,vkb->jkb", data.J_regressor, shapedirs)))
+        self._skeleton_tree = None  # the Warp kinematic tree's tables, once prepare_skeleton built them
         self.to(device)
 
     # ------------------------------------------------------------------ inputs
@@ -149,21 +150,16 @@ class BodyModel(torch.nn.Module):
             subset = vertex_ids if isinstance(vertex_ids, VertexSubset) else self.vertex_subset(vertex_ids)
             if subset.owner != id(self) or subset.v_template.device != self.v_template.device:
                 raise InputError("vertex_ids: this VertexSubset was made by another body model or before .to(device)")
-        if backend == "warp":
-            rotations, world_rot, joints, _, transform_translation = _warp_ops().pose_skeleton(
-                global_orient, body_pose, betas, self.joint_template, self.joint_shapedirs, self.parents,
-                tree=self._prepared_tree(global_orient.device),
-            )  # fmt: skip
-        else:
-            rotations, world_rot, joints, _, transform_translation = _TorchOps.pose_skeleton(
-                global_orient, body_pose, betas, self.joint_template, self.joint_shapedirs, self.parents
-            )
+        ops = _warp_ops() if backend == "warp" else _TorchOps
+        prepared = {"tree": self._prepared_tree(global_orient.device)} if backend == "warp" else {}
+        rotations, world_rot, joints, _, transform_translation = ops.pose_skeleton(
+            global_orient, body_pose, betas, self.joint_template, self.joint_shapedirs, self.parents, **prepared
+        )
         verts = None
         if vertices:
             source = self if subset is None else subset  # whose template, blend shapes and weights
             v_posed = source.v_template + reference.shape_blend(betas, source.shapedirs)
             v_posed = v_posed + (reference.pose_features(rotations) @ source.posedirs).reshape(v_posed.shape)
-            ops = _warp_ops() if backend == "warp" else _TorchOps
             verts = ops.skin(source, v_posed, world_rot, transform_translation)
         if transl is not None:
             joints = joints + transl[:, None]
@@ -188,11 +184,9 @@ class BodyModel(torch.nn.Module):
         self._skeleton_tree = _warp_ops().kinematic_tree(self.parents, self.joint_template.device)
 
     def _prepared_tree(self, device: torch.device):
-        """The tables ``prepare_skeleton`` built, where they are on ``device`` and still this model's parents'."""
-        tree = getattr(self, "_skeleton_tree", None)
-        if tree is None or tree.parents.device != device or tree.parents.shape != self.parents.shape:
-            return None
-        return tree
+        """The tables ``prepare_skeleton`` built, where they are on ``device`` (None: not built there)."""
+        tree = self._skeleton_tree
+        return tree if tree is not None and tree.parents.device == device else None
 
     def prepare_skinning(self, subset: VertexSubset | None = None) -> None:
         """Build the Warp skinning layout of the mesh (or of ``subset``) now.

@@ -46,6 +46,14 @@ class SequenceSpec:
             raise InputError(f"num_points: expected >= 0 scene points, got {self.num_points}")
 
 
+def random_streams(seed: int) -> tuple[np.random.Generator, ...]:
+    """The motion's, camera's, scene's and simulator's random streams of ``seed``, in that order.
+
+    Independent: changing the camera kind does not change the motion, and so on.
+    """
+    return tuple(np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(4))
+
+
 def synthesize(
     spec: SequenceSpec, *, body=None, noise: NoiseConfig | None = None, motion: MotionClip | None = None
 ) -> tuple[Observations, GroundTruth]:
@@ -63,10 +71,7 @@ def synthesize(
         from coin_warp.body import load_body_model
 
         body = load_body_model()
-    # independent streams: changing the camera kind does not change the motion, and so on
-    motion_rng, camera_rng, scene_rng, sim_rng = (
-        np.random.default_rng(s) for s in np.random.SeedSequence(spec.seed).spawn(4)
-    )
+    motion_rng, camera_rng, scene_rng, sim_rng = random_streams(spec.seed)
     clip = motion or generate_motion(spec.motion, spec.num_frames, motion_rng, body=body, fps=spec.fps)
     if clip.joints is None:
         raise InputError("motion: expected a MotionClip with world joints")
