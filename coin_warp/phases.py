@@ -11,6 +11,8 @@ The fitter marks the parts of one optimisation step (``coin_warp/fit/fitter.py``
         losses                  the camera view and every other weighted term (Warp loss kernels)
         backward                autograd's backward pass of the step's total
         optimizer               Adam's update
+        replay                  the whole step replayed as one CUDA graph (FitConfig.compile = "graph":
+                                the phases above then run inside it, unseen)
 
     with phase("body"):
         joints = ...
@@ -33,7 +35,7 @@ import torch
 import torch.autograd.profiler as _autograd_profiler
 
 # The phases inside a step, in the order a step runs them (a step's remaining time is host work).
-STEP_PHASES = ("variables", "coin_sds", "body", "losses", "backward", "optimizer")
+STEP_PHASES = ("variables", "coin_sds", "body", "losses", "backward", "optimizer", "replay")
 STAGE, STEP = "stage", "step"
 
 

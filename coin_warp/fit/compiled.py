@@ -21,16 +21,16 @@ from __future__ import annotations
 
 import torch
 
-from coin_warp.fit.config import COMPILE_MODES, REPLAYING_MODES
+from coin_warp.fit.config import REPLAYING_MODES, TRACING_MODES
 from coin_warp.validate import InputError
 
 
 class CompiledObjective:
-    """``objective(stage)`` compiled as ``how`` says (a ``COMPILE_MODES`` entry but "eager")."""
+    """``objective(stage)`` compiled as ``how`` says (a ``TRACING_MODES`` entry)."""
 
     def __init__(self, objective, how: str) -> None:
-        if how not in COMPILE_MODES or how == "eager":
-            raise InputError(f"compile: expected one of {COMPILE_MODES[1:]}, got {how!r}")
+        if how not in TRACING_MODES:
+            raise InputError(f"compile: expected one of {TRACING_MODES}, got {how!r}")
         self.objective, self.how = objective, how
         # Each fit traces its own objective (its shapes and tables differ). The code cache is
         # cleared first, or a process fitting many sequences would reach dynamo's recompile
@@ -55,8 +55,8 @@ class CompiledObjective:
 
 
 def compiled_objective(objective, how: str) -> CompiledObjective | None:
-    """The compiled step objective, or None for ``how == "eager"`` (eager)."""
-    return None if how == "eager" else CompiledObjective(objective, how)
+    """The compiled step objective, or None where ``how`` does not trace ("eager"; "graph" captures the eager step)."""
+    return CompiledObjective(objective, how) if how in TRACING_MODES else None
 
 
 __all__ = ["CompiledObjective", "compiled_objective"]

@@ -74,8 +74,9 @@ STAGE_KINDS = ("adam", "guided", "noise")
 NOISE_INITS = ("inversion", "random")  # noise optimisation's start (SamplerConfig.noise_init)
 
 
-COMPILE_MODES = ("eager", "default", "reduce-overhead", "cudagraphs", "aot_eager")  # FitConfig.compile
-REPLAYING_MODES = ("reduce-overhead", "cudagraphs")  # the COMPILE_MODES that replay CUDA graphs
+COMPILE_MODES = ("eager", "default", "reduce-overhead", "cudagraphs", "aot_eager", "graph")  # FitConfig.compile
+REPLAYING_MODES = ("reduce-overhead", "cudagraphs", "graph")  # the COMPILE_MODES that replay CUDA graphs
+TRACING_MODES = ("default", "reduce-overhead", "cudagraphs", "aot_eager")  # those that go through torch.compile
 
 
 @dataclass
@@ -284,10 +285,12 @@ class FitConfig:
             batch of fits and the sampling baselines stay eager): "eager" (not compiled, the default),
             "default" (``torch.compile``, inductor), "reduce-overhead" (inductor replaying
             CUDA graphs; CUDA only), "cudagraphs" (the traced forward and backward replayed
-            as CUDA graphs of the eager kernels, no code generation; CUDA only) or "aot_eager"
+            as CUDA graphs of the eager kernels, no code generation; CUDA only), "aot_eager"
             (traced whole by dynamo and AOTAutograd, run by eager kernels: a check that the
-            step is one program). A stage-3 step traces as one graph (scripts/graph_breaks.py);
-            docs/fit.md measures it.
+            step is one program) or "graph" (no compiler: the whole step, Adam's update
+            included, captured as one CUDA graph per stage with torch.cuda.graph and replayed;
+            CUDA only; coin_warp.fit.captured). A stage-3 step traces as one graph
+            (scripts/graph_breaks.py); docs/fit.md measures them.
     """
 
     method: str = "coin"

@@ -447,7 +447,9 @@ class StageLoop:
 
             self.sampler = sampler_stage(run, stage, index, resume=self.first > 0)
             params = self.sampler.parameters(params)
-        self.optimizer = torch.optim.Adam(params, lr=float(stage.lr)) if params else None
+        # a captured step (compile "graph") updates inside the graph: Adam keeps its step counts on the device
+        capturable = config.compile == "graph"
+        self.optimizer = torch.optim.Adam(params, lr=float(stage.lr), capturable=capturable) if params else None
         if self.first > 0 and self.optimizer is not None:
             ckpt.restore_optimizer(self.optimizer, state.optimizer_tensors)
         self.record = state.history.setdefault(stage.name, [])
@@ -456,6 +458,7 @@ class StageLoop:
         # checkpoint is only written after its steps were found finite; a callback sees each step.
         self.every = 1 if callback is not None else max(1, config.sync_every)
         self.pending: list[tuple[int, dict[str, torch.Tensor]]] = []
+        self.captured = None  # CapturedStep (compile "graph"), made at the first step taken alone
 
     def remaining(self) -> range:
         """The steps of this stage still to take."""
@@ -465,6 +468,12 @@ class StageLoop:
         """One whole step of this fit alone (an Adam step, or the sampler's); its weighted terms, detached."""
         if self.sampler is not None:
             return self.sampler.step(step, self.optimizer)
+        if self.run.config.compile == "graph" and self.optimizer is not None:
+            if self.captured is None:
+                from coin_warp.fit.captured import CapturedStep
+
+                self.captured = CapturedStep(self.run, self.stage, self.optimizer)
+            return self.captured()
         return optimisation_step(self.run, self.stage, self.optimizer)
 
     def done(self, step: int, losses: dict[str, torch.Tensor]) -> None:

@@ -106,6 +106,7 @@ class SDSTerm:
         shape = (plan.num_windows, plan.length, confidence.shape[-1])
         self.confidence, self.mask = check_evidence(confidence, mask, shape)
         self.sds, self.plan, self.generator = sds, plan, generator
+        plan.prepare(confidence.device)  # its gather and blend tables, before any traced or captured step
         # padded slots repeat the last frame: they must not pile their gradient onto it
         self.slot_weight = plan.slot_valid(confidence.device).to(torch.float32)
         self.fixed_control = None if fixed_control is None else motion_windows(plan, fixed_control)

@@ -144,7 +144,10 @@ class FitVariables:
 
     def t0(self) -> torch.Tensor:
         """(3,) h0 up: where the SLAM origin sits in the world [m]."""
-        return self.h0 * torch.tensor(UP, dtype=self.h0.dtype, device=self.h0.device)
+        # the up axis is +y (UP): built from h0 itself, not from host numbers (a copy to the device
+        # each step, which a captured CUDA graph cannot hold)
+        zero = torch.zeros_like(self.h0)
+        return torch.stack([zero, self.h0, zero])
 
     # ------------------------------------------------------------------ cameras
     def slam_cameras(self) -> tuple[torch.Tensor, torch.Tensor]:

@@ -47,26 +47,48 @@ class WindowPlan:
     starts: tuple[int, ...]
     padded: bool
 
+    def __post_init__(self) -> None:
+        # The tables below on each device, built once: a fitting step gathers and blends every
+        # step, and building them there from host numbers is a copy to the device each time,
+        # which a captured CUDA graph cannot hold. Not a field (equality and hash ignore it).
+        object.__setattr__(self, "_tables", {})
+
     @property
     def num_windows(self) -> int:
         """B, the number of windows."""
         return len(self.starts)
 
+    def _table(self, name: str, device, dtype, build) -> torch.Tensor:
+        """``build()`` (a CPU tensor) on ``device`` in ``dtype``, kept: callers must not write to it."""
+        key = (name, torch.device("cpu" if device is None else device), dtype)
+        table = self._tables.get(key)
+        if table is None:
+            table = self._tables[key] = build().to(device=key[1], dtype=dtype)
+        return table
+
+    def _slots(self) -> torch.Tensor:
+        return torch.tensor(self.starts, dtype=torch.int64)[:, None] + torch.arange(self.length)
+
     def indices(self, device=None) -> torch.Tensor:
-        """(B, length) int64 frame index of every window slot (clamped to T - 1 when padded)."""
-        slots = torch.tensor(self.starts, dtype=torch.int64)[:, None] + torch.arange(self.length)
-        return slots.clamp(max=self.num_frames - 1).to(device)
+        """(B, length) int64 frame index of every window slot (clamped to T - 1 when padded); read-only."""
+        return self._table("indices", device, torch.int64, lambda: self._slots().clamp(max=self.num_frames - 1))
 
     def slot_valid(self, device=None) -> torch.Tensor:
-        """(B, length) bool: False on the padded slots (repeats of the last frame)."""
-        slots = torch.tensor(self.starts, dtype=torch.int64)[:, None] + torch.arange(self.length)
-        return (slots < self.num_frames).to(device)
+        """(B, length) bool: False on the padded slots (repeats of the last frame); read-only."""
+        return self._table("slot_valid", device, torch.bool, lambda: self._slots() < self.num_frames)
 
     def weights(self, device=None, dtype=torch.float32) -> torch.Tensor:
-        """(B, length) blending weights: linear ramps over each overlap, 0 on padded slots.
+        """(B, length) blending weights: linear ramps over each overlap, 0 on padded slots; read-only.
 
         For every frame the weights of the windows holding it sum to 1.
         """
+        return self._table("weights", device, dtype, self._weights)
+
+    def prepare(self, device, dtype=torch.float32) -> None:
+        """Build the gather and blend tables on ``device`` now (before any traced or captured step)."""
+        self.indices(device), self.slot_valid(device), self.weights(device, dtype)
+
+    def _weights(self) -> torch.Tensor:
         index = self.indices()
         raw = torch.ones(self.num_windows, self.length, dtype=torch.float64)
         for b in range(1, self.num_windows):
@@ -78,7 +100,7 @@ class WindowPlan:
         raw = raw * self.slot_valid()
         # Normalise per frame (exactly 1 already, up to rounding; padded repeats get 0).
         total = torch.zeros(self.num_frames, dtype=torch.float64).index_add_(0, index.reshape(-1), raw.reshape(-1))
-        return (raw / total[index]).to(device=device, dtype=dtype)
+        return raw / total[index]
 
 
 def plan_windows(num_frames: int, length: int = WINDOW, overlap: int = OVERLAP) -> WindowPlan:

@@ -105,7 +105,8 @@ def canonical_frame(global_orient: torch.Tensor, transl: torch.Tensor, heading_f
         yaw = heading(axis_angle_to_matrix(global_orient[..., 0, :]))
     else:
         yaw = mean_heading(heading(axis_angle_to_matrix(global_orient)))
-    origin = transl[..., 0, :] * torch.tensor([1.0, 0.0, 1.0], dtype=transl.dtype, device=transl.device)
+    first = transl[..., 0, :]
+    origin = torch.stack([first[..., 0], torch.zeros_like(first[..., 1]), first[..., 2]], dim=-1)  # on the ground
     return CanonicalFrame(yaw=yaw, origin=origin)
 
 

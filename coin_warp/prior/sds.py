@@ -44,6 +44,11 @@ from coin_warp.validate import InputError, check_finite, check_shape
 WEIGHTINGS = ("1-alpha_bar", "constant")
 
 
+def _capturing() -> bool:
+    """Whether a CUDA graph is being recorded on the current stream (a captured fit step)."""
+    return torch.cuda.is_available() and torch.cuda.is_current_stream_capturing()
+
+
 def observation_weight(t: torch.Tensor) -> torch.Tensor:
     """w(t) = max(0, (t - 0.5) / 0.5): the observations' share of x0, for normalised times t in [0, 1].
 
@@ -309,7 +314,8 @@ class CoinSDS:
         n_table, prev_table = self._step_tables(steps, h.device)
         inputs = (h, c, confidence, mask, n_table, prev_table, noise.to(h))
         with eval_mode(denoiser):
-            if self.cuda_graphs and h.is_cuda and not torch.compiler.is_compiling():  # else the compiler's own
+            # not while the compiler traces (its own graphs) or a whole step is being captured (one graph then)
+            if self.cuda_graphs and h.is_cuda and not torch.compiler.is_compiling() and not _capturing():
                 if self._graphed is None:
                     self._graphed = GraphedFunction(self._denoising_loop)
                 # The graph bakes in the weights' addresses: a moved or reloaded denoiser

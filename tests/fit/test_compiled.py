@@ -49,7 +49,7 @@ def test_a_traced_fit_takes_the_eager_fits_steps(sequence, body, tiny_prior_dir)
 def test_compile_settings_are_checked_and_left_out_of_the_fingerprint():
     with pytest.raises(InputError, match="compile: expected one of"):
         FitConfig(compile="fast").check()
-    for mode in ("reduce-overhead", "cudagraphs"):
+    for mode in ("reduce-overhead", "cudagraphs", "graph"):
         with pytest.raises(InputError, match=f"compile: '{mode}' replays CUDA graphs"):
             FitConfig(compile=mode, device="cpu").check()
     with pytest.raises(InputError, match="compile"):
@@ -57,8 +57,8 @@ def test_compile_settings_are_checked_and_left_out_of_the_fingerprint():
     assert FitConfig(compile="default").fingerprint() == FitConfig().fingerprint()  # how, not what
 
 
-@pytest.mark.parametrize("mode", ["cudagraphs", "reduce-overhead"])
-def test_a_captured_fit_on_cuda_follows_the_eager_one(sequence, tiny_prior_dir, mode):
+@pytest.mark.parametrize("mode", ["graph", "cudagraphs", "reduce-overhead"])
+def test_a_captured_fit_on_cuda_follows_the_eager_one(sequence, tiny_prior_dir, mode, monkeypatch):
     if not torch.cuda.is_available():
         pytest.skip("no CUDA device")
     from coin_warp.body import load_body_model
@@ -70,7 +70,18 @@ def test_a_captured_fit_on_cuda_follows_the_eager_one(sequence, tiny_prior_dir, 
     steps = (4, 8, 8)  # 20 steps
     eager = fit(obs, config(device="cuda", steps=steps), prior=prior, body=body, progress=False)
     torch._dynamo.reset()
+    from coin_warp.fit.captured import CapturedStep
+
+    captures = []
+    real = CapturedStep._capture
+    def counted(self, draws):
+        captures.append(self.stage.name)
+        return real(self, draws)
+
+    monkeypatch.setattr(CapturedStep, "_capture", counted)
     captured = fit(obs, config(mode, "cuda", steps), prior=prior, body=body, progress=False)
+    if mode == "graph":  # each stage replayed its graph after 3 eager steps
+        assert captures == ["stage1", "stage2", "stage3"]
     for name in ("stage1", "stage2", "stage3"):
         np.testing.assert_allclose(
             [r["total"] for r in captured.history[name]], [r["total"] for r in eager.history[name]], rtol=1e-3

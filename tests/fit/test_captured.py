@@ -1,0 +1,119 @@
+"""FitConfig.compile = "graph": the whole step captured as one CUDA graph (coin_warp.fit.captured).
+
+The capture itself needs a GPU (tests/fit/test_compiled.py runs it against the eager fit there).
+On the CPU these tests check what makes a step capturable: it waits for nothing on the host and
+copies no host data to the device.
+"""
+
+from __future__ import annotations
+
+import traceback
+
+import pytest
+import torch
+from torch.overrides import TorchFunctionMode
+
+from coin_warp.data.synth.world import SequenceSpec, synthesize
+from coin_warp.fit import fitter
+from coin_warp.fit.captured import CapturedStep
+from coin_warp.fit.config import FitConfig, InitConfig, SDSConfig
+from coin_warp.validate import InputError
+
+# Tensor calls that wait for the device (a stream being captured refuses them)
+_SYNCS = {
+    torch.Tensor.item, torch.Tensor.tolist, torch.Tensor.cpu, torch.Tensor.numpy, torch.Tensor.__bool__,
+    torch.Tensor.__float__, torch.Tensor.__int__, torch.Tensor.__index__, torch.Tensor.nonzero, torch.nonzero,
+}  # fmt: skip
+# factories that, given host data, copy it to the device on every call
+_FROM_HOST = {torch.tensor, torch.as_tensor, torch.from_numpy}
+# The diffusion schedule's range check runs on CPU index tensors only (schedule.py says why).
+_CPU_ONLY = {"alpha_bar_at"}
+
+
+class HostWork(TorchFunctionMode):
+    """Records every host sync and every tensor built from host data that project code makes."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.found: list[str] = []
+
+    def __torch_function__(self, func, types, args=(), kwargs=None):
+        from_host = func in _FROM_HOST and args and not isinstance(args[0], torch.Tensor)
+        if func in _SYNCS or from_host:
+            stack = traceback.extract_stack()[:-1]
+            ours = [f for f in stack if "/coin_warp/" in f.filename or "/kernels/" in f.filename]
+            if ours and ours[-1].name not in _CPU_ONLY:
+                self.found.append(f"{getattr(func, '__name__', func)} at {ours[-1].filename}:{ours[-1].lineno}")
+        return func(*args, **(kwargs or {}))
+
+
+def _run(body, tiny_prior_dir):
+    from coin_warp.prior import load_prior
+
+    obs, _ = synthesize(SequenceSpec(seed=3, num_frames=40, num_points=300), body=body)
+    config = FitConfig.paper(
+        steps=(2, 2, 2), checkpoint_every=0, sds=SDSConfig(ddim_steps=2), init=InitConfig(denoise=True, steps=2)
+    )
+    run = fitter.prepare(obs, config, body, load_prior(tiny_prior_dir, device="cpu"))
+    fitter.initialise(run)
+    run.objective = fitter.build_objective(run)
+    return run
+
+
+def test_a_step_neither_waits_for_the_host_nor_copies_host_data(body, tiny_prior_dir):
+    run = _run(body, tiny_prior_dir)
+    for stage in run.config.stages:
+        params = [p for group in stage.groups for p in run.variables.group(group)]
+        optimizer = torch.optim.Adam(params, lr=0.01)
+        fitter.optimisation_step(run, stage, optimizer)  # the first step builds what is built once
+        draws = run.objective.draws(stage)  # outside the graph (from the fit's generator)
+        watch = HostWork()
+        with watch:
+            optimizer.zero_grad(set_to_none=True)
+            losses = run.objective(stage, draws=draws)
+            sum(losses.values()).backward()
+        assert "coin_sds" in losses or stage.name == "stage1"
+        assert watch.found == [], f"{stage.name}: {watch.found}"
+
+
+def test_the_detector_sees_host_work(body):
+    watch = HostWork()
+    with watch:
+        from coin_warp.fit.variables import FitVariables  # noqa: F401  (nothing recorded at import)
+
+        x = torch.zeros(3)
+        torch.tensor([1.0, 2.0])  # made here, in a test file: not project code
+    assert watch.found == []
+    from coin_warp.fit.windows import WindowPlan
+
+    plan = WindowPlan(10, 4, 1, (0, 3, 6), padded=False)
+    with watch:
+        plan.indices()  # the first call builds its table from the starts (host numbers)
+        plan.indices()  # later calls read it
+        bool(x.sum() > 0)
+    assert len(watch.found) == 1 and "windows.py" in watch.found[0]
+
+
+def test_a_window_plan_builds_its_tables_once_per_device():
+    from coin_warp.fit.windows import WindowPlan, plan_windows
+
+    plan = plan_windows(300, 128, 16)
+    assert plan.indices() is plan.indices(torch.device("cpu"))
+    assert plan.weights() is plan.weights("cpu", torch.float32)
+    assert plan.weights(dtype=torch.float64) is not plan.weights()
+    torch.testing.assert_close(plan.weights(dtype=torch.float64), plan.weights().double(), rtol=1e-6, atol=0)
+    same = WindowPlan(plan.num_frames, plan.length, plan.overlap, plan.starts, plan.padded)
+    assert same == plan and hash(same) == hash(plan)  # the tables are not part of the plan's value
+
+
+def test_graph_mode_needs_cuda_and_a_capturable_adam():
+    with pytest.raises(InputError, match="compile: 'graph' replays CUDA graphs"):
+        FitConfig(compile="graph", device="cpu").check()
+    p = torch.zeros(3, requires_grad=True)
+    with pytest.raises(InputError, match="capturable=True"):
+        CapturedStep(object(), object(), torch.optim.Adam([p], lr=0.1))
+    with pytest.raises(InputError, match="optimizer"):
+        CapturedStep(object(), object(), None)
+    with pytest.raises(InputError, match="warmup"):
+        CapturedStep(object(), object(), None, warmup=0)
+    assert FitConfig(compile="graph").fingerprint() == FitConfig().fingerprint()  # how, not what
