@@ -106,6 +106,9 @@ class KeypointMap:
         check_format(fmt)
         self.fmt = fmt
         self.vertex_ids = None
+        # the body joints' index on each device, built once: indexing by the tuple itself would
+        # copy a host index to the device every call, which a captured CUDA graph cannot hold
+        self._joint_index: dict[torch.device, torch.Tensor] = {}
         if fmt == "coco17":
             if data is None:
                 raise InputError("data: the coco17 format needs the body's arrays to place the face keypoints")
@@ -137,4 +140,14 @@ class KeypointMap:
             return joints
         if face_vertices is None or face_vertices.shape[-2] != len(FACE_KEYPOINTS):
             raise InputError("face_vertices: coco17 needs the (N, 5, 3) nose, eye and ear vertices")
-        return torch.cat([face_vertices, joints[:, list(COCO17_BODY_JOINTS)]], dim=1)
+        index = self._joint_index.get(joints.device)
+        if index is None:
+            index = self.prepare(joints.device)
+        return torch.cat([face_vertices, joints.index_select(1, index)], dim=1)
+
+    def prepare(self, device) -> torch.Tensor:
+        """Build the body joints' index on ``device`` now (before any traced or captured step); returns it."""
+        device = torch.device(device)
+        if device not in self._joint_index:
+            self._joint_index[device] = torch.tensor(COCO17_BODY_JOINTS, dtype=torch.int64, device=device)
+        return self._joint_index[device]

@@ -127,6 +127,7 @@ class Objective:
                 self.joints3d_conf = self.joints3d_conf * as_t(~failed)[:, None]
         self.boxes = as_t(obs.boxes) if obs.boxes is not None else None
         self.keypoint_map = kp.KeypointMap(obs.keypoints_2d_format, body)
+        self.keypoint_map.prepare(dev)  # before any traced or captured step
         self.face = None
         body.prepare_skeleton()  # before any traced step (FitConfig.compile)
         if self.keypoint_map.vertex_ids is not None:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import traceback
 
+import numpy as np
 import pytest
 import torch
 from torch.overrides import TorchFunctionMode
@@ -26,6 +27,15 @@ _SYNCS = {
 }  # fmt: skip
 # factories that, given host data, copy it to the device on every call
 _FROM_HOST = {torch.tensor, torch.as_tensor, torch.from_numpy}
+# indexing by a list, a tuple of numbers or an array: the index becomes a host tensor, copied over
+_INDEXING = {torch.Tensor.__getitem__, torch.Tensor.__setitem__}
+
+
+def _host_index(index) -> bool:
+    parts = index if isinstance(index, tuple) else (index,)
+    return any(isinstance(p, (list, np.ndarray)) or (isinstance(p, tuple) and p) for p in parts)
+
+
 # The diffusion schedule's range check runs on CPU index tensors only (schedule.py says why).
 _CPU_ONLY = {"alpha_bar_at"}
 
@@ -39,6 +49,8 @@ class HostWork(TorchFunctionMode):
 
     def __torch_function__(self, func, types, args=(), kwargs=None):
         from_host = func in _FROM_HOST and args and not isinstance(args[0], torch.Tensor)
+        if func in _INDEXING and len(args) > 1:
+            from_host = _host_index(args[1])
         if func in _SYNCS or from_host:
             stack = traceback.extract_stack()[:-1]
             ours = [f for f in stack if "/coin_warp/" in f.filename or "/kernels/" in f.filename]
@@ -92,6 +104,13 @@ def test_the_detector_sees_host_work(body):
         plan.indices()  # later calls read it
         bool(x.sum() > 0)
     assert len(watch.found) == 1 and "windows.py" in watch.found[0]
+    from coin_warp.body.keypoints import KeypointMap
+
+    coco = KeypointMap("coco17", body)
+    coco.prepare("cpu")
+    with watch:
+        coco.combine(torch.zeros(2, 24, 3), torch.zeros(2, 5, 3))
+    assert watch.found[1:] == []  # its joints' index is a device tensor, not a list
 
 
 def test_a_window_plan_builds_its_tables_once_per_device():
