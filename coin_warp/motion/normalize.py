@@ -22,6 +22,9 @@ class FeatureNormalizer:
             raise InputError("std: expected positive values")
         self.mean = mean.detach().to(torch.float32)
         self.std = std.detach().to(torch.float32)
+        # (mean, std) on each (device, dtype) the features come in, copied once: copied every call,
+        # a fitting step on a GPU would copy host data each time (a captured CUDA graph cannot)
+        self._on: dict[tuple[torch.device, torch.dtype], tuple[torch.Tensor, torch.Tensor]] = {}
 
     @classmethod
     def fit(cls, features: torch.Tensor, *, min_std: float = 0.02) -> FeatureNormalizer:
@@ -34,13 +37,26 @@ class FeatureNormalizer:
         flat = flat.to(torch.float64)
         return cls(flat.mean(0).float(), flat.std(0).clamp_min(min_std).float())
 
+    def _stats(self, like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        key = (like.device, like.dtype)
+        stats = self._on.get(key)
+        if stats is None:
+            stats = self._on[key] = (self.mean.to(like), self.std.to(like))
+        return stats
+
+    def prepare(self, device, dtype=torch.float32) -> None:
+        """Copy the statistics to ``device`` in ``dtype`` now (before any traced or captured step)."""
+        self._stats(torch.empty(0, device=device, dtype=dtype))
+
     def normalize(self, features: torch.Tensor) -> torch.Tensor:
         """(..., D) features -> (features - mean) / std."""
-        return (features - self.mean.to(features)) / self.std.to(features)
+        mean, std = self._stats(features)
+        return (features - mean) / std
 
     def denormalize(self, features: torch.Tensor) -> torch.Tensor:
         """The inverse of ``normalize``."""
-        return features * self.std.to(features) + self.mean.to(features)
+        mean, std = self._stats(features)
+        return features * std + mean
 
     def tensors(self) -> dict[str, torch.Tensor]:
         """For saving: {"mean": (D,), "std": (D,)}."""

@@ -362,6 +362,7 @@ class CoinSDS:
         graph, and under CUDA-graph replay they are outputs the next replay overwrites.
         """
         self._all_step_tables(torch.device(device))
+        self.prior.normalizer.prepare(device)
 
     def _step_tables(self, steps: torch.Tensor, device) -> tuple[torch.Tensor, torch.Tensor]:
         """(K, B) step indices n and n_prev of each window's DDIM steps, K = ddim_steps."""
