@@ -177,7 +177,7 @@ def measure_fit(obs, truth, config: FitConfig, body, prior, *, breakdown_steps: 
         "metrics": {"init": _finite(evaluate(result.init, truth)), "result": _finite(evaluate(result, truth))},
         "scale": result.scale,
         "final_loss": last[0]["total"],
-        "config": {"sync_every": config.sync_every, "sds.cuda_graphs": config.sds.cuda_graphs},
+        "config": {"sync_every": config.sync_every, "sds.cuda_graphs": config.sds.cuda_graphs, "step": config.step_mode},
     }
 
 
@@ -366,7 +366,7 @@ def run(args) -> int:
         "eager": {
             "enabled": bool(args.eager),
             "max_frames": args.eager_max_frames,
-            "config": "sync_every=1, sds.cuda_graphs=False",
+            "config": "sync_every=1, sds.cuda_graphs=False, compile=eager",
         },  # fmt: skip
         "runs": [],
     }

@@ -86,6 +86,8 @@ def profile_config(stage: int, warmup: int, steps: int, device: str, overrides=(
     from coin_warp.bench.fit import fast_config
 
     config = fast_config(1, device, 0, overrides)
+    if config.compile == "auto":  # the step's phases and kernels in their own names: not inside one graph's replay
+        config = replace(config, compile="eager")
     counts = [warmup + steps if i == stage - 1 else 0 for i in range(len(config.stages))]
     config = replace(config, stages=[replace(s, steps=n) for s, n in zip(config.stages, counts, strict=True)])
     config.check()
@@ -170,7 +172,8 @@ def _header(obs, config, label, warmup, steps, wall, step_ms) -> str:
         f"- device: {config.device} ({device_name(config.device)}); "
         f"torch {torch.__version__}, Warp {warp.__version__}\n"
         f"- {stage.name} ({terms}); COIN-SDS with {config.sds.ddim_steps} DDIM steps, CUDA graphs "
-        f"{'on' if config.sds.cuda_graphs else 'off'}; losses to the host every {config.sync_every} steps\n"
+        f"{'on' if config.sds.cuda_graphs else 'off'}; the step runs {config.step_mode}; losses to the host "
+        f"every {config.sync_every} steps\n"
         f"- steps skipped (warm-up): {warmup}, recorded: {steps}; a recorded step took {step_ms:.2f} ms "
         f"(host wall, from its start to the next step's, under the profiler); the whole run {wall:.1f} s\n"
     )

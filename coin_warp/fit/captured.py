@@ -24,14 +24,22 @@ What makes the step capturable (each kept so, and tested on the CPU where it can
 
 The step's parameters, Adam's state and the static inputs must keep their storage for the stage:
 the fitter changes them only in place between steps.
+
+A step that cannot be captured (something in it the capture refuses: a host copy, a sync) raises
+with the stage named where "graph" was asked for; where "auto" chose it, the stage goes on with
+eager steps (the capture ran nothing, so no step is lost or taken twice) and a warning says why.
 """
 
 from __future__ import annotations
+
+import logging
 
 import torch
 
 from coin_warp.phases import phase
 from coin_warp.validate import InputError
+
+log = logging.getLogger(__name__)
 
 
 class CapturedStep:
@@ -42,17 +50,20 @@ class CapturedStep:
         stage: the Stage (an Adam stage).
         optimizer: the stage's ``torch.optim.Adam``, made with ``capturable=True``.
         warmup: eager steps before the capture (at least 1).
+        strict: raise where the step cannot be captured (else warn and take eager steps).
     """
 
-    def __init__(self, run, stage, optimizer, warmup: int = 3) -> None:
+    def __init__(self, run, stage, optimizer, warmup: int = 3, *, strict: bool = True) -> None:
         if warmup < 1:
             raise InputError(f"warmup: expected at least 1 eager step before the capture, got {warmup}")
         if optimizer is None:
             raise InputError("optimizer: a captured step needs the stage's optimiser (the stage has no parameters)")
         if not all(group.get("capturable", False) for group in optimizer.param_groups):
             raise InputError("optimizer: expected torch.optim.Adam(..., capturable=True) for a captured step")
-        self.run, self.stage, self.optimizer, self.warmup = run, stage, optimizer, warmup
+        self.run, self.stage, self.optimizer, self.warmup, self.strict = run, stage, optimizer, warmup, strict
+        self.device = optimizer.param_groups[0]["params"][0].device
         self.eager_steps = 0
+        self.failed: str | None = None  # why the capture failed (the stage then steps eagerly)
         self.graph: torch.cuda.CUDAGraph | None = None
         self._draws = None  # the graph's draw inputs (copied into before each replay)
         self._losses: dict[str, torch.Tensor] = {}  # the graph's loss outputs (overwritten by each replay)
@@ -67,8 +78,10 @@ class CapturedStep:
         """One step; the stage's weighted terms, detached and the caller's to keep."""
         from coin_warp.fit.fitter import optimisation_step
 
+        if self.failed is not None:
+            return optimisation_step(self.run, self.stage, self.optimizer)
         if self.graph is None and self.eager_steps < self.warmup:
-            device = next(iter(self.optimizer.param_groups[0]["params"])).device
+            device = self.device
             if self._stream is None:
                 self._stream = torch.cuda.Stream(device=device)
             self._stream.wait_stream(torch.cuda.current_stream(device))
@@ -77,12 +90,30 @@ class CapturedStep:
             torch.cuda.current_stream(device).wait_stream(self._stream)
             self.eager_steps += 1
             return losses
-        draws = self.run.objective.draws(self.stage)
         if self.graph is None:
-            self._capture(draws)
-        elif draws is not None:
-            for static, new in zip(self._draws, draws, strict=True):
-                static.copy_(new)
+            state = self.run.generator.get_state()  # the draws of a step whose capture fails are drawn again
+            draws = self.run.objective.draws(self.stage)
+            try:
+                with torch.cuda.device(self.device):
+                    self._capture(draws)
+            except RuntimeError as error:
+                self.graph, self._losses = None, {}
+                self.run.generator.set_state(state)
+                reason = str(error).splitlines()[0] if str(error) else type(error).__name__
+                if self.strict:
+                    raise RuntimeError(
+                        f"compile 'graph': {self.stage.name}'s step could not be captured as a CUDA graph "
+                        f"({reason}); run with --set compile=eager"
+                    ) from error
+                self.failed = reason
+                log.warning("%s: the step could not be captured as a CUDA graph (%s); it runs eagerly",
+                            self.stage.name, reason)  # fmt: skip
+                return optimisation_step(self.run, self.stage, self.optimizer)
+        else:  # the graph's draw inputs hold the capture's own draws the first time, new ones after
+            draws = self.run.objective.draws(self.stage)
+            if draws is not None:
+                for static, new in zip(self._draws, draws, strict=True):
+                    static.copy_(new)
         with phase("replay"):
             self.graph.replay()
         return {k: t.clone() for k, t in self._losses.items()}

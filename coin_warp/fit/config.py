@@ -74,7 +74,7 @@ STAGE_KINDS = ("adam", "guided", "noise")
 NOISE_INITS = ("inversion", "random")  # noise optimisation's start (SamplerConfig.noise_init)
 
 
-COMPILE_MODES = ("eager", "default", "reduce-overhead", "cudagraphs", "aot_eager", "graph")  # FitConfig.compile
+COMPILE_MODES = ("auto", "eager", "default", "reduce-overhead", "cudagraphs", "aot_eager", "graph")  # FitConfig.compile
 REPLAYING_MODES = ("reduce-overhead", "cudagraphs", "graph")  # the COMPILE_MODES that replay CUDA graphs
 TRACING_MODES = ("default", "reduce-overhead", "cudagraphs", "aot_eager")  # those that go through torch.compile
 
@@ -282,7 +282,8 @@ class FitConfig:
             scale, at least this fraction of its distance to the person (static or panning
             cameras leave s unobservable; it then stays at its initial value).
         compile: how an Adam step's objective runs (forward and backward; one fit alone: a
-            batch of fits and the sampling baselines stay eager): "eager" (not compiled, the default),
+            batch of fits and the sampling baselines stay eager): "auto" (the default: "graph"
+            on CUDA, "eager" elsewhere; ``step_mode`` resolves it), "eager" (not compiled),
             "default" (``torch.compile``, inductor), "reduce-overhead" (inductor replaying
             CUDA graphs; CUDA only), "cudagraphs" (the traced forward and backward replayed
             as CUDA graphs of the eager kernels, no code generation; CUDA only), "aot_eager"
@@ -307,7 +308,7 @@ class FitConfig:
     checkpoint_every: int = 100
     sync_every: int = 25
     min_camera_parallax: float = 0.03
-    compile: str = "eager"
+    compile: str = "auto"
 
     @classmethod
     def paper(
@@ -393,6 +394,13 @@ class FitConfig:
         if not 0 < self.hsr.init_tolerance < 1:
             raise InputError(f"hsr.init_tolerance: expected a fraction in (0, 1), got {self.hsr.init_tolerance}")
         _check_sampler(self.sampler)
+
+    @property
+    def step_mode(self) -> str:
+        """How a step runs: ``compile``, with "auto" resolved ("graph" on CUDA, else "eager")."""
+        if self.compile != "auto":
+            return self.compile
+        return "graph" if str(self.device).startswith("cuda") else "eager"
 
     def fingerprint(self) -> dict:
         """What must match for a checkpoint to be resumed: everything but five settings.

@@ -184,7 +184,7 @@ def fit(
         state = initialise(run)
     _write_config(run)
     run.objective = build_objective(run)
-    run.compiled = compiled_objective(run.objective, run.config.compile)
+    run.compiled = compiled_objective(run.objective, run.config.step_mode)
     bar = tqdm(total=config.total_steps, desc="fit", unit="step", disable=not progress)
     bar.update(sum(s.steps for s in config.stages[: state.stage]) + state.step)
     try:
@@ -448,7 +448,7 @@ class StageLoop:
             self.sampler = sampler_stage(run, stage, index, resume=self.first > 0)
             params = self.sampler.parameters(params)
         # a captured step (compile "graph") updates inside the graph: Adam keeps its step counts on the device
-        capturable = config.compile == "graph"
+        capturable = config.step_mode == "graph"
         self.optimizer = torch.optim.Adam(params, lr=float(stage.lr), capturable=capturable) if params else None
         if self.first > 0 and self.optimizer is not None:
             ckpt.restore_optimizer(self.optimizer, state.optimizer_tensors)
@@ -468,11 +468,13 @@ class StageLoop:
         """One whole step of this fit alone (an Adam step, or the sampler's); its weighted terms, detached."""
         if self.sampler is not None:
             return self.sampler.step(step, self.optimizer)
-        if self.run.config.compile == "graph" and self.optimizer is not None:
+        if self.run.config.step_mode == "graph" and self.optimizer is not None:
             if self.captured is None:
                 from coin_warp.fit.captured import CapturedStep
 
-                self.captured = CapturedStep(self.run, self.stage, self.optimizer)
+                # "auto" chose the graph: a step that cannot be captured falls back to eager steps
+                strict = self.run.config.compile == "graph"
+                self.captured = CapturedStep(self.run, self.stage, self.optimizer, strict=strict)
             return self.captured()
         return optimisation_step(self.run, self.stage, self.optimizer)
 

@@ -123,7 +123,7 @@ def test_bench_fit_writes_both_runs_with_ratios_and_metrics(tmp_path, tiny_prior
         assert [s["name"] for s in run["stages"]] == ["stage1", "stage2", "stage3"]
         assert all(s["steps"] == 2 and s["wall_s"] > 0 and s["median_step_ms"] > 0 for s in run["stages"])
         breakdown = run["stages"][2]["breakdown_ms"]
-        assert set(breakdown) == {*phases.STEP_PHASES, "host", "step"}
+        assert set(breakdown) == {*phases.STEP_PHASES, "host", "step"} - {"replay"}  # eager steps: no graph replayed
         assert breakdown["coin_sds"] > 0 and breakdown["backward"] > 0
         assert "coin_sds" not in run["stages"][0]["breakdown_ms"]  # stage 1 does not weigh COIN-SDS
         assert run["peak_memory_mb"]["rss"] > 0
@@ -131,8 +131,8 @@ def test_bench_fit_writes_both_runs_with_ratios_and_metrics(tmp_path, tiny_prior
             for key in ("wa_mpjpe_mm", "w_mpjpe_mm", "pa_mpjpe_mm", "scale_error_percent"):
                 assert math.isfinite(run["metrics"][part][key])
     assert (fast["config"], eager["config"]) == (
-        {"sync_every": 25, "sds.cuda_graphs": True},
-        {"sync_every": 1, "sds.cuda_graphs": False},
+        {"sync_every": 25, "sds.cuda_graphs": True, "step": "eager"},
+        {"sync_every": 1, "sds.cuda_graphs": False, "step": "eager"},
     )
     ratio = first["fast_over_eager"]
     assert ratio["fit_s"] == pytest.approx(fast["fit_s"] / eager["fit_s"])
@@ -183,7 +183,7 @@ def test_profile_fit_writes_a_table_a_trace_and_a_timeline(tmp_path, tiny_prior_
     args = ["profile", "fit", str(seq / "observations.npz"), "--out", str(out), "--steps", "1", "--warmup", "1"]
     assert main([*args, "--device", "cpu", "--prior", str(tiny_prior_dir), "--set", "sds.ddim_steps=2"]) == 0
     table = (out / "kernels.md").read_text()
-    for name in phases.STEP_PHASES:
+    for name in set(phases.STEP_PHASES) - {"replay"}:  # profiled steps run eagerly, each phase in its name
         assert f"| `{name}` | 1 |" in table  # one recorded step, each phase once
     assert "## Warp kernels" in table and "| `body_losses_forward` |" in table  # Warp's kernels by their names
     row = next(line for line in table.splitlines() if line.startswith("| `coin_sds` |")).split("|")

@@ -136,3 +136,66 @@ def test_graph_mode_needs_cuda_and_a_capturable_adam():
     with pytest.raises(InputError, match="warmup"):
         CapturedStep(object(), object(), None, warmup=0)
     assert FitConfig(compile="graph").fingerprint() == FitConfig().fingerprint()  # how, not what
+
+
+class _NoStream:
+    """Stands in for a CUDA stream where the test runs the captured step's control flow on the CPU."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        pass
+
+    def wait_stream(self, other) -> None:
+        pass
+
+
+def _refused(self, draws):
+    raise RuntimeError("Cannot copy between CPU and CUDA tensors during CUDA graph capture\nmore")
+
+
+@pytest.mark.parametrize("strict", [True, False])
+def test_a_step_the_capture_refuses_raises_or_falls_back_to_the_eager_steps(
+    body, tiny_prior_dir, monkeypatch, caplog, strict
+):
+    import contextlib
+
+    monkeypatch.setattr(torch.cuda, "Stream", _NoStream)
+    monkeypatch.setattr(torch.cuda, "stream", lambda stream: contextlib.nullcontext())
+    monkeypatch.setattr(torch.cuda, "current_stream", lambda device=None: _NoStream())
+    monkeypatch.setattr(torch.cuda, "device", lambda device: contextlib.nullcontext())
+    monkeypatch.setattr(CapturedStep, "_capture", _refused)
+
+    def optimizer(run, stage):
+        adam = torch.optim.Adam([p for g in stage.groups for p in run.variables.group(g)], lr=0.01)
+        return adam
+
+    eager_run, run = _run(body, tiny_prior_dir), _run(body, tiny_prior_dir)
+    stage = run.config.stages[1]  # stage 2: COIN-SDS draws from the generator every step
+    reference = optimizer(eager_run, stage)
+    expected = [fitter.optimisation_step(eager_run, stage, reference) for _ in range(5)]
+    adam = optimizer(run, stage)
+    for group in adam.param_groups:  # as the fitter makes it for "graph" (Adam steps eagerly on the CPU)
+        group["capturable"] = True
+    step = CapturedStep(run, stage, adam, warmup=2, strict=strict)
+    for group in adam.param_groups:
+        group["capturable"] = False
+    taken = [step(), step()]  # the warm-up steps
+    if strict:
+        with pytest.raises(RuntimeError, match="stage2's step could not be captured .*compile=eager"):
+            step()
+        return
+    with caplog.at_level("WARNING", logger="coin_warp.fit.captured"):
+        taken += [step(), step(), step()]
+    assert step.failed.startswith("Cannot copy") and "could not be captured" in caplog.text
+    for got, want in zip(taken, expected, strict=True):  # the refused capture's draws were drawn again
+        assert got.keys() == want.keys()
+        for name in want:
+            torch.testing.assert_close(got[name], want[name], rtol=1e-6, atol=1e-9)
+
+
+def test_auto_captures_on_cuda_only():
+    assert FitConfig().compile == "auto"
+    assert FitConfig(device="cuda").step_mode == "graph"
+    assert FitConfig(device="cuda:1").step_mode == "graph"
+    assert FitConfig(device="cpu").step_mode == "eager"
+    assert FitConfig(device="cuda", compile="eager").step_mode == "eager"
+    FitConfig(device="cpu").check()  # "auto" is fine anywhere
