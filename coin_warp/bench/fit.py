@@ -177,7 +177,9 @@ def measure_fit(obs, truth, config: FitConfig, body, prior, *, breakdown_steps: 
         "metrics": {"init": _finite(evaluate(result.init, truth)), "result": _finite(evaluate(result, truth))},
         "scale": result.scale,
         "final_loss": last[0]["total"],
-        "config": {"sync_every": config.sync_every, "sds.cuda_graphs": config.sds.cuda_graphs, "step": config.step_mode},
+        "config": {
+            "sync_every": config.sync_every, "sds.cuda_graphs": config.sds.cuda_graphs, "step": config.step_mode,
+        },  # fmt: skip
     }
 
 
