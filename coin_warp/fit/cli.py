@@ -170,7 +170,8 @@ def add_batch_option(parser) -> None:
     """``--batch N``: N sequences fitted at once in one optimisation (coin_warp.fit.batch)."""
     parser.add_argument(
         "--batch", type=int, default=1, metavar="N",
-        help="fit N sequences at once in one optimisation (one COIN-SDS pass over all their windows; default 1)",
+        help="fit N sequences at once in one optimisation (one COIN-SDS pass over all their windows; default 1). "
+        "A batch's steps are eager; on CUDA a fit alone replays each step as one CUDA graph",
     )  # fmt: skip
 
 
