@@ -140,13 +140,10 @@ class KeypointMap:
             return joints
         if face_vertices is None or face_vertices.shape[-2] != len(FACE_KEYPOINTS):
             raise InputError("face_vertices: coco17 needs the (N, 5, 3) nose, eye and ear vertices")
-        index = self._joint_index.get(joints.device)
-        if index is None:
-            index = self.prepare(joints.device)
-        return torch.cat([face_vertices, joints.index_select(1, index)], dim=1)
+        return torch.cat([face_vertices, joints.index_select(1, self.prepare(joints.device))], dim=1)
 
     def prepare(self, device) -> torch.Tensor:
-        """Build the body joints' index on ``device`` now (before any traced or captured step); returns it."""
+        """The body joints' index on ``device``, built at the first call (before any traced or captured step)."""
         device = torch.device(device)
         if device not in self._joint_index:
             self._joint_index[device] = torch.tensor(COCO17_BODY_JOINTS, dtype=torch.int64, device=device)

@@ -69,11 +69,6 @@ class CapturedStep:
         self._losses: dict[str, torch.Tensor] = {}  # the graph's loss outputs (overwritten by each replay)
         self._stream: torch.cuda.Stream | None = None
 
-    @property
-    def captured(self) -> bool:
-        """Whether the step now replays a graph."""
-        return self.graph is not None
-
     def __call__(self) -> dict[str, torch.Tensor]:
         """One step; the stage's weighted terms, detached and the caller's to keep."""
         from coin_warp.fit.fitter import optimisation_step
@@ -81,13 +76,12 @@ class CapturedStep:
         if self.failed is not None:
             return optimisation_step(self.run, self.stage, self.optimizer)
         if self.graph is None and self.eager_steps < self.warmup:
-            device = self.device
             if self._stream is None:
-                self._stream = torch.cuda.Stream(device=device)
-            self._stream.wait_stream(torch.cuda.current_stream(device))
+                self._stream = torch.cuda.Stream(device=self.device)
+            self._stream.wait_stream(torch.cuda.current_stream(self.device))
             with torch.cuda.stream(self._stream):
                 losses = optimisation_step(self.run, self.stage, self.optimizer)
-            torch.cuda.current_stream(device).wait_stream(self._stream)
+            torch.cuda.current_stream(self.device).wait_stream(self._stream)
             self.eager_steps += 1
             return losses
         if self.graph is None:
@@ -96,8 +90,7 @@ class CapturedStep:
             try:
                 with torch.cuda.device(self.device):
                     self._capture(draws)
-            except RuntimeError as error:
-                self.graph, self._losses = None, {}
+            except RuntimeError as error:  # _capture sets the graph and its outputs only when it succeeds
                 self.run.generator.set_state(state)
                 reason = str(error).splitlines()[0] if str(error) else type(error).__name__
                 if self.strict:
