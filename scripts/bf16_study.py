@@ -109,7 +109,9 @@ def study_sequence(seed: int, args, body, prior, device: str) -> dict:
     }  # fmt: skip
     if args.steps > 0:
         config = FitConfig(device=device, seed=seed).with_steps(args.steps)
-        for name, cfg in (("float32", config), ("bf16", replace(config, sds=replace(config.sds, bf16=True)))):
+        precisions = {"float32": False, "bf16": True}
+        precisions = {name: replace(config, sds=replace(config.sds, bf16=on)) for name, on in precisions.items()}
+        for name, cfg in precisions.items():
             start = time.perf_counter()
             result = fit(obs, cfg, prior=prior, body=body, progress=False)
             row[f"fit_s_{name}"] = round(time.perf_counter() - start, 2)

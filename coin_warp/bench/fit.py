@@ -94,7 +94,7 @@ def eager_config(config: FitConfig) -> FitConfig:
 
     Every switch that makes the fit fast is turned off here, so the eager run is the fitter before them.
     """
-    return replace(config, sync_every=1, compile="eager", sds=replace(config.sds, cuda_graphs=False))
+    return replace(config, sync_every=1, compile="eager", sds=replace(config.sds, cuda_graphs=False, bf16=False))
 
 
 def synthetic_sequence(frames: int, *, seed: int = 0, points: int = 5000, body=None):
@@ -179,6 +179,7 @@ def measure_fit(obs, truth, config: FitConfig, body, prior, *, breakdown_steps: 
         "final_loss": last[0]["total"],
         "config": {
             "sync_every": config.sync_every, "sds.cuda_graphs": config.sds.cuda_graphs, "step": config.step_mode,
+            "sds.bf16": config.sds_bf16,
         },  # fmt: skip
     }
 
@@ -368,7 +369,7 @@ def run(args) -> int:
         "eager": {
             "enabled": bool(args.eager),
             "max_frames": args.eager_max_frames,
-            "config": "sync_every=1, sds.cuda_graphs=False, compile=eager",
+            "config": "sync_every=1, sds.cuda_graphs=False, sds.bf16=False, compile=eager",
         },  # fmt: skip
         "runs": [],
     }

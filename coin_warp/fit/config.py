@@ -177,7 +177,13 @@ class SDSConfig:
         soft_inpainting: blend the observations into x0 (False: "w/o soft inpainting").
         cuda_graphs: on CUDA, replay the denoising loop as a CUDA graph.
         bf16: run the denoiser's matrix products in bfloat16 (torch.autocast); H~0, the loss and
-            everything else stay float32. Off by default: docs/coin-sds.md measures what it changes.
+            everything else stay float32. "auto" (the default): on CUDA, where it makes the step
+            1.4x faster and moves the fit's metrics by less than the fit's own spread, and not on
+            the CPU, where bf16 has no instructions of its own and runs 7x slower; true or false
+            forces it (docs/coin-sds.md measures both). ``FitConfig.sds_bf16`` resolves it.
+        compile_denoiser: the denoiser's calls through ``torch.compile`` (inductor), its small
+            kernels fused before a CUDA graph replays them (coin_warp.prior.sds.CoinSDS); off by
+            default: the compile costs start-up, and docs/fit.md measures what it saves.
     """
 
     variant: str = "coin"
@@ -190,7 +196,8 @@ class SDSConfig:
     dynamic_control: bool = True
     soft_inpainting: bool = True
     cuda_graphs: bool = True
-    bf16: bool = False
+    bf16: bool | str = "auto"
+    compile_denoiser: bool = False
 
 
 ANCHOR_MODES = ("held", "always", "never")  # InitConfig.anchor_root
@@ -360,6 +367,8 @@ class FitConfig:
             )
         if self.sds.variant not in ("coin", "vanilla"):
             raise InputError(f"sds.variant: expected 'coin' or 'vanilla', got {self.sds.variant!r}")
+        if self.sds.bf16 not in (True, False, "auto"):
+            raise InputError(f"sds.bf16: expected true, false or 'auto', got {self.sds.bf16!r}")
         if self.sds.ddim_steps < 1 or self.init.steps < 1:
             raise InputError(f"sds.ddim_steps, init.steps: expected >= 1, got {self.sds.ddim_steps}, {self.init.steps}")
         if not self.init.ground_seconds >= 0:
@@ -396,6 +405,13 @@ class FitConfig:
         _check_sampler(self.sampler)
 
     @property
+    def sds_bf16(self) -> bool:
+        """Whether COIN-SDS's denoiser runs in bf16: ``sds.bf16``, with "auto" resolved (on CUDA only)."""
+        if self.sds.bf16 != "auto":
+            return bool(self.sds.bf16)
+        return str(self.device).startswith("cuda")
+
+    @property
     def step_mode(self) -> str:
         """How a step runs: ``compile``, with "auto" resolved ("graph" on CUDA, else "eager")."""
         if self.compile != "auto":
@@ -403,10 +419,11 @@ class FitConfig:
         return "graph" if str(self.device).startswith("cuda") else "eager"
 
     def fingerprint(self) -> dict:
-        """What must match for a checkpoint to be resumed: everything but five settings.
+        """What must match for a checkpoint to be resumed: everything but seven settings.
 
-        The device, the checkpoint and host-copy cadences, the CUDA-graph switch and ``compile``
-        change how, not what, is computed.
+        The device, the checkpoint and host-copy cadences, the CUDA-graph switch, ``compile``,
+        ``sds.compile_denoiser`` and ``sds.bf16`` change how, not what, is computed (bf16 moves
+        the numbers by rounding, as the device does, and "auto" resolves by the device).
         """
         from coin_warp.config import to_data
 
@@ -414,6 +431,8 @@ class FitConfig:
         for key in ("device", "checkpoint_every", "sync_every", "compile"):
             data.pop(key)
         data["sds"].pop("cuda_graphs")
+        data["sds"].pop("compile_denoiser")
+        data["sds"].pop("bf16")
         return data
 
 

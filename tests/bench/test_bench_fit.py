@@ -96,6 +96,7 @@ def test_the_eager_config_copies_every_step_and_runs_coin_sds_eagerly():
     eager = eager_config(fast)
     assert (fast.sync_every, fast.sds.cuda_graphs, fast.compile) == (25, True, "aot_eager")
     assert (eager.sync_every, eager.sds.cuda_graphs, eager.compile) == (1, False, "eager")
+    assert fast.sds.bf16 == "auto" and eager.sds.bf16 is False  # the eager fitter before the fast paths: float32
     assert [s.steps for s in eager.stages] == [7, 7, 7] and eager.stages[2].terms["hsr"] == 0
     assert eager.fingerprint() == fast.fingerprint()  # the same fit, computed another way
     assert ratios({"a_s": 1.0, "steps": 5, "m": {"x": 2.0}}, {"a_s": 4.0, "steps": 5, "m": {"x": 2.0}}) == {
@@ -131,8 +132,8 @@ def test_bench_fit_writes_both_runs_with_ratios_and_metrics(tmp_path, tiny_prior
             for key in ("wa_mpjpe_mm", "w_mpjpe_mm", "pa_mpjpe_mm", "scale_error_percent"):
                 assert math.isfinite(run["metrics"][part][key])
     assert (fast["config"], eager["config"]) == (
-        {"sync_every": 25, "sds.cuda_graphs": True, "step": "eager"},
-        {"sync_every": 1, "sds.cuda_graphs": False, "step": "eager"},
+        {"sync_every": 25, "sds.cuda_graphs": True, "step": "eager", "sds.bf16": False},
+        {"sync_every": 1, "sds.cuda_graphs": False, "step": "eager", "sds.bf16": False},
     )
     ratio = first["fast_over_eager"]
     assert ratio["fit_s"] == pytest.approx(fast["fit_s"] / eager["fit_s"])

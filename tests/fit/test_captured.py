@@ -199,3 +199,26 @@ def test_auto_captures_on_cuda_only():
     assert FitConfig(device="cpu").step_mode == "eager"
     assert FitConfig(device="cuda", compile="eager").step_mode == "eager"
     FitConfig(device="cpu").check()  # "auto" is fine anywhere
+
+
+def test_auto_runs_the_denoiser_in_bf16_on_cuda_only(tiny_prior_dir):
+    from coin_warp.fit.fitter import _sds
+    from coin_warp.prior.model import load_prior
+
+    assert FitConfig().sds.bf16 == "auto"
+    assert FitConfig(device="cuda").sds_bf16 and FitConfig(device="cuda:1").sds_bf16
+    assert not FitConfig(device="cpu").sds_bf16
+    for forced in (True, False):
+        for device in ("cpu", "cuda"):
+            config = FitConfig(device=device, sds=SDSConfig(bf16=forced))
+            config.check()
+            assert config.sds_bf16 is forced
+    assert FitConfig(sds=SDSConfig(bf16=False)).fingerprint() == FitConfig().fingerprint()  # how, not what
+    with pytest.raises(InputError, match="sds.bf16: expected true, false or 'auto'"):
+        FitConfig(sds=SDSConfig(bf16="yes")).check()
+    prior = load_prior(tiny_prior_dir)
+    cases = (("cuda", "coin", "auto", True), ("cpu", "coin", "auto", False),
+             ("cuda", "vanilla", "auto", True), ("cuda", "vanilla", False, False))  # fmt: skip
+    for device, variant, bf16, want in cases:
+        config = FitConfig(device=device, sds=SDSConfig(variant=variant, ddim_steps=2, bf16=bf16))
+        assert _sds(config, prior).bf16 is want  # what the fitter builds follows the resolution
