@@ -8,12 +8,15 @@
 # gets an equal share of the CPU's threads (a GPU fit's host work is one thread; more shards
 # than cores only contend).
 # PRIOR (optional): a trained prior's folder to fit with instead of the shipped one.
+# EVAL_OPTIONS (environment, optional): more options for every `coin-warp eval`, e.g.
+#   EVAL_OPTIONS="--set sds.bf16=false" (the denoiser in float32 on a GPU too).
 # Usage: bash scripts/eval_benchmark_sharded.sh ROOT OUT METHODS STEPS SHARDS DEVICE [BATCH] [PRIOR]
 #   e.g. bash scripts/eval_benchmark_sharded.sh bench eval-out init,no-prior,coin 200 4 cuda
 #        bash scripts/eval_benchmark_sharded.sh bench eval-out coin,init 500 8 cuda 3
 set -euo pipefail
 root=$1 out=$2 methods=$3 steps=$4 shards=${5:-4} device=${6:-cuda} batch=${7:-1} prior=${8:-}
 prior_option=(); [ -z "$prior" ] || prior_option=(--prior "$prior")
+read -r -a extra <<< "${EVAL_OPTIONS:-}"
 export PYTHONUNBUFFERED=1
 threads=$(( $(nproc) / shards )); [ "$threads" -ge 1 ] || threads=1
 [ -f "$root/manifest.json" ] || python3 scripts/make_benchmark.py --out "$root" --no-pictures > /dev/null
@@ -29,11 +32,11 @@ pids=()
 for k in $(seq 0 $(( shards - 1 ))); do
   [ -d "$out/shards/$k" ] || continue
   OMP_NUM_THREADS=$threads python3 -m coin_warp.cli eval "$out/shards/$k" --methods "$methods" --out "$out" \
-    --steps "$steps" --device "$device" --batch "$batch" "${prior_option[@]}" --no-charts > "$out/shard-$k.log" 2>&1 &
+    --steps "$steps" --device "$device" --batch "$batch" "${prior_option[@]}" "${extra[@]}" --no-charts > "$out/shard-$k.log" 2>&1 &
   pids+=($!)
 done
 status=0
 for pid in "${pids[@]}"; do wait "$pid" || status=1; done
 [ $status -eq 0 ] || echo "a shard failed: see $out/shard-*.log (rerun to resume)" >&2
 python3 -m coin_warp.cli eval "$root" --methods "$methods" --out "$out" --steps "$steps" --device "$device" \
-  "${prior_option[@]}" 2>&1 | tail -60
+  "${prior_option[@]}" "${extra[@]}" 2>&1 | tail -60

@@ -181,9 +181,6 @@ class SDSConfig:
             1.4x faster and moves the fit's metrics by less than the fit's own spread, and not on
             the CPU, where bf16 has no instructions of its own and runs 7x slower; true or false
             forces it (docs/coin-sds.md measures both). ``FitConfig.sds_bf16`` resolves it.
-        compile_denoiser: the denoiser's calls through ``torch.compile`` (inductor), its small
-            kernels fused before a CUDA graph replays them (coin_warp.prior.sds.CoinSDS); off by
-            default: the compile costs start-up, and docs/fit.md measures what it saves.
     """
 
     variant: str = "coin"
@@ -197,7 +194,6 @@ class SDSConfig:
     soft_inpainting: bool = True
     cuda_graphs: bool = True
     bf16: bool | str = "auto"
-    compile_denoiser: bool = False
 
 
 ANCHOR_MODES = ("held", "always", "never")  # InitConfig.anchor_root
@@ -419,11 +415,11 @@ class FitConfig:
         return "graph" if str(self.device).startswith("cuda") else "eager"
 
     def fingerprint(self) -> dict:
-        """What must match for a checkpoint to be resumed: everything but seven settings.
+        """What must match for a checkpoint to be resumed: everything but six settings.
 
-        The device, the checkpoint and host-copy cadences, the CUDA-graph switch, ``compile``,
-        ``sds.compile_denoiser`` and ``sds.bf16`` change how, not what, is computed (bf16 moves
-        the numbers by rounding, as the device does, and "auto" resolves by the device).
+        The device, the checkpoint and host-copy cadences, the CUDA-graph switch, ``compile`` and
+        ``sds.bf16`` change how, not what, is computed (bf16 moves the numbers by rounding, as
+        the device does, and "auto" resolves by the device).
         """
         from coin_warp.config import to_data
 
@@ -431,7 +427,6 @@ class FitConfig:
         for key in ("device", "checkpoint_every", "sync_every", "compile"):
             data.pop(key)
         data["sds"].pop("cuda_graphs")
-        data["sds"].pop("compile_denoiser")
         data["sds"].pop("bf16")
         return data
 

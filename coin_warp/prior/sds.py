@@ -121,11 +121,6 @@ class CoinSDS:
             which on a GPU are most of an evaluation's time. No effect on the CPU.
         bf16: the denoiser's matrix products (linear layers, attention) in bfloat16 under
             torch.autocast; the DDIM update, the inpainting and H~0 stay float32.
-        compile_denoiser: each denoiser call through ``torch.compile`` (inductor, static
-            shapes): on CUDA its layer norms, activations and residual adds fuse into fewer
-            kernels, which a CUDA graph then replays (its own or a captured fit step's). The
-            compile happens at the first call of each window count (seconds); the math is the
-            same to float32 rounding.
     """
 
     prior: MotionPrior
@@ -138,9 +133,7 @@ class CoinSDS:
     max_weight: float = 10.0
     cuda_graphs: bool = True
     bf16: bool = False
-    compile_denoiser: bool = False
     _graphed: GraphedFunction | None = field(default=None, init=False, repr=False, compare=False)
-    _compiled: torch.nn.Module | None = field(default=None, init=False, repr=False, compare=False)
     _tables: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -328,8 +321,7 @@ class CoinSDS:
                 # The graph bakes in the weights' addresses: a moved or reloaded denoiser
                 # (new storage) must be captured afresh.
                 weights = tuple(p.data_ptr() for p in denoiser.parameters())
-                key = (weights, self.use_control, self.soft_inpainting, self.bf16, self.compile_denoiser)
-                return self._graphed(*inputs, key=key)
+                return self._graphed(*inputs, key=(weights, self.use_control, self.soft_inpainting, self.bf16))
             return self._denoising_loop(*inputs)
 
     def _denoising_loop(
@@ -343,7 +335,7 @@ class CoinSDS:
         noise: torch.Tensor,
     ) -> torch.Tensor:
         """Alg. 1's loop on device tensors only (no host syncs: CUDA graphs replay it)."""
-        denoiser, schedule = self._denoiser(), self.prior.schedule
+        denoiser, schedule = self.prior.denoiser, self.prior.schedule
         x = schedule.q_sample(h, n_table[0], noise)
         # bf16: the weights' casts are not cached, since a cache made inside a CUDA graph's capture
         # would not be refreshed by its replays
@@ -362,14 +354,6 @@ class CoinSDS:
                 x0 = unknown
             x = schedule.ddim_step(x, x0, n, n_prev)
         return x  # the last step goes to index -1 (alpha_bar = 1): x is that step's x0
-
-    def _denoiser(self) -> torch.nn.Module:
-        """The denoiser the loop calls: the prior's, or its compiled wrapper (built once, sharing its weights)."""
-        if not self.compile_denoiser or torch.compiler.is_compiling():  # inside a compiled step: traced with it
-            return self.prior.denoiser
-        if self._compiled is None:
-            self._compiled = torch.compile(self.prior.denoiser, dynamic=False)
-        return self._compiled
 
     def prepare(self, device) -> None:
         """Build the DDIM step tables on ``device`` now.

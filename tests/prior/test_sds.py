@@ -6,8 +6,6 @@ count, determinism, bad input, and the shipped prior smoothing a noisy motion.
 
 from __future__ import annotations
 
-import shutil
-
 import numpy as np
 import pytest
 import torch
@@ -400,17 +398,3 @@ def test_sampling_builds_no_autograd_graph(tiny_prior):
     x = sample(tiny_prior.denoiser, tiny_prior.schedule, tuple(control.shape), steps=2, control=control, mask=mask,
                generator=torch.Generator().manual_seed(0), device=control.device)  # fmt: skip
     assert not x.requires_grad and x.grad_fn is None
-
-
-@pytest.mark.skipif(shutil.which("c++") is None and shutil.which("g++") is None, reason="inductor needs a C++ compiler")
-def test_the_compiled_denoiser_gives_the_same_pseudo_ground_truth(tiny_prior):
-    # inductor's kernels on the tiny prior's device (the CPU here; CUDA where present, graphed there)
-    plain = CoinSDS(tiny_prior, ddim_steps=3, t_min=0.1)
-    fused = CoinSDS(tiny_prior, ddim_steps=3, t_min=0.1, compile_denoiser=True)
-    H = 0.5 * features(tiny_prior, B=2)
-    S, M = random_evidence(H.shape, H.device)
-    a = plain(H, S, M, generator=torch.Generator().manual_seed(4))
-    b = fused(H, S, M, generator=torch.Generator().manual_seed(4))
-    assert fused._compiled is not None and plain._compiled is None  # the compiled wrapper did run
-    torch.testing.assert_close(b.pseudo_gt, a.pseudo_gt, rtol=1e-4, atol=1e-5)
-    torch.testing.assert_close(b.loss, a.loss, rtol=1e-4, atol=1e-7)
