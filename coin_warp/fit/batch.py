@@ -3,7 +3,9 @@
 N sequences under one FitConfig step in lockstep. Each step evaluates every fit's terms, runs
 COIN-SDS's denoising loop once over all their windows (``sds_term.distill_together``: the
 denoiser is the step's cost, and one pass over the union of windows replaces N smaller ones),
-takes one backward pass through the sum of their losses, then each fit's own Adam step.
+takes one backward pass through the sum of their losses, then each fit's own Adam step. On CUDA
+(``compile`` "auto" or "graph") that whole step is one CUDA graph per stage and membership
+(``captured.CapturedBatchStep``), replayed; elsewhere it runs eagerly.
 
 The fits share no variable and Adam works per element, so each fit takes the path it takes
 alone: the same draws (each from its own generator, in its own order), the same steps, the same
@@ -154,11 +156,19 @@ def _run_stage(members: list[_Member], index: int, stage: Stage, outcomes: list,
             loops[m.index] = StageLoop(m.run, index, m.state, tqdm(disable=True), None)  # the batch has the bar
         except Exception as error:
             fail(m.index, error)
+    graph_mode = bool(members) and members[0].run.config.step_mode == "graph"
+    captured = None  # the CapturedBatchStep of the members now taking steps (compile "graph")
     for step in range(stage.steps):
         taking = [(i, loop) for i, loop in loops.items() if step >= loop.first]
         if taking:
+            if graph_mode and all(loop.optimizer is not None for _, loop in taking):
+                if captured is None or captured.members != tuple(i for i, _ in taking):
+                    captured = _captured(taking, stage, fail)  # a fit left or joined: another graph
+                step_fn = captured
+            else:
+                step_fn = lambda taking=taking: _step_together(taking, stage, fail)  # noqa: E731
             with phase("step"):
-                losses = _step_together(taking, stage, fail)
+                losses = step_fn()
             for i, loop in taking:
                 if i not in loops or i not in losses:
                     continue
@@ -174,6 +184,14 @@ def _run_stage(members: list[_Member], index: int, stage: Stage, outcomes: list,
         except Exception as error:
             fail(i, error)
     return [m for m in members if m.index in alive]
+
+
+def _captured(taking: list[tuple[int, StageLoop]], stage: Stage, fail):
+    """The captured step of these members ("auto" chose it: a refused capture falls back to eager steps)."""
+    from coin_warp.fit.captured import CapturedBatchStep
+
+    strict = taking[0][1].run.config.compile == "graph"
+    return CapturedBatchStep(dict(taking), stage, lambda: _step_together(taking, stage, fail), strict=strict)
 
 
 def _step_together(taking: list[tuple[int, StageLoop]], stage: Stage, fail) -> dict[int, dict[str, torch.Tensor]]:

@@ -1,5 +1,7 @@
 """Several fits as one optimisation (coin_warp.fit.batch): each equals its own fit, resumes, fails alone."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -173,3 +175,117 @@ def test_fit_dataset_halves_a_group_too_large_for_the_memory(tmp_path, prior, bo
                                progress=False, batch=3)  # fmt: skip
     assert [r["status"] for r in rows] == ["fitted"] * 3
     assert sizes == [3, 2, 1, 1, 1]  # 3 -> 2 + 1 -> (1 + 1) + 1
+
+
+class _NoStream:
+    """Stands in for a CUDA stream where the captured batch step's control flow runs on the CPU."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        pass
+
+    def wait_stream(self, other) -> None:
+        pass
+
+
+def emulate_graphs(monkeypatch) -> list:
+    """The batch's captured steps on the CPU: a 'capture' keeps the step and each replay runs it on the graph's inputs.
+
+    The control flow is the real one (warm-up, draws copied into the graph's inputs, one graph per
+    stage and membership); only the recording is emulated. Returns the captures' member tuples.
+    """
+    import contextlib
+
+    import torch
+
+    from coin_warp.fit import captured
+
+    class ReplayedStep:
+        def __init__(self, step, draws) -> None:
+            self.step, self.draws = step, draws
+
+        def replay(self) -> None:  # as a real replay: fresh gradients, the update, the graph's outputs
+            for optimizer in self.step._optimizers():
+                optimizer.zero_grad(set_to_none=True)
+            self.step._losses = self.step._record(self.draws)
+
+    captures = []
+
+    def capture(self, draws) -> None:
+        draws = captured._map(draws, torch.Tensor.clone)
+        self._draws, self._losses, self.graph = captured._tensors(draws), None, ReplayedStep(self, draws)
+        captures.append((self.name, self.members))
+
+    class CPUAdam(torch.optim.Adam):  # capturable Adam needs a GPU: the update is the same
+        def __init__(self, params, lr, capturable=False) -> None:
+            super().__init__(params, lr=lr)
+
+    monkeypatch.setattr(FitConfig, "step_mode", property(lambda self: "graph"))
+    monkeypatch.setattr(torch.optim, "Adam", CPUAdam)
+    monkeypatch.setattr(captured, "_check", lambda optimizer, warmup: None)
+    monkeypatch.setattr(captured.CapturedBatchStep, "_capture", capture)
+    monkeypatch.setattr(torch.cuda, "Stream", _NoStream)
+    monkeypatch.setattr(torch.cuda, "stream", lambda stream: contextlib.nullcontext())
+    monkeypatch.setattr(torch.cuda, "current_stream", lambda device=None: _NoStream())
+    monkeypatch.setattr(torch.cuda, "device", lambda device: contextlib.nullcontext())
+    return captures
+
+
+def test_a_captured_batch_step_takes_the_eager_batch_s_steps(sequences, prior, body, monkeypatch):
+    cfg = config(steps=(5, 5, 5), checkpoint_every=0)
+    eager = fit_batch([BatchItem(obs) for obs in sequences], cfg, prior=prior, body=body, progress=False)
+    captures = emulate_graphs(monkeypatch)
+    replayed = fit_batch([BatchItem(obs) for obs in sequences], cfg, prior=prior, body=body, progress=False)
+    assert captures == [(f"stage{k}", (0, 1, 2)) for k in (1, 2, 3)]  # after 3 eager steps, one graph a stage
+    for a, b in zip(eager, replayed, strict=True):
+        assert_same_fit(a, b, tol=1e-5)
+
+
+def test_a_batch_whose_membership_changes_makes_another_graph(sequences, prior, body, tmp_path, monkeypatch):
+    cfg = config(steps=(7, 7, 7), checkpoint_every=1)
+    alone = [fit(obs, cfg, prior=prior, body=body, progress=False) for obs in sequences[:2]]
+
+    def stop(p):
+        if (p.stage, p.step) == (1, 2):  # the second fit stops in stage 2, its checkpoint at step 2
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        fit(sequences[1], cfg, prior=prior, body=body, progress=False, out_dir=tmp_path / "1", callback=stop)
+    captures = emulate_graphs(monkeypatch)
+    items = [BatchItem(sequences[0], tmp_path / "0"), BatchItem(sequences[1], tmp_path / "1", resume=True)]
+    together = fit_batch(items, cfg, prior=prior, body=body, progress=False)
+    # stage 1: the first fit alone; stage 2: it alone for 2 steps (too few to capture), then both
+    # from the resumed fit's step 2 (3 eager steps, then their own graph); stage 3: both
+    assert captures == [("stage1", (0,)), ("stage2", (0, 1)), ("stage3", (0, 1))]
+    for a, b in zip(alone, together, strict=True):
+        assert_same_fit(a, b, tol=1e-5)
+
+
+def test_a_captured_batch_on_cuda_follows_the_eager_batch(sequences, tiny_prior_dir, monkeypatch):
+    import torch
+
+    if not torch.cuda.is_available():
+        pytest.skip("no CUDA device")
+    from coin_warp.body import load_body_model
+    from coin_warp.fit.captured import CapturedBatchStep
+    from coin_warp.prior import load_prior
+
+    body, prior = load_body_model(device="cuda"), load_prior(tiny_prior_dir, device="cuda")
+    cfg = config(steps=(4, 8, 8), checkpoint_every=0, device="cuda")
+    items = [BatchItem(obs) for obs in sequences]
+    eager = fit_batch(items, replace(cfg, compile="eager"), prior=prior, body=body, progress=False)
+    captures = []
+    real = CapturedBatchStep._capture
+
+    def counted(self, draws):
+        captures.append((self.name, self.members))
+        return real(self, draws)
+
+    monkeypatch.setattr(CapturedBatchStep, "_capture", counted)
+    replayed = fit_batch(items, cfg, prior=prior, body=body, progress=False)  # "auto": captured on CUDA
+    assert captures == [(f"stage{k}", (0, 1, 2)) for k in (1, 2, 3)]
+    for a, b in zip(eager, replayed, strict=True):
+        for name in ("stage1", "stage2", "stage3"):
+            np.testing.assert_allclose([r["total"] for r in b.history[name]], [r["total"] for r in a.history[name]],
+                                       rtol=1e-3)  # fmt: skip
+        np.testing.assert_allclose(b.joints, a.joints, atol=1e-3)
+        np.testing.assert_allclose(b.cam_to_world, a.cam_to_world, atol=1e-3)

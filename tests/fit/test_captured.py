@@ -222,3 +222,27 @@ def test_auto_runs_the_denoiser_in_bf16_on_cuda_only(tiny_prior_dir):
     for device, variant, bf16, want in cases:
         config = FitConfig(device=device, sds=SDSConfig(variant=variant, ddim_steps=2, bf16=bf16))
         assert _sds(config, prior).bf16 is want  # what the fitter builds follows the resolution
+
+
+def test_a_batch_step_neither_waits_for_the_host_nor_copies_host_data(body, tiny_prior_dir):
+    from types import SimpleNamespace
+
+    from coin_warp.fit.captured import CapturedBatchStep
+
+    runs = [_run(body, tiny_prior_dir), _run(body, tiny_prior_dir)]
+    for stage in runs[0].config.stages:
+        loops = {}
+        for i, run in enumerate(runs):
+            # SGD stands in for the capturable Adam, whose CPU step reads its step count on the host
+            sgd = torch.optim.SGD([p for g in stage.groups for p in run.variables.group(g)], lr=0.01)
+            fitter.optimisation_step(run, stage, sgd)  # the first step builds what is built once
+            for group in sgd.param_groups:
+                group["capturable"] = True
+            loops[i] = SimpleNamespace(run=run, optimizer=sgd)
+        step = CapturedBatchStep(loops, stage, eager=None)
+        draws = step._draws_now()  # outside the graph, from each fit's generator
+        watch = HostWork()
+        with watch:
+            losses = step._record(draws)  # what the capture records: both forwards, one backward, both updates
+        assert set(losses) == {0, 1} and all(("coin_sds" in x) == (stage.name != "stage1") for x in losses.values())
+        assert watch.found == [], f"{stage.name}: {watch.found}"
