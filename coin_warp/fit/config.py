@@ -284,8 +284,8 @@ class FitConfig:
         min_camera_parallax: s is optimised only when the SLAM camera moves, at the initial
             scale, at least this fraction of its distance to the person (static or panning
             cameras leave s unobservable; it then stays at its initial value).
-        compile: how an Adam step's objective runs (forward and backward; one fit alone: a
-            batch of fits and the sampling baselines stay eager): "auto" (the default: "graph"
+        compile: how an Adam step's objective runs (forward and backward; the sampling
+            baselines stay eager, and a batch of fits knows "graph" only): "auto" (the default: "graph"
             on CUDA, "eager" elsewhere; ``step_mode`` resolves it), "eager" (not compiled),
             "default" (``torch.compile``, inductor), "reduce-overhead" (inductor replaying
             CUDA graphs; CUDA only), "cudagraphs" (the traced forward and backward replayed
