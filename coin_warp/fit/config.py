@@ -177,10 +177,11 @@ class SDSConfig:
         soft_inpainting: blend the observations into x0 (False: "w/o soft inpainting").
         cuda_graphs: on CUDA, replay the denoising loop as a CUDA graph.
         bf16: run the denoiser's matrix products in bfloat16 (torch.autocast); H~0, the loss and
-            everything else stay float32. "auto" (the default): on CUDA, where it makes the step
-            1.4x faster and moves the fit's metrics by less than the fit's own spread, and not on
-            the CPU, where bf16 has no instructions of its own and runs 7x slower; true or false
-            forces it (docs/coin-sds.md measures both). ``FitConfig.sds_bf16`` resolves it.
+            everything else stay float32. "auto" (the default): on a CUDA card with bf16 units
+            (compute capability 8+), where it makes the step 1.4x faster and moves the fit's
+            metrics by less than the fit's own spread; not on the CPU, where bf16 has no
+            instructions of its own and runs 7x slower; true or false forces it
+            (docs/coin-sds.md measures both). ``FitConfig.sds_bf16`` resolves it.
     """
 
     variant: str = "coin"
@@ -402,10 +403,18 @@ class FitConfig:
 
     @property
     def sds_bf16(self) -> bool:
-        """Whether COIN-SDS's denoiser runs in bf16: ``sds.bf16``, with "auto" resolved (on CUDA only)."""
+        """Whether COIN-SDS's denoiser runs in bf16: ``sds.bf16``, with "auto" resolved.
+
+        "auto" is bf16 on a CUDA device with bf16 matrix units of its own (compute capability 8
+        and up: A100, H100, ...); older cards would only emulate it, slower than float32.
+        """
         if self.sds.bf16 != "auto":
             return bool(self.sds.bf16)
-        return str(self.device).startswith("cuda")
+        if not str(self.device).startswith("cuda"):
+            return False
+        import torch
+
+        return torch.cuda.is_available() and torch.cuda.is_bf16_supported(including_emulation=False)
 
     @property
     def step_mode(self) -> str:

@@ -201,13 +201,20 @@ def test_auto_captures_on_cuda_only():
     FitConfig(device="cpu").check()  # "auto" is fine anywhere
 
 
-def test_auto_runs_the_denoiser_in_bf16_on_cuda_only(tiny_prior_dir):
+def test_auto_runs_the_denoiser_in_bf16_on_cuda_only(tiny_prior_dir, monkeypatch):
     from coin_warp.fit.fitter import _sds
     from coin_warp.prior.model import load_prior
 
     assert FitConfig().sds.bf16 == "auto"
+    native = {"bf16": True}  # a card with bf16 units (compute capability 8+) or not
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    monkeypatch.setattr(torch.cuda, "is_bf16_supported", lambda including_emulation=True: native["bf16"])
     assert FitConfig(device="cuda").sds_bf16 and FitConfig(device="cuda:1").sds_bf16
     assert not FitConfig(device="cpu").sds_bf16
+    native["bf16"] = False  # an older card would only emulate bf16: float32 there
+    assert not FitConfig(device="cuda").sds_bf16
+    assert FitConfig(device="cuda", sds=SDSConfig(bf16=True)).sds_bf16  # forced
+    native["bf16"] = True
     for forced in (True, False):
         for device in ("cpu", "cuda"):
             config = FitConfig(device=device, sds=SDSConfig(bf16=forced))
