@@ -27,6 +27,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 METRICS = ("pa_mpjpe_mm", "w_mpjpe_mm", "wa_mpjpe_mm", "roe_deg", "accel_mm_per_frame2")
+CAMERA_METRICS = ("camera_ate_s_mm", "camera_ate_mm", "scale_error_percent")  # where the sequence has them
 
 
 def first_frames(pred, gt) -> dict:
@@ -172,7 +173,8 @@ def study(seed: int, motion: str, camera: str, args, body, prior) -> dict:
     def metrics() -> dict:
         result = fitter.result(run, state)
         values = evaluate(result, truth)
-        return {**{k: round(values[k], 2) for k in METRICS}, **first_frames(result.joints, truth.joints)}
+        camera = {k: round(values[k], 2) for k in CAMERA_METRICS if values.get(k) is not None}
+        return {**{k: round(values[k], 2) for k in METRICS}, **camera, **first_frames(result.joints, truth.joints)}
 
     row = {"seed": seed, "motion": motion, "camera": camera, "method": args.method, "set": args.set}
     row["steps"] = args.steps

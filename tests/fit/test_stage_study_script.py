@@ -24,7 +24,7 @@ def test_it_writes_the_metrics_after_every_stage(load_script, tmp_path, tiny_pri
             "pa_mpjpe_mm", "w_mpjpe_mm", "wa_mpjpe_mm", "roe_deg", "accel_mm_per_frame2", "start_turn_deg",
             "start_tilt_deg",
             "heading_f01_deg", "heading_median_deg", "lean_f01_deg", "lean_median_deg", "spine_f01_deg",
-            "spine_median_deg",
+            "spine_median_deg", "camera_ate_s_mm", "camera_ate_mm", "scale_error_percent",
         } and row[key]["pa_mpjpe_mm"] > 0  # fmt: skip
     assert set(row["detector"]) == {"spine_f01_deg", "spine_median_deg"} and row["detector"]["spine_median_deg"] > 0
     assert '"seed": 3' in capsys.readouterr().out
