@@ -110,7 +110,10 @@ def test_the_motion_stages_weigh_l2d_more_unless_a_weight_is_given():
     assert MOTION_STAGE_WEIGHTS["2d"] > DEFAULT_WEIGHTS["2d"]
     assert "smooth_local" not in stages[0].terms  # it moves only the motion, which stage 1 does not
     assert [s.terms["smooth_local"] for s in stages[1:]] == [MOTION_STAGE_WEIGHTS["smooth_local"]] * 2
-    assert all(s.terms["3d"] == DEFAULT_WEIGHTS["3d"] for s in stages)  # only the named terms differ
+    assert stages[0].terms["3d"] == DEFAULT_WEIGHTS["3d"]  # stage 1 keeps the paper's weights
+    assert [s.terms["3d"] for s in stages[1:]] == [MOTION_STAGE_WEIGHTS["3d"]] * 2
+    assert MOTION_STAGE_WEIGHTS["3d"] < DEFAULT_WEIGHTS["3d"]
+    assert all(s.terms["beta"] == DEFAULT_WEIGHTS["beta"] for s in stages)  # only the named terms differ
     given = FitConfig.paper(weights={"2d": 5e-3}).stages
     assert [s.terms["2d"] for s in given] == [5e-3] * 3
     # an override reaches the one stage it names

@@ -53,8 +53,11 @@ DEFAULT_WEIGHTS = {
 # The heavier L2D also pulls each frame toward its own noisy keypoints (ACCEL doubled); Lsmooth
 # of the root-relative joints at 100 takes that back without slowing the root's path: on twelve
 # own sequences PA-MPJPE and ACCEL fell on all twelve, WA-MPJPE on all but none rose (docs/fit.md,
-# "Lsmooth of the local pose"). Not in the paper.
-MOTION_STAGE_WEIGHTS = {"2d": 1e-2, "smooth_local": 100.0}
+# "Lsmooth of the local pose"). Not in the paper. With both, L3D at 3 (not 10) lets the prior
+# hold the pose the 3D detector's slowly varying bias pulls on: PA-MPJPE fell on all twelve
+# (17.9 -> 13.6 mm mean), WA-MPJPE on all twelve, and on motions played faster or slower and
+# under a scale 25 % low as well (docs/fit.md, "L3D's weight with the local Lsmooth").
+MOTION_STAGE_WEIGHTS = {"2d": 1e-2, "3d": 3.0, "smooth_local": 100.0}
 # The terms of each paper stage: COIN-SDS depends only on H, which stage 1 does not optimise;
 # the camera terms only on the corrections, which only stage 3 optimises.
 _STAGE_TERMS = (
