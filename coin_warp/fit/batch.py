@@ -187,15 +187,31 @@ def _run_stage(members: list[_Member], index: int, stage: Stage, outcomes: list,
 
 
 def _captured(taking: list[tuple[int, StageLoop]], stage: Stage, fail):
-    """The captured step of these members ("auto" chose it: a refused capture falls back to eager steps)."""
+    """The captured step of these members ("auto" chose it: a refused capture falls back to eager steps).
+
+    The graph records the eager step itself on the draws made outside it, with no failure
+    isolation: an error there is the capture's (the warm-up steps have already isolated each fit's).
+    """
     from coin_warp.fit.captured import CapturedBatchStep
 
+    def raise_it(index: int, error: BaseException) -> None:
+        raise error
+
     strict = taking[0][1].run.config.compile == "graph"
-    return CapturedBatchStep(dict(taking), stage, lambda: _step_together(taking, stage, fail), strict=strict)
+    return CapturedBatchStep(
+        dict(taking), stage, eager=lambda: _step_together(taking, stage, fail),
+        record=lambda draws: _step_together(taking, stage, raise_it, draws), strict=strict,
+    )  # fmt: skip
 
 
-def _step_together(taking: list[tuple[int, StageLoop]], stage: Stage, fail) -> dict[int, dict[str, torch.Tensor]]:
-    """One Adam step of every fit in ``taking``: their weighted terms (detached) by member index."""
+def _step_together(
+    taking: list[tuple[int, StageLoop]], stage: Stage, fail, draws: dict | None = None
+) -> dict[int, dict[str, torch.Tensor]]:
+    """One Adam step of every fit in ``taking``: their weighted terms (detached) by member index.
+
+    ``fail(index, error)`` takes a fit's error (the batch goes on without it); ``draws``: each
+    member's COIN-SDS draws by index, made beforehand (a captured step's), or None to draw now.
+    """
     forward: dict[int, tuple[StageLoop, object]] = {}
     for i, loop in taking:
         try:
@@ -211,7 +227,8 @@ def _step_together(taking: list[tuple[int, StageLoop]], stage: Stage, fail) -> d
         keys = list(forward)
         try:
             with phase("coin_sds"):
-                together = distill_together([terms[i] for i in keys], [forward[i][1] for i in keys])
+                together = distill_together([terms[i] for i in keys], [forward[i][1] for i in keys],
+                                            None if draws is None else [draws[i] for i in keys])  # fmt: skip
             distilled = dict(zip(keys, together, strict=True))
         except Exception as error:  # the shared pass: every fit in it fails
             for i in keys:

@@ -50,7 +50,7 @@ log = logging.getLogger(__name__)
 class _Captured:
     """A step function run eagerly for ``warmup`` steps on a side stream, then captured once and replayed.
 
-    Subclasses say what a step is: ``_eager`` (a whole step, eagerly), ``_draws`` (its random
+    Subclasses say what a step is: ``_eager`` (a whole step, eagerly), ``_draws_now`` (its random
     draws, made outside the graph), ``_record`` (the step on given draws, recorded by the
     capture; returns its losses), ``_optimizers`` and ``_generators``.
     """
@@ -178,12 +178,14 @@ class CapturedBatchStep(_Captured):
         stage: the Stage (an Adam stage).
         eager: the batch's eager step (``batch._step_together`` with its failure handling),
             called with no arguments for the warm-up steps and after a refused capture.
+        record: the same step on given draws (each member's, by index), errors raised: what
+            the capture records.
         warmup, strict: as for ``CapturedStep``.
 
     A step returns each member's weighted terms by member index.
     """
 
-    def __init__(self, loops: dict, stage, eager, warmup: int = 3, *, strict: bool = True) -> None:
+    def __init__(self, loops: dict, stage, eager, record, warmup: int = 3, *, strict: bool = True) -> None:
         if not loops:
             raise InputError("loops: a captured batch step needs at least one fit")
         optimizers = [loop.optimizer for loop in loops.values() if loop.optimizer is not None]
@@ -191,7 +193,7 @@ class CapturedBatchStep(_Captured):
             raise InputError("loops: every fit of a captured batch step needs its stage's optimiser")
         for optimizer in optimizers:
             _check(optimizer, warmup)
-        self.loops, self.stage, self.eager = dict(loops), stage, eager
+        self.loops, self.stage, self.eager, self.record = dict(loops), stage, eager, record
         self.members = tuple(self.loops)
         super().__init__(stage.name, optimizers[0].param_groups[0]["params"][0].device, warmup, strict)
 
@@ -199,26 +201,10 @@ class CapturedBatchStep(_Captured):
         return self.eager()
 
     def _draws_now(self):
-        return [loop.run.objective.draws(self.stage) for loop in self.loops.values()]
+        return {i: loop.run.objective.draws(self.stage) for i, loop in self.loops.items()}
 
     def _record(self, draws) -> dict[int, dict[str, torch.Tensor]]:
-        from coin_warp.fit.sds_term import distill_together
-
-        loops = list(self.loops.values())
-        motions = [loop.run.variables.motion() for loop in loops]
-        distilled = [None] * len(loops)
-        terms = [loop.run.objective.sds for loop in loops]
-        if "coin_sds" in self.stage.active_terms() and all(t is not None for t in terms):
-            distilled = distill_together(terms, motions, draws)
-        losses = [loop.run.objective(self.stage, motion=m, distilled=d)
-                  for loop, m, d in zip(loops, motions, distilled, strict=True)]  # fmt: skip
-        graded = [sum(x.values()) for x in losses if x]
-        graded = [t for t in graded if t.requires_grad]
-        if graded:
-            torch.stack(graded).sum().backward()
-            for loop in loops:
-                loop.optimizer.step()
-        return {i: {k: t.detach() for k, t in x.items()} for i, x in zip(self.members, losses, strict=True)}
+        return self.record(draws)
 
     def _optimizers(self) -> list:
         return [loop.optimizer for loop in self.loops.values()]

@@ -171,7 +171,7 @@ def add_batch_option(parser) -> None:
     parser.add_argument(
         "--batch", type=int, default=1, metavar="N",
         help="fit N sequences at once in one optimisation (one COIN-SDS pass over all their windows; default 1). "
-        "A batch's steps are eager; on CUDA a fit alone replays each step as one CUDA graph",
+        "On CUDA each of a batch's steps replays as one CUDA graph, as a fit alone's does",
     )  # fmt: skip
 
 

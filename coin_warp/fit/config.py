@@ -396,7 +396,7 @@ class FitConfig:
             )
         if self.compile not in COMPILE_MODES:
             raise InputError(f"compile: expected one of {COMPILE_MODES}, got {self.compile!r}")
-        if self.compile in REPLAYING_MODES and not str(self.device).startswith("cuda"):
+        if self.compile in REPLAYING_MODES and not self._on_cuda:
             raise InputError(
                 f"compile: {self.compile!r} replays CUDA graphs; expected device 'cuda', got {self.device!r}"
             )
@@ -413,7 +413,7 @@ class FitConfig:
         """
         if self.sds.bf16 != "auto":
             return bool(self.sds.bf16)
-        if not str(self.device).startswith("cuda"):
+        if not self._on_cuda:
             return False
         import torch
 
@@ -424,7 +424,12 @@ class FitConfig:
         """How a step runs: ``compile``, with "auto" resolved ("graph" on CUDA, else "eager")."""
         if self.compile != "auto":
             return self.compile
-        return "graph" if str(self.device).startswith("cuda") else "eager"
+        return "graph" if self._on_cuda else "eager"
+
+    @property
+    def _on_cuda(self) -> bool:
+        """Whether ``device`` names a CUDA device (what the "auto" settings resolve by)."""
+        return str(self.device).startswith("cuda")
 
     def fingerprint(self) -> dict:
         """What must match for a checkpoint to be resumed: everything but six settings.
