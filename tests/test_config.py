@@ -58,6 +58,13 @@ def test_an_unknown_anchor_mode_is_refused():
         config.check()
 
 
+@pytest.mark.parametrize("bad", ["-0.5", "1.5", "nan"])
+def test_a_heading_gradient_outside_a_share_is_refused(bad):
+    config = from_data(FitConfig, apply_overrides(to_data(FitConfig()), [f"sds.heading_gradient={bad}"]), "config")
+    with pytest.raises(InputError, match=r"sds.heading_gradient: expected a share in \[0, 1\]"):
+        config.check()
+
+
 @pytest.mark.parametrize("name", ["anchor_lateral_seconds", "anchor_depth_seconds"])
 @pytest.mark.parametrize("bad", ["-0.1", "nan"])
 def test_a_bad_anchor_window_is_refused(name, bad):

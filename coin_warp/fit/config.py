@@ -185,6 +185,10 @@ class SDSConfig:
             metrics by less than the fit's own spread; not on the CPU, where bf16 has no
             instructions of its own and runs 7x slower; true or false forces it
             (docs/coin-sds.md measures both). ``FitConfig.sds_bf16`` resolves it.
+        heading_gradient: the share of the loss's gradient on each window's canonical heading
+            that turns the frame it is read from (1, the default: all of it; 0: the heading a
+            constant, so a window's first frame keeps its heading error; docs/fit.md, "The
+            first frame's heading in COIN-SDS"). The canonical origin is always a constant.
     """
 
     variant: str = "coin"
@@ -198,6 +202,7 @@ class SDSConfig:
     soft_inpainting: bool = True
     cuda_graphs: bool = True
     bf16: bool | str = "auto"
+    heading_gradient: float = 1.0
 
 
 ANCHOR_MODES = ("held", "always", "never")  # InitConfig.anchor_root
@@ -369,6 +374,8 @@ class FitConfig:
             raise InputError(f"sds.variant: expected 'coin' or 'vanilla', got {self.sds.variant!r}")
         if self.sds.bf16 not in (True, False, "auto"):
             raise InputError(f"sds.bf16: expected true, false or 'auto', got {self.sds.bf16!r}")
+        if not 0.0 <= self.sds.heading_gradient <= 1.0:
+            raise InputError(f"sds.heading_gradient: expected a share in [0, 1], got {self.sds.heading_gradient}")
         if self.sds.ddim_steps < 1 or self.init.steps < 1:
             raise InputError(f"sds.ddim_steps, init.steps: expected >= 1, got {self.sds.ddim_steps}, {self.init.steps}")
         if not self.init.ground_seconds >= 0:

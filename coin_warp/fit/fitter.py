@@ -405,11 +405,11 @@ def _sds(config: FitConfig, prior):
     if s.variant == "vanilla":  # Eq. 3: one denoiser call from t to x0, no control, no inpainting
         return CoinSDS(prior, ddim_steps=1, t_min=s.t_min, t_max=s.t_max, use_control=False, soft_inpainting=False,
                        weighting=s.weighting, max_weight=s.max_weight, cuda_graphs=s.cuda_graphs,
-                       bf16=config.sds_bf16)  # fmt: skip
+                       bf16=config.sds_bf16, heading_gradient=s.heading_gradient)  # fmt: skip
     return CoinSDS(
         prior, ddim_steps=s.ddim_steps, t_min=s.t_min, t_max=s.t_max, use_control=s.use_control,
         soft_inpainting=s.soft_inpainting, weighting=s.weighting, max_weight=s.max_weight, cuda_graphs=s.cuda_graphs,
-        bf16=config.sds_bf16,
+        bf16=config.sds_bf16, heading_gradient=s.heading_gradient,
     )  # fmt: skip
 
 

@@ -128,10 +128,11 @@ class SDSTerm:
     def inputs(self, motion: MotionParams, draws=None) -> DenoisingInputs:
         """The windows of ``motion`` in the prior's features and this evaluation's draws of t and noise.
 
-        The canonical frames are constants (``CoinSDS.world_motion`` says why). The motion is the
-        fit's own, so its values are not scanned (a device sync each): a NaN in it makes the loss
-        NaN, which the fitter's finiteness check of the losses names. ``draws``: made beforehand
-        (``draw``), or None to draw now.
+        The canonical origins are constants and the headings pass ``heading_gradient`` of their
+        gradient (``CoinSDS.world_motion`` says why). The motion is the fit's own, so its values
+        are not scanned (a device sync each): a NaN in it makes the loss NaN, which the fitter's
+        finiteness check of the losses names. ``draws``: made beforehand (``draw``), or None to
+        draw now.
         """
         windows = motion_windows(self.plan, motion)
         features, frame, control = self.sds.world_features(windows, self.fixed_control, check_values=False)

@@ -117,6 +117,8 @@ class MotionPrior(torch.nn.Module):
     def decode_world(self, features: torch.Tensor, frame: CanonicalFrame, *, finite: bool = True) -> MotionParams:
         """The inverse of ``encode_world``."""
         motion = self.decode(features, finite=finite)
+        # the frame may come from windows on another device than the prior's features
+        frame = CanonicalFrame(frame.yaw.to(features.device), frame.origin.to(features.device))
         go, transl = uncanonicalise(motion.global_orient, motion.transl, frame)
         return MotionParams(go, motion.body_pose, transl, motion.contacts)
 

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 import torch
 
 from coin_warp.cuda_graphs import GraphedFunction
-from coin_warp.motion.canonical import CanonicalFrame
+from coin_warp.motion.canonical import CanonicalFrame, canonical_frame, with_heading_gradient
 from coin_warp.motion.layout import FEATURE_DIM
 from coin_warp.motion.representation import MotionParams
 from coin_warp.prior.model import MotionPrior
@@ -121,6 +121,9 @@ class CoinSDS:
             which on a GPU are most of an evaluation's time. No effect on the CPU.
         bf16: the denoiser's matrix products (linear layers, attention) in bfloat16 under
             torch.autocast; the DDIM update, the inpainting and H~0 stay float32.
+        heading_gradient: the share of the loss's gradient on each window's canonical heading
+            that reaches the root orientation it is read from (``world_motion`` says why; 0:
+            the canonical frame is a constant, as its origin always is).
     """
 
     prior: MotionPrior
@@ -133,6 +136,7 @@ class CoinSDS:
     max_weight: float = 10.0
     cuda_graphs: bool = True
     bf16: bool = False
+    heading_gradient: float = 1.0
     _graphed: GraphedFunction | None = field(default=None, init=False, repr=False, compare=False)
     _tables: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
@@ -155,6 +159,8 @@ class CoinSDS:
             raise InputError(f"weighting: expected one of {WEIGHTINGS}, got {self.weighting!r}")
         if not self.max_weight > 0:
             raise InputError(f"max_weight: expected a positive cap, got {self.max_weight}")
+        if not 0.0 <= self.heading_gradient <= 1.0:
+            raise InputError(f"heading_gradient: expected a share in [0, 1], got {self.heading_gradient}")
 
     def __call__(
         self,
@@ -239,12 +245,20 @@ class CoinSDS:
 
         The gradient thus reaches translation, root orientation, body pose and contacts.
 
-        The windows' canonical frames (origin and heading of each window's first frame) are
-        taken as constants: H~0 is compared with H in the frame H is in now, so each frame's
-        gradient comes from its own residual alone. Differentiating through the frame would
+        The windows' canonical origins (each window's first ground point) are taken as
+        constants: H~0 is compared with H in the frame H is in now, so each frame's translation
+        gradient comes from its own residual alone. Differentiating through the origin would
         hand a window's first frame minus the sum of every other frame's residual (measured:
         ~100x the median frame's translation gradient), opening a step after it.
-        ``control``: optional fixed world-frame control windows, put in the same frames.
+
+        The canonical heading keeps ``heading_gradient`` of its gradient (default all of it).
+        A prior canonicalised at the first frame always turns out that frame facing its
+        canonical heading, so H~0 can never turn it: with the heading a constant, a window's
+        first frame is held only by the data terms, and the fit keeps the detector's heading
+        error there (frame 0 of the video, which no earlier window covers, most of all). Through
+        the heading, that frame is turned by what the rest of its window's residuals say about
+        the window's rotation. ``control``: optional fixed world-frame control windows, put in
+        the same frames.
         """
         features, frame, fixed = self.world_features(motion, control, check_values=check_values)
         result = self(
@@ -264,11 +278,15 @@ class CoinSDS:
     ) -> tuple[torch.Tensor, CanonicalFrame, torch.Tensor | None]:
         """World-frame windows as (B, T, F) features, with their canonical frames and the control's.
 
-        The frames are constants (``world_motion`` says why); a fixed ``control``'s features are
-        taken in those frames (None without one). ``check_values=False`` skips the motion's
-        NaN/inf scans (device syncs).
+        The frames' origins are constants and their headings pass ``heading_gradient`` of their
+        gradient to H's features (``world_motion`` says why); the frames returned, and a fixed
+        ``control``'s features (None without one), are constants. ``check_values=False`` skips
+        the motion's NaN/inf scans (device syncs).
         """
-        features, frame = self.prior.encode_world(motion, detach_frame=True, finite=check_values)
+        heading_from = self.prior.canonical_heading
+        frame = canonical_frame(motion.global_orient.detach(), motion.transl.detach(), heading_from)
+        turning = with_heading_gradient(frame, motion.global_orient, heading_from, self.heading_gradient)
+        features = self.prior.encode_world(motion, frame=turning, finite=check_values)[0]
         fixed = None if control is None else self.prior.encode_world(control, frame=frame, finite=check_values)[0]
         return features, frame, fixed
 

@@ -186,23 +186,57 @@ def test_world_motion_gradient_reaches_every_smpl_parameter(tiny_prior):
     assert world.transl.shape == motion.transl.shape
 
 
-def test_each_frame_is_pulled_by_its_own_residual_alone(tiny_prior, monkeypatch):
-    # A constant residual in the normalised features pulls every frame the same way; through a
-    # differentiated canonical frame, frame 0 also took minus the sum of every other frame's pull.
-    prior = tiny_prior
-    clip = generate_motion("walk", prior.window, np.random.default_rng(1))
-    motion = MotionParams(
+def _walk(prior, seed=1):
+    clip = generate_motion("walk", prior.window, np.random.default_rng(seed))
+    return MotionParams(
         *(torch.tensor(getattr(clip, k))[None].to(prior.device).double().requires_grad_() for k in PARAMS)
     )
-    sds = CoinSDS(prior, ddim_steps=2)
+
+
+@pytest.mark.parametrize("heading_gradient", [0.0, 1.0])
+def test_each_frame_is_pulled_by_its_own_residual_alone(tiny_prior, monkeypatch, heading_gradient):
+    # A constant residual in the normalised features pulls every frame the same way; through a
+    # differentiated canonical origin, frame 0 also took minus the sum of every other frame's pull.
+    prior = tiny_prior
+    motion = _walk(prior)
+    sds = CoinSDS(prior, ddim_steps=2, heading_gradient=heading_gradient)
     monkeypatch.setattr(sds, "pseudo_ground_truth", lambda features, *a, **k: features.detach() - 0.1)
     ones = torch.ones(1, prior.window, F, device=prior.device)
     sds.world_motion(motion, ones, ones).loss.backward()
     transl = motion.transl.grad[0].norm(dim=-1)  # the translation features are linear in it: a flat profile
     assert float(transl.max() / transl.median()) < 1.01, transl
-    # the 6D features' Jacobian varies with the rotation, so the profile follows the motion; no spike at frame 0
-    orient = motion.global_orient.grad[0].norm(dim=-1)
-    assert float(orient[0] / orient[1:4].mean()) < 1.2, orient[:4]
+    if heading_gradient == 0:
+        # the 6D features' Jacobian varies with the rotation, so the profile follows the motion; no spike at frame 0
+        orient = motion.global_orient.grad[0].norm(dim=-1)
+        assert float(orient[0] / orient[1:4].mean()) < 1.2, orient[:4]
+
+
+@pytest.mark.parametrize("share", [0.0, 0.5, 1.0])
+def test_the_canonical_heading_passes_its_share_of_the_gradient(tiny_prior, share):
+    # The root orientation's gradient is the constant frame's plus `share` of what differentiating
+    # the canonicalisation adds (only the heading depends on the orientation); the translation's
+    # is always the constant frame's, since the origin stays a constant.
+    prior = tiny_prior
+    weights = torch.randn(1, prior.window, F, dtype=torch.float64, generator=torch.Generator().manual_seed(2))
+
+    def gradients(encode):
+        motion = _walk(prior)
+        (encode(motion) * weights.to(prior.device)).sum().backward()
+        return motion.global_orient.grad, motion.transl.grad
+
+    sds = CoinSDS(prior, ddim_steps=2, heading_gradient=share)
+    orient, transl = gradients(lambda m: sds.world_features(m, check_values=False)[0])
+    orient_0, transl_0 = gradients(lambda m: prior.encode_world(m, detach_frame=True)[0])
+    orient_1, _ = gradients(lambda m: prior.encode_world(m)[0])
+    assert torch.allclose(transl, transl_0, atol=1e-10)
+    assert torch.allclose(orient, orient_0 + share * (orient_1 - orient_0), atol=1e-9)
+    assert share == 0 or (orient[0, 0] - orient_0[0, 0]).abs().max() > 1e-6  # frame 0's heading is turned
+    assert torch.allclose(orient[0, 1:], orient_0[0, 1:], atol=1e-10)  # no other frame's
+
+
+def test_a_heading_gradient_outside_a_share_is_refused(tiny_prior):
+    with pytest.raises(InputError, match=r"heading_gradient: expected a share in \[0, 1\]"):
+        CoinSDS(tiny_prior, ddim_steps=2, heading_gradient=2.0)
 
 
 def test_slot_weights_leave_padded_slots_out_of_the_mean(tiny_prior):
