@@ -194,14 +194,16 @@ def _captured(taking: list[tuple[int, StageLoop]], stage: Stage, fail):
     """
     from coin_warp.fit.captured import CapturedBatchStep
 
-    def raise_it(index: int, error: BaseException) -> None:
-        raise error
-
     strict = taking[0][1].run.config.compile == "graph"
     return CapturedBatchStep(
         dict(taking), stage, eager=lambda: _step_together(taking, stage, fail),
-        record=lambda draws: _step_together(taking, stage, raise_it, draws), strict=strict,
+        record=lambda draws: _step_together(taking, stage, _raise, draws), strict=strict,
     )  # fmt: skip
+
+
+def _raise(index: int, error: BaseException) -> None:
+    """A ``fail`` for ``_step_together`` that isolates nothing: the error propagates."""
+    raise error
 
 
 def _step_together(

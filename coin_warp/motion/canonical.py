@@ -110,22 +110,15 @@ def canonical_frame(global_orient: torch.Tensor, transl: torch.Tensor, heading_f
     return CanonicalFrame(yaw=yaw, origin=origin)
 
 
-def with_heading_gradient(
-    frame: CanonicalFrame, global_orient: torch.Tensor, heading_from: str = "first", share: float = 1.0
-) -> CanonicalFrame:
-    """``frame`` (taken from detached poses) whose yaw passes ``share`` of its gradient to ``global_orient``.
+def with_heading_gradient(frame: CanonicalFrame, share: float) -> CanonicalFrame:
+    """``frame`` (read from differentiable poses), its origin a constant, its yaw passing ``share`` of its gradient.
 
-    The yaw's value is unchanged; its gradient reaches the root orientation it is read from
-    (the first frame's, or every frame's for "mean") scaled by ``share``: 1 is the yaw's own
-    gradient, 0 leaves the frame a constant. The origin stays a constant.
+    The values are unchanged; 1 keeps the yaw's own gradient, 0 makes the whole frame a constant.
     """
-    if share == 0:
-        return frame
-    if heading_from == "first":
-        live = heading(axis_angle_to_matrix(global_orient[..., 0, :]))
-    else:
-        live = mean_heading(heading(axis_angle_to_matrix(global_orient)))
-    return CanonicalFrame(yaw=frame.yaw + share * (live - live.detach()), origin=frame.origin)
+    yaw = frame.yaw.detach()
+    if share != 0:
+        yaw = yaw + share * (frame.yaw - yaw)
+    return CanonicalFrame(yaw=yaw, origin=frame.origin.detach())
 
 
 def to_frame(

@@ -283,9 +283,8 @@ class CoinSDS:
         ``control``'s features (None without one), are constants. ``check_values=False`` skips
         the motion's NaN/inf scans (device syncs).
         """
-        heading_from = self.prior.canonical_heading
-        frame = canonical_frame(motion.global_orient.detach(), motion.transl.detach(), heading_from)
-        turning = with_heading_gradient(frame, motion.global_orient, heading_from, self.heading_gradient)
+        live = canonical_frame(motion.global_orient, motion.transl, self.prior.canonical_heading)
+        frame, turning = with_heading_gradient(live, 0.0), with_heading_gradient(live, self.heading_gradient)
         features = self.prior.encode_world(motion, frame=turning, finite=check_values)[0]
         fixed = None if control is None else self.prior.encode_world(control, frame=frame, finite=check_values)[0]
         return features, frame, fixed

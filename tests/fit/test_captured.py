@@ -231,10 +231,6 @@ def test_auto_runs_the_denoiser_in_bf16_on_cuda_only(tiny_prior_dir, monkeypatch
         assert _sds(config, prior).bf16 is want  # what the fitter builds follows the resolution
 
 
-def _raise(index, error):
-    raise error
-
-
 def test_a_batch_step_neither_waits_for_the_host_nor_copies_host_data(body, tiny_prior_dir):
     import functools
     from types import SimpleNamespace
@@ -252,7 +248,7 @@ def test_a_batch_step_neither_waits_for_the_host_nor_copies_host_data(body, tiny
             for group in sgd.param_groups:
                 group["capturable"] = True
             loops[i] = SimpleNamespace(run=run, optimizer=sgd)
-        record = functools.partial(batch._step_together, list(loops.items()), stage, _raise)
+        record = functools.partial(batch._step_together, list(loops.items()), stage, batch._raise)
         step = CapturedBatchStep(loops, stage, eager=None, record=record)
         draws = step._draws_now()  # outside the graph, from each fit's generator
         watch = HostWork()
