@@ -69,7 +69,7 @@ def main(argv=None) -> int:
     body = load_body_model()
     rows = []
     print(f"{'seed':>5} {'motion':<12} {'camera':<9} {'s floor':>8} {'s all':>8} {'s HSR':>8} "
-          f"{'up floor':>9} {'up body':>8}")  # fmt: skip
+          f"{'s feet':>8} {'up floor':>9} {'up body':>8}")  # fmt: skip
     for seed in _seeds(args.seeds):
         motion = MOTION_KINDS[seed % len(MOTION_KINDS)]
         camera = cameras[(seed // 2) % len(cameras)]
@@ -80,12 +80,14 @@ def main(argv=None) -> int:
         seconds = time.time() - start
         every = fit_init.lift(obs, body, ground_seconds=0, check_scene=False)
         without = fit_init.lift(obs, body, use_ground=False)
+        feet = fit_init.lift(obs, body, use_ground=False, use_scene=False)
         row = dict(
             seed=seed, motion=motion, camera=camera, frames=args.frames, points=args.points,
             source=floor.scale_source, source_without_floor=without.scale_source,
             ground_seconds=seconds_window, scale_ratio_floor=float(floor.scale().detach()) / truth.slam_scale,
             scale_ratio_floor_every_frame=float(every.scale().detach()) / truth.slam_scale,
             scale_ratio_without_floor=float(without.scale().detach()) / truth.slam_scale,
+            scale_ratio_feet=float(feet.scale().detach()) / truth.slam_scale,
             up_error_deg_floor=_up_error_deg(floor, truth), up_error_deg_body=_up_error_deg(without, truth),
             lift_seconds=round(seconds, 2),
         )  # fmt: skip
@@ -93,7 +95,8 @@ def main(argv=None) -> int:
         print(
             f"{seed:>5} {motion:<12} {camera:<9} {row['scale_ratio_floor']:>8.3f} "
             f"{row['scale_ratio_floor_every_frame']:>8.3f} "
-            f"{row['scale_ratio_without_floor']:>8.3f} {row['up_error_deg_floor']:>8.2f}°"
+            f"{row['scale_ratio_without_floor']:>8.3f} {row['scale_ratio_feet']:>8.3f} "
+            f"{row['up_error_deg_floor']:>8.2f}°"
             f" {row['up_error_deg_body']:>7.2f}°",
             flush=True,
         )
@@ -102,7 +105,7 @@ def main(argv=None) -> int:
     summary = {
         f"{name}_{which}": float(fn(err(key, rows)))
         for name, key in (("floor", "scale_ratio_floor"), ("floor_every_frame", "scale_ratio_floor_every_frame"),
-                          ("without_floor", "scale_ratio_without_floor"))
+                          ("without_floor", "scale_ratio_without_floor"), ("feet", "scale_ratio_feet"))
         for which, fn in (
             ("median_abs_scale_error", np.median), ("mean_abs_scale_error", np.mean), ("max_abs_scale_error", np.max)
         )
@@ -113,6 +116,7 @@ def main(argv=None) -> int:
         moving_over_5pct_floor_every_frame=(
             int((err("scale_ratio_floor_every_frame", moving) > 0.05).sum()) if moving else 0),
         moving_over_5pct_without_floor=int((err("scale_ratio_without_floor", moving) > 0.05).sum()) if moving else 0,
+        moving_over_5pct_feet=int((err("scale_ratio_feet", moving) > 0.05).sum()) if moving else 0,
         median_up_error_deg_floor=float(np.median([r["up_error_deg_floor"] for r in rows])),
         median_up_error_deg_body=float(np.median([r["up_error_deg_body"] for r in rows])),
     )

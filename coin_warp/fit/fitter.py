@@ -320,6 +320,13 @@ def _folder(out_dir) -> str | None:
     return out_dir
 
 
+# The initial scales that are only a rough start (``fit.init.lift``'s sources without a floor)
+_ROUGH_SCALES = {
+    "scene": "L_HSR's bound (the smallest s at which hidden scene points lie behind the person)",
+    "feet": "the stance feet (the s at which the lifted feet are stillest)",
+}
+
+
 def initialise(run: Run) -> Progress:
     """A fresh start: the optional denoised init, the init snapshot, the scale decision."""
     config, v = run.config, run.variables
@@ -356,6 +363,17 @@ def initialise(run: Run) -> Progress:
             100 * config.min_camera_parallax,
             float(v.scale().detach()),
         )
+    elif v.scale_source in _ROUGH_SCALES:
+        # without a floor the scale starts from a one-sided cue, and the image terms hold the
+        # person where the init put it, so the fit moves s little: the user should know
+        warnings.warn(
+            f"init.scale: no floor was found in the scene points, so the SLAM scale starts at "
+            f"{float(v.scale().detach()):.4g} from {_ROUGH_SCALES[v.scale_source]}, which erred by 8 % in the "
+            "median, mostly low, and by up to half on our own moving-camera sequences (docs/fit.md); give "
+            "init.scale if it is known",
+            stacklevel=2,
+        )
+        log.warning("the SLAM scale starts from %s: no floor found", v.scale_source)
     history = {stage.name: [] for stage in config.stages}
     return Progress(0, 0, history, _snapshot(v, run.body), scale_fixed=bool(fixed or held))
 

@@ -391,6 +391,18 @@ def test_observations_at_another_frame_rate_than_the_prior_s_are_warned_about(se
         fit(replace(obs, fps=60.0), small_config(steps=(1, 0, 0)), prior=prior, body=body, progress=False)
 
 
+def test_a_scale_started_without_a_floor_is_warned_about(sequence, body, prior):
+    import warnings
+
+    obs, _ = sequence  # a tracking camera: the scale matters, and here only L_HSR's bound gives it
+    with pytest.warns(UserWarning, match="init.scale: no floor was found in the scene points.*L_HSR's bound"):
+        fit(obs, small_config(steps=(1, 0, 0), init=InitConfig(denoise=False, ground=False)), prior=prior,
+            body=body, progress=False)  # fmt: skip
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the floor's scale: no warning
+        fit(obs, small_config(steps=(1, 0, 0)), prior=prior, body=body, progress=False)
+
+
 def test_losses_copied_in_batches_give_the_same_history_and_a_non_finite_one_names_its_step(sequence, body, prior):
     obs, _ = sequence
     one = fit(obs, small_config(steps=(3, 3, 0), sync_every=1), prior=prior, body=body, progress=False)
