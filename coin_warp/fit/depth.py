@@ -21,8 +21,11 @@ import numpy as np
 
 MIN_CONFIDENCE = 0.3  # the paper's mask threshold: keypoints below it do not count
 MIN_KEYPOINTS = 6  # fewer confident keypoints in a frame: its depth is left as estimated
-MAX_FACTOR = 3.0  # the search covers depths from 1 / MAX_FACTOR to MAX_FACTOR times the estimate
-_GRID = 61  # log-spaced factors in the first search (3.7 % apart), then golden-section refinement
+# The search covers depths from 1 / MAX_FACTOR to MAX_FACTOR times the estimate. At 30-60 m the
+# simulated detector's depth errs by 64 % (standard deviation), and a fifth of the frames of such
+# a run needed more than 3x (the bound until 2026-12-24), in runs of frames the median kept.
+MAX_FACTOR = 10.0
+_GRID = 121  # log-spaced factors in the first search (3.9 % apart), then golden-section refinement
 SMOOTH_FRAMES = 15  # the corrected depth's running median (0.5 s at 30 fps): 2D noise and bad frames drop out
 
 
@@ -45,7 +48,8 @@ def depth_factors(keypoints_cam, pelvis_cam, keypoints_2d, confidences, intrinsi
         keypoints_2d: (T, K, 2) [px]; confidences: (T, K); intrinsics: (3, 3); valid: (T,) bool.
 
     Frames that are invalid, have fewer than ``MIN_KEYPOINTS`` confident keypoints, or whose
-    best factor lies at the search's bounds keep k = 1.
+    best factor lies at the search's bounds are left unsolved: NaN (``smoothed_factors`` fills
+    them from the solved frames around them).
     """
     keypoints_cam = np.asarray(keypoints_cam, dtype=np.float64)
     pelvis = np.asarray(pelvis_cam, dtype=np.float64)
@@ -56,7 +60,7 @@ def depth_factors(keypoints_cam, pelvis_cam, keypoints_2d, confidences, intrinsi
     weight = np.where(conf >= MIN_CONFIDENCE, conf, 0.0)
     usable = np.asarray(valid, dtype=bool) & ((weight > 0).sum(1) >= MIN_KEYPOINTS) & (pelvis[:, 2] > 0.1)
     offsets = keypoints_cam - pelvis[:, None]
-    factors = np.ones(T)
+    factors = np.full(T, np.nan)
     if not usable.any():
         return factors
     idx = np.flatnonzero(usable)
@@ -77,7 +81,7 @@ def depth_factors(keypoints_cam, pelvis_cam, keypoints_2d, confidences, intrinsi
             hi, lo = np.where(ca < cb, b, hi), np.where(ca < cb, lo, a)
         k = np.exp(0.5 * (lo + hi))
         at_bound = (i == 0) | (i == _GRID - 1)
-        best[chunk] = np.where(at_bound, 1.0, k)
+        best[chunk] = np.where(at_bound, np.nan, k)
     factors[idx] = best
     return factors
 
@@ -86,14 +90,24 @@ def smoothed_factors(pelvis_cam, factors, valid) -> np.ndarray:
     """(T,) factors after a running median of the corrected depth over ``SMOOTH_FRAMES`` valid frames.
 
     The median runs over k * depth (the corrected depth, which varies slowly), not over k: a
-    frame whose estimate jumped keeps its own correction.
+    frame whose estimate jumped keeps its own correction. Unsolved frames (NaN factors) take
+    the corrected depth interpolated in log depth between the solved valid frames around
+    them (held at the ends) before the median: the estimate's own depth is what the keypoints
+    could not confirm, and at its bounds what they ruled out. Without any solved frame every
+    factor is 1 (the estimate kept).
     """
     pelvis = np.asarray(pelvis_cam, dtype=np.float64)
     depth = pelvis[:, 2]
-    corrected = factors * depth
+    factors = np.asarray(factors, dtype=np.float64)
     valid = np.asarray(valid, dtype=bool)
+    solved = valid & np.isfinite(factors) & (depth > 0)
+    out = np.ones(len(depth))
+    if not solved.any():
+        return out
+    frames = np.flatnonzero(solved)
+    log_depth = np.log(np.where(depth > 0, depth, 1.0))
+    corrected = np.exp(np.interp(np.arange(len(depth)), frames, np.log(factors[frames]) + log_depth[frames]))
     idx = np.flatnonzero(valid)
-    out = np.asarray(factors, dtype=np.float64).copy()
     half = SMOOTH_FRAMES // 2
     for n, t in enumerate(idx):
         window = idx[max(0, n - half): n + half + 1]

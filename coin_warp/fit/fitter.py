@@ -367,7 +367,7 @@ def initialise(run: Run) -> Progress:
         # without a floor the scale starts from a one-sided cue, and the image terms hold the
         # person where the init put it, so the fit moves s little: the user should know
         warnings.warn(
-            f"init.scale: no floor was found in the scene points, so the SLAM scale starts at "
+            f"init.scale: no floor was found in the scene points (or there are none), so the SLAM scale starts at "
             f"{float(v.scale().detach()):.4g} from {_ROUGH_SCALES[v.scale_source]}, which erred by 8 % in the "
             "median, mostly low, and by up to half on our own moving-camera sequences (docs/fit.md); give "
             "init.scale if it is known",

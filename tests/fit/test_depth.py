@@ -31,7 +31,22 @@ def test_factors_undo_a_depth_error_along_the_ray():
     np.testing.assert_allclose(got, 1.0 / wrong, rtol=1e-5)
 
 
-def test_frames_without_evidence_keep_their_depth():
+def test_factors_reach_ten_times_the_estimate():
+    # far away the detector's depth errs by more than 3x in whole runs of frames (a bound once)
+    rng = np.random.default_rng(2)
+    T = 8
+    pelvis, offsets = _bodies(rng, T)
+    uv = _project(pelvis[:, None] + offsets)
+    wrong = np.array([0.12, 0.2, 0.3, 4.0, 6.0, 8.0, 1.0, 0.5])
+    est = wrong[:, None] * pelvis
+    got = depth_factors(est[:, None] + offsets, est, uv, np.ones(uv.shape[:2]), K, np.ones(T, bool))
+    np.testing.assert_allclose(got, 1.0 / wrong, rtol=1e-5)
+    beyond = 12.0 * pelvis  # needs k = 1/12: outside the search, so left unsolved
+    got = depth_factors(beyond[:, None] + offsets, beyond, uv, np.ones(uv.shape[:2]), K, np.ones(T, bool))
+    assert np.isnan(got).all()
+
+
+def test_frames_without_evidence_are_left_unsolved():
     rng = np.random.default_rng(1)
     T = 6
     pelvis, offsets = _bodies(rng, T)
@@ -43,8 +58,29 @@ def test_frames_without_evidence_keep_their_depth():
     valid = np.ones(T, bool)
     valid[3] = False
     got = depth_factors(est[:, None] + offsets, est, uv, conf, K, valid)
-    np.testing.assert_allclose(got[[1, 2, 3]], 1.0)
+    assert np.isnan(got[[1, 2, 3]]).all()
     np.testing.assert_allclose(got[[0, 4, 5]], 1 / 1.3, rtol=1e-5)
+
+
+def test_unsolved_frames_take_the_depth_interpolated_between_solved_ones():
+    T = 30
+    true_depth = np.linspace(20.0, 26.0, T)  # walking away
+    depth = true_depth * np.where(np.arange(T) % 10 < 3, 1.0, 0.2)  # the estimate 5x too near in most frames
+    depth[12:20] = 150.0  # and 6x too far for 8 frames in a row
+    pelvis = np.stack([np.zeros(T), np.zeros(T), depth], 1)
+    factors = true_depth / depth
+    factors[12:20] = np.nan  # say the keypoints could not settle those frames
+    factors[25] = np.nan
+    valid = np.ones(T, bool)
+    valid[27] = False
+    got = smoothed_factors(pelvis, factors, valid)
+    # a line passes a median whole windows away from the ends; across the gap the interpolation
+    # is geometric, within 0.1 % of the line
+    inner = slice(7, 21)
+    np.testing.assert_allclose((got * depth)[inner], true_depth[inner], rtol=1e-3)
+    np.testing.assert_allclose((got * depth)[valid], true_depth[valid], rtol=0.05)
+    assert got[27] == 1.0  # an invalid frame is left as it is
+    np.testing.assert_allclose(smoothed_factors(pelvis, np.full(T, np.nan), valid), 1.0)  # nothing solved
 
 
 def test_the_running_median_keeps_a_jump_and_drops_a_bad_frame():
