@@ -157,12 +157,16 @@ class HSRConfig:
         init_scale: take the initial s from the scene (L_HSR's own cue); False: from the feet.
         init_tolerance: the initial s is where the count of violating pairs falls to this
             fraction of its peak (``coin_warp.fit.variables.scene_scale``).
+        joints_gradient: L_HSR's gradient reaches the body (the paper's loss); False: the joints
+            are constants in it, so it moves the scale, the gauge and the cameras only (its
+            nearest-joint proxy cannot bend the body; docs/fit.md).
     """
 
     box_margin: float = 0.1
     near: float = 0.05
     init_scale: bool = True
     init_tolerance: float = 0.1
+    joints_gradient: bool = True
 
 
 @dataclass

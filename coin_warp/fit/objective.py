@@ -145,6 +145,7 @@ class Objective:
             "smooth_local": LocalSmoothnessTerm(weight=1.0),
         }
         self.points = self.seen = None
+        self.hsr_joints_gradient = config.hsr.joints_gradient
         if obs.has_scene and len(obs.scene_points) and config.uses("hsr"):
             image_size = tuple(float(v) for v in obs.image_size)
             self.terms["hsr"] = HSRTerm(
@@ -251,9 +252,22 @@ class Objective:
             keypoints2d=self.keypoints2d, keypoints_conf=self.keypoints_conf, joints3d=self.joints3d,
             joints3d_conf=self.joints3d_conf, contact=contact, betas=v.betas, points_slam=self.points, seen=self.seen,
             R_c2w_slam=view.R_slam, t_c2w_slam=view.c_slam, scale=v.scale(), person_box=self.boxes,
-            joints_cam=view.to_camera(joints) if {"hsr", "hsr_front"} & set(self.terms) else None, R_c2w=view.R_c2w,
+            joints_cam=self._camera_joints(joints, view) if {"hsr", "hsr_front"} & set(self.terms) else None,
+            R_c2w=view.R_c2w,
             centre=view.centre_fixed_scale, cam_rotation=v.cam_rotation, cam_translation=v.cam_translation,
         )  # fmt: skip
+
+    def _camera_joints(self, joints: torch.Tensor, view: CameraView) -> torch.Tensor:
+        """The joints in each metric camera, for the scene terms.
+
+        Without the body's gradient unless ``hsr.joints_gradient``: then L_HSR moves the gauge and
+        the cameras only.
+        """
+        if self.hsr_joints_gradient:
+            return view.to_camera(joints)
+        if self.variables.parametrization == "world":
+            return view.to_camera(joints.detach())  # the cameras still move under the fixed joints
+        return view.to_camera(joints).detach()  # "camera": the camera-space body holds no gauge
 
     def body_losses(self, active: dict[str, float], inputs: LossInputs) -> dict[str, torch.Tensor]:
         """The stage's L2D, L3D, Lcontact, Lsmooth from one fused evaluation, each weighted."""

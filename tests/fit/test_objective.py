@@ -52,7 +52,7 @@ def test_lsmooth_can_take_the_scale_as_a_constant(sequence, body):
         objective, v = _objective(obs, body, config)
         loss = objective(stage)["smooth"]
         (grads[flag],) = torch.autograd.grad(loss, v.log_scale)
-        values[flag] = float(loss)
+        values[flag] = float(loss.detach())
     assert values[True] == pytest.approx(values[False], rel=1e-5)
     assert float(grads[False]) == 0.0 and float(grads[True]) != 0.0
 
@@ -104,3 +104,26 @@ def test_draws_made_before_the_call_are_the_ones_it_would_draw(sequence, body, t
             assert float(again["coin_sds"]) == float(losses[ahead]["coin_sds"])
     assert float(losses[True]["coin_sds"]) == float(losses[False]["coin_sds"])
     assert objective.draws(Stage("s", ("gauge",), 0.01, 1, {"2d": 1e-3})) is None  # no COIN-SDS, no draws
+
+
+@pytest.mark.parametrize("parametrization", ["world", "camera"])
+def test_l_hsr_without_the_joints_gradient_moves_the_gauge_but_not_the_body(sequence, body, parametrization):
+    from coin_warp.fit.config import HSRConfig
+
+    obs, _ = sequence
+    stage = Stage("s", ("gauge",), 0.01, 1, {"hsr": 1.0})
+    grads, values = {}, {}
+    for flag in (True, False):
+        config = replace(FitConfig(parametrization=parametrization), hsr=HSRConfig(joints_gradient=flag))
+        objective, v = _objective(obs, body, config)
+        with torch.no_grad():
+            v.params["log_scale"] -= 0.5  # the scene too near: hidden points in front of the person
+        loss = objective(stage)["hsr"]
+        wrt = [v.params["log_scale"], v.params["root_transl"], v.params["body_pose"]]
+        grads[flag] = torch.autograd.grad(loss, wrt, allow_unused=True)
+        values[flag] = float(loss.detach())
+    assert values[True] > 0 and values[True] == pytest.approx(values[False], rel=1e-6)
+    assert all(g is not None and float(g.abs().max()) > 0 for g in grads[True])
+    scale, transl, pose = grads[False]
+    assert float(scale.abs()) > 0  # the scale still feels it
+    assert all(g is None or float(g.abs().max()) == 0.0 for g in (transl, pose))
