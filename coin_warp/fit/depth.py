@@ -21,9 +21,10 @@ import numpy as np
 
 MIN_CONFIDENCE = 0.3  # the paper's mask threshold: keypoints below it do not count
 MIN_KEYPOINTS = 6  # fewer confident keypoints in a frame: its depth is left as estimated
-# The search covers depths from 1 / MAX_FACTOR to MAX_FACTOR times the estimate. At 30-60 m the
-# simulated detector's depth errs by 64 % (standard deviation), and a fifth of the frames of such
-# a run needed more than 3x (the bound until 2026-12-24), in runs of frames the median kept.
+# The search covers depths from 1 / MAX_FACTOR to MAX_FACTOR times the estimate. Far away the
+# simulated detector's depth errs by tens of percent (a mean of 41-70 % on own runs that reach
+# 37-51 m), so whole runs of frames needed more than 3x, the bound until 2026-12-24, and the
+# running median kept their raw depth (docs/fit.md, "The search's bounds").
 MAX_FACTOR = 10.0
 _GRID = 121  # log-spaced factors in the first search (3.9 % apart), then golden-section refinement
 SMOOTH_FRAMES = 15  # the corrected depth's running median (0.5 s at 30 fps): 2D noise and bad frames drop out

@@ -260,8 +260,8 @@ class Objective:
     def _camera_joints(self, joints: torch.Tensor, view: CameraView) -> torch.Tensor:
         """The joints in each metric camera, for the scene terms.
 
-        Without the body's gradient unless ``hsr.joints_gradient``: then L_HSR moves the gauge and
-        the cameras only.
+        Unless ``hsr.joints_gradient``, the body's gradient is cut, so that L_HSR moves only the
+        scale, the gauge and the cameras.
         """
         if self.hsr_joints_gradient:
             return view.to_camera(joints)
