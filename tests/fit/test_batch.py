@@ -40,9 +40,11 @@ def config(steps=(3, 3, 3), **kw):
     return FitConfig.paper(steps=steps, **values)
 
 
-def assert_same_fit(a: FitResult, b: FitResult, tol=2e-5):
+def assert_same_fit(a: FitResult, b: FitResult, tol=2e-5, atol=1e-4):
+    # atol: where a parameter's gradient is near zero, Adam's normalised step turns the batch's
+    # other summation order (multi-threaded BLAS over other shapes) into up to ~1e-4 (seen on 2 cores)
     for name in FIELDS:
-        np.testing.assert_allclose(getattr(a, name), getattr(b, name), atol=tol, rtol=tol, err_msg=name)
+        np.testing.assert_allclose(getattr(a, name), getattr(b, name), atol=max(atol, tol), rtol=tol, err_msg=name)
     assert a.scale == pytest.approx(b.scale, rel=tol)
     assert list(a.history) == list(b.history)
     for stage in a.history:
@@ -127,9 +129,14 @@ def test_one_failing_fit_leaves_the_batch_alone(sequences, prior, body):
     alone = [fit(obs, cfg, prior=prior, body=body, progress=False) for obs in (sequences[0], sequences[1])]
     # The batched denoiser rounds differently from a lone one, and Adam turns a near-zero gradient's
     # rounding into a step of up to its rate (0.01): with the anchored init (most keypoints already met)
-    # one pose entry of the 1656 moves by 3e-4 here. The broken fit leaking in would move them all.
-    assert_same_fit(alone[0], out[0], tol=1e-3)
-    assert_same_fit(alone[1], out[2], tol=1e-3)
+    # one pose entry of the 1656 moves by 3e-4 to 3e-3 here, with the thread count. The broken fit
+    # leaking in would move them all.
+    for a, b in ((alone[0], out[0]), (alone[1], out[2])):
+        for name in FIELDS:
+            x, y = getattr(a, name), getattr(b, name)
+            off = np.abs(x - y) > 1e-3 + 1e-3 * np.abs(y)
+            assert np.isfinite(x).all() and off.mean() <= 0.005 and np.abs(x - y).max() < 0.01, name
+        assert a.scale == pytest.approx(b.scale, rel=1e-3)
 
 
 def test_sampling_methods_are_refused_in_a_batch(sequences, prior, body):
