@@ -26,16 +26,11 @@ def relative_errors(obs, truth, body) -> dict:
     import torch
 
     from coin_warp.fit.depth import depth_factors, smoothed_factors
-    from coin_warp.fit.init import KeypointMap
+    from coin_warp.fit.init import KeypointMap, estimated_pose
 
-    T = obs.num_frames
     valid = np.asarray(obs.valid, dtype=bool)
-    as_t = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32)  # noqa: E731
-    betas = as_t(np.median(obs.smpl_betas[valid], axis=0))
-    pose = (betas[None].expand(T, -1), as_t(obs.smpl_global_orient), as_t(obs.smpl_body_pose).reshape(T, 69),
-            as_t(obs.smpl_transl))  # fmt: skip
     with torch.no_grad():
-        joints, keypoints = KeypointMap(obs.keypoints_2d_format, body).joints_and_keypoints(body, *pose)
+        joints, keypoints = KeypointMap(obs.keypoints_2d_format, body).joints_and_keypoints(body, *estimated_pose(obs))
     pelvis, keypoints = joints[:, 0].double().numpy(), keypoints.double().numpy()
     factors = depth_factors(keypoints, pelvis, obs.keypoints_2d, obs.keypoints_2d_conf, obs.intrinsics, valid)
     smoothed = smoothed_factors(pelvis, factors, valid)

@@ -106,8 +106,7 @@ def smoothed_factors(pelvis_cam, factors, valid) -> np.ndarray:
     if not solved.any():
         return out
     frames = np.flatnonzero(solved)
-    log_depth = np.log(np.where(depth > 0, depth, 1.0))
-    corrected = np.exp(np.interp(np.arange(len(depth)), frames, np.log(factors[frames]) + log_depth[frames]))
+    corrected = np.exp(np.interp(np.arange(len(depth)), frames, np.log(factors[frames] * depth[frames])))
     idx = np.flatnonzero(valid)
     half = SMOOTH_FRAMES // 2
     for n, t in enumerate(idx):

@@ -51,6 +51,19 @@ PLANTED_SPEED = 0.02  # [m/frame] (0.6 m/s at 30 fps): slower than this, a foot 
 PLANTED_HEIGHT = 0.1  # [m] above its standing height
 
 
+def estimated_pose(obs, *, device="cpu") -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The camera-space estimate as body-model inputs, float32 on ``device``.
+
+    betas (T, 10): the valid frames' median shape in every frame; global_orient (T, 3),
+    body_pose (T, 69), transl (T, 3): as estimated.
+    """
+    as_t = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32, device=device)  # noqa: E731
+    T = obs.num_frames
+    betas = as_t(np.median(obs.smpl_betas[np.asarray(obs.valid, dtype=bool)], axis=0))
+    return (betas[None].expand(T, -1), as_t(obs.smpl_global_orient), as_t(obs.smpl_body_pose).reshape(T, 69),
+            as_t(obs.smpl_transl))  # fmt: skip
+
+
 def lift(
     obs, body, *, device="cpu", use_scene: bool = True, parametrization: str = "world",
     scene_tolerance: float = SCENE_SCALE_TOLERANCE, use_ground: bool = True, check_scene: bool = True,
@@ -76,11 +89,10 @@ def lift(
     as_t = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float32, device=device)  # noqa: E731
     T = obs.num_frames
     slam = SlamTrack(R=as_t(obs.slam_cam_to_world[:, :3, :3]), c=as_t(obs.slam_cam_to_world[:, :3, 3]))
-    betas = as_t(np.median(obs.smpl_betas[valid], axis=0))
     cam_transl = np.asarray(obs.smpl_transl, dtype=np.float64)
+    pose = estimated_pose(obs, device=device)
+    betas = pose[0][0].clone()  # (10,): the shape the fit starts from
     with torch.no_grad():
-        pose = (betas[None].expand(T, -1), as_t(obs.smpl_global_orient), as_t(obs.smpl_body_pose).reshape(T, 69),
-                as_t(cam_transl))  # fmt: skip
         if not depth_from_keypoints:
             joints_cam = body.joints(*pose).double().cpu().numpy()
         else:

@@ -252,12 +252,12 @@ class Objective:
             keypoints2d=self.keypoints2d, keypoints_conf=self.keypoints_conf, joints3d=self.joints3d,
             joints3d_conf=self.joints3d_conf, contact=contact, betas=v.betas, points_slam=self.points, seen=self.seen,
             R_c2w_slam=view.R_slam, t_c2w_slam=view.c_slam, scale=v.scale(), person_box=self.boxes,
-            joints_cam=self._camera_joints(joints, view) if {"hsr", "hsr_front"} & set(self.terms) else None,
+            joints_cam=self._scene_joints(joints, view) if {"hsr", "hsr_front"} & set(self.terms) else None,
             R_c2w=view.R_c2w,
             centre=view.centre_fixed_scale, cam_rotation=v.cam_rotation, cam_translation=v.cam_translation,
         )  # fmt: skip
 
-    def _camera_joints(self, joints: torch.Tensor, view: CameraView) -> torch.Tensor:
+    def _scene_joints(self, joints: torch.Tensor, view: CameraView) -> torch.Tensor:
         """The joints in each metric camera, for the scene terms.
 
         Unless ``hsr.joints_gradient``, the body's gradient is cut, so that L_HSR moves only the
@@ -289,18 +289,7 @@ class Objective:
 @torch.no_grad()
 def _camera_joints(obs, body) -> np.ndarray:
     """(T, 24, 3) the camera-space estimate's joints [m], with the median shape (as the lift uses)."""
-    valid = np.asarray(obs.valid, dtype=bool)
-    dev = body.v_template.device
-
-    def as_t(a):
-        return torch.as_tensor(np.asarray(a), dtype=torch.float32, device=dev)
-
-    T = obs.num_frames
-    betas = as_t(np.median(obs.smpl_betas[valid], axis=0))[None].expand(T, -1)
-    joints = body.joints(
-        betas, as_t(obs.smpl_global_orient), as_t(obs.smpl_body_pose).reshape(T, 69), as_t(obs.smpl_transl)
-    )
-    return joints.double().cpu().numpy()
+    return body.joints(*fit_init.estimated_pose(obs, device=body.v_template.device)).double().cpu().numpy()
 
 
 __all__ = ["CameraView", "Objective", "camera_view"]
